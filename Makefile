@@ -1,0 +1,37 @@
+# Quick start: `make run` (station + built-in simulator on 127.0.0.1:8000) and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: install test lint bench run browser clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+# Chromium for the dashboard's browser tests comes from Debian; the tests skip
+# with a clear message where it cannot be installed.
+browser:
+	@command -v chromium >/dev/null 2>&1 || ( (apt-get update -qq && apt-get install -y -qq chromium) >/dev/null 2>&1 \
+	  || echo "note: could not install chromium; browser tests will be skipped" )
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports
+
+test: $(STAMP) browser lint
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	$(PY) -m bench
+
+run: $(STAMP)
+	$(VENV)/bin/station serve --host 127.0.0.1 --port 8000
+
+clean:
+	rm -rf $(VENV) var .pytest_cache

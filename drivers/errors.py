@@ -1,0 +1,119 @@
+"""The station's one exception tree.
+
+Every error says what failed, on which device, and what to do about it, so an
+operator reading a log line or an HTTP error body can act without a debugger.
+``drivers`` owns the root because it is the lowest layer that raises; the
+``station`` package adds its own subclasses (state, recipe, queue errors) under
+the same root. The pipeline raises plain ``ValueError`` for bad arrays, as
+numpy-style libraries do; the station wraps those when a job fails.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "AcquisitionError",
+    "ConnectionLostError",
+    "DeviceConfigError",
+    "DeviceError",
+    "DeviceFaultError",
+    "DeviceTimeoutError",
+    "NotConnectedError",
+    "ProtocolError",
+    "StationError",
+]
+
+
+class StationError(Exception):
+    """Root of every error the station raises on purpose.
+
+    Parameters
+    ----------
+    message : str
+        What failed, with the offending value and the limit where there is one.
+    device : str, optional
+        Name of the device (``"scanner"``, ``"psd"``, ``"camera"``, ``"lfg"``) or
+        subsystem the error belongs to.
+    hint : str, optional
+        What the operator or integrator should do next.
+    code : str, optional
+        A stable machine-readable code (for condition lists and HTTP bodies).
+    """
+
+    default_code = "station_error"
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        device: str | None = None,
+        hint: str | None = None,
+        code: str | None = None,
+    ) -> None:
+        self.message = message
+        self.device = device
+        self.hint = hint
+        self.code = code or self.default_code
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        text = f"{self.device}: {self.message}" if self.device else self.message
+        if self.hint:
+            text = f"{text} — {self.hint}"
+        return text
+
+    def to_dict(self) -> dict[str, str | None]:
+        """JSON-ready form for REST error bodies and condition records."""
+        return {
+            "code": self.code,
+            "device": self.device,
+            "message": self.message,
+            "hint": self.hint,
+        }
+
+
+class DeviceError(StationError):
+    """A device could not do what was asked."""
+
+    default_code = "device_error"
+
+
+class NotConnectedError(DeviceError):
+    """The device was never reached, or is used before ``connect``."""
+
+    default_code = "not_connected"
+
+
+class DeviceTimeoutError(DeviceError):
+    """The device did not answer within the explicit timeout."""
+
+    default_code = "timeout"
+
+
+class ConnectionLostError(DeviceError):
+    """The link dropped while the device was in use (unplugged, reset, killed)."""
+
+    default_code = "connection_lost"
+
+
+class ProtocolError(DeviceError):
+    """Bytes on the wire did not form a valid message (bad CRC, length, type)."""
+
+    default_code = "protocol_error"
+
+
+class DeviceFaultError(DeviceError):
+    """The device answered with an error of its own (an ERROR frame, a Modbus exception)."""
+
+    default_code = "device_fault"
+
+
+class AcquisitionError(DeviceError):
+    """An acquisition ended incomplete: missing or duplicate lines, aborted scan."""
+
+    default_code = "acquisition_incomplete"
+
+
+class DeviceConfigError(DeviceError):
+    """A requested setting is outside what the device supports."""
+
+    default_code = "device_config"

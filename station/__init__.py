@@ -1,0 +1,1 @@
+"""The inspection-station daemon: state machine, recipes, jobs, results, REST API."""
