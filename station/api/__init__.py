@@ -1,0 +1,1 @@
+"""The REST API: routers per resource under :mod:`station.api.routes`."""

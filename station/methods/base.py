@@ -1,0 +1,223 @@
+"""What an inspection method is, and the registry that finds one by name.
+
+A method is the part of an inspection that depends on the measurement
+principle: which devices it drives, what it teaches, how it acquires, and how
+it turns raw data into one score image. Everything after the score image —
+segmentation, ISO 10110 grading, tolerance, verdict — is common and lives in
+:mod:`station.decide`, so the daemon and ``station inspect`` judge every method
+the same way.
+
+Design choice: methods are small classes registered by name in a plain dict
+filled at import time by :func:`register` (one module per method family under
+``station/methods/``; :mod:`station.methods` imports them all). ``acquire`` and
+``teach`` are ``async`` because they talk to devices; ``process`` is a pure,
+blocking function the station runs through :func:`asyncio.to_thread` so the
+next part can be acquired while the current one is processed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from sim.bench import SimBench
+
+    from station.recipes import Recipe
+    from station.settings import Settings
+
+__all__ = [
+    "Acquisition",
+    "Method",
+    "MethodContext",
+    "Processed",
+    "Progress",
+    "get_method",
+    "method_names",
+    "register",
+]
+
+#: ``progress(done, total, text)`` — awaited by teach steps so a client sees how far it got.
+Progress = Callable[[int, int, str], Awaitable[None]]
+
+DEVICE_KINDS = ("scanner", "psd", "camera", "lfg")
+
+
+@dataclass
+class MethodContext:
+    """Everything a method may use while it teaches or acquires.
+
+    Attributes
+    ----------
+    devices : dict[str, Any]
+        Connected drivers by kind (``"scanner"``: :class:`drivers.scanner.ScannerDevice`,
+        ``"psd"``: :class:`drivers.psd.PsdDevice`, ``"camera"``: a
+        :class:`drivers.camera.Camera`, ``"lfg"``: :class:`drivers.lfg.LfgClient`).
+        Only the kinds the station has configured are present.
+    bench : SimBench or None
+        The in-process simulator bench in simulator mode (it knows the placed part
+        and its ground truth, and can place teach parts); ``None`` on hardware.
+    settings : Settings
+        The station's validated settings.
+    """
+
+    devices: dict[str, Any]
+    bench: SimBench | None
+    settings: Settings | None = None
+
+    def device(self, kind: str) -> Any:
+        """The connected driver of ``kind``; a clear error when it is not configured."""
+        from drivers.errors import NotConnectedError
+
+        try:
+            return self.devices[kind]
+        except KeyError:
+            raise NotConnectedError(
+                f"no {kind} is configured (configured: {sorted(self.devices) or 'none'})",
+                device=kind,
+                hint=f"add a '{kind}' entry under 'devices' in station.yaml or use simulator mode",
+            ) from None
+
+
+@dataclass
+class Acquisition:
+    """Raw data of one part, as the devices delivered it.
+
+    Attributes
+    ----------
+    data : dict[str, ndarray]
+        Named arrays, e.g. ``"deflection_map"`` uint16 (M, N, J, K), ``"psd"`` float32
+        (M, N, 2), ``"image"`` uint16 (H, W).
+    x_mm, y_mm : ndarray of shape (N,), (M,)
+        Sample coordinates of the spatial grid, increasing.
+    meta : dict
+        Device settings and facts worth keeping with the result (exposure, bit depth, ...).
+    timings_s : dict[str, float]
+        At least ``"acquisition"`` (device busy time) and ``"transfer"`` (bytes to host).
+    """
+
+    data: dict[str, np.ndarray]
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in self.data.values()))
+
+
+@dataclass
+class Processed:
+    """The method's verdict-free output: one score image where defects are bright.
+
+    Attributes
+    ----------
+    score : ndarray of shape (H, W), float32
+        Inspection image (e.g. the deflection-map gradient norm).
+    x_mm, y_mm : ndarray of shape (W,), (H,)
+        Coordinates of the columns and rows in mm.
+    mask : ndarray of shape (H, W), bool
+        Pixels that may be judged (the part minus design features and edges).
+    reason : str or None
+        A global reason that decides the part on its own (e.g. ``"part missing"``);
+        the decide step then answers NOK with this reason.
+    threshold : ndarray of shape (H, W) or float or None
+        A threshold the method derived itself (from taught statistics); ``None``
+        lets the recipe's threshold strategy decide.
+    images : dict[str, ndarray]
+        Extra images worth keeping as artifacts (e.g. ``"intensity"``).
+    """
+
+    score: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    mask: np.ndarray
+    reason: str | None = None
+    threshold: np.ndarray | float | None = None
+    images: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.score.ndim != 2:
+            raise ValueError(f"score must be 2-D (H, W), got shape {self.score.shape}")
+        h, w = self.score.shape
+        if self.mask.shape != (h, w):
+            raise ValueError(f"mask shape {self.mask.shape} differs from score shape {(h, w)}")
+        if self.x_mm.shape != (w,) or self.y_mm.shape != (h,):
+            raise ValueError(
+                f"x_mm {self.x_mm.shape} / y_mm {self.y_mm.shape} do not match "
+                f"score (H, W)={(h, w)}"
+            )
+
+
+@runtime_checkable
+class Method(Protocol):
+    """One inspection method (see ``docs/design.md``, "Station methods")."""
+
+    name: ClassVar[str]
+    devices: ClassVar[tuple[str, ...]]
+    needs_teach: ClassVar[bool]
+
+    async def teach(
+        self, ctx: MethodContext, recipe: Recipe, progress: Progress
+    ) -> dict[str, np.ndarray]: ...
+
+    async def acquire(self, ctx: MethodContext, recipe: Recipe) -> Acquisition: ...
+
+    def process(
+        self, acq: Acquisition, taught: dict[str, np.ndarray], recipe: Recipe
+    ) -> Processed: ...
+
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register(cls: type) -> type:
+    """Class decorator: make ``cls`` findable by ``cls.name``.
+
+    Raises
+    ------
+    ValueError
+        When the class lacks ``name``/``devices``/``needs_teach`` or the name is taken
+        by another class.
+    """
+    for attr in ("name", "devices", "needs_teach"):
+        if not hasattr(cls, attr):
+            raise ValueError(f"method class {cls.__qualname__} lacks the class attribute {attr!r}")
+    unknown = set(cls.devices) - set(DEVICE_KINDS)
+    if unknown:
+        raise ValueError(f"method {cls.name!r} names unknown device kinds {sorted(unknown)}")
+    existing = _REGISTRY.get(cls.name)
+    if existing is not None and existing.__qualname__ != cls.__qualname__:
+        raise ValueError(f"method name {cls.name!r} already registered by {existing.__qualname__}")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def get_method(name: str) -> Method:
+    """A fresh instance of the method registered as ``name``.
+
+    Raises
+    ------
+    KeyError
+        With the known names, when ``name`` is not registered.
+    """
+    _load_all()
+    try:
+        return _REGISTRY[name]()
+    except KeyError:
+        raise KeyError(f"unknown method {name!r}; known methods: {method_names()}") from None
+
+
+def method_names() -> list[str]:
+    """Registered method names, sorted."""
+    _load_all()
+    return sorted(_REGISTRY)
+
+
+def _load_all() -> None:
+    # Importing the package imports every method module, which registers it.
+    import station.methods  # noqa: F401

@@ -1,0 +1,163 @@
+"""Recipes: what to inspect and how to judge it, loaded from ``config/recipes/*.yaml``.
+
+A recipe names its method (the ``station inspect`` names), the acquisition
+parameters, the threshold strategy, masks of design features, the ISO 10110
+tolerance, and what teaching needs (a reference part, N defect-free parts).
+The YAML files are the shipped defaults; changes made through the API are
+versioned in the results store (every version kept, every change audited), so
+a result always names the exact recipe version that judged it.
+
+Design choice: one validated pydantic model, frozen; an edit makes a new
+version rather than mutating the old one, so a job already queued keeps the
+recipe it was started with.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from station import tolerance as iso
+
+__all__ = ["MaskSpec", "Recipe", "Region", "TeachSpec", "ThresholdSpec", "load_recipe_dir"]
+
+RECIPE_ID = r"^[a-z0-9][a-z0-9_.-]{0,63}$"
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ThresholdSpec(_Model):
+    """How the score image becomes a defect mask.
+
+    * ``fixed``: score > ``value``.
+    * ``sigma``: score > mean + ``k``·σ of the taught defect-free parts (per pixel, or
+      global when ``per_pixel`` is false); needs teaching.
+    * ``mad``: score > median + ``k``·1.4826·MAD of the part's own inspectable pixels
+      (robust, needs no teaching).
+    """
+
+    strategy: Literal["fixed", "sigma", "mad"] = "mad"
+    value: float | None = None
+    k: float = Field(8.0, gt=0)
+    per_pixel: bool = False
+    floor: float = Field(0.0, ge=0, description="absolute minimum threshold (score units)")
+
+    @model_validator(mode="after")
+    def _value_for_fixed(self) -> ThresholdSpec:
+        if self.strategy == "fixed" and self.value is None:
+            raise ValueError("threshold strategy 'fixed' needs 'value'")
+        return self
+
+
+class Region(_Model):
+    """A design feature to exclude (mm): circle ``[x, y, r]`` or rect ``[x0, y0, x1, y1]``."""
+
+    circle_mm: tuple[float, float, float] | None = None
+    rect_mm: tuple[float, float, float, float] | None = None
+
+    @model_validator(mode="after")
+    def _one_shape(self) -> Region:
+        if (self.circle_mm is None) == (self.rect_mm is None):
+            raise ValueError("a mask region has exactly one of 'circle_mm' or 'rect_mm'")
+        if self.circle_mm is not None and self.circle_mm[2] <= 0:
+            raise ValueError(f"circle radius must be > 0 mm, got {self.circle_mm[2]}")
+        return self
+
+
+class MaskSpec(_Model):
+    """Which pixels are judged: the part (found per part) shrunk by ``edge_margin_mm``
+    so its outline — an intense edge in every light-field image — is not a defect,
+    minus the ``exclude`` regions (design features)."""
+
+    object_only: bool = True
+    edge_margin_mm: float = Field(0.5, ge=0)
+    exclude: tuple[Region, ...] = ()
+
+
+class TeachSpec(_Model):
+    """What preparing the recipe acquires.
+
+    ``reference``: scene of a defect-free reference part (simulator mode) for methods
+    that compare against one; ``parts``: scenes of defect-free parts for statistics
+    (simulator mode; on hardware the operator presents ``n_parts`` parts in turn).
+    """
+
+    reference: str | None = None
+    parts: tuple[str, ...] = ()
+    n_parts: int = Field(0, ge=0, le=1000)
+
+
+class Recipe(_Model):
+    id: str = Field(pattern=RECIPE_ID)
+    method: str
+    description: str = ""
+    version: int = Field(1, ge=1)
+    acquisition: dict[str, Any] = Field(default_factory=dict)
+    threshold: ThresholdSpec = ThresholdSpec()
+    masks: MaskSpec = MaskSpec()
+    tolerance: tuple[str, ...] = ("1/1×0.1",)
+    min_grade_fraction: float = Field(0.0, ge=0, lt=1)
+    min_area_px: int = Field(2, ge=1)
+    teach: TeachSpec = TeachSpec()
+
+    @field_validator("tolerance", mode="before")
+    @classmethod
+    def _tolerance_list(cls, v: Any) -> Any:
+        return (v,) if isinstance(v, str) else v
+
+    @field_validator("tolerance")
+    @classmethod
+    def _tolerance_valid(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        iso.parse(list(v))
+        return v
+
+    @field_validator("method")
+    @classmethod
+    def _method_known(cls, v: str) -> str:
+        from station.methods import method_names
+
+        if v not in method_names():
+            raise ValueError(f"unknown method {v!r}; known methods: {method_names()}")
+        return v
+
+    @property
+    def iso_tolerance(self) -> iso.Tolerance:
+        return iso.parse(list(self.tolerance), min_grade_fraction=self.min_grade_fraction)
+
+    @property
+    def needs_teach(self) -> bool:
+        from station.methods import get_method
+
+        return get_method(self.method).needs_teach or self.threshold.strategy == "sigma"
+
+    def public(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+
+def load_recipe_dir(path: Path) -> dict[str, Recipe]:
+    """Every ``*.yaml`` recipe in ``path``; the file stem must equal the recipe ``id``.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the field that is wrong.
+    """
+    out: dict[str, Recipe] = {}
+    if not path.is_dir():
+        return out
+    for file in sorted(path.glob("*.yaml")):
+        try:
+            data = yaml.safe_load(file.read_text()) or {}
+            data.setdefault("id", file.stem)
+            recipe = Recipe.model_validate(data)
+        except Exception as exc:  # yaml or validation error: name the file
+            raise ValueError(f"recipe file {file}: {exc}") from exc
+        if recipe.id != file.stem:
+            raise ValueError(f"recipe file {file}: id {recipe.id!r} differs from the file name")
+        out[recipe.id] = recipe
+    return out
