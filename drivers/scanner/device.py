@@ -1,0 +1,455 @@
+"""Laser deflection scanner: async device logic on top of the codec and a transport.
+
+The device turns commands into frames, waits for their ACK (or ERROR) with an
+explicit timeout, and assembles a scan's LINE frames into a deflection map
+``(M, N, J, K)`` uint16 (thesis 4.4.1: one J×K detector image per laser
+position). Its one rule: a map is returned only when every line arrived exactly
+once, and anything else — a missing line, a conflicting duplicate, a CRC error,
+a stall longer than ``line_timeout_s``, a lost link, an ERROR frame — stops the
+laser and raises. Duplicates with identical data are dropped: a retransmitted
+line is harmless. The laser is also stopped on ``stop(success=False)``, which
+never raises, so the station can always call it on the way out.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import (
+    AcquisitionError,
+    DeviceConfigError,
+    DeviceError,
+    DeviceFaultError,
+    DeviceTimeoutError,
+    NotConnectedError,
+    ProtocolError,
+)
+from drivers.scanner import codec
+from drivers.scanner.transport import SerialTransport, Transport, UsbTransport
+
+__all__ = ["ScanConfig", "ScanStats", "ScannerDevice", "ScannerInfo"]
+
+_log = logging.getLogger(__name__)
+
+Progress = Callable[[int, int], Any]
+
+
+@dataclass(frozen=True, slots=True)
+class ScannerInfo:
+    """What the scanner reported on connect (its INFO frame)."""
+
+    angular: tuple[int, int]  # (J, K) detector bins
+    max_lines: int
+    max_points: int
+    bit_depth: int
+    max_angle_deg: float
+    serial: str
+
+
+@dataclass(frozen=True, slots=True)
+class ScanConfig:
+    """One scan: ``lines`` M laser lines of ``points`` N positions each."""
+
+    lines: int
+    points: int
+    exposure_us: float = 10.0
+    psd: bool = False
+
+
+@dataclass(slots=True)
+class ScanStats:
+    """Counters from the last scan, for logs and benchmarks."""
+
+    lines: int = 0
+    duplicates_dropped: int = 0
+    bytes_received: int = 0
+    skipped_bytes: int = 0
+
+
+class ScannerDevice:
+    """Async driver for the laser deflection scanner.
+
+    Parameters
+    ----------
+    transport : Transport
+        The byte link (``SerialTransport`` or ``UsbTransport``).
+    name : str
+        Device name in errors and logs.
+    line_timeout_s : float
+        Longest wait for the next frame during a scan before it is declared stalled.
+    """
+
+    def __init__(
+        self, transport: Transport, *, name: str = "scanner", line_timeout_s: float = 2.0
+    ) -> None:
+        if line_timeout_s <= 0:
+            raise ValueError(f"line_timeout_s must be > 0, got {line_timeout_s}")
+        self.transport = transport
+        self.name = name
+        self.line_timeout_s = line_timeout_s
+        self.info: ScannerInfo | None = None
+        self.config: ScanConfig | None = None
+        self.stats = ScanStats()
+        self._decoder = codec.FrameDecoder()
+        self._pending: deque[codec.Frame] = deque()
+        self._seq = 0
+        self._lock = asyncio.Lock()
+        self._scanning = False
+        self._abort_requested = False
+
+    @classmethod
+    def from_url(
+        cls,
+        url: str,
+        *,
+        name: str = "scanner",
+        line_timeout_s: float = 2.0,
+        baudrate: int = 3_000_000,
+        usb_backend: Any = None,
+    ) -> ScannerDevice:
+        """Build a device from a URL: ``usb://VID:PID``, a device path or a pyserial URL.
+
+        ``usb_backend`` is a pyusb ``IBackend`` for ``usb://`` URLs (the simulator's,
+        in tests); by default pyusb picks libusb.
+        """
+        transport: Transport
+        if url.startswith("usb://"):
+            transport = UsbTransport(url, backend=usb_backend, name=name)
+        else:
+            transport = SerialTransport(url, baudrate=baudrate, name=name)
+        return cls(transport, name=name, line_timeout_s=line_timeout_s)
+
+    # ------------------------------------------------------------------ plumbing
+
+    def _err(self, cls: type[DeviceError], message: str, hint: str) -> DeviceError:
+        return cls(message, device=self.name, hint=hint)
+
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) & 0xFFFF
+        return self._seq
+
+    async def _send(self, msg: codec.Message, timeout_s: float) -> int:
+        if not self.transport.is_open:
+            raise self._err(NotConnectedError, "not connected", "call connect() first")
+        seq = self._next_seq()
+        await self.transport.write(codec.encode(msg, seq), timeout_s)
+        return seq
+
+    async def _next_frame(self, timeout_s: float, waiting_for: str) -> codec.Frame:
+        """Next decoded frame, reading the link as needed; ``DeviceTimeoutError`` on silence."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while not self._pending:
+            left = deadline - loop.time()
+            if left <= 0:
+                raise self._err(
+                    DeviceTimeoutError,
+                    f"no {waiting_for} within {timeout_s:g} s",
+                    "check the link and that the scanner is running; reconnect and retry",
+                )
+            data = await self.transport.read(left)
+            if data:
+                self.stats.bytes_received += len(data)
+                try:
+                    self._pending.extend(self._decoder.feed(data))
+                except ProtocolError as exc:
+                    # Keep the good frames for the record, then let the caller abort.
+                    self._pending.extend(getattr(exc, "frames", ()))
+                    raise
+        return self._pending.popleft()
+
+    def _fault(self, err: codec.Error, during: str) -> DeviceFaultError:
+        name = codec.ErrorCode.name_of(err.code)
+        hint = codec.ERROR_HINTS.get(err.code, "see the scanner manual for this code; reconnect")
+        exc = DeviceFaultError(
+            f"scanner reported {name} during {during}: {err.message}", device=self.name, hint=hint
+        )
+        exc.device_code = err.code  # type: ignore[attr-defined]
+        return exc
+
+    async def _request(self, msg: codec.Message, timeout_s: float, reply: type) -> Any:
+        """Send ``msg``; return the matching ``reply`` (an ``Ack`` for our seq, or ``Info``)."""
+        what = msg.type.name
+        seq = await self._send(msg, timeout_s)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            frame = await self._next_frame(max(0.0, deadline - loop.time()), f"reply to {what}")
+            m = frame.message
+            if isinstance(m, codec.Error):
+                raise self._fault(m, what)
+            if reply is codec.Ack and isinstance(m, codec.Ack) and m.of_seq == seq:
+                if m.of_type != msg.type:
+                    raise self._err(
+                        ProtocolError,
+                        f"ACK for seq {seq} names type 0x{m.of_type:02X}, sent {what}",
+                        "driver and firmware disagree on the protocol; reconnect",
+                    )
+                return m
+            if reply is not codec.Ack and isinstance(m, reply):
+                return m
+            # Anything else is left over from an earlier, aborted exchange.
+            _log.debug("%s: ignoring stale %s while waiting for %s", self.name, m, what)
+
+    async def _reopen(self, timeout_s: float) -> None:
+        await self.transport.close()
+        self._decoder.reset()
+        self._pending.clear()
+        await self.transport.open(timeout_s)
+
+    # ------------------------------------------------------------------ public API
+
+    async def connect(self, timeout_s: float = 5.0) -> ScannerInfo:
+        """Open the link (re-opening it after a fault), ask for INFO, make sure the laser is off."""
+        async with self._lock:
+            await self._reopen(timeout_s)
+            try:
+                await self._request(codec.Stop(), timeout_s, codec.Ack)
+                info = await self._request(codec.GetInfo(), timeout_s, codec.Info)
+            except DeviceTimeoutError as exc:
+                await self.transport.close()
+                raise self._err(
+                    NotConnectedError,
+                    f"{self.transport.description} opened but the scanner did not answer "
+                    f"within {timeout_s:g} s",
+                    "check that the scanner is powered and the URL names it",
+                ) from exc
+            except BaseException:
+                await self.transport.close()
+                raise
+            self.info = ScannerInfo(
+                angular=(info.bins_j, info.bins_k),
+                max_lines=info.max_lines,
+                max_points=info.max_points,
+                bit_depth=info.bit_depth,
+                max_angle_deg=info.max_angle_deg,
+                serial=info.serial,
+            )
+            self.config = None
+            return self.info
+
+    async def configure(self, config: ScanConfig, timeout_s: float = 2.0) -> None:
+        """Set lines, points, exposure and PSD trigger for the next scan."""
+        info = self._need_info()
+        for what, value, limit in (
+            ("lines", config.lines, info.max_lines),
+            ("points", config.points, info.max_points),
+        ):
+            if not 1 <= value <= limit:
+                raise self._err(
+                    DeviceConfigError,
+                    f"{what}={value} outside 1..{limit}",
+                    f"this scanner supports at most {limit} {what}",
+                )
+        if not config.exposure_us > 0:
+            raise self._err(
+                DeviceConfigError, f"exposure_us={config.exposure_us} must be > 0", "use e.g. 10.0"
+            )
+        payload = 4 + 2 * config.points * info.angular[0] * info.angular[1]
+        if payload > self._decoder.max_payload:
+            raise self._err(
+                DeviceConfigError,
+                f"a line of {config.points} points is {payload} bytes, over the driver's "
+                f"{self._decoder.max_payload}-byte frame limit",
+                "scan fewer points per line",
+            )
+        async with self._lock:
+            await self._request(
+                codec.Configure(config.lines, config.points, config.exposure_us, config.psd),
+                timeout_s,
+                codec.Ack,
+            )
+            self.config = config
+
+    async def scan(self, *, timeout_s: float, progress: Progress | None = None) -> np.ndarray:
+        """Run the configured scan and return the deflection map.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Limit for the whole scan; each line must also arrive within ``line_timeout_s``.
+        progress : callable, optional
+            ``progress(lines_done, lines_total)`` after every new line.
+
+        Returns
+        -------
+        ndarray of shape (M, N, J, K), uint16
+            Detector counts, ``M = config.lines``, ``N = config.points``.
+
+        Raises
+        ------
+        AcquisitionError
+            Lines missing, conflicting duplicates, or the scan ended early.
+        DeviceTimeoutError, ConnectionLostError, ProtocolError, DeviceFaultError
+            The link stalled, dropped, corrupted a frame, or the scanner reported a fault.
+            In every case the laser has been told to stop and no map is returned.
+        """
+        info = self._need_info()
+        config = self.config
+        if config is None:
+            raise self._err(NotConnectedError, "scan() before configure()", "call configure() first")
+        m_lines, n_points = config.lines, config.points
+        j, k = info.angular
+        line_bytes = 2 * n_points * j * k
+        out = np.empty((m_lines, n_points, j, k), dtype=np.uint16)
+        flat = out.reshape(m_lines, -1)
+        seen = np.zeros(m_lines, dtype=bool)
+        stats = self.stats = ScanStats()
+        skipped0 = self._decoder.skipped_bytes
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        async with self._lock:
+            self._scanning, self._abort_requested = True, False
+            try:
+                await self._request(codec.Start(), min(timeout_s, self.line_timeout_s), codec.Ack)
+                while True:
+                    if self._abort_requested:
+                        raise self._err(
+                            AcquisitionError,
+                            f"scan aborted by stop(success=False) after {stats.lines} of "
+                            f"{m_lines} lines",
+                            "the laser is off; rescan when ready",
+                        )
+                    left = deadline - loop.time()
+                    if left <= 0:
+                        raise self._err(
+                            DeviceTimeoutError,
+                            f"scan of {m_lines} lines not finished within {timeout_s:g} s "
+                            f"({stats.lines} lines received)",
+                            "raise timeout_s or scan fewer lines",
+                        )
+                    frame = await self._next_frame(
+                        min(left, self.line_timeout_s), f"line {stats.lines} of {m_lines}"
+                    )
+                    msg = frame.message
+                    if isinstance(msg, codec.Line):
+                        new = self._store_line(msg, flat, seen, line_bytes, stats)
+                        if new and progress is not None:
+                            progress(stats.lines, m_lines)
+                    elif isinstance(msg, codec.Done):
+                        self._check_complete(seen, msg.lines)
+                        break
+                    elif isinstance(msg, codec.Error):
+                        raise self._fault(msg, f"scan (after {stats.lines} of {m_lines} lines)")
+                    else:
+                        _log.debug("%s: ignoring %s during scan", self.name, msg)
+            except BaseException:
+                await self._make_safe()
+                raise
+            finally:
+                self._scanning = False
+                stats.skipped_bytes = self._decoder.skipped_bytes - skipped0
+        return out
+
+    def _store_line(
+        self,
+        msg: codec.Line,
+        flat: np.ndarray,
+        seen: np.ndarray,
+        line_bytes: int,
+        stats: ScanStats,
+    ) -> bool:
+        """Store one line; True if it was new, False for an identical duplicate."""
+        m_lines = flat.shape[0]
+        if msg.index >= m_lines:
+            raise self._err(
+                AcquisitionError,
+                f"line index {msg.index} outside the configured 0..{m_lines - 1}",
+                "the scanner and the driver disagree on the configuration; reconnect and rescan",
+            )
+        if len(msg.data) != line_bytes:
+            raise self._err(
+                ProtocolError,
+                f"line {msg.index} carries {len(msg.data)} bytes, expected {line_bytes}",
+                "the scanner and the driver disagree on points or bins; reconnect and reconfigure",
+            )
+        values = msg.values()
+        if seen[msg.index]:
+            if not np.array_equal(flat[msg.index], values):
+                raise self._err(
+                    AcquisitionError,
+                    f"line {msg.index} arrived twice with different data",
+                    "the link or the scanner is faulty; rescan",
+                )
+            stats.duplicates_dropped += 1
+            return False
+        flat[msg.index] = values
+        seen[msg.index] = True
+        stats.lines += 1
+        return True
+
+    def _check_complete(self, seen: np.ndarray, reported: int) -> None:
+        missing = np.flatnonzero(~seen)
+        if missing.size:
+            shown = ", ".join(str(i) for i in missing[:10]) + (" …" if missing.size > 10 else "")
+            raise self._err(
+                AcquisitionError,
+                f"scan ended with {missing.size} of {seen.size} lines missing ({shown}); "
+                f"scanner reports {reported} lines sent",
+                "lines were lost on the link; rescan (check the cable if it repeats)",
+            )
+        if reported < seen.size:
+            raise self._err(
+                AcquisitionError,
+                f"scanner reports only {reported} of {seen.size} lines sent",
+                "rescan; the scanner aborted early",
+            )
+
+    def _need_info(self) -> ScannerInfo:
+        if self.info is None or not self.transport.is_open:
+            raise self._err(NotConnectedError, "not connected", "call connect() first")
+        return self.info
+
+    async def _make_safe(self, *, reset: bool = True) -> None:
+        """Best effort: tell the scanner to stop (laser off). Never raises."""
+        if not self.transport.is_open:
+            return
+        try:
+            await asyncio.shield(self._send(codec.Stop(), 0.5))
+        except (Exception, asyncio.CancelledError) as exc:  # the link may be what failed
+            _log.warning("%s: could not send STOP: %s", self.name, exc)
+        if reset:
+            # Bytes of the aborted scan may still be in flight: start clean next time.
+            self._decoder.reset()
+            self._pending.clear()
+
+    async def stop(self, success: bool = True) -> None:
+        """Stop any scan and turn the laser off. Never raises.
+
+        ``success=False`` means "make yourself safe": the STOP frame is sent
+        without waiting for anything else, even while a scan holds the device.
+        """
+        if not self.transport.is_open:
+            return
+        if not success:
+            if self._scanning:
+                # The running scan() owns the reader; it sees the flag at its next
+                # frame (the STOP's ACK at the latest), raises and cleans up.
+                self._abort_requested = True
+                await self._make_safe(reset=False)
+            else:
+                await self._make_safe()
+            return
+        try:
+            async with self._lock:
+                await self._request(codec.Stop(), 1.0, codec.Ack)
+        except (DeviceError, OSError) as exc:
+            _log.warning("%s: stop failed (%s); sending STOP without waiting", self.name, exc)
+            await self._make_safe()
+
+    async def close(self) -> None:
+        """Turn the laser off (best effort) and close the link."""
+        with contextlib.suppress(Exception):
+            if self.transport.is_open:
+                await self._make_safe()
+        await self.transport.close()
+        self.info = None
+        self.config = None
