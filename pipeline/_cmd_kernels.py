@@ -1,0 +1,195 @@
+"""Numba kernels for the Generalized Cramér-von Mises Distance (thesis Sec. 6.1.2).
+
+Three per-pair kernels compute the same number, Eq. 6.13 with square kernels
+and b = 0..max(J, K):
+
+- ``naive_cmd``: the direct double sum, every LCD summed box by box, O(n^2.5).
+  The reference whose correctness is evident from the equation.
+- ``fastcmd``: Algorithm 6.1/6.2 as printed: one summed area table (SAT) per
+  histogram, fastLCD with clipping per (position, b), O(n^1.5).
+- ``sat_cmd``: ours, still O(n^1.5) but with a fraction of the work. The LCD is
+  linear, so only the SAT of the difference d = f - h is needed; for a fixed
+  row and b the clipped row band is the same for every column, so the band's
+  column-prefix sums T are formed once and each LCD is one subtraction
+  T[c1] - T[c0] in a branch-light inner loop the compiler vectorises.
+
+Map kernels apply a per-pair form to the Eq. 6.4 neighbour pairs (prange over
+rows), and ``quadratic_gradient_rows`` is the fused neighbour-difference step of
+the quadratic form CMD(f, h) = ||W^T (f - h)||^2 (see ``pipeline.gradient``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, nogil=True)
+def naive_cmd(f, h):  # pragma: no cover - compiled
+    J, K = f.shape
+    bmax = max(J, K)
+    acc = 0.0
+    for j in range(J):
+        for k in range(K):
+            for b in range(bmax + 1):
+                r0 = max(0, j - b)
+                r1 = min(J - 1, j + b)
+                c0 = max(0, k - b)
+                c1 = min(K - 1, k + b)
+                sf = 0.0
+                sh = 0.0
+                for r in range(r0, r1 + 1):
+                    for c in range(c0, c1 + 1):
+                        sf += f[r, c]
+                        sh += h[r, c]
+                diff = sf - sh
+                acc += diff * diff
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _summed_area_table(i):  # pragma: no cover - compiled
+    # Eq. 6.17 on a zero-padded table: s[m, n] = sum of i[:m, :n], so the
+    # "m_f - 1" index of Alg. 6.2 never leaves the array.
+    M, N = i.shape
+    s = np.zeros((M + 1, N + 1))
+    for m in range(1, M + 1):
+        for n in range(1, N + 1):
+            s[m, n] = i[m - 1, n - 1] + s[m - 1, n] + s[m, n - 1] - s[m - 1, n - 1]
+    return s
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fast_lcd(s, m, n, b, M, N):  # pragma: no cover - compiled
+    # Algorithm 6.2 with 1-based positions m in 1..M: clip the box to the domain
+    # and read four SAT entries (Eq. 6.18).
+    mf = max(1, m - b)
+    mt = min(M, m + b)
+    nf = max(1, n - b)
+    nt = min(N, n + b)
+    return s[mt, nt] - s[mf - 1, nt] - s[mt, nf - 1] + s[mf - 1, nf - 1]
+
+
+@njit(cache=True, nogil=True)
+def fastcmd(f, h):  # pragma: no cover - compiled
+    # Algorithm 6.1 as printed: two SATs, three nested loops, two fastLCDs.
+    M, N = f.shape
+    sf = _summed_area_table(f)
+    sh = _summed_area_table(h)
+    bmax = max(M, N)
+    acc = 0.0
+    for m in range(1, M + 1):
+        for n in range(1, N + 1):
+            for b in range(bmax + 1):
+                diff = _fast_lcd(sf, m, n, b, M, N) - _fast_lcd(sh, m, n, b, M, N)
+                acc += diff * diff
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _sat_cmd_work(d, s, t):  # pragma: no cover - compiled
+    # d: difference histogram (J, K); s: (J + 1, K + 1) and t: (K + 1,) scratch.
+    J, K = d.shape
+    bmax = max(J, K)
+    for c in range(K + 1):
+        s[0, c] = 0.0
+    for r in range(J):
+        s[r + 1, 0] = 0.0
+        run = 0.0
+        for c in range(K):
+            run += d[r, c]
+            s[r + 1, c + 1] = s[r, c + 1] + run
+    total = s[J, K]
+    acc = 0.0
+    for j in range(J):
+        for b in range(bmax + 1):
+            r0 = max(0, j - b)
+            r1 = min(J, j + b + 1)
+            if r0 == 0 and r1 == J and b >= K - 1:
+                # Box covers the whole domain for this and every larger b:
+                # each of the K positions of row j sees the total.
+                acc += (bmax + 1 - b) * K * total * total
+                break
+            for c in range(K + 1):
+                t[c] = s[r1, c] - s[r0, c]
+            for k in range(K):
+                c0 = k - b
+                if c0 < 0:
+                    c0 = 0
+                c1 = k + b + 1
+                if c1 > K:
+                    c1 = K
+                lcd = t[c1] - t[c0]
+                acc += lcd * lcd
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def sat_cmd(f, h):  # pragma: no cover - compiled
+    J, K = f.shape
+    d = np.empty((J, K))
+    for j in range(J):
+        for k in range(K):
+            d[j, k] = np.float64(f[j, k]) - np.float64(h[j, k])
+    return _sat_cmd_work(d, np.empty((J + 1, K + 1)), np.empty(K + 1))
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def sat_gradient(a, out):  # pragma: no cover - compiled
+    # Eq. 6.4 with the per-pair SAT form: for angular grids too large for the
+    # n x n quadratic form. a: (M, N, J, K) any real dtype; out (M, N) float32.
+    M, N, J, K = a.shape
+    for m in prange(1, M - 1):
+        d = np.empty((J, K))
+        s = np.empty((J + 1, K + 1))
+        t = np.empty(K + 1)
+        for n in range(1, N - 1):
+            for j in range(J):
+                for k in range(K):
+                    d[j, k] = np.float64(a[m + 1, n, j, k]) - np.float64(a[m - 1, n, j, k])
+            dm = _sat_cmd_work(d, s, t)
+            for j in range(J):
+                for k in range(K):
+                    d[j, k] = np.float64(a[m, n + 1, j, k]) - np.float64(a[m, n - 1, j, k])
+            dn = _sat_cmd_work(d, s, t)
+            out[m, n] = 0.5 * np.sqrt(dm * dm + dn * dn)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def fastcmd_gradient(a, out):  # pragma: no cover - compiled
+    # The thesis's way of computing a whole map: Alg. 6.1 per neighbour pair,
+    # parallel over rows. Kept as the benchmark's baseline.
+    M, N, J, K = a.shape
+    for m in prange(1, M - 1):
+        f = np.empty((J, K))
+        h = np.empty((J, K))
+        for n in range(1, N - 1):
+            for j in range(J):
+                for k in range(K):
+                    f[j, k] = a[m + 1, n, j, k]
+                    h[j, k] = a[m - 1, n, j, k]
+            dm = fastcmd(f, h)
+            for j in range(J):
+                for k in range(K):
+                    f[j, k] = a[m, n + 1, j, k]
+                    h[j, k] = a[m, n - 1, j, k]
+            dn = fastcmd(f, h)
+            out[m, n] = 0.5 * np.sqrt(dm * dm + dn * dn)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def quadratic_gradient_rows(y, out, row0):  # pragma: no cover - compiled
+    # y: (R + 2, N, n) transformed rows y = vec(a) @ W for map rows
+    # row0 - 1 .. row0 + R; writes out[row0 + i, 1:N-1] for i in 0..R-1.
+    # CMD of a neighbour pair is the squared distance of their y vectors.
+    R2, N, n = y.shape
+    for i in prange(R2 - 2):
+        for c in range(1, N - 1):
+            dm = 0.0
+            dn = 0.0
+            for q in range(n):
+                u = np.float64(y[i + 2, c, q]) - np.float64(y[i, c, q])
+                v = np.float64(y[i + 1, c + 1, q]) - np.float64(y[i + 1, c - 1, q])
+                dm += u * u
+                dn += v * v
+            out[row0 + i, c] = 0.5 * np.sqrt(dm * dm + dn * dn)

@@ -1,0 +1,51 @@
+"""Input checks shared by the pipeline's public functions.
+
+Every check raises ``ValueError`` naming the argument, what was found and what
+is expected, so a caller can fix the call without reading the source.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Real dtypes the pipeline computes on directly; others are refused rather than
+# silently cast (a bool or complex "deflection map" is a caller's bug).
+_NUMERIC_KINDS = "fiu"
+
+
+def as_real_array(x, name: str, ndim: int, *, min_shape: tuple[int, ...] | None = None):
+    """Return ``x`` as a real ndarray of ``ndim`` dimensions, checked for NaN/inf."""
+    arr = np.asarray(x)
+    if arr.dtype.kind not in _NUMERIC_KINDS:
+        raise ValueError(
+            f"{name}: dtype {arr.dtype} is not a real number type; "
+            "pass float32, float64 or an unsigned/signed integer array"
+        )
+    if arr.ndim != ndim:
+        raise ValueError(f"{name}: expected {ndim} dimensions, got shape {arr.shape}")
+    if min_shape is not None:
+        for axis, (have, need) in enumerate(zip(arr.shape, min_shape, strict=True)):
+            if have < need:
+                raise ValueError(
+                    f"{name}: axis {axis} has length {have}, needs at least {need} "
+                    f"(shape {arr.shape})"
+                )
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        bad = int(np.count_nonzero(~np.isfinite(arr)))
+        raise ValueError(f"{name}: contains {bad} NaN or infinite value(s); replace or mask them")
+    return arr
+
+
+def check_histogram_pair(f, h) -> tuple[np.ndarray, np.ndarray]:
+    """Validate two angular histograms of one shape (J, K); return them as float64."""
+    f = as_real_array(f, "f", 2, min_shape=(1, 1))
+    h = as_real_array(h, "h", 2, min_shape=(1, 1))
+    if f.shape != h.shape:
+        raise ValueError(f"f and h must have the same shape (J, K), got {f.shape} and {h.shape}")
+    return np.ascontiguousarray(f, dtype=np.float64), np.ascontiguousarray(h, dtype=np.float64)
+
+
+def check_nonnegative(x: np.ndarray, name: str) -> None:
+    """Refuse negative entries (histograms, intensities)."""
+    if x.dtype.kind != "u" and x.size and x.min() < 0:
+        raise ValueError(f"{name}: has negative entries (min {x.min()!r}); intensities are >= 0")

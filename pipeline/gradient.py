@@ -1,0 +1,200 @@
+"""Deflection-map gradient (thesis Eq. 6.4) with the CMD, EMD or Euclidean distance.
+
+For every interior scan position m = (m, n) the gradient compares the angular
+histograms of the two vertical and the two horizontal neighbours,
+
+    ||grad a(m)|| = 1/2 * sqrt(d{a(m+1,n), a(m-1,n)}^2 + d{a(m,n+1), a(m,n-1)}^2),
+
+and the one-pixel border is 0.
+
+Design: CMD is a quadratic form, CMD(f, h) = ||vec(f - h) @ W||^2 with
+W W^T = sum_b B_b^T B_b fixed by the angular grid (``pipeline.distances.
+cmd_factor``, factored once per (J, K) and cached). So the whole map is
+transformed once, Y = A W, by BLAS in chunks of rows (one matrix product per
+chunk, the chunk buffer bounded by the input's size), and a numba kernel fuses
+the four neighbour differences and the norm per pixel. That replaces ~1600
+LCD evaluations per pixel and pair with n multiply-adds per pixel, at BLAS
+speed and exact to float rounding. For large angular grids the n x n product
+outgrows the per-pair summed-area-table form, which is then used instead
+(``_SAT_ABOVE_BINS``). The EMD and Euclidean distances run through the same
+stencil, one numba ``prange`` over rows.
+
+dtype policy: float64 input is transformed in float64; float32 and integer
+input (e.g. uint16 counts) in float32. The result is always float32.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from numba import njit, prange
+
+from pipeline import _cmd_kernels, _emd_kernels
+from pipeline.distances import cmd_factor
+
+__all__ = ["deflection_gradient"]
+
+Distance = Literal["cmd", "emd", "euclidean"]
+CmdMethod = Literal["auto", "quadratic", "sat", "fastcmd"]
+
+# Angular bins n = J*K above which the per-pair SAT form beats the n x n
+# product on this class of machine (measured with bench/bench_pipeline.py:
+# the product costs n^2 per pixel at BLAS speed, the SAT form ~4 n^1.5 at
+# scalar speed; they cross near 30 x 30 bins).
+_SAT_ABOVE_BINS = 900
+# Rows per matrix product: large enough that BLAS runs at full speed and the
+# two recomputed halo rows per chunk are cheap, small enough to stay in memory.
+_CHUNK_BYTES = 32 << 20
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _finite_and_min(flat):  # pragma: no cover - compiled
+    # One parallel pass instead of np.isfinite's full-size boolean temporary.
+    n = flat.shape[0]
+    nchunk = 64
+    step = (n + nchunk - 1) // nchunk
+    bad = np.zeros(nchunk, np.int64)
+    mins = np.full(nchunk, np.inf)
+    for c in prange(nchunk):
+        lo = c * step
+        hi = min(n, lo + step)
+        cnt = 0
+        mn = np.inf
+        for i in range(lo, hi):
+            v = flat[i]
+            if not np.isfinite(v):
+                cnt += 1
+            elif v < mn:
+                mn = v
+        bad[c] = cnt
+        mins[c] = mn
+    return bad.sum(), mins.min()
+
+
+def _check_map(a) -> np.ndarray:
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(
+            f"deflection map a: dtype {arr.dtype} is not a real number type; "
+            "pass float32, float64 or uint16 counts"
+        )
+    if arr.ndim != 4:
+        raise ValueError(
+            f"deflection map a: expected shape (M, N, J, K) with 4 dimensions, got {arr.shape}"
+        )
+    if min(arr.shape) < 1:
+        raise ValueError(f"deflection map a: every axis needs length >= 1, got {arr.shape}")
+    return np.ascontiguousarray(arr)
+
+
+def _scan_values(arr: np.ndarray) -> float:
+    """Refuse NaN/inf; return the minimum value."""
+    if arr.dtype.kind != "f":
+        return float(arr.min()) if arr.dtype.kind == "i" else 0.0
+    bad, mn = _finite_and_min(arr.reshape(-1))
+    if bad:
+        raise ValueError(
+            f"deflection map a: contains {bad} NaN or infinite value(s) in shape "
+            f"{arr.shape}; replace them (e.g. with 0 counts) before computing the gradient"
+        )
+    return float(mn)
+
+
+def _cmd_quadratic(arr: np.ndarray, out: np.ndarray) -> None:
+    M, N, J, K = arr.shape
+    n = J * K
+    work = np.float64 if arr.dtype == np.float64 else np.float32
+    w = cmd_factor(J, K, work)
+    row_bytes = N * n * np.dtype(work).itemsize
+    rows = int(max(1, min(M - 2, _CHUNK_BYTES // row_bytes)))
+    y = np.empty((rows + 2, N, n), dtype=work)
+    x_buf = None if arr.dtype == work else np.empty((rows + 2, N, n), dtype=work)
+    flat = arr.reshape(M, N, n)
+    for r0 in range(1, M - 1, rows):
+        r1 = min(M - 1, r0 + rows)  # output rows r0..r1-1 need input rows r0-1..r1
+        span = r1 - r0 + 2
+        x = flat[r0 - 1 : r1 + 1]
+        if x_buf is not None:
+            np.copyto(x_buf[:span], x, casting="unsafe")
+            x = x_buf[:span]
+        yv = y[:span]
+        np.matmul(x.reshape(span * N, n), w, out=yv.reshape(span * N, n))
+        _cmd_kernels.quadratic_gradient_rows(yv, out, r0)
+
+
+def deflection_gradient(
+    a,
+    *,
+    distance: Distance = "cmd",
+    cmd_method: CmdMethod = "auto",
+) -> np.ndarray:
+    """Norm of the deflection-map gradient, Eq. 6.4 (with its 1/2), over a whole map.
+
+    Parameters
+    ----------
+    a : array_like of shape (M, N, J, K)
+        Deflection map: for every scan position (m, n) the intensity in angular
+        bin (j, k). float32, float64 or integer counts (uint16); finite.
+    distance : {"cmd", "emd", "euclidean"}, optional
+        The distance d of Eq. 6.4: the Generalized Cramér-von Mises Distance
+        (Eq. 6.13, default), the Earth Mover's Distance with L1 ground distance
+        on normalised histograms (Eq. 6.6-6.8; a pair where one histogram holds
+        no light contributes 0), or the Euclidean distance (Eq. 6.20).
+    cmd_method : {"auto", "quadratic", "sat", "fastcmd"}, optional
+        How CMD is computed; all give the same numbers up to float rounding.
+        "auto" picks the quadratic form up to 900 bins and the per-pair SAT form
+        above; "fastcmd" is the thesis's Alg. 6.1 per pair (a slow baseline).
+
+    Returns
+    -------
+    ndarray of shape (M, N), float32
+        Gradient norm; 0 on the one-pixel border.
+
+    Raises
+    ------
+    ValueError
+        Wrong number of dimensions, non-real dtype, NaN/inf values, negative
+        intensities for the EMD, or an unknown ``distance``/``cmd_method``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a = np.zeros((3, 3, 9, 9), np.float32)
+    >>> a[:, :, 4, 4] = 1
+    >>> a[2, 1] = 0; a[2, 1, 4, 5] = 1      # the beam below the centre is deflected
+    >>> float(deflection_gradient(a)[1, 1])  # 1/2 * CMD(delta(4,5), delta(4,4)) = 41/2
+    20.5
+    """
+    if distance not in ("cmd", "emd", "euclidean"):
+        raise ValueError(f"distance must be 'cmd', 'emd' or 'euclidean', got {distance!r}")
+    if cmd_method not in ("auto", "quadratic", "sat", "fastcmd"):
+        raise ValueError(
+            f"cmd_method must be 'auto', 'quadratic', 'sat' or 'fastcmd', got {cmd_method!r}"
+        )
+    arr = _check_map(a)
+    minimum = _scan_values(arr)
+    M, N, J, K = arr.shape
+    out = np.zeros((M, N), dtype=np.float32)
+    if M < 3 or N < 3:
+        return out  # every position is border
+    if distance == "euclidean":
+        _emd_kernels.euclidean_gradient(arr, out)
+    elif distance == "emd":
+        if minimum < 0:
+            raise ValueError(
+                f"deflection map a: has negative intensities (min {minimum!r}); the EMD "
+                "compares normalised histograms of non-negative intensities"
+            )
+        _emd_kernels.emd_gradient(arr, out)
+    else:
+        method = cmd_method
+        if method == "auto":
+            method = "quadratic" if J * K <= _SAT_ABOVE_BINS else "sat"
+        if method == "quadratic":
+            _cmd_quadratic(arr, out)
+        elif method == "sat":
+            _cmd_kernels.sat_gradient(arr, out)
+        else:
+            _cmd_kernels.fastcmd_gradient(arr, out)
+    return out
