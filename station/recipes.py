@@ -161,3 +161,114 @@ def load_recipe_dir(path: Path) -> dict[str, Recipe]:
             raise ValueError(f"recipe file {file}: id {recipe.id!r} differs from the file name")
         out[recipe.id] = recipe
     return out
+
+
+class RecipeBook:
+    """The recipes in force, their versions, and what each has been taught.
+
+    Versions live in the store: a YAML file is imported as a new version when its
+    content changed since it was last imported (so editing a file works), and an
+    edit through the API makes a new version audited with its old and new body.
+    The taught data of ``(recipe, version)`` is one ``.npz`` under ``var/taught/``;
+    a recipe is prepared when the file for its current version exists.
+    """
+
+    def __init__(self, store: Any, recipes_dir: Path) -> None:
+        self.store = store
+        self.recipes_dir = Path(recipes_dir)
+        self.recipes: dict[str, Recipe] = {}
+        self._taught: dict[str, dict[str, Any]] = {}
+        #: recipe id → {"state": idle|preparing|failed, "done", "total", "text", "error"}
+        self.progress: dict[str, dict[str, Any]] = {}
+
+    def load(self) -> None:
+        files = load_recipe_dir(self.recipes_dir)
+        stored = self.store.latest_recipes()
+        for rid, recipe in files.items():
+            body = recipe.model_dump(mode="json", exclude={"version"})
+            imported = [v for v in self.store.recipe_versions(rid)
+                        if v["created_by"] == "config-file"]
+            if not imported or _strip(imported[-1]["body"]) != body:
+                version = max([v["version"] for v in self.store.recipe_versions(rid)] or [0]) + 1
+                new = recipe.model_copy(update={"version": version})
+                self.store.save_recipe_version(rid, version, new.model_dump(mode="json"),
+                                               "config-file")
+                old = stored.get(rid)
+                self.store.audit("config-file", "recipe.import", rid, old,
+                                 new.model_dump(mode="json"))
+                stored[rid] = new.model_dump(mode="json")
+        for rid, body in stored.items():
+            try:
+                self.recipes[rid] = Recipe.model_validate(body)
+            except Exception as exc:  # a method removed since: keep the station running
+                self.progress[rid] = {"state": "invalid", "error": str(exc)}
+
+    def get(self, rid: str) -> Recipe:
+        from station.errors import NotFoundError
+
+        try:
+            return self.recipes[rid]
+        except KeyError:
+            raise NotFoundError(f"unknown recipe {rid!r}", device="recipes",
+                                hint=f"known recipes: {sorted(self.recipes)}") from None
+
+    def put(self, body: dict[str, Any], who: str) -> Recipe:
+        """Validate ``body`` and make it the next version of its recipe (audited)."""
+        rid = body.get("id")
+        old = self.recipes.get(rid) if isinstance(rid, str) else None
+        version = max([v["version"] for v in self.store.recipe_versions(rid)] or [0]) + 1 \
+            if isinstance(rid, str) else 1
+        recipe = Recipe.model_validate({**body, "version": version})
+        self.store.save_recipe_version(recipe.id, version, recipe.model_dump(mode="json"), who)
+        self.store.audit(who, "recipe.update" if old else "recipe.create", recipe.id,
+                         old.model_dump(mode="json") if old else None,
+                         recipe.model_dump(mode="json"))
+        self.recipes[recipe.id] = recipe
+        return recipe
+
+    def taught_path(self, recipe: Recipe) -> Path:
+        return Path(self.store.taught_dir) / f"{recipe.id}-v{recipe.version}.npz"
+
+    def is_prepared(self, rid: str) -> bool:
+        recipe = self.recipes.get(rid)
+        return recipe is not None and self.taught_path(recipe).is_file()
+
+    def any_prepared(self) -> bool:
+        return any(self.is_prepared(r) for r in self.recipes)
+
+    def taught(self, recipe: Recipe) -> dict[str, Any]:
+        import numpy as np
+
+        key = f"{recipe.id}-v{recipe.version}"
+        if key not in self._taught:
+            with np.load(self.taught_path(recipe)) as data:
+                self._taught[key] = {k: data[k] for k in data.files}
+        return self._taught[key]
+
+    def save_taught(self, recipe: Recipe, taught: dict[str, Any]) -> None:
+        import os
+
+        import numpy as np
+
+        path = self.taught_path(recipe)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, **taught)
+        os.replace(tmp, path)
+        self._taught[f"{recipe.id}-v{recipe.version}"] = dict(taught)
+
+    def summary(self, rid: str) -> dict[str, Any]:
+        r = self.recipes[rid]
+        return {
+            "id": r.id,
+            "method": r.method,
+            "version": r.version,
+            "description": r.description,
+            "is_prepared": self.is_prepared(rid),
+            "needs_teach": r.needs_teach,
+            "prepare": self.progress.get(rid, {"state": "idle"}),
+        }
+
+
+def _strip(body: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in body.items() if k != "version"}

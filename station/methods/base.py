@@ -62,11 +62,24 @@ class MethodContext:
         and its ground truth, and can place teach parts); ``None`` on hardware.
     settings : Settings
         The station's validated settings.
+    present : callable, optional
+        ``await ctx.present(scene_name, "reference part")`` during teaching; see
+        :meth:`present_part`.
     """
 
     devices: dict[str, Any]
     bench: SimBench | None
     settings: Settings | None = None
+    #: ``await present(scene, what)`` puts a teach part in front of the devices: in simulator
+    #: mode it places ``scene`` on the bench, on hardware it asks the operator and waits.
+    present: Callable[[str | None, str], Awaitable[None]] | None = None
+
+    async def present_part(self, scene: str | None, what: str) -> None:
+        """Have a teach part (``scene`` in simulator mode) in place before acquiring it."""
+        if self.present is not None:
+            await self.present(scene, what)
+        elif self.bench is not None and scene is not None:
+            self.bench.place_part(scene)
 
     def device(self, kind: str) -> Any:
         """The connected driver of ``kind``; a clear error when it is not configured."""

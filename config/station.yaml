@@ -1,0 +1,31 @@
+# Station settings. Every key can be overridden from the environment:
+# STATION_<KEY>, nested with "__" (STATION_JOBS__QUEUE_SIZE=4). See README "Configuration".
+mode: simulator            # simulator: devices simulated in-process; hardware: see deploy/hardware.yaml
+host: 127.0.0.1
+port: 8000
+# var_dir: var             # results database and artifacts (default: $LFINSPECT_VAR_DIR or var/)
+max_body_bytes: 1000000    # larger request bodies answer 413
+warm_kernels: true         # compile numba kernels before /ready says ready
+
+simulator:
+  scene: biconvex-clean    # part placed at start-up (config/scenes/<name>.yaml)
+  seed: 0
+  scanner_transport: tcp   # tcp or pty (the scanner's serial protocol either way)
+  devices: [scanner, psd]
+
+jobs:
+  queue_size: 8            # a full queue answers 503 with Retry-After
+  retry_after_s: 2
+  acquisition_timeout_s: 120
+
+store:
+  keep_results_days: 90
+  keep_artifacts_days: 14
+  save_images: true        # inspection image (.npy) and pseudo-colour PNG per result
+  save_raw: false          # raw acquisition (.npz) per result
+
+auth:
+  enabled: true
+  tokens: {}               # extra bearer tokens: {"<token>": operator|line|admin}
+
+webhooks: []               # [{url: https://mes.example/hooks, secret: "whsec_...", events: [ResultReady]}]

@@ -1,0 +1,34 @@
+"""Simulator control (simulator mode only): place the next part."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+from pydantic import BaseModel, ConfigDict
+
+from station.api.deps import Line, Operator, StationDep
+from station.errors import NotFoundError
+
+router = APIRouter(prefix="/api/v1/sim", tags=["simulator"])
+
+
+class PartPlacement(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    scene: str | dict[str, Any]
+
+
+@router.put("/part", operation_id="place_part")
+async def place_part(body: PartPlacement, station: StationDep, caller: Line) -> dict:
+    """Place the next simulated part: a scene name from ``config/scenes/`` or an inline
+    scene (the keys of ``config/scenes/README.md``). Acquisition settings come from the
+    recipe of the job. 404 in hardware mode, 422 for an invalid scene."""
+    return station.place_part(body.scene)
+
+
+@router.get("/part", operation_id="get_part")
+async def get_part(station: StationDep, caller: Operator) -> dict:
+    """The placed part (scene name, ground-truth defects) and the bench's setup."""
+    if station.bench is None:
+        raise NotFoundError("no simulator in hardware mode", device="sim")
+    return station.bench.describe()

@@ -1,0 +1,708 @@
+"""The running station: devices, state machine, recipes, jobs, store, events — one object.
+
+:class:`Station` is created by the app factory's lifespan (never at import) and
+owns every resource and background task, so a test can run two stations side
+by side and shutdown is one ``await station.stop()``.
+
+Jobs run as a two-stage pipeline so acquiring the next part overlaps processing
+the current one — the devices are the bottleneck of a line, the CPU should
+never make them wait::
+
+    submit ─▶ [queue, bounded] ─▶ acquire (devices, one at a time)
+                                     │ AcquisitionDone
+                                     ▼
+                          [hand-over, 1 slot] ─▶ process + decide (thread) ─▶ persist ─▶ ResultReady
+
+A device error during acquisition fails the job with its reason, records a
+condition and puts the station into Error; queued jobs are then aborted (their
+parts were never measured) and ``reset`` reconnects the faulted devices and
+clears the conditions once they answer again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import json
+import logging
+import time
+import uuid
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import DeviceError, StationError
+from station import artifacts
+from station.auth import Authenticator
+from station.decide import decide
+from station.errors import (
+    ConflictError,
+    IdempotencyError,
+    InvalidRequestError,
+    NotFoundError,
+    QueueFullError,
+    TeachError,
+)
+from station.events import EventBus
+from station.methods import MethodContext, get_method
+from station.recipes import Recipe, RecipeBook
+from station.settings import Settings
+from station.state import State, StateMachine
+from station.store import Store
+from station.webhooks import WebhookSender
+
+__all__ = ["Job", "Station", "run_inspection"]
+
+log = logging.getLogger("station")
+
+
+@dataclass
+class Job:
+    job_id: str
+    part_id: str
+    recipe: Recipe
+    meas_id: str | None
+    created_at: float
+    scene: Any = None  # simulator: the part placed when the job was triggered
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+class Metrics:
+    """Counters and histograms for ``/metrics`` (Prometheus text format)."""
+
+    BUCKETS = (0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120)
+
+    def __init__(self) -> None:
+        self.jobs: dict[str, int] = {}
+        self.verdicts: dict[str, int] = {}
+        self.device_errors: dict[tuple[str, str], int] = {}
+        self.cycle: dict[str, list[float]] = {}
+
+    def observe(self, stage: str, seconds: float) -> None:
+        self.cycle.setdefault(stage, []).append(seconds)
+        if len(self.cycle[stage]) > 10_000:
+            del self.cycle[stage][:5_000]
+
+    def render(self, station: Station) -> str:
+        lines = [
+            "# HELP station_state Current OPC 40100 system state (1 = current).",
+            "# TYPE station_state gauge",
+        ]
+        for s in State:
+            lines.append(f'station_state{{state="{s.value}"}} {int(station.sm.state is s)}')
+        lines += ["# HELP station_jobs_total Jobs by final result state.",
+                  "# TYPE station_jobs_total counter"]
+        for k, v in sorted(self.jobs.items()):
+            lines.append(f'station_jobs_total{{result_state="{k}"}} {v}')
+        lines += ["# HELP station_verdicts_total Completed jobs by verdict.",
+                  "# TYPE station_verdicts_total counter"]
+        for k, v in sorted(self.verdicts.items()):
+            lines.append(f'station_verdicts_total{{verdict="{k}"}} {v}')
+        lines += ["# HELP station_device_errors_total Device errors by device and code.",
+                  "# TYPE station_device_errors_total counter"]
+        for (dev, code), v in sorted(self.device_errors.items()):
+            lines.append(f'station_device_errors_total{{device="{dev}",code="{code}"}} {v}')
+        lines += ["# HELP station_queue_depth Jobs waiting for acquisition.",
+                  "# TYPE station_queue_depth gauge",
+                  f"station_queue_depth {station.queue.qsize()}",
+                  "# HELP station_cycle_seconds Per-job stage durations.",
+                  "# TYPE station_cycle_seconds histogram"]
+        for stage, values in sorted(self.cycle.items()):
+            arr = np.asarray(values)
+            for b in self.BUCKETS:
+                lines.append(
+                    f'station_cycle_seconds_bucket{{stage="{stage}",le="{b}"}} '
+                    f"{int((arr <= b).sum())}"
+                )
+            lines.append(f'station_cycle_seconds_bucket{{stage="{stage}",le="+Inf"}} {arr.size}')
+            lines.append(f'station_cycle_seconds_sum{{stage="{stage}"}} {float(arr.sum()):.6f}')
+            lines.append(f'station_cycle_seconds_count{{stage="{stage}"}} {arr.size}')
+        return "\n".join(lines) + "\n"
+
+
+async def run_inspection(
+    ctx: MethodContext, recipe: Recipe, taught: dict[str, Any]
+) -> tuple[Any, Any, Any, dict[str, float]]:
+    """Acquire → process → decide one part: the path the daemon and ``station inspect`` share.
+
+    Returns ``(acquisition, processed, decision, timings_s)``.
+    """
+    method = get_method(recipe.method)
+    t0 = time.perf_counter()
+    acq = await method.acquire(ctx, recipe)
+    t1 = time.perf_counter()
+    processed, decision = await asyncio.to_thread(_process_and_decide, method, acq, taught, recipe)
+    t2 = time.perf_counter()
+    timings = {
+        "acquisition": acq.timings_s.get("acquisition", t1 - t0),
+        "transfer": acq.timings_s.get("transfer", 0.0),
+        "processing": t2 - t1,
+    }
+    return acq, processed, decision, timings
+
+
+def _process_and_decide(method, acq, taught, recipe):
+    processed = method.process(acq, taught, recipe)
+    return processed, decide(processed, recipe, taught)
+
+
+class Station:
+    """Everything the daemon runs. ``await start()`` / ``await stop()``.
+
+    Parameters
+    ----------
+    settings : Settings
+    devices : dict, optional
+        Pre-connected drivers by kind (mock-tier tests); by default built from the
+        settings (hardware) or the simulator bench.
+    bench : SimBench, optional
+        A bench to use instead of creating one in simulator mode.
+    http_transport : httpx transport, optional
+        For webhooks (tests inject a mock transport).
+    """
+
+    def __init__(
+        self, settings: Settings, *, devices: dict[str, Any] | None = None, bench: Any = None,
+        http_transport: Any = None, sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+    ) -> None:
+        self.settings = settings
+        self.events = EventBus()
+        self.sm = StateMachine(self._state_changed)
+        self.store = Store(settings.var_dir)
+        self.book = RecipeBook(self.store, settings.recipes_dir)
+        self.metrics = Metrics()
+        self.devices: dict[str, Any] = dict(devices or {})
+        self._given_devices = devices is not None
+        self.bench = bench
+        self._own_bench = False
+        self.auth: Authenticator | None = None
+        self.queue: asyncio.Queue[Job] = asyncio.Queue(settings.jobs.queue_size)
+        self._handover: asyncio.Queue[tuple[Job, Any, float]] = asyncio.Queue(1)
+        self._tasks: list[asyncio.Task] = []
+        self._teach_task: asyncio.Task | None = None
+        self._teach_continue = asyncio.Event()
+        self._acquire_lock = asyncio.Lock()
+        self.in_flight: dict[str, str] = {}  # job_id -> stage
+        self._idle = asyncio.Event()
+        self._idle.set()
+        self.webhooks = [WebhookSender(w, transport=http_transport, sleep=sleep)
+                         for w in settings.webhooks]
+        self.ready = False
+        self.ready_reason = "starting"
+        self.started_at = time.time()
+        self._continuous: asyncio.Task | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def _state_changed(self, old: State, new: State, why: str) -> None:
+        self._publish("StateChanged", old=old.value, new=new.value, reason=why)
+
+    def _publish(self, type_: str, **data: Any) -> None:
+        event = self.events.publish(type_, **data)
+        for w in self.webhooks:
+            w.offer(event)
+
+    async def start(self) -> None:
+        s = self.settings
+        await asyncio.to_thread(self.store.open)
+        for job_id in self.store.aborted_at_open:
+            log.warning("job %s was in flight at the last stop; marked Aborted", job_id)
+        self.auth = Authenticator.from_settings(s, self.store)
+        await asyncio.to_thread(self.book.load)
+        await asyncio.to_thread(self.store.apply_retention,
+                                keep_results_days=s.store.keep_results_days,
+                                keep_artifacts_days=s.store.keep_artifacts_days)
+        for w in self.webhooks:
+            w.start()
+        if not self._given_devices:
+            await self._connect_devices()
+        if s.warm_kernels:
+            self.ready_reason = "warming kernels"
+            await asyncio.to_thread(_warm_kernels)
+        self._tasks = [
+            asyncio.create_task(self._acquire_loop(), name="station:acquire"),
+            asyncio.create_task(self._process_loop(), name="station:process"),
+        ]
+        self.sm.initialized(any_prepared=self.book.any_prepared())
+        self.ready, self.ready_reason = True, "ready"
+
+    async def _connect_devices(self) -> None:
+        s = self.settings
+        self.ready_reason = "connecting devices"
+        if s.mode == "simulator":
+            if self.bench is None:
+                from sim.bench import SimBench
+
+                self.bench = SimBench(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
+                                      devices=s.simulator.devices,
+                                      scanner_transport=s.simulator.scanner_transport)
+                self._own_bench = True
+            if not self.bench.running:
+                await self.bench.start()
+            self.bench.place_part(s.simulator.scene)
+            self.devices = self.bench.make_drivers()
+        else:
+            self.devices = _hardware_drivers(s)
+        timeout = s.devices.connect_timeout_s
+        results = await asyncio.gather(
+            *(dev.connect(timeout_s=timeout) for dev in self.devices.values()),
+            return_exceptions=True,
+        )
+        failed = {k: r for k, r in zip(self.devices, results, strict=True)
+                  if isinstance(r, BaseException)}
+        for kind, exc in failed.items():
+            code = getattr(exc, "code", "not_connected")
+            self.sm.conditions.append(_condition(code, str(exc), kind))
+            self.store.raise_condition(code, str(exc), kind)
+
+    async def stop(self) -> None:
+        self.ready, self.ready_reason = False, "stopping"
+        if self._continuous is not None:
+            self._continuous.cancel()
+        if self._teach_task is not None:
+            self._teach_task.cancel()
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, *(t for t in (self._continuous, self._teach_task)
+                                             if t is not None), return_exceptions=True)
+        self._tasks = []
+        # Laser off and displays dark first, whatever else fails afterwards.
+        await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
+                             return_exceptions=True)
+        if not self._given_devices:
+            await asyncio.gather(*(d.close() for d in self.devices.values()),
+                                 return_exceptions=True)
+        if self._own_bench and self.bench is not None:
+            await self.bench.stop()
+        for w in self.webhooks:
+            await w.close()
+        await asyncio.to_thread(self.store.close)
+
+    def context(self) -> MethodContext:
+        return MethodContext(devices=self.devices, bench=self.bench, settings=self.settings,
+                             present=self._present)
+
+    async def _present(self, scene: str | None, what: str) -> None:
+        if self.bench is not None:
+            if scene is None:
+                raise TeachError(f"no simulated scene given for the {what}", device="recipes",
+                                 hint="set teach.reference / teach.parts in the recipe")
+            self.bench.place_part(scene)
+            return
+        self._teach_continue.clear()
+        self._publish("TeachPartRequested", what=what)
+        await self._teach_continue.wait()
+
+    # ------------------------------------------------------------------ system actions
+    def system(self) -> dict[str, Any]:
+        return {
+            **self.sm.snapshot(),
+            "mode": self.settings.mode,
+            "ready": self.ready,
+            "devices": sorted(self.devices),
+            "queue": {"depth": self.queue.qsize(), "size": self.settings.jobs.queue_size},
+            "in_flight": dict(self.in_flight),
+            "uptime_s": round(time.time() - self.started_at, 3),
+            "simulator": self.bench.describe() if self.bench is not None else None,
+        }
+
+    async def halt(self, who: str) -> None:
+        self.sm.require("halt")
+        self._stop_continuous()
+        await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
+                             return_exceptions=True)
+        await self._abort_queued("station halted")
+        await asyncio.to_thread(self.store.audit, who, "system.halt", "system",
+                                self.sm.state.value, State.HALTED.value)
+        self.sm.to(State.HALTED, f"halted by {who}")
+
+    async def reset(self, who: str) -> None:
+        """Leave Error/Halted: reconnect faulted devices; stay in Error while one still fails."""
+        self.sm.require("reset")
+        timeout = self.settings.devices.connect_timeout_s
+        faulted = {c.device for c in self.sm.conditions if c.device in self.devices}
+        if self.sm.state is State.HALTED:
+            faulted = set(self.devices)
+        still = []
+        for kind in sorted(faulted):
+            dev = self.devices[kind]
+            try:
+                with contextlib.suppress(Exception):
+                    await dev.close()
+                await dev.connect(timeout_s=timeout)
+            except (DeviceError, OSError) as exc:
+                still.append((kind, exc))
+        for kind in faulted - {k for k, _ in still}:
+            self.sm.clear(kind)
+            await asyncio.to_thread(self.store.clear_conditions, kind)
+        # Conditions without a device (station-level) are acknowledged by the reset itself.
+        self.sm.conditions = [c for c in self.sm.conditions if c.device in self.devices]
+        await asyncio.to_thread(self.store.audit, who, "system.reset", "system",
+                                self.sm.state.value, None)
+        if still:
+            kind, exc = still[0]
+            raise ConflictError(f"reset failed: {kind} still faulted: {exc}", device=kind,
+                                hint="fix the device, then reset again")
+        self.sm.to(self.sm.idle_state(any_prepared=self.book.any_prepared()), f"reset by {who}")
+
+    def device_fault(self, exc: StationError, job_id: str | None = None) -> None:
+        device = exc.device or "station"
+        self.metrics.device_errors[(device, exc.code)] = (
+            self.metrics.device_errors.get((device, exc.code), 0) + 1
+        )
+        self.store.raise_condition(exc.code, str(exc), device, job_id)
+        self._stop_continuous()
+        self.sm.fault(exc.code, str(exc), device)
+        self._publish("ConditionRaised", code=exc.code, text=str(exc), device=device)
+
+    # ------------------------------------------------------------------ recipes
+    async def prepare(self, rid: str, who: str) -> asyncio.Task:
+        """Start teaching ``rid``; returns the task (progress in ``book.progress``)."""
+        self.sm.require("prepare")
+        recipe = self.book.get(rid)
+        if self._teach_task is not None and not self._teach_task.done():
+            raise ConflictError("another recipe is being prepared", device="recipes",
+                                hint="wait for RecipePrepared, then try again")
+        if self.in_flight:
+            raise ConflictError(f"{len(self.in_flight)} jobs in flight", device="recipes",
+                                hint="prepare when the job queue is empty")
+        self.book.progress[rid] = {"state": "preparing", "done": 0, "total": 0, "text": ""}
+        self._teach_task = asyncio.create_task(self._prepare(recipe, who),
+                                               name=f"station:prepare:{rid}")
+        return self._teach_task
+
+    async def continue_teach(self) -> None:
+        self._teach_continue.set()
+
+    async def _prepare(self, recipe: Recipe, who: str) -> None:
+        rid = recipe.id
+        method = get_method(recipe.method)
+        ctx = self.context()
+
+        async def progress(done: int, total: int, text: str) -> None:
+            self.book.progress[rid] = {"state": "preparing", "done": done, "total": total,
+                                       "text": text}
+            self._publish("RecipePrepareProgress", recipe_id=rid, done=done, total=total,
+                          text=text)
+
+        try:
+            async with self._acquire_lock:
+                taught: dict[str, np.ndarray] = {}
+                if method.needs_teach:
+                    taught.update(await method.teach(ctx, recipe, progress))
+                if recipe.threshold.strategy == "sigma":
+                    taught.update(await self._teach_statistics(ctx, method, recipe, taught,
+                                                               progress))
+                taught.setdefault("_prepared_at", np.asarray(time.time()))
+                await asyncio.to_thread(self.book.save_taught, recipe, taught)
+        except asyncio.CancelledError:
+            self.book.progress[rid] = {"state": "idle"}
+            raise
+        except Exception as exc:
+            self.book.progress[rid] = {"state": "failed", "error": str(exc)}
+            self._publish("RecipePrepareFailed", recipe_id=rid, error=str(exc))
+            if isinstance(exc, DeviceError):
+                self.device_fault(exc)
+            log.warning("prepare %s failed: %s", rid, exc)
+            return
+        self.book.progress[rid] = {"state": "prepared", "prepared_at": time.time()}
+        await asyncio.to_thread(self.store.audit, who, "recipe.prepare", rid, None,
+                                {"version": recipe.version, "taught": sorted(taught)})
+        self._publish("RecipePrepared", recipe_id=rid, version=recipe.version)
+        if self.sm.state is State.INITIALIZED:
+            self.sm.to(State.READY, f"recipe {rid} prepared")
+
+    async def _teach_statistics(self, ctx, method, recipe, taught, progress):
+        """Per-pixel mean and σ of the score over the recipe's defect-free teach parts."""
+        parts = list(recipe.teach.parts) or [recipe.teach.reference]
+        n = recipe.teach.n_parts or len(parts)
+        if n < 2:
+            raise TeachError(f"threshold 'sigma' needs at least 2 good parts, recipe gives {n}",
+                             device="recipes", hint="set teach.n_parts / teach.parts")
+        mean = m2 = None
+        for i in range(n):
+            await progress(i, n, f"good part {i + 1} of {n}")
+            await ctx.present_part(parts[i % len(parts)] if parts[0] else None,
+                                   f"good part {i + 1} of {n}")
+            acq = await method.acquire(ctx, recipe)
+            processed = await asyncio.to_thread(method.process, acq, taught, recipe)
+            x = processed.score.astype(np.float64)
+            if mean is None:
+                mean, m2 = np.zeros_like(x), np.zeros_like(x)
+            elif x.shape != mean.shape:
+                raise TeachError(f"good part {i + 1} gave a {x.shape} image, earlier ones "
+                                 f"{mean.shape}", device="recipes")
+            delta = x - mean  # Welford: numerically stable running variance
+            mean += delta / (i + 1)
+            m2 += delta * (x - mean)
+        await progress(n, n, "statistics done")
+        return {"score_mean": mean.astype(np.float32),
+                "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32)}
+
+    # ------------------------------------------------------------------ jobs
+    async def submit(self, body: dict[str, Any], *, idempotency_key: str | None,
+                     who: str) -> tuple[str, bool]:
+        """Queue a job; returns ``(job_id, created)`` (``created`` False for a replay)."""
+        request_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+        if idempotency_key is not None:
+            prior = await asyncio.to_thread(self.store.by_idempotency_key, idempotency_key)
+            if prior is not None:
+                if prior["request_hash"] != request_hash:
+                    raise IdempotencyError(
+                        "Idempotency-Key was already used with a different request body",
+                        device="jobs", hint="use a new key for a new job")
+                return prior["job_id"], False
+        self.sm.require("run_job")
+        recipe = self.book.get(body["recipe_id"])
+        if not self.book.is_prepared(recipe.id):
+            raise ConflictError(f"recipe {recipe.id!r} (v{recipe.version}) is not prepared",
+                                device="recipes",
+                                hint=f"POST /api/v1/recipes/{recipe.id}/prepare first")
+        if self.queue.full():
+            raise QueueFullError(self.queue.qsize(), self.settings.jobs.retry_after_s)
+        job = Job(job_id=uuid.uuid4().hex, part_id=body["part_id"], recipe=recipe,
+                  meas_id=body.get("meas_id"), created_at=time.time(),
+                  scene=self.bench.current_scene if self.bench is not None else None)
+        # Commit before answering: a job_id a client received always exists.
+        await asyncio.to_thread(self.store.insert_job, {
+            "job_id": job.job_id, "part_id": job.part_id, "recipe_id": recipe.id,
+            "recipe_version": recipe.version, "meas_id": job.meas_id,
+            "created_at": job.created_at, "idempotency_key": idempotency_key,
+            "request_hash": request_hash, "submitted_by": who})
+        self.in_flight[job.job_id] = "queued"
+        self._idle.clear()
+        self.queue.put_nowait(job)
+        if self.sm.state is State.READY:
+            self.sm.to(State.SINGLE_EXECUTION, f"job {job.job_id} for part {job.part_id}")
+        return job.job_id, True
+
+    async def _acquire_loop(self) -> None:
+        while True:
+            job = await self.queue.get()
+            if job.job_id not in self.in_flight:
+                continue  # aborted while queued
+            if self.sm.state in (State.ERROR, State.HALTED):
+                await self._finish(job, "Aborted", None, f"station in {self.sm.state.value}", {})
+                continue
+            self.in_flight[job.job_id] = "acquiring"
+            t_start = time.perf_counter()
+            job.timings_s["queued"] = time.time() - job.created_at
+            try:
+                async with self._acquire_lock:
+                    if self.bench is not None and job.scene is not None:
+                        self.bench.place_part(job.scene)
+                    method = get_method(job.recipe.method)
+                    acq = await asyncio.wait_for(
+                        method.acquire(self.context(), job.recipe),
+                        self.settings.jobs.acquisition_timeout_s)
+            except asyncio.CancelledError:
+                raise
+            except (StationError, TimeoutError, OSError) as exc:
+                if isinstance(exc, TimeoutError):
+                    exc = DeviceError(f"acquisition exceeded "
+                                      f"{self.settings.jobs.acquisition_timeout_s} s",
+                                      device="station", code="timeout")
+                elif isinstance(exc, OSError):
+                    exc = DeviceError(str(exc), device="station", code="os_error")
+                self.device_fault(exc, job.job_id)
+                await self._finish(job, "Failed", None, f"acquisition failed: {exc}",
+                                   {"error": exc.to_dict()})
+                await self._abort_queued(f"station entered Error: {exc}")
+                continue
+            except Exception as exc:  # a bug in a method: fail the job, keep the station
+                log.exception("acquisition of job %s crashed", job.job_id)
+                await self._finish(job, "Failed", None, f"acquisition crashed: {exc!r}", {})
+                continue
+            wall = time.perf_counter() - t_start
+            job.timings_s["acquisition"] = acq.timings_s.get("acquisition", wall)
+            job.timings_s["transfer"] = acq.timings_s.get("transfer", 0.0)
+            self.metrics.observe("acquisition", job.timings_s["acquisition"])
+            self._publish("AcquisitionDone", job_id=job.job_id, part_id=job.part_id,
+                          recipe_id=job.recipe.id, bytes=acq.nbytes)
+            self.in_flight[job.job_id] = "waiting for processing"
+            await self._handover.put((job, acq, time.perf_counter()))
+
+    async def _process_loop(self) -> None:
+        while True:
+            job, acq, _t = await self._handover.get()
+            self.in_flight[job.job_id] = "processing"
+            try:
+                taught = self.book.taught(job.recipe)
+                method = get_method(job.recipe.method)
+                t0 = time.perf_counter()
+                processed, decision = await asyncio.to_thread(
+                    _process_and_decide, method, acq, taught, job.recipe)
+                job.timings_s["processing"] = time.perf_counter() - t0
+                t1 = time.perf_counter()
+                files = await asyncio.to_thread(self._write_artifacts, job, acq, processed,
+                                                decision)
+                job.timings_s["persistence"] = time.perf_counter() - t1
+                content = {
+                    **decision.content(),
+                    "part_id": job.part_id,
+                    "recipe": {"id": job.recipe.id, "version": job.recipe.version,
+                               "method": job.recipe.method},
+                    "artifacts": files,
+                    "image_shape": list(processed.score.shape),
+                }
+                await self._finish(job, "Completed", decision.verdict, decision.reason, content)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:
+                log.exception("processing of job %s failed", job.job_id)
+                await self._finish(job, "Failed", None, f"processing failed: {exc}", {})
+
+    def _write_artifacts(self, job, acq, processed, decision) -> dict[str, int]:
+        st = self.settings.store
+        if not (st.save_images or st.save_raw):
+            return {}
+        folder = self.store.artifact_dir(job.job_id)
+        if st.save_images:
+            return artifacts.write_artifacts(
+                folder, processed.score, decision.mask, decision.labels,
+                raw=acq.data if st.save_raw else None)
+        folder.mkdir(parents=True, exist_ok=True)
+        np.savez(folder / "raw.npz", **acq.data)
+        return {"raw.npz": (folder / "raw.npz").stat().st_size}
+
+    async def _finish(self, job: Job, state: str, verdict: str | None, reason: str | None,
+                      content: dict[str, Any]) -> None:
+        t0 = time.perf_counter()
+        content = {"verdict": verdict, "reason": reason, "defects": [], **content}
+        content["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
+        await asyncio.to_thread(self.store.finish_job, job.job_id, state, verdict, reason,
+                                content)
+        job.timings_s["persistence"] = job.timings_s.get("persistence", 0.0) + (
+            time.perf_counter() - t0)
+        for stage in ("transfer", "processing", "persistence"):
+            if stage in job.timings_s:
+                self.metrics.observe(stage, job.timings_s[stage])
+        self.metrics.observe("total", time.time() - job.created_at)
+        self.metrics.jobs[state] = self.metrics.jobs.get(state, 0) + 1
+        if verdict:
+            self.metrics.verdicts[verdict] = self.metrics.verdicts.get(verdict, 0) + 1
+        self.in_flight.pop(job.job_id, None)
+        if not self.in_flight:
+            self._idle.set()
+        self._publish("ResultReady", job_id=job.job_id, part_id=job.part_id,
+                      result_state=state, verdict=verdict, reason=reason)
+        if not self.in_flight and self.sm.state is State.SINGLE_EXECUTION:
+            self.sm.to(self.sm.idle_state(any_prepared=self.book.any_prepared()), "jobs done")
+
+    async def _abort_queued(self, reason: str) -> None:
+        while not self.queue.empty():
+            job = self.queue.get_nowait()
+            if job.job_id in self.in_flight:
+                await self._finish(job, "Aborted", None, reason, {})
+
+    async def wait_idle(self, timeout_s: float = 60.0) -> None:
+        """Wait until no job is queued or running (tests, benchmarks, shutdown)."""
+        async with asyncio.timeout(timeout_s):
+            await self._idle.wait()
+
+    # ------------------------------------------------------------------ continuous mode
+    async def start_continuous(self, recipe_id: str, part_prefix: str, who: str) -> None:
+        self.sm.require("start_continuous")
+        if not self.book.is_prepared(recipe_id):
+            raise ConflictError(f"recipe {recipe_id!r} is not prepared", device="recipes")
+        self.sm.to(State.CONTINUOUS_EXECUTION, f"continuous {recipe_id} by {who}")
+        self._continuous = asyncio.create_task(self._continuous_loop(recipe_id, part_prefix),
+                                               name="station:continuous")
+
+    async def _continuous_loop(self, recipe_id: str, prefix: str) -> None:
+        n = 0
+        while self.sm.state is State.CONTINUOUS_EXECUTION:
+            if self.queue.full():
+                await asyncio.sleep(0.05)
+                continue
+            n += 1
+            try:
+                await self.submit({"part_id": f"{prefix}-{n}", "recipe_id": recipe_id},
+                                  idempotency_key=None, who="continuous")
+            except StationError:
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(0)
+
+    def _stop_continuous(self) -> None:
+        if self._continuous is not None:
+            self._continuous.cancel()
+            self._continuous = None
+
+    async def stop_continuous(self, who: str) -> None:
+        self.sm.require("stop_continuous")
+        task = self._continuous
+        self._stop_continuous()
+        if task is not None:
+            await asyncio.gather(task, return_exceptions=True)
+        self.sm.to(State.SINGLE_EXECUTION if self.in_flight else
+                   self.sm.idle_state(any_prepared=self.book.any_prepared()),
+                   f"continuous stopped by {who}")
+
+    # ------------------------------------------------------------------ queries
+    async def result(self, job_id: str) -> dict[str, Any]:
+        r = await asyncio.to_thread(self.store.get_result, job_id)
+        if r is None:
+            raise NotFoundError(f"no job {job_id!r}", device="results")
+        if job_id in self.in_flight:
+            r["stage"] = self.in_flight[job_id]
+        return r
+
+    def place_part(self, scene: Any) -> dict[str, Any]:
+        if self.bench is None:
+            raise NotFoundError("no simulator in hardware mode", device="sim",
+                                hint="PUT /api/v1/sim/part exists only in simulator mode")
+        try:
+            info = self.bench.place_part(scene)
+        except (ValueError, FileNotFoundError, TypeError) as exc:
+            raise InvalidRequestError(f"invalid scene: {exc}", device="sim") from exc
+        self._publish("PartPlaced", scene=info.get("name"))
+        return info
+
+
+def _condition(code: str, text: str, device: str | None):
+    from station.state import Condition
+
+    return Condition(code, text, device)
+
+
+def _hardware_drivers(s: Settings) -> dict[str, Any]:
+    devices: dict[str, Any] = {}
+    d = s.devices
+    if d.scanner is not None:
+        from drivers.scanner import ScannerDevice
+
+        devices["scanner"] = ScannerDevice.from_url(d.scanner.url,
+                                                    line_timeout_s=d.scanner.line_timeout_s)
+    if d.psd is not None:
+        from drivers.psd import PsdDevice
+
+        if d.psd.host:
+            devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit)
+        else:
+            devices["psd"] = PsdDevice.rtu(d.psd.serial_port, d.psd.baudrate, unit=d.psd.unit)
+    if d.lfg is not None:
+        from drivers.lfg import LfgClient
+
+        devices["lfg"] = LfgClient(d.lfg.host, d.lfg.port)
+    if d.camera is not None:
+        from drivers.camera import GenICamCamera
+
+        devices["camera"] = GenICamCamera(cti=d.camera.cti, serial=d.camera.serial)
+    return devices
+
+
+def _warm_kernels() -> None:
+    """Compile (or load from cache) the numba kernels once, so the first part is not slow."""
+    rng = np.random.default_rng(0)
+    a = rng.random((6, 6, 3, 3), dtype=np.float32)
+    with contextlib.suppress(ImportError):
+        from pipeline.gradient import deflection_gradient
+
+        for d in ("cmd", "emd", "euclidean"):
+            deflection_gradient(a, distance=d)
+    with contextlib.suppress(ImportError):
+        from pipeline.psd import jacobian_frobenius
+
+        jacobian_frobenius(rng.random((6, 6, 2), dtype=np.float32))

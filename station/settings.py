@@ -1,0 +1,181 @@
+"""Station settings: ``config/station.yaml`` plus ``STATION_*`` environment overrides.
+
+Precedence (highest first): keyword arguments, environment variables
+(``STATION_PORT=9000``, nested with ``__``: ``STATION_JOBS__QUEUE_SIZE=4``),
+the YAML file, the defaults below. ``LFINSPECT_VAR_DIR`` sets the data folder
+as everywhere else in the project. Validation errors name the field, the value
+and the file, so a typo in the YAML fails at start-up, not mid-shift.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl, ValidationError
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+__all__ = ["REPO_ROOT", "Settings", "load_settings"]
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ScannerConfig(_Section):
+    url: str = Field(description="pyserial URL, /dev/tty path, socket://host:port or usb://VID:PID")
+    line_timeout_s: float = Field(2.0, gt=0)
+
+
+class PsdConfig(_Section):
+    host: str | None = None
+    port: int = Field(502, ge=1, le=65535)
+    serial_port: str | None = None
+    baudrate: int = 115200
+    unit: int = Field(1, ge=0, le=247)
+
+
+class CameraConfig(_Section):
+    cti: str | None = Field(None, description="GenTL producer (.cti) path")
+    serial: str | None = None
+
+
+class LfgConfig(_Section):
+    host: str
+    port: int = Field(ge=1, le=65535)
+
+
+class DevicesConfig(_Section):
+    """Hardware devices (ignored in simulator mode, where the bench provides them)."""
+
+    scanner: ScannerConfig | None = None
+    psd: PsdConfig | None = None
+    camera: CameraConfig | None = None
+    lfg: LfgConfig | None = None
+    connect_timeout_s: float = Field(5.0, gt=0)
+
+
+class SimulatorConfig(_Section):
+    scene: str = Field("biconvex-clean", description="part placed at start-up (config/scenes/)")
+    seed: int = 0
+    scanner_transport: Literal["tcp", "pty"] = "tcp"
+    devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = ("scanner", "psd")
+
+
+class JobsConfig(_Section):
+    queue_size: int = Field(8, ge=1, le=10_000)
+    retry_after_s: int = Field(2, ge=1)
+    acquisition_timeout_s: float = Field(120.0, gt=0)
+
+
+class StoreConfig(_Section):
+    keep_results_days: float = Field(90.0, gt=0)
+    keep_artifacts_days: float = Field(14.0, gt=0)
+    save_raw: bool = False
+    save_images: bool = True
+
+
+class WebhookConfig(_Section):
+    url: HttpUrl
+    secret: str = Field(min_length=8, description="shared secret; 'whsec_' + base64 or raw text")
+    events: tuple[str, ...] = ("ResultReady",)
+    max_attempts: int = Field(5, ge=1, le=20)
+    backoff_s: float = Field(1.0, gt=0)
+    timeout_s: float = Field(5.0, gt=0)
+
+
+class AuthConfig(_Section):
+    enabled: bool = True
+    tokens: dict[str, Literal["operator", "line", "admin"]] = Field(
+        default_factory=dict, description="extra tokens → role"
+    )
+
+
+def _yaml_path() -> Path:
+    return Path(os.environ.get("STATION_CONFIG", REPO_ROOT / "config" / "station.yaml"))
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(
+        env_prefix="STATION_", env_nested_delimiter="__", extra="forbid", validate_default=True
+    )
+
+    mode: Literal["simulator", "hardware"] = "simulator"
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    var_dir: Path = Field(default_factory=lambda: Path(os.environ.get("LFINSPECT_VAR_DIR", "var")))
+    recipes_dir: Path = REPO_ROOT / "config" / "recipes"
+    scenes_dir: Path = REPO_ROOT / "config" / "scenes"
+    max_body_bytes: int = Field(1_000_000, ge=1024)
+    warm_kernels: bool = True
+    devices: DevicesConfig = DevicesConfig()
+    simulator: SimulatorConfig = SimulatorConfig()
+    jobs: JobsConfig = JobsConfig()
+    store: StoreConfig = StoreConfig()
+    webhooks: tuple[WebhookConfig, ...] = ()
+    auth: AuthConfig = AuthConfig()
+    admin_token: str | None = Field(None, min_length=16)
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return (init_settings, env_settings, _YamlSource(settings_cls))
+
+
+class _YamlSource(PydanticBaseSettingsSource):
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return None, field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        path = _yaml_path()
+        if not path.is_file():
+            return {}
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{path}: not valid YAML: {exc}") from exc
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping of settings, got {type(data).__name__}")
+        return data
+
+
+def load_settings(config: str | Path | None = None, **overrides: Any) -> Settings:
+    """Validated settings from ``config`` (default ``config/station.yaml``), env and overrides.
+
+    Raises
+    ------
+    ValueError
+        One line per wrong field: where it came from, the field path and what is wrong.
+    """
+    old = os.environ.get("STATION_CONFIG")
+    if config is not None:
+        os.environ["STATION_CONFIG"] = str(config)
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as exc:
+        lines = [
+            f"  {'.'.join(str(p) for p in e['loc'])}: {e['msg']} (got {e.get('input')!r})"
+            for e in exc.errors()
+        ]
+        raise ValueError(
+            f"invalid station settings (file {_yaml_path()}, env STATION_*):\n" + "\n".join(lines)
+        ) from None
+    finally:
+        if config is not None:
+            if old is None:
+                os.environ.pop("STATION_CONFIG", None)
+            else:
+                os.environ["STATION_CONFIG"] = old
+    if settings.admin_token is None and os.environ.get("STATION_ADMIN_TOKEN"):
+        settings = settings.model_copy(update={"admin_token": os.environ["STATION_ADMIN_TOKEN"]})
+    return settings
