@@ -1,4 +1,4 @@
-"""Inverse light-field teach and inspect on a synthetic transport (camera pixel -> display pixel)."""
+"""Inverse light-field teach and inspect on a synthetic camera-to-display transport."""
 
 from __future__ import annotations
 

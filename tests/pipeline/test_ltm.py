@@ -83,7 +83,7 @@ def test_noise_threshold_controls_false_entries():
 
 def test_validation():
     m = sp.csr_matrix(np.ones((4, 3)))
-    with pytest.raises(ValueError, match="scipy.sparse"):
+    with pytest.raises(ValueError, match=r"scipy\.sparse"):
         ltm.scatter_count(np.ones((4, 3)), 1.0)
     with pytest.raises(ValueError, match="positive"):
         ltm.scatter_count(m, 0.0)
