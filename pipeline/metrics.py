@@ -91,7 +91,9 @@ def cnr(image, defect_mask, background_mask) -> float:
             "to estimate a standard deviation (widen the ring)"
         )
     if (d & b).any():
-        raise ValueError("defect_mask and background_mask overlap; the background must be defect-free")
+        raise ValueError(
+            "defect_mask and background_mask overlap; the background must be defect-free"
+        )
     peak_values = img[d].astype(np.float64)
     bg = img[b].astype(np.float64)
     if not (np.isfinite(peak_values).all() and np.isfinite(bg).all()):
@@ -170,8 +172,10 @@ def background_ring(
             f"gap_px={gap_px}, width_px={width_px}, max_width_px={max_width_px}, "
             f"min_pixels={min_pixels}"
         )
-    usable = np.ones(d.shape, bool) if valid_mask is None else _bool_mask(
-        valid_mask, "valid_mask", d.shape
+    usable = (
+        np.ones(d.shape, bool)
+        if valid_mask is None
+        else _bool_mask(valid_mask, "valid_mask", d.shape)
     )
     if exclude_mask is not None:
         usable = usable & ~_dilate(_bool_mask(exclude_mask, "exclude_mask", d.shape), gap_px)
@@ -223,8 +227,10 @@ def cnr_of_defects(
     union = np.zeros(img.shape, bool)
     for m in masks:
         union |= m
-    valid = np.ones(img.shape, bool) if valid_mask is None else _bool_mask(
-        valid_mask, "valid_mask", img.shape
+    valid = (
+        np.ones(img.shape, bool)
+        if valid_mask is None
+        else _bool_mask(valid_mask, "valid_mask", img.shape)
     )
     out: list[float] = []
     for m in masks:

@@ -12,8 +12,8 @@ def test_linear_ramp_gives_sobel_gain_times_slope():
     M, N = 12, 15
     m, n = np.mgrid[0:M, 0:N].astype(np.float64)
     w = np.zeros((M, N, 2))
-    w[..., 0] = 0.02 * n + 0.01 * m   # x-tangent ramps along both axes
-    w[..., 1] = -0.03 * m             # y-tangent ramps along rows
+    w[..., 0] = 0.02 * n + 0.01 * m  # x-tangent ramps along both axes
+    w[..., 1] = -0.03 * m  # y-tangent ramps along rows
     got = jacobian_frobenius(w)
     expected = SOBEL_GAIN * np.sqrt(0.02**2 + 0.01**2 + 0.03**2)
     np.testing.assert_allclose(got[1:-1, 1:-1], expected, rtol=1e-6)
