@@ -11,8 +11,14 @@ from typing import Any
 
 _LAZY = {
     "load_scene": "sim.scene",
+    "Scene": "sim.scene",
+    "SceneError": "sim.scene",
     "render_scanner": "sim.render",
     "render_camera": "sim.render",
+    "DefectTruth": "sim.render",
+    "ScannerRender": "sim.render",
+    "CameraRender": "sim.render",
+    "EMITTERS": "sim.render",
 }
 
 __all__ = sorted(_LAZY)
