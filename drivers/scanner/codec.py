@@ -278,7 +278,10 @@ def encode_line(index: int, values: np.ndarray, seq: int) -> bytes:
 # --------------------------------------------------------------------------- decoding
 
 
-def _bad(message: str, hint: str = "the link is corrupting bytes; check the cable") -> ProtocolError:
+_LINK_HINT = "the link is corrupting bytes; check the cable"
+
+
+def _bad(message: str, hint: str = _LINK_HINT) -> ProtocolError:
     return ProtocolError(message, device=_DEVICE, hint=hint)
 
 
@@ -288,7 +291,8 @@ def _read_text(payload: bytes, offset: int, what: str) -> str:
     n = payload[offset]
     raw = payload[offset + 1 : offset + 1 + n]
     if len(raw) != n or offset + 1 + n != len(payload):
-        raise _bad(f"{what} length {n} does not match the frame's {len(payload) - offset - 1} bytes")
+        rest = len(payload) - offset - 1
+        raise _bad(f"{what} length {n} does not match the frame's {rest} bytes")
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -301,10 +305,10 @@ def _expect_size(payload: bytes, size: int, name: str) -> None:
 
 
 def decode_payload(msg_type: int, payload: bytes) -> Message:
-    """Turn a frame's type and CRC-checked payload into a message; ``ProtocolError`` if malformed."""
+    """Turn a frame's type and CRC-checked payload into a message (``ProtocolError`` if bad)."""
     if msg_type == MsgType.LINE:
         if len(payload) < 4 or (len(payload) - 4) % 2:
-            raise _bad(f"LINE payload of {len(payload)} bytes is not a line index plus uint16 values")
+            raise _bad(f"LINE payload of {len(payload)} bytes is not an index plus uint16 values")
         return Line(_U32.unpack_from(payload)[0], payload[4:])
     if msg_type in (MsgType.GET_INFO, MsgType.START, MsgType.STOP):
         _expect_size(payload, 0, MsgType(msg_type).name)
@@ -332,7 +336,7 @@ def decode_payload(msg_type: int, payload: bytes) -> Message:
             raise _bad(f"ERROR payload of {len(payload)} bytes is too short")
         (code,) = _ERROR.unpack_from(payload)
         return Error(code, _read_text(payload, _ERROR.size, "ERROR message"))
-    raise _bad(f"unknown frame type 0x{msg_type:02X}", "driver and firmware disagree on the protocol")
+    raise _bad(f"unknown frame type 0x{msg_type:02X}", "driver and firmware disagree on protocol")
 
 
 @dataclass(frozen=True, slots=True)

@@ -295,7 +295,7 @@ class ScannerDevice:
         info = self._need_info()
         config = self.config
         if config is None:
-            raise self._err(NotConnectedError, "scan() before configure()", "call configure() first")
+            raise self._err(NotConnectedError, "scan() before configure()", "call configure()")
         m_lines, n_points = config.lines, config.points
         j, k = info.angular
         line_bytes = 2 * n_points * j * k

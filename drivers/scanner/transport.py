@@ -391,7 +391,8 @@ class UsbTransport(_Threaded):
                 view = view[n:]
         except usb.core.USBTimeoutError as exc:
             raise DeviceTimeoutError(
-                f"USB write of {len(data)} bytes to {self.description} timed out after {timeout_s} s",
+                f"USB write of {len(data)} bytes to {self.description} timed out "
+                f"after {timeout_s} s",
                 device=self.name,
                 hint="the scanner is not reading its endpoint; replug it",
             ) from exc

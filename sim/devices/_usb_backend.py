@@ -154,7 +154,7 @@ class SimUsbBackend(usb.backend.IBackend):
     def reset_device(self, dev_handle: _Handle) -> None:
         self._check(dev_handle)
 
-    def ctrl_transfer(self, dev_handle, bmRequestType, bRequest, wValue, wIndex, data, timeout):  # noqa: N803
+    def ctrl_transfer(self, dev_handle, bmRequestType, bRequest, wValue, wIndex, data, timeout):
         """Only GET_DESCRIPTOR(STRING), which ``usb.util.get_string`` needs for the serial."""
         self._check(dev_handle)
         if bmRequestType == 0x80 and bRequest == 0x06 and wValue >> 8 == 0x03:

@@ -110,7 +110,9 @@ class ScannerFaults:
             self._faults.append(fault)
         return fault
 
-    def add_random(self, kind: str, *, rate: float, lines: int, rng: np.random.Generator) -> list[int]:
+    def add_random(
+        self, kind: str, *, rate: float, lines: int, rng: np.random.Generator
+    ) -> list[int]:
         """Arm ``kind`` on each of ``lines`` lines with probability ``rate``; return the lines."""
         if not 0.0 <= rate <= 1.0:
             raise ValueError(f"rate must be in 0..1, got {rate}")
@@ -306,11 +308,13 @@ class _Session:
                 kind = fault.kind
                 if kind == "corrupt":
                     bad = bytearray(frame)
-                    pos = codec.HEADER_SIZE + 4 + int(sim.rng.integers(0, len(frame) - codec.HEADER_SIZE - 8))
+                    body = len(frame) - codec.HEADER_SIZE - 8
+                    pos = codec.HEADER_SIZE + 4 + int(sim.rng.integers(0, body))
                     bad[pos] ^= 0xFF
                     send = [bytes(bad)]
                 elif kind == "garbage":
-                    noise = sim.rng.integers(0, 256, size=int(sim.rng.integers(1, 64)), dtype=np.uint8)
+                    size = int(sim.rng.integers(1, 64))
+                    noise = sim.rng.integers(0, 256, size=size, dtype=np.uint8)
                     # Include a false sync word so the header check is exercised too.
                     send.insert(0, noise.tobytes() + codec.SYNC + noise[:8].tobytes())
                 elif kind == "drop":
