@@ -207,12 +207,23 @@ class SerialTransport(_Threaded):
     async def write(self, data: bytes, timeout_s: float) -> None:
         await self._call(self._write_blocking, data)
 
+    @staticmethod
+    def _close_port(port: Any) -> None:
+        # pyserial's socket:// close() skips socket.close() when shutdown() fails on an
+        # already-dropped connection, leaking the fd; close the socket ourselves too.
+        # It also sleeps 0.3 s, which is why this runs in a thread.
+        sock = getattr(port, "_socket", None)
+        with contextlib.suppress(Exception):
+            port.close()
+        if sock is not None:
+            with contextlib.suppress(Exception):
+                sock.close()
+
     async def close(self) -> None:
         port, self._serial = self._serial, None
         await self._drain_pool()
         if port is not None:
-            with contextlib.suppress(Exception):
-                port.close()
+            await asyncio.get_running_loop().run_in_executor(None, self._close_port, port)
 
 
 def parse_usb_url(url: str) -> dict[str, Any]:

@@ -594,9 +594,13 @@ class ScannerSimulator:
                             reader = asyncio.ensure_future(
                                 wait_fd(loop.add_reader, loop.remove_reader)
                             )
-                            await asyncio.wait({reader, pump}, return_when=asyncio.FIRST_COMPLETED)
-                            reader.cancel()
-                            await asyncio.gather(reader, return_exceptions=True)
+                            try:
+                                await asyncio.wait(
+                                    {reader, pump}, return_when=asyncio.FIRST_COMPLETED
+                                )
+                            finally:
+                                reader.cancel()
+                                await asyncio.gather(reader, return_exceptions=True)
                             continue
                         session.receive(data)
                         wake.set()
