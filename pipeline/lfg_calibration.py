@@ -49,8 +49,11 @@ class LfgCalibration:
     world_to_display : ndarray of float64, shape (2, 3)
         Affine map ``[u, v] = A @ [x_mm, y_mm, 1]`` from the camera's world
         coordinates to display pixel coordinates.
-    lens_origin_px : (float, float)
-        ``(u, v)`` display coordinates of the centre of lens ``(0, 0)``.
+    lens_rotation_deg : float
+        In-plane rotation of the lens array against the display.
+    lattice_phase : (float, float)
+        Offset of the array from its design position (centred on the display),
+        in lens pitches along the array's columns and rows.
     lens_pitch_px : float
         Lens pitch in display pixels.
     f_ml_mm : float
@@ -63,7 +66,8 @@ class LfgCalibration:
     usable: np.ndarray
     candidates: np.ndarray
     world_to_display: np.ndarray
-    lens_origin_px: tuple[float, float]
+    lens_rotation_deg: float
+    lattice_phase: tuple[float, float]
     lens_pitch_px: float
     f_ml_mm: float
     display_shape: tuple[int, int]
@@ -85,6 +89,22 @@ class LfgCalibration:
         return [(int(r), int(c)) for r, c in np.argwhere(~self.usable)]
 
     @property
+    def lattice(self) -> _Lattice:
+        return _Lattice(
+            self.lens_pitch_px,
+            self.lens_grid,
+            (int(self.display_shape[0]), int(self.display_shape[1])),
+            float(self.lens_rotation_deg),
+            (float(self.lattice_phase[0]), float(self.lattice_phase[1])),
+        )
+
+    def lens_centers_px(self) -> np.ndarray:
+        """Display coordinates ``[v, u]`` of every lens centre, shape (rows, cols, 2)."""
+        rr, cc = np.mgrid[0 : self.lens_grid[0], 0 : self.lens_grid[1]]
+        cu, cv = self.lattice.centre(cc, rr)
+        return np.stack([cv, cu], axis=-1)
+
+    @property
     def display_pixel_mm(self) -> float:
         """Display pixel size implied by the fitted map (mm per display pixel)."""
         a = self.world_to_display[:, :2]
@@ -97,7 +117,8 @@ class LfgCalibration:
             "usable": self.usable.astype(int).tolist(),
             "candidates": self.candidates.tolist(),
             "world_to_display": self.world_to_display.tolist(),
-            "lens_origin_px": [float(v) for v in self.lens_origin_px],
+            "lens_rotation_deg": float(self.lens_rotation_deg),
+            "lattice_phase": [float(v) for v in self.lattice_phase],
             "lens_pitch_px": float(self.lens_pitch_px),
             "f_ml_mm": float(self.f_ml_mm),
             "display_shape": [int(v) for v in self.display_shape],
@@ -112,7 +133,8 @@ class LfgCalibration:
             usable = np.asarray(data["usable"], dtype=bool)
             cand = np.asarray(data["candidates"], dtype=np.int32)
             a = np.asarray(data["world_to_display"], dtype=np.float64)
-            origin = tuple(float(v) for v in data["lens_origin_px"])
+            rot = float(data["lens_rotation_deg"])
+            phase = tuple(float(v) for v in data["lattice_phase"])
             pitch = float(data["lens_pitch_px"])
             f_ml = float(data["f_ml_mm"])
             shape = tuple(int(v) for v in data["display_shape"])
@@ -122,9 +144,11 @@ class LfgCalibration:
             raise ValueError(
                 f"central_pixels shape {cp.shape} does not match usable {usable.shape}"
             )
-        if a.shape != (2, 3) or len(origin) != 2 or len(shape) != 2:
-            raise ValueError("world_to_display must be 2x3, lens_origin_px and display_shape pairs")
-        return cls(cp, usable, cand, a, origin, pitch, f_ml, shape, dict(data.get("extra", {})))
+        if a.shape != (2, 3) or len(phase) != 2 or len(shape) != 2:
+            raise ValueError("world_to_display must be 2x3, lattice_phase and display_shape pairs")
+        return cls(
+            cp, usable, cand, a, rot, phase, pitch, f_ml, shape, dict(data.get("extra", {}))
+        )
 
 
 def fit_world_to_display(
@@ -187,7 +211,8 @@ def assign_central_pixels(
     f_ml_mm: float,
     display_shape: tuple[int, int],
     weight: np.ndarray | None = None,
-    lens_origin_px: tuple[float, float] | None = None,
+    rotation_deg: float | None = None,
+    max_rotation_deg: float = 5.0,
 ) -> LfgCalibration:
     """Assign decoded central pixels to microlenses by grid cells (Fig. 3.4).
 
@@ -195,7 +220,7 @@ def assign_central_pixels(
     ----------
     u, v : ndarray of int, shape (H, W)
         Display column and row decoded per camera pixel (Alg. 3.1 with the
-        telecentric camera and no part in the field).
+        telecentric camera and no deflecting part in the field).
     valid : ndarray of bool, shape (H, W)
     x_mm : ndarray, shape (W,)
         World x of each camera column.
@@ -213,15 +238,20 @@ def assign_central_pixels(
         Brightness per camera pixel (e.g. the mean pattern-complement contrast);
         among several central pixels of one cell the one with the largest summed
         weight wins. Defaults to counting pixels.
-    lens_origin_px : (u, v), optional
-        Nominal display coordinates of the centre of lens ``(0, 0)``. Estimated
-        from the decoded codes when omitted (their phase modulo the pitch),
-        assuming lens ``(0, 0)`` is the first whole lens from the display's
-        top-left corner.
-
+    rotation_deg : float, optional
+        In-plane rotation of the lens array against the display, when known;
+        estimated from the central pixels otherwise (they lie on the lens lattice).
+    max_rotation_deg : float
+        Search range of the estimate.
     Returns
     -------
     LfgCalibration
+
+    Notes
+    -----
+    Lens ``(r, c)`` is numbered as designed: the array is centred on the display
+    and lens ``(0, 0)`` is the top-left one. The lattice phase found in the data
+    corrects a small offset of the array (less than half a pitch).
     """
     u, v, valid = _check_codes(u, v, valid)
     x_mm, y_mm = _check_axes(x_mm, y_mm, valid.shape)
@@ -244,23 +274,24 @@ def assign_central_pixels(
     rows, cols = np.nonzero(valid)
     cu = u[rows, cols].astype(np.int64)
     cv = v[rows, cols].astype(np.int64)
-    if lens_origin_px is None:
-        # Central pixels sit at the lens centres, so their phase modulo the pitch
-        # is the grid's phase; the circular mean is robust to the wrap-around.
-        ou = _circular_phase(cu, pitch, w[rows, cols])
-        ov = _circular_phase(cv, pitch, w[rows, cols])
-    else:
-        ou, ov = (float(lens_origin_px[0]), float(lens_origin_px[1]))
-    # Where each camera pixel looks on the display, in the display frame where
-    # the lens cells are axis-aligned squares.
+    wt_all = w[rows, cols]
+    lattice = _Lattice(pitch, (n_rows, n_cols), (n_v, n_u), 0.0, (0.0, 0.0))
+    # Each lens contributes its central pixel once to the lattice estimate, so
+    # big apertures do not outweigh small ones.
+    codes, first = np.unique(cv * n_u + cu, return_index=True)
+    pu_c, pv_c = (codes % n_u).astype(np.float64), (codes // n_u).astype(np.float64)
+    if rotation_deg is None:
+        rotation_deg = lattice.estimate_rotation(pu_c, pv_c, max_rotation_deg)
+    lattice = lattice.with_rotation(float(rotation_deg))
+    lattice = lattice.with_phase(lattice.estimate_phase(pu_c, pv_c))
+    # Where each camera pixel looks on the display, then its lens cell.
     du = affine[0, 0] * x_mm[cols] + affine[0, 1] * y_mm[rows] + affine[0, 2]
     dv = affine[1, 0] * x_mm[cols] + affine[1, 1] * y_mm[rows] + affine[1, 2]
-    lens_c = np.rint((du - ou) / pitch).astype(np.int64)
-    lens_r = np.rint((dv - ov) / pitch).astype(np.int64)
+    lens_c, lens_r = lattice.cell(du, dv)
     inside = (lens_c >= 0) & (lens_c < n_cols) & (lens_r >= 0) & (lens_r < n_rows)
     lens_id = lens_r[inside] * n_cols + lens_c[inside]
     code = cv[inside] * n_u + cu[inside]
-    wt = w[rows, cols][inside]
+    wt = wt_all[inside]
     central = np.full((n_rows, n_cols, 2), -1, dtype=np.int32)
     candidates = np.zeros((n_rows, n_cols), dtype=np.int32)
     if lens_id.size:
@@ -272,9 +303,8 @@ def assign_central_pixels(
         p_lens = uniq // (n_u * n_v)
         p_code = uniq % (n_u * n_v)
         p_u, p_v = p_code % n_u, p_code // n_u
-        lc = ou + pitch * (p_lens % n_cols)
-        lr = ov + pitch * (p_lens // n_cols)
-        dist = np.hypot(p_u - lc, p_v - lr)
+        lcu, lcv = lattice.centre(p_lens % n_cols, p_lens // n_cols)
+        dist = np.hypot(p_u - lcu, p_v - lcv)
         order = np.lexsort((dist, -pw, p_lens))
         first = np.ones(order.size, dtype=bool)
         first[1:] = p_lens[order][1:] != p_lens[order][:-1]
@@ -287,7 +317,8 @@ def assign_central_pixels(
         usable=usable,
         candidates=candidates,
         world_to_display=affine,
-        lens_origin_px=(float(ou), float(ov)),
+        lens_rotation_deg=lattice.rotation_deg,
+        lattice_phase=lattice.phase,
         lens_pitch_px=pitch,
         f_ml_mm=float(f_ml_mm),
         display_shape=(n_v, n_u),
@@ -334,14 +365,12 @@ def f_lf(
     if np.any(np.abs(th) >= 90) or np.any(np.abs(ph) >= 90):
         raise ValueError("theta_deg and phi_deg must lie in (-90, 90)")
     a = calibration.world_to_display
-    pitch = calibration.lens_pitch_px
-    ou, ov = calibration.lens_origin_px
     n_rows, n_cols = calibration.lens_grid
     n_v, n_u = calibration.display_shape
+    lattice = calibration.lattice
     du = a[0, 0] * x + a[0, 1] * y + a[0, 2]
     dv = a[1, 0] * x + a[1, 1] * y + a[1, 2]
-    lc = np.rint((du - ou) / pitch).astype(np.int64)
-    lr = np.rint((dv - ov) / pitch).astype(np.int64)
+    lc, lr = lattice.cell(du, dv)
     in_grid = (lc >= 0) & (lc < n_cols) & (lr >= 0) & (lr < n_rows)
     lc_s = np.clip(lc, 0, n_cols - 1)
     lr_s = np.clip(lr, 0, n_rows - 1)
@@ -354,11 +383,13 @@ def f_lf(
     off_v = a[1, 0] * dx + a[1, 1] * dy
     pu = cp[..., 1] + np.rint(off_u).astype(np.int64)
     pv = cp[..., 0] + np.rint(off_v).astype(np.int64)
-    half = pitch / 2.0
+    # Stay under the same lens: rotate the offset into the lens frame.
+    cr, sr = np.cos(np.radians(lattice.rotation_deg)), np.sin(np.radians(lattice.rotation_deg))
+    half = calibration.lens_pitch_px / 2.0
     ok = (
         usable
-        & (np.abs(off_u) <= half)
-        & (np.abs(off_v) <= half)
+        & (np.abs(cr * off_u + sr * off_v) <= half)
+        & (np.abs(-sr * off_u + cr * off_v) <= half)
         & (pu >= 0)
         & (pu < n_u)
         & (pv >= 0)
@@ -368,11 +399,86 @@ def f_lf(
     return out, ok
 
 
-def _circular_phase(values: np.ndarray, period: float, weights: np.ndarray) -> float:
-    ang = 2.0 * np.pi * values / period
-    z = np.sum(weights * np.exp(1j * ang))
-    phase = (np.angle(z) / (2.0 * np.pi)) * period
-    return float(phase % period)
+@dataclass(frozen=True)
+class _Lattice:
+    """The microlens lattice in display pixel coordinates (pixel centres at integers).
+
+    Lens ``(r, c)`` nominally sits at ``display centre + R(θ) · P · (c + ½ - cols/2,
+    r + ½ - rows/2)``; ``phase`` (in lens pitches, in (-½, ½]) is the measured
+    offset of the array from that design position.
+    """
+
+    pitch: float
+    grid: tuple[int, int]
+    display: tuple[int, int]
+    rotation_deg: float
+    phase: tuple[float, float]
+
+    def with_rotation(self, rotation_deg: float) -> _Lattice:
+        return _Lattice(self.pitch, self.grid, self.display, rotation_deg, self.phase)
+
+    def with_phase(self, phase: tuple[float, float]) -> _Lattice:
+        return _Lattice(self.pitch, self.grid, self.display, self.rotation_deg, phase)
+
+    def _lens_coords(self, du, dv, rotation_deg=None):
+        th = np.radians(self.rotation_deg if rotation_deg is None else rotation_deg)
+        cu = (self.display[1] - 1) / 2.0
+        cv = (self.display[0] - 1) / 2.0
+        qu, qv = np.asarray(du) - cu, np.asarray(dv) - cv
+        su = (np.cos(th) * qu + np.sin(th) * qv) / self.pitch + self.grid[1] / 2.0 - 0.5
+        sv = (-np.sin(th) * qu + np.cos(th) * qv) / self.pitch + self.grid[0] / 2.0 - 0.5
+        return su, sv
+
+    def cell(self, du, dv):
+        """Integer lens (col, row) whose cell contains display position (du, dv)."""
+        su, sv = self._lens_coords(du, dv)
+        return (
+            np.rint(su - self.phase[0]).astype(np.int64),
+            np.rint(sv - self.phase[1]).astype(np.int64),
+        )
+
+    def centre(self, col, row):
+        """Display position (u, v) of the centre of lens (col, row)."""
+        th = np.radians(self.rotation_deg)
+        au = (np.asarray(col) + self.phase[0] - self.grid[1] / 2.0 + 0.5) * self.pitch
+        av = (np.asarray(row) + self.phase[1] - self.grid[0] / 2.0 + 0.5) * self.pitch
+        return (
+            (self.display[1] - 1) / 2.0 + np.cos(th) * au - np.sin(th) * av,
+            (self.display[0] - 1) / 2.0 + np.sin(th) * au + np.cos(th) * av,
+        )
+
+    def estimate_phase(self, pu, pv) -> tuple[float, float]:
+        su, sv = self._lens_coords(pu, pv)
+        return (_circular_phase(su), _circular_phase(sv))
+
+    def estimate_rotation(self, pu, pv, max_deg: float) -> float:
+        """Rotation that makes the central pixels most periodic along both lens axes."""
+        if max_deg <= 0:
+            return 0.0
+
+        def coherence(angles):
+            scores = []
+            for a in angles:
+                su, sv = self._lens_coords(pu, pv, rotation_deg=a)
+                scores.append(
+                    abs(np.mean(np.exp(2j * np.pi * su))) + abs(np.mean(np.exp(2j * np.pi * sv)))
+                )
+            return np.asarray(scores)
+
+        # The lattice stays recognisable when the rotation error times the extent
+        # of the decoded area is a fraction of a pitch: a coarse grid then a fine one.
+        span = max(np.ptp(pu), np.ptp(pv), self.pitch) / self.pitch
+        step = np.degrees(0.2 / span)
+        coarse = np.arange(-max_deg, max_deg + step / 2, step)
+        best = coarse[int(np.argmax(coherence(coarse)))]
+        fine = np.linspace(best - step, best + step, 41)
+        return float(fine[int(np.argmax(coherence(fine)))])
+
+
+def _circular_phase(s: np.ndarray) -> float:
+    """Mean of ``s`` modulo 1, in (-½, ½], robust to the wrap-around."""
+    z = np.mean(np.exp(2j * np.pi * np.asarray(s)))
+    return float(np.angle(z) / (2.0 * np.pi))
 
 
 def _check_codes(

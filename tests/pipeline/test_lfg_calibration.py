@@ -11,34 +11,46 @@ PITCH_PX = 10.37  # not an integer multiple: some lenses get several or no centr
 PIXEL_MM = 0.05
 GRID = (9, 11)
 DISPLAY = (100, 120)  # (V, U)
-ORIGIN = (5.1, 4.6)  # (u, v) of lens (0, 0)'s centre
+OFFSET_PX = (0.8, -1.3)  # array offset from its design position (u, v)
+
+
+def _lens_centre(r, c, rotation_deg):
+    th = np.radians(rotation_deg)
+    au = (c + 0.5 - GRID[1] / 2) * PITCH_PX
+    av = (r + 0.5 - GRID[0] / 2) * PITCH_PX
+    cu = (DISPLAY[1] - 1) / 2 + OFFSET_PX[0] + np.cos(th) * au - np.sin(th) * av
+    cv = (DISPLAY[0] - 1) / 2 + OFFSET_PX[1] + np.sin(th) * au + np.cos(th) * av
+    return cu, cv
+
+
+def _world(u, v):
+    """Camera world mm of display position (u, v) (the camera sees the display head-on)."""
+    return (u - 3.0) * PIXEL_MM, (v - 2.0) * PIXEL_MM
 
 
 def _synthetic_view(rotation_deg: float, rng, *, drop=()):
-    """Decoded (u, v) per camera pixel as a telecentric camera would see the generator."""
+    """Decoded (u, v) per camera pixel as a telecentric camera would see the generator;
+    the lens array is rotated by ``rotation_deg`` against the display."""
     h, w = 150, 180
-    x_mm = np.linspace(-0.4, 6.4, w)
-    y_mm = np.linspace(-0.3, 5.4, h)
+    x_mm = np.linspace(-0.1, 6.2, w)
+    y_mm = np.linspace(-0.1, 5.2, h)
     xx, yy = np.meshgrid(x_mm, y_mm)
-    c, s = np.cos(np.radians(rotation_deg)), np.sin(np.radians(rotation_deg))
-    du = (c * xx - s * yy) / PIXEL_MM + 2.0
-    dv = (s * xx + c * yy) / PIXEL_MM + 1.0
-    lc = np.rint((du - ORIGIN[0]) / PITCH_PX).astype(int)
-    lr = np.rint((dv - ORIGIN[1]) / PITCH_PX).astype(int)
-    cu = ORIGIN[0] + PITCH_PX * lc
-    cv = ORIGIN[1] + PITCH_PX * lr
-    inside = (lc >= 0) & (lc < GRID[1]) & (lr >= 0) & (lr < GRID[0])
-    r = np.hypot(du - cu, dv - cv)
-    valid = inside & (r < 0.42 * PITCH_PX)  # dark gaps between lens apertures
-    truth = np.full((*GRID, 2), -1)
-    for i in range(GRID[0]):
-        for j in range(GRID[1]):
-            if (i, j) not in drop:
-                truth[i, j] = np.rint([ORIGIN[1] + PITCH_PX * i, ORIGIN[0] + PITCH_PX * j])
-    ok = valid.copy()
-    ok[valid] = truth[lr[valid], lc[valid], 0] >= 0
-    u = np.where(ok, truth[np.clip(lr, 0, GRID[0] - 1), np.clip(lc, 0, GRID[1] - 1), 1], -1)
-    v = np.where(ok, truth[np.clip(lr, 0, GRID[0] - 1), np.clip(lc, 0, GRID[1] - 1), 0], -1)
+    du = xx / PIXEL_MM + 3.0
+    dv = yy / PIXEL_MM + 2.0
+    rr, cc = np.mgrid[0 : GRID[0], 0 : GRID[1]]
+    lcu, lcv = _lens_centre(rr, cc, rotation_deg)
+    # nearest lens centre = the lens whose aperture the camera pixel looks through
+    d2 = (du[..., None] - lcu.ravel()) ** 2 + (dv[..., None] - lcv.ravel()) ** 2
+    lens = np.argmin(d2, axis=-1)
+    r = np.sqrt(np.take_along_axis(d2, lens[..., None], -1)[..., 0])
+    valid = r < 0.42 * PITCH_PX  # dark gaps between round lens apertures
+    truth = np.stack([np.rint(lcv), np.rint(lcu)], axis=-1).astype(int)
+    for ij in drop:
+        truth[ij] = -1
+    t_flat = truth.reshape(-1, 2)[lens]
+    ok = valid & (t_flat[..., 0] >= 0)
+    u = np.where(ok, t_flat[..., 1], -1)
+    v = np.where(ok, t_flat[..., 0], -1)
     # A dimmer second candidate in the outer ring of some lenses (focus spot
     # straddling two display pixels, Fig. 3.4).
     weight = np.where(ok, 100.0, 0.0)
@@ -54,8 +66,16 @@ def test_recovers_central_pixels_with_rotation(rotation_deg):
     drop = {(0, 3), (4, 4), (8, 10)}
     u, v, valid, x, y, weight, truth = _synthetic_view(rotation_deg, rng, drop=drop)
     cal = assign_central_pixels(
-        u, v, valid, x, y, lens_grid=GRID, lens_pitch_px=PITCH_PX, f_ml_mm=3.0,
-        display_shape=DISPLAY, weight=weight,
+        u,
+        v,
+        valid,
+        x,
+        y,
+        lens_grid=GRID,
+        lens_pitch_px=PITCH_PX,
+        f_ml_mm=3.0,
+        display_shape=DISPLAY,
+        weight=weight,
     )
     have = truth[..., 0] >= 0
     hit = np.all(cal.central_pixels == truth, axis=-1) & have
@@ -63,14 +83,26 @@ def test_recovers_central_pixels_with_rotation(rotation_deg):
     assert set(cal.unusable_lenses) == drop
     assert cal.candidates[have].max() >= 2  # several candidates were seen and resolved
     assert cal.display_pixel_mm == pytest.approx(PIXEL_MM, rel=0.02)
+    assert cal.lens_rotation_deg == pytest.approx(rotation_deg, abs=0.1)
+    centres = cal.lens_centers_px()
+    assert np.abs(centres[have] - truth[have]).max() < 1.5  # truth is rounded to pixels
 
 
 def test_given_lens_origin_and_serialisation():
     rng = np.random.default_rng(0)
     u, v, valid, x, y, weight, truth = _synthetic_view(0.0, rng)
     cal = assign_central_pixels(
-        u, v, valid, x, y, lens_grid=GRID, lens_pitch_px=PITCH_PX, f_ml_mm=3.0,
-        display_shape=DISPLAY, weight=weight, lens_origin_px=ORIGIN,
+        u,
+        v,
+        valid,
+        x,
+        y,
+        lens_grid=GRID,
+        lens_pitch_px=PITCH_PX,
+        f_ml_mm=3.0,
+        display_shape=DISPLAY,
+        weight=weight,
+        rotation_deg=0.0,
     )
     assert np.array_equal(cal.central_pixels, truth)
     back = LfgCalibration.from_dict(cal.to_dict())
@@ -84,12 +116,18 @@ def test_f_lf_central_pixel_plus_angle_offset():
     rng = np.random.default_rng(0)
     u, v, valid, x, y, weight, truth = _synthetic_view(0.0, rng, drop={(2, 2)})
     cal = assign_central_pixels(
-        u, v, valid, x, y, lens_grid=GRID, lens_pitch_px=PITCH_PX, f_ml_mm=3.0,
-        display_shape=DISPLAY, weight=weight,
+        u,
+        v,
+        valid,
+        x,
+        y,
+        lens_grid=GRID,
+        lens_pitch_px=PITCH_PX,
+        f_ml_mm=3.0,
+        display_shape=DISPLAY,
+        weight=weight,
     )
-    # World position of lens (3, 5)'s centre (inverse of the synthetic map).
-    xc = ((ORIGIN[0] + PITCH_PX * 5) - 2.0) * PIXEL_MM
-    yc = ((ORIGIN[1] + PITCH_PX * 3) - 1.0) * PIXEL_MM
+    xc, yc = _world(*_lens_centre(3, 5, 0.0))
     px, ok = f_lf(cal, xc, yc, 0.0, 0.0)
     assert ok and np.array_equal(px, truth[3, 5])
     # tan θ = -δ/f: +3 display pixels in u is θ = atan(-3·0.05/3).
@@ -100,8 +138,7 @@ def test_f_lf_central_pixel_plus_angle_offset():
     px, ok = f_lf(cal, np.array([xc, xc]), yc, np.array([0.0, 20.0]), 0.0)
     assert ok.tolist() == [True, False] and px[1].tolist() == [-1, -1]
     # Unusable lens.
-    xd = ((ORIGIN[0] + PITCH_PX * 2) - 2.0) * PIXEL_MM
-    yd = ((ORIGIN[1] + PITCH_PX * 2) - 1.0) * PIXEL_MM
+    xd, yd = _world(*_lens_centre(2, 2, 0.0))
     assert not f_lf(cal, xd, yd, 0.0, 0.0)[1]
 
 
