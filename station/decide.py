@@ -9,7 +9,7 @@ module turns it into a decision the same way for all of them, so the daemon and
    a defect) minus the recipe's excluded design features;
 2. the threshold by the recipe's strategy (fixed, taught k·σ, or the part's own
    robust k·MAD) — or the method's own threshold when it derived one;
-3. connected components (``pipeline.segment``) → defects with centre (mm), area
+3. connected components (:func:`pipeline.segment.find_defects`) → defects with centre (mm), area
    (mm²), ISO 10110 grade number √area (mm), peak score;
 4. the tolerance (:mod:`station.tolerance`) → verdict OK/NOK with a reason.
 """
@@ -22,6 +22,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from pipeline import segment
 from station import tolerance as iso
 from station.methods.base import Processed
 from station.recipes import MaskSpec, Recipe, ThresholdSpec
@@ -64,27 +65,21 @@ def inspectable_mask(
 ) -> np.ndarray:
     """Apply a recipe's masks to a method's part mask; bool (H, W)."""
     h, w = mask.shape
-    out = mask.astype(bool) if spec.object_only else np.ones((h, w), bool)
+    part = mask.astype(bool) if spec.object_only else np.ones((h, w), bool)
     dx, dy = pixel_pitch_mm(x_mm, y_mm)
-    if spec.object_only and spec.edge_margin_mm > 0:
-        rx = int(np.ceil(spec.edge_margin_mm / dx))
-        ry = int(np.ceil(spec.edge_margin_mm / dy))
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rx + 1, 2 * ry + 1))
-        # Pad with "outside" so the part's outline at the image border is eroded too.
-        padded = np.pad(out.astype(np.uint8), ((ry, ry), (rx, rx)))
-        out = cv2.erode(padded, kernel)[ry : ry + h, rx : rx + w].astype(bool)
+    margin_px = int(np.ceil(spec.edge_margin_mm / min(dx, dy))) if spec.object_only else 0
+    exclude = []
     if spec.exclude:
         xx, yy = np.meshgrid(x_mm, y_mm)
         for region in spec.exclude:
             if region.circle_mm is not None:
                 cx, cy, r = region.circle_mm
-                out &= (xx - cx) ** 2 + (yy - cy) ** 2 > r * r
+                exclude.append((xx - cx) ** 2 + (yy - cy) ** 2 <= r * r)
             else:
                 x0, y0, x1, y1 = region.rect_mm  # type: ignore[misc]
                 inside = (xx >= min(x0, x1)) & (xx <= max(x0, x1))
-                inside &= (yy >= min(y0, y1)) & (yy <= max(y0, y1))
-                out &= ~inside
-    return out
+                exclude.append(inside & (yy >= min(y0, y1)) & (yy <= max(y0, y1)))
+    return segment.inspection_mask(part, edge_margin_px=margin_px, exclude=exclude or None)
 
 
 def threshold_image(
@@ -100,65 +95,60 @@ def threshold_image(
     ValueError
         When ``sigma`` is asked for without taught statistics, or their shape differs.
     """
-    if spec.strategy == "fixed":
-        return max(float(spec.value), spec.floor)  # type: ignore[arg-type]
-    if spec.strategy == "mad":
-        values = score[mask]
-        if values.size == 0:
-            return float("inf")
-        med = float(np.median(values))
-        mad = 1.4826 * float(np.median(np.abs(values - med)))
-        return max(med + spec.k * mad, spec.floor)
-    mean, std = taught.get("score_mean"), taught.get("score_std")
-    if mean is None or std is None:
-        raise ValueError("threshold strategy 'sigma' needs taught statistics; prepare the recipe")
-    if mean.shape != score.shape:
-        raise ValueError(
-            f"taught statistics have shape {mean.shape} but the score image is {score.shape}; "
-            "the acquisition changed since teaching — prepare the recipe again"
-        )
-    if spec.per_pixel:
-        return np.maximum(mean + spec.k * std, spec.floor).astype(np.float32)
-    inside = mask if mask.any() else np.ones_like(mask)
-    return max(float(np.mean(mean[inside])) + spec.k * float(np.mean(std[inside])), spec.floor)
+    reference = None
+    if spec.strategy == "sigma":
+        mean, std = taught.get("score_mean"), taught.get("score_std")
+        if mean is None or std is None:
+            raise ValueError("threshold strategy 'sigma' needs taught statistics; "
+                             "prepare the recipe")
+        if mean.shape != score.shape:
+            raise ValueError(
+                f"taught statistics have shape {mean.shape} but the score image is "
+                f"{score.shape}; the acquisition changed since teaching — prepare the recipe again"
+            )
+        count = int(np.asarray(taught.get("score_count", 2)))
+        reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
+    if spec.strategy == "mad" and not mask.any():
+        return float("inf")
+    thr = segment.compute_threshold(
+        score, spec.strategy, value=spec.value, k=spec.k, reference=reference,
+        per_pixel=spec.per_pixel, mask=mask, floor=spec.floor)
+    if spec.strategy == "sigma" and spec.per_pixel and spec.dilate_px > 0:
+        size = 2 * spec.dilate_px + 1
+        thr = cv2.dilate(np.asarray(thr, np.float32), np.ones((size, size), np.uint8))
+    return thr
 
 
-def _components(
-    hot: np.ndarray, score: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, min_area_px: int
+def _defects(
+    score: np.ndarray, thr: np.ndarray | float, mask: np.ndarray, x_mm: np.ndarray,
+    y_mm: np.ndarray, min_area_px: int,
 ) -> tuple[list[dict[str, Any]], np.ndarray]:
-    n, labels, stats, centroids = cv2.connectedComponentsWithStats(
-        hot.astype(np.uint8), connectivity=8
-    )
-    dx, dy = pixel_pitch_mm(x_mm, y_mm)
-    defects: list[dict[str, Any]] = []
-    keep = np.zeros(n, np.int32)
-    for label in range(1, n):
-        area_px = int(stats[label, cv2.CC_STAT_AREA])
-        if area_px < min_area_px:
-            continue
-        ys, xs = np.nonzero(labels == label)
-        cx, cy = centroids[label]
-        pts = np.column_stack([xs * dx, ys * dy]).astype(np.float32)
-        (_, _), (rw, rh), _ = cv2.minAreaRect(pts)
-        length = float(max(rw, rh)) + max(dx, dy)
-        area_mm2 = area_px * dx * dy
-        keep[label] = len(defects) + 1
-        defects.append(
-            {
-                "center_mm": [
-                    round(float(np.interp(cx, np.arange(x_mm.size), x_mm)), 4),
-                    round(float(np.interp(cy, np.arange(y_mm.size), y_mm)), 4),
-                ],
-                "center_px": [round(float(cy), 2), round(float(cx), 2)],
-                "area_px": area_px,
-                "area_mm2": round(area_mm2, 6),
-                "grade_mm": round(float(np.sqrt(area_mm2)), 4),
-                "length_mm": round(length, 4),
-                "width_mm": round(area_mm2 / length, 4),
-                "score": float(score[ys, xs].max()),
-            }
-        )
-    return defects, keep[labels]
+    seg = segment.find_defects(score, thr, mask=mask, x_mm=x_mm, y_mm=y_mm,
+                               min_area_px=min_area_px)
+    out: list[dict[str, Any]] = []
+    for d in seg.defects:
+        top, left, bottom, right = d.bbox_px
+        ys, xs = np.nonzero(seg.labels[top:bottom, left:right] == d.label)
+        ys, xs = ys + top, xs + left
+        # Score-weighted centre: a gradient lights up the flanks around a defect, and the
+        # stronger flanks are the nearer ones, so weighting pulls the centre onto it.
+        wgt = score[ys, xs].astype(np.float64)
+        wgt = wgt - wgt.min() + 1e-12
+        cx = float(np.interp(np.average(xs, weights=wgt), np.arange(x_mm.size), x_mm))
+        cy = float(np.interp(np.average(ys, weights=wgt), np.arange(y_mm.size), y_mm))
+        out.append({
+            "center_mm": [round(cx, 4), round(cy, 4)],
+            "centroid_mm": [round(d.center_mm[0], 4), round(d.center_mm[1], 4)],
+            "center_px": [round(d.centroid_px[0], 2), round(d.centroid_px[1], 2)],
+            "bbox_px": list(d.bbox_px),
+            "area_px": d.area_px,
+            "area_mm2": round(d.area_mm2, 6),
+            "grade_mm": round(d.grade_mm, 4),
+            "length_mm": round(d.length_mm, 4),
+            "width_mm": round(d.width_mm, 4),
+            "score": d.peak_score,
+        })
+    return out, seg.labels
 
 
 def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) -> Decision:
@@ -171,8 +161,8 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         thr: np.ndarray | float = processed.threshold
     else:
         thr = threshold_image(score, mask, recipe.threshold, taught)
-    hot = (score > thr) & mask
-    defects, labels = _components(hot, score, processed.x_mm, processed.y_mm, recipe.min_area_px)
+    defects, labels = _defects(score, thr, mask, processed.x_mm, processed.y_mm,
+                               recipe.min_area_px)
     thr_value = float(thr) if np.isscalar(thr) else float(np.median(np.asarray(thr)[mask]))
     for d in defects:
         d["score_ratio"] = round(d["score"] / thr_value, 4) if thr_value > 0 else None

@@ -46,6 +46,11 @@ class ThresholdSpec(_Model):
     k: float = Field(8.0, gt=0)
     per_pixel: bool = False
     floor: float = Field(0.0, ge=0, description="absolute minimum threshold (score units)")
+    dilate_px: int = Field(
+        1, ge=0, le=10,
+        description="sigma per pixel: take the largest taught threshold within this many "
+        "pixels, so a part placed a fraction of a pixel off does not light up its edges",
+    )
 
     @model_validator(mode="after")
     def _value_for_fixed(self) -> ThresholdSpec:

@@ -216,8 +216,7 @@ class Station:
                                 keep_artifacts_days=s.store.keep_artifacts_days)
         for w in self.webhooks:
             w.start()
-        if not self._given_devices:
-            await self._connect_devices()
+        await self._connect_devices()
         if s.warm_kernels:
             self.ready_reason = "warming kernels"
             await asyncio.to_thread(_warm_kernels)
@@ -231,7 +230,9 @@ class Station:
     async def _connect_devices(self) -> None:
         s = self.settings
         self.ready_reason = "connecting devices"
-        if s.mode == "simulator":
+        if self._given_devices:
+            pass
+        elif s.mode == "simulator":
             if self.bench is None:
                 from sim.bench import SimBench
 
@@ -271,9 +272,8 @@ class Station:
         # Laser off and displays dark first, whatever else fails afterwards.
         await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
                              return_exceptions=True)
-        if not self._given_devices:
-            await asyncio.gather(*(d.close() for d in self.devices.values()),
-                                 return_exceptions=True)
+        await asyncio.gather(*(d.close() for d in self.devices.values()),
+                             return_exceptions=True)
         if self._own_bench and self.bench is not None:
             await self.bench.stop()
         for w in self.webhooks:

@@ -323,8 +323,10 @@ class Store:
 def _public(row: sqlite3.Row) -> dict[str, Any]:
     d = dict(row)
     content = json.loads(d.pop("content")) if d.get("content") else None
+    if content is None and d["result_state"] != "Processing":
+        # Aborted at a restart: no content was ever written, the reason is in the row.
+        content = {"verdict": d["verdict"], "reason": d["reason"], "defects": []}
     d.pop("request_hash", None)
-    d.pop("seq_unused", None)
     return {
         "job_id": d["job_id"],
         "seq": d["seq"],

@@ -1,0 +1,246 @@
+"""The simulated bench: the part under the devices and the device simulators around it.
+
+:class:`SimBench` holds the current scene, starts the device simulators on
+127.0.0.1 (the scanner over TCP or a pty, the PSD over Modbus TCP), hands the
+real drivers their URLs, places parts, and injects faults. The station uses it
+in simulator mode and ``station inspect`` uses it offline; both then talk to
+the devices only through the drivers, over the wire protocols.
+
+Design choices:
+
+* The scanner simulator asks for the part's render at every START, inside its
+  protocol handler; ray tracing there would stall the event loop, so the
+  station first calls :meth:`prepare_scanner` (renders in a worker thread, or
+  loads the render cache) and the provider hands out that render.
+* On hardware the optics (angular bins, detector range, field) are fixed by
+  the device; in simulation the recipe's acquisition settings configure the
+  simulated optics, so one bench serves tiny test recipes and headlamp-size
+  benchmarks. Changing the angular grid changes the scanner's INFO; the driver
+  picks it up on its next ``connect``.
+* The PSD simulator is fed the same render at every scanner START (the
+  ``on_scan_start`` hook), so a PSD read always matches the scan it belongs to.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from pathlib import Path
+from typing import Any
+
+from drivers.scanner import codec as scanner_codec
+from sim.scene import Scene, SceneError, load_scene
+
+__all__ = ["SimBench"]
+
+log = logging.getLogger("sim.bench")
+
+_SETUP_KEYS = ("angular", "field_mm", "max_angle_deg", "rays_per_beam", "beam_diameter_mm",
+               "sampling", "fresnel")
+
+
+class SimBench:
+    """Current part, simulators and fault injection for the simulated station.
+
+    Parameters
+    ----------
+    scenes_dir : Path, optional
+        Where scene names are looked up (``<name>.yaml``); default ``config/scenes``.
+    seed : int
+        Seed of every simulator's noise.
+    devices : tuple of str
+        Which simulators to start: ``"scanner"``, ``"psd"``.
+    scanner_transport : {"tcp", "pty"}
+    """
+
+    def __init__(
+        self,
+        *,
+        scenes_dir: Path | None = None,
+        seed: int = 0,
+        devices: tuple[str, ...] = ("scanner", "psd"),
+        scanner_transport: str = "tcp",
+        cache: bool = True,
+    ) -> None:
+        unknown = set(devices) - {"scanner", "psd"}
+        if unknown:
+            raise ValueError(f"SimBench cannot simulate {sorted(unknown)}; it serves scanner, psd")
+        if scanner_transport not in ("tcp", "pty"):
+            raise ValueError(f"scanner_transport must be 'tcp' or 'pty', got {scanner_transport!r}")
+        self.scenes_dir = Path(scenes_dir) if scenes_dir else None
+        self.seed = seed
+        self.kinds = tuple(devices)
+        self.scanner_transport = scanner_transport
+        self.cache = cache
+        self.current_scene: Scene | None = None
+        self.scanner_sim: Any = None
+        self.psd_sim: Any = None
+        self.scanner_url: str | None = None
+        self.psd_address: tuple[str, int] | None = None
+        self.running = False
+        self.setup: dict[str, Any] = {}
+        self.last_render: Any = None
+        self._prepared: tuple[Any, Any] | None = None  # (key, render)
+        self._render_lock = asyncio.Lock()
+        self.parts_placed = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        if self.running:
+            return
+        if "scanner" in self.kinds:
+            from sim.devices.scanner import ScannerSimulator
+
+            self.scanner_sim = ScannerSimulator(self._render_provider, seed=self.seed,
+                                                angular=(3, 3))
+            if self.scanner_transport == "tcp":
+                self.scanner_url = await self.scanner_sim.serve_tcp()
+            else:
+                self.scanner_url = await self.scanner_sim.serve_pty()
+        if "psd" in self.kinds:
+            from sim.devices.psd import PsdSimulator
+
+            self.psd_sim = PsdSimulator(seed=self.seed, noise_std=2e-4)
+            self.psd_address = await self.psd_sim.serve_tcp()
+            if self.scanner_sim is not None:
+                self.scanner_sim.on_scan_start(
+                    lambda render, config: self.psd_sim.load(render.psd))
+        self.running = True
+
+    async def stop(self) -> None:
+        for sim in (self.psd_sim, self.scanner_sim):
+            if sim is not None:
+                await sim.close()
+        self.running = False
+
+    async def __aenter__(self) -> SimBench:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    def make_drivers(self) -> dict[str, Any]:
+        """Unconnected drivers for the running simulators, keyed by kind."""
+        out: dict[str, Any] = {}
+        if self.scanner_url is not None:
+            from drivers.scanner import ScannerDevice
+
+            out["scanner"] = ScannerDevice.from_url(self.scanner_url, line_timeout_s=5.0)
+        if self.psd_address is not None:
+            from drivers.psd import PsdDevice
+
+            out["psd"] = PsdDevice.tcp(*self.psd_address)
+        return out
+
+    # ------------------------------------------------------------------ parts
+    def resolve(self, scene: str | dict | Scene | Path) -> Scene:
+        """Load ``scene`` (a name in ``scenes_dir``, a path, YAML text, a dict or a Scene).
+
+        ``"name#k"`` is part ``k`` of the scene's lot (:meth:`sim.scene.Scene.instance`).
+
+        Raises
+        ------
+        SceneError
+            A ``ValueError`` naming the missing file or the bad key.
+        """
+        if isinstance(scene, str) and "#" in scene and "\n" not in scene:
+            # "name#k": part k of the scene's lot (seeded manufacturing variation).
+            base, _, k = scene.rpartition("#")
+            if not k.isdigit():
+                raise SceneError(f"scene {scene!r}: the part number after '#' must be an "
+                                 "integer", key="<name>")
+            return self.resolve(base).instance(int(k))
+        if isinstance(scene, str) and self.scenes_dir is not None and "\n" not in scene:
+            path = self.scenes_dir / f"{scene.removesuffix('.yaml')}.yaml"
+            if path.is_file():
+                return load_scene(path)
+        if isinstance(scene, str) and "\n" not in scene and ":" not in scene:
+            try:
+                return load_scene(scene)
+            except SceneError:
+                where = self.scenes_dir or "config/scenes"
+                raise SceneError(f"no scene named {scene!r} in {where}", key="<file>") from None
+        return load_scene(scene)
+
+    def place_part(self, scene: str | dict | Scene | Path) -> dict[str, Any]:
+        """Put ``scene`` under the devices; returns :meth:`describe` of it."""
+        self.current_scene = self.resolve(scene)
+        self.parts_placed += 1
+        return self.describe()
+
+    def describe(self) -> dict[str, Any]:
+        s = self.current_scene
+        return {
+            "name": s.name if s else None,
+            "hash": s.hash() if s else None,
+            "defects": [
+                {"name": n, "kind": d.kind, "center_mm": list(d.center_mm)[:2]}
+                if hasattr(d, "center_mm") else {"name": n, "kind": d.kind}
+                for n, d in zip(s.defect_names(), s.defects, strict=True)
+            ] if s else [],
+            "setup": dict(self.setup),
+            "devices": list(self.kinds),
+            "scanner_url": self.scanner_url,
+            "psd_address": list(self.psd_address) if self.psd_address else None,
+        }
+
+    # ------------------------------------------------------------------ acquisition
+    def _setup_for(self, lines: int, points: int, setup: dict[str, Any]) -> dict[str, Any]:
+        clean = {k: (tuple(v) if isinstance(v, list) else v) for k, v in setup.items()
+                 if k in _SETUP_KEYS and v is not None}
+        return {"spatial": (int(lines), int(points)), **clean}
+
+    async def prepare_scanner(self, lines: int, points: int, **setup: Any) -> Any:
+        """Render (or load from cache) the current part for a scan of ``lines`` × ``points``
+        with the recipe's optics, in a worker thread; configure the simulated scanner's
+        angular grid and range to match. Returns the render (ground truth included)."""
+        if self.current_scene is None:
+            raise RuntimeError("no part placed on the bench; call place_part first")
+        import sim
+
+        full = self._setup_for(lines, points, setup)
+        key = (self.current_scene.hash(), tuple(sorted(full.items())))
+        async with self._render_lock:
+            if self._prepared is None or self._prepared[0] != key:
+                scene = self.current_scene
+                render = await asyncio.to_thread(sim.render_scanner, scene, cache=self.cache,
+                                                 **full)
+                self._prepared = (key, render)
+            render = self._prepared[1]
+        self.setup = {k: list(v) if isinstance(v, tuple) else v for k, v in full.items()}
+        self.last_render = render
+        if self.scanner_sim is not None:
+            self._set_scanner_optics(tuple(render.angular), float(render.max_angle_deg))
+        return render
+
+    def _set_scanner_optics(self, angular: tuple[int, int], max_angle_deg: float) -> None:
+        sim = self.scanner_sim
+        if sim.angular == angular and sim.info.max_angle_deg == max_angle_deg:
+            return
+        info = sim.info
+        sim.angular = angular
+        sim.info = scanner_codec.Info(angular[0], angular[1], info.bit_depth, info.max_points,
+                                      info.max_lines, max_angle_deg, info.serial)
+
+    def _render_provider(self, lines: int, points: int) -> Any:
+        if self._prepared is not None:
+            render = self._prepared[1]
+            if render.deflection_map.shape[:2] == (lines, points):
+                return render
+        # Not prepared (a client drove the scanner directly): render here, blocking.
+        import sim
+
+        log.warning("scanner START without prepare_scanner: rendering in the event loop")
+        full = self._setup_for(lines, points, {**self.setup, "angular": self.scanner_sim.angular})
+        render = sim.render_scanner(self.current_scene, cache=self.cache, **full)
+        self.last_render = render
+        return render
+
+    # ------------------------------------------------------------------ faults
+    def inject_fault(self, device: str, kind: str, **kwargs: Any) -> Any:
+        """Arm a fault on a simulator (``scanner``: see ``sim.devices.scanner.FAULT_KINDS``)."""
+        target = {"scanner": self.scanner_sim, "psd": self.psd_sim}.get(device)
+        if target is None:
+            raise ValueError(f"no {device!r} simulator on this bench (running: {self.kinds})")
+        return target.faults.add(kind, **kwargs)

@@ -1,0 +1,241 @@
+"""The operator dashboard: the page at ``/``, its static files, and the few read-only
+views it needs that the REST resources do not give in one call.
+
+The dashboard is plain HTML/CSS/JS under ``station/static/`` — nothing is built,
+vendored or fetched at run time, so it works on a plant network without internet.
+The page and its scripts are public (they hold no data); every data call the page
+makes carries the operator's bearer token, like any other client.
+
+Design choice: the views here are *derived* and read-only (counters, cycle-time
+trend, device status, the simulator's scene list, benchmark charts); anything that
+changes the station goes through the ordinary resources (jobs, recipes, system,
+sim), so the dashboard cannot do what the API would refuse.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import mimetypes
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+from fastapi import APIRouter, Query
+from fastapi.responses import FileResponse, RedirectResponse
+
+from station.api.deps import Operator, StationDep
+from station.errors import NotFoundError
+from station.settings import REPO_ROOT
+
+router = APIRouter(tags=["dashboard"])
+
+STATIC_DIR = Path(__file__).resolve().parent.parent.parent / "static"
+#: Where the evaluation writes its PNG charts (searched in this order, newest wins on a clash).
+CHART_DIRS = (REPO_ROOT / "bench" / "out", REPO_ROOT / "docs")
+#: The device kinds of the station and the names operators know them by.
+DEVICE_KINDS = {"scanner": "Laser scanner", "psd": "PSD", "camera": "Camera",
+                "lfg": "Light-field generator"}
+_NO_CACHE = {"Cache-Control": "no-cache"}
+
+
+# ---------------------------------------------------------------------- page and files
+@router.get("/", include_in_schema=False)
+async def index() -> FileResponse:
+    return FileResponse(STATIC_DIR / "index.html", media_type="text/html", headers=_NO_CACHE)
+
+
+@router.get("/dashboard", include_in_schema=False)
+async def dashboard_alias() -> RedirectResponse:
+    return RedirectResponse("/")
+
+
+@router.get("/static/{path:path}", include_in_schema=False)
+async def static_file(path: str) -> FileResponse:
+    """A file under ``station/static`` (no directory listing, no way out of the folder)."""
+    return FileResponse(_inside(STATIC_DIR, path), media_type=_media_type(path),
+                        headers=_NO_CACHE)
+
+
+def _inside(folder: Path, rel: str) -> Path:
+    target = (folder / rel).resolve()
+    if not target.is_relative_to(folder.resolve()) or not target.is_file():
+        raise NotFoundError(f"no file {rel!r}", device="dashboard")
+    return target
+
+
+def _media_type(path: str) -> str:
+    # The platform's mime table may lack .js/.svg on minimal images; name the ones we use.
+    ext = Path(path).suffix.lower()
+    known = {".js": "text/javascript", ".css": "text/css", ".svg": "image/svg+xml",
+             ".html": "text/html", ".png": "image/png", ".ico": "image/x-icon"}
+    return known.get(ext) or mimetypes.guess_type(path)[0] or "application/octet-stream"
+
+
+# ---------------------------------------------------------------------- who am I
+@router.get("/api/v1/dashboard/whoami", operation_id="dashboard_whoami")
+async def whoami(station: StationDep, caller: Operator) -> dict:
+    """The caller's role, so the page can label what it may do (the server still decides)."""
+    return {"role": caller.role, "who": caller.who, "mode": station.settings.mode}
+
+
+# ---------------------------------------------------------------------- counters
+@router.get("/api/v1/dashboard/stats", operation_id="dashboard_stats")
+async def stats(station: StationDep, caller: Operator,
+                window: int = Query(50, ge=1, le=500,
+                                    description="recent results for the cycle-time trend"),
+                recipe_id: str | None = None) -> dict:
+    """Counters since the store began (parts, OK, NOK, errors, yield) and the cycle-time
+    trend of the last ``window`` completed jobs (total = trigger → result, and per stage).
+
+    ``errors`` counts jobs that produced no verdict (Failed or Aborted); ``yield`` is
+    OK / (OK + NOK), or ``null`` before the first verdict.
+    """
+    counts = await asyncio.to_thread(station.store.counts)
+    ok = sum(n for (state, v), n in counts.items() if state == "Completed" and v == "OK")
+    nok = sum(n for (state, v), n in counts.items() if state == "Completed" and v == "NOK")
+    failed = sum(n for (state, _), n in counts.items() if state == "Failed")
+    aborted = sum(n for (state, _), n in counts.items() if state == "Aborted")
+    processing = sum(n for (state, _), n in counts.items() if state == "Processing")
+    rows = await asyncio.to_thread(station.store.list_results, recipe_id=recipe_id,
+                                   limit=window)
+    trend = []
+    for r in reversed(rows):  # oldest first, as a chart reads
+        if r["result_state"] != "Completed" or r["finished_at"] is None:
+            continue
+        timings = (r["content"] or {}).get("timings_s", {})
+        trend.append({
+            "seq": r["seq"], "job_id": r["job_id"], "part_id": r["part_id"],
+            "verdict": (r["content"] or {}).get("verdict"),
+            "total_s": round(r["finished_at"] - r["created_at"], 6),
+            **{f"{k}_s": v for k, v in timings.items() if isinstance(v, int | float)},
+        })
+    totals = [p["total_s"] for p in trend]
+    return {
+        "parts": ok + nok + failed + aborted + processing,
+        "ok": ok, "nok": nok, "errors": failed + aborted, "failed": failed,
+        "aborted": aborted, "processing": processing,
+        "yield": round(ok / (ok + nok), 6) if ok + nok else None,
+        "cycle_s": {
+            "n": len(totals),
+            "min": min(totals) if totals else None,
+            "mean": round(sum(totals) / len(totals), 6) if totals else None,
+            "max": max(totals) if totals else None,
+        },
+        "trend": trend,
+        "at": time.time(),
+    }
+
+
+# ---------------------------------------------------------------------- devices
+@router.get("/api/v1/dashboard/devices", operation_id="dashboard_devices")
+async def devices(station: StationDep, caller: Operator) -> dict:
+    """Every device kind: ``fault`` (an active condition names it), ``connected`` (the
+    driver holds the device's identity from its last connect), ``disconnected``, or
+    ``absent`` (not part of this station)."""
+    faults: dict[str, list[dict]] = {}
+    for c in station.sm.conditions:
+        faults.setdefault(c.device or "station", []).append(c.to_dict())
+    items = []
+    for kind in [*DEVICE_KINDS, *sorted(set(station.devices) - set(DEVICE_KINDS))]:
+        dev = station.devices.get(kind)
+        info = _info(getattr(dev, "info", None)) if dev is not None else None
+        if dev is None:
+            status = "absent"
+        elif kind in faults:
+            status = "fault"
+        elif info is not None:
+            status = "connected"
+        else:
+            status = "disconnected"
+        items.append({"kind": kind, "label": DEVICE_KINDS.get(kind, kind), "status": status,
+                      "driver": type(dev).__name__ if dev is not None else None,
+                      "info": info, "conditions": faults.get(kind, [])})
+    return {"items": items, "mode": station.settings.mode,
+            "station_conditions": faults.get("station", [])}
+
+
+def _info(info: Any) -> dict[str, Any] | None:
+    if info is None:
+        return None
+    if dataclasses.is_dataclass(info) and not isinstance(info, type):
+        raw = dataclasses.asdict(info)
+    elif hasattr(info, "_asdict"):
+        raw = info._asdict()
+    else:
+        return {"text": str(info)}
+    return {k: _jsonable(v) for k, v in raw.items()}
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, str | int | bool) or v is None:
+        return v
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return str(v)
+
+
+# ---------------------------------------------------------------------- simulator scenes
+@router.get("/api/v1/dashboard/scenes", operation_id="dashboard_scenes")
+async def scenes(station: StationDep, caller: Operator) -> dict:
+    """The simulator's scenes (``config/scenes/*.yaml``) with their content, so the page can
+    send one back inline with another pose (``PUT /api/v1/sim/part``). Empty in hardware
+    mode."""
+    if station.bench is None:
+        return {"items": [], "mode": station.settings.mode}
+    return {"items": await asyncio.to_thread(_read_scenes, Path(station.settings.scenes_dir)),
+            "mode": station.settings.mode}
+
+
+def _read_scenes(folder: Path) -> list[dict[str, Any]]:
+    out = []
+    for path in sorted(folder.glob("*.yaml")):
+        try:
+            body = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            out.append({"name": path.stem, "error": f"not valid YAML: {exc}"})
+            continue
+        if not isinstance(body, dict):
+            continue
+        out.append({"name": path.stem, "description": body.get("description", ""),
+                    "object": (body.get("object") or {}).get("kind"),
+                    "defects": len(body.get("defects") or []), "scene": body})
+    return out
+
+
+# ---------------------------------------------------------------------- benchmark charts
+@router.get("/api/v1/dashboard/charts", operation_id="dashboard_charts")
+async def charts(caller: Operator) -> dict:
+    """PNG charts written by the benchmarks (``bench/out/``, ``docs/``), newest first."""
+    found: dict[str, Path] = {}
+    for folder in CHART_DIRS:
+        if folder.is_dir():
+            for p in folder.rglob("*.png"):
+                found[p.relative_to(folder).as_posix()] = p
+    items = sorted(
+        ({"name": name, "title": _title(name), "bytes": p.stat().st_size,
+          "modified": p.stat().st_mtime, "url": f"/api/v1/dashboard/charts/{name}"}
+         for name, p in found.items()),
+        key=lambda c: (-("accuracy" in c["name"] or "speed" in c["name"]), -c["modified"]))
+    return {"items": items}
+
+
+@router.get("/api/v1/dashboard/charts/{name:path}", operation_id="dashboard_chart")
+async def chart(name: str, caller: Operator) -> FileResponse:
+    if not name.lower().endswith(".png"):
+        raise NotFoundError(f"no chart {name!r}", device="dashboard", hint="charts are PNG")
+    for folder in reversed(CHART_DIRS):
+        try:
+            return FileResponse(_inside(folder, name), media_type="image/png")
+        except NotFoundError:
+            continue
+    raise NotFoundError(f"no chart {name!r}", device="dashboard",
+                        hint="GET /api/v1/dashboard/charts lists them")
+
+
+def _title(name: str) -> str:
+    return Path(name).stem.replace("_", " ").replace("-", " ").strip().capitalize()
