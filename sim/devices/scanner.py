@@ -430,6 +430,19 @@ class ScannerSimulator:
         self._fds: list[int] = []
         self._usb: Any = None
 
+    def set_optics(self, *, angular: tuple[int, int], max_angle_deg: float) -> None:
+        """Change the detector bins and range (what INFO reports from the next connect)."""
+        j, k = int(angular[0]), int(angular[1])
+        if not (1 <= j <= 255 and 1 <= k <= 255):
+            raise ValueError(f"angular bins must be in 1..255, got {angular}")
+        if not 0 < max_angle_deg < 90:
+            raise ValueError(f"max_angle_deg must be in (0, 90), got {max_angle_deg}")
+        self.angular = (j, k)
+        info = self.info
+        self.info = codec.Info(
+            j, k, info.bit_depth, info.max_points, info.max_lines, float(max_angle_deg), info.serial
+        )
+
     # ----------------------------------------------------------------- data
 
     def on_scan_start(self, callback: ScanStartCallback) -> None:

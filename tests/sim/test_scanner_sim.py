@@ -1,0 +1,136 @@
+"""Scanner simulator: the noise model, the fault hook, and a scan of a real render."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import sim
+from drivers.scanner import ScanConfig, ScannerDevice, codec
+from sim.devices.scanner import ScannerSimulator, acquire_counts
+
+
+def flat_map(value: float, shape=(40, 50, 3, 3)) -> np.ndarray:
+    return np.full(shape, value, dtype=np.float32)
+
+
+def test_counts_are_seeded_and_fresh_per_generator():
+    a = flat_map(0.3)
+    one = acquire_counts(a, np.random.default_rng(1))
+    again = acquire_counts(a, np.random.default_rng(1))
+    other = acquire_counts(a, np.random.default_rng(2))
+    np.testing.assert_array_equal(one, again)
+    assert not np.array_equal(one, other)
+    assert one.dtype == np.uint16 and one.shape == a.shape
+
+
+def test_noise_statistics_match_the_model():
+    a = flat_map(0.5)
+    counts = acquire_counts(
+        a, np.random.default_rng(0), full_well_e=20_000, read_noise_counts=1.5, laser_drift=0.0
+    ).astype(np.float64)
+    scale = 4095 / 20_000
+    assert counts.mean() == pytest.approx(0.5 * 4095, rel=2e-3)
+    # Shot noise of 10 000 e- scaled to counts, plus read noise, plus quantisation.
+    expected_std = np.sqrt(10_000 * scale**2 + 1.5**2 + 1 / 12)
+    assert counts.std() == pytest.approx(expected_std, rel=0.05)
+
+
+def test_laser_drift_modulates_lines_and_adc_clips():
+    a = flat_map(0.5, shape=(64, 200, 1, 1))
+    counts = acquire_counts(a, np.random.default_rng(0), laser_drift=0.05, read_noise_counts=0)
+    per_line = counts.mean(axis=(1, 2, 3)) / (0.5 * 4095)
+    assert per_line.max() == pytest.approx(1.05, abs=0.01)
+    assert per_line.min() == pytest.approx(0.95, abs=0.01)
+    sat = acquire_counts(flat_map(1.0), np.random.default_rng(0), exposure_us=30.0, bit_depth=8)
+    assert sat.max() == 255 and (sat == 255).mean() > 0.99
+    dark = acquire_counts(flat_map(0.0), np.random.default_rng(0), read_noise_counts=3.0)
+    assert dark.min() == 0 and dark.mean() < 3.0
+
+
+def test_acquire_counts_validates():
+    with pytest.raises(ValueError, match=r"shape \(M, N, J, K\)"):
+        acquire_counts(np.zeros((3, 3)), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="bit_depth"):
+        acquire_counts(flat_map(0.1), np.random.default_rng(0), bit_depth=20)
+
+
+def test_fault_hook_validates_and_fires_once():
+    s = ScannerSimulator(lambda m, n: SimpleNamespace(deflection_map=flat_map(0.1, (m, n, 3, 3))),
+                         seed=0)
+    with pytest.raises(ValueError, match="unknown scanner fault 'melt'"):
+        s.faults.add("melt", line=0)
+    with pytest.raises(ValueError, match="seconds > 0"):
+        s.faults.add("stall", line=0)
+    s.faults.add("drop", line=2)
+    assert s.faults.take(1) == [] and [f.kind for f in s.faults.take(2)] == ["drop"]
+    assert s.faults.take(2) == [] and s.faults.pending == []
+    chosen = s.faults.add_random("duplicate", rate=0.5, lines=100, rng=np.random.default_rng(0))
+    assert 30 < len(chosen) < 70 and len(s.faults.pending) == len(chosen)
+    s.faults.clear()
+    assert s.faults.pending == []
+
+
+async def test_provider_shape_mismatch_is_an_internal_error_frame():
+    bad = ScannerSimulator(lambda m, n: SimpleNamespace(deflection_map=flat_map(0.1, (2, 2, 3, 3))),
+                           seed=0)
+    dev = ScannerDevice.from_url(await bad.serve_tcp())
+    try:
+        await dev.connect(2.0)
+        await dev.configure(ScanConfig(4, 5))
+        with pytest.raises(Exception, match="INTERNAL") as err:
+            await dev.scan(timeout_s=2.0)
+        assert err.value.device == "scanner"
+    finally:
+        await dev.close()
+        await bad.close()
+
+
+async def test_real_render_scanned_through_the_driver_with_psd_hook():
+    """A tiny real render of the reference lens goes through the wire bit for bit."""
+    scene = sim.load_scene("config/scenes/lens-biconvex-ok.yaml")
+
+    def provider(lines: int, points: int):
+        return sim.render_scanner(scene, spatial=(lines, points), angular=(3, 3),
+                                  rays_per_beam=16)
+
+    seen = []
+    s = ScannerSimulator(provider, seed=3, angular=(3, 3))
+    s.on_scan_start(lambda render, config: seen.append((render.psd.shape, config)))
+    dev = ScannerDevice.from_url(await s.serve_tcp())
+    try:
+        await dev.connect(2.0)
+        await dev.configure(ScanConfig(5, 7, psd=True))
+        a = await dev.scan(timeout_s=10.0)
+    finally:
+        await dev.close()
+        await s.close()
+    render = provider(5, 7)
+    expected = acquire_counts(render.deflection_map, np.random.default_rng([3, 0]))
+    np.testing.assert_array_equal(a, expected)
+    np.testing.assert_array_equal(a, s.scans[0].counts)
+    assert seen == [((5, 7, 2), codec.Configure(5, 7, 10.0, True))]
+    # Counts follow the render: the brightest bin per point is the render's brightest bin.
+    bright = a.reshape(5, 7, 9).argmax(axis=2)
+    want = render.deflection_map.reshape(5, 7, 9).argmax(axis=2)
+    lit = render.deflection_map.reshape(5, 7, 9).max(axis=2) > 0.2
+    assert lit.any() and np.array_equal(bright[lit], want[lit])
+
+
+async def test_set_optics_changes_info_on_next_connect():
+    s = ScannerSimulator(lambda m, n: SimpleNamespace(deflection_map=flat_map(0.1, (m, n, 5, 7))),
+                         seed=0)
+    with pytest.raises(ValueError, match="max_angle_deg"):
+        s.set_optics(angular=(5, 7), max_angle_deg=95.0)
+    s.set_optics(angular=(5, 7), max_angle_deg=4.0)
+    dev = ScannerDevice.from_url(await s.serve_tcp())
+    try:
+        info = await dev.connect(2.0)
+        await dev.configure(ScanConfig(2, 3))
+        a = await dev.scan(timeout_s=5.0)
+    finally:
+        await dev.close()
+        await s.close()
+    assert info.angular == (5, 7) and info.max_angle_deg == 4.0 and a.shape == (2, 3, 5, 7)
