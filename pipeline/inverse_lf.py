@@ -230,7 +230,7 @@ def inspect_inverse_lf(
     *,
     dark: np.ndarray | float = 0.0,
     dark_fraction: float = 0.5,
-    global_limit: float = 0.4,
+    global_limit: float = 0.15,
 ) -> InverseLfResult:
     """Inspect one image under the taught inverse light field.
 
@@ -248,8 +248,10 @@ def inspect_inverse_lf(
     global_limit : float
         When more than this fraction of the inspectable area is dark, the part as a
         whole does not match the taught one (shifted, tilted, wrong type, wrong
-        index): the result carries that reason. Single defects cover a few per
-        cent of a part; a pose error darkens most of it (7.2.2).
+        index): the result carries that reason. On the simulated biconvex lens a
+        bubble, an absorber or a 1.5 mm shape cut darken 0.2-1.3 % of the
+        inspectable area, while a 2 mm lateral shift darkens 54 %, IOR +10 % 31 %
+        and a vial with a 1.3 mm instead of 1.0 mm wall 22 % (7.2.2).
 
     Returns
     -------
