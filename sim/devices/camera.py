@@ -14,7 +14,7 @@ emitter pattern ``p`` is ``T·p``. :class:`SimCamera` implements the
 Sensor model (noise is added here, at acquisition, never baked into renders):
 
     electrons  e ~ Poisson(min(η · t_exp · (T·p), ...)),  clipped at the full well
-    e' = e + N(0, σ_read²)
+    e' = e + σ_read · z,  z ~ N(0, 1)
     DN = clip(round(e' · g), 0, 2^bits − 1),  g = (2^bits − 1) / full_well
 
 with ``η = electrons_per_us`` (electrons per µs for unit ``T·p``). ``Mono8``
@@ -237,11 +237,16 @@ class SimCamera:
         mean_e = np.clip(self.electrons_per_us * exposure_us * signal, 0.0, None)
         # Poisson beyond the well is pointless and, for huge means, slow: cap the mean.
         electrons = self._rng.poisson(np.minimum(mean_e, 4.0 * self.full_well_e))
-        electrons = np.minimum(electrons, self.full_well_e).astype(np.float64)
+        # float32 from here: 24 bits hold any electron count below 1.6e7 exactly.
+        e = np.minimum(electrons, self.full_well_e).astype(np.float32)
         if self.read_noise_e > 0:
-            electrons += self._rng.normal(0.0, self.read_noise_e, size=shape)
-        full = 2**self.bit_depth - 1
-        dn = np.clip(np.rint(electrons * self.gain_dn_per_e), 0, full).astype(np.uint16)
+            read = self._rng.standard_normal(size=shape, dtype=np.float32)
+            read *= np.float32(self.read_noise_e)
+            e += read
+        e *= np.float32(self.gain_dn_per_e)
+        np.rint(e, out=e)
+        np.clip(e, 0, 2**self.bit_depth - 1, out=e)
+        dn = e.astype(np.uint16)
         if self.pixel_format == "Mono8":
             dn >>= np.uint16(self.bit_depth - 8)
         return dn
