@@ -8,7 +8,7 @@ max_body_bytes: 1000000    # larger request bodies answer 413
 warm_kernels: true         # compile numba kernels before /ready says ready
 
 simulator:
-  scene: biconvex-clean    # part placed at start-up (config/scenes/<name>.yaml)
+  scene: lens-biconvex-ok  # part placed at start-up (config/scenes/<name>.yaml; "name#k" = part k)
   seed: 0
   scanner_transport: tcp   # tcp or pty (the scanner's serial protocol either way)
   devices: [scanner, psd]

@@ -60,7 +60,7 @@ class DevicesConfig(_Section):
 
 
 class SimulatorConfig(_Section):
-    scene: str = Field("biconvex-clean", description="part placed at start-up (config/scenes/)")
+    scene: str = Field("lens-biconvex-ok", description="part placed at start-up (config/scenes/)")
     seed: int = 0
     scanner_transport: Literal["tcp", "pty"] = "tcp"
     devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = ("scanner", "psd")

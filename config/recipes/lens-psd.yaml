@@ -1,0 +1,23 @@
+# Biconvex lens LB1471 (config/scenes/lens-biconvex-*.yaml) on the laser deflection scanner,
+# judged by the PSD PSD Jacobian (thesis 6.2).
+# Teaching learns the per-pixel spread of the score over eight good parts, so the lens's
+# own structure (curvature, bin crossings) is not a defect; the outline is masked by 1.5 mm.
+id: lens-psd
+method: psd
+description: biconvex lens, PSD, 96×96 scan with 9×9 bins over ±20°
+acquisition:
+  spatial: [96, 96]        # lines × points
+  field_mm: [28, 28]
+  angular: [9, 9]          # simulator optics; on hardware must equal the scanner's bins
+  max_angle_deg: 20
+  exposure_us: 10
+  timeout_s: 60
+threshold: {strategy: sigma, k: 6, per_pixel: true, floor: 0.02, dilate_px: 2}
+masks:
+  edge_margin_mm: 1.5
+  exclude: []              # design features, e.g. [{circle_mm: [0, 0, 1.0]}]
+tolerance: "1/2×0.25"      # ISO 10110-3: at most 2 bubbles/inclusions of grade 0.25 mm
+min_area_px: 2
+teach:
+  parts: [lens-biconvex-ok#1, lens-biconvex-ok#2, lens-biconvex-ok#3, lens-biconvex-ok#4,
+          lens-biconvex-ok#5, lens-biconvex-ok#6, lens-biconvex-ok#7, lens-biconvex-ok#8]
