@@ -250,7 +250,7 @@ def _payload(msg: Message) -> bytes:
     raise TypeError(f"not a scanner message: {msg!r}")
 
 
-def _frame(msg_type: int, seq: int, payload: bytes | memoryview) -> bytes:
+def _frame(msg_type: int, seq: int, payload: bytes | bytearray) -> bytes:
     if not 0 <= seq <= 0xFFFF:
         raise ValueError(f"sequence number {seq} outside 0..65535")
     head = _HEADER.pack(SYNC, VERSION, msg_type, seq, 0, len(payload))
@@ -271,8 +271,11 @@ def encode(msg: Message, seq: int) -> bytes:
 
 def encode_line(index: int, values: np.ndarray, seq: int) -> bytes:
     """Encode a LINE frame straight from a uint16 array of N·J·K values (any shape)."""
-    data = np.ascontiguousarray(values, dtype="<u2")
-    return _frame(MsgType.LINE, seq, _U32.pack(index) + data.tobytes())
+    data = np.ascontiguousarray(values, dtype="<u2").reshape(-1)
+    payload = bytearray(4 + data.nbytes)
+    _U32.pack_into(payload, 0, index)
+    payload[4:] = memoryview(data).cast("B")
+    return _frame(MsgType.LINE, seq, payload)
 
 
 # --------------------------------------------------------------------------- decoding
@@ -428,20 +431,30 @@ class FrameDecoder:
                 end = pos + HEADER_SIZE + length + TRAILER_SIZE
                 if len(buf) < end:
                     break
-                payload = bytes(buf[pos + HEADER_SIZE : end - TRAILER_SIZE])
-                (crc,) = _U32.unpack_from(buf, end - TRAILER_SIZE)
+                p0, p1 = pos + HEADER_SIZE, end - TRAILER_SIZE
+                (crc,) = _U32.unpack_from(buf, p1)
                 pos = end
-                if zlib.crc32(payload) != crc:
+                # One copy per frame: CRC over a view, LINE data sliced straight out.
+                with memoryview(buf) as mv:
+                    good = zlib.crc32(mv[p0:p1]) == crc
+                    is_line = msg_type == MsgType.LINE and length >= 4 and length % 2 == 0
+                    if good and is_line:
+                        index = _U32.unpack_from(buf, p0)[0]
+                        message: Message = Line(index, bytes(mv[p0 + 4 : p1]))
+                    elif good:
+                        payload = bytes(mv[p0:p1])
+                if not good:
                     self.frames_rejected += 1
                     raise _bad(
                         f"CRC mismatch in {_type_name(msg_type)} frame seq {seq} "
                         f"({length}-byte payload)"
                     )
-                try:
-                    message = decode_payload(msg_type, payload)
-                except ProtocolError:
-                    self.frames_rejected += 1
-                    raise
+                if not is_line:
+                    try:
+                        message = decode_payload(msg_type, payload)
+                    except ProtocolError:
+                        self.frames_rejected += 1
+                        raise
                 out.append(Frame(seq, message))
                 self.frames_decoded += 1
         except ProtocolError as exc:

@@ -30,6 +30,7 @@ import asyncio
 import contextlib
 import os
 import threading
+import time
 import tty
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -201,6 +202,9 @@ class ScanRecord:
     config: codec.Configure
     counts: np.ndarray
     completed: bool = False
+    #: ``time.perf_counter()`` when the first LINE frame was handed to the link
+    #: (benchmarks time the link and the driver from here).
+    stream_started: float | None = None
 
 
 # ------------------------------------------------------------------ wire actions
@@ -301,6 +305,7 @@ class _Session:
         counts = record.counts
         m_lines = counts.shape[0]
         conflicts: list[int] = []
+        record.stream_started = time.perf_counter()
         for m in range(m_lines):
             frame = codec.encode_line(m, counts[m], self._next_seq())
             send = [frame]
