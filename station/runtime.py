@@ -54,7 +54,7 @@ from station.state import State, StateMachine
 from station.store import Store
 from station.webhooks import WebhookSender
 
-__all__ = ["Job", "Station", "run_inspection"]
+__all__ = ["Job", "Station", "run_inspection", "teach_recipe"]
 
 log = logging.getLogger("station")
 
@@ -142,6 +142,49 @@ async def run_inspection(
         "processing": t2 - t1,
     }
     return acq, processed, decision, timings
+
+
+async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str, np.ndarray]:
+    """Prepare ``recipe``: the method's own teach, then good-part statistics for ``sigma``.
+
+    The path the daemon's ``prepare`` and ``station inspect`` share.
+    """
+    method = get_method(recipe.method)
+    taught: dict[str, np.ndarray] = {}
+    if method.needs_teach:
+        taught.update(await method.teach(ctx, recipe, progress))
+    if recipe.threshold.strategy == "sigma":
+        taught.update(await _teach_statistics(ctx, method, recipe, taught, progress))
+    taught.setdefault("_prepared_at", np.asarray(time.time()))
+    return taught
+
+
+async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, np.ndarray]:
+    """Per-pixel mean and σ of the score over the recipe's defect-free teach parts."""
+    parts = list(recipe.teach.parts) or [recipe.teach.reference]
+    n = recipe.teach.n_parts or len(parts)
+    if n < 2:
+        raise TeachError(f"threshold 'sigma' needs at least 2 good parts, recipe gives {n}",
+                         device="recipes", hint="set teach.n_parts / teach.parts")
+    mean = m2 = None
+    for i in range(n):
+        await progress(i, n, f"good part {i + 1} of {n}")
+        await ctx.present_part(parts[i % len(parts)], f"good part {i + 1} of {n}")
+        acq = await method.acquire(ctx, recipe)
+        processed = await asyncio.to_thread(method.process, acq, taught, recipe)
+        x = processed.score.astype(np.float64)
+        if mean is None:
+            mean, m2 = np.zeros_like(x), np.zeros_like(x)
+        elif x.shape != mean.shape:
+            raise TeachError(f"good part {i + 1} gave a {x.shape} image, earlier ones "
+                             f"{mean.shape}", device="recipes")
+        delta = x - mean  # Welford: a numerically stable running variance, one part in memory
+        mean += delta / (i + 1)
+        m2 += delta * (x - mean)
+    await progress(n, n, "statistics done")
+    return {"score_mean": mean.astype(np.float32),
+            "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32),
+            "score_count": np.asarray(n)}
 
 
 def _process_and_decide(method, acq, taught, recipe):
@@ -378,7 +421,6 @@ class Station:
 
     async def _prepare(self, recipe: Recipe, who: str) -> None:
         rid = recipe.id
-        method = get_method(recipe.method)
         ctx = self.context()
 
         async def progress(done: int, total: int, text: str) -> None:
@@ -389,13 +431,7 @@ class Station:
 
         try:
             async with self._acquire_lock:
-                taught: dict[str, np.ndarray] = {}
-                if method.needs_teach:
-                    taught.update(await method.teach(ctx, recipe, progress))
-                if recipe.threshold.strategy == "sigma":
-                    taught.update(await self._teach_statistics(ctx, method, recipe, taught,
-                                                               progress))
-                taught.setdefault("_prepared_at", np.asarray(time.time()))
+                taught = await teach_recipe(ctx, recipe, progress)
                 await asyncio.to_thread(self.book.save_taught, recipe, taught)
         except asyncio.CancelledError:
             self.book.progress[rid] = {"state": "idle"}
@@ -413,33 +449,6 @@ class Station:
         self._publish("RecipePrepared", recipe_id=rid, version=recipe.version)
         if self.sm.state is State.INITIALIZED:
             self.sm.to(State.READY, f"recipe {rid} prepared")
-
-    async def _teach_statistics(self, ctx, method, recipe, taught, progress):
-        """Per-pixel mean and σ of the score over the recipe's defect-free teach parts."""
-        parts = list(recipe.teach.parts) or [recipe.teach.reference]
-        n = recipe.teach.n_parts or len(parts)
-        if n < 2:
-            raise TeachError(f"threshold 'sigma' needs at least 2 good parts, recipe gives {n}",
-                             device="recipes", hint="set teach.n_parts / teach.parts")
-        mean = m2 = None
-        for i in range(n):
-            await progress(i, n, f"good part {i + 1} of {n}")
-            await ctx.present_part(parts[i % len(parts)] if parts[0] else None,
-                                   f"good part {i + 1} of {n}")
-            acq = await method.acquire(ctx, recipe)
-            processed = await asyncio.to_thread(method.process, acq, taught, recipe)
-            x = processed.score.astype(np.float64)
-            if mean is None:
-                mean, m2 = np.zeros_like(x), np.zeros_like(x)
-            elif x.shape != mean.shape:
-                raise TeachError(f"good part {i + 1} gave a {x.shape} image, earlier ones "
-                                 f"{mean.shape}", device="recipes")
-            delta = x - mean  # Welford: numerically stable running variance
-            mean += delta / (i + 1)
-            m2 += delta * (x - mean)
-        await progress(n, n, "statistics done")
-        return {"score_mean": mean.astype(np.float32),
-                "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32)}
 
     # ------------------------------------------------------------------ jobs
     async def submit(self, body: dict[str, Any], *, idempotency_key: str | None,
