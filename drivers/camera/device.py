@@ -95,6 +95,8 @@ class GenICamCamera:
     device : int or dict
         Which camera: an index into the producer's device list, or properties
         to match, e.g. ``{"serial_number": "U500123"}`` or ``{"model": "GO-5000M-PGE"}``.
+    serial : str, optional
+        Shorthand for ``device={"serial_number": serial}``; wins over ``device``.
     name : str
         Device name in errors and logs.
     num_buffers : int
@@ -108,6 +110,7 @@ class GenICamCamera:
         cti: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
         *,
         device: int | dict[str, str] = 0,
+        serial: str | None = None,
         name: str = "camera",
         num_buffers: int = 3,
         harvester_factory: Callable[[], Any] = _harvester,
@@ -119,7 +122,7 @@ class GenICamCamera:
         else:
             files = [os.fspath(c) for c in cti]
         self.cti_files = files
-        self.device = device
+        self.device: int | dict[str, str] = {"serial_number": serial} if serial else device
         self.name = name
         self.num_buffers = int(num_buffers)
         self._factory = harvester_factory

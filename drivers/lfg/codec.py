@@ -350,12 +350,13 @@ def choose_encoding(mask: np.ndarray) -> tuple[Encoding, int]:
     (Encoding, int)
         Ties prefer COORDS, then BITMAP (cheapest to decode).
     """
-    count = int(np.count_nonzero(mask))
-    sizes = {
-        Encoding.COORDS: 4 + 4 * count,
-        Encoding.BITMAP: (mask.size + 7) // 8,
-        Encoding.RLE: 4 + _varint_size(rle_runs(mask)),
-    }
+    flat = np.ascontiguousarray(mask, dtype=bool).ravel()
+    count = int(np.count_nonzero(flat))
+    sizes = {Encoding.COORDS: 4 + 4 * count, Encoding.BITMAP: (flat.size + 7) // 8}
+    # Each run costs at least one byte: skip the exact RLE size when even that loses.
+    n_runs = int(np.count_nonzero(flat[1:] != flat[:-1])) + 1 + int(flat[:1].any())
+    if 4 + n_runs < min(sizes.values()):
+        sizes[Encoding.RLE] = 4 + _varint_size(rle_runs(flat))
     best = min(sizes, key=lambda e: (sizes[e], int(e)))
     return best, sizes[best]
 

@@ -135,6 +135,13 @@ class LfgClient:
             raise ValueError(f"LFG url must look like tcp://host:port, got {url!r}")
         return cls(parts.hostname, parts.port, **kwargs)
 
+    async def __aenter__(self) -> LfgClient:
+        await self.connect()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
     # -- state ---------------------------------------------------------------
 
     @property

@@ -83,10 +83,10 @@ class SimCamera:
         Seed of the shot and read noise.
     bit_depth : int
         ADC bits (8..16); Mono12 on the JAI GO-5000M of thesis App. A.3.
-    full_well_e : float
-        Electrons at saturation.
-    read_noise_e : float
-        Read noise, electrons rms.
+    full_well : float
+        Electrons at saturation (``.full_well_e``).
+    read_noise : float
+        Read noise, electrons rms (``.read_noise_e``).
     electrons_per_us : float
         Electrons per µs of exposure for unit ``T·p``.
     exposure_range_us : (float, float)
@@ -102,8 +102,8 @@ class SimCamera:
         *,
         seed: int = 0,
         bit_depth: int = 12,
-        full_well_e: float = 10000.0,
-        read_noise_e: float = 10.0,
+        full_well: float = 10000.0,
+        read_noise: float = 10.0,
         electrons_per_us: float = 1.0,
         exposure_range_us: tuple[float, float] = (10.0, 1e7),
         name: str = "camera",
@@ -111,16 +111,16 @@ class SimCamera:
     ) -> None:
         if not 8 <= bit_depth <= 16:
             raise ValueError(f"bit_depth must be 8..16, got {bit_depth}")
-        if full_well_e <= 0 or read_noise_e < 0 or electrons_per_us <= 0:
+        if full_well <= 0 or read_noise < 0 or electrons_per_us <= 0:
             raise ValueError(
-                "full_well_e and electrons_per_us must be > 0 and read_noise_e >= 0, got "
-                f"{full_well_e}, {electrons_per_us}, {read_noise_e}"
+                "full_well and electrons_per_us must be > 0 and read_noise >= 0, got "
+                f"{full_well}, {electrons_per_us}, {read_noise}"
             )
         self.transport_provider = transport_provider
         self.pattern_provider = pattern_provider
         self.bit_depth = int(bit_depth)
-        self.full_well_e = float(full_well_e)
-        self.read_noise_e = float(read_noise_e)
+        self.full_well_e = float(full_well)
+        self.read_noise_e = float(read_noise)
         self.electrons_per_us = float(electrons_per_us)
         self.exposure_range_us = (float(exposure_range_us[0]), float(exposure_range_us[1]))
         self.name = name

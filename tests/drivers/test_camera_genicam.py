@@ -76,7 +76,7 @@ async def test_viky_timeout_rebuilds_the_acquirer_and_recovers(viky):
 
 
 async def test_viky_device_selection_and_errors():
-    cam = GenICamCamera(VIKY, device={"serial_number": "1"})
+    cam = GenICamCamera(cti=str(VIKY), serial="1")  # as station.runtime builds it
     try:
         info = await cam.connect(timeout_s=20.0)
         assert info.serial == "1"

@@ -50,9 +50,12 @@ async def test_connect_reports_geometry(client, sim):
     assert client.connected
 
 
-async def test_from_url(sim):
+async def test_from_url_and_context_manager(sim):
     c = LfgClient.from_url(sim.url, heartbeat_s=0)
     assert (c.host, c.port) == ("127.0.0.1", sim.port)
+    async with c:
+        assert c.info.display == DISPLAY
+    assert not c.connected
     with pytest.raises(ValueError, match="tcp://host:port"):
         LfgClient.from_url("udp://x:1")
 

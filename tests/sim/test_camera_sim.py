@@ -48,7 +48,7 @@ async def test_noise_free_frame_is_t_times_p_scaled_by_exposure():
     T = _transport(8, 10, 30)
     p = np.random.default_rng(1).random(30).astype(np.float32)
     cam = await _camera(
-        T, (8, 10), lambda: p, read_noise_e=0.0, full_well_e=4095.0, electrons_per_us=1.0
+        T, (8, 10), lambda: p, read_noise=0.0, full_well=4095.0, electrons_per_us=1.0
     )
     await cam.configure(exposure_us=2000.0)
     expect = 2000.0 * (T @ p).reshape(8, 10)
@@ -78,7 +78,7 @@ async def test_mean_and_variance_follow_shot_plus_read_noise():
     H = W = 200
     T = sp.csr_matrix(np.full((H * W, 1), 0.4, dtype=np.float32))
     read = 12.0
-    cam = await _camera(T, (H, W), None, read_noise_e=read, full_well_e=10000.0, seed=3)
+    cam = await _camera(T, (H, W), None, read_noise=read, full_well=10000.0, seed=3)
     await cam.configure(exposure_us=5000.0)  # signal 0.4 * 5000 = 2000 e-
     g = cam.gain_dn_per_e
     img = (await cam.snap(timeout_s=10.0)).astype(np.float64)
@@ -90,7 +90,7 @@ async def test_mean_and_variance_follow_shot_plus_read_noise():
 
 async def test_full_well_saturates_and_mono8_keeps_the_top_bits():
     T = sp.csr_matrix(np.ones((4 * 4, 1), dtype=np.float32))
-    cam = await _camera(T, (4, 4), None, full_well_e=1000.0, read_noise_e=0.0)
+    cam = await _camera(T, (4, 4), None, full_well=1000.0, read_noise=0.0)
     await cam.configure(exposure_us=1e6)  # 1e6 e- into a 1000 e- well
     assert np.all(await cam.snap(timeout_s=5.0) == 4095)
     await cam.configure(exposure_us=1e6, pixel_format="Mono8")
@@ -154,7 +154,7 @@ async def test_camera_sees_the_lfg_display_through_a_real_render():
         client = LfgClient("127.0.0.1", lfg.port, heartbeat_s=0)
         info = await client.connect(timeout_s=2.0)
         assert info.display == render.emitter_shape
-        cam = SimCamera(lambda: render, lambda: lfg.display, seed=0, read_noise_e=0.0)
+        cam = SimCamera(lambda: render, lambda: lfg.display, seed=0, read_noise=0.0)
         await cam.connect()
         await cam.configure(exposure_us=20000.0)
         await client.clear()
