@@ -528,6 +528,7 @@ Message = (
     | Err
 )
 
+_ZLIB_PROBE = 1 << 16
 _INFO = struct.Struct("<IIIIddH")
 _PIXELS_HEAD = struct.Struct("<BBII")  # value, encoding, V, U
 _IMAGE_HEAD = struct.Struct("<IIB")  # V, U, compression (0 raw, 1 zlib)
@@ -581,6 +582,12 @@ def _payload(msg: Message) -> tuple[MsgType, bytes]:
         raw = np.ascontiguousarray(image).tobytes()
         compressed = msg.compressed
         body = raw
+        if compressed is None and len(raw) > 4 * _ZLIB_PROBE:
+            # Probe a slice first: noise-like images would cost a full compression for nothing.
+            mid = len(raw) // 2
+            probe = raw[mid : mid + _ZLIB_PROBE]
+            if len(zlib.compress(probe, 1)) > 0.95 * len(probe):
+                compressed = False
         if compressed is None or compressed:
             packed = zlib.compress(raw, 1)
             if compressed or len(packed) <= 0.9 * len(raw):

@@ -350,3 +350,16 @@ def test_valid_frames_survive_interleaved_garbage(garbage, values):
             break
         got.append(decode_message(frame).value)
     assert got == values
+
+
+def test_large_images_probe_before_compressing():
+    rng = np.random.default_rng(0)
+    noisy = rng.integers(0, 256, (600, 800), dtype=np.uint8)
+    ramp = np.tile(np.arange(800, dtype=np.uint8), (600, 1))
+    head = codec.HEADER.size + 8  # compression flag
+    f_noisy, f_ramp = encode_message(SetImage(noisy), 1), encode_message(SetImage(ramp), 2)
+    assert f_noisy[head] == 0 and len(f_noisy) == codec.OVERHEAD + 9 + noisy.size
+    assert f_ramp[head] == 1 and len(f_ramp) < ramp.size // 20
+    assert np.array_equal(decode_message(_one(f_ramp)).image, ramp)
+    forced = decode_message(_one(encode_message(SetImage(noisy, compressed=True), 3)))
+    assert forced.compressed and np.array_equal(forced.image, noisy)
