@@ -26,6 +26,7 @@ from sim.scene import (
     AbsorberDefect,
     BubbleDefect,
     CylinderObject,
+    EmptyObject,
     FreeformObject,
     IorShiftDefect,
     LensObject,
@@ -43,7 +44,8 @@ SPHERE, PLANE, CYL, HFIELD, UCYL = 0, 1, 2, 3, 4
 FEAT_W = 12
 RIPPLE, PRISM = 0, 1
 MEDIUM_W = 6  # n, mu, opaque, term start, term count, is_part
-SCRATCH_W = 10  # prim, x0, y0, x1, y1, half width, sigma rad, grain, seed, unused
+SCRATCH_W = 10  # prim, x0, y0, x1, y1, half width, sigma rad, grain, seed, defect index
+MAX_DEFECTS = 62  # defect hits travel as bits of an int64
 
 
 def rot_xy(tilt_deg: tuple[float, float]) -> np.ndarray:
@@ -92,6 +94,7 @@ class Compiled:
     frame: np.ndarray  # float64 (12,): part origin (world), R world -> part
     bound_center: np.ndarray  # float64 (3,) world
     bound_radius: float
+    prim_defect: np.ndarray  # int64 (P,): defect index of each primitive, -1 for the part
     part_terms: np.ndarray  # int64 (T', 2): the solid of the intact part
     defect_volumes: list[dict]  # per defect: kind, name, center (world), radius, terms
 
@@ -256,6 +259,8 @@ def compile_scene(scene: Scene) -> Compiled:
         part_terms, surfaces, radius, fill_terms = _vial(b, o)
     elif isinstance(o, FreeformObject):
         part_terms, surfaces, radius = _freeform(b, o)
+    elif isinstance(o, EmptyObject):
+        part_terms, surfaces, radius = [], {}, 0.0
     else:  # pragma: no cover - the scene model forbids it
         raise ValueError(f"unknown object kind {o.kind!r}")
 
@@ -272,10 +277,15 @@ def compile_scene(scene: Scene) -> Compiled:
     media: list[tuple[float, float, float, list, bool]] = []
     volumes: list[dict] = []
     scratches: list[list[float]] = []
+    defect_of: dict[int, int] = {}
+    if len(scene.defects) > MAX_DEFECTS:
+        raise ValueError(f"defects: {len(scene.defects)} defects in one scene, at most "
+                         f"{MAX_DEFECTS}; split the part into several scenes")
     for i, d in enumerate(scene.defects):
         vol = {"kind": d.kind, "name": names[i]}
         if isinstance(d, BubbleDefect | AbsorberDefect | SurfaceCutDefect):
             s = b.sphere(d.center_mm, d.radius_mm)
+            defect_of[s] = i
             if isinstance(d, BubbleDefect):
                 media.append((d.ior, 0.0, 0.0, [(s, True)], False))
             elif isinstance(d, AbsorberDefect):
@@ -289,7 +299,7 @@ def compile_scene(scene: Scene) -> Compiled:
             prim = surfaces[d.surface]
             seed = (scene.seed * 1000003 + i * 7919 + 12345) % (2**31)
             scratches.append([prim, *d.start_mm, *d.end_mm, d.width_mm / 2,
-                              math.radians(d.roughness_deg), d.grain_mm, seed, 0])
+                              math.radians(d.roughness_deg), d.grain_mm, seed, i])
             mid = np.array([(d.start_mm[0] + d.end_mm[0]) / 2, (d.start_mm[1] + d.end_mm[1]) / 2,
                             0.0])
             vol.update(center=shift + rot @ mid, start=d.start_mm, end=d.end_mm,
@@ -299,7 +309,8 @@ def compile_scene(scene: Scene) -> Compiled:
         volumes.append(vol)
     if fill_terms is not None:
         media.append((scene.object.fill_ior, 0.0, 0.0, fill_terms, False))
-    media.append((ior, 0.0, 0.0, part_terms, True))
+    if part_terms:
+        media.append((ior, 0.0, 0.0, part_terms, True))
 
     # scratches are looked up per primitive: sort by primitive
     scratches.sort(key=lambda r: r[0])
@@ -330,6 +341,7 @@ def compile_scene(scene: Scene) -> Compiled:
         frame=frame,
         bound_center=shift.copy(),
         bound_radius=radius + 0.5,
+        prim_defect=np.array([defect_of.get(k, -1) for k in range(len(b.prims))], np.int64),
         part_terms=np.asarray([(p, int(w)) for p, w in part_terms], np.int64).reshape(-1, 2),
         defect_volumes=volumes,
     )

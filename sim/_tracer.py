@@ -302,8 +302,8 @@ def _perturb(scratches, frame, start, count, px, py, pz, nx, ny, nz):
         ny2 = ny + math.tan(g1) * ty + math.tan(g2) * by
         nz2 = nz + math.tan(g1) * tz + math.tan(g2) * bz
         nn = math.sqrt(nx2 * nx2 + ny2 * ny2 + nz2 * nz2)
-        return nx2 / nn, ny2 / nn, nz2 / nn
-    return nx, ny, nz
+        return nx2 / nn, ny2 / nn, nz2 / nn, i
+    return nx, ny, nz, -1
 
 
 @njit(cache=True, nogil=True)
@@ -314,25 +314,29 @@ def _fresnel_t(cosi, cost, n1, n2):
 
 
 @njit(cache=True, nogil=True)
-def trace(prims, feats, media, terms, scratches, frame, bc, br,
+def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
           ox, oy, oz, dx, dy, dz, fresnel):
     """Trace one ray through the part.
 
-    Returns ``(ox, oy, oz, dx, dy, dz, power, status, hit_part)`` with the last
-    point on the part (or the start point), the final direction, the power
-    left (start 1), ``ESCAPED``/``ABSORBED``/``LOST`` and whether the ray met
-    a boundary of the part.
+    Returns ``(x, y, z, dx, dy, dz, power, status, hit_part, touched)`` with the
+    last point where the medium changed (or the start point), the final
+    direction, the power left (start 1), ``ESCAPED``/``ABSORBED``/``LOST``,
+    whether the ray met a boundary of the part, and a bit mask of the defects
+    whose boundary it crossed (bit d for defect d; ``prim_defect`` maps
+    primitives to defects, -1 for none).
     """
     pw = 1.0
     hit = False
+    touched = np.int64(0)
     # bounding sphere: rays that miss it pass straight
     qx, qy, qz = ox - bc[0], oy - bc[1], oz - bc[2]
     b = qx * dx + qy * dy + qz * dz
     c = qx * qx + qy * qy + qz * qz - br * br
     if c > 0.0 and (b > 0.0 or b * b - c < 0.0):
-        return ox, oy, oz, dx, dy, dz, pw, ESCAPED, hit
+        return ox, oy, oz, dx, dy, dz, pw, ESCAPED, hit, touched
     med = _medium_at(prims, feats, media, terms, ox, oy, oz)
     n_prims = prims.shape[0]
+    lx, ly, lz = ox, oy, oz  # last point where the medium changed
     for _ in range(MAX_EVENTS):
         best_t = np.inf
         best_i = -1
@@ -342,7 +346,7 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br,
                 best_t = t
                 best_i = i
         if best_i < 0:
-            return ox, oy, oz, dx, dy, dz, pw, ESCAPED, hit
+            return lx, ly, lz, dx, dy, dz, pw, ESCAPED, hit, touched
         if med >= 0 and media[med, 1] > 0.0:
             pw *= math.exp(-media[med, 1] * best_t)
         px, py, pz = ox + best_t * dx, oy + best_t * dy, oz + best_t * dz
@@ -352,18 +356,27 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br,
         if m2 == med:
             continue
         hit = True
-        if m2 >= 0 and media[m2, 2] > 0.0:
-            return ox, oy, oz, dx, dy, dz, 0.0, ABSORBED, hit
+        lx, ly, lz = px, py, pz
         n1 = 1.0 if med < 0 else media[med, 0]
         n2 = 1.0 if m2 < 0 else media[m2, 0]
+        dfi = prim_defect[best_i]
+        # a defect counts where its boundary acts on the ray (not e.g. where a cut sphere
+        # pokes out into the surrounding air)
+        if dfi >= 0 and (n1 != n2 or (m2 >= 0 and (media[m2, 1] > 0.0 or media[m2, 2] > 0.0))
+                         or (med >= 0 and media[med, 1] > 0.0)):
+            touched |= np.int64(1) << np.int64(dfi)
+        if m2 >= 0 and media[m2, 2] > 0.0:
+            return lx, ly, lz, dx, dy, dz, 0.0, ABSORBED, hit, touched
         if n1 == n2:
             med = m2
             continue
         pr = prims[best_i]
         nx, ny, nz = _normal(pr, feats, px, py, pz)
         if pr[25] > 0.0:
-            nx, ny, nz = _perturb(scratches, frame, int(pr[24]), int(pr[25]), px, py, pz,
-                                  nx, ny, nz)
+            nx, ny, nz, si = _perturb(scratches, frame, int(pr[24]), int(pr[25]), px, py, pz,
+                                      nx, ny, nz)
+            if si >= 0:
+                touched |= np.int64(1) << np.int64(scratches[si, 9])
         cosi = -(nx * dx + ny * dy + nz * dz)
         if cosi < 0.0:
             nx, ny, nz, cosi = -nx, -ny, -nz, -cosi
@@ -380,7 +393,7 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br,
             med = m2
         nd = math.sqrt(dx * dx + dy * dy + dz * dz)
         dx, dy, dz = dx / nd, dy / nd, dz / nd
-    return ox, oy, oz, dx, dy, dz, 0.0, LOST, hit
+    return lx, ly, lz, dx, dy, dz, 0.0, LOST, hit, touched
 
 
 @njit(cache=True, nogil=True)
@@ -394,7 +407,7 @@ def _sunflower(i, n):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br,
+def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                    xs, ys, z0, beam_r, rays, tmax, J, K, fresnel):
     """Deflection map of parallel beams along +z; see :func:`sim.render.render_scanner`."""
     M = ys.shape[0]
@@ -403,6 +416,7 @@ def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br,
     wsum = np.zeros((M, N, 2), np.float64)
     inten = np.zeros((M, N), np.float64)
     hits = np.zeros((M, N), np.float64)
+    touched = np.zeros((M, N), np.int64)
     w = 1.0 / rays
     for idx in prange(M * N):
         m = idx // N
@@ -411,12 +425,14 @@ def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br,
         acc_x = 0.0
         acc_y = 0.0
         nh = 0
+        tb = np.int64(0)
         for r in range(rays):
             u, v = _sunflower(r, rays)
-            res = trace(prims, feats, media, terms, scratches, frame, bc, br,
+            res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                         xs[n] + beam_r * u, ys[m] + beam_r * v, z0, 0.0, 0.0, 1.0, fresnel)
             if res[8]:
                 nh += 1
+            tb |= res[9]
             if res[7] != 0 or res[5] <= 0.0:
                 continue
             tx = res[3] / res[5]
@@ -436,16 +452,17 @@ def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br,
         wsum[m, n, 0] = acc_x
         wsum[m, n, 1] = acc_y
         hits[m, n] = nh / rays
-    return dm, wsum, inten, hits
+        touched[m, n] = tb
+    return dm, wsum, inten, hits, touched
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br,
+def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                         x0, y0, cw, ch, M, N, z0, zf, rays, tmax, J, K, fresnel):
     """Per-ray results of a collimated flood, for the 4f light-field camera.
 
     Returns per ray: input cell, output cell (-1: lost), bin (-1: outside the
-    detector), power, tangents.
+    detector), power, tangents, whether it met the part, defect bits.
     """
     total = M * N * rays
     cell_in = np.empty(total, np.int64)
@@ -454,6 +471,7 @@ def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br,
     pw = np.zeros(total, np.float64)
     tan = np.zeros((total, 2), np.float64)
     hit = np.zeros(total, np.bool_)
+    touched = np.zeros(total, np.int64)
     side = max(1, int(math.sqrt(rays)))
     for idx in prange(M * N):
         m = idx // N
@@ -467,9 +485,10 @@ def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br,
             else:  # R2 low-discrepancy sequence
                 fu = (0.5 + r * 0.7548776662466927) % 1.0
                 fv = (0.5 + r * 0.5698402909980532) % 1.0
-            res = trace(prims, feats, media, terms, scratches, frame, bc, br,
+            res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                         x0 + (n + fu) * cw, y0 + (m + fv) * ch, z0, 0.0, 0.0, 1.0, fresnel)
             hit[q] = res[8]
+            touched[q] = res[9]
             if res[7] != 0 or res[5] <= 0.0:
                 continue
             tx = res[3] / res[5]
@@ -489,7 +508,7 @@ def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br,
                 k = min(max(int((tx + tmax) / (2.0 * tmax) * K), 0), K - 1)
                 j = min(max(int((ty + tmax) / (2.0 * tmax) * J), 0), J - 1)
                 bins[q] = j * K + k
-    return cell_in, cell_out, bins, pw, tan, hit
+    return cell_in, cell_out, bins, pw, tan, hit, touched
 
 
 @njit(cache=True, nogil=True)
@@ -546,7 +565,12 @@ def _emit(em, ox, oy, oz, dx, dy, dz):
     bax = cax + s * (cr * ldx + sr * ldy)
     bay = cay + s * (-sr * ldx + cr * ldy)
     w = 1.0
-    if abs(bax - cax) > 0.5 * pitch or abs(bay - cay) > 0.5 * pitch:
+    # light from outside the lens's own projection on the display is crosstalk (3.4)
+    if lens_r > 0.0:
+        outside = (bax - cax) ** 2 + (bay - cay) ** 2 > lens_r * lens_r
+    else:
+        outside = abs(bax - cax) > 0.5 * pitch or abs(bay - cay) > 0.5 * pitch
+    if outside:
         w = em[25]  # crosstalk through a neighbouring cell
         if w <= 0.0:
             return -1, 0.0
@@ -560,16 +584,17 @@ def _emit(em, ox, oy, oz, dx, dy, dz):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br,
+def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                   H, W, pitch, tan_acc, z_start, spp, em, fresnel):
     """Back-trace the rays of sight of a telecentric camera to the emitter.
 
-    Returns emitter pixel (H*W, spp) int64 (-1: none), weight float32 and a
-    per-pixel fraction of rays that met the part.
+    Returns emitter pixel (H*W, spp) int64 (-1: none), weight float32, the
+    per-pixel fraction of rays that met the part and per-pixel defect bits.
     """
     idx_out = np.full((H * W, spp), -1, np.int64)
     w_out = np.zeros((H * W, spp), np.float32)
     hits = np.zeros(H * W, np.float64)
+    touched = np.zeros(H * W, np.int64)
     x0 = -W * pitch / 2.0
     y0 = -H * pitch / 2.0
     for p in prange(H * W):
@@ -580,6 +605,7 @@ def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br,
         r1, r2 = _unit(h), _unit(_mix(h, np.int64(1)))
         r3, r4 = _unit(_mix(h, np.int64(2))), _unit(_mix(h, np.int64(3)))
         nh = 0
+        tb = np.int64(0)
         for s in range(spp):
             u1 = (r1 + s * 0.8566748838545029) % 1.0
             u2 = (r2 + s * 0.7338918566271260) % 1.0
@@ -594,10 +620,11 @@ def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br,
             nd = math.sqrt(tx * tx + ty * ty + 1.0)
             dx, dy, dz = tx / nd, ty / nd, -1.0 / nd
             ox, oy, oz = xp - tx * z_start, yp - ty * z_start, z_start
-            res = trace(prims, feats, media, terms, scratches, frame, bc, br,
+            res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                         ox, oy, oz, dx, dy, dz, fresnel)
             if res[8]:
                 nh += 1
+            tb |= res[9]
             if res[7] != 0:
                 continue
             e, wt = _emit(em, res[0], res[1], res[2], res[3], res[4], res[5])
@@ -605,7 +632,8 @@ def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br,
                 idx_out[p, s] = e
                 w_out[p, s] = np.float32(wt * res[6] / spp)
         hits[p] = nh / spp
-    return idx_out, w_out, hits
+        touched[p] = tb
+    return idx_out, w_out, hits, touched
 
 
 @njit(cache=True, nogil=True, parallel=True)

@@ -108,7 +108,7 @@ class CameraRender:
 # ----------------------------------------------------------------------------- helpers
 def _kernel_args(c: Compiled) -> tuple:
     return (c.prims, c.feats, c.media, c.terms, c.scratches, c.frame, c.bound_center,
-            float(c.bound_radius))
+            float(c.bound_radius), c.prim_defect)
 
 
 def _centres(n: int, size: float) -> np.ndarray:
@@ -116,13 +116,19 @@ def _centres(n: int, size: float) -> np.ndarray:
 
 
 def _truth(c: Compiled, xs: np.ndarray, ys: np.ndarray, dil: float,
-           object_mask: np.ndarray) -> list[DefectTruth]:
-    """Per-defect footprints: samples whose footprint (radius ``dil``) meets the defect."""
+           object_mask: np.ndarray, touched: np.ndarray) -> list[DefectTruth]:
+    """Per-defect truth masks (M, N).
+
+    A sample belongs to a defect when one of its rays crossed the defect's boundary
+    (``touched`` bits from the tracer): that is where the sensor sees it, even through
+    strongly refracting parts. A defect no ray met falls back to its projection along
+    the axis (sample footprints of radius ``dil``), so small defects keep a mask.
+    """
     out = []
     X, Y = np.meshgrid(xs, ys)
     ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     offs = np.concatenate([[[0.0, 0.0]], dil * np.stack([np.cos(ang), np.sin(ang)], 1)])
-    for v in c.defect_volumes:
+    for i, v in enumerate(c.defect_volumes):
         center = np.asarray(v["center"], float)
         if v.get("sphere"):
             r = v["radius"]
@@ -159,7 +165,10 @@ def _truth(c: Compiled, xs: np.ndarray, ys: np.ndarray, dil: float,
             mask = (d2 <= (v["half_width"] + dil) ** 2) & object_mask
         else:  # ior_shift: the whole part
             mask = object_mask.copy()
-        if v.get("sphere") and not mask.any() and v["kind"] != "surface_cut":
+        seen = (touched >> i) & 1 > 0
+        if v["kind"] != "ior_shift" and seen.any():
+            mask = seen
+        elif v.get("sphere") and not mask.any() and v["kind"] != "surface_cut":
             # smaller than the sampling: mark the sample whose cell holds the centre
             n = int(np.argmin(np.abs(xs - center[0])))
             m = int(np.argmin(np.abs(ys - center[1])))
@@ -267,13 +276,13 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup) -> dict[str, np.ndarray]:
     tmax = math.tan(math.radians(s.max_angle_deg))
     z0 = float(c.bound_center[2] - c.bound_radius - 1.0)
     if s.sampling == "beam":
-        dm, wsum, inten, hits = _tracer.scanner_kernel(
+        dm, wsum, inten, hits, touched = _tracer.scanner_kernel(
             *_kernel_args(c), xs, ys, z0, s.beam_diameter_mm / 2, s.rays_per_beam, tmax, J, K,
             s.fresnel)
         dil = s.beam_diameter_mm / 2
     else:
         cw, ch = s.field_mm[0] / N, s.field_mm[1] / M
-        cin, cout, bins, pw, tan, hit = _tracer.object_plane_kernel(
+        cin, cout, bins, pw, tan, hit, ray_bits = _tracer.object_plane_kernel(
             *_kernel_args(c), float(xs[0] - cw / 2), float(ys[0] - ch / 2), cw, ch, M, N, z0,
             float(s.focus_z_mm), s.rays_per_beam, tmax, J, K, s.fresnel)
         ok = bins >= 0
@@ -285,9 +294,14 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup) -> dict[str, np.ndarray]:
         hits = np.bincount(cin, weights=hit.astype(float), minlength=M * N).reshape(
             M, N) / s.rays_per_beam
         dil = 0.5 * math.hypot(cw, ch)
+        # the 4f camera sees a defect in the cell where the touched ray crosses the focus
+        touched = np.zeros(M * N, np.int64)
+        sel = (ray_bits != 0) & (cout >= 0)
+        np.bitwise_or.at(touched, cout[sel], ray_bits[sel])
+        touched = touched.reshape(M, N)
     psd = np.where(inten[..., None] > 0, wsum / np.maximum(inten[..., None], 1e-300), 0.0)
     object_mask = hits >= 0.5
-    truth = _truth(c, xs, ys, dil, object_mask)
+    truth = _truth(c, xs, ys, dil, object_mask, touched)
     return {"deflection_map": np.asarray(dm, np.float32), "psd": psd.astype(np.float32),
             "intensity": np.asarray(inten, np.float32), "x_mm": xs, "y_mm": ys,
             "object_mask": object_mask, **_truth_arrays(truth, (M, N))}
@@ -421,7 +435,7 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray,
     H, W = cam.shape
     P = eshape[0] * eshape[1]
     z_start = float(max(c.bound_center[2] + c.bound_radius + 1.0, 1.0))
-    idx, w, hits = _tracer.camera_kernel(
+    idx, w, hits, touched = _tracer.camera_kernel(
         *_kernel_args(c), H, W, cam.pixel_mm, math.tan(math.radians(cam.acceptance_deg)),
         z_start, cam.samples_per_pixel, em, cam.fresnel)
     rows = np.repeat(np.arange(H * W, dtype=np.int64), cam.samples_per_pixel)
@@ -434,7 +448,7 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray,
     xs = _centres(W, W * cam.pixel_mm)
     ys = _centres(H, H * cam.pixel_mm)
     object_mask = hits.reshape(H, W) >= 0.5
-    truth = _truth(c, xs, ys, cam.pixel_mm / 2, object_mask)
+    truth = _truth(c, xs, ys, cam.pixel_mm / 2, object_mask, touched.reshape(H, W))
     return {"t_data": T.data.astype(np.float32), "t_indices": T.indices.astype(np.int32),
             "t_indptr": T.indptr.astype(np.int64), "x_mm": xs, "y_mm": ys,
             "object_mask": object_mask, **_truth_arrays(truth, (H, W))}

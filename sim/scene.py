@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -37,6 +38,7 @@ __all__ = [
     "CylinderObject",
     "DisplayEmitter",
     "Emitters",
+    "EmptyObject",
     "FreeformObject",
     "IorShiftDefect",
     "LensObject",
@@ -181,7 +183,7 @@ class CylinderObject(_Model):
     @model_validator(mode="after")
     def _check(self) -> CylinderObject:
         if self.undulation.amplitude_mm >= 0.5 * self.radius_mm:
-            raise ValueError("undulation.amplitude_mm must be below half the radius_mm")
+            raise ValueError("undulation.amplitude_mm: must be below half the radius_mm")
         return self
 
 
@@ -255,8 +257,15 @@ class FreeformObject(_Model):
         return self
 
 
+class EmptyObject(_Model):
+    """No part in the field (calibration, "part missing")."""
+
+    kind: Literal["none"] = "none"
+    ior: Ior = 1.0
+
+
 Object = Annotated[
-    LensObject | PlateObject | CylinderObject | VialObject | FreeformObject,
+    LensObject | PlateObject | CylinderObject | VialObject | FreeformObject | EmptyObject,
     Field(discriminator="kind"),
 ]
 
@@ -315,7 +324,8 @@ class IorShiftDefect(_Model):
     @model_validator(mode="after")
     def _check(self) -> IorShiftDefect:
         if (self.relative is None) == (self.delta is None):
-            raise ValueError("give exactly one of 'relative' (fraction) or 'delta' (absolute)")
+            raise ValueError("relative: give exactly one of 'relative' (fraction) or 'delta' "
+                             "(absolute)")
         return self
 
 
@@ -362,7 +372,7 @@ class ScannerSetup(_Model):
     def _check(self) -> ScannerSetup:
         for key in ("spatial", "angular"):
             if min(getattr(self, key)) < 1:
-                raise ValueError(f"{key}: every entry must be >= 1")
+                raise ValueError(f"{key}: every entry must be >= 1, got {getattr(self, key)}")
         if self.field_mm[0] <= 0 or self.field_mm[1] <= 0:
             raise ValueError("field_mm: both entries must be > 0")
         return self
@@ -380,7 +390,7 @@ class CameraSetup(_Model):
     @model_validator(mode="after")
     def _check(self) -> CameraSetup:
         if min(self.shape) < 1:
-            raise ValueError("shape: both entries must be >= 1")
+            raise ValueError(f"shape: both entries must be >= 1, got {self.shape}")
         return self
 
 
@@ -509,7 +519,8 @@ class Scene(_Model):
         for key in ("center_thickness_mm", "thickness_mm", "wall_thickness_mm"):
             if key in obj:
                 obj[key] = max(1e-3, obj[key] + v.thickness_sigma_mm * rng.standard_normal())
-        obj["ior"] = obj["ior"] + v.ior_sigma * rng.standard_normal()
+        if obj["kind"] != "none":
+            obj["ior"] = obj["ior"] + v.ior_sigma * rng.standard_normal()
         if "undulation" in obj:
             obj["undulation"]["phase_deg"] += v.phase_sigma_deg * rng.standard_normal()
         for feat in obj.get("features", ()):
@@ -534,16 +545,21 @@ def _format_errors(err: ValidationError, origin: str) -> SceneError:
         # Drop discriminator tags (e.g. 'lens') from the key path.
         loc = [str(p) for p in e["loc"] if not (isinstance(p, str) and p in _KIND_TAGS)]
         key = ".".join(loc) or "<scene>"
-        first_key = first_key or key
         msg = e["msg"].removeprefix("Value error, ")
+        # model-level checks start their message with the offending field: move it to the key
+        sub = re.match(r"^([a-z_][a-z0-9_.]*): (.*)$", msg, re.S)
+        if sub:
+            key = f"{key}.{sub.group(1)}" if key != "<scene>" else sub.group(1)
+            msg = sub.group(2)
         if e["type"] == "extra_forbidden":
             msg = "unknown key (see config/scenes/README.md for the keys)"
+        first_key = first_key or key
         lines.append(f"{key}: {msg}")
     text = f"invalid scene {origin!r}: " + "; ".join(lines)
     return SceneError(text, key=first_key)
 
 
-_KIND_TAGS = {"lens", "plate", "cylinder", "vial", "freeform", "bubble", "absorber",
+_KIND_TAGS = {"none", "lens", "plate", "cylinder", "vial", "freeform", "bubble", "absorber",
               "surface_cut", "scratch", "ior_shift", "ripple", "prisms"}
 
 
