@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import inspect
 import logging
 from collections import deque
 from collections.abc import Callable
@@ -277,7 +278,8 @@ class ScannerDevice:
         timeout_s : float
             Limit for the whole scan; each line must also arrive within ``line_timeout_s``.
         progress : callable, optional
-            ``progress(lines_done, lines_total)`` after every new line.
+            ``progress(lines_done, lines_total)`` after every new line; may be a
+            coroutine function (it is awaited, so keep it quick).
 
         Returns
         -------
@@ -333,7 +335,9 @@ class ScannerDevice:
                     if isinstance(msg, codec.Line):
                         new = self._store_line(msg, flat, seen, line_bytes, stats)
                         if new and progress is not None:
-                            progress(stats.lines, m_lines)
+                            result = progress(stats.lines, m_lines)
+                            if inspect.isawaitable(result):
+                                await result
                     elif isinstance(msg, codec.Done):
                         self._check_complete(seen, msg.lines)
                         break

@@ -59,6 +59,7 @@ class SimUsbBackend(usb.backend.IBackend):
         self._handles: list[_Handle] = []
         self._strings = {1: "lfinspect", 2: "Laser deflection scanner (simulated)", 3: sim.serial}
         self._dev = SimpleNamespace(name="sim-scanner")
+        self.bytes_written = 0  # host → device, for tests of partial bulk writes
 
     # ------------------------------------------------------------ descriptors
 
@@ -179,6 +180,7 @@ class SimUsbBackend(usb.backend.IBackend):
         with self._cond:
             self._check(dev_handle)
             chunk = bytes(memoryview(data).cast("B")[:_WRITE_CHUNK])
+            self.bytes_written += len(chunk)
             dev_handle.session.receive(chunk)
             self._cond.notify_all()
         return len(chunk)

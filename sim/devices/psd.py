@@ -34,7 +34,10 @@ from drivers.psd.codec import HR, IR, Status
 
 __all__ = ["PSD_FAULT_KINDS", "PsdFault", "PsdFaults", "PsdSimulator"]
 
-PSD_FAULT_KINDS = ("exception", "stall", "disconnect")
+#: exception (a Modbus exception reply with ``code``), stall (no answer for
+#: ``seconds``), disconnect (every connection dropped), device_fault (STATUS
+#: fault bit set with FAULT_CODE ``code`` until the next arm).
+PSD_FAULT_KINDS = ("exception", "stall", "disconnect", "device_fault")
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,6 +136,7 @@ class PsdSimulator:
         self.means: np.ndarray | None = None
         self.loads = 0
         self.armed_events: list[tuple[bool, int, int]] = []
+        self.fault_code = 0
         self._loaded_at = 0.0
         self._page = np.zeros(IR.DATA + 4 * max_points, dtype=np.uint16)
         self._page_line = -1
@@ -193,7 +197,12 @@ class PsdSimulator:
         if self.armed:
             bits |= Status.ARMED
             bits |= Status.COMPLETE if total and done >= total else Status.ACQUIRING
-        return [codec.DEVICE_ID, codec.MAP_VERSION, bits, done, self.max_lines, self.max_points, 0]
+        if self.fault_code:
+            bits |= Status.FAULT
+        return [
+            codec.DEVICE_ID, codec.MAP_VERSION, bits, done, self.max_lines, self.max_points,
+            self.fault_code,
+        ]
 
     def _fill_page(self, line: int) -> None:
         page = self._page
@@ -234,6 +243,8 @@ class PsdSimulator:
                 if fault.kind == "disconnect":
                     asyncio.get_running_loop().call_soon(self.drop_connections)
                     return None
+                if fault.kind == "device_fault":
+                    self.fault_code = fault.code
             return self._serve(function_code, start_address, address, count, registers, set_values)
         finally:
             self._inflight -= 1
@@ -274,6 +285,7 @@ class PsdSimulator:
                 return ExcCodes.ILLEGAL_VALUE
             if control == 1 and (address <= HR.CONTROL < address + len(values)):
                 self.armed_events.append((True, lines, points))
+                self.fault_code = 0  # re-arming clears a device fault
             elif control == 0 and self.hr[HR.CONTROL] == 1:
                 self.armed_events.append((False, lines, points))
             if new[HR.LINE_SELECT] != self.hr[HR.LINE_SELECT] or address <= HR.LINE_SELECT:

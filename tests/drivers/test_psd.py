@@ -248,3 +248,23 @@ async def test_read_means_over_rtu_on_a_pty_pair():
     np.testing.assert_array_equal(got, means(2, 40))
     await asyncio.sleep(0)
     assert set(os.listdir("/proc/self/fd")) - before_fds == set()
+
+
+async def test_device_fault_bit_stops_the_read_and_rearm_clears_it(psd_sim):
+    host, port = await psd_sim.serve_tcp()
+    dev = PsdDevice.tcp(host, port)
+    try:
+        await dev.connect()
+        await dev.arm(M, N)
+        psd_sim.load(means())
+        psd_sim.faults.add("device_fault", code=0x21)
+        with pytest.raises(DeviceFaultError, match="fault code 33 after 4 of 4 lines") as err:
+            await dev.read_means(M, N, timeout_s=2.0)
+        assert "trigger" in err.value.hint
+        st = await dev.status()
+        assert st.fault and st.fault_code == 0x21
+        await dev.arm(M, N)
+        assert not (await dev.status()).fault
+        np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
+    finally:
+        await dev.close()

@@ -258,3 +258,61 @@ async def test_close_leaves_no_threads_or_fds():
     ]
     assert leaked_threads == []
     assert set(os.listdir("/proc/self/fd")) - before_fds == set()
+
+
+async def test_cancelled_scan_turns_laser_off(sim):
+    dev = await make_device(sim, "tcp", line_timeout_s=3.0)
+    try:
+        await dev.connect(2.0)
+        await dev.configure(ScanConfig(M, N))
+        sim.faults.add("stall", line=1, seconds=0.3)
+        lines_seen = asyncio.Event()
+
+        async def progress(done, total):  # a coroutine progress callback is awaited
+            lines_seen.set()
+
+        scan = asyncio.ensure_future(dev.scan(timeout_s=10.0, progress=progress))
+        await asyncio.wait_for(lines_seen.wait(), 5.0)
+        scan.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await scan
+        await asyncio.sleep(0.05)
+        assert not sim.laser_on and sim.laser_events[-1] == (False, "STOP")
+        await asyncio.sleep(0.3)
+        await _clean_rescan(sim, dev)
+    finally:
+        await dev.close()
+
+
+async def test_bad_serial_path_is_not_connected():
+    dev = ScannerDevice.from_url("/dev/tty-no-such-scanner")
+    with pytest.raises(NotConnectedError, match="cannot open serial /dev/tty-no-such") as err:
+        await dev.connect(1.0)
+    assert "permissions" in err.value.hint and err.value.device == "scanner"
+    assert not dev.transport.is_open
+
+
+async def test_usb_reads_whole_packets_and_writes_in_parts(sim):
+    import usb.core
+
+    from drivers.scanner.transport import UsbTransport
+
+    backend = sim.usb_backend()
+    transport = UsbTransport("usb://1209:4c44", backend=backend, packets_per_read=4)
+    await transport.open(2.0)
+    try:
+        assert transport.read_size == 4 * 512
+        # A bulk IN buffer that is not whole packets is refused, as libusb does.
+        dev = usb.core.find(idVendor=0x1209, idProduct=0x4C44, backend=backend)
+        assert dev.serial_number == "LDS-SIM-0001"
+        dev.set_configuration()
+        with pytest.raises(usb.core.USBError, match="Overflow"):
+            dev.read(0x81, 100, 10)
+        usb.util.dispose_resources(dev)
+        # 40 kB of zeros (no frames) goes through the 8 kB-per-call endpoint in parts.
+        before = backend.bytes_written
+        await transport.write(bytes(40_000), 1.0)
+        assert backend.bytes_written - before == 40_000
+        assert await transport.read(0.05) == b""  # nothing to say: a clean timeout
+    finally:
+        await transport.close()
