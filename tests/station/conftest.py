@@ -125,9 +125,9 @@ FAKE_RECIPE = {"id": "fake", "method": "test-fake", "threshold": {"strategy": "f
 def mock_settings(tmp_path, fake_method):
     def make(**overrides):
         recipes = write_recipes(tmp_path / "recipes", [FAKE_RECIPE])
-        return load_settings(tmp_path / "none.yaml", mode="hardware", var_dir=tmp_path / "var",
-                             recipes_dir=recipes, warm_kernels=False, admin_token=ADMIN,
-                             **overrides)
+        kw = {"mode": "hardware", "var_dir": tmp_path / "var", "recipes_dir": recipes,
+              "warm_kernels": False, "admin_token": ADMIN}
+        return load_settings(tmp_path / "none.yaml", **{**kw, **overrides})
 
     return make
 
@@ -175,9 +175,9 @@ def sim_settings(tmp_path):
                                                    sim_recipe("psd-small", "psd", 0.02)])
 
     def make(**overrides):
-        return load_settings(
-            tmp_path / "none.yaml", mode="simulator", var_dir=tmp_path / "var",
-            recipes_dir=recipes, scenes_dir=scenes, warm_kernels=False, admin_token=ADMIN,
-            simulator={"scene": "lens-small-ok", "devices": ["scanner", "psd"]}, **overrides)
+        kw = {"mode": "simulator", "var_dir": tmp_path / "var", "recipes_dir": recipes,
+              "scenes_dir": scenes, "warm_kernels": False, "admin_token": ADMIN,
+              "simulator": {"scene": "lens-small-ok", "devices": ["scanner", "psd"]}}
+        return load_settings(tmp_path / "none.yaml", **{**kw, **overrides})
 
     return make
