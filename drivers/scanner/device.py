@@ -176,8 +176,14 @@ class ScannerDevice:
         exc.device_code = err.code  # type: ignore[attr-defined]
         return exc
 
-    async def _request(self, msg: codec.Message, timeout_s: float, reply: type) -> Any:
-        """Send ``msg``; return the matching ``reply`` (an ``Ack`` for our seq, or ``Info``)."""
+    async def _request(
+        self, msg: codec.Message, timeout_s: float, reply: type, *, skip_errors: bool = False
+    ) -> Any:
+        """Send ``msg``; return the matching ``reply`` (an ``Ack`` for our seq, or ``Info``).
+
+        ``skip_errors`` ignores ERROR frames (used for the STOP that opens a session,
+        where an ERROR can only be left over from before the reconnect).
+        """
         what = msg.type.name
         seq = await self._send(msg, timeout_s)
         loop = asyncio.get_running_loop()
@@ -185,7 +191,7 @@ class ScannerDevice:
         while True:
             frame = await self._next_frame(max(0.0, deadline - loop.time()), f"reply to {what}")
             m = frame.message
-            if isinstance(m, codec.Error):
+            if isinstance(m, codec.Error) and not skip_errors:
                 raise self._fault(m, what)
             if reply is codec.Ack and isinstance(m, codec.Ack) and m.of_seq == seq:
                 if m.of_type != msg.type:
@@ -213,7 +219,7 @@ class ScannerDevice:
         async with self._lock:
             await self._reopen(timeout_s)
             try:
-                await self._request(codec.Stop(), timeout_s, codec.Ack)
+                await self._request(codec.Stop(), timeout_s, codec.Ack, skip_errors=True)
                 info = await self._request(codec.GetInfo(), timeout_s, codec.Info)
             except DeviceTimeoutError as exc:
                 await self.transport.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import struct
 import zlib
 
@@ -11,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.errors import ProtocolError, StationError
-from drivers.scanner import codec
+from drivers.scanner import ScanConfig, ScannerDevice, codec
 
 START_SEQ1 = bytes.fromhex("a55c 0103 0100 0000 00000000 e11dc1f3 00000000")
 ACK_START_SEQ7 = bytes.fromhex("a55c 0182 0700 0000 03000000 84af3556 030100 0a561ce4")
@@ -178,3 +179,48 @@ def test_fuzz_one_flipped_byte_never_yields_a_wrong_line(prefix, pos, flip):
     lines = [f.message for f in frames if isinstance(f.message, codec.Line)]
     assert lines == []  # a damaged LINE never decodes (CRC), whatever byte was hit
     assert codec.Start() in [f.message for f in frames]
+
+
+class _ScriptedTransport:
+    """A link that delivers scripted chunks, then silence; records what the host wrote."""
+
+    description = "scripted link"
+
+    def __init__(self, chunks):
+        self.chunks = list(chunks)
+        self.written = b""
+        self.is_open = False
+
+    async def open(self, timeout_s):
+        self.is_open = True
+
+    async def read(self, timeout_s):
+        await asyncio.sleep(0)
+        return self.chunks.pop(0) if self.chunks else b""
+
+    async def write(self, data, timeout_s):
+        self.written += data
+
+    async def close(self):
+        self.is_open = False
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.binary(max_size=120), max_size=8), st.sampled_from([0, 1, 2]))
+def test_fuzz_device_sees_only_its_own_errors(chunks, prefix_frames):
+    """Arbitrary bytes from the scanner, after 0-2 good replies: only driver errors come out."""
+    good = [
+        codec.encode(codec.Ack(codec.MsgType.STOP, 1), 1),
+        codec.encode(codec.Info(3, 3, 12, 100, 100, 2.0, "X"), 2),
+    ][:prefix_frames]
+    dev = ScannerDevice(_ScriptedTransport(good + chunks), line_timeout_s=0.01)
+
+    async def session():
+        await dev.connect(timeout_s=0.02)
+        await dev.configure(ScanConfig(2, 2), timeout_s=0.02)
+        await dev.scan(timeout_s=0.05)
+
+    try:
+        asyncio.run(session())
+    except StationError as exc:
+        assert exc.device == "scanner" and exc.hint
