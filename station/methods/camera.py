@@ -1,0 +1,243 @@
+"""Telecentric-camera methods: ``inverse-lf`` (thesis ch. 7) and the bright-field baselines
+``brightfield`` (area light) and ``collimated`` (collimated light), thesis 7.2.1.
+
+Acquisition goes through the real drivers — a :class:`drivers.camera.Camera` and,
+for the inverse light field, :class:`drivers.lfg.LfgClient` — whether they are
+hardware or simulators. The pipeline does the maths (:mod:`pipeline.multiplex`
+decodes the coded series, :mod:`pipeline.inverse_lf` teaches and inspects).
+
+Recipe ``acquisition`` keys (all optional): ``exposure_us``, ``pixel_format``,
+``pixel_mm`` (object-side pixel pitch of the telecentric lens; the image is
+centred on the axis), ``timeout_s`` (per frame), ``read_noise_dn`` and
+``gain_dn_per_e`` (the camera's EMVA 1288 noise model, used to decide which
+coded bits are above the noise), ``code`` ("gray" or "binary"),
+``dark_fraction`` (a pixel is a defect when it lost this share of its light),
+``global_limit`` (share of the inspectable area that may be dark before the
+part as a whole is rejected as misaligned or of the wrong type),
+``background_window`` (bright field: median window in pixels; default 15 for
+the area light, 7 for collimated light, whose bright region on a lens is small).
+
+In simulator mode the bench is asked to put the recipe's emitter behind the
+part (``bench.prepare_camera(emitter)``) when it offers that hook.
+
+Design choice: ``inverse-lf`` teaches with pattern/complement pairs of the
+Gray-coded series (no global threshold), and its score is the relative loss of
+light against the taught reference image, so the common decide step can use a
+fixed threshold (``dark_fraction``) that means the same on every part.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+
+__all__ = ["BrightfieldMethod", "CameraParams", "CollimatedMethod", "InverseLfMethod"]
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    exposure_us: float = 1000.0
+    pixel_format: str = "Mono12"
+    pixel_mm: float = 0.4
+    timeout_s: float = 5.0
+    read_noise_dn: float = 4.1
+    gain_dn_per_e: float = 0.41
+    code: str = "gray"
+    dark_fraction: float = 0.5
+    global_limit: float = 0.15
+    background_window: int | None = None
+
+    @classmethod
+    def from_recipe(cls, acquisition: dict[str, Any]) -> CameraParams:
+        known = {f.name for f in fields(cls)}
+        unknown = set(acquisition) - known
+        if unknown:
+            raise ValueError(f"unknown camera acquisition keys {sorted(unknown)}; "
+                             f"known: {sorted(known)}")
+        p = cls(**acquisition)
+        if p.pixel_mm <= 0 or p.exposure_us <= 0 or p.timeout_s <= 0:
+            raise ValueError("pixel_mm, exposure_us and timeout_s must be positive")
+        if p.code not in ("gray", "binary"):
+            raise ValueError(f"code must be 'gray' or 'binary', got {p.code!r}")
+        return p
+
+    def sigma(self, image: np.ndarray, dark: np.ndarray | float) -> np.ndarray:
+        """Frame noise (DN) of a frame with mean ``image``: read noise and shot noise."""
+        signal = np.maximum(np.asarray(image, np.float32) - dark, 0.0)
+        return np.sqrt(self.read_noise_dn**2 + self.gain_dn_per_e * signal).astype(np.float32)
+
+    def grid_mm(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        h, w = shape
+        x = -w * self.pixel_mm / 2 + (np.arange(w) + 0.5) * self.pixel_mm
+        y = -h * self.pixel_mm / 2 + (np.arange(h) + 0.5) * self.pixel_mm
+        return x, y
+
+
+async def _camera(ctx: MethodContext, p: CameraParams, emitter: str) -> Any:
+    if ctx.bench is not None and hasattr(ctx.bench, "prepare_camera"):
+        await ctx.bench.prepare_camera(emitter)
+    cam = ctx.device("camera")
+    await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
+    return cam
+
+
+async def _snap(cam: Any, p: CameraParams) -> np.ndarray:
+    return (await cam.snap(timeout_s=p.timeout_s)).astype(np.float32)
+
+
+async def _lfg(ctx: MethodContext) -> Any:
+    lfg = ctx.device("lfg")
+    if not lfg.connected:
+        await lfg.connect(timeout_s=5.0)
+    return lfg
+
+
+@register
+class InverseLfMethod:
+    """Inverse light-field illumination: teach on a reference part, inspect with one image."""
+
+    name: ClassVar[str] = "inverse-lf"
+    devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
+    needs_teach: ClassVar[bool] = True
+
+    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
+        from pipeline import inverse_lf as ilf
+        from pipeline import multiplex as mx
+
+        p = CameraParams.from_recipe(recipe.acquisition)
+        await ctx.present_part(recipe.teach.reference, "reference part")
+        lfg = await _lfg(ctx)
+        cam = await _camera(ctx, p, "lfg")
+        v_n, u_n = lfg.info.display
+        total = ilf.teach_image_count((v_n, u_n))
+        done = 0
+        t0 = time.perf_counter()
+        try:
+            await lfg.clear()
+            dark = await _snap(cam, p)
+            done += 1
+            coords: dict[str, np.ndarray] = {}
+            valid: np.ndarray | None = None
+            for axis, size in (("u", u_n), ("v", v_n)):
+                pats, coms = [], []
+                for bit in range(mx.code_bit_count(size)):
+                    for inverted, out in ((False, pats), (True, coms)):
+                        await lfg.set_pattern(p.code, axis, bit, inverted)
+                        out.append(await _snap(cam, p))
+                        done += 1
+                    await progress(done, total, f"coded series {axis} bit {bit}")
+                pats_a, coms_a = np.array(pats), np.array(coms)
+                noise = p.sigma(np.maximum(pats_a, coms_a), dark).max(axis=0)
+                coords[axis], ok = mx.decode_coded_series(
+                    pats_a, coms_a, size=size, noise_sigma=noise, code=p.code)
+                valid = ok if valid is None else valid & ok
+            assert valid is not None
+            field = ilf.inverse_light_field(coords["u"], coords["v"], valid,
+                                            display_shape=(v_n, u_n))
+            await lfg.set_pixels(field)
+            reference = await _snap(cam, p)
+            done += 1
+            await progress(done, total, "reference image under the inverse light field")
+        finally:
+            await lfg.clear()
+        mask = ilf.inspectable_mask(reference, dark=dark, noise_sigma=p.sigma(reference, dark),
+                                    valid=valid)
+        return {"field": field, "reference": reference, "dark": dark, "mask": mask,
+                "teach_images": np.array(done), "teach_s": np.array(time.perf_counter() - t0)}
+
+    async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
+        from drivers.errors import DeviceConfigError
+
+        p = CameraParams.from_recipe(recipe.acquisition)
+        taught = getattr(ctx, "taught", None)
+        if not taught or "field" not in taught:
+            raise DeviceConfigError(
+                "inverse-lf needs the taught light field to show before the snap",
+                device="lfg",
+                hint="prepare the recipe, and pass its taught data as MethodContext.taught",
+            )
+        lfg = await _lfg(ctx)
+        cam = await _camera(ctx, p, "lfg")
+        t0 = time.perf_counter()
+        await lfg.set_pixels(np.asarray(taught["field"], bool))
+        image = await _snap(cam, p)
+        t1 = time.perf_counter()
+        x, y = p.grid_mm(image.shape)
+        return Acquisition(data={"image": image}, x_mm=x, y_mm=y,
+                           meta={"exposure_us": p.exposure_us, "pixel_format": p.pixel_format},
+                           timings_s={"acquisition": t1 - t0, "transfer": 0.0})
+
+    def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
+        from pipeline import inverse_lf as ilf
+
+        p = CameraParams.from_recipe(recipe.acquisition)
+        res = ilf.inspect_inverse_lf(acq.data["image"], taught["reference"], taught["mask"],
+                                     dark=taught["dark"], dark_fraction=p.dark_fraction,
+                                     global_limit=p.global_limit)
+        return Processed(score=res.score, x_mm=acq.x_mm, y_mm=acq.y_mm,
+                         mask=np.asarray(taught["mask"], bool), reason=res.reason,
+                         threshold=float(p.dark_fraction) - 1e-6,
+                         images={"image": acq.data["image"]})
+
+
+class _BrightfieldBase:
+    """One telecentric image under a fixed light; dark spots against the local background."""
+
+    devices: ClassVar[tuple[str, ...]] = ("camera",)
+    needs_teach: ClassVar[bool] = False
+    emitter: ClassVar[str] = "area"
+    default_window: ClassVar[int] = 15
+
+    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
+        return {}
+
+    async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
+        p = CameraParams.from_recipe(recipe.acquisition)
+        cam = await _camera(ctx, p, self.emitter)
+        t0 = time.perf_counter()
+        image = await _snap(cam, p)
+        t1 = time.perf_counter()
+        x, y = p.grid_mm(image.shape)
+        return Acquisition(data={"image": image}, x_mm=x, y_mm=y,
+                           meta={"exposure_us": p.exposure_us, "emitter": self.emitter},
+                           timings_s={"acquisition": t1 - t0, "transfer": 0.0})
+
+    def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
+        from pipeline import inverse_lf as ilf
+
+        p = CameraParams.from_recipe(recipe.acquisition)
+        image = np.asarray(acq.data["image"], np.float32)
+        window = p.background_window or self.default_window
+        background = ilf.local_background(image, size=window)
+        # Judge only where the expected level is well above the noise and the window
+        # lies inside a bright region: with collimated light most of a lens is dark
+        # (its rays miss the telecentric stop, 7.2.1.1) and the rim of the bright
+        # disc would otherwise read as a dark defect. A defect covering up to a
+        # quarter of the window is still judged.
+        from scipy import ndimage
+
+        bright = (image >= 0.5 * background).astype(np.float32)
+        interior = ndimage.uniform_filter(bright, size=window, mode="nearest") >= 0.75
+        mask = (background >= 10.0 * p.sigma(background, 0.0)) & interior
+        score = ilf.darkness_score(image, background, mask)
+        reason = None if mask.any() else "no light reaches the camera"
+        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
+                         images={"image": image})
+
+
+@register
+class BrightfieldMethod(_BrightfieldBase):
+    name: ClassVar[str] = "brightfield"
+    emitter: ClassVar[str] = "area"
+
+
+@register
+class CollimatedMethod(_BrightfieldBase):
+    name: ClassVar[str] = "collimated"
+    emitter: ClassVar[str] = "collimated"
+    default_window: ClassVar[int] = 7
