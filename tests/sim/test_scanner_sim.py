@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import sim
+from drivers.psd import PsdDevice
 from drivers.scanner import ScanConfig, ScannerDevice, codec
+from sim.devices.psd import PsdSimulator
 from sim.devices.scanner import ScannerSimulator, acquire_counts
 
 
@@ -89,7 +91,7 @@ async def test_provider_shape_mismatch_is_an_internal_error_frame():
 
 
 async def test_real_render_scanned_through_the_driver_with_psd_hook():
-    """A tiny real render of the reference lens goes through the wire bit for bit."""
+    """A tiny real render of the reference lens goes through both wires bit for bit."""
     scene = sim.load_scene("config/scenes/lens-biconvex-ok.yaml")
 
     def provider(lines: int, points: int):
@@ -98,16 +100,25 @@ async def test_real_render_scanned_through_the_driver_with_psd_hook():
 
     seen = []
     s = ScannerSimulator(provider, seed=3, angular=(3, 3))
+    psd_sim = PsdSimulator(seed=3)
     s.on_scan_start(lambda render, config: seen.append((render.psd.shape, config)))
+    s.on_scan_start(lambda render, config: psd_sim.load(render.psd))
     dev = ScannerDevice.from_url(await s.serve_tcp())
+    psd = PsdDevice.tcp(*await psd_sim.serve_tcp())
     try:
         await dev.connect(2.0)
+        await psd.connect()
         await dev.configure(ScanConfig(5, 7, psd=True))
+        await psd.arm(5, 7)
         a = await dev.scan(timeout_s=10.0)
+        w = await psd.read_means(5, 7, timeout_s=5.0)
     finally:
         await dev.close()
+        await psd.close()
         await s.close()
+        await psd_sim.close()
     render = provider(5, 7)
+    np.testing.assert_array_equal(w, render.psd)  # the same part, through Modbus
     expected = acquire_counts(render.deflection_map, np.random.default_rng([3, 0]))
     np.testing.assert_array_equal(a, expected)
     np.testing.assert_array_equal(a, s.scans[0].counts)
