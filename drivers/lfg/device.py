@@ -437,6 +437,15 @@ class LfgClient:
                     self._dispatch(frame)
         except ConnectionLostError as exc:
             self._dead(exc)
+        except Exception as exc:  # a reader that dies silently would turn every call into a timeout
+            log.exception("%s: reader failed", self.name)
+            self._dead(
+                ConnectionLostError(
+                    f"reply reader failed: {exc!r}",
+                    device=self.name,
+                    hint="this is a driver bug; reconnect and report it",
+                )
+            )
 
     def _dispatch(self, frame: codec.Frame) -> None:
         entry = self._pending.get(frame.request_id)

@@ -229,3 +229,72 @@ async def test_stop_false_darkens_and_never_raises(client, sim):
     await client.stop(success=False)  # the reset is swallowed and logged
     await client.close()
     await client.close()  # idempotent
+
+
+# -- the client against a hostile server ------------------------------------------------
+
+
+def _hostile_reply_round(reply: bytes, then_close: bool) -> None:
+    """Connect normally, then answer a FILL with ``reply``; the call must end in our errors."""
+    from drivers.lfg import codec
+
+    async def scenario() -> None:
+        handlers: set[asyncio.Task] = set()
+
+        async def handle(reader, writer):
+            handlers.add(asyncio.current_task())
+            dec = codec.FrameDecoder()
+            try:
+                while True:
+                    data = await reader.read(65536)
+                    if not data:
+                        return
+                    dec.feed(data)
+                    while (frame := dec.next_frame()) is not None:
+                        if frame.type == codec.MsgType.INFO:
+                            info = codec.InfoReply((4, 4), (1, 1), 4.0, 3.0, "hostile")
+                            writer.write(codec.encode_message(info, frame.request_id))
+                        else:
+                            writer.write(reply)
+                            if then_close:
+                                return
+                        await writer.drain()
+            except (ConnectionError, OSError):
+                return
+            finally:
+                writer.close()
+
+        server = await asyncio.start_server(handle, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        c = LfgClient("127.0.0.1", port, timeout_s=0.05, heartbeat_s=0)
+        try:
+            await c.connect(timeout_s=2.0)
+            try:
+                await c.fill(1)
+            except (ProtocolError, DeviceTimeoutError, ConnectionLostError, DeviceFaultError):
+                pass
+        finally:
+            await c.close()
+            if handlers:
+                await asyncio.wait(handlers, timeout=2.0)
+            server.close()
+            await server.wait_closed()
+
+    asyncio.run(asyncio.wait_for(scenario(), 10.0))
+
+
+def test_arbitrary_replies_end_in_driver_errors_without_hanging():
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    @settings(
+        derandomize=True,
+        max_examples=25,
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow],
+    )
+    @given(reply=st.binary(max_size=64), then_close=st.booleans())
+    def check(reply, then_close):
+        _hostile_reply_round(reply, then_close)
+
+    check()
