@@ -9,7 +9,8 @@ counter, the selected line's page of X/Y float32 values) and writes update it
 register lists at once.
 
 Data arrive through ``load(means)``, normally from the scanner simulator's
-``on_scan_start`` hook, with the render's PSD means (M, N, 2). Faults are
+``on_scan_start`` hook, with the render's PSD means (M, N, 2); arming clears
+them, as a real acquisition would, so load after arming. Faults are
 one-shot and counted in requests: a Modbus exception reply, a stall (no answer
 for ``seconds``), or a disconnect (the server drops every connection).
 """
@@ -285,7 +286,11 @@ class PsdSimulator:
                 return ExcCodes.ILLEGAL_VALUE
             if control == 1 and (address <= HR.CONTROL < address + len(values)):
                 self.armed_events.append((True, lines, points))
-                self.fault_code = 0  # re-arming clears a device fault
+                # Arming starts a new acquisition: the previous data and any device
+                # fault are gone, so a stale map can never pass for the next scan's.
+                self.fault_code = 0
+                self.means = None
+                self._page_line = -1
             elif control == 0 and self.hr[HR.CONTROL] == 1:
                 self.armed_events.append((False, lines, points))
             if new[HR.LINE_SELECT] != self.hr[HR.LINE_SELECT] or address <= HR.LINE_SELECT:

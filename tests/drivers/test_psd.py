@@ -264,7 +264,9 @@ async def test_device_fault_bit_stops_the_read_and_rearm_clears_it(psd_sim):
         st = await dev.status()
         assert st.fault and st.fault_code == 0x21
         await dev.arm(M, N)
-        assert not (await dev.status()).fault
+        st = await dev.status()
+        assert not st.fault and st.lines_done == 0  # arming starts afresh: no stale data
+        psd_sim.load(means())
         np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
     finally:
         await dev.close()
