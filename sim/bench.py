@@ -19,6 +19,10 @@ Design choices:
   picks it up on its next ``connect``.
 * The PSD simulator is fed the same render at every scanner START (the
   ``on_scan_start`` hook), so a PSD read always matches the scan it belongs to.
+* The camera and the light-field generator share the bench: the simulated
+  camera images ``T · p`` of the current part's transport render, with ``p``
+  the generator's display when the recipe's emitter is the LFG
+  (:meth:`prepare_camera`).
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ class SimBench:
     seed : int
         Seed of every simulator's noise.
     devices : tuple of str
-        Which simulators to start: ``"scanner"``, ``"psd"``.
+        Which simulators to start: ``"scanner"``, ``"psd"``, ``"camera"``, ``"lfg"``.
     scanner_transport : {"tcp", "pty"}
     """
 
@@ -62,9 +66,10 @@ class SimBench:
         scanner_transport: str = "tcp",
         cache: bool = True,
     ) -> None:
-        unknown = set(devices) - {"scanner", "psd"}
+        unknown = set(devices) - {"scanner", "psd", "camera", "lfg"}
         if unknown:
-            raise ValueError(f"SimBench cannot simulate {sorted(unknown)}; it serves scanner, psd")
+            raise ValueError(f"SimBench cannot simulate {sorted(unknown)}; it serves scanner, "
+                             "psd, camera, lfg")
         if scanner_transport not in ("tcp", "pty"):
             raise ValueError(f"scanner_transport must be 'tcp' or 'pty', got {scanner_transport!r}")
         self.scenes_dir = Path(scenes_dir) if scenes_dir else None
@@ -77,6 +82,11 @@ class SimBench:
         self.psd_sim: Any = None
         self.scanner_url: str | None = None
         self.psd_address: tuple[str, int] | None = None
+        self.camera_sim: Any = None
+        self.lfg_sim: Any = None
+        self.lfg_url: str | None = None
+        self.camera_render: Any = None
+        self._camera_key: Any = None
         self.running = False
         self.setup: dict[str, Any] = {}
         self.last_render: Any = None
@@ -105,10 +115,56 @@ class SimBench:
             if self.scanner_sim is not None:
                 self.scanner_sim.on_scan_start(
                     lambda render, config: self.psd_sim.load(render.psd))
+        if "lfg" in self.kinds:
+            from sim.devices.lfg import LfgSimulator
+            from sim.scene import LfgEmitter
+
+            em = LfgEmitter()  # the scenes' default generator (config/scenes/README.md)
+            self.lfg_sim = LfgSimulator(display=em.display, lens_grid=em.lens_grid,
+                                        lens_pitch_px=em.pitch_mm / em.display_pixel_mm,
+                                        f_ml_mm=em.f_ml_mm, seed=self.seed)
+            self.lfg_url = await self.lfg_sim.start()
+        if "camera" in self.kinds:
+            import numpy as np
+
+            from sim.devices.camera import SimCamera
+
+            def pattern():
+                # The generator is the light source only behind the "lfg" setup; the
+                # other emitters are one always-on source.
+                render = self.camera_render
+                if self.lfg_sim is not None and render is not None \
+                        and render.emitter_kind == "lfg":
+                    return self.lfg_sim.display
+                return np.ones(1, np.float32)
+
+            self.camera_sim = SimCamera(self._camera_provider, pattern, seed=self.seed)
         self.running = True
 
+    def _camera_provider(self) -> Any:
+        if self.camera_render is None:
+            raise RuntimeError("no camera render prepared; the method must call "
+                               "bench.prepare_camera(emitter) before snapping")
+        return self.camera_render
+
+    async def prepare_camera(self, emitter: str) -> Any:
+        """Render (or load from cache) the transport matrix of the current part with
+        ``emitter`` behind it, in a worker thread; snaps then image this part."""
+        if self.current_scene is None:
+            raise RuntimeError("no part placed on the bench; call place_part first")
+        import sim
+
+        key = (self.current_scene.hash(), emitter)
+        async with self._render_lock:
+            if self._camera_key != key:
+                self.camera_render = await asyncio.to_thread(
+                    sim.render_camera, self.current_scene, emitter=emitter, cache=self.cache)
+                self._camera_key = key
+        self.last_render = self.camera_render
+        return self.camera_render
+
     async def stop(self) -> None:
-        for sim in (self.psd_sim, self.scanner_sim):
+        for sim in (self.lfg_sim, self.psd_sim, self.scanner_sim):
             if sim is not None:
                 await sim.close()
         self.running = False
@@ -131,6 +187,14 @@ class SimBench:
             from drivers.psd import PsdDevice
 
             out["psd"] = PsdDevice.tcp(*self.psd_address)
+        if self.lfg_url is not None:
+            from drivers.lfg import LfgClient
+
+            out["lfg"] = LfgClient.from_url(self.lfg_url, timeout_s=5.0)
+        if self.camera_sim is not None:
+            # GenICam has no wire to simulate here: SimCamera implements the Camera
+            # protocol itself (design.md, drivers.camera).
+            out["camera"] = self.camera_sim
         return out
 
     # ------------------------------------------------------------------ parts
@@ -183,6 +247,7 @@ class SimBench:
             "devices": list(self.kinds),
             "scanner_url": self.scanner_url,
             "psd_address": list(self.psd_address) if self.psd_address else None,
+            "lfg_url": self.lfg_url,
         }
 
     # ------------------------------------------------------------------ acquisition
@@ -240,7 +305,8 @@ class SimBench:
     # ------------------------------------------------------------------ faults
     def inject_fault(self, device: str, kind: str, **kwargs: Any) -> Any:
         """Arm a fault on a simulator (``scanner``: see ``sim.devices.scanner.FAULT_KINDS``)."""
-        target = {"scanner": self.scanner_sim, "psd": self.psd_sim}.get(device)
+        target = {"scanner": self.scanner_sim, "psd": self.psd_sim, "camera": self.camera_sim,
+                  "lfg": self.lfg_sim}.get(device)
         if target is None:
             raise ValueError(f"no {device!r} simulator on this bench (running: {self.kinds})")
         return target.faults.add(kind, **kwargs)

@@ -130,14 +130,11 @@ async def inspect_scene(
             "reference": reference, "parts": tuple(f"{reference}#{k}" for k in range(1, n + 1))})
         recipe = recipe.model_copy(update={"teach": teach})
     m = get_method(method)
-    kinds = tuple(k for k in m.devices if k in ("scanner", "psd"))
+    kinds = tuple(m.devices)
     timings: dict[str, float] = {}
     async with SimBench(scenes_dir=scenes_dir, seed=seed, devices=kinds or ("scanner",)) as bench:
         bench.place_part(scene)  # validates before anything is started
         drivers = bench.make_drivers()
-        extra = getattr(bench, "make_camera_drivers", None)
-        if extra is not None and {"camera", "lfg"} & set(m.devices):
-            drivers.update(await extra(m.devices))
         try:
             await asyncio.gather(*(d.connect(timeout_s=10.0) for d in drivers.values()))
             ctx = MethodContext(devices=drivers, bench=bench)
@@ -152,7 +149,7 @@ async def inspect_scene(
             bench.place_part(scene)
             _, processed, decision, t = await run_inspection(ctx, recipe, taught)
             timings.update(t)
-            render = getattr(bench, "last_truth_render", None) or bench.last_render
+            render = bench.last_render
         finally:
             await asyncio.gather(*(d.stop(success=False) for d in drivers.values()),
                                  return_exceptions=True)

@@ -131,6 +131,7 @@ async def run_inspection(
     Returns ``(acquisition, processed, decision, timings_s)``.
     """
     method = get_method(recipe.method)
+    ctx.taught = taught
     t0 = time.perf_counter()
     acq = await method.acquire(ctx, recipe)
     t1 = time.perf_counter()
@@ -151,6 +152,7 @@ async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str
     """
     method = get_method(recipe.method)
     taught: dict[str, np.ndarray] = {}
+    ctx.taught = taught
     if method.needs_teach:
         taught.update(await method.teach(ctx, recipe, progress))
     if recipe.threshold.strategy == "sigma":
@@ -323,9 +325,9 @@ class Station:
             await w.close()
         await asyncio.to_thread(self.store.close)
 
-    def context(self) -> MethodContext:
+    def context(self, taught: dict[str, Any] | None = None) -> MethodContext:
         return MethodContext(devices=self.devices, bench=self.bench, settings=self.settings,
-                             present=self._present)
+                             present=self._present, taught=dict(taught or {}))
 
     async def _present(self, scene: str | None, what: str) -> None:
         if self.bench is not None:
@@ -503,8 +505,9 @@ class Station:
                     if self.bench is not None and job.scene is not None:
                         self.bench.place_part(job.scene)
                     method = get_method(job.recipe.method)
+                    taught = await asyncio.to_thread(self.book.taught, job.recipe)
                     acq = await asyncio.wait_for(
-                        method.acquire(self.context(), job.recipe),
+                        method.acquire(self.context(taught), job.recipe),
                         self.settings.jobs.acquisition_timeout_s)
             except asyncio.CancelledError:
                 raise

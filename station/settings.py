@@ -63,7 +63,8 @@ class SimulatorConfig(_Section):
     scene: str = Field("lens-biconvex-ok", description="part placed at start-up (config/scenes/)")
     seed: int = 0
     scanner_transport: Literal["tcp", "pty"] = "tcp"
-    devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = ("scanner", "psd")
+    devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = (
+        "scanner", "psd", "camera", "lfg")
 
 
 class JobsConfig(_Section):

@@ -34,7 +34,8 @@ from sim.scene import Scene
 from station.evaluation.suite import NoiseModel
 from station.methods.base import Acquisition, MethodContext
 
-__all__ = ["DIRECT_METHODS", "Acquirer", "DeviceSession", "scanner_acquisition"]
+__all__ = ["DIRECT_METHODS", "Acquirer", "DeviceSession", "camera_acquisition",
+           "scanner_acquisition"]
 
 #: Methods whose acquisition the evaluation can reproduce from a render.
 DIRECT_METHODS = frozenset({"cmd", "emd", "euclidean", "psd"})
@@ -57,6 +58,14 @@ def scanner_acquisition(scene: Scene, *overrides: dict[str, Any]) -> dict[str, A
                            "beam_diameter_mm": s.beam_diameter_mm}
     for o in overrides:
         out.update({k: (list(v) if isinstance(v, tuple) else v) for k, v in o.items()})
+    return out
+
+
+def camera_acquisition(scene: Scene, *overrides: dict[str, Any]) -> dict[str, Any]:
+    """A recipe ``acquisition`` for the camera methods: the scene's pixel pitch, then overrides."""
+    out: dict[str, Any] = {"pixel_mm": scene.camera.pixel_mm}
+    for o in overrides:
+        out.update(o)
     return out
 
 
@@ -134,33 +143,44 @@ class DeviceSession:
 
         self.method = method
         self.noise = noise
-        self.bench = SimBench(seed=seed, devices=tuple(method.devices), cache=cache)
+        # As ``station inspect`` does: the bench serves the scanner and PSD itself and
+        # hands out camera and light-field-generator drivers where it offers them.
+        kinds = tuple(k for k in method.devices if k in ("scanner", "psd")) or ("scanner",)
+        self.bench = SimBench(seed=seed, devices=kinds, cache=cache)
         self.ctx: MethodContext | None = None
 
     async def __aenter__(self) -> DeviceSession:
         await self.bench.start()
+        drivers: dict[str, Any] = {}
         try:
             if self.bench.scanner_sim is not None:
                 kw = self.noise.scanner_kwargs()
                 kw.pop("bit_depth")  # the simulator's ADC is fixed at construction
                 self.bench.scanner_sim.noise = kw
             drivers = self.bench.make_drivers()
-            for driver in drivers.values():
-                await driver.connect(timeout_s=5.0)
+            wanted = {"camera", "lfg"} & set(self.method.devices)
+            if wanted:
+                extra = getattr(self.bench, "make_camera_drivers", None)
+                if extra is None:
+                    raise ValueError(f"the simulator bench cannot serve {sorted(wanted)} "
+                                     f"(no SimBench.make_camera_drivers) for method "
+                                     f"{self.method.name!r}")
+                drivers.update(await extra(self.method.devices))
+            await asyncio.gather(*(d.connect(timeout_s=10.0) for d in drivers.values()))
             self.ctx = MethodContext(devices=drivers, bench=self.bench)
         except BaseException:
-            await self.bench.stop()
+            await self._close(drivers)
             raise
         return self
 
-    async def __aexit__(self, *exc: object) -> None:
-        if self.ctx is not None:
-            for driver in self.ctx.devices.values():
-                try:
-                    await asyncio.wait_for(driver.close(), 5.0)
-                except Exception:  # closing is best effort; the bench stops anyway
-                    pass
+    async def _close(self, drivers: dict[str, Any]) -> None:
+        await asyncio.gather(*(d.stop(success=False) for d in drivers.values()),
+                             return_exceptions=True)
+        await asyncio.gather(*(d.close() for d in drivers.values()), return_exceptions=True)
         await self.bench.stop()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self._close(self.ctx.devices if self.ctx is not None else {})
 
     async def teach(self, recipe: Any) -> dict[str, np.ndarray]:
         async def progress(done: int, total: int, text: str) -> None:
@@ -180,4 +200,4 @@ class DeviceSession:
 
     def truth(self) -> Any:
         """The render of the part just acquired (ground truth), where the bench keeps one."""
-        return self.bench.last_render
+        return getattr(self.bench, "last_truth_render", None) or self.bench.last_render

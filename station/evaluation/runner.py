@@ -36,10 +36,17 @@ from typing import Any
 
 import numpy as np
 
+from drivers.errors import StationError
 from pipeline import metrics
 from sim.scene import Scene
 from station.decide import decide
-from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession, scanner_acquisition
+from station.evaluation.acquire import (
+    DIRECT_METHODS,
+    Acquirer,
+    DeviceSession,
+    camera_acquisition,
+    scanner_acquisition,
+)
 from station.evaluation.suite import Family, NoiseModel, Suite, ThresholdChoice, Variant
 from station.methods import method_names
 from station.methods.base import Acquisition, Processed, get_method
@@ -107,14 +114,19 @@ class VariantRunner:
             raise ValueError(f"variant {variant.label!r} needs a DeviceSession (method "
                              f"{variant.method!r} is acquired through the devices)")
         self.good = family.good_scene()
-        self.acquisition = scanner_acquisition(self.good, suite.acquisition, family.acquisition,
-                                               variant.acquisition)
+        self.acquisition = self._acquisition(self.good)
         self.choice: ThresholdChoice = variant.threshold or suite.threshold
         self.recipe = self._recipe(ThresholdSpec())
         self.taught: dict[str, np.ndarray] = {}
         self.family_id = _stable_id(family.name)
 
     # ------------------------------------------------------------------ recipes
+    def _acquisition(self, scene: Scene, part: dict[str, Any] | None = None) -> dict[str, Any]:
+        s, f, v = self.suite, self.family, self.variant
+        if "scanner" in self.method.devices:
+            return scanner_acquisition(scene, s.scanner, f.scanner, part or {}, v.acquisition)
+        return camera_acquisition(scene, s.camera, f.camera, v.acquisition)
+
     def _recipe(self, threshold: ThresholdSpec) -> Recipe:
         margin = (self.variant.edge_margin_mm if self.variant.edge_margin_mm is not None
                   else self.suite.edge_margin_mm)
@@ -126,11 +138,14 @@ class VariantRunner:
 
     # ------------------------------------------------------------------ one part
     async def acquire(self, scene: Scene, part_key: str, k: int,
-                      noise: NoiseModel | None = None) -> tuple[Acquisition, Any]:
+                      noise: NoiseModel | None = None, part_scanner: dict | None = None,
+                      ) -> tuple[Acquisition, Any]:
         if self.direct:
             key = (self.suite.seed, self.family_id, _stable_id(part_key), k)
-            return self.acquirer.acquire(self.variant.method, scene, self.acquisition, key,
-                                         noise)
+            acquisition = self.acquisition
+            if part_scanner:
+                acquisition = self._acquisition(self.good, part_scanner)
+            return self.acquirer.acquire(self.variant.method, scene, acquisition, key, noise)
         assert self.session is not None
         acq = await self.session.acquire(scene, self.recipe)
         return acq, self.session.truth()
@@ -205,8 +220,9 @@ class VariantRunner:
 
     # ------------------------------------------------------------------ evaluate
     async def run_part(self, scene: Scene, part_key: str, k: int = 0, *,
-                       noise: NoiseModel | None = None, roc: bool = False) -> PartOutcome:
-        acq, render = await self.acquire(scene, part_key, k, noise)
+                       noise: NoiseModel | None = None, roc: bool = False,
+                       part_scanner: dict | None = None) -> PartOutcome:
+        acq, render = await self.acquire(scene, part_key, k, noise, part_scanner)
         processed, elapsed = self.process(acq)
         decision = decide(processed, self.recipe, self.taught)
         score = np.asarray(processed.score, np.float32)
@@ -345,7 +361,8 @@ async def run_variant(suite: Suite, family: Family, variant: Variant, acquirer: 
         parts: list[PartOutcome] = []
         for spec in family.parts:
             progress(f"{family.name} · {variant.label} · {spec.label}")
-            parts.append(await runner.run_part(spec.load(), spec.label, 0, roc=True))
+            parts.append(await runner.run_part(spec.load(), spec.label, 0, roc=True,
+                                               part_scanner=spec.scanner))
         times = [p.process_s for p in lot + parts]
         row = _summarise(variant, family, lot, parts, times)
         pos = [p.pos for p in parts if p.pos is not None and p.pos.size]
@@ -379,7 +396,7 @@ async def run_accuracy_async(suite: Suite, *, acquire_mode: str = "direct",
             try:
                 row, runner = await run_variant(suite, family, variant, acquirer,
                                                 acquire_mode=acquire_mode, progress=progress)
-            except (ValueError, NotImplementedError) as exc:
+            except (ValueError, NotImplementedError, StationError) as exc:
                 # e.g. the bench cannot simulate a device the method needs: report, go on
                 missing.append({"variant": variant.label, "method": variant.method,
                                 "family": family.name, "why": str(exc)})

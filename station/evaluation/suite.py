@@ -112,6 +112,9 @@ class PartSpec(_Model):
     base: str | None = None
     name: str | None = None
     changes: dict[str, Any] = Field(default_factory=dict)
+    #: scanner acquisition keys for this part only (e.g. more ``rays_per_beam`` so a beam
+    #: averages over many grains of a rough scratch, as a real beam does)
+    scanner: dict[str, Any] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _one(self) -> PartSpec:
@@ -141,7 +144,8 @@ class Family(_Model):
     teach_parts: int = Field(4, ge=2, le=200)
     lot_parts: int = Field(8, ge=1, le=1000)
     parts: tuple[PartSpec, ...] = ()
-    acquisition: dict[str, Any] = Field(default_factory=dict)
+    scanner: dict[str, Any] = Field(default_factory=dict)
+    camera: dict[str, Any] = Field(default_factory=dict)
 
     def good_scene(self) -> Scene:
         return load_scene(_scene_path(self.good))
@@ -170,7 +174,9 @@ class Suite(_Model):
     description: str = ""
     seed: int = 0
     noise: NoiseModel = NoiseModel()
-    acquisition: dict[str, Any] = Field(default_factory=dict)
+    #: recipe ``acquisition`` defaults of the scanner methods and of the camera methods
+    scanner: dict[str, Any] = Field(default_factory=dict)
+    camera: dict[str, Any] = Field(default_factory=dict)
     threshold: ThresholdChoice = ThresholdChoice()
     edge_margin_mm: float = Field(0.5, ge=0)
     min_area_px: int = Field(2, ge=1)

@@ -25,7 +25,6 @@ import numpy as np
 
 if TYPE_CHECKING:
     from sim.bench import SimBench
-
     from station.recipes import Recipe
     from station.settings import Settings
 
@@ -65,6 +64,8 @@ class MethodContext:
     present : callable, optional
         ``await ctx.present(scene_name, "reference part")`` during teaching; see
         :meth:`present_part`.
+    taught : dict[str, ndarray]
+        The prepared recipe's taught data, set by the station before ``acquire``.
     """
 
     devices: dict[str, Any]
@@ -73,6 +74,9 @@ class MethodContext:
     #: ``await present(scene, what)`` puts a teach part in front of the devices: in simulator
     #: mode it places ``scene`` on the bench, on hardware it asks the operator and waits.
     present: Callable[[str | None, str], Awaitable[None]] | None = None
+    #: What the recipe was taught (empty while teaching starts); methods whose
+    #: acquisition depends on it (the inverse light field to display) read it here.
+    taught: dict[str, np.ndarray] = field(default_factory=dict)
 
     async def present_part(self, scene: str | None, what: str) -> None:
         """Have a teach part (``scene`` in simulator mode) in place before acquiring it."""

@@ -23,7 +23,6 @@
     selected: -1,                       // defect index
     lastEventId: 0, stream: null,
     scenes: [], teachRecipe: null,
-    prep: {},                           // recipe id -> {done,total,text,state}
     blobs: new Map(),
   };
 
@@ -131,7 +130,7 @@
       const need = b.dataset.needs;
       const locked = have < ROLES.indexOf(need);
       b.classList.toggle("locked", locked);
-      b.title = locked ? `needs the ${need} role (you are ${S.role})` : "";
+      b.title = locked ? `needs the ${need} role (you are ${S.role}); the station will refuse` : "";
     });
     $("mode-badge").hidden = S.mode !== "simulator";
     $("tab-sim").hidden = S.mode !== "simulator";
@@ -218,9 +217,13 @@
   $("cond-reset").addEventListener("click", () => post("/api/v1/system/reset", undefined, "reset"));
 
   // ------------------------------------------------------------------ recipes
+  let recipeSeq = 0;
   async function refreshRecipes() {
+    // Answers can overtake each other; only the newest request may write.
+    const mine = ++recipeSeq;
     let data;
     try { data = await api("GET", "/api/v1/recipes"); } catch (_) { return; }
+    if (mine !== recipeSeq) return;
     S.recipes = data.items;
     const stored = sessionStorage.getItem("station.recipe");
     if (!S.recipe || !S.recipes.some((r) => r.id === S.recipe)) {
@@ -329,7 +332,7 @@
   function renderTeach() {
     const sum = current();
     if (!sum) return;
-    const p = S.prep[sum.id] || sum.prepare || {};
+    const p = sum.prepare || {};
     const st = p.state || "idle";
     const steps = [$("step-1"), $("step-2"), $("step-3"), $("step-4")];
     steps.forEach((s) => s.classList.remove("done", "active", "failed"));
@@ -375,7 +378,7 @@
   $("teach-go").addEventListener("click", async () => {
     if (!S.recipe) return;
     const r = await post(`/api/v1/recipes/${encodeURIComponent(S.recipe)}/prepare`, undefined, "prepare");
-    if (r) { S.prep[S.recipe] = r.prepare; renderTeach(); }
+    if (r) await refreshRecipes();
   });
   $("teach-continue").addEventListener("click", async () => {
     $("teach-ask").hidden = true;
@@ -450,13 +453,13 @@
     svg.setAttribute("viewBox", `0 0 ${w} ${h}`);
     const img = $("img");
     svg.style.width = img.naturalWidth + "px"; svg.style.height = img.naturalHeight + "px";
-    const fs = Math.max(2, Math.min(w, h) / 22);
     svg.innerHTML = (c.defects || []).map((d, i) => {
       const [t, l, b, r] = d.bbox_px || [0, 0, 0, 0];
       const pad = 0.6;
       return `<rect class="d" data-i="${i}" x="${l - pad}" y="${t - pad}" width="${r - l + 2 * pad}" height="${b - t + 2 * pad}" rx="0.6"/>` +
-        `<text data-i="${i}" x="${r + pad + 0.3}" y="${t + fs * 0.8}" style="font-size:${fs}px">${i}</text>`;
+        `<text data-i="${i}" x="${r + pad + 0.3}" y="${t - pad}" dominant-baseline="hanging">${i}</text>`;
     }).join("");
+    labelSize();
     svg.querySelectorAll("rect.d").forEach((el) => {
       el.addEventListener("mouseenter", () => highlight(+el.dataset.i, false));
       el.addEventListener("mouseleave", () => highlight(S.selected, false));
@@ -467,7 +470,8 @@
   function renderDefects(c) {
     const defects = c.defects || [];
     const failing = new Set();
-    (c.tolerance || []).forEach((t) => (t.failing || t.defects_failing || []).forEach((i) => failing.add(i)));
+    // A tolerance code that failed names the defects it counted: mark their grades.
+    (c.tolerance || []).forEach((t) => { if (t.ok === false) (t.defects || []).forEach((i) => failing.add(i)); });
     $("defect-count").textContent = defects.length;
     $("defect-count").className = "chip " + (defects.length ? "chip-nok" : "chip-ok");
     $("defect-empty").hidden = defects.length > 0;
@@ -483,10 +487,9 @@
       tr.addEventListener("mouseleave", () => highlight(S.selected, false));
       tr.addEventListener("click", () => select(+tr.dataset.i, true));
     });
-    const tol = (c.tolerance || []).map((t) => {
-      const ok = t.ok !== undefined ? t.ok : t.passed;
-      return `<div class="${ok === false ? "bad" : ok ? "good" : ""}">${esc(t.spec || t.code || t.rule || JSON.stringify(t))}${t.text ? " — " + esc(t.text) : ""}</div>`;
-    }).join("");
+    const tol = (c.tolerance || []).map((t) =>
+      `<div class="${t.ok ? "good" : "bad"}">${t.ok ? "✓" : "✗"} ISO 10110 ${esc(t.code)}: ${t.counted} counted, ` +
+      `area ${num(t.area_mm2, 3)} of ${num(t.allowed_area_mm2, 3)} mm²${t.reason ? " — " + esc(t.reason) : ""}</div>`).join("");
     $("tolerance").innerHTML = (c.threshold !== undefined && c.threshold !== null ? `threshold ${num(c.threshold, 4)}` : "") + tol;
   }
 
@@ -526,6 +529,17 @@
     Z.s = s; Z.x = x; Z.y = y;
     $("zoomable").style.transform = `translate(${x}px, ${y}px) scale(${s})`;
     $("zoom-level").textContent = Math.round(100 * s / Z.fit) + "%";
+    labelSize();
+  }
+  /** Defect numbers stay 16 screen px whatever the zoom (the outlines scale, text should not). */
+  function labelSize() {
+    const img = $("img"), shape = S.shown && S.shown.content && S.shown.content.image_shape;
+    if (!shape || !img.naturalWidth) return;
+    const px = Z.s * img.naturalWidth / shape[1];   // screen px per score pixel
+    document.querySelectorAll("#overlay text").forEach((t) => {
+      t.style.fontSize = (16 / px) + "px";
+      t.style.strokeWidth = (3 / px) + "px";
+    });
   }
   function fit() {
     const img = $("img");
@@ -799,16 +813,17 @@
         break;
       }
       case "RecipePrepareProgress":
-        S.prep[d.recipe_id] = { state: "preparing", done: d.done, total: d.total, text: d.text };
-        if (d.recipe_id === S.recipe) { renderTeach(); renderRecipeChip(); }
+        {
+          const sum = S.recipes.find((r) => r.id === d.recipe_id);
+          if (sum) sum.prepare = { state: "preparing", done: d.done, total: d.total, text: d.text };
+          if (d.recipe_id === S.recipe) { renderTeach(); renderRecipeChip(); }
+        }
         break;
       case "RecipePrepared":
-        delete S.prep[d.recipe_id];
         toast(`Recipe ${d.recipe_id} prepared`, "info");
         await refreshRecipes(); refreshSystem();
         break;
       case "RecipePrepareFailed":
-        S.prep[d.recipe_id] = { state: "failed", error: d.error };
         toast(`Preparing ${d.recipe_id} failed`, "", d.error);
         await refreshRecipes();
         break;

@@ -1,0 +1,196 @@
+"""Stability sweeps: where each method breaks when the part, the pose or the bench drift.
+
+For every sweep of the suite (shift, tilt, index, manufacturing variation, noise,
+laser drift, defect size) and every stability variant, the thresholds taught on the
+*nominal* lot are kept and, for each value of the perturbation, a perturbed lot gives
+the reject rate (on defect-free parts: false rejects, except for the index sweep,
+where rejecting is the right answer) and the perturbed defective part gives the
+CNR of its defects and whether they were found.
+
+The *breakdown point* is the first value, in the sweep's order (the suite lists them
+from nominal outwards), where the method stops working: more than
+``BREAKDOWN_FRR`` of the defect-free parts rejected, or the median CNR of the part's
+defects below the Rose criterion, or a defect missed.
+
+Design choice: the perturbation is applied to the scene (pose, object, variation,
+defects) or to the noise model, never to the images, so what breaks is the physics
+the method relies on, exactly as on the bench.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any
+
+import numpy as np
+
+from pipeline.metrics import ROSE_CNR
+from sim.scene import Scene
+from station.evaluation.acquire import DIRECT_METHODS, Acquirer
+from station.evaluation.runner import Progress, VariantRunner, _quiet
+from station.evaluation.suite import NoiseModel, Suite, Sweep
+from station.methods import method_names
+
+__all__ = ["BREAKDOWN_FRR", "perturb_noise", "perturb_scene", "run_stability"]
+
+#: Share of defect-free parts rejected above which a method counts as broken down.
+BREAKDOWN_FRR = 0.1
+
+_RADIUS_KINDS = ("bubble", "absorber", "surface_cut")
+
+
+def perturb_scene(scene: Scene, parameter: str, value: float) -> Scene:
+    """``scene`` with one perturbation applied (see :class:`~station.evaluation.suite.Sweep`).
+
+    ``variation_scale`` scales the lot's variation, so apply it before ``instance``.
+    Noise parameters leave the scene unchanged.
+    """
+    sx, sy, sz = scene.pose.shift_mm
+    tx, ty = scene.pose.tilt_deg
+    if parameter == "shift_x_mm":
+        return scene.with_updates(pose={"shift_mm": (sx + value, sy, sz)})
+    if parameter == "shift_z_mm":
+        return scene.with_updates(pose={"shift_mm": (sx, sy, sz + value)})
+    if parameter == "tilt_deg":
+        return scene.with_updates(pose={"tilt_deg": (tx + value, ty)})
+    if parameter == "ior_rel":
+        return scene.with_updates(object={"ior": scene.object.ior * (1.0 + value)})
+    if parameter == "variation_scale":
+        v = scene.variation.model_dump()
+        return scene.with_updates(variation={k: x * value for k, x in v.items()})
+    if parameter == "defect_radius_mm":
+        defects = [d.model_dump() for d in scene.defects]
+        for d in defects:
+            if d["kind"] in _RADIUS_KINDS:
+                d["radius_mm"] = value
+        return scene.with_updates(defects=defects)
+    if parameter in ("noise_scale", "laser_drift"):
+        return scene
+    raise ValueError(f"unknown sweep parameter {parameter!r}")
+
+
+def perturb_noise(noise: NoiseModel, parameter: str, value: float) -> NoiseModel:
+    """The noise model for one sweep value (photon budget ÷ value², drift = value)."""
+    if parameter == "noise_scale":
+        if value <= 0:
+            raise ValueError(f"noise_scale must be > 0, got {value}")
+        return noise.model_copy(update={"full_well_e": noise.full_well_e / value**2,
+                                        "read_noise_counts": noise.read_noise_counts * value})
+    if parameter == "laser_drift":
+        return noise.model_copy(update={"laser_drift": float(value)})
+    return noise
+
+
+def _breakdown(sweep: Sweep, points: list[dict[str, Any]]) -> dict[str, Any] | None:
+    for p in points:
+        why = []
+        if sweep.parameter != "ior_rel" and p["reject_rate"] > BREAKDOWN_FRR:
+            why.append(f"false-reject rate {p['reject_rate']:.0%} > {BREAKDOWN_FRR:.0%}")
+        if p["cnr_median"] is not None and p["cnr_median"] < ROSE_CNR:
+            why.append(f"median CNR {p['cnr_median']:.2f} < {ROSE_CNR:g}")
+        if p["recall"] is not None and p["recall"] < 1.0:
+            why.append(f"recall {p['recall']:.2f}")
+        if why:
+            return {"value": p["value"], "why": "; ".join(why)}
+    return None
+
+
+async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress,
+                         ) -> dict[str, Any]:
+    suite, family = runner.suite, runner.family
+    good_nominal = family.good_scene()
+    part_nominal = sweep.part.load()
+    points = []
+    for value in sweep.values:
+        progress(f"{sweep.parameter} = {value:g} · {runner.variant.label}")
+        noise = perturb_noise(suite.noise, sweep.parameter, value)
+        if sweep.parameter == "variation_scale":
+            base = perturb_scene(good_nominal, sweep.parameter, value)
+            lot_scenes = [base.instance(family.teach_parts + i) for i in range(sweep.lot_parts)]
+        elif sweep.parameter == "defect_radius_mm":
+            lot_scenes = []  # the lot is unchanged by the defect's size
+        else:
+            lot_scenes = [perturb_scene(good_nominal.instance(family.teach_parts + i),
+                                        sweep.parameter, value) for i in range(sweep.lot_parts)]
+        lot = [await runner.run_part(s, f"sweep-lot-{sweep.parameter}", family.teach_parts + i,
+                                     noise=noise) for i, s in enumerate(lot_scenes)]
+        part_scene = perturb_scene(part_nominal, sweep.parameter, value)
+        part = await runner.run_part(part_scene, f"sweep-part-{sweep.parameter}", 0, noise=noise,
+                                     part_scanner=sweep.part.scanner)
+        cnrs = [d["cnr"] for d in part.defects if d["cnr"] is not None]
+        points.append({
+            "value": value,
+            "reject_rate": float(np.mean([p.verdict == "NOK" for p in lot])) if lot else 0.0,
+            "reasons": sorted({p.reason for p in lot if p.reason})[:3],
+            "cnr_median": float(np.median(cnrs)) if cnrs else None,
+            "cnr": cnrs,
+            "recall": float(np.mean([d["found"] for d in part.defects])) if part.defects
+            else None,
+            "part_verdict": part.verdict,
+            "part_reason": part.reason,
+        })
+    return {"variant": runner.variant.label, "method": runner.variant.method,
+            "points": points, "breakdown": _breakdown(sweep, points)}
+
+
+async def run_stability_async(suite: Suite, *, progress: Progress = _quiet,
+                              acquire_mode: str = "direct") -> dict[str, Any]:
+    """All sweeps of ``suite`` for its stability variants, as one JSON-ready dict."""
+    from station.evaluation.runner import run_variant  # noqa: F401  (same teach path)
+
+    acquirer = Acquirer(suite.noise)
+    labels = set(suite.stability_variants) or {v.label for v in suite.variants}
+    known = set(method_names())
+    missing, sweeps_out = [], []
+    runners: dict[tuple[str, str], VariantRunner] = {}
+    t0 = time.perf_counter()
+    for sweep in suite.sweeps:
+        family = suite.family(sweep.family)
+        curves = []
+        for variant in suite.variants_for(family.name):
+            if variant.label not in labels:
+                continue
+            if variant.method not in known:
+                missing.append({"variant": variant.label, "method": variant.method,
+                                "sweep": sweep.parameter,
+                                "why": "method not registered in station.methods"})
+                continue
+            if variant.method not in DIRECT_METHODS and acquire_mode == "direct":
+                # Device-acquired methods are swept only with --acquire devices: their
+                # teach is a coded series per reference part, minutes per sweep point.
+                missing.append({"variant": variant.label, "method": variant.method,
+                                "sweep": sweep.parameter,
+                                "why": "acquired through the devices; sweep it with "
+                                       "--acquire devices"})
+                continue
+            key = (family.name, variant.label)
+            runner = runners.get(key)
+            if runner is None:
+                runner = VariantRunner(suite, family, variant, acquirer)
+                await runner.teach(progress)
+                runners[key] = runner
+            curves.append(await _sweep_variant(runner, sweep, progress))
+        sweeps_out.append({"parameter": sweep.parameter, "family": family.name,
+                           "part": sweep.part.label, "values": list(sweep.values),
+                           "curves": curves})
+    return {"suite": suite.name, "noise_model": suite.noise.describe(),
+            "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, median CNR < "
+                              f"{ROSE_CNR:g} (Rose) or a defect missed",
+            "sweeps": sweeps_out, "missing": _dedupe(missing),
+            "wall_s": time.perf_counter() - t0}
+
+
+def _dedupe(missing: list[dict[str, str]]) -> list[dict[str, str]]:
+    seen, out = set(), []
+    for m in missing:
+        key = (m["variant"], m["why"])
+        if key not in seen:
+            seen.add(key)
+            out.append({"variant": m["variant"], "method": m["method"], "why": m["why"]})
+    return out
+
+
+def run_stability(suite: Suite, **kwargs: Any) -> dict[str, Any]:
+    """Blocking :func:`run_stability_async`."""
+    return asyncio.run(run_stability_async(suite, **kwargs))

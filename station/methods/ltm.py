@@ -1,0 +1,151 @@
+"""Light-transport-matrix methods ``ltm-count`` and ``ltm-width`` (thesis 4.5, 6.4).
+
+A programmable display behind the part (driven through the generator protocol,
+:class:`drivers.lfg.LfgClient`; in the simulator the ``display`` emitter) and
+the telecentric camera in front of it. The transport matrix is acquired at a
+reduced source resolution — the display divided into ``blocks`` [rows, cols]
+of pixels, each block one source — either by single-source scanning or by
+Hadamard S-matrix multiplexing (about half the blocks lit per image, the
+single-source images recovered by :func:`pipeline.multiplex.demultiplex`).
+Then ScatterCount (Eq. 6.42) or ScatterWidth (Eq. 6.43-6.45) with a threshold
+from the measured noise of one entry.
+
+Recipe ``acquisition`` keys (all optional): those of
+:class:`station.methods.camera.CameraParams` plus ``blocks`` [rows, cols]
+(default [15, 15]), ``mode`` ("hadamard" or "scan"), ``false_per_pixel``
+(expected pure-noise entries above the threshold per camera pixel, default 0.01)
+and ``width`` ("index": Eq. 6.43 literally, or "chebyshev": the spread in blocks).
+
+Design choice: thresholds come from the data (the robust spread of the
+demultiplexed entries, most of which are zero), so the recipe needs no
+teaching; the number of images is printed with the result so the cost of a
+finer source grid is visible (``n = 2^k - 1 >= rows · cols``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.methods.camera import CameraParams, _camera, _lfg, _snap
+
+__all__ = ["LtmCountMethod", "LtmParams", "LtmWidthMethod", "block_mask"]
+
+_OWN_KEYS = ("blocks", "mode", "false_per_pixel", "width")
+
+
+@dataclass(frozen=True)
+class LtmParams:
+    blocks: tuple[int, int] = (15, 15)
+    mode: str = "hadamard"
+    false_per_pixel: float = 0.01
+    width: str = "chebyshev"
+
+    @classmethod
+    def from_recipe(cls, acquisition: dict[str, Any]) -> tuple[LtmParams, CameraParams]:
+        own = {k: v for k, v in acquisition.items() if k in _OWN_KEYS}
+        rest = {k: v for k, v in acquisition.items() if k not in _OWN_KEYS}
+        if "blocks" in own:
+            own["blocks"] = tuple(int(b) for b in own["blocks"])
+        p = cls(**own)
+        if len(p.blocks) != 2 or min(p.blocks) < 1:
+            raise ValueError(f"blocks must be [rows, cols] >= 1, got {list(p.blocks)}")
+        if p.mode not in ("hadamard", "scan"):
+            raise ValueError(f"mode must be 'hadamard' or 'scan', got {p.mode!r}")
+        if p.width not in ("index", "chebyshev"):
+            raise ValueError(f"width must be 'index' or 'chebyshev', got {p.width!r}")
+        return p, CameraParams.from_recipe(rest)
+
+
+def block_mask(on: np.ndarray, blocks: tuple[int, int], display: tuple[int, int]) -> np.ndarray:
+    """Display mask (V, U) lighting the blocks where ``on`` (rows·cols,) is true.
+
+    The display is split as evenly as possible (block edges at ``round(i · V / rows)``).
+    """
+    rows, cols = blocks
+    v_n, u_n = display
+    if rows > v_n or cols > u_n:
+        raise ValueError(f"{rows}x{cols} blocks do not fit a {v_n}x{u_n} display")
+    r_of = (np.arange(v_n) * rows) // v_n
+    c_of = (np.arange(u_n) * cols) // u_n
+    grid = np.asarray(on, bool).reshape(rows, cols)
+    return grid[r_of[:, None], c_of[None, :]]
+
+
+class _LtmMethod:
+    devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
+    needs_teach: ClassVar[bool] = False
+    feature: ClassVar[str] = "count"
+
+    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
+        return {}
+
+    async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
+        from pipeline import multiplex as mx
+
+        lp, cp = LtmParams.from_recipe(recipe.acquisition)
+        lfg = await _lfg(ctx)
+        cam = await _camera(ctx, cp, "display")
+        display = tuple(lfg.info.display)
+        n_src = lp.blocks[0] * lp.blocks[1]
+        patterns = (mx.multiplex_patterns(n_src) if lp.mode == "hadamard"
+                    else np.eye(n_src, dtype=bool))
+        t0 = time.perf_counter()
+        try:
+            await lfg.clear()
+            dark = await _snap(cam, cp)
+            frames = []
+            for row in patterns:
+                await lfg.set_pixels(block_mask(row, lp.blocks, display))
+                frames.append(await _snap(cam, cp))
+        finally:
+            await lfg.clear()
+        t1 = time.perf_counter()
+        images = np.stack(frames)
+        x, y = cp.grid_mm(images.shape[1:])
+        return Acquisition(
+            data={"images": images, "dark": dark}, x_mm=x, y_mm=y,
+            meta={"mode": lp.mode, "blocks": list(lp.blocks), "images": int(len(frames)) + 1,
+                  "exposure_us": cp.exposure_us},
+            timings_s={"acquisition": t1 - t0, "transfer": 0.0},
+        )
+
+    def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
+        from pipeline import ltm
+        from pipeline import multiplex as mx
+
+        lp, _ = LtmParams.from_recipe(recipe.acquisition)
+        images, dark = acq.data["images"], acq.data["dark"]
+        n_src = lp.blocks[0] * lp.blocks[1]
+        if lp.mode == "hadamard":
+            transport, sigma = mx.transport_from_multiplexed(images, n_src, dark=dark)
+        else:
+            transport, sigma = mx.transport_from_scan(images, dark=dark)
+        h, w = images.shape[1:]
+        t = ltm.noise_threshold(sigma, n_src, false_per_pixel=lp.false_per_pixel)
+        t = max(t, 1e-6)
+        sc, sw = ltm.scatter_features(transport, t, image_shape=(h, w),
+                                      emitter_shape=lp.blocks, width=lp.width)
+        # Camera pixels that receive light at all: the part and the free field.
+        mask = sc > 0
+        score = sc if self.feature == "count" else sw
+        reason = None if mask.any() else "no light reaches the camera"
+        return Processed(score=score.astype(np.float32), x_mm=acq.x_mm, y_mm=acq.y_mm,
+                         mask=mask, reason=reason,
+                         images={"scatter_count": sc, "scatter_width": sw})
+
+
+@register
+class LtmCountMethod(_LtmMethod):
+    name: ClassVar[str] = "ltm-count"
+    feature: ClassVar[str] = "count"
+
+
+@register
+class LtmWidthMethod(_LtmMethod):
+    name: ClassVar[str] = "ltm-width"
+    feature: ClassVar[str] = "width"
