@@ -173,7 +173,7 @@ class GenICamCamera:
             )
         try:
             async with asyncio.timeout(timeout_s):
-                info = await self._call(self._connect_blocking, timeout_s)
+                info = await self._call(self._connect_blocking)
         except TimeoutError as exc:
             # The worker may still finish; close() then releases what it opened.
             raise self._err(
@@ -196,7 +196,7 @@ class GenICamCamera:
             )
         return info
 
-    def _connect_blocking(self, timeout_s: float) -> CameraInfo:
+    def _connect_blocking(self) -> CameraInfo:
         for f in self.cti_files:
             if not Path(f).is_file():
                 raise self._err(

@@ -21,7 +21,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
 import logging
 from dataclasses import dataclass
@@ -199,13 +198,12 @@ class LfgClient:
         tasks = [t for t in (self._heartbeat_task, self._reader_task) if t is not None]
         self._heartbeat_task = self._reader_task = None
         current = asyncio.current_task()
-        for task in tasks:
-            if task is not current:
-                task.cancel()
-        for task in tasks:
-            if task is not current:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await task
+        others = [t for t in tasks if t is not current]
+        for task in others:
+            task.cancel()
+        if others:
+            # wait() neither raises the tasks' errors nor swallows our own cancellation.
+            await asyncio.wait(others)
         transport, self._transport = self._transport, None
         if transport is not None:
             await transport.close()
