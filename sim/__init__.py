@@ -19,6 +19,8 @@ _LAZY = {
     "ScannerRender": "sim.render",
     "CameraRender": "sim.render",
     "EMITTERS": "sim.render",
+    "SETUPS": "sim.render",
+    "render_setup": "sim.render",
 }
 
 __all__ = sorted(_LAZY)

@@ -458,13 +458,14 @@ def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_de
 
 @njit(cache=True, nogil=True, parallel=True)
 def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-                        x0, y0, cw, ch, M, N, z0, zf, rays, tmax, J, K, fresnel):
+                        x0, y0, cw, ch, M, N, m0, m1, z0, zf, rays, tmax, J, K, fresnel):
     """Per-ray results of a collimated flood, for the 4f light-field camera.
 
-    Returns per ray: input cell, output cell (-1: lost), bin (-1: outside the
-    detector), power, tangents, whether it met the part, defect bits.
+    Input rows ``m0 <= m < m1`` of the M×N cells. Returns per ray: input cell,
+    output cell (-1: lost), bin (-1: outside the detector), power, tangents,
+    whether it met the part, defect bits.
     """
-    total = M * N * rays
+    total = (m1 - m0) * N * rays
     cell_in = np.empty(total, np.int64)
     cell_out = np.full(total, -1, np.int64)
     bins = np.full(total, -1, np.int64)
@@ -473,11 +474,12 @@ def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br, pr
     hit = np.zeros(total, np.bool_)
     touched = np.zeros(total, np.int64)
     side = max(1, int(math.sqrt(rays)))
-    for idx in prange(M * N):
-        m = idx // N
-        n = idx - m * N
+    for loc in prange((m1 - m0) * N):
+        m = m0 + loc // N
+        n = loc - (m - m0) * N
+        idx = m * N + n
         for r in range(rays):
-            q = idx * rays + r
+            q = loc * rays + r
             cell_in[q] = idx
             if rays == side * side:  # regular sub-grid
                 fu = ((r % side) + 0.5) / side
@@ -585,21 +587,23 @@ def _emit(em, ox, oy, oz, dx, dy, dz):
 
 @njit(cache=True, nogil=True, parallel=True)
 def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-                  H, W, pitch, tan_acc, z_start, spp, em, fresnel):
-    """Back-trace the rays of sight of a telecentric camera to the emitter.
+                  H, W, m0, m1, pitch, tan_acc, z_start, spp, em, fresnel):
+    """Back-trace the rays of sight of camera rows ``m0 <= m < m1`` to the emitter.
 
-    Returns emitter pixel (H*W, spp) int64 (-1: none), weight float32, the
+    Returns emitter pixel ((m1 - m0)*W, spp) int64 (-1: none), weight float32, the
     per-pixel fraction of rays that met the part and per-pixel defect bits.
     """
-    idx_out = np.full((H * W, spp), -1, np.int64)
-    w_out = np.zeros((H * W, spp), np.float32)
-    hits = np.zeros(H * W, np.float64)
-    touched = np.zeros(H * W, np.int64)
+    P = (m1 - m0) * W
+    idx_out = np.full((P, spp), -1, np.int64)
+    w_out = np.zeros((P, spp), np.float32)
+    hits = np.zeros(P, np.float64)
+    touched = np.zeros(P, np.int64)
     x0 = -W * pitch / 2.0
     y0 = -H * pitch / 2.0
-    for p in prange(H * W):
-        m = p // W
-        n = p - m * W
+    for loc in prange(P):
+        m = m0 + loc // W
+        n = loc - (m - m0) * W
+        p = m * W + n
         # per-pixel rotation of a 4-D low-discrepancy sequence (deterministic)
         h = _mix(np.int64(p), np.int64(977))
         r1, r2 = _unit(h), _unit(_mix(h, np.int64(1)))
@@ -629,10 +633,10 @@ def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_def
                 continue
             e, wt = _emit(em, res[0], res[1], res[2], res[3], res[4], res[5])
             if e >= 0:
-                idx_out[p, s] = e
-                w_out[p, s] = np.float32(wt * res[6] / spp)
-        hits[p] = nh / spp
-        touched[p] = tb
+                idx_out[loc, s] = e
+                w_out[loc, s] = np.float32(wt * res[6] / spp)
+        hits[loc] = nh / spp
+        touched[loc] = tb
     return idx_out, w_out, hits, touched
 
 

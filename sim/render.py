@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,10 +28,14 @@ from sim import cache as _cache
 from sim._compile import Compiled, compile_scene, rot_xy
 from sim.scene import CameraSetup, ScannerSetup, Scene, load_scene
 
-__all__ = ["EMITTERS", "CameraRender", "DefectTruth", "ScannerRender", "render_camera",
-           "render_scanner"]
+__all__ = ["EMITTERS", "SETUPS", "CameraRender", "DefectTruth", "ScannerRender",
+           "render_camera", "render_scanner", "render_setup"]
 
 EMITTERS = ("area", "collimated", "display", "schlieren", "lfg")
+#: setup names of :func:`render_setup` (``station render SCENE --setup S``)
+SETUPS = ("scanner", "lf4f", *EMITTERS)
+
+Progress = Callable[[int, int], None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,6 +211,7 @@ def render_scanner(
     sampling: str | None = None,
     fresnel: bool | None = None,
     cache: bool = True,
+    progress: Progress | None = None,
 ) -> ScannerRender:
     """Render the deflection map of a scene with the laser deflection scanner.
 
@@ -233,6 +239,9 @@ def render_scanner(
         Apply Fresnel transmission losses at every refraction.
     cache : bool
         Read and write the on-disk cache.
+    progress : callable, optional
+        ``progress(lines_done, lines_total)`` after each block of lines (renders in ~20
+        blocks when given; not called on a cache hit).
 
     Returns
     -------
@@ -256,7 +265,7 @@ def render_scanner(
     path = _cache.cache_path("scanner", scene.name, key)
     arrays = _cache.load(path) if cache else None
     if arrays is None:
-        arrays = _scanner_arrays(scene, setup)
+        arrays = _scanner_arrays(scene, setup, progress)
         if cache:
             _cache.save(path, arrays)
     return ScannerRender(
@@ -267,7 +276,14 @@ def render_scanner(
         scene_hash=scene.hash(), sampling=setup.sampling, setup=setup_json)
 
 
-def _scanner_arrays(scene: Scene, s: ScannerSetup) -> dict[str, np.ndarray]:
+def _chunks(rows: int, progress: Progress | None) -> list[tuple[int, int]]:
+    """Row ranges to render in turn: one when nobody watches, ~20 for a progress bar."""
+    step = rows if progress is None else max(1, math.ceil(rows / 20))
+    return [(a, min(rows, a + step)) for a in range(0, rows, step)]
+
+
+def _scanner_arrays(scene: Scene, s: ScannerSetup,
+                    progress: Progress | None = None) -> dict[str, np.ndarray]:
     c = compile_scene(scene)
     M, N = s.spatial
     J, K = s.angular
@@ -275,30 +291,47 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup) -> dict[str, np.ndarray]:
     ys = _centres(M, s.field_mm[1])
     tmax = math.tan(math.radians(s.max_angle_deg))
     z0 = float(c.bound_center[2] - c.bound_radius - 1.0)
+    chunks = _chunks(M, progress)
     if s.sampling == "beam":
-        dm, wsum, inten, hits, touched = _tracer.scanner_kernel(
-            *_kernel_args(c), xs, ys, z0, s.beam_diameter_mm / 2, s.rays_per_beam, tmax, J, K,
-            s.fresnel)
+        parts = []
+        for a, b in chunks:
+            parts.append(_tracer.scanner_kernel(
+                *_kernel_args(c), xs, ys[a:b], z0, s.beam_diameter_mm / 2, s.rays_per_beam,
+                tmax, J, K, s.fresnel))
+            if progress is not None:
+                progress(b, M)
+        dm, wsum, inten, hits, touched = (np.concatenate([p[i] for p in parts])
+                                          for i in range(5))
         dil = s.beam_diameter_mm / 2
     else:
         cw, ch = s.field_mm[0] / N, s.field_mm[1] / M
-        cin, cout, bins, pw, tan, hit, ray_bits = _tracer.object_plane_kernel(
-            *_kernel_args(c), float(xs[0] - cw / 2), float(ys[0] - ch / 2), cw, ch, M, N, z0,
-            float(s.focus_z_mm), s.rays_per_beam, tmax, J, K, s.fresnel)
-        ok = bins >= 0
-        dm = np.bincount(cout[ok] * (J * K) + bins[ok], weights=pw[ok],
-                         minlength=M * N * J * K).reshape(M, N, J, K).astype(np.float32)
-        inten = np.bincount(cout[ok], weights=pw[ok], minlength=M * N).reshape(M, N)
-        wsum = np.stack([np.bincount(cout[ok], weights=pw[ok] * tan[ok, i], minlength=M * N)
-                         for i in range(2)], -1).reshape(M, N, 2)
-        hits = np.bincount(cin, weights=hit.astype(float), minlength=M * N).reshape(
-            M, N) / s.rays_per_beam
-        dil = 0.5 * math.hypot(cw, ch)
-        # the 4f camera sees a defect in the cell where the touched ray crosses the focus
+        dm = np.zeros(M * N * J * K)
+        inten = np.zeros(M * N)
+        wsum = np.zeros((2, M * N))
+        hits = np.zeros(M * N)
         touched = np.zeros(M * N, np.int64)
-        sel = (ray_bits != 0) & (cout >= 0)
-        np.bitwise_or.at(touched, cout[sel], ray_bits[sel])
+        for a, b in chunks:
+            cin, cout, bins, pw, tan, hit, ray_bits = _tracer.object_plane_kernel(
+                *_kernel_args(c), float(xs[0] - cw / 2), float(ys[0] - ch / 2), cw, ch, M, N,
+                a, b, z0, float(s.focus_z_mm), s.rays_per_beam, tmax, J, K, s.fresnel)
+            ok = bins >= 0
+            dm += np.bincount(cout[ok] * (J * K) + bins[ok], weights=pw[ok],
+                              minlength=M * N * J * K)
+            inten += np.bincount(cout[ok], weights=pw[ok], minlength=M * N)
+            for i in range(2):
+                wsum[i] += np.bincount(cout[ok], weights=pw[ok] * tan[ok, i], minlength=M * N)
+            hits += np.bincount(cin, weights=hit.astype(float), minlength=M * N)
+            # the 4f camera sees a defect in the cell where the touched ray crosses the focus
+            sel = (ray_bits != 0) & (cout >= 0)
+            np.bitwise_or.at(touched, cout[sel], ray_bits[sel])
+            if progress is not None:
+                progress(b, M)
+        dm = dm.reshape(M, N, J, K)
+        inten = inten.reshape(M, N)
+        wsum = np.moveaxis(wsum, 0, -1).reshape(M, N, 2)
+        hits = hits.reshape(M, N) / s.rays_per_beam
         touched = touched.reshape(M, N)
+        dil = 0.5 * math.hypot(cw, ch)
     psd = np.where(inten[..., None] > 0, wsum / np.maximum(inten[..., None], 1e-300), 0.0)
     object_mask = hits >= 0.5
     truth = _truth(c, xs, ys, dil, object_mask, touched)
@@ -375,6 +408,7 @@ def render_camera(
     acceptance_deg: float | None = None,
     fresnel: bool | None = None,
     cache: bool = True,
+    progress: Progress | None = None,
 ) -> CameraRender:
     """Render the light transport matrix of a telecentric camera and an emitter.
 
@@ -389,6 +423,8 @@ def render_camera(
         rays of sight per pixel, half-angle accepted by the telecentric stop.
     cache : bool
         Read and write the on-disk cache.
+    progress : callable, optional
+        ``progress(rows_done, rows_total)`` after each block of camera rows.
 
     Returns
     -------
@@ -416,7 +452,7 @@ def render_camera(
     em, eshape, info = _emitter(scene, emitter)
     arrays = _cache.load(path) if cache else None
     if arrays is None:
-        arrays = _camera_arrays(scene, cam, em, eshape)
+        arrays = _camera_arrays(scene, cam, em, eshape, progress)
         if cache:
             _cache.save(path, arrays)
     H, W = cam.shape
@@ -429,15 +465,21 @@ def render_camera(
         emitter=info, emitter_kind=emitter, scene_hash=scene.hash(), setup=setup_json)
 
 
-def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray,
-                   eshape: tuple[int, int]) -> dict[str, np.ndarray]:
+def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray, eshape: tuple[int, int],
+                   progress: Progress | None = None) -> dict[str, np.ndarray]:
     c = compile_scene(scene)
     H, W = cam.shape
     P = eshape[0] * eshape[1]
     z_start = float(max(c.bound_center[2] + c.bound_radius + 1.0, 1.0))
-    idx, w, hits, touched = _tracer.camera_kernel(
-        *_kernel_args(c), H, W, cam.pixel_mm, math.tan(math.radians(cam.acceptance_deg)),
-        z_start, cam.samples_per_pixel, em, cam.fresnel)
+    parts = []
+    for a, b in _chunks(H, progress):
+        parts.append(_tracer.camera_kernel(
+            *_kernel_args(c), H, W, a, b, cam.pixel_mm,
+            math.tan(math.radians(cam.acceptance_deg)), z_start, cam.samples_per_pixel, em,
+            cam.fresnel))
+        if progress is not None:
+            progress(b, H)
+    idx, w, hits, touched = (np.concatenate([p[i] for p in parts]) for i in range(4))
     rows = np.repeat(np.arange(H * W, dtype=np.int64), cam.samples_per_pixel)
     flat = idx.ravel()
     ok = flat >= 0
@@ -452,3 +494,30 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray,
     return {"t_data": T.data.astype(np.float32), "t_indices": T.indices.astype(np.int32),
             "t_indptr": T.indptr.astype(np.int64), "x_mm": xs, "y_mm": ys,
             "object_mask": object_mask, **_truth_arrays(truth, (H, W))}
+
+
+def render_setup(scene: Scene | str | dict, setup: str = "scanner", *, cache: bool = True,
+                 progress: Progress | None = None) -> ScannerRender | CameraRender:
+    """Render one named setup with the scene's own settings (what ``station render`` runs).
+
+    Parameters
+    ----------
+    scene : Scene, path, YAML text or dict
+    setup : str
+        ``"scanner"`` (laser deflection scanner), ``"lf4f"`` (4f light-field camera: the
+        scanner block with ``sampling="object_plane"``) or a camera emitter name
+        (:data:`EMITTERS`).
+    cache, progress
+        As for :func:`render_scanner`.
+
+    Returns
+    -------
+    ScannerRender or CameraRender
+    """
+    if setup == "scanner":
+        return render_scanner(scene, cache=cache, progress=progress)
+    if setup == "lf4f":
+        return render_scanner(scene, sampling="object_plane", cache=cache, progress=progress)
+    if setup in EMITTERS:
+        return render_camera(scene, setup, cache=cache, progress=progress)
+    raise ValueError(f"render_setup: setup {setup!r} is not one of {SETUPS}")

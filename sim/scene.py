@@ -438,7 +438,7 @@ class LfgEmitter(_Model):
     lens_diameter_mm: Pos = 0.645
     f_ml_mm: Pos = 3.0
     display: tuple[int, int] = (600, 600)  # V rows, U cols
-    display_pixel_mm: Pos = 0.065
+    display_pixel_mm: Pos = 0.0645  # ~10 pixels per lens, not a whole number (3.3)
     display_offset_mm: Vec2 = (0.0, 0.0)  # display centre relative to the array centre
     rotation_deg: float = 0.0  # in-plane rotation of the array relative to the display
     tilt_deg: Vec2 = (0.0, 0.0)  # whole generator about x then y

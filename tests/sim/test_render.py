@@ -240,3 +240,35 @@ def test_schlieren_pixel_encodes_the_deflection():
     sel = np.abs(cam_x) < 6
     slope = np.polyfit(cam_x[sel], disp_x[sel], 1, w=T.data[sel])[0]
     assert slope == pytest.approx(-e["focal_mm"] / 50.0, rel=0.1)
+
+
+def test_progress_blocks_give_the_same_render():
+    calls = []
+    scene = {"object": LENS, "defects": [{"kind": "bubble", "center_mm": [1, 1, 0],
+                                          "radius_mm": 0.5}]}
+    kw = {"spatial": (23, 17), "field_mm": (20, 20), "rays_per_beam": 4, "cache": False}
+    a = sim.render_scanner(scene, **kw)
+    b = sim.render_scanner(scene, **kw, progress=lambda d, t: calls.append((d, t)))
+    np.testing.assert_array_equal(a.deflection_map, b.deflection_map)
+    np.testing.assert_array_equal(a.truth[0].mask, b.truth[0].mask)
+    assert calls[-1] == (23, 23) and len(calls) > 5
+    assert [d for d, _ in calls] == sorted(d for d, _ in calls)
+    f = sim.render_scanner(scene, **kw, sampling="object_plane")
+    g = sim.render_scanner(scene, **kw, sampling="object_plane", progress=lambda d, t: None)
+    np.testing.assert_allclose(f.deflection_map, g.deflection_map, atol=1e-6)
+    cam = {**scene, "camera": {"shape": [15, 9], "pixel_mm": 1.0, "samples_per_pixel": 4}}
+    calls.clear()
+    c = sim.render_camera(cam, "display", cache=False)
+    d = sim.render_camera(cam, "display", cache=False, progress=lambda d, t: calls.append(d))
+    assert (c.transport != d.transport).nnz == 0 and calls[-1] == 15
+
+
+def test_render_setup_names():
+    scene = {"object": LENS, "scanner": {"spatial": [6, 6], "rays_per_beam": 1},
+             "camera": {"shape": [6, 6], "samples_per_pixel": 1}}
+    assert sim.SETUPS == ("scanner", "lf4f", *sim.EMITTERS)
+    assert sim.render_setup(scene, "scanner", cache=False).sampling == "beam"
+    assert sim.render_setup(scene, "lf4f", cache=False).sampling == "object_plane"
+    assert sim.render_setup(scene, "schlieren", cache=False).emitter_kind == "schlieren"
+    with pytest.raises(ValueError, match="setup 'xray'"):
+        sim.render_setup(scene, "xray")
