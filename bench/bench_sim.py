@@ -37,12 +37,12 @@ def run(quick: bool) -> str:
 
     n = 64 if quick else 256
     scene = sim.load_scene("lens-biconvex-bubble")
-    t, r = _timed(lambda: sim.render_scanner(scene, spatial=(n, n), angular=(9, 9),
+    t, _ = _timed(lambda: sim.render_scanner(scene, spatial=(n, n), angular=(9, 9),
                                              rays_per_beam=16, cache=False))
     rays = n * n * 16
     rows.append((f"scanner {n}×{n}×9×9, 16 rays/beam (lens, 2 bubbles)", t,
                  f"{rays / t / 1e6:.1f} M rays/s", "—", "≤ 60 s"))
-    t, r = _timed(lambda: sim.render_scanner(scene, spatial=(n, n), angular=(9, 9),
+    t, _ = _timed(lambda: sim.render_scanner(scene, spatial=(n, n), angular=(9, 9),
                                              rays_per_beam=16, sampling="object_plane",
                                              cache=False))
     rows.append((f"4f light-field camera {n}×{n}×9×9, 16 rays/cell", t,
