@@ -182,14 +182,19 @@ def quadratic_gradient_rows(y, out, row0):  # pragma: no cover - compiled
     # y: (R + 2, N, n) transformed rows y = vec(a) @ W for map rows
     # row0 - 1 .. row0 + R; writes out[row0 + i, 1:N-1] for i in 0..R-1.
     # CMD of a neighbour pair is the squared distance of their y vectors.
+    # Sums run in y's dtype (float32 for float32/uint16 maps: twice the SIMD
+    # width, error ~1e-6 relative), the final norm in float64.
     R2, N, n = y.shape
+    zero = np.zeros(1, y.dtype)[0]
     for i in prange(R2 - 2):
         for c in range(1, N - 1):
-            dm = 0.0
-            dn = 0.0
+            dm = zero
+            dn = zero
             for q in range(n):
-                u = np.float64(y[i + 2, c, q]) - np.float64(y[i, c, q])
-                v = np.float64(y[i + 1, c + 1, q]) - np.float64(y[i + 1, c - 1, q])
+                u = y[i + 2, c, q] - y[i, c, q]
+                v = y[i + 1, c + 1, q] - y[i + 1, c - 1, q]
                 dm += u * u
                 dn += v * v
-            out[row0 + i, c] = 0.5 * np.sqrt(dm * dm + dn * dn)
+            dm64 = np.float64(dm)
+            dn64 = np.float64(dn)
+            out[row0 + i, c] = 0.5 * np.sqrt(dm64 * dm64 + dn64 * dn64)

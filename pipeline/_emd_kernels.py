@@ -11,9 +11,11 @@ shortest paths in primal-dual form:
 - node potentials keep every residual reduced cost >= 0 (costs are +-1 and the
   potentials integers, so reduced costs are exact integers);
 - one Dijkstra per phase raises the potentials up to the nearest deficit;
-- within a phase, depth-first augmentations along zero-reduced-cost arcs move
-  as much mass as the admissible graph carries; nodes from which a search
-  failed stay dead for the rest of the phase.
+- within a phase, a blocking flow on the zero-reduced-cost (admissible) arcs
+  moves as much mass as they carry, Dinic style: a reverse BFS gives every
+  node its admissible distance to a deficit, and depth-first augmentations
+  follow arcs one level down with persistent current-arc pointers, so no arc
+  is scanned twice per round.
 
 The number of phases is bounded by the grid's diameter (J + K), and each phase
 costs O(n^2) at most, so a 9 x 9 pair takes microseconds.
@@ -52,29 +54,28 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
 
     ``excess`` is consumed; ``ws`` is the scratch tuple from ``alloc_workspace``.
     """
-    flow, pi, dist, done, dead, vis, it, pnode, pdir, head, pool_node, pool_next = ws
+    flow, pi, dist, done, level, queue, it, pnode, pdir, head, pool_node, pool_next, nbr = ws
     n = J * K
     for u in range(n):
         pi[u] = 0
-        vis[u] = 0
         for d in range(4):
             flow[u, d] = 0.0
-    stamp = 0
     while True:
         # --- Dijkstra from every remaining source, stop at the first deficit
         # node. Reduced costs are small non-negative integers, so a circular
         # bucket queue (Dial) of C + 1 buckets replaces the heap: O(arcs + C).
-        cmax = 0
+        # Every reduced cost c + pi[u] - pi[v] is at most 1 + (max pi - min pi):
+        # a bound from one pass over the nodes instead of all arcs.
+        pmax = pi[0]
+        pmin = pi[0]
         for u in range(n):
             done[u] = False
-            dead[u] = False
             dist[u] = _INF
-            for d in range(4):
-                v = _neighbour(u, d, J, K)
-                if v >= 0:
-                    rc = (-1 if flow[v, d ^ 1] > 0.0 else 1) + pi[u] - pi[v]
-                    if rc > cmax:
-                        cmax = rc
+            if pi[u] > pmax:
+                pmax = pi[u]
+            elif pi[u] < pmin:
+                pmin = pi[u]
+        cmax = 1 + pmax - pmin
         nb = cmax + 1
         if nb > head.shape[0]:
             head = np.empty(nb, np.int64)
@@ -110,7 +111,7 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
                 reach = cur
                 break
             for d in range(4):
-                v = _neighbour(u, d, J, K)
+                v = nbr[u, d]
                 if v < 0 or done[v]:
                     continue
                 cost = -1 if flow[v, d ^ 1] > 0.0 else 1
@@ -127,66 +128,97 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
             break  # unbalanced input: nothing more can be routed
         for u in range(n):
             pi[u] += dist[u] if dist[u] < reach else reach
-        # --- augment along admissible (zero reduced cost) arcs.
-        for s in range(n):
-            while excess[s] > _EPS and not dead[s]:
-                stamp += 1
-                depth = 0
-                pnode[0] = s
-                vis[s] = stamp
-                it[s] = 0
-                found = False
-                while depth >= 0:
-                    u = pnode[depth]
-                    if depth > 0 and excess[u] < -_EPS:
-                        found = True
+        # --- augment along admissible (zero reduced cost) arcs, Dinic style:
+        # levels = admissible distance to the nearest deficit (reverse BFS), so
+        # every search step moves one level closer to a deficit; arcs are
+        # scanned with persistent current-arc pointers (the level graph is a
+        # DAG, and augmenting only removes arcs from it or adds arcs upwards).
+        while True:
+            for u in range(n):
+                level[u] = -1
+            qh = 0
+            qt = 0
+            unlabelled = 0
+            for u in range(n):
+                if excess[u] < -_EPS:
+                    level[u] = 0
+                    queue[qt] = u
+                    qt += 1
+                elif excess[u] > _EPS:
+                    unlabelled += 1
+            # BFS runs level by level; once every source has its level, all
+            # nodes on shortest admissible paths from them are labelled too.
+            while qh < qt and unlabelled > 0:
+                v = queue[qh]
+                qh += 1
+                for e in range(4):
+                    u = nbr[v, e]
+                    if u < 0 or level[u] >= 0:
+                        continue
+                    # arc u -> v; its reverse carries flow[v, e]
+                    cost = -1 if flow[v, e] > 0.0 else 1
+                    if cost + pi[u] - pi[v] == 0:
+                        level[u] = level[v] + 1
+                        queue[qt] = u
+                        qt += 1
+                        if excess[u] > _EPS:
+                            unlabelled -= 1
+            any_path = False
+            for u in range(n):
+                it[u] = 0
+                if excess[u] > _EPS and level[u] > 0:
+                    any_path = True
+            if not any_path:
+                break
+            for s in range(n):
+                while excess[s] > _EPS and level[s] > 0:
+                    depth = 0
+                    pnode[0] = s
+                    found = False
+                    while depth >= 0:
+                        u = pnode[depth]
+                        if depth > 0 and excess[u] < -_EPS:
+                            found = True
+                            break
+                        advanced = False
+                        while it[u] < 4:
+                            d = it[u]
+                            v = nbr[u, d]
+                            if v >= 0 and level[v] == level[u] - 1 and level[v] >= 0:
+                                cost = -1 if flow[v, d ^ 1] > 0.0 else 1
+                                if cost + pi[u] - pi[v] == 0:
+                                    pdir[depth] = d
+                                    depth += 1
+                                    pnode[depth] = v
+                                    advanced = True
+                                    break
+                            it[u] += 1
+                        if not advanced:
+                            level[u] = -1  # dead end for this round
+                            depth -= 1
+                            if depth >= 0:
+                                it[pnode[depth]] += 1
+                    if not found:
                         break
-                    advanced = False
-                    while it[u] < 4:
-                        d = it[u]
-                        it[u] += 1
-                        v = _neighbour(u, d, J, K)
-                        if v < 0 or vis[v] == stamp or dead[v]:
-                            continue
-                        cost = -1 if flow[v, d ^ 1] > 0.0 else 1
-                        if cost + pi[u] - pi[v] != 0:
-                            continue
-                        vis[v] = stamp
-                        it[v] = 0
-                        pdir[depth] = d
-                        depth += 1
-                        pnode[depth] = v
-                        advanced = True
-                        break
-                    if not advanced:
-                        depth -= 1
-                if not found:
-                    # Everything this search reached cannot reach a deficit now.
-                    for v in range(n):
-                        if vis[v] == stamp:
-                            dead[v] = True
-                    break
-                t = pnode[depth]
-                delta = min(excess[s], -excess[t])
-                for i in range(depth):
-                    u = pnode[i]
-                    v = pnode[i + 1]
-                    back = flow[v, pdir[i] ^ 1]
-                    if back > 0.0 and back < delta:
-                        delta = back
-                for i in range(depth):
-                    u = pnode[i]
-                    v = pnode[i + 1]
-                    d = pdir[i]
-                    back = flow[v, d ^ 1]
-                    if back > 0.0:
-                        # The cancelling arc: undo flow instead of adding new flow.
-                        rest = back - delta
-                        flow[v, d ^ 1] = rest if rest > _EPS * 1e-3 else 0.0
-                    else:
-                        flow[u, d] += delta
-                excess[s] -= delta
-                excess[t] += delta
+                    t = pnode[depth]
+                    delta = min(excess[s], -excess[t])
+                    for i in range(depth):
+                        back = flow[pnode[i + 1], pdir[i] ^ 1]
+                        if back > 0.0 and back < delta:
+                            delta = back
+                    for i in range(depth):
+                        u = pnode[i]
+                        v = pnode[i + 1]
+                        d = pdir[i]
+                        back = flow[v, d ^ 1]
+                        if back > 0.0:
+                            # The cancelling arc: undo flow instead of adding new flow.
+                            rest = back - delta
+                            flow[v, d ^ 1] = rest if rest > _EPS * 1e-3 else 0.0
+                        else:
+                            flow[u, d] += delta
+                    excess[s] -= delta
+                    excess[t] += delta
     cost = 0.0
     for u in range(n):
         for d in range(4):
@@ -195,39 +227,66 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def alloc_workspace(n):  # pragma: no cover - compiled
+def alloc_workspace(J, K):  # pragma: no cover - compiled
+    n = J * K
+    # Neighbour table: the searches look neighbours up thousands of times per
+    # pair, an integer division each when computed on the fly.
+    nbr = np.empty((n, 4), np.int64)
+    for u in range(n):
+        for d in range(4):
+            nbr[u, d] = _neighbour(u, d, J, K)
     return (
-        np.empty((n, 4)),
-        np.empty(n, np.int64),
-        np.empty(n, np.int64),
-        np.empty(n, np.bool_),
-        np.empty(n, np.bool_),
-        np.empty(n, np.int64),
-        np.empty(n, np.int64),
-        np.empty(n + 1, np.int64),
-        np.empty(n + 1, np.int64),
-        np.empty(2 * n + 8, np.int64),
+        np.empty((n, 4)),  # flow per node and direction
+        np.empty(n, np.int64),  # potentials
+        np.empty(n, np.int64),  # Dijkstra distances
+        np.empty(n, np.bool_),  # Dijkstra done
+        np.empty(n, np.int64),  # level: admissible distance to a deficit
+        np.empty(n, np.int64),  # BFS queue
+        np.empty(n, np.int64),  # current-arc pointers
+        np.empty(n + 1, np.int64),  # path nodes
+        np.empty(n + 1, np.int64),  # path directions
+        np.empty(2 * n + 8, np.int64),  # bucket heads
         np.empty(5 * n + 1, np.int64),
         np.empty(5 * n + 1, np.int64),
+        nbr,
     )
+
+
+# emd_pair status codes: the public wrapper turns them into ValueErrors, so
+# the checks cost one pass inside the kernel instead of several numpy calls.
+STATUS_OK = 0
+STATUS_NOT_FINITE = 1
+STATUS_NEGATIVE = 2
+STATUS_EMPTY_F = 3
+STATUS_EMPTY_H = 4
 
 
 @njit(cache=True, nogil=True)
 def emd_pair(f, h):  # pragma: no cover - compiled
-    # f, h: (J, K) non-negative with positive sums; normalised here (Eq. 6.8).
+    # f, h: (J, K) any real dtype; normalised here (Eq. 6.8). Returns (cost, status).
     J, K = f.shape
     n = J * K
     sf = 0.0
     sh = 0.0
     for j in range(J):
         for k in range(K):
-            sf += f[j, k]
-            sh += h[j, k]
+            a = np.float64(f[j, k])
+            b = np.float64(h[j, k])
+            if not (np.isfinite(a) and np.isfinite(b)):
+                return 0.0, STATUS_NOT_FINITE
+            if a < 0.0 or b < 0.0:
+                return 0.0, STATUS_NEGATIVE
+            sf += a
+            sh += b
+    if not sf > 0.0:
+        return 0.0, STATUS_EMPTY_F
+    if not sh > 0.0:
+        return 0.0, STATUS_EMPTY_H
     excess = np.empty(n)
     for j in range(J):
         for k in range(K):
-            excess[j * K + k] = f[j, k] / sf - h[j, k] / sh
-    return emd_l1_work(excess, J, K, alloc_workspace(n))
+            excess[j * K + k] = np.float64(f[j, k]) / sf - np.float64(h[j, k]) / sh
+    return emd_l1_work(excess, J, K, alloc_workspace(J, K)), STATUS_OK
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -253,7 +312,7 @@ def emd_gradient(a, out):  # pragma: no cover - compiled
     M, N, J, K = a.shape
     n = J * K
     for m in prange(1, M - 1):
-        ws = alloc_workspace(n)
+        ws = alloc_workspace(J, K)
         excess = np.empty(n)
         for c in range(1, N - 1):
             dm = 0.0

@@ -26,7 +26,7 @@ from functools import lru_cache
 import numpy as np
 
 from pipeline import _cmd_kernels, _emd_kernels
-from pipeline._validate import check_histogram_pair, check_nonnegative
+from pipeline._validate import check_histogram_pair
 
 __all__ = ["cmd", "cmd_factor", "cmd_reference", "emd", "euclidean", "fastcmd"]
 
@@ -126,16 +126,21 @@ def emd(f, h) -> float:
     >>> emd(f, h)
     3.0
     """
-    f, h = check_histogram_pair(f, h)
-    check_nonnegative(f, "f")
-    check_nonnegative(h, "h")
-    for name, x in (("f", f), ("h", h)):
-        if not x.sum() > 0:
-            raise ValueError(
-                f"{name}: sums to {x.sum()!r}; the EMD needs a histogram with light in it "
-                "(Eq. 6.8 normalises by the sum)"
-            )
-    return float(_emd_kernels.emd_pair(f, h))
+    f, h = _histogram_pair_fast(f, h)
+    value, status = _emd_kernels.emd_pair(f, h)
+    if status == _emd_kernels.STATUS_OK:
+        return float(value)
+    if status == _emd_kernels.STATUS_NOT_FINITE:
+        raise ValueError("f or h: contains NaN or infinite values; replace or mask them")
+    if status == _emd_kernels.STATUS_NEGATIVE:
+        raise ValueError(
+            f"f or h: has negative entries (min {min(f.min(), h.min())!r}); intensities are >= 0"
+        )
+    name, x = ("f", f) if status == _emd_kernels.STATUS_EMPTY_F else ("h", h)
+    raise ValueError(
+        f"{name}: sums to {x.sum()!r}; the EMD needs a histogram with light in it "
+        "(Eq. 6.8 normalises by the sum)"
+    )
 
 
 def euclidean(f, h) -> float:
@@ -152,6 +157,26 @@ def euclidean(f, h) -> float:
     """
     f, h = check_histogram_pair(f, h)
     return float(np.sqrt(np.sum((f - h) ** 2)))
+
+
+def _histogram_pair_fast(f, h) -> tuple[np.ndarray, np.ndarray]:
+    # Shape and dtype checks only; values (NaN, sign, sum) are checked inside
+    # the kernel, which makes a 9 x 9 EMD call a few microseconds cheaper.
+    f = np.asarray(f)
+    h = np.asarray(h)
+    for name, x in (("f", f), ("h", h)):
+        if x.dtype.kind not in "fiu":
+            raise ValueError(
+                f"{name}: dtype {x.dtype} is not a real number type; "
+                "pass float32, float64 or an unsigned/signed integer array"
+            )
+        if x.ndim != 2:
+            raise ValueError(f"{name}: expected 2 dimensions, got shape {x.shape}")
+        if min(x.shape) < 1:
+            raise ValueError(f"{name}: every axis needs length at least 1, got shape {x.shape}")
+    if f.shape != h.shape:
+        raise ValueError(f"f and h must have the same shape (J, K), got {f.shape} and {h.shape}")
+    return np.ascontiguousarray(f, dtype=np.float64), np.ascontiguousarray(h, dtype=np.float64)
 
 
 def _band(size: int, b: int) -> np.ndarray:

@@ -12,7 +12,7 @@ W W^T = sum_b B_b^T B_b fixed by the angular grid (``pipeline.distances.
 cmd_factor``, factored once per (J, K) and cached). So the whole map is
 transformed once, Y = A W, by BLAS in chunks of rows (one matrix product per
 chunk, the chunk buffer bounded by the input's size), and a numba kernel fuses
-the four neighbour differences and the norm per pixel. That replaces ~1600
+the four neighbour differences and the norm per pixel. For 9 x 9 bins that replaces ~1600
 LCD evaluations per pixel and pair with n multiply-adds per pixel, at BLAS
 speed and exact to float rounding. For large angular grids the n x n product
 outgrows the per-pair summed-area-table form, which is then used instead
@@ -38,11 +38,13 @@ __all__ = ["deflection_gradient"]
 Distance = Literal["cmd", "emd", "euclidean"]
 CmdMethod = Literal["auto", "quadratic", "sat", "fastcmd"]
 
-# Angular bins n = J*K above which the per-pair SAT form beats the n x n
-# product on this class of machine (measured with bench/bench_pipeline.py:
-# the product costs n^2 per pixel at BLAS speed, the SAT form ~4 n^1.5 at
-# scalar speed; they cross near 30 x 30 bins).
-_SAT_ABOVE_BINS = 900
+# Angular bins n = J*K above which the per-pair SAT form is used. The product
+# costs n^2 multiply-adds per pixel at BLAS speed, the SAT form ~4 n^1.5 at
+# scalar speed; measured on the 2-core development machine the product is
+# still faster at 40 x 40 (67 vs 115 us per pixel) and they cross near 60 x 60,
+# but W (n^2 floats) and its one-off factorisation (~1 s at 40 x 40) grow
+# quadratically, so above 40 x 40 the memory-free SAT form is chosen.
+_SAT_ABOVE_BINS = 1600
 # Rows per matrix product: large enough that BLAS runs at full speed and the
 # two recomputed halo rows per chunk are cheap, small enough to stay in memory.
 _CHUNK_BYTES = 32 << 20
@@ -88,17 +90,50 @@ def _check_map(a) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+# Maps at least this large skip the up-front NaN scan where NaN/inf would
+# reach the result anyway (see _needs_full_scan); smaller ones are scanned.
+_SCAN_BYTES = 16 << 20
+
+
+def _nan_error(arr: np.ndarray, bad: int) -> ValueError:
+    return ValueError(
+        f"deflection map a: contains {bad} NaN or infinite value(s) in shape "
+        f"{arr.shape}; replace them (e.g. with 0 counts) before computing the gradient"
+    )
+
+
 def _scan_values(arr: np.ndarray) -> float:
     """Refuse NaN/inf; return the minimum value."""
     if arr.dtype.kind != "f":
         return float(arr.min()) if arr.dtype.kind == "i" else 0.0
     bad, mn = _finite_and_min(arr.reshape(-1))
     if bad:
-        raise ValueError(
-            f"deflection map a: contains {bad} NaN or infinite value(s) in shape "
-            f"{arr.shape}; replace them (e.g. with 0 counts) before computing the gradient"
-        )
+        raise _nan_error(arr, bad)
     return float(mn)
+
+
+def _needs_full_scan(arr: np.ndarray) -> bool:
+    # With M, N >= 4 every position but the four corners feeds some interior
+    # output, and the linear paths propagate NaN/inf into it; so a large map
+    # is checked through its (small) result plus its corners, saving a full
+    # pass over the input (~15 % of the CMD time at 1210 x 1210 x 9 x 9).
+    M, N = arr.shape[:2]
+    return arr.dtype.kind == "f" and (M < 4 or N < 4 or arr.nbytes <= _SCAN_BYTES)
+
+
+def _check_result(arr: np.ndarray, out: np.ndarray) -> None:
+    if arr.dtype.kind != "f":
+        return
+    corners = arr[[0, 0, -1, -1], [0, -1, 0, -1]]
+    if np.isfinite(out).all() and np.isfinite(corners).all():
+        return
+    bad, _ = _finite_and_min(arr.reshape(-1))
+    if bad:
+        raise _nan_error(arr, bad)
+    raise ValueError(
+        f"deflection map a: values up to {float(np.abs(arr).max())!r} overflow the gradient "
+        f"in {out.dtype}; scale the map down (e.g. to counts or fractions of the beam power)"
+    )
 
 
 def _cmd_quadratic(arr: np.ndarray, out: np.ndarray) -> None:
@@ -119,7 +154,9 @@ def _cmd_quadratic(arr: np.ndarray, out: np.ndarray) -> None:
             np.copyto(x_buf[:span], x, casting="unsafe")
             x = x_buf[:span]
         yv = y[:span]
-        np.matmul(x.reshape(span * N, n), w, out=yv.reshape(span * N, n))
+        # Overflow and NaN are detected on the result (_check_result).
+        with np.errstate(over="ignore", invalid="ignore"):
+            np.matmul(x.reshape(span * N, n), w, out=yv.reshape(span * N, n))
         _cmd_kernels.quadratic_gradient_rows(yv, out, r0)
 
 
@@ -143,8 +180,8 @@ def deflection_gradient(
         no light contributes 0), or the Euclidean distance (Eq. 6.20).
     cmd_method : {"auto", "quadratic", "sat", "fastcmd"}, optional
         How CMD is computed; all give the same numbers up to float rounding.
-        "auto" picks the quadratic form up to 900 bins and the per-pair SAT form
-        above; "fastcmd" is the thesis's Alg. 6.1 per pair (a slow baseline).
+        "auto" picks the quadratic form up to 1600 bins (40 x 40) and the
+        per-pair SAT form above; "fastcmd" is the thesis's Alg. 6.1 per pair (a slow baseline).
 
     Returns
     -------
@@ -173,7 +210,8 @@ def deflection_gradient(
             f"cmd_method must be 'auto', 'quadratic', 'sat' or 'fastcmd', got {cmd_method!r}"
         )
     arr = _check_map(a)
-    minimum = _scan_values(arr)
+    full_scan = distance == "emd" or _needs_full_scan(arr)
+    minimum = _scan_values(arr) if full_scan else 0.0
     M, N, J, K = arr.shape
     out = np.zeros((M, N), dtype=np.float32)
     if M < 3 or N < 3:
@@ -197,4 +235,6 @@ def deflection_gradient(
             _cmd_kernels.sat_gradient(arr, out)
         else:
             _cmd_kernels.fastcmd_gradient(arr, out)
+    if not full_scan:
+        _check_result(arr, out)
     return out

@@ -140,3 +140,27 @@ def test_validation_messages():
 def test_non_contiguous_input(small_map):
     view = np.asfortranarray(small_map)
     np.testing.assert_array_equal(deflection_gradient(view), deflection_gradient(small_map))
+
+
+@pytest.mark.parametrize("distance", ["cmd", "euclidean"])
+@pytest.mark.parametrize("where", [(0, 0), (0, 3), (2, 2), (5, 5)])
+def test_large_map_path_still_refuses_nan(monkeypatch, distance, where):
+    # Large maps are checked through their result and corners instead of a
+    # full up-front scan; every NaN position must still be refused.
+    from pipeline import gradient
+
+    monkeypatch.setattr(gradient, "_SCAN_BYTES", 0)
+    a = np.random.default_rng(0).random((6, 6, 3, 3)).astype(np.float32)
+    a[(*where, 1, 1)] = np.nan
+    with pytest.raises(ValueError, match="1 NaN or infinite"):
+        deflection_gradient(a, distance=distance)
+
+
+def test_overflow_is_reported_as_such(monkeypatch):
+    from pipeline import gradient
+
+    monkeypatch.setattr(gradient, "_SCAN_BYTES", 0)
+    a = np.random.default_rng(0).random((6, 6, 3, 3)).astype(np.float32)
+    a[2, 2, 1, 1] = 3e38  # finite, but the CMD transform overflows float32
+    with pytest.raises(ValueError, match="overflow"):
+        deflection_gradient(a)

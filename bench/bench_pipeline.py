@@ -1,0 +1,218 @@
+"""Processing-core benchmark: CMD per pair and per map, EMD, PSD (thesis App. A.2, Sec. 6.1-6.2).
+
+``run(quick)`` measures, in one process and on the same data for every
+compared implementation:
+
+a) per-pair CMD for n = 10^2 ... 100^2 bins (Table A.1): naive Eq. 6.13,
+   faithful fastCMD (Alg. 6.1/6.2, numba) and ours, with fitted exponents;
+b) the whole-map CMD gradient at the thesis's three sizes, ours against the
+   faithful fastCMD applied per pair (numba, parallel over rows), and our
+   peak extra memory;
+c) EMD per 9 x 9 pair against POT's ``ot.emd2`` on the dense L1 cost matrix,
+   and the whole-map EMD gradient at two thesis sizes;
+d) the PSD Jacobian Frobenius norm at 1000 x 1397.
+
+Quick mode skips the naive CMD above 60^2 bins (it alone takes ~10 s more);
+everything else runs at the thesis's sizes. Data are uniform random
+histograms (float32 maps): CMD's cost does not depend on the data, and for
+the EMD they are a hard case (many sources and sinks).
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+
+import numpy as np
+import ot
+
+from pipeline import distances
+from pipeline.gradient import deflection_gradient
+from pipeline.psd import jacobian_frobenius
+
+# Table A.1 (ms): n -> (naive, fastCMD), C#, one core of an i7-3770.
+_TABLE_A1 = {
+    10: (7.2, 0.23),
+    20: (183.5, 0.75),
+    30: (1311, 2.13),
+    40: (5279, 4.96),
+    50: (16145, 9.7),
+    60: (49379, 16.29),
+    70: (105820, 25.7),
+    80: (201940, 38.35),
+    90: (375010, 54.6),
+    100: (634180, 75.1),
+}
+# Sec. 6.1.3: processing time of the whole map (s): (CMD, EMD); None = not given.
+_THESIS_MAPS = {
+    "4f camera 555x555x9x9": ((555, 555, 9, 9), 10.5, 10.5),
+    "schlieren gob 1210x1210x9x9": ((1210, 1210, 9, 9), 50.0, 61.0),
+    "scanner headlamp 1000x1397x3x3": ((1000, 1397, 3, 3), 2.6, 10.5),
+}
+
+
+def _time(fn, *, repeat: int, min_time: float = 0.05) -> float:
+    """Best-of-``repeat`` seconds per call; short calls are looped to ``min_time``."""
+    fn()
+    t0 = time.perf_counter()
+    fn()
+    single = time.perf_counter() - t0
+    number = max(1, int(min_time / max(single, 1e-9)))
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / number)
+    return best
+
+
+def _fit_exponent(ns: list[int], ts: list[float]) -> float:
+    # t ~ c * n^p with n = number of bins; fit on the sizes where the call
+    # overhead is negligible (n >= 30^2).
+    pts = [(s * s, t) for s, t in zip(ns, ts, strict=True) if s >= 30]
+    if len(pts) < 2:
+        return float("nan")
+    x = np.log([p[0] for p in pts])
+    y = np.log([p[1] for p in pts])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def _per_pair_cmd(quick: bool) -> str:
+    rng = np.random.default_rng(0)
+    sizes = list(_TABLE_A1)
+    naive_max = 60 if quick else 100
+    rows = []
+    naive_ns, naive_ts, fast_ts, ours_ts = [], [], [], []
+    for s in sizes:
+        f, h = rng.random((s, s)), rng.random((s, s))
+        ours = _time(lambda f=f, h=h: distances.cmd(f, h), repeat=5)
+        fast = _time(lambda f=f, h=h: distances.fastcmd(f, h), repeat=3)
+        naive = None
+        if s <= naive_max:
+            naive = _time(lambda f=f, h=h: distances.cmd_reference(f, h), repeat=1 if s > 40 else 3)
+            naive_ns.append(s)
+            naive_ts.append(naive)
+            ref = distances.cmd_reference(f, h)
+            assert abs(distances.cmd(f, h) - ref) <= 1e-9 * ref
+        fast_ts.append(fast)
+        ours_ts.append(ours)
+        t_naive, t_fast = _TABLE_A1[s]
+        naive_ms = f"{naive * 1e3:.3g}" if naive is not None else "(full mode)"
+        rows.append(
+            f"| {s}² | {naive_ms} | {t_naive:g} | {fast * 1e3:.3g} | {t_fast:g} | "
+            f"{ours * 1e3:.3g} | {fast / ours:.1f}× |"
+        )
+    rows.append(
+        f"| fitted exponent (n ≥ 30²) | {_fit_exponent(naive_ns, naive_ts):.2f} | 2.5 | "
+        f"{_fit_exponent(sizes, fast_ts):.2f} | 1.5 | {_fit_exponent(sizes, ours_ts):.2f} | |"
+    )
+    head = (
+        "**a) CMD per pair (Table A.1)**, ms per call, n = bins (target: ours ≤ 7.5 ms at 100²)\n\n"
+        "| n | naive | thesis naive | fastCMD (Alg. 6.1) | thesis fastCMD | ours | "
+        "ours vs fastCMD |\n|---|---|---|---|---|---|---|"
+    )
+    return head + "\n" + "\n".join(rows)
+
+
+def _peak_extra_mb(fn) -> float:
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    base = tracemalloc.get_traced_memory()[0]
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return (peak - base) / 2**20
+
+
+def _maps() -> tuple[str, str]:
+    rng = np.random.default_rng(0)
+    cmd_rows, emd_rows = [], []
+    deflection_gradient(rng.random((4, 4, 9, 9), dtype=np.float32))  # warm caches
+    deflection_gradient(rng.random((4, 4, 3, 3), dtype=np.float32), distance="emd")
+    for name, (shape, t_cmd, t_emd) in _THESIS_MAPS.items():
+        a = rng.random(shape, dtype=np.float32)
+        ours = _time(lambda a=a: deflection_gradient(a), repeat=3, min_time=0.0)
+        t0 = time.perf_counter()
+        base = deflection_gradient(a, cmd_method="fastcmd")
+        fast = time.perf_counter() - t0
+        got = deflection_gradient(a)
+        err = float(np.max(np.abs(got - base)) / np.max(base))
+        mem = _peak_extra_mb(lambda a=a: deflection_gradient(a))
+        cmd_rows.append(
+            f"| {name} | {ours:.3f} | {fast:.2f} | {fast / ours:.0f}× | {t_cmd:g} | "
+            f"{mem:.0f} / {a.nbytes / 2**20:.0f} | {err:.1e} |"
+        )
+        if "gob" not in name:
+            t0 = time.perf_counter()
+            deflection_gradient(a, distance="emd")
+            emd_t = time.perf_counter() - t0
+            emd_rows.append(f"| {name} | {emd_t:.2f} | {t_emd:g} |")
+        del a
+    cmd_table = (
+        "**b) Whole-map CMD gradient** (Eq. 6.4), s; float32 maps; fastCMD = Alg. 6.1 per "
+        "neighbour pair, numba, parallel over rows, same data (targets: gob ≤ 1.0 s and ≥ 10× "
+        "fastCMD, 555² ≤ 0.3 s, headlamp ≤ 0.2 s)\n\n"
+        "| map | ours | fastCMD | speed-up | thesis (C#) | peak extra / input MiB | "
+        "max rel. diff |\n|---|---|---|---|---|---|---|\n" + "\n".join(cmd_rows)
+    )
+    emd_table = "\n".join(emd_rows)
+    return cmd_table, emd_table
+
+
+def _emd_pairs(emd_map_rows: str) -> str:
+    rng = np.random.default_rng(0)
+    j, k = np.mgrid[0:9, 0:9]
+    pos = np.stack([j.ravel(), k.ravel()], 1)
+    cost = np.abs(pos[:, None, :] - pos[None, :, :]).sum(-1).astype(np.float64)
+    rows = []
+    for label, power in (("uniform random", 1), ("peaky (random^8)", 8)):
+        pairs = [(rng.random((9, 9)) ** power, rng.random((9, 9)) ** power) for _ in range(200)]
+        norm = [(f.ravel() / f.sum(), h.ravel() / h.sum()) for f, h in pairs]
+
+        def ours(pairs=pairs):
+            for f, h in pairs:
+                distances.emd(f, h)
+
+        def pot(norm=norm):
+            for f, h in norm:
+                ot.emd2(f, h, cost)
+
+        t_ours = _time(ours, repeat=3, min_time=0.0) / len(pairs)
+        t_pot = _time(pot, repeat=3, min_time=0.0) / len(pairs)
+        diff = max(
+            abs(distances.emd(f, h) - ot.emd2(fn, hn, cost))
+            for (f, h), (fn, hn) in zip(pairs[:50], norm[:50], strict=True)
+        )
+        rows.append(
+            f"| {label} | {t_ours * 1e6:.1f} | {t_pot * 1e6:.1f} | {t_pot / t_ours:.1f}× | "
+            f"{diff:.1e} |"
+        )
+    return (
+        "**c) EMD (L1 ground distance)** per 9×9 pair, µs per call incl. validation; POT "
+        "timed on pre-normalised inputs (target ≥ 5× faster than `ot.emd2`)\n\n"
+        "| histograms | ours | ot.emd2 | speed-up | max abs diff |\n|---|---|---|---|---|\n"
+        + "\n".join(rows)
+        + "\n\nWhole-map EMD gradient, s (uniform random histograms, a hard case)\n\n"
+        "| map | ours | thesis (Tree-EMD, C++) |\n|---|---|---|\n" + emd_map_rows
+    )
+
+
+def _psd() -> str:
+    rng = np.random.default_rng(0)
+    w = rng.normal(0.0, 0.05, (1000, 1397, 2)).astype(np.float32)
+    t = _time(lambda: jacobian_frobenius(w), repeat=20, min_time=0.0)
+    return (
+        "**d) PSD Jacobian Frobenius norm** (Eq. 6.21-6.25), 1000×1397, float32 "
+        "(target ≤ 20 ms)\n\n| ours (ms) | thesis (ms) |\n|---|---|\n"
+        f"| {t * 1e3:.1f} | 54 |"
+    )
+
+
+def run(quick: bool) -> str:
+    parts = [_per_pair_cmd(quick)]
+    cmd_table, emd_map_rows = _maps()
+    parts.append(cmd_table)
+    parts.append(_emd_pairs(emd_map_rows))
+    parts.append(_psd())
+    return "\n\n".join(parts)
