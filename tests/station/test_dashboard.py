@@ -1,0 +1,387 @@
+"""The operator dashboard in a real browser: a real uvicorn server in simulator mode,
+Debian's Chromium driven by Playwright.
+
+One server (tiny recipe: 32 × 32 scan, 5 × 5 bins, so a part takes well under a
+second) serves every test of the module. The tests log in, prepare the recipe,
+place an OK and a NOK part through the simulator panel, and check that the verdict,
+the image, the defect table (against the REST result, number by number), the
+outlines, the counters and the filmstrip follow; and that an operator's recipe
+change is refused by the server with its 403 message on screen. Every state is
+screenshotted under ``test-output/<test>/``.
+
+Playwright's sync API runs in the (loop-free) test thread; the server runs its own
+event loop in a second thread, so neither fights pytest-asyncio.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+ADMIN = "admin-token-dashboard-test-0001"
+LINE = "line-token-dashboard-test-0001"
+OPERATOR = "operator-token-dashboard-test-1"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(),
+                       reason="Chromium not installed at /usr/bin/chromium (apt-get install "
+                              "chromium); the dashboard browser tests need it"),
+]
+
+RECIPE = """\
+method: cmd
+description: tiny dashboard test recipe (32 x 32 scan)
+acquisition: {spatial: [32, 32], field_mm: [28, 28], angular: [5, 5], max_angle_deg: 20,
+              rays_per_beam: 4, beam_diameter_mm: 0.4}
+threshold: {strategy: mad, k: 8}
+tolerance: "1/1×0.25"
+"""
+LENS = ("{kind: lens, diameter_mm: 25.4, center_thickness_mm: 5.24, front_radius_mm: 50.6, "
+        "back_radius_mm: -50.6, ior: 1.51509}")
+SCENES = {
+    "lens-ok": f"name: lens-ok\ndescription: defect-free biconvex lens\nobject: {LENS}\n",
+    "lens-bubble": (
+        f"name: lens-bubble\ndescription: biconvex lens with an air bubble\nobject: {LENS}\n"
+        "defects:\n  - {kind: bubble, name: bubble, center_mm: [-3.0, 2.5, 0.0], "
+        "radius_mm: 1.2}\n"
+    ),
+}
+
+
+class _Server:
+    """uvicorn on 127.0.0.1, port 0, in a thread with its own event loop."""
+
+    def __init__(self, app) -> None:
+        import uvicorn
+
+        self.server = uvicorn.Server(uvicorn.Config(
+            app, host="127.0.0.1", port=0, log_level="warning", lifespan="on",
+            timeout_graceful_shutdown=5))
+        self.thread = threading.Thread(target=self.server.run, name="dashboard-uvicorn",
+                                       daemon=True)
+
+    def __enter__(self) -> str:
+        self.thread.start()
+        deadline = time.monotonic() + 60
+        while not self.server.started:
+            if not self.thread.is_alive() or time.monotonic() > deadline:
+                raise RuntimeError("uvicorn did not start within 60 s")
+            time.sleep(0.05)
+        port = self.server.servers[0].sockets[0].getsockname()[1]
+        return f"http://127.0.0.1:{port}"
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self.thread.join(30)
+        assert not self.thread.is_alive(), "uvicorn did not stop within 30 s"
+
+
+@pytest.fixture(scope="module")
+def station_url(tmp_path_factory):
+    from station.app import create_app
+    from station.settings import Settings
+
+    root = tmp_path_factory.mktemp("dashboard")
+    (root / "recipes").mkdir()
+    (root / "recipes" / "tiny-cmd.yaml").write_text(RECIPE)
+    (root / "recipes" / "tiny-sigma.yaml").write_text(
+        RECIPE.replace("tiny dashboard test recipe", "part type taught in the wizard"))
+    (root / "scenes").mkdir()
+    for name, text in SCENES.items():
+        (root / "scenes" / f"{name}.yaml").write_text(text)
+    settings = Settings(
+        mode="simulator", var_dir=root / "var", recipes_dir=root / "recipes",
+        scenes_dir=root / "scenes", warm_kernels=False, admin_token=ADMIN,
+        simulator={"scene": "lens-ok", "seed": 0, "devices": ["scanner", "psd"]},
+        auth={"tokens": {LINE: "line", OPERATOR: "operator"}},
+    )
+    with _Server(create_app(settings)) as url:
+        yield url
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS, headless=True)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser, tmp_path):
+    # A fresh context = a fresh profile (sessionStorage, cache) per test.
+    ctx = browser.new_context(viewport={"width": 1920, "height": 1080})
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.set_default_timeout(20_000)
+    yield pg
+    ctx.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+def _api(url: str, token: str) -> httpx.Client:
+    return httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=20)
+
+
+def _login(page, url: str, token: str) -> None:
+    page.goto(url + "/")
+    page.get_by_test_id("login").wait_for(state="visible")
+    page.get_by_test_id("login-token").fill(token)
+    page.get_by_test_id("login-submit").click()
+    page.get_by_test_id("login").wait_for(state="hidden")
+
+
+def _text(page, testid: str) -> str:
+    return page.get_by_test_id(testid).inner_text().strip()
+
+
+def _wait_text(page, testid: str, want: str, timeout_s: float = 20) -> None:
+    page.wait_for_function(
+        "([id, want]) => { const e = document.querySelector(`[data-testid=\"${id}\"]`);"
+        " return e && e.innerText.trim() === want; }", arg=[testid, want],
+        timeout=timeout_s * 1000)
+
+
+def _tab(page, name: str) -> None:
+    page.locator(f'.tab[data-tab="{name}"]').click()
+
+
+def _inspect_scene(page, scene: str, shift_x: float = 0.0) -> None:
+    """Place ``scene`` with the simulator panel (inline, pose overridden) and inspect it."""
+    _tab(page, "sim")
+    page.get_by_test_id("sim-scene").select_option(scene)
+    page.locator("#sim-sx").fill(str(shift_x))
+    page.get_by_test_id("sim-place-run").click()
+
+
+def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
+    shots = test_output_dir
+    page.goto(station_url + "/")
+    page.get_by_test_id("login").wait_for(state="visible")
+    page.get_by_test_id("login-token").fill("not-a-token")
+    page.get_by_test_id("login-submit").click()
+    page.wait_for_function("document.querySelector('[data-testid=login-msg]').innerText"
+                           ".includes('unknown or revoked token')")
+    page.screenshot(path=shots / "01-login-refused.png")
+    page.get_by_test_id("login-token").fill(LINE)
+    page.get_by_test_id("login-submit").click()
+    page.get_by_test_id("login").wait_for(state="hidden")
+    assert _text(page, "role") == "LINE"
+    # No recipe prepared yet: OPC 40100 Initialized, and the job button is disabled.
+    _wait_text(page, "state", "Initialized")
+    assert page.get_by_test_id("start-single").is_disabled()
+    page.screenshot(path=shots / "02-initialized.png")
+
+    # Teach wizard: prepare the recipe; the state follows to Ready over SSE.
+    _tab(page, "teach")
+    page.get_by_test_id("prepare").click()
+    _wait_text(page, "state", "Ready")
+    page.wait_for_function("document.getElementById('recipe-prep').innerText === 'prepared'")
+    assert "Prepared" in _text(page, "prepare-text")
+    page.screenshot(path=shots / "03-prepared.png")
+
+    # --- an OK part
+    _inspect_scene(page, "lens-ok")
+    page.wait_for_function("document.getElementById('verdict-word').innerText === 'OK'")
+    page.wait_for_function("document.getElementById('img').naturalWidth > 0")
+    _wait_text(page, "count-parts", "1")
+    assert _text(page, "count-ok") == "1" and _text(page, "count-nok") == "0"
+    assert _text(page, "count-yield") == "100.0%"
+    assert _text(page, "defect-count") == "0"
+    assert page.locator("#defect-table tbody tr").count() == 0
+    assert "verdict v-OK" in page.get_by_test_id("verdict").get_attribute("class")
+    page.wait_for_function("document.querySelectorAll('#filmstrip .thumb').length === 1")
+    page.screenshot(path=shots / "04-ok.png")
+
+    # --- a NOK part, shifted 2 mm in x by the simulator panel's pose override
+    _inspect_scene(page, "lens-bubble", shift_x=2.0)
+    page.wait_for_function("document.getElementById('verdict-word').innerText === 'NOK'")
+    _wait_text(page, "count-parts", "2")
+    assert _text(page, "count-ok") == "1" and _text(page, "count-nok") == "1"
+    assert _text(page, "count-yield") == "50.0%"
+    assert _text(page, "count-errors") == "0"
+    page.wait_for_function("document.querySelectorAll('#overlay rect.d').length > 0")
+    page.screenshot(path=shots / "05-nok.png")
+
+    # The screen shows the station's result: same reason, same defects, same numbers.
+    with _api(station_url, LINE) as api:
+        latest = api.get("/api/v1/results", params={"limit": 1}).json()["items"][0]
+        placed = api.get("/api/v1/sim/part").json()
+    content = latest["content"]
+    assert latest["part_id"] == _text(page, "current-part")
+    assert placed["name"] == "lens-bubble"
+    assert content["verdict"] == "NOK"
+    assert _text(page, "verdict-reason") == content["reason"]
+    rows = page.locator("#defect-table tbody tr")
+    assert rows.count() == len(content["defects"]) == int(_text(page, "defect-count"))
+    assert page.locator("#overlay rect.d").count() == len(content["defects"])
+    for i, d in enumerate(content["defects"]):
+        cells = rows.nth(i).locator("td").all_inner_texts()
+        assert cells[0] == str(i)
+        assert float(cells[1]) == pytest.approx(d["center_mm"][0], abs=0.006)
+        assert float(cells[2]) == pytest.approx(d["center_mm"][1], abs=0.006)
+        assert float(cells[3]) == pytest.approx(d["area_mm2"], abs=6e-4)
+        assert float(cells[4]) == pytest.approx(d["grade_mm"], abs=6e-4)
+    # The bubble sits at x = -3 mm in the part; the 2 mm shift moves it to about -1 mm.
+    xs = [d["center_mm"][0] for d in content["defects"]]
+    assert min(abs(x - (-1.0)) for x in xs) < 1.0, xs
+
+    # Outline geometry: the SVG box of defect 0 is its bbox (in score pixels).
+    top, left, bottom, right = content["defects"][0]["bbox_px"]
+    box = page.locator('#overlay rect.d[data-i="0"]')
+    assert float(box.get_attribute("x")) == pytest.approx(left - 0.6)
+    assert float(box.get_attribute("width")) == pytest.approx(right - left + 1.2)
+    assert float(box.get_attribute("y")) == pytest.approx(top - 0.6)
+    assert float(box.get_attribute("height")) == pytest.approx(bottom - top + 1.2)
+    h, w = content["image_shape"]
+    assert page.locator("#overlay").get_attribute("viewBox") == f"0 0 {w} {h}"
+
+    # Table ↔ outline: hovering a row highlights its outline; a click zooms onto it.
+    rows.nth(0).hover()
+    assert "sel" in box.get_attribute("class")
+    assert "sel" in rows.nth(0).get_attribute("class")
+    assert page.locator("#zoom-level").inner_text() == "100%"
+    rows.nth(0).click()
+    zoom = int(page.locator("#zoom-level").inner_text().rstrip("%"))
+    assert zoom >= 200
+    page.screenshot(path=shots / "06-nok-defect-zoomed.png")
+    page.locator("#zoom-fit").click()
+    assert page.locator("#zoom-level").inner_text() == "100%"
+    # And hovering an outline highlights its row.
+    page.mouse.move(0, 0)
+    box.hover(force=True)
+    assert "sel" in rows.nth(0).get_attribute("class")
+
+    # Cycle-time trend: one point per completed part, min/mean/max filled.
+    page.wait_for_function("document.querySelectorAll('#ct-chart circle').length === 2")
+    assert page.locator("#ct-mean").inner_text() != "—"
+
+    # Filmstrip: two results, newest first; filter to OK and browse back to it.
+    thumbs = page.locator("#filmstrip .thumb")
+    page.wait_for_function("document.querySelectorAll('#filmstrip .thumb').length === 2")
+    assert thumbs.nth(0).get_attribute("class").split()[:2] == ["thumb", "NOK"]
+    page.get_by_test_id("filter-verdict").select_option("OK")
+    page.wait_for_function("document.querySelectorAll('#filmstrip .thumb').length === 1")
+    thumbs.nth(0).click()
+    page.wait_for_function("document.getElementById('verdict-word').innerText === 'OK'")
+    assert page.locator("#live").is_visible()
+    page.screenshot(path=shots / "07-filmstrip-filtered-ok.png")
+    page.locator("#live").click()
+    page.wait_for_function("document.getElementById('verdict-word').innerText === 'NOK'")
+
+    # Devices and event log.
+    _tab(page, "devices")
+    scanner = page.locator('#devices li[data-kind="scanner"]')
+    assert "connected" in scanner.get_attribute("class")
+    assert "absent" in page.locator('#devices li[data-kind="camera"]').get_attribute("class")
+    page.screenshot(path=shots / "08-devices.png")
+    _tab(page, "events")
+    log = page.get_by_test_id("event-log").inner_text()
+    assert "ResultReady" in log and "StateChanged" in log and "RecipePrepared" in log
+    page.screenshot(path=shots / "09-events.png")
+
+
+def test_operator_cannot_change_recipe(page, station_url, test_output_dir):
+    with _api(station_url, ADMIN) as api:
+        before = api.get("/api/v1/recipes/tiny-cmd").json()
+    _login(page, station_url, OPERATOR)
+    assert _text(page, "role") == "OPERATOR"
+    # Buttons beyond the role are marked; the server is what refuses.
+    assert "locked" in page.get_by_test_id("recipe-save").get_attribute("class")
+    assert "locked" in page.get_by_test_id("start-single").get_attribute("class")
+    _tab(page, "recipe")
+    page.wait_for_function("document.getElementById('recipe-json').value.includes('tiny-cmd')")
+    body = json.loads(page.get_by_test_id("recipe-json").input_value())
+    body["threshold"]["k"] = 3.0
+    page.get_by_test_id("recipe-json").fill(json.dumps(body, indent=2, ensure_ascii=False))
+    page.get_by_test_id("recipe-save").click()
+    page.wait_for_function("document.getElementById('recipe-msg').innerText.includes('403')")
+    msg = _text(page, "recipe-msg")
+    assert "role 'operator' may not do this; it needs 'admin'" in msg
+    assert "err" in page.get_by_test_id("recipe-msg").get_attribute("class")
+    page.screenshot(path=test_output_dir / "01-operator-recipe-refused.png")
+    with _api(station_url, ADMIN) as api:
+        after = api.get("/api/v1/recipes/tiny-cmd").json()
+    assert after["version"] == before["version"]
+    assert after["threshold"] == before["threshold"]
+
+
+def test_teach_wizard_n_good_parts(page, station_url, test_output_dir):
+    """An engineer teaches a part type: taught k·σ statistics from N good parts."""
+    _login(page, station_url, ADMIN)
+    page.get_by_test_id("recipe-select").select_option("tiny-sigma")
+    _tab(page, "teach")
+    page.wait_for_function("document.getElementById('teach-recipe').innerText.includes('tiny-sigma')")
+    page.locator("#teach-ref").select_option("lens-ok")
+    page.locator("#teach-n").fill("3")
+    page.locator("#teach-strategy").select_option("sigma")
+    page.locator("#teach-k").fill("6")
+    page.locator("#teach-save").click()
+    page.wait_for_function("document.getElementById('teach-save-msg').innerText === 'Saved as v2'")
+    page.wait_for_function("document.getElementById('recipe-prep').innerText === 'not prepared'")
+    page.screenshot(path=test_output_dir / "01-teach-settings-saved.png")
+    page.get_by_test_id("prepare").click()
+    page.wait_for_function(
+        "document.querySelector('[data-testid=prepare-text]').innerText.startsWith('Prepared')")
+    assert "done" in page.locator("#step-3").get_attribute("class")
+    assert "active" in page.locator("#step-4").get_attribute("class")
+    page.screenshot(path=test_output_dir / "02-teach-prepared.png")
+    with _api(station_url, ADMIN) as api:
+        recipe = api.get("/api/v1/recipes/tiny-sigma").json()
+        events = api.get("/api/v1/events/recent").json()["items"]
+    assert recipe["version"] == 2 and recipe["is_prepared"]
+    assert recipe["teach"] == {"reference": "lens-ok", "parts": [], "n_parts": 3}
+    assert recipe["threshold"]["strategy"] == "sigma" and recipe["threshold"]["k"] == 6
+    steps = [e["data"]["text"] for e in events if e["type"] == "RecipePrepareProgress"
+             and e["data"]["recipe_id"] == "tiny-sigma"]
+    assert steps[-2:] == ["good part 3 of 3", "statistics done"]
+    _tab(page, "events")
+    assert "tiny-sigma: good part 3 of 3 (2/3)" in page.get_by_test_id("event-log").inner_text()
+    # Step 4: inspect a test part with the taught recipe.
+    _tab(page, "teach")
+    page.locator("#teach-verify").click()
+    page.wait_for_function("document.getElementById('verdict-meta').innerText"
+                           ".includes('tiny-sigma v2')")
+    page.screenshot(path=test_output_dir / "03-teach-verified.png")
+    assert _text(page, "verdict").split()[0] in ("OK", "NOK")
+
+
+def test_static_files_and_views(station_url):
+    """The page is public and self-contained; data views need a token."""
+    with httpx.Client(base_url=station_url, timeout=10) as anon:
+        page = anon.get("/")
+        assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+        # Nothing is fetched from outside the station.
+        for asset in ("/static/index.html", "/static/app.js", "/static/app.css",
+                      "/static/chart.js"):
+            text = anon.get(asset).text
+            assert "http://" not in text.replace("http://www.w3.org/2000/svg", "")
+            assert "https://" not in text
+        assert anon.get("/static/app.js").headers["content-type"].startswith("text/javascript")
+        assert anon.get("/static/../app.py").status_code == 404
+        assert anon.get("/static/%2e%2e/app.py").status_code == 404
+        assert anon.get("/api/v1/dashboard/stats").status_code == 401
+    with _api(station_url, OPERATOR) as api:
+        me = api.get("/api/v1/dashboard/whoami").json()
+        assert me == {"role": "operator", "who": me["who"], "mode": "simulator"}
+        scenes = api.get("/api/v1/dashboard/scenes").json()["items"]
+        assert [s["name"] for s in scenes] == ["lens-bubble", "lens-ok"]
+        assert scenes[0]["defects"] == 1 and scenes[0]["scene"]["object"]["kind"] == "lens"
+        devices = {d["kind"]: d for d in api.get("/api/v1/dashboard/devices").json()["items"]}
+        assert devices["scanner"]["status"] == "connected"
+        assert devices["scanner"]["info"]["angular"] == [5, 5]
+        assert devices["lfg"]["status"] == "absent"
+        assert api.get("/api/v1/dashboard/charts/none.png").status_code == 404
+        assert api.get("/api/v1/dashboard/charts/../pyproject.toml").status_code == 404
