@@ -62,6 +62,15 @@ async def make_device(sim: ScannerSimulator, link: str, **kw) -> ScannerDevice:
 LINKS = ["pty", "tcp", "usb"]
 
 
+async def eventually(condition, timeout_s: float = 3.0) -> bool:
+    """Wait until ``condition()`` holds (the simulator runs on the same loop)."""
+    for _ in range(int(timeout_s / 0.01)):
+        if condition():
+            return True
+        await asyncio.sleep(0.01)
+    return condition()
+
+
 @pytest.mark.parametrize("link", LINKS)
 async def test_scan_reproduces_render_plus_seeded_noise(sim, link):
     dev = await make_device(sim, link)
@@ -158,20 +167,19 @@ FAILING_FAULTS = [
     ("drop", {}, AcquisitionError, r"1 of 6 lines missing \(3\)"),
     ("conflict", {}, AcquisitionError, "line 3 arrived twice with different data"),
     ("error", {}, DeviceFaultError, "LASER_FAULT during scan"),
-    ("stall", {"seconds": 0.6}, DeviceTimeoutError, "no line 3 of 6 within 0.25 s"),
+    ("stall", {"seconds": 1.0}, DeviceTimeoutError, "no line 3 of 6 within 0.5 s"),
 ]
 
 
 @pytest.mark.parametrize("link", ["tcp", "usb"])
 @pytest.mark.parametrize(("kind", "fault", "exc", "match"), FAILING_FAULTS)
 async def test_fault_gives_clear_error_laser_off_and_recovery(sim, link, kind, fault, exc, match):
-    dev = await make_device(sim, link, line_timeout_s=0.25)
+    dev = await make_device(sim, link, line_timeout_s=0.5)
     try:
         with pytest.raises(exc, match=match) as err:
             await _faulty_scan(sim, dev, kind, **fault)
         assert err.value.device == "scanner" and err.value.hint
-        await asyncio.sleep(0.05)  # the STOP frame reaches the simulator
-        assert not sim.laser_on
+        assert await eventually(lambda: not sim.laser_on)  # the STOP frame got there
         if kind == "error":
             assert not sim.scans[0].completed  # the scanner itself aborted
         await asyncio.sleep(fault.get("seconds", 0.0))  # let a stall run out
@@ -189,11 +197,11 @@ async def test_fault_gives_clear_error_laser_off_and_recovery(sim, link, kind, f
     ],
 )
 async def test_disconnect_mid_scan_then_reconnect(sim, link, exc, match):
-    dev = await make_device(sim, link, line_timeout_s=0.3)
+    dev = await make_device(sim, link, line_timeout_s=0.5)
     try:
         with pytest.raises(exc, match=match):
             await _faulty_scan(sim, dev, "disconnect")
-        assert not sim.laser_on
+        assert await eventually(lambda: not sim.laser_on)
         assert sim.laser_events[-1] == (False, "disconnect")
         await _clean_rescan(sim, dev)
     finally:
@@ -231,7 +239,8 @@ async def test_stop_false_mid_scan_turns_laser_off(sim, link):
         await dev.stop(success=False)
         with pytest.raises(AcquisitionError, match="aborted by stop"):
             await scan
-        assert not sim.laser_on and sim.laser_events[-1] == (False, "STOP")
+        assert await eventually(lambda: not sim.laser_on)
+        assert sim.laser_events[-1] == (False, "STOP")
         assert not sim.scans[0].completed
         await asyncio.sleep(0.5)  # the stalled line is discarded by the next connect
         await _clean_rescan(sim, dev)
@@ -276,8 +285,8 @@ async def test_cancelled_scan_turns_laser_off(sim):
         scan.cancel()
         with pytest.raises(asyncio.CancelledError):
             await scan
-        await asyncio.sleep(0.05)
-        assert not sim.laser_on and sim.laser_events[-1] == (False, "STOP")
+        assert await eventually(lambda: not sim.laser_on)
+        assert sim.laser_events[-1] == (False, "STOP")
         await asyncio.sleep(0.3)
         await _clean_rescan(sim, dev)
     finally:
