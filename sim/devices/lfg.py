@@ -13,8 +13,9 @@ references stay valid snapshots) and bumps ``display_seq``, which the ACK
 returns, so a caller can tell which frame a camera exposure saw.
 
 Faults (``.faults``, seeded): TCP reset on the next request, stall (requests
-are swallowed unanswered and unexecuted, as by a frozen app), corrupted reply
-bytes, garbage before a reply, and ERR replies with a chosen code.
+are swallowed unanswered and unexecuted, as by a frozen app), lost and
+duplicated replies, corrupted reply bytes, garbage before a reply, and ERR
+replies with a chosen code.
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ class LfgFaults:
         self.corrupt_bytes = 1
         self.garbage_bytes = 0
         self.error_replies: list[tuple[int, str]] = []
+        self.drop_replies = 0
+        self.duplicate_replies = 0
 
     def reset_next(self, n: int = 1) -> None:
         """Answer the next ``n`` requests by resetting the TCP connection (RST)."""
@@ -71,6 +74,14 @@ class LfgFaults:
         """Flip ``nbytes`` random bytes (seeded) in each of the next ``n`` replies."""
         self.corrupt_replies += n
         self.corrupt_bytes = max(1, nbytes)
+
+    def drop_next(self, n: int = 1) -> None:
+        """Execute the next ``n`` requests but lose their replies."""
+        self.drop_replies += n
+
+    def duplicate_next(self, n: int = 1) -> None:
+        """Send each of the next ``n`` replies twice."""
+        self.duplicate_replies += n
 
     def garbage_next(self, nbytes: int = 16) -> None:
         """Send ``nbytes`` random bytes (seeded) before the next reply."""
@@ -89,6 +100,8 @@ class LfgFaults:
         self.corrupt_replies = 0
         self.garbage_bytes = 0
         self.error_replies.clear()
+        self.drop_replies = 0
+        self.duplicate_replies = 0
 
     def _mangle(self, reply: bytes) -> bytes:
         if self.corrupt_replies:
@@ -297,7 +310,14 @@ class LfgSimulator:
             reply = self._execute(msg)
         if isinstance(reply, codec.Ack) and self.ack_delay_s > 0:
             await asyncio.sleep(self.ack_delay_s)
-        await self._send(writer, codec.encode_message(reply, frame.request_id))
+        if faults.drop_replies:
+            faults.drop_replies -= 1
+            return True
+        data = codec.encode_message(reply, frame.request_id)
+        await self._send(writer, data)
+        if faults.duplicate_replies:
+            faults.duplicate_replies -= 1
+            await self._send(writer, data)
         return True
 
     def _execute(self, msg: codec.Message) -> codec.Message:

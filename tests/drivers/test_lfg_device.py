@@ -192,6 +192,18 @@ async def test_corrupted_reply_is_rejected_and_the_link_resynchronises(client, s
     assert np.all(sim.display == level(5))
 
 
+async def test_lost_and_duplicated_replies(client, sim):
+    sim.faults.drop_next()
+    with pytest.raises(DeviceTimeoutError, match="no reply to FILL"):
+        await client.fill(7)
+    assert np.all(sim.display == level(7))  # executed, only the reply was lost
+    sim.faults.duplicate_next()
+    first = await client.fill(8)
+    second = await client.fill(9)
+    assert second == first + 1 and client.unmatched_replies == 1
+    assert np.all(sim.display == level(9))
+
+
 async def test_late_reply_after_timeout_is_not_taken_for_the_next(sim):
     sim.ack_delay_s = 0.3
     c = LfgClient("127.0.0.1", sim.port, timeout_s=0.1, heartbeat_s=0)

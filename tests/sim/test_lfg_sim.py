@@ -145,6 +145,8 @@ async def test_faults_clear_disarms_everything(sim, raw):
     sim.faults.corrupt_next()
     sim.faults.error_next()
     sim.faults.garbage_next()
+    sim.faults.drop_next()
+    sim.faults.duplicate_next()
     sim.faults.clear()
     await raw.send(codec.encode_message(codec.Fill(2), 1))
     assert isinstance((await raw.reply())[1], Ack)
