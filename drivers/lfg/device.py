@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import logging
 from dataclasses import dataclass
@@ -125,6 +126,8 @@ class LfgClient:
         self._info: LfgInfo | None = None
         self.display_seq = 0
         self.unmatched_replies = 0
+        self.bad_frames_reported = 0  # ERR BAD_FRAME notices (request id 0) from the app
+        self._bad_frame_text = ""
 
     @classmethod
     def from_url(cls, url: str, **kwargs) -> LfgClient:
@@ -370,12 +373,20 @@ class LfgClient:
             frame = codec.encode_message(msg, rid)
         fut: asyncio.Future[Message] = asyncio.get_running_loop().create_future()
         self._pending[rid] = (fut, what)
+        bad_before = self.bad_frames_reported
         try:
             assert self._transport is not None
             async with asyncio.timeout(timeout):
                 await self._transport.write(frame)
                 reply = await fut
         except TimeoutError as exc:
+            if self.bad_frames_reported > bad_before:
+                raise DeviceTimeoutError(
+                    f"no reply to {what} (request {rid}) within {timeout} s; meanwhile the app "
+                    f"reported a corrupted request: {self._bad_frame_text}",
+                    device=self.name,
+                    hint="the link corrupts data; check cable / WLAN, then retry",
+                ) from exc
             raise DeviceTimeoutError(
                 f"no reply to {what} (request {rid}) within {timeout} s",
                 device=self.name,
@@ -446,6 +457,16 @@ class LfgClient:
             )
 
     def _dispatch(self, frame: codec.Frame) -> None:
+        if frame.request_id == 0 and frame.type == codec.MsgType.ERR:
+            # The app could not read one of our frames; that request gets no reply.
+            with contextlib.suppress(ProtocolError):
+                err = codec.decode_message(frame)
+                self._bad_frame_text = getattr(err, "message", "")
+            self.bad_frames_reported += 1
+            log.warning(
+                "%s: the app received a corrupted frame: %s", self.name, self._bad_frame_text
+            )
+            return
         entry = self._pending.get(frame.request_id)
         if entry is None or entry[0].done():
             self.unmatched_replies += 1

@@ -192,6 +192,22 @@ async def test_corrupted_reply_is_rejected_and_the_link_resynchronises(client, s
     assert np.all(sim.display == level(5))
 
 
+async def test_corrupted_request_is_reported_by_the_app(client, sim):
+    transport = client._transport
+    original = transport.write
+
+    async def corrupt_once(data: bytes) -> None:
+        transport.write = original
+        await original(data[:-1] + bytes([data[-1] ^ 0xFF]))  # break the payload CRC
+
+    transport.write = corrupt_once
+    with pytest.raises(DeviceTimeoutError, match=r"reported a corrupted request.*CRC mismatch"):
+        await client.fill(6)
+    assert client.bad_frames_reported == 1 and not sim.display.any()  # not executed
+    await client.fill(6)
+    assert np.all(sim.display == level(6))
+
+
 async def test_lost_and_duplicated_replies(client, sim):
     sim.faults.drop_next()
     with pytest.raises(DeviceTimeoutError, match="no reply to FILL"):
