@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from pydantic import ValidationError
 
 from sim import _tracer
 from sim import cache as _cache
@@ -36,6 +38,11 @@ EMITTERS = ("area", "collimated", "display", "schlieren", "lfg")
 SETUPS = ("scanner", "lf4f", *EMITTERS)
 
 Progress = Callable[[int, int], None]
+
+# numba's fallback "workqueue" threading layer must not run parallel kernels from two
+# threads at once; renders come from asyncio.to_thread, so serialise them (the kernels
+# use every core anyway).
+_KERNEL_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,6 +118,11 @@ class CameraRender:
 
 
 # ----------------------------------------------------------------------------- helpers
+def _short(err: ValidationError) -> str:
+    return "; ".join(f"{'.'.join(map(str, e['loc'])) or 'setup'}: "
+                     f"{e['msg'].removeprefix('Value error, ')}" for e in err.errors())
+
+
 def _kernel_args(c: Compiled) -> tuple:
     return (c.prims, c.feats, c.media, c.terms, c.scratches, c.frame, c.bound_center,
             float(c.bound_radius), c.prim_defect)
@@ -257,8 +269,8 @@ def render_scanner(
         fresnel=fresnel).items() if v is not None}
     try:
         setup = ScannerSetup.model_validate({**scene.scanner.model_dump(), **updates})
-    except Exception as err:  # pydantic ValidationError -> ValueError naming the argument
-        raise ValueError(f"render_scanner: invalid setup {updates}: {err}") from None
+    except ValidationError as err:
+        raise ValueError(f"render_scanner: invalid setup {updates}: {_short(err)}") from None
     setup_json = setup.model_dump(mode="json")
     scene_json = scene.model_dump(mode="json")
     key = _cache.cache_key("scanner", scene_json, setup_json, _tracer.TRACER_VERSION)
@@ -295,9 +307,10 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
     if s.sampling == "beam":
         parts = []
         for a, b in chunks:
-            parts.append(_tracer.scanner_kernel(
-                *_kernel_args(c), xs, ys[a:b], z0, s.beam_diameter_mm / 2, s.rays_per_beam,
-                tmax, J, K, s.fresnel))
+            with _KERNEL_LOCK:
+                parts.append(_tracer.scanner_kernel(
+                    *_kernel_args(c), xs, ys[a:b], z0, s.beam_diameter_mm / 2,
+                    s.rays_per_beam, tmax, J, K, s.fresnel))
             if progress is not None:
                 progress(b, M)
         dm, wsum, inten, hits, touched = (np.concatenate([p[i] for p in parts])
@@ -311,9 +324,11 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
         hits = np.zeros(M * N)
         touched = np.zeros(M * N, np.int64)
         for a, b in chunks:
-            cin, cout, bins, pw, tan, hit, ray_bits = _tracer.object_plane_kernel(
-                *_kernel_args(c), float(xs[0] - cw / 2), float(ys[0] - ch / 2), cw, ch, M, N,
-                a, b, z0, float(s.focus_z_mm), s.rays_per_beam, tmax, J, K, s.fresnel)
+            with _KERNEL_LOCK:
+                cin, cout, bins, pw, tan, hit, ray_bits = _tracer.object_plane_kernel(
+                    *_kernel_args(c), float(xs[0] - cw / 2), float(ys[0] - ch / 2), cw, ch,
+                    M, N, a, b, z0, float(s.focus_z_mm), s.rays_per_beam, tmax, J, K,
+                    s.fresnel)
             ok = bins >= 0
             dm += np.bincount(cout[ok] * (J * K) + bins[ok], weights=pw[ok],
                               minlength=M * N * J * K)
@@ -441,8 +456,8 @@ def render_camera(
                if v is not None}
     try:
         cam = CameraSetup.model_validate({**scene.camera.model_dump(), **updates})
-    except Exception as err:
-        raise ValueError(f"render_camera: invalid camera setup {updates}: {err}") from None
+    except ValidationError as err:
+        raise ValueError(f"render_camera: invalid camera setup {updates}: {_short(err)}") from None
     setup_json = {"camera": cam.model_dump(mode="json"), "emitter": emitter,
                   "emitter_setup": getattr(scene.emitters, emitter).model_dump(mode="json")}
     # the camera render depends on the scene's part, not on its scanner block
@@ -473,10 +488,11 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray, eshape: tuple
     z_start = float(max(c.bound_center[2] + c.bound_radius + 1.0, 1.0))
     parts = []
     for a, b in _chunks(H, progress):
-        parts.append(_tracer.camera_kernel(
-            *_kernel_args(c), H, W, a, b, cam.pixel_mm,
-            math.tan(math.radians(cam.acceptance_deg)), z_start, cam.samples_per_pixel, em,
-            cam.fresnel))
+        with _KERNEL_LOCK:
+            parts.append(_tracer.camera_kernel(
+                *_kernel_args(c), H, W, a, b, cam.pixel_mm,
+                math.tan(math.radians(cam.acceptance_deg)), z_start, cam.samples_per_pixel,
+                em, cam.fresnel))
         if progress is not None:
             progress(b, H)
     idx, w, hits, touched = (np.concatenate([p[i] for p in parts]) for i in range(4))

@@ -272,3 +272,12 @@ def test_render_setup_names():
     assert sim.render_setup(scene, "schlieren", cache=False).emitter_kind == "schlieren"
     with pytest.raises(ValueError, match="setup 'xray'"):
         sim.render_setup(scene, "xray")
+
+
+def test_bad_setup_arguments_are_value_errors():
+    with pytest.raises(ValueError, match=r"render_scanner: invalid setup .*spatial"):
+        sim.render_scanner({"object": LENS}, spatial=(0, 3), cache=False)
+    with pytest.raises(ValueError, match=r"max_angle_deg"):
+        sim.render_scanner({"object": LENS}, max_angle_deg=95, cache=False)
+    with pytest.raises(ValueError, match=r"render_camera: invalid camera setup .*pixel_mm"):
+        sim.render_camera({"object": LENS}, "area", pixel_mm=-1, cache=False)
