@@ -1,0 +1,118 @@
+"""Station end to end: trigger → result stored, per part, through the daemon's own code.
+
+A :class:`station.runtime.Station` in simulator mode (scanner over TCP, PSD over
+Modbus TCP, real drivers) runs jobs submitted through the REST API (httpx on
+the ASGI app, no sockets for HTTP). Per job the station records the stages
+itself: ``acquisition`` (optics and device set-up), ``transfer`` (the streamed
+scan, or the PSD's Modbus read-out), ``processing`` (method + decide step in a
+worker thread) and ``persistence`` (artifacts + SQLite commit). Sustained
+throughput submits a batch back to back, so acquisition of part k+1 overlaps
+processing of part k, and divides the batch by its wall time.
+
+Sizes: the headlamp cover of thesis 6.1.3.2 / 6.2.1 (1000 × 1397 points, 3 × 3
+bins; ``config/scenes/headlamp-features.yaml``). The PSD read-out of a full map
+takes tens of seconds over Modbus (see "Drivers" in docs/benchmarks.md), so
+quick mode scans 250 lines for PSD; ``--full`` scans all 1000.
+The render is made once and cached; teaching uses three acquisitions of the
+nominal part (per-pixel k·σ), enough to time the per-pixel threshold path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import yaml
+
+SCENE = "headlamp-features"
+TOKEN = "bench-admin-token-0123456789"
+
+
+def _recipe(rid: str, method: str, spatial: tuple[int, int]) -> dict:
+    return {
+        "id": rid, "method": method,
+        "acquisition": {"spatial": list(spatial), "field_mm": [42, 32], "angular": [3, 3],
+                        "max_angle_deg": 15, "rays_per_beam": 4, "timeout_s": 600},
+        "threshold": {"strategy": "sigma", "k": 6, "per_pixel": True, "floor": 0.05},
+        "masks": {"edge_margin_mm": 1.0}, "tolerance": "1/3×0.4",
+        "teach": {"parts": [SCENE] * 3},
+    }
+
+
+async def _run(quick: bool) -> list[tuple]:
+    from station.app import create_app
+    from station.settings import load_settings
+
+    jobs = 3 if quick else 6
+    psd_lines = 250 if quick else 1000
+    tmp = Path(tempfile.mkdtemp(prefix="bench-station-"))
+    recipes = tmp / "recipes"
+    recipes.mkdir()
+    for r in (_recipe("hl-cmd", "cmd", (1000, 1397)), _recipe("hl-psd", "psd", (psd_lines, 1397))):
+        (recipes / f"{r['id']}.yaml").write_text(yaml.safe_dump(r))
+    settings = load_settings(tmp / "none.yaml", mode="simulator", var_dir=tmp / "var",
+                             recipes_dir=recipes, admin_token=TOKEN,
+                             simulator={"scene": SCENE, "devices": ["scanner", "psd"]},
+                             jobs={"queue_size": 16, "acquisition_timeout_s": 900})
+    app = create_app(settings)
+    rows = []
+    async with app.router.lifespan_context(app):
+        station = app.state.station
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
+                                     base_url="http://station", timeout=900,
+                                     headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            for rid, label, size in (("hl-cmd", "CMD", "1000×1397×3×3"),
+                                     ("hl-psd", "PSD", f"{psd_lines}×1397×2")):
+                r = await c.post(f"/api/v1/recipes/{rid}/prepare", params={"wait": "true",
+                                                                           "timeout_s": 3600})
+                r.raise_for_status()
+                # Warm-up job (first-use costs: caches, page faults), not counted.
+                await _job(c, station, rid, "warm-up")
+                singles = [await _job(c, station, rid, f"single-{i}") for i in range(jobs)]
+                t0 = time.perf_counter()
+                ids = []
+                for i in range(jobs):
+                    r = await c.post("/api/v1/jobs", json={"part_id": f"batch-{i}",
+                                                           "recipe_id": rid})
+                    r.raise_for_status()
+                    ids.append(r.json()["job_id"])
+                await station.wait_idle(timeout_s=3600)
+                wall = time.perf_counter() - t0
+                med = {k: statistics.median(s[k] for s in singles)
+                       for k in ("acquisition", "transfer", "processing", "persistence")}
+                serial = sum(med.values())
+                rows.append((label, size, med, serial, jobs * 3600.0 / wall,
+                             3600.0 / serial))
+    return rows
+
+
+async def _job(c, station, rid: str, part: str) -> dict:
+    r = await c.post("/api/v1/jobs", json={"part_id": part, "recipe_id": rid})
+    r.raise_for_status()
+    await station.wait_idle(timeout_s=3600)
+    body = (await c.get(f"/api/v1/results/{r.json()['job_id']}")).json()
+    if body["result_state"] != "Completed":
+        raise RuntimeError(f"bench job {part} ended {body['result_state']}: {body['content']}")
+    return body["content"]["timings_s"]
+
+
+def run(quick: bool) -> str:
+    rows = asyncio.run(_run(quick))
+    targets = {"CMD": (0.5, "thesis: 2.6 s CMD processing (6.1.3.2)"),
+               "PSD": (0.1, "thesis: 0.054 s Jacobian, 1.2 s acquisition (6.2.1)")}
+    out = ["| job | size | acquisition s | transfer s | processing s | persistence s | "
+           "processing + persistence s (target) | serial parts/h | sustained parts/h "
+           "(overlap) | thesis |",
+           "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for label, size, med, serial, sustained, serial_rate in rows:
+        target, thesis = targets[label]
+        pp = med["processing"] + med["persistence"]
+        out.append(
+            f"| {label} | {size} | {med['acquisition']:.3f} | {med['transfer']:.3f} | "
+            f"{med['processing']:.3f} | {med['persistence']:.3f} | {pp:.3f} (≤ {target}) | "
+            f"{serial_rate:.0f} | {sustained:.0f} | {thesis} |")
+    return "\n".join(out)
