@@ -16,6 +16,6 @@ defects:
   - {kind: bubble, name: r1.5-1, center_mm: [-4.0, 6.0, 0.0], radius_mm: 0.2073}
   - {kind: bubble, name: r1.5-2, center_mm: [-8.0, 6.0, 0.0], radius_mm: 0.2073}
 scanner: {field_mm: [30, 30], spatial: [100, 100], angular: [9, 9], max_angle_deg: 20, beam_diameter_mm: 0.3, rays_per_beam: 16}
-camera: {shape: [100, 100], pixel_mm: 0.3, acceptance_deg: 1.0, samples_per_pixel: 32}
+camera: {shape: [100, 100], pixel_mm: 0.3, acceptance_deg: 0.2, samples_per_pixel: 64}
 emitters:
   display: {distance_mm: 30.0, pixels: [500, 500], pixel_mm: 0.12, cone_deg: 60.0}
