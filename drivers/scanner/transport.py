@@ -122,6 +122,7 @@ class SerialTransport(_Threaded):
         self.baudrate = baudrate
         self.chunk_bytes = chunk_bytes
         self._serial: Any = None
+        self._real_in_waiting = False
 
     @property
     def is_open(self) -> bool:
@@ -143,6 +144,8 @@ class SerialTransport(_Threaded):
                 do_not_open=True,
             )
             port.open()
+            # A POSIX tty reports the exact byte count waiting (TIOCINQ); URL handlers don't.
+            self._real_in_waiting = type(port).__module__ == "serial.serialposix"
             return port
 
         try:
@@ -168,11 +171,17 @@ class SerialTransport(_Threaded):
         if port is None:
             raise self._lost(RuntimeError("port closed"))
         try:
-            port.timeout = min(timeout_s, self.poll_s)
+            wait = min(timeout_s, self.poll_s)
+            if port.timeout != wait:
+                port.timeout = wait
             first = port.read(1)
             if not first:
                 return b""
             # Something arrived: take whatever else is already there without waiting.
+            if self._real_in_waiting:
+                n = min(port.in_waiting, self.chunk_bytes - 1)
+                return first + port.read(n) if n else first
+            # socket:// and friends report only "some" bytes waiting: read non-blocking.
             port.timeout = 0
             return first + port.read(self.chunk_bytes - 1)
         except (serial.SerialException, OSError) as exc:
