@@ -109,7 +109,7 @@ class _LtmMethod:
         x, y = cp.grid_mm(images.shape[1:])
         return Acquisition(
             data={"images": images, "dark": dark}, x_mm=x, y_mm=y,
-            meta={"mode": lp.mode, "blocks": list(lp.blocks), "images": int(len(frames)) + 1,
+            meta={"mode": lp.mode, "blocks": list(lp.blocks), "images": len(frames) + 1,
                   "exposure_us": cp.exposure_us},
             timings_s={"acquisition": t1 - t0, "transfer": 0.0},
         )

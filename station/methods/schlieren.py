@@ -1,0 +1,130 @@
+"""Schlieren deflectometer method ``schlieren-cmd`` (thesis 4.3.2, 6.1).
+
+A display in the focal plane of a collimating lens (driven through the
+generator protocol, :class:`drivers.lfg.LfgClient`; in the simulator the
+``schlieren`` emitter) tilts the illumination; the telecentric camera keeps
+only light leaving the part parallel to the axis. One image per angle bin, or
+Hadamard-multiplexed images demultiplexed per camera pixel, give the
+deflection map a[m, n, j, k] (:mod:`pipeline.schlieren`), which feeds the same
+CMD gradient as the laser scanner (:func:`pipeline.gradient.deflection_gradient`).
+
+Recipe ``acquisition`` keys (all optional): those of
+:class:`station.methods.camera.CameraParams` plus ``angular`` [J, K] (default
+[9, 9]), ``max_angle_deg`` (default 8), ``collimator_focal_mm`` (f_L, default
+100), ``display_pixel_mm`` (default 1.0), ``multiplex`` (default true),
+``distance`` ("cmd", "emd" or "euclidean").
+
+Design choice: the map is normalised by the brightest undeflected signal of the
+free field around the part (99.5th percentile of the centre-bin image), so it
+holds fractions of a beam like the scanner's and the same recipe thresholds
+mean the same; no teaching is needed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.methods.camera import CameraParams, _camera, _lfg, _snap
+
+__all__ = ["SchlierenCmdMethod", "SchlierenParams"]
+
+_OWN_KEYS = ("angular", "max_angle_deg", "collimator_focal_mm", "display_pixel_mm",
+             "multiplex", "distance")
+
+
+@dataclass(frozen=True)
+class SchlierenParams:
+    angular: tuple[int, int] = (9, 9)
+    max_angle_deg: float = 8.0
+    collimator_focal_mm: float = 100.0
+    display_pixel_mm: float = 1.0
+    multiplex: bool = True
+    distance: str = "cmd"
+
+    @classmethod
+    def from_recipe(cls, acquisition: dict[str, Any]) -> tuple[SchlierenParams, CameraParams]:
+        own = {k: v for k, v in acquisition.items() if k in _OWN_KEYS}
+        rest = {k: v for k, v in acquisition.items() if k not in _OWN_KEYS}
+        if "angular" in own:
+            own["angular"] = tuple(int(a) for a in own["angular"])
+        p = cls(**own)
+        if len(p.angular) != 2 or min(p.angular) < 1:
+            raise ValueError(f"angular must be [J, K] >= 1, got {list(p.angular)}")
+        if p.distance not in ("cmd", "emd", "euclidean"):
+            raise ValueError(f"distance must be cmd, emd or euclidean, got {p.distance!r}")
+        return p, CameraParams.from_recipe(rest)
+
+
+@register
+class SchlierenCmdMethod:
+    name: ClassVar[str] = "schlieren-cmd"
+    devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
+    needs_teach: ClassVar[bool] = False
+
+    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
+        return {}
+
+    async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
+        from pipeline import multiplex as mx
+        from pipeline import schlieren as sch
+
+        sp, cp = SchlierenParams.from_recipe(recipe.acquisition)
+        lfg = await _lfg(ctx)
+        cam = await _camera(ctx, cp, "schlieren")
+        display = tuple(lfg.info.display)
+        pixels = sch.illumination_pixels(
+            sp.angular, sp.max_angle_deg, focal_length_mm=sp.collimator_focal_mm,
+            pixel_mm=sp.display_pixel_mm,
+            axis_px=((display[1] - 1) / 2.0, (display[0] - 1) / 2.0), display_shape=display,
+        ).reshape(-1, 2)
+        n_src = pixels.shape[0]
+        patterns = mx.multiplex_patterns(n_src) if sp.multiplex else np.eye(n_src, dtype=bool)
+        t0 = time.perf_counter()
+        try:
+            await lfg.clear()
+            dark = await _snap(cam, cp)
+            frames = []
+            for row in patterns:
+                await lfg.set_pixels(pixels[row].astype(np.int64))
+                frames.append(await _snap(cam, cp))
+        finally:
+            await lfg.clear()
+        t1 = time.perf_counter()
+        images = np.stack(frames)
+        x, y = cp.grid_mm(images.shape[1:])
+        return Acquisition(
+            data={"images": images, "dark": dark}, x_mm=x, y_mm=y,
+            meta={"angular": list(sp.angular), "max_angle_deg": sp.max_angle_deg,
+                  "multiplex": sp.multiplex, "images": len(frames) + 1},
+            timings_s={"acquisition": t1 - t0, "transfer": 0.0},
+        )
+
+    def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
+        from pipeline import schlieren as sch
+        from pipeline.gradient import deflection_gradient
+
+        sp, _ = SchlierenParams.from_recipe(recipe.acquisition)
+        images, dark = acq.data["images"], acq.data["dark"]
+        j_n, k_n = sp.angular
+        if sp.multiplex:
+            raw = sch.deflection_map_multiplexed(images, sp.angular, dark=dark, mirror=True)
+        else:
+            raw = sch.deflection_map(images.reshape(j_n, k_n, *images.shape[1:]), dark=dark)
+        # Fractions of a whole beam: the free field around the part passes the
+        # undeflected bin with its full signal.
+        full = float(np.percentile(raw[:, :, j_n // 2, k_n // 2], 99.5))
+        a = raw / max(full, 1e-6)
+        score = deflection_gradient(a, distance=sp.distance)
+        intensity = a.sum(axis=(2, 3))
+        straight = a[:, :, j_n // 2, k_n // 2]
+        from station.methods.scanner import part_mask
+
+        mask = part_mask(straight >= 0.9)
+        reason = None if mask.any() else "no part found in the field"
+        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
+                         images={"intensity": intensity})
