@@ -39,6 +39,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from drivers.errors import ProtocolError
 from drivers.scanner import codec
 
 __all__ = [
@@ -246,17 +247,18 @@ class _Session:
         self._send(codec.Error(code, text))
 
     def receive(self, data: bytes) -> None:
-        try:
-            frames = self.decoder.feed(data)
-        except Exception as exc:  # the firmware answers a bad host frame with ERROR BAD_FRAME
-            frames = list(getattr(exc, "frames", []))
+        while True:
+            try:
+                frames = self.decoder.feed(data)
+            except ProtocolError as exc:  # the firmware answers a bad host frame with BAD_FRAME
+                for frame in exc.frames:  # type: ignore[attr-defined]
+                    self._handle(frame)
+                self._error(codec.ErrorCode.BAD_FRAME, exc.message[:200])
+                data = b""  # carry on with what is still buffered
+                continue
             for frame in frames:
                 self._handle(frame)
-            self._error(codec.ErrorCode.BAD_FRAME, str(exc)[:200])
-            self.receive(b"")
             return
-        for frame in frames:
-            self._handle(frame)
 
     def _handle(self, frame: codec.Frame) -> None:
         sim, msg = self.sim, frame.message

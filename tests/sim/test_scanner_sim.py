@@ -145,3 +145,17 @@ async def test_set_optics_changes_info_on_next_connect():
         await dev.close()
         await s.close()
     assert info.angular == (5, 7) and info.max_angle_deg == 4.0 and a.shape == (2, 3, 5, 7)
+
+
+async def test_simulator_answers_bad_host_frames_with_bad_frame_errors():
+    s = ScannerSimulator(lambda m, n: SimpleNamespace(deflection_map=flat_map(0.1, (m, n, 3, 3))),
+                         seed=0)
+    session = s._session_factory("test")
+    bad = bytearray(codec.encode(codec.Configure(2, 2, 10.0, False), 1))
+    bad[-1] ^= 0xFF
+    session.receive(bytes(bad) * 500 + codec.encode(codec.GetInfo(), 2))
+    replies = codec.FrameDecoder().feed(b"".join(session.outbox))
+    kinds = [type(f.message).__name__ for f in replies]
+    assert kinds == ["Error"] * 500 + ["Info"]
+    assert replies[0].message.code == codec.ErrorCode.BAD_FRAME
+    assert s.config is None  # nothing of the damaged CONFIGURE was applied
