@@ -8,6 +8,8 @@ import socket
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers.errors import (
     AcquisitionError,
@@ -270,3 +272,15 @@ async def test_device_fault_bit_stops_the_read_and_rearm_clears_it(psd_sim):
         np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
     finally:
         await dev.close()
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.floats(width=32, allow_nan=False), min_size=1, max_size=64),
+    st.sampled_from(["big", "little"]),
+)
+def test_float_register_round_trip_property(values, word_order):
+    f = np.array(values, dtype=np.float32)
+    regs = codec.floats_to_registers(f, word_order)
+    assert regs.dtype == np.uint16 and regs.size == 2 * f.size
+    np.testing.assert_array_equal(codec.registers_to_floats(regs.tolist(), word_order), f)
