@@ -10,15 +10,19 @@ shortest paths in primal-dual form:
 
 - node potentials keep every residual reduced cost >= 0 (costs are +-1 and the
   potentials integers, so reduced costs are exact integers);
-- one Dijkstra per phase raises the potentials up to the nearest deficit;
-- within a phase, a blocking flow on the zero-reduced-cost (admissible) arcs
+- one Dijkstra per phase (bucket queue: reduced costs are small integers)
+  raises the potentials up to the nearest deficit and augments along the
+  path it found;
+- then, a blocking flow on the zero-reduced-cost (admissible) arcs
   moves as much mass as they carry, Dinic style: a reverse BFS gives every
   node its admissible distance to a deficit, and depth-first augmentations
   follow arcs one level down with persistent current-arc pointers, so no arc
   is scanned twice per round.
 
-The number of phases is bounded by the grid's diameter (J + K), and each phase
-costs O(n^2) at most, so a 9 x 9 pair takes microseconds.
+Residual shortest-path lengths never exceed the L1 diameter J + K - 2 and grow
+by at least 1 per phase, so there are at most J + K - 1 phases, each a few
+linear passes over the grid: a 9 x 9 pair of random histograms takes some
+tens of microseconds (about 9 phases), a peaky pair less.
 
 Flow is stored per node and direction (right, left, down, up); at most one of
 an edge's two directions carries flow, the other direction's residual arc is
@@ -48,13 +52,55 @@ def _neighbour(u, d, J, K):  # pragma: no cover - compiled
     return u - K if j > 0 else -1
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _augment(flow, excess, pnode, pdir, depth):  # pragma: no cover - compiled
+    # Push the bottleneck amount along the path pnode[0] -> ... -> pnode[depth]
+    # (source to deficit); pdir[i] is the direction of arc i.
+    s = pnode[0]
+    t = pnode[depth]
+    delta = min(excess[s], -excess[t])
+    for i in range(depth):
+        back = flow[pnode[i + 1], pdir[i] ^ 1]
+        if back > 0.0 and back < delta:
+            delta = back
+    for i in range(depth):
+        u = pnode[i]
+        v = pnode[i + 1]
+        d = pdir[i]
+        back = flow[v, d ^ 1]
+        if back > 0.0:
+            # The cancelling arc: undo flow instead of adding new flow.
+            rest = back - delta
+            flow[v, d ^ 1] = rest if rest > _EPS * 1e-3 else 0.0
+        else:
+            flow[u, d] += delta
+    excess[s] -= delta
+    excess[t] += delta
+
+
 @njit(cache=True, nogil=True)
 def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
     """Min-cost flow for supplies ``excess`` (n,), summing to ~0; returns the cost.
 
     ``excess`` is consumed; ``ws`` is the scratch tuple from ``alloc_workspace``.
     """
-    flow, pi, dist, done, level, queue, it, pnode, pdir, head, pool_node, pool_next, nbr = ws
+    (
+        flow,
+        pi,
+        dist,
+        done,
+        level,
+        queue,
+        it,
+        pnode,
+        pdir,
+        head,
+        pool_node,
+        pool_next,
+        nbr,
+        pred,
+        predd,
+    ) = ws
     n = J * K
     for u in range(n):
         pi[u] = 0
@@ -86,6 +132,7 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
         for u in range(n):
             if excess[u] > _EPS:
                 dist[u] = 0
+                pred[u] = -1
                 pool_node[npool] = u
                 pool_next[npool] = head[0]
                 head[0] = npool
@@ -94,6 +141,7 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
         if queued == 0:
             break
         reach = _INF
+        sink = -1
         cur = 0
         while queued > 0:
             slot = cur % nb
@@ -109,6 +157,7 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
             done[u] = True
             if excess[u] < -_EPS:
                 reach = cur
+                sink = u
                 break
             for d in range(4):
                 v = nbr[u, d]
@@ -118,6 +167,8 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
                 nd = cur + cost + pi[u] - pi[v]
                 if nd < dist[v]:
                     dist[v] = nd
+                    pred[v] = u
+                    predd[v] = d
                     b = nd % nb
                     pool_node[npool] = v
                     pool_next[npool] = head[b]
@@ -128,6 +179,20 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
             break  # unbalanced input: nothing more can be routed
         for u in range(n):
             pi[u] += dist[u] if dist[u] < reach else reach
+        # The shortest path Dijkstra found is admissible now: augment along it
+        # (plain successive shortest paths).
+        depth = 0
+        v = sink
+        while pred[v] >= 0:
+            depth += 1
+            v = pred[v]
+        v = sink
+        for i in range(depth, 0, -1):
+            pnode[i] = v
+            pdir[i - 1] = predd[v]
+            v = pred[v]
+        pnode[0] = v
+        _augment(flow, excess, pnode, pdir, depth)
         # --- augment along admissible (zero reduced cost) arcs, Dinic style:
         # levels = admissible distance to the nearest deficit (reverse BFS), so
         # every search step moves one level closer to a deficit; arcs are
@@ -200,25 +265,7 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
                                 it[pnode[depth]] += 1
                     if not found:
                         break
-                    t = pnode[depth]
-                    delta = min(excess[s], -excess[t])
-                    for i in range(depth):
-                        back = flow[pnode[i + 1], pdir[i] ^ 1]
-                        if back > 0.0 and back < delta:
-                            delta = back
-                    for i in range(depth):
-                        u = pnode[i]
-                        v = pnode[i + 1]
-                        d = pdir[i]
-                        back = flow[v, d ^ 1]
-                        if back > 0.0:
-                            # The cancelling arc: undo flow instead of adding new flow.
-                            rest = back - delta
-                            flow[v, d ^ 1] = rest if rest > _EPS * 1e-3 else 0.0
-                        else:
-                            flow[u, d] += delta
-                    excess[s] -= delta
-                    excess[t] += delta
+                    _augment(flow, excess, pnode, pdir, depth)
     cost = 0.0
     for u in range(n):
         for d in range(4):
@@ -249,6 +296,8 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
         np.empty(5 * n + 1, np.int64),
         np.empty(5 * n + 1, np.int64),
         nbr,
+        np.empty(n, np.int64),  # Dijkstra predecessor node
+        np.empty(n, np.int64),  # Dijkstra predecessor direction
     )
 
 
