@@ -140,8 +140,9 @@
   let timers = [];
   async function start() {
     applyRole();
-    await Promise.all([refreshSystem(), refreshRecipes(), refreshStats(), refreshDevices(),
-      loadHistory(), refreshFilm(), loadScenes(), loadCharts()]);
+    await Promise.all([refreshSystem(), loadScenes()]);   // the teach wizard lists the scenes
+    await Promise.all([refreshRecipes(), refreshStats(), refreshDevices(),
+      loadHistory(), refreshFilm(), loadCharts()]);
     if (S.live && S.film.length) showResult(S.film[0]);
     startStream();
     timers.forEach(clearInterval);
@@ -326,6 +327,8 @@
     $("teach-n").value = (r.teach && r.teach.n_parts) || 0;
     $("teach-strategy").value = (r.threshold && r.threshold.strategy) || "mad";
     $("teach-k").value = (r.threshold && r.threshold.k) || 8;
+    // A taught statistic is per pixel unless the recipe says otherwise.
+    $("teach-perpixel").checked = r.threshold && r.threshold.strategy === "sigma" ? !!r.threshold.per_pixel : true;
     renderTeach();
   }
 
@@ -371,6 +374,7 @@
       n_parts: parseInt($("teach-n").value || "0", 10) };
     body.threshold = { ...(body.threshold || {}), strategy: $("teach-strategy").value,
       k: parseFloat($("teach-k").value || "8") };
+    if (body.threshold.strategy === "sigma") body.threshold.per_pixel = $("teach-perpixel").checked;
     const saved = await saveRecipe(r.id, body);
     $("teach-save-msg").textContent = saved ? `Saved as v${saved.version}` : $("recipe-msg").textContent;
     $("teach-save-msg").className = "msg small " + (saved ? "ok" : "err");

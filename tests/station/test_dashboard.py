@@ -86,7 +86,7 @@ class _Server:
 
 
 @pytest.fixture(scope="module")
-def station_url(tmp_path_factory):
+def station_app(tmp_path_factory):
     from station.app import create_app
     from station.settings import Settings
 
@@ -104,7 +104,12 @@ def station_url(tmp_path_factory):
         simulator={"scene": "lens-ok", "seed": 0, "devices": ["scanner", "psd"]},
         auth={"tokens": {LINE: "line", OPERATOR: "operator"}},
     )
-    with _Server(create_app(settings)) as url:
+    return create_app(settings)
+
+
+@pytest.fixture(scope="module")
+def station_url(station_app):
+    with _Server(station_app) as url:
         yield url
 
 
@@ -344,6 +349,7 @@ def test_teach_wizard_n_good_parts(page, station_url, test_output_dir):
     assert recipe["version"] == 2 and recipe["is_prepared"]
     assert recipe["teach"] == {"reference": "lens-ok", "parts": [], "n_parts": 3}
     assert recipe["threshold"]["strategy"] == "sigma" and recipe["threshold"]["k"] == 6
+    assert recipe["threshold"]["per_pixel"] is True
     steps = [e["data"]["text"] for e in events if e["type"] == "RecipePrepareProgress"
              and e["data"]["recipe_id"] == "tiny-sigma"]
     assert steps[-2:] == ["good part 3 of 3", "statistics done"]
@@ -356,6 +362,42 @@ def test_teach_wizard_n_good_parts(page, station_url, test_output_dir):
                            ".includes('tiny-sigma v2')")
     page.screenshot(path=test_output_dir / "03-teach-verified.png")
     assert _text(page, "verdict").split()[0] in ("OK", "NOK")
+
+
+def test_benchmark_chart_panel(page, station_url, test_output_dir, tmp_path, monkeypatch):
+    """A chart the evaluation wrote is served and shown; without charts the tab is hidden."""
+    import cv2
+    import numpy as np
+
+    from station.api.routes import dashboard
+
+    empty, out = tmp_path / "empty", tmp_path / "bench-out"
+    empty.mkdir()
+    out.mkdir()
+    monkeypatch.setattr(dashboard, "CHART_DIRS", (empty,))
+    with _api(station_url, OPERATOR) as api:
+        assert api.get("/api/v1/dashboard/charts").json() == {"items": []}
+    _login(page, station_url, OPERATOR)
+    assert page.locator("#tab-bench").is_hidden()
+
+    rng = np.random.default_rng(0)
+    png = (rng.random((60, 90, 3)) * 255).astype(np.uint8)
+    assert cv2.imwrite(str(out / "accuracy_vs_speed.png"), png)
+    monkeypatch.setattr(dashboard, "CHART_DIRS", (out,))
+    with _api(station_url, OPERATOR) as api:
+        items = api.get("/api/v1/dashboard/charts").json()["items"]
+        assert [c["name"] for c in items] == ["accuracy_vs_speed.png"]
+        served = api.get(items[0]["url"])
+        assert served.status_code == 200 and served.content == (out / "accuracy_vs_speed.png"
+                                                                ).read_bytes()
+    page.reload()
+    page.get_by_test_id("login").wait_for(state="hidden")  # token kept in sessionStorage
+    page.locator("#tab-bench").wait_for(state="visible")
+    _tab(page, "bench")
+    page.wait_for_function("document.querySelector('#charts img') &&"
+                           " document.querySelector('#charts img').naturalWidth === 90")
+    assert "Accuracy vs speed" in page.get_by_test_id("bench-charts").inner_text()
+    page.screenshot(path=test_output_dir / "01-benchmark-chart.png")
 
 
 def test_static_files_and_views(station_url):
@@ -385,3 +427,53 @@ def test_static_files_and_views(station_url):
         assert devices["lfg"]["status"] == "absent"
         assert api.get("/api/v1/dashboard/charts/none.png").status_code == 404
         assert api.get("/api/v1/dashboard/charts/../pyproject.toml").status_code == 404
+
+
+def test_external_trigger_fault_reset_halt(page, station_app, station_url, test_output_dir):
+    """A PLC triggers parts over REST: the page follows live; a scanner fault shows Error,
+    the condition and the failed job; acknowledge & reset and halt work from the page."""
+    _login(page, station_url, LINE)
+    _wait_text(page, "state", "Ready")
+    page.wait_for_function("document.getElementById('c-parts').innerText !== '0'")
+    parts, errors = int(_text(page, "count-parts")), int(_text(page, "count-errors"))
+    with _api(station_url, LINE) as api:
+        assert api.put("/api/v1/sim/part", json={"scene": "lens-ok"}).status_code == 200
+        assert api.post("/api/v1/jobs", json={"part_id": "PLC-0001",
+                                              "recipe_id": "tiny-cmd"}).status_code == 202
+    _wait_text(page, "current-part", "PLC-0001")
+    page.wait_for_function("document.getElementById('verdict-meta').innerText"
+                           ".startsWith('PLC-0001')")
+    _wait_text(page, "count-parts", str(parts + 1))
+
+    # The laser reports a fault mid-scan: the job fails, the station enters Error.
+    station_app.state.station.bench.inject_fault("scanner", "error", line=5)
+    with _api(station_url, LINE) as api:
+        assert api.post("/api/v1/jobs", json={"part_id": "PLC-0002",
+                                              "recipe_id": "tiny-cmd"}).status_code == 202
+    _wait_text(page, "state", "Error")
+    assert "st-Error" in page.get_by_test_id("state").get_attribute("class")
+    page.get_by_test_id("conditions").wait_for(state="visible")
+    assert "scanner" in _text(page, "conditions")
+    page.wait_for_function("document.getElementById('verdict-word').innerText === 'FAILED'")
+    assert "acquisition failed" in _text(page, "verdict-reason")
+    _wait_text(page, "count-errors", str(errors + 1))
+    _tab(page, "devices")
+    page.wait_for_function(
+        "document.querySelector('#devices li[data-kind=scanner]').classList.contains('fault')")
+    assert page.get_by_test_id("start-single").is_disabled()
+    page.screenshot(path=test_output_dir / "01-scanner-fault.png")
+
+    page.locator("#cond-reset").click()
+    _wait_text(page, "state", "Ready")
+    page.get_by_test_id("conditions").wait_for(state="hidden")
+    page.wait_for_function(
+        "document.querySelector('#devices li[data-kind=scanner]').classList.contains('connected')",
+        timeout=15_000)
+    page.screenshot(path=test_output_dir / "02-reset.png")
+
+    page.get_by_test_id("halt").click()
+    _wait_text(page, "state", "Halted")
+    page.get_by_test_id("conditions").wait_for(state="visible")
+    page.screenshot(path=test_output_dir / "03-halted.png")
+    page.get_by_test_id("reset").click()
+    _wait_text(page, "state", "Ready")
