@@ -8,9 +8,9 @@ where rejecting is the right answer) and the perturbed defective part gives the
 CNR of its defects and whether they were found.
 
 The *breakdown point* is the first value, in the sweep's order (the suite lists them
-from nominal outwards), where the method stops working: more than
-``BREAKDOWN_FRR`` of the defect-free parts rejected, or the median CNR of the part's
-defects below the Rose criterion, or a defect missed.
+from nominal outwards), where the method stops doing what it did at the nominal
+value: more than ``BREAKDOWN_FRR`` of the defect-free parts rejected, or a defect it
+revealed at nominal (found, CNR ≥ 5) missed or below the Rose criterion.
 
 Design choice: the perturbation is applied to the scene (pose, object, variation,
 defects) or to the noise model, never to the images, so what breaks is the physics
@@ -83,14 +83,26 @@ def perturb_noise(noise: NoiseModel, parameter: str, value: float) -> NoiseModel
 
 
 def _breakdown(sweep: Sweep, points: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """First point where the method stops doing what it did at the nominal (first) value."""
+    if not points:
+        return None
+    nominal = points[0]
+    # Only defects the method revealed at nominal can be lost; one it never saw is a
+    # limitation of the method (reported by the accuracy run), not an instability.
+    seen = [i for i, (c, f) in enumerate(zip(nominal["cnr_all"], nominal["found_all"],
+                                             strict=True))
+            if f and c is not None and c >= ROSE_CNR]
     for p in points:
         why = []
         if sweep.parameter != "ior_rel" and p["reject_rate"] > BREAKDOWN_FRR:
             why.append(f"false-reject rate {p['reject_rate']:.0%} > {BREAKDOWN_FRR:.0%}")
-        if p["cnr_median"] is not None and p["cnr_median"] < ROSE_CNR:
-            why.append(f"median CNR {p['cnr_median']:.2f} < {ROSE_CNR:g}")
-        if p["recall"] is not None and p["recall"] < 1.0:
-            why.append(f"recall {p['recall']:.2f}")
+        lost = [i for i in seen if not p["found_all"][i]]
+        faint = [i for i in seen if p["found_all"][i]
+                 and (p["cnr_all"][i] is None or p["cnr_all"][i] < ROSE_CNR)]
+        if lost:
+            why.append(f"{len(lost)} defect(s) seen at nominal missed")
+        if faint:
+            why.append(f"{len(faint)} defect(s) below the Rose criterion")
         if why:
             return {"value": p["value"], "why": "; ".join(why)}
     return None
@@ -120,6 +132,8 @@ async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress
                                      part_scanner=sweep.part.scanner)
         cnrs = [d["cnr"] for d in part.defects if d["cnr"] is not None]
         points.append({
+            "cnr_all": [d["cnr"] for d in part.defects],
+            "found_all": [d["found"] for d in part.defects],
             "value": value,
             "reject_rate": float(np.mean([p.verdict == "NOK" for p in lot])) if lot else 0.0,
             "reasons": sorted({p.reason for p in lot if p.reason})[:3],
@@ -137,8 +151,6 @@ async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress
 async def run_stability_async(suite: Suite, *, progress: Progress = _quiet,
                               acquire_mode: str = "direct") -> dict[str, Any]:
     """All sweeps of ``suite`` for its stability variants, as one JSON-ready dict."""
-    from station.evaluation.runner import run_variant  # noqa: F401  (same teach path)
-
     acquirer = Acquirer(suite.noise)
     labels = set(suite.stability_variants) or {v.label for v in suite.variants}
     known = set(method_names())
@@ -175,8 +187,9 @@ async def run_stability_async(suite: Suite, *, progress: Progress = _quiet,
                            "part": sweep.part.label, "values": list(sweep.values),
                            "curves": curves})
     return {"suite": suite.name, "noise_model": suite.noise.describe(),
-            "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, median CNR < "
-                              f"{ROSE_CNR:g} (Rose) or a defect missed",
+            "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, or a defect revealed "
+                              f"at the nominal value (found, CNR ≥ {ROSE_CNR:g}) missed or "
+                              f"below the Rose criterion",
             "sweeps": sweeps_out, "missing": _dedupe(missing),
             "wall_s": time.perf_counter() - t0}
 
