@@ -115,6 +115,25 @@ def _per_pair_cmd(quick: bool) -> str:
     return head + "\n" + "\n".join(rows)
 
 
+def _lens_like_map(shape: tuple[int, int, int, int], rng) -> np.ndarray:
+    """Deflection map of a smooth part: a spot per position whose centre drifts."""
+    M, N, J, K = shape
+    out = np.empty(shape, np.float32)
+    j = np.arange(J, dtype=np.float32)[:, None]
+    k = np.arange(K, dtype=np.float32)[None, :]
+    sigma2 = np.float32(2 * 0.6**2)
+    cols = np.linspace(-1, 1, N, dtype=np.float32)
+    for m in range(M):
+        row = np.float32(2 * m / max(M - 1, 1) - 1)
+        cj = (J - 1) / 2 + (J / 3) * row * np.abs(row)
+        ck = (K - 1) / 2 + (K / 3) * cols * np.abs(cols)
+        spot = np.exp(
+            -((j - cj) ** 2)[None] / sigma2 - ((k[None] - ck[:, None, None]) ** 2) / sigma2
+        )
+        out[m] = spot + 2e-3 * rng.random((N, J, K), dtype=np.float32)
+    return out
+
+
 def _peak_extra_mb(fn) -> float:
     tracemalloc.start()
     tracemalloc.reset_peak()
@@ -146,8 +165,13 @@ def _maps() -> tuple[str, str]:
         if "gob" not in name:
             t0 = time.perf_counter()
             deflection_gradient(a, distance="emd")
-            emd_t = time.perf_counter() - t0
-            emd_rows.append(f"| {name} | {emd_t:.2f} | {t_emd:g} |")
+            emd_random = time.perf_counter() - t0
+            del a
+            a = _lens_like_map(shape, rng)
+            t0 = time.perf_counter()
+            deflection_gradient(a, distance="emd")
+            emd_lens = time.perf_counter() - t0
+            emd_rows.append(f"| {name} | {emd_random:.2f} | {emd_lens:.2f} | {t_emd:g} |")
         del a
     cmd_table = (
         "**b) Whole-map CMD gradient** (Eq. 6.4), s; float32 maps; fastCMD = Alg. 6.1 per "
@@ -193,8 +217,10 @@ def _emd_pairs(emd_map_rows: str) -> str:
         "timed on pre-normalised inputs (target ≥ 5× faster than `ot.emd2`)\n\n"
         "| histograms | ours | ot.emd2 | speed-up | max abs diff |\n|---|---|---|---|---|\n"
         + "\n".join(rows)
-        + "\n\nWhole-map EMD gradient, s (uniform random histograms, a hard case)\n\n"
-        "| map | ours | thesis (Tree-EMD, C++) |\n|---|---|---|\n" + emd_map_rows
+        + "\n\nWhole-map EMD gradient, s: uniform random histograms (a hard case) and a "
+        "lens-like map (one Gaussian spot per position, drifting smoothly, plus a noise floor)"
+        "\n\n| map | ours, random | ours, lens-like | thesis (Tree-EMD, C++) |\n"
+        "|---|---|---|---|\n" + emd_map_rows
     )
 
 

@@ -217,8 +217,16 @@ def cmd_factor(J: int, K: int, dtype=np.float64) -> np.ndarray:
     """
     if int(J) != J or int(K) != K or J < 1 or K < 1:
         raise ValueError(f"cmd_factor: J and K must be positive integers, got {J!r}, {K!r}")
-    w = _cmd_factor_cached(int(J), int(K))
-    if np.dtype(dtype) == np.float64:
+    dt = np.dtype(dtype)
+    if dt not in (np.float64, np.float32):
+        raise ValueError(f"cmd_factor: dtype must be float64 or float32, got {dt}")
+    return _cmd_factor_as(int(J), int(K), dt.str)
+
+
+@lru_cache(maxsize=32)
+def _cmd_factor_as(J: int, K: int, dtype: str) -> np.ndarray:
+    w = _cmd_factor_cached(J, K)
+    if np.dtype(dtype) == w.dtype:
         return w
     out = w.astype(dtype)
     out.setflags(write=False)

@@ -75,6 +75,11 @@ def test_cmd_quadratic_form_matches():
     assert not cmd_factor(9, 9).flags.writeable
     assert cmd_factor(9, 9) is cmd_factor(9, 9)  # factored once per grid
     assert cmd_factor(3, 3, np.float32).dtype == np.float32
+    assert cmd_factor(3, 3, np.float32) is cmd_factor(3, 3, np.float32)
+    with pytest.raises(ValueError, match="float64 or float32"):
+        cmd_factor(3, 3, np.int32)
+    with pytest.raises(ValueError, match="positive integers"):
+        cmd_factor(0, 3)
 
 
 def test_cmd_accepts_integer_and_float32_inputs():
