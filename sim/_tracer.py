@@ -321,9 +321,9 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
     Returns ``(x, y, z, dx, dy, dz, power, status, hit_part, touched)`` with the
     last point where the medium changed (or the start point), the final
     direction, the power left (start 1), ``ESCAPED``/``ABSORBED``/``LOST``,
-    whether the ray met a boundary of the part, and a bit mask of the defects
-    whose boundary it crossed (bit d for defect d; ``prim_defect`` maps
-    primitives to defects, -1 for none).
+    whether the ray met a boundary of the part, and the bit of the first defect
+    whose boundary acted on it (bit d for defect d, 0 for none; ``prim_defect``
+    maps primitives to defects, -1 for none).
     """
     pw = 1.0
     hit = False
@@ -361,10 +361,14 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
         n2 = 1.0 if m2 < 0 else media[m2, 0]
         dfi = prim_defect[best_i]
         # a defect counts where its boundary acts on the ray (not e.g. where a cut sphere
-        # pokes out into the surrounding air)
-        if dfi >= 0 and (n1 != n2 or (m2 >= 0 and (media[m2, 1] > 0.0 or media[m2, 2] > 0.0))
-                         or (med >= 0 and media[med, 1] > 0.0)):
-            touched |= np.int64(1) << np.int64(dfi)
+        # pokes out into the surrounding air); only the first defect a ray meets is kept,
+        # so light scattered by one defect onto another does not blur the other's truth
+        if dfi >= 0 and touched == 0:
+            acts = n1 != n2 or (med >= 0 and media[med, 1] > 0.0)
+            if m2 >= 0 and (media[m2, 1] > 0.0 or media[m2, 2] > 0.0):
+                acts = True
+            if acts:
+                touched = np.int64(1) << np.int64(dfi)
         if m2 >= 0 and media[m2, 2] > 0.0:
             return lx, ly, lz, dx, dy, dz, 0.0, ABSORBED, hit, touched
         if n1 == n2:
@@ -375,8 +379,8 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
         if pr[25] > 0.0:
             nx, ny, nz, si = _perturb(scratches, frame, int(pr[24]), int(pr[25]), px, py, pz,
                                       nx, ny, nz)
-            if si >= 0:
-                touched |= np.int64(1) << np.int64(scratches[si, 9])
+            if si >= 0 and touched == 0:
+                touched = np.int64(1) << np.int64(scratches[si, 9])
         cosi = -(nx * dx + ny * dy + nz * dz)
         if cosi < 0.0:
             nx, ny, nz, cosi = -nx, -ny, -nz, -cosi

@@ -281,3 +281,35 @@ def test_bad_setup_arguments_are_value_errors():
         sim.render_scanner({"object": LENS}, max_angle_deg=95, cache=False)
     with pytest.raises(ValueError, match=r"render_camera: invalid camera setup .*pixel_mm"):
         sim.render_camera({"object": LENS}, "area", pixel_mm=-1, cache=False)
+
+
+def test_inverse_light_field_reveals_the_thesis_defects():
+    # 7.2.1: teach on the defect-free lens (the display pixel that lights each camera pixel
+    # best), then every defect kind darkens its region; the axial shift darkens the part
+    cam = {"shape": [40, 40], "pixel_mm": 0.4, "acceptance_deg": 0.5, "samples_per_pixel": 16}
+
+    def transport(name):
+        scene = sim.load_scene(name).with_updates(camera=cam)
+        return sim.render_camera(scene, "lfg", cache=False)
+
+    ref = transport("lens-biconvex-ok")
+    T = ref.transport
+    p = np.zeros(T.shape[1], np.float32)
+    for i in range(T.shape[0]):
+        a, b = T.indptr[i], T.indptr[i + 1]
+        if b > a:
+            p[T.indices[a + np.argmax(T.data[a:b])]] = 1.0
+    img_ref = (T @ p).reshape(ref.image_shape)
+    X, Y = np.meshgrid(ref.x_mm, ref.y_mm)
+    inner = np.hypot(X, Y) < 5  # deflections within the generator's ±6.1° there
+    assert img_ref[inner].mean() > 0.4
+    for name in ("lens-biconvex-bubble", "lens-biconvex-absorber", "lens-biconvex-shape"):
+        c = transport(name)
+        img = (c.transport @ p).reshape(c.image_shape)
+        seen = [t for t in c.truth if (t.mask & inner).any()]
+        assert seen, name
+        for t in seen:
+            assert img[t.mask].mean() < 0.5 * img_ref[t.mask].mean(), (name, t.name)
+    for name, factor in (("lens-biconvex-ior10", 0.3), ("lens-biconvex-shift", 0.95)):
+        img = (transport(name).transport @ p).reshape(ref.image_shape)
+        assert img[inner].mean() < factor * img_ref[inner].mean(), name
