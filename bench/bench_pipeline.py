@@ -20,9 +20,11 @@ the EMD they are a hard case (many sources and sinks).
 
 from __future__ import annotations
 
+import os
 import time
 import tracemalloc
 
+import numba
 import numpy as np
 import ot
 
@@ -236,9 +238,18 @@ def _psd() -> str:
 
 
 def run(quick: bool) -> str:
+    # The machine may be shared: record its load so a reader can judge the
+    # absolute numbers (ratios are measured side by side in this one run).
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
     parts = [_per_pair_cmd(quick)]
     cmd_table, emd_map_rows = _maps()
     parts.append(cmd_table)
     parts.append(_emd_pairs(emd_map_rows))
     parts.append(_psd())
+    parts.append(
+        f"_{os.cpu_count()} CPUs, numba threads {numba.get_num_threads()}; 1-min load average "
+        f"{load0:.1f} at start, {os.getloadavg()[0]:.1f} at end; "
+        f"{time.perf_counter() - t0:.0f} s in all ({'quick' if quick else 'full'} mode)._"
+    )
     return "\n\n".join(parts)
