@@ -164,3 +164,18 @@ def test_overflow_is_reported_as_such(monkeypatch):
     a[2, 2, 1, 1] = 3e38  # finite, but the CMD transform overflows float32
     with pytest.raises(ValueError, match="overflow"):
         deflection_gradient(a)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint16])
+def test_quadratic_form_chunking_matches_per_pair(monkeypatch, dtype):
+    # Force chunks of one and of three rows: the halo rows between chunks must
+    # be handled exactly like a single product over the whole map.
+    from pipeline import gradient
+
+    a = (np.random.default_rng(0).random((11, 9, 4, 5)) * 900).astype(dtype)
+    ref = deflection_gradient(a, cmd_method="sat")
+    row_bytes = 9 * 20 * (8 if dtype == np.float64 else 4)
+    for rows in (1, 3):
+        monkeypatch.setattr(gradient, "_CHUNK_BYTES", rows * row_bytes)
+        got = deflection_gradient(a, cmd_method="quadratic")
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6 * ref.max())
