@@ -191,8 +191,16 @@ def deflection_gradient(
     Raises
     ------
     ValueError
-        Wrong number of dimensions, non-real dtype, NaN/inf values, negative
-        intensities for the EMD, or an unknown ``distance``/``cmd_method``.
+        Wrong number of dimensions, non-real dtype, NaN/inf values, values so
+        large the result overflows, negative intensities for the EMD, or an
+        unknown ``distance``/``cmd_method``.
+
+    Notes
+    -----
+    Large CMD/Euclidean maps are not scanned for NaN up front: NaN/inf
+    propagate into every output that uses them, so the (M, N) result and the
+    four corner histograms (which no output uses) are checked instead, and a
+    full scan runs only to word the error. This saves a pass over the input.
 
     Examples
     --------
