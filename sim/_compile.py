@@ -37,6 +37,7 @@ from sim.scene import (
     ScratchDefect,
     SurfaceCutDefect,
     VialObject,
+    _sag,
 )
 
 PRIM_W = 26
@@ -150,11 +151,15 @@ def _lens(b: _Builder, o: LensObject) -> tuple[list, dict, float]:
         terms.append((b.cyl((0, 0, 0), np.eye(3), half), True))
     else:
         terms += _box_sides(b, half, half)
-    h = half * math.sqrt(2)
-    from sim.scene import _sag
-
-    sag = max(abs(_sag(o.front_radius_mm, h)), abs(_sag(o.back_radius_mm, h)))
-    return terms, {"front": front[0], "back": back[0]}, math.hypot(h, tc / 2 + sag)
+    h = half * math.sqrt(2) if o.aperture == "square" and not o.cylindrical else half
+    s1, s2 = _sag(o.front_radius_mm, h), _sag(o.back_radius_mm, h)
+    # Concave surfaces leave "outside the sphere" unbounded along z: close the solid with
+    # planes just beyond the glass's axial extent (they never touch the glass).
+    z_lo = min(-tc / 2, -tc / 2 + s1) - 0.01
+    z_hi = max(tc / 2, tc / 2 + s2) + 0.01
+    terms += [(b.plane((0, 0, z_lo), (0, 0, -1)), True), (b.plane((0, 0, z_hi), (0, 0, 1)), True)]
+    reach = max(abs(z_lo), abs(z_hi))
+    return terms, {"front": front[0], "back": back[0]}, math.hypot(half * math.sqrt(2), reach)
 
 
 def _plate(b: _Builder, o: PlateObject) -> tuple[list, dict, float]:
@@ -295,6 +300,8 @@ def compile_scene(scene: Scene) -> Compiled:
                 media.append((1.0, 0.0, 0.0, [(s, True)], False))
             vol.update(center=shift + rot @ np.asarray(d.center_mm, float), radius=d.radius_mm,
                        terms=[(s, True)], sphere=True)
+            # the tracer skips everything outside the bounding sphere: keep defects inside
+            radius = max(radius, float(np.linalg.norm(d.center_mm)) + d.radius_mm)
         elif isinstance(d, ScratchDefect):
             prim = surfaces[d.surface]
             seed = (scene.seed * 1000003 + i * 7919 + 12345) % (2**31)

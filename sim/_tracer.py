@@ -338,6 +338,11 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
     n_prims = prims.shape[0]
     lx, ly, lz = ox, oy, oz  # last point where the medium changed
     for _ in range(MAX_EVENTS):
+        if med < 0:
+            # in the ambient air, outside the bounding sphere and leaving it: done
+            qx, qy, qz = ox - bc[0], oy - bc[1], oz - bc[2]
+            if qx * qx + qy * qy + qz * qz > br * br and qx * dx + qy * dy + qz * dz >= 0.0:
+                return lx, ly, lz, dx, dy, dz, pw, ESCAPED, hit, touched
         best_t = np.inf
         best_i = -1
         for i in range(n_prims):

@@ -176,3 +176,39 @@ def test_4f_camera_bins_at_the_plane_of_focus():
     # converging light: deflection tangents agree with the scanner's to first order
     np.testing.assert_allclose(lens.psd[8, 2:14, 0], beam.psd[8, 2:14, 0], atol=0.01)
     assert lens.sampling == "object_plane"
+
+
+def _thick_lens_efl(r1, r2, d, n):
+    c1 = 0.0 if r1 is None else 1 / r1
+    c2 = 0.0 if r2 is None else 1 / r2
+    return 1 / ((n - 1) * (c1 - c2 + (n - 1) * d * c1 * c2 / n))
+
+
+@pytest.mark.parametrize(("r1", "r2", "d"), [
+    (40.0, -60.0, 5.0),     # biconvex, unequal radii
+    (None, -25.75, 5.34),   # plano-convex, curved side away from the source
+    (30.0, 60.0, 4.0),      # positive meniscus
+    (-40.0, 40.0, 2.0),     # biconcave
+    (60.0, 30.0, 3.0),      # negative meniscus
+])
+def test_every_lens_form_follows_the_thick_lens_formula(r1, r2, d):
+    obj = {"kind": "lens", "diameter_mm": 20.0, "center_thickness_mm": d,
+           "front_radius_mm": r1, "back_radius_mm": r2, "ior": N_BK7}
+    r = sim.render_scanner({"object": obj}, spatial=(1, 41), field_mm=(4.1, 0.1),
+                           rays_per_beam=1, angular=(3, 3), max_angle_deg=30, cache=False)
+    x, t = r.x_mm, r.psd[0, :, 0].astype(float)
+    coef = np.linalg.lstsq(np.stack([x, x**3, x**5], 1), t, rcond=None)[0]
+    assert -1 / coef[0] == pytest.approx(_thick_lens_efl(r1, r2, d, N_BK7), rel=0.002)
+
+
+def test_cylindrical_lens_focuses_along_x_only():
+    obj = {"kind": "lens", "cylindrical": True, "aperture": "square", "diameter_mm": 20.0,
+           "center_thickness_mm": 5.0, "front_radius_mm": 30.0, "back_radius_mm": None,
+           "ior": N_BK7}
+    r = sim.render_scanner({"object": obj}, spatial=(21, 21), field_mm=(4.2, 4.2),
+                           rays_per_beam=1, angular=(3, 3), max_angle_deg=30, cache=False)
+    np.testing.assert_allclose(r.psd[..., 1], 0.0, atol=1e-7)
+    x, t = r.x_mm, r.psd[:, :, 0].astype(float)
+    assert np.ptp(t, axis=0).max() < 1e-6  # the same deflection along every line (y)
+    coef = np.linalg.lstsq(np.stack([x, x**3, x**5], 1), t[10], rcond=None)[0]
+    assert -1 / coef[0] == pytest.approx(_thick_lens_efl(30.0, None, 5.0, N_BK7), rel=0.002)
