@@ -38,7 +38,9 @@ def _recipe(rid: str, method: str, spatial: tuple[int, int]) -> dict:
         "acquisition": {"spatial": list(spatial), "field_mm": [42, 32], "angular": [3, 3],
                         "max_angle_deg": 15, "rays_per_beam": 4, "timeout_s": 600},
         "threshold": {"strategy": "sigma", "k": 6, "per_pixel": True, "floor": 0.05},
-        "masks": {"edge_margin_mm": 1.0}, "tolerance": "1/3×0.4",
+        # The cover fills the field and bends light less than one 3×3 bin, so its outline
+        # is not in the data: inspect the whole field, design features taught by k·σ.
+        "masks": {"object_only": False}, "tolerance": "1/3×0.4",
         "teach": {"parts": [SCENE] * 3},
     }
 
@@ -105,14 +107,14 @@ def run(quick: bool) -> str:
     targets = {"CMD": (0.5, "thesis: 2.6 s CMD processing (6.1.3.2)"),
                "PSD": (0.1, "thesis: 0.054 s Jacobian, 1.2 s acquisition (6.2.1)")}
     out = ["| job | size | acquisition s | transfer s | processing s | persistence s | "
-           "processing + persistence s (target) | serial parts/h | sustained parts/h "
-           "(overlap) | thesis |",
-           "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+           "processing + persistence s (target) | trigger → stored s | serial parts/h | "
+           "sustained parts/h (overlap) | thesis |",
+           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for label, size, med, serial, sustained, serial_rate in rows:
         target, thesis = targets[label]
         pp = med["processing"] + med["persistence"]
         out.append(
             f"| {label} | {size} | {med['acquisition']:.3f} | {med['transfer']:.3f} | "
             f"{med['processing']:.3f} | {med['persistence']:.3f} | {pp:.3f} (≤ {target}) | "
-            f"{serial_rate:.0f} | {sustained:.0f} | {thesis} |")
+            f"{serial:.3f} | {serial_rate:.0f} | {sustained:.0f} | {thesis} |")
     return "\n".join(out)

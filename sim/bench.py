@@ -182,7 +182,9 @@ class SimBench:
         if self.scanner_url is not None:
             from drivers.scanner import ScannerDevice
 
-            out["scanner"] = ScannerDevice.from_url(self.scanner_url, line_timeout_s=5.0)
+            # The simulator draws a whole scan's noise at START (seconds for a headlamp-size
+            # map on a busy machine), which a real scanner does not: wait longer for its ACK.
+            out["scanner"] = ScannerDevice.from_url(self.scanner_url, line_timeout_s=30.0)
         if self.psd_address is not None:
             from drivers.psd import PsdDevice
 

@@ -27,7 +27,11 @@ def pseudo_colour(
     score: np.ndarray, mask: np.ndarray, labels: np.ndarray | None, *, min_side: int = 256
 ) -> np.ndarray:
     """BGR uint8 image of ``score`` (H, W) with defects of ``labels`` (H, W, 0 = none) outlined."""
-    inside = score[mask] if mask.any() else score.ravel()
+    # Colour limits from a subsample: percentiles of a 1.4 M-pixel image cost more than
+    # the rest of the rendering, and a quarter of the pixels give the same limits.
+    step = max(1, int(np.sqrt(score.size / 250_000)))
+    sub, sub_mask = score[::step, ::step], mask[::step, ::step]
+    inside = sub[sub_mask] if sub_mask.any() else sub.ravel()
     lo, hi = (float(np.percentile(inside, 1)), float(np.percentile(inside, 99.9))) if inside.size \
         else (0.0, 1.0)
     if hi <= lo:
@@ -79,7 +83,8 @@ def write_artifacts(
 
     _atomic(folder / "score.npy", npy)
     png = pseudo_colour(score, mask, labels)
-    ok, buf = cv2.imencode(".png", png)
+    # Fast zlib level: the PNG is for eyes; score.npy keeps the exact values.
+    ok, buf = cv2.imencode(".png", png, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise OSError(f"OpenCV could not encode the PNG for {folder}")
     _atomic(folder / "score.png", lambda p: p.write_bytes(buf.tobytes()))

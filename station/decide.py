@@ -163,9 +163,12 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         thr = threshold_image(score, mask, recipe.threshold, taught)
     defects, labels = _defects(score, thr, mask, processed.x_mm, processed.y_mm,
                                recipe.min_area_px)
-    thr_value = float(thr) if np.isscalar(thr) else float(np.median(np.asarray(thr)[mask]))
+    if np.ndim(thr) == 0:
+        thr_value: float | None = float(thr)
+    else:
+        thr_value = float(np.median(np.asarray(thr)[mask])) if mask.any() else None
     for d in defects:
-        d["score_ratio"] = round(d["score"] / thr_value, 4) if thr_value > 0 else None
+        d["score_ratio"] = round(d["score"] / thr_value, 4) if thr_value else None
     if processed.reason:
         return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels)
     ok, reason, results = iso.evaluate(recipe.iso_tolerance, defects)

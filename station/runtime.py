@@ -268,9 +268,22 @@ class Station:
         self._tasks = [
             asyncio.create_task(self._acquire_loop(), name="station:acquire"),
             asyncio.create_task(self._process_loop(), name="station:process"),
+            asyncio.create_task(self._housekeeping(), name="station:retention"),
         ]
         self.sm.initialized(any_prepared=self.book.any_prepared())
         self.ready, self.ready_reason = True, "ready"
+
+    async def _housekeeping(self, every_s: float = 3600.0) -> None:
+        """Apply the store's retention once an hour (it also runs at every start)."""
+        st = self.settings.store
+        while True:
+            await asyncio.sleep(every_s)
+            try:
+                await asyncio.to_thread(self.store.apply_retention,
+                                        keep_results_days=st.keep_results_days,
+                                        keep_artifacts_days=st.keep_artifacts_days)
+            except Exception:  # a full disk must not stop inspections
+                log.exception("retention failed")
 
     async def _connect_devices(self) -> None:
         s = self.settings

@@ -130,6 +130,7 @@ class _DeflectionMapMethod:
 
     name: ClassVar[str]
     distance: ClassVar[str]
+    scale_power: ClassVar[int]
     devices: ClassVar[tuple[str, ...]] = ("scanner",)
     needs_teach: ClassVar[bool] = False
 
@@ -162,35 +163,43 @@ class _DeflectionMapMethod:
         p = ScanParams.from_recipe(recipe.acquisition)
         counts = acq.data["deflection_map"]
         full_scale = float((1 << int(acq.meta.get("bit_depth", 12))) - 1)
-        # Fractions of the beam power, so scores do not depend on the ADC's bit depth.
-        a = counts.astype(np.float32) * np.float32(1.0 / full_scale)
-        score = deflection_gradient(a, distance=self.distance)
-        j, k = a.shape[2] // 2, a.shape[3] // 2
-        straight = a[:, :, j, k]
-        reference = float(np.percentile(a.sum(axis=(2, 3)), 99))
-        background = straight >= p.background_fraction * max(reference, 1e-6)
+        # The gradient runs on the raw counts (no float copy of a 25 MB map); scores are then
+        # rescaled to fractions of the beam power, so thresholds do not depend on the ADC:
+        # the distance is homogeneous of degree ``scale_power`` in its inputs.
+        score = deflection_gradient(counts, distance=self.distance)
+        if self.scale_power:
+            score *= np.float32(full_scale ** -self.scale_power)
+        j, k = counts.shape[2] // 2, counts.shape[3] // 2
+        intensity = counts.sum(axis=(2, 3), dtype=np.uint32)
+        # Full beam power: a high percentile of a subsample is as good as of all pixels.
+        reference = float(np.percentile(intensity[::4, ::4], 99))
+        background = counts[:, :, j, k] >= p.background_fraction * max(reference, 1.0)
         mask = part_mask(background)
         reason = None if mask.any() else "no part found in the field"
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
-                         images={"intensity": a.sum(axis=(2, 3))})
+                         images={"intensity": intensity.astype(np.float32) / np.float32(
+                             full_scale)})
 
 
 @register
 class CmdMethod(_DeflectionMapMethod):
     name = "cmd"
     distance = "cmd"
+    scale_power = 2  # CMD is a quadratic form in the histograms
 
 
 @register
 class EmdMethod(_DeflectionMapMethod):
     name = "emd"
     distance = "emd"
+    scale_power = 0  # EMD compares normalised histograms
 
 
 @register
 class EuclideanMethod(_DeflectionMapMethod):
     name = "euclidean"
     distance = "euclidean"
+    scale_power = 1
 
 
 @register

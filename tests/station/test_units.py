@@ -194,3 +194,19 @@ def test_standard_webhooks_signature_reference_vector():
     sig = sign("whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw", "msg_p5jXN8AQM9LWM0D4loKWxJek",
                1614265330, b'{"test": 2432232314}')
     assert sig == "v1,g0hM9SsE+OTPJTGt/tmIKtSyZlE3uFJELVlNIOLJ1OE="
+
+
+@pytest.mark.parametrize("method", ["cmd", "emd", "euclidean"])
+def test_scanner_score_is_in_beam_power_units(method):
+    """The gradient runs on raw counts and is rescaled: equal to the gradient of fractions."""
+    from pipeline.gradient import deflection_gradient
+    from station.methods import Acquisition, get_method
+
+    rng = np.random.default_rng(0)
+    counts = rng.integers(0, 4096, (12, 10, 3, 3)).astype(np.uint16)
+    x, y = np.arange(10.0), np.arange(12.0)
+    recipe = Recipe(id="r", method=method, acquisition={"spatial": [12, 10]})
+    p = get_method(method).process(Acquisition({"deflection_map": counts}, x, y,
+                                               meta={"bit_depth": 12}), {}, recipe)
+    want = deflection_gradient(counts.astype(np.float64) / 4095, distance=method)
+    np.testing.assert_allclose(p.score, want, rtol=2e-4, atol=1e-6)
