@@ -313,3 +313,13 @@ def test_inverse_light_field_reveals_the_thesis_defects():
     for name, factor in (("lens-biconvex-ior10", 0.3), ("lens-biconvex-shift", 0.95)):
         img = (transport(name).transport @ p).reshape(ref.image_shape)
         assert img[inner].mean() < factor * img_ref[inner].mean(), name
+
+
+def test_fresnel_losses_only_when_the_setup_asks():
+    kw = {"spatial": (5, 5), "field_mm": (2, 2), "rays_per_beam": 1, "cache": False}
+    plain = sim.render_scanner({"object": LENS}, **kw)
+    lossy = sim.render_scanner({"object": LENS}, fresnel=True, **kw)
+    np.testing.assert_allclose(plain.intensity, 1.0, atol=1e-6)
+    r = ((1.51509 - 1) / (1.51509 + 1)) ** 2
+    np.testing.assert_allclose(lossy.intensity, (1 - r) ** 2, rtol=1e-3)
+    np.testing.assert_allclose(lossy.psd, plain.psd, atol=1e-7)  # directions unchanged

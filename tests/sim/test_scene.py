@@ -110,3 +110,13 @@ def test_with_updates_validates():
     assert moved.object == scene.object
     with pytest.raises(SceneError, match=r"pose\.shift_mm"):
         scene.with_updates(pose={"shift_mm": "x"})
+
+
+def test_instances_vary_feature_and_undulation_phases():
+    gob = sim.load_scene("gob-particles")
+    a, b = gob.instance(0), gob.instance(1)
+    assert a.object.undulation.phase_deg != b.object.undulation.phase_deg
+    lamp = sim.load_scene("headlamp-features")
+    phases = {f.phase_deg for k in range(3) for f in lamp.instance(k).object.features}
+    assert len(phases) == 3 * len(lamp.object.features)
+    assert lamp.instance(2).defects == lamp.defects  # defects stay where they were
