@@ -288,9 +288,14 @@ def render_scanner(
         scene_hash=scene.hash(), sampling=setup.sampling, setup=setup_json)
 
 
-def _chunks(rows: int, progress: Progress | None) -> list[tuple[int, int]]:
-    """Row ranges to render in turn: one when nobody watches, ~20 for a progress bar."""
+_RAYS_PER_BLOCK = 4_000_000  # bounds the per-ray result arrays (~50 bytes a ray)
+
+
+def _chunks(rows: int, progress: Progress | None, rays_per_row: int) -> list[tuple[int, int]]:
+    """Row ranges to render in turn: ~20 for a progress bar, and never so many rays at
+    once that the per-ray results outgrow memory."""
     step = rows if progress is None else max(1, math.ceil(rows / 20))
+    step = max(1, min(step, _RAYS_PER_BLOCK // max(1, rays_per_row)))
     return [(a, min(rows, a + step)) for a in range(0, rows, step)]
 
 
@@ -303,7 +308,8 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
     ys = _centres(M, s.field_mm[1])
     tmax = math.tan(math.radians(s.max_angle_deg))
     z0 = float(c.bound_center[2] - c.bound_radius - 1.0)
-    chunks = _chunks(M, progress)
+    # beam mode keeps only per-beam sums: chunk for progress only
+    chunks = _chunks(M, progress, 1 if s.sampling == "beam" else N * s.rays_per_beam)
     if s.sampling == "beam":
         parts = []
         for a, b in chunks:
@@ -487,7 +493,7 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray, eshape: tuple
     P = eshape[0] * eshape[1]
     z_start = float(max(c.bound_center[2] + c.bound_radius + 1.0, 1.0))
     parts = []
-    for a, b in _chunks(H, progress):
+    for a, b in _chunks(H, progress, W * cam.samples_per_pixel):
         with _KERNEL_LOCK:
             parts.append(_tracer.camera_kernel(
                 *_kernel_args(c), H, W, a, b, cam.pixel_mm,

@@ -323,3 +323,19 @@ def test_fresnel_losses_only_when_the_setup_asks():
     r = ((1.51509 - 1) / (1.51509 + 1)) ** 2
     np.testing.assert_allclose(lossy.intensity, (1 - r) ** 2, rtol=1e-3)
     np.testing.assert_allclose(lossy.psd, plain.psd, atol=1e-7)  # directions unchanged
+
+
+def test_large_renders_go_in_blocks_with_the_same_result(monkeypatch):
+    from sim import render as render_mod
+
+    cam = {"object": LENS, "camera": {"shape": [12, 10], "pixel_mm": 1.0,
+                                      "samples_per_pixel": 8}}
+    whole = sim.render_camera(cam, "lfg", cache=False)
+    lf = sim.render_scanner(cam, spatial=(9, 9), sampling="object_plane", rays_per_beam=4,
+                            cache=False)
+    monkeypatch.setattr(render_mod, "_RAYS_PER_BLOCK", 100)  # 1 row of 10 x 8 rays a block
+    blocks = sim.render_camera(cam, "lfg", cache=False)
+    assert (whole.transport != blocks.transport).nnz == 0
+    lf_blocks = sim.render_scanner(cam, spatial=(9, 9), sampling="object_plane",
+                                   rays_per_beam=4, cache=False)
+    np.testing.assert_allclose(lf.deflection_map, lf_blocks.deflection_map, atol=1e-6)
