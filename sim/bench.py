@@ -147,6 +147,12 @@ class SimBench:
                                "bench.prepare_camera(emitter) before snapping")
         return self.camera_render
 
+    async def prime(self) -> None:
+        """Make the placed part visible to every simulator before the drivers connect
+        (the simulated camera reports its sensor size from the current render)."""
+        if self.camera_sim is not None and self.camera_render is None:
+            await self.prepare_camera("area")
+
     async def prepare_camera(self, emitter: str) -> Any:
         """Render (or load from cache) the transport matrix of the current part with
         ``emitter`` behind it, in a worker thread; snaps then image this part."""

@@ -134,6 +134,7 @@ async def inspect_scene(
     timings: dict[str, float] = {}
     async with SimBench(scenes_dir=scenes_dir, seed=seed, devices=kinds or ("scanner",)) as bench:
         bench.place_part(scene)  # validates before anything is started
+        await bench.prime()
         drivers = bench.make_drivers()
         try:
             await asyncio.gather(*(d.connect(timeout_s=10.0) for d in drivers.values()))

@@ -270,7 +270,11 @@ class Station:
             asyncio.create_task(self._process_loop(), name="station:process"),
             asyncio.create_task(self._housekeeping(), name="station:retention"),
         ]
-        self.sm.initialized(any_prepared=self.book.any_prepared())
+        if self.sm.conditions:
+            c = self.sm.conditions[0]
+            self.sm.to(State.ERROR, f"{c.device}: {c.text}")
+        else:
+            self.sm.initialized(any_prepared=self.book.any_prepared())
         self.ready, self.ready_reason = True, "ready"
 
     async def _housekeeping(self, every_s: float = 3600.0) -> None:
@@ -301,6 +305,7 @@ class Station:
             if not self.bench.running:
                 await self.bench.start()
             self.bench.place_part(s.simulator.scene)
+            await self.bench.prime()
             self.devices = self.bench.make_drivers()
         else:
             self.devices = _hardware_drivers(s)

@@ -282,3 +282,16 @@ async def test_continuous_execution(mock_settings):
         assert r.status_code == 200
         await c.station.wait_idle()
         assert (await c.get("/api/v1/system")).json()["state"] == "Ready"
+
+
+async def test_device_missing_at_start_is_error_until_reset(mock_settings):
+    scanner = FakeScanner()
+    scanner.broken = True
+    async with mock_station(mock_settings(), scanner) as c:
+        system = (await c.get("/api/v1/system")).json()
+        assert system["state"] == "Error"
+        assert system["conditions"][0]["code"] == "interlock"
+        assert (await c.get("/ready")).json()["ready"] is True  # up, but in Error: see state
+        scanner.broken = False
+        r = await c.post("/api/v1/system/reset")
+        assert r.status_code == 200 and r.json()["state"] == "Initialized"
