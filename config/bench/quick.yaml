@@ -1,7 +1,9 @@
-# Quick suite for `make bench` / `station bench accuracy`: the biconvex lens family of
-# thesis 6.1.3.1 and 7.2.1 at 64×64 samples, a few minutes on two cores.
+# Quick suite for `make bench` / `station bench accuracy|stability`: the biconvex lens
+# family of thesis 6.1.3.1 and 7.2.1 at 64×64 samples with the speed settings, plus the
+# gob, headlamp and door-glass analogues of 6.1.3.2 / 6.2.1 for the thesis's tables;
+# a few minutes on two cores. Keys: config/bench/README.md.
 name: quick
-description: biconvex lens LB1471 family at 64×64 samples; lot of 8 defect-free parts
+description: lens family at 64×64 samples with speed settings; gob, headlamp, door glass
 seed: 0
 noise: {bit_depth: 12, full_well_e: 20000, read_noise_counts: 1.5, laser_drift: 0.01, psd_noise_scale: 1.0}
 scanner: {spatial: [64, 64]}
@@ -35,29 +37,56 @@ families:
           defects:
             - {kind: scratch, name: scratch, start_mm: [-4.0, 0.0], end_mm: [4.0, 0.0], width_mm: 0.8, roughness_deg: 15.0, grain_mm: 0.002, surface: front}
       - {scene: lens-biconvex-ior10}
+  # The real-part experiments of thesis 6.1.3.2 and 6.2.1, analogues in the simulator: the
+  # defect-free part type is the example scene without its defects.
+  - name: gob
+    good: gob-particles
+    good_changes: {defects: []}
+    teach_parts: 3
+    lot_parts: 4
+    scanner: {spatial: [64, 48]}
+    parts: [{scene: gob-particles}]
+  - name: headlamp
+    good: headlamp-features
+    good_changes: {defects: []}
+    teach_parts: 3
+    lot_parts: 4
+    scanner: {spatial: [64, 84]}
+    # ripple zones and prism rows masked out as in thesis Fig. 6.6
+    exclude: [{rect_mm: [-20, -15, 0, 0]}, {rect_mm: [0, -15, 20, 0]}, {rect_mm: [-20, 5, 20, 15]}]
+    parts: [{scene: headlamp-features}]
+  - name: door
+    good: doorglass-scratch
+    good_changes: {defects: []}
+    teach_parts: 3
+    lot_parts: 4
+    scanner: {spatial: [128, 128]}
+    parts: [{scene: doorglass-scratch}]
+# Labels without a resolution use the scene's own detector (lens, gob, headlamp: 9×9 ... see
+# config/scenes; door glass: 3×3, as in the thesis) and the family's spatial sampling.
 variants:
-  - {label: "CMD 9×9", method: cmd}
-  - {label: "CMD 5×5", method: cmd, acquisition: {angular: [5, 5]}}
-  - {label: "CMD 3×3", method: cmd, acquisition: {angular: [3, 3]}}
-  - {label: "CMD 9×9 32×32", method: cmd, acquisition: {spatial: [32, 32]}}
-  - {label: "CMD 9×9 float64", method: cmd, precision: float64}
-  - {label: "EMD 9×9", method: emd}
-  - {label: "EMD 3×3", method: emd, acquisition: {angular: [3, 3]}}
-  - {label: "Euclidean 9×9", method: euclidean}
+  - {label: "CMD", method: cmd}
+  - {label: "CMD 5×5", method: cmd, acquisition: {angular: [5, 5]}, families: [lens]}
+  - {label: "CMD 3×3", method: cmd, acquisition: {angular: [3, 3]}, families: [lens]}
+  - {label: "CMD 32×32 px", method: cmd, acquisition: {spatial: [32, 32]}, families: [lens]}
+  - {label: "CMD float64", method: cmd, precision: float64, families: [lens]}
+  - {label: "EMD", method: emd}
+  - {label: "EMD 3×3", method: emd, acquisition: {angular: [3, 3]}, families: [lens]}
+  - {label: "Euclidean", method: euclidean}
   - {label: "PSD", method: psd}
   - {label: "bright field", method: brightfield}
-  - {label: "collimated bright field", method: collimated}
-  - {label: "schlieren CMD", method: schlieren-cmd}
-  - {label: "inverse LF", method: inverse-lf}
-  - {label: "ScatterCount", method: ltm-count}
-  - {label: "ScatterWidth", method: ltm-width}
-stability_variants: ["CMD 9×9", "EMD 9×9", "Euclidean 9×9", "PSD", "bright field", "inverse LF"]
+  - {label: "collimated bright field", method: collimated, families: [lens]}
+  - {label: "schlieren CMD", method: schlieren-cmd, families: [lens, gob]}
+  - {label: "inverse LF", method: inverse-lf, families: [lens]}
+  - {label: "ScatterCount", method: ltm-count, families: [lens]}
+  - {label: "ScatterWidth", method: ltm-width, families: [lens]}
+stability_variants: ["CMD", "EMD", "Euclidean", "PSD", "bright field", "inverse LF"]
 sweeps:
-  - {parameter: shift_x_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 0.5, 1.0, 2.0, 4.0]}
-  - {parameter: shift_z_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 1.0, 2.0, 4.0]}
-  - {parameter: tilt_deg, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 1.0, 2.0, 5.0]}
-  - {parameter: ior_rel, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 0.01, 0.03, 0.1]}
-  - {parameter: variation_scale, family: lens, part: {scene: lens-biconvex-bubble}, values: [1.0, 3.0, 10.0, 30.0]}
-  - {parameter: noise_scale, family: lens, part: {scene: lens-biconvex-bubble}, values: [1.0, 2.0, 4.0, 8.0]}
-  - {parameter: laser_drift, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.01, 0.05, 0.1, 0.2]}
-  - {parameter: defect_radius_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.4, 0.2, 0.1, 0.05]}
+  - {parameter: shift_x_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 0.5, 1.0, 2.0, 4.0], lot_parts: 3}
+  - {parameter: shift_z_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 1.0, 2.0, 4.0], lot_parts: 3}
+  - {parameter: tilt_deg, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 1.0, 2.0, 5.0], lot_parts: 3}
+  - {parameter: ior_rel, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 0.01, 0.03, 0.1], lot_parts: 3}
+  - {parameter: variation_scale, family: lens, part: {scene: lens-biconvex-bubble}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3}
+  - {parameter: noise_scale, family: lens, part: {scene: lens-biconvex-bubble}, values: [1.0, 2.0, 4.0, 8.0], lot_parts: 3}
+  - {parameter: laser_drift, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.01, 0.05, 0.1, 0.2], lot_parts: 3}
+  - {parameter: defect_radius_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.4, 0.2, 0.1, 0.05], lot_parts: 3}

@@ -10,7 +10,8 @@ For every family (part type) and every variant (method + speed settings):
    manufacturing variation) go through ``process`` and the station's common
    :func:`station.decide.decide`; every NOK is a false reject;
 3. *defective parts*: per ground-truth defect the CNR (Eq. 6.19, background ring of
-   :func:`pipeline.metrics.cnr_of_defects` inside the inspectable mask), whether a
+   :func:`pipeline.metrics.cnr_of_defects` inside the true part less the edge margin
+   and design features), whether a
    detected component touches it (:func:`pipeline.metrics.match_detections`), the
    false detections, and the score pixels for the ROC curve.
 
@@ -39,7 +40,7 @@ import numpy as np
 from drivers.errors import StationError
 from pipeline import metrics
 from sim.scene import Scene
-from station.decide import decide
+from station.decide import decide, inspectable_mask
 from station.evaluation.acquire import (
     DIRECT_METHODS,
     Acquirer,
@@ -132,7 +133,8 @@ class VariantRunner:
                   else self.suite.edge_margin_mm)
         return Recipe(
             id="bench", method=self.variant.method, acquisition=self.acquisition,
-            threshold=threshold, masks=MaskSpec(edge_margin_mm=margin),
+            threshold=threshold,
+            masks=MaskSpec(edge_margin_mm=margin, exclude=tuple(self.family.exclude)),
             min_area_px=self.suite.min_area_px,
             teach=TeachSpec(reference=self.family.good, n_parts=self.family.teach_parts))
 
@@ -195,8 +197,6 @@ class VariantRunner:
             acq, _ = await self.acquire(self.good.instance(k), "teach", k)
             processed, _ = self.process(acq)
             scores.append(processed.score.astype(np.float32))
-            from station.decide import inspectable_mask
-
             masks.append(inspectable_mask(processed.mask, processed.x_mm, processed.y_mm,
                                           self.recipe.masks))
         c = self.choice
@@ -237,7 +237,15 @@ class VariantRunner:
                              f"{truth[0].mask.shape} differ in shape")
         labels = decision.labels if decision.labels is not None else np.zeros(score.shape, int)
         match = metrics.match_detections(labels, [t.mask for t in local], tolerance_px=1)
-        cnrs = _cnrs(score, [t.mask for t in local], valid)
+        # The CNR is a property of the score image: measured inside the true part (the
+        # render's outline, less the edge margin and the design features), as the thesis
+        # measures it on images with edges and design structures masked out — so a method
+        # whose own part finder misjudges the outline still gets its image rated.
+        # Detection, false detections and the verdict use the method's own mask.
+        true_part = getattr(render, "object_mask", None)
+        cnr_valid = valid if true_part is None else inspectable_mask(
+            true_part, processed.x_mm, processed.y_mm, self.recipe.masks)
+        cnrs = _cnrs(score, [t.mask for t in local], cnr_valid)
         for t, c, found in zip(local, cnrs, match.detected, strict=True):
             out.defects.append({"name": t.name, "kind": t.kind, "cnr": c, "found": bool(found)})
         for t in truth:
@@ -253,8 +261,8 @@ class VariantRunner:
             pos = np.zeros(score.shape, bool)
             for t in local:
                 pos |= t.mask
-            out.pos = score[pos & valid]
-            out.neg = score[valid & ~near]
+            out.pos = score[pos & cnr_valid]
+            out.neg = score[cnr_valid & ~near]
         return out
 
 

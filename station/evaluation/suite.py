@@ -141,14 +141,23 @@ class Family(_Model):
 
     name: str
     good: str
+    #: top-level keys replaced in ``good`` (e.g. ``defects: []`` to make a defective
+    #: example scene the defect-free part type)
+    good_changes: dict[str, Any] = Field(default_factory=dict)
     teach_parts: int = Field(4, ge=2, le=200)
     lot_parts: int = Field(8, ge=1, le=1000)
     parts: tuple[PartSpec, ...] = ()
     scanner: dict[str, Any] = Field(default_factory=dict)
     camera: dict[str, Any] = Field(default_factory=dict)
+    #: design features masked out of the judged area, as the recipe's ``masks.exclude``
+    #: (``{circle_mm: [x, y, r]}`` or ``{rect_mm: [x0, y0, x1, y1]}``), thesis Fig. 6.6
+    exclude: tuple[dict[str, Any], ...] = ()
 
     def good_scene(self) -> Scene:
-        return load_scene(_scene_path(self.good))
+        scene = load_scene(_scene_path(self.good))
+        if self.good_changes:
+            scene = scene.with_updates(**{"name": f"{scene.name}-good", **self.good_changes})
+        return scene
 
 
 class Sweep(_Model):

@@ -1,0 +1,132 @@
+"""PNG charts of the evaluation with matplotlib's Agg backend (no display needed).
+
+* :func:`accuracy_speed`: median CNR and recall against the median processing
+  time per method, log time axis, the Rose criterion as a line;
+* :func:`roc`: pixel-level ROC curves from the score images, per family;
+* :func:`stability`: per sweep the false-reject rate (and the median CNR on a
+  second axis) against the perturbation, the breakdown point marked.
+
+Design choice: one figure per chart, small (≤ 120 dpi, a few hundred KB), so a chart
+can be committed under ``docs/img/`` and shown by the README and the dashboard.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+
+from pipeline.metrics import ROSE_CNR
+
+__all__ = ["accuracy_speed", "roc", "stability"]
+
+_MARKERS = "osD^v<>pPXh*"
+
+
+def _family_of(method: str) -> str:
+    return {"cmd": "C0", "emd": "C1", "euclidean": "C2", "psd": "C3"}.get(method, "C4")
+
+
+def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None,
+                   dpi: int = 100) -> Path:
+    """CNR and recall against processing time (log axis) for one family (default: first)."""
+    rows = [r for r in acc["rows"] if r["process_s_median"]]
+    family = family or (rows[0]["family"] if rows else "")
+    rows = [r for r in rows if r["family"] == family]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for i, r in enumerate(rows):
+        t = r["process_s_median"] * 1e3
+        kw = {"marker": _MARKERS[i % len(_MARKERS)], "color": _family_of(r["method"]),
+              "linestyle": "none", "markersize": 8, "label": r["variant"]}
+        if r["cnr_median"] is not None:
+            axes[0].plot([t], [max(r["cnr_median"], 1e-2)], **kw)
+        if r["recall"] is not None:
+            axes[1].plot([t], [100 * r["recall"]], **kw)
+    axes[0].axhline(ROSE_CNR, color="grey", linestyle="--", linewidth=1)
+    axes[0].text(axes[0].get_xlim()[0], ROSE_CNR * 1.08, " Rose criterion", color="grey",
+                 fontsize=8)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("median CNR of the defects (Eq. 6.19)")
+    axes[1].set_ylabel("recall of ground-truth defects [%]")
+    axes[1].set_ylim(-5, 105)
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_xlabel("processing time per part [ms] (log)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[1].legend(fontsize=7, loc="best")
+    fig.suptitle(f"Accuracy against speed — family '{family}' ({acc['suite']} suite)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def roc(acc: dict[str, Any], path: Path, *, family: str | None = None, dpi: int = 100) -> Path:
+    """Pixel-level ROC curves (defect pixels vs defect-free inspectable pixels)."""
+    rows = [r for r in acc["rows"] if r.get("roc")]
+    family = family or (rows[0]["family"] if rows else "")
+    rows = [r for r in rows if r["family"] == family]
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    for i, r in enumerate(rows):
+        c = r["roc"]
+        ax.plot(c["fpr"], c["tpr"], color=f"C{i % 10}", linewidth=1.4,
+                linestyle="-" if i < 10 else "--", label=f"{r['variant']} (AUC {c['auc']:.3f})")
+    ax.plot([0, 1], [0, 1], color="grey", linewidth=0.8, linestyle=":")
+    ax.set_xscale("symlog", linthresh=1e-3)
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("false-positive rate (defect-free pixels)")
+    ax.set_ylabel("true-positive rate (defect pixels)")
+    ax.set_title(f"ROC from the score images — family '{family}'")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def stability(stab: dict[str, Any], path: Path, *, dpi: int = 90) -> Path:
+    """False-reject rate and median CNR against each perturbation; breakdown marked ×."""
+    sweeps = [s for s in stab["sweeps"] if s["curves"]]
+    n = max(len(sweeps), 1)
+    cols = min(4, n)
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    for ax, sw in zip(axes.flat, sweeps, strict=False):
+        ax2 = ax.twinx()
+        for i, c in enumerate(sw["curves"]):
+            xs = [p["value"] for p in c["points"]]
+            color = f"C{i % 10}"
+            ax.plot(xs, [100 * p["reject_rate"] for p in c["points"]], color=color,
+                    marker="o", label=c["variant"])
+            ax2.plot(xs, [p["cnr_median"] if p["cnr_median"] is not None else float("nan")
+                          for p in c["points"]], color=color, linestyle="--", alpha=0.6)
+            b = c["breakdown"]
+            if b is not None:
+                ax.axvline(b["value"], color=color, linestyle=":", alpha=0.8)
+                p = next(p for p in c["points"] if p["value"] == b["value"])
+                ax.plot([b["value"]], [100 * p["reject_rate"]], marker="X", color=color,
+                        markersize=12, markeredgecolor="black")
+        ax2.axhline(ROSE_CNR, color="grey", linewidth=0.8, linestyle="--")
+        ax2.set_yscale("log")
+        ax2.set_ylabel("median CNR (dashed)", fontsize=8)
+        ax.set_ylim(-5, 105)
+        label = "reject rate [%]" if sw["parameter"] == "ior_rel" else "false rejects [%]"
+        ax.set_ylabel(label + " (solid)", fontsize=8)
+        ax.set_xlabel(sw["parameter"])
+        ax.set_title(f"{sw['parameter']} ({sw['part']})", fontsize=9)
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(sweeps):]:
+        ax.axis("off")
+    if sweeps:
+        axes.flat[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle("Stability: where each method breaks (× = breakdown point)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path

@@ -1,0 +1,90 @@
+"""``station bench accuracy|stability``: run a suite, write JSON, Markdown and PNG charts.
+
+::
+
+    station bench accuracy  [--suite quick|full|PATH] [--out DIR] [--acquire direct|devices] [-q]
+    station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
+
+Outputs go to ``bench/out/`` by default: ``accuracy.json``, ``accuracy.md`` (with the
+thesis's tables side by side), ``accuracy_speed.png`` (one per family),
+``roc.png``; ``stability.json``, ``stability.md``, ``stability.png``. Progress goes
+to stderr, the Markdown report to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from station.evaluation import charts, report
+from station.evaluation.runner import run_accuracy, stderr_progress
+from station.evaluation.stability import run_stability
+from station.evaluation.suite import load_suite
+
+__all__ = ["DEFAULT_OUT", "accuracy", "main", "stability"]
+
+DEFAULT_OUT = Path(__file__).resolve().parents[2] / "bench" / "out"
+
+
+def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
+             quiet: bool = False) -> tuple[dict[str, Any], str]:
+    """Run the accuracy evaluation; write its files under ``out``; return (result, markdown)."""
+    suite = load_suite(suite_name)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = (lambda text: None) if quiet else stderr_progress("accuracy")
+    acc = run_accuracy(suite, acquire_mode=acquire, progress=progress)
+    report.write_json(out / "accuracy.json", acc)
+    md = ("### Accuracy against speed\n\n" + report.accuracy_markdown(acc)
+          + "\n### The thesis side by side\n\n" + report.thesis_markdown(acc))
+    (out / "accuracy.md").write_text(md)
+    families = list(dict.fromkeys(r["family"] for r in acc["rows"]))
+    for i, fam in enumerate(families):
+        suffix = "" if i == 0 else f"_{fam}"
+        charts.accuracy_speed(acc, out / f"accuracy_speed{suffix}.png", family=fam)
+        if any(r.get("roc") for r in acc["rows"] if r["family"] == fam):
+            charts.roc(acc, out / f"roc{suffix}.png", family=fam)
+    return acc, md
+
+
+def stability(suite_name: str, out: Path, *, acquire: str = "direct",
+              quiet: bool = False) -> tuple[dict[str, Any], str]:
+    """Run the stability sweeps; write their files under ``out``; return (result, markdown)."""
+    suite = load_suite(suite_name)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = (lambda text: None) if quiet else stderr_progress("stability")
+    stab = run_stability(suite, acquire_mode=acquire, progress=progress)
+    report.write_json(out / "stability.json", stab)
+    md = "### Stability\n\n" + report.stability_markdown(stab)
+    (out / "stability.md").write_text(md)
+    charts.stability(stab, out / "stability.png")
+    return stab, md
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="station bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("what", choices=["accuracy", "stability"])
+    p.add_argument("--suite", default="quick", help="suite name in config/bench or a path")
+    p.add_argument("--full", action="store_true", help="shorthand for --suite full")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default {DEFAULT_OUT}")
+    p.add_argument("--acquire", choices=["direct", "devices"], default="direct",
+                   help="scanner methods: from the renders with the devices' noise model "
+                        "(direct) or through the simulated devices")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    args = p.parse_args(argv)
+    suite = "full" if args.full else args.suite
+    try:
+        run = accuracy if args.what == "accuracy" else stability
+        _, md = run(suite, args.out, acquire=args.acquire, quiet=args.quiet)
+    except ValueError as exc:
+        print(f"station bench {args.what}: {exc}", file=sys.stderr)
+        return 2
+    print(md)
+    print(f"\n(files in {args.out})", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
