@@ -533,6 +533,8 @@ def _emit(em, ox, oy, oz, dx, dy, dz):
         if -dz < em[2]:
             return -1, 0.0
         t = (em[1] - oz) / dz
+        if t < 0.0:  # the ray left the part beyond the emitter plane
+            return -1, 0.0
         x = ox + t * dx
         y = oy + t * dy
         if kind < 2.0:
@@ -555,6 +557,8 @@ def _emit(em, ox, oy, oz, dx, dy, dz):
     if ldz >= 0.0:
         return -1, 0.0
     t = -lz / ldz
+    if t < 0.0:
+        return -1, 0.0
     x = lx + t * ldx
     y = ly + t * ldy
     pitch, lens_r, f = em[13], em[14], em[15]
