@@ -13,16 +13,17 @@ Assigning the decoded pixels to microlenses (Fig. 3.4) needs the lens grid in
 the camera image. The design choice here: instead of assuming the camera and
 the generator are aligned, fit the affine map from the camera's world
 coordinates (mm) to display coordinates (pixels) to all decoded pixels. Inside
-one lens every camera pixel decodes the same central pixel, so the residual is
-a zero-mean sawtooth and the least-squares fit is unbiased; the fit absorbs the
-camera magnification, the offset and a rotation of the generator. The camera
-pixels are then mapped into the display frame, where the microlens grid is
-axis-aligned (the lens array is bonded to the display), and divided into the
-square cells of one lens pitch. When a cell holds several central pixels the
-brightest one is kept (the thesis picks one of the brightest at random; here
-ties go to the candidate nearest the lens centre so that the calibration is
-reproducible). Cells without any are reported unusable and ``f_lf`` rejects
-requests for them.
+one lens the camera pixels decode (nearly) the same central pixel, so the
+residual is a zero-mean sawtooth and the least-squares fit is unbiased; the fit
+absorbs the camera magnification, the offset and a rotation of the camera. The
+camera pixels are then mapped into the display frame and divided into square
+cells of one lens pitch along the lens lattice (whose rotation against the
+display is estimated from the central pixels, Fig. 3.4). When a cell
+holds several central pixels the one seen over the largest part of the lens
+aperture is kept (the brightest in the cell's image); the thesis picks one of
+the brightest at random, here ties go to the candidate nearest the lens centre
+so that the calibration is reproducible. Cells without any are reported
+unusable and ``f_lf`` rejects requests for them.
 """
 
 from __future__ import annotations
@@ -235,9 +236,14 @@ def assign_central_pixels(
         Microlens focal length (for :func:`f_lf`).
     display_shape : (V, U)
     weight : ndarray of shape (H, W), optional
-        Brightness per camera pixel (e.g. the mean pattern-complement contrast);
-        among several central pixels of one cell the one with the largest summed
-        weight wins. Defaults to counting pixels.
+        Weight per camera pixel; among several central pixels of one cell the one
+        with the largest summed weight wins. The default counts pixels: the area
+        of the lens aperture that shows each candidate. Where the focal point
+        lies near a display-pixel border a (slightly defocused) lenslet shows one
+        pixel on one part of its aperture and the neighbour on the rest, split
+        in proportion to where the focal point lies, so the area vote picks the
+        pixel that holds it; weighting by brightness biases that split (the
+        pixels along the split are mixed and dimmer).
     rotation_deg : float, optional
         In-plane rotation of the lens array against the display, when known;
         estimated from the central pixels otherwise (they lie on the lens lattice).
@@ -471,7 +477,7 @@ class _Lattice:
         step = np.degrees(0.2 / span)
         coarse = np.arange(-max_deg, max_deg + step / 2, step)
         best = coarse[int(np.argmax(coherence(coarse)))]
-        fine = np.linspace(best - step, best + step, 41)
+        fine = np.linspace(best - step, best + step, 201)
         return float(fine[int(np.argmax(coherence(fine)))])
 
 

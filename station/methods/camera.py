@@ -81,8 +81,16 @@ class CameraParams:
 async def _camera(ctx: MethodContext, p: CameraParams, emitter: str) -> Any:
     if ctx.bench is not None and hasattr(ctx.bench, "prepare_camera"):
         await ctx.bench.prepare_camera(emitter)
+    from drivers.errors import NotConnectedError
+
     cam = ctx.device("camera")
-    await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
+    try:
+        await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
+    except NotConnectedError:
+        # The camera was not reachable when the station started (a simulated camera
+        # has no image before the bench prepared a setup): connect now.
+        await cam.connect(timeout_s=p.timeout_s)
+        await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
     return cam
 
 
@@ -241,3 +249,93 @@ class CollimatedMethod(_BrightfieldBase):
     name: ClassVar[str] = "collimated"
     emitter: ClassVar[str] = "collimated"
     default_window: ClassVar[int] = 7
+
+
+# ---------------------------------------------------------------------------
+# Light-field generator calibration (thesis 3.2): a station action, not a method
+# ---------------------------------------------------------------------------
+
+#: The empty field the calibration needs (simulator mode): no part, a camera fine
+#: enough to resolve the microlenses (several pixels per lens pitch).
+CALIBRATION_SCENE: dict[str, Any] = {
+    "name": "lfg-calibration-empty-field",
+    "object": {"kind": "none"},
+    "camera": {"shape": [96, 96], "pixel_mm": 0.1, "acceptance_deg": 1.0,
+               "samples_per_pixel": 64},
+}
+
+_CAL_KEYS = ("max_rotation_deg", "scene")
+
+
+async def calibrate_lfg(
+    ctx: MethodContext, options: dict[str, Any], progress: Progress
+) -> Any:
+    """Alg. 3.1 with the telecentric camera and no part, then Fig. 3.4's cell assignment.
+
+    Parameters
+    ----------
+    ctx : MethodContext
+        Needs ``camera`` and ``lfg``.
+    options : dict
+        :class:`CameraParams` keys (``pixel_mm`` must be the camera's object-side
+        pitch) plus ``max_rotation_deg`` (lens-array rotation search, default 5)
+        and ``scene`` (simulator mode: the empty-field scene, default
+        :data:`CALIBRATION_SCENE`).
+    progress : callable
+        ``await progress(done, total, text)`` after every image.
+
+    Returns
+    -------
+    pipeline.lfg_calibration.LfgCalibration
+        With ``extra`` holding the image count, the time taken and the field.
+    """
+    from pipeline import multiplex as mx
+    from pipeline.lfg_calibration import assign_central_pixels
+
+    opts = dict(options)
+    max_rot = float(opts.pop("max_rotation_deg", 5.0))
+    scene = opts.pop("scene", CALIBRATION_SCENE)
+    if "pixel_mm" not in opts and scene is CALIBRATION_SCENE:
+        opts["pixel_mm"] = CALIBRATION_SCENE["camera"]["pixel_mm"]
+    p = CameraParams.from_recipe(opts)
+    await ctx.present_part(scene, "empty field (remove every part) for the LFG calibration")
+    lfg = await _lfg(ctx)
+    cam = await _camera(ctx, p, "lfg")
+    info = lfg.info
+    v_n, u_n = info.display
+    total = 1 + 2 * (mx.code_bit_count(u_n) + mx.code_bit_count(v_n))
+    done = 0
+    t0 = time.perf_counter()
+    coords: dict[str, np.ndarray] = {}
+    valid: np.ndarray | None = None
+    try:
+        await lfg.clear()
+        dark = await _snap(cam, p)
+        done += 1
+        await progress(done, total, "dark frame")
+        for axis, size in (("u", u_n), ("v", v_n)):
+            pats, coms = [], []
+            for bit in range(mx.code_bit_count(size)):
+                for inverted, out in ((False, pats), (True, coms)):
+                    await lfg.set_pattern(p.code, axis, bit, inverted)
+                    out.append(await _snap(cam, p))
+                    done += 1
+                await progress(done, total, f"coded series {axis} bit {bit}")
+            pats_a, coms_a = np.array(pats), np.array(coms)
+            noise = p.sigma(np.maximum(pats_a, coms_a), dark).max(axis=0)
+            coords[axis], ok = mx.decode_coded_series(pats_a, coms_a, size=size,
+                                                      noise_sigma=noise, code=p.code)
+            valid = ok if valid is None else valid & ok
+    finally:
+        await lfg.clear()
+    assert valid is not None
+    x, y = p.grid_mm(valid.shape)
+    cal = assign_central_pixels(
+        coords["u"], coords["v"], valid, x, y, lens_grid=tuple(info.lens_grid),
+        lens_pitch_px=float(info.lens_pitch_px), f_ml_mm=float(info.f_ml_mm),
+        display_shape=(v_n, u_n), max_rotation_deg=max_rot,
+    )
+    cal.extra.update(images=done, seconds=round(time.perf_counter() - t0, 3),
+                     camera_shape=list(valid.shape), pixel_mm=p.pixel_mm,
+                     decoded_fraction=float(valid.mean()))
+    return cal

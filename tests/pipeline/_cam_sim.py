@@ -81,3 +81,4 @@ def teach_inverse_lf(frames: Frames):
     reference = frames.snap(field)
     mask = ilf.inspectable_mask(reference, dark=dark, noise_sigma=sigma(reference), valid=valid)
     return field, reference, dark, mask, frames.count - start
+

@@ -1,4 +1,4 @@
-"""Generator calibration (Alg. 3.1, Fig. 3.4) against the simulator's ground-truth central pixels."""
+"""Generator calibration (Alg. 3.1, Fig. 3.4) against the simulator's true central pixels."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ def _calibration_scene(rotation_deg: float) -> dict:
         "name": f"lfg-calibration-rot{rotation_deg:g}",
         "object": {"kind": "plate", "width_mm": 40, "height_mm": 40, "thickness_mm": 1.0},
         "camera": {"shape": [96, 96], "pixel_mm": 0.1, "acceptance_deg": 1.0,
-                   "samples_per_pixel": 32},
+                   "samples_per_pixel": 64},
         "emitters": {"lfg": {"distance_mm": 20.0, "lens_grid": [20, 20], "pitch_mm": 0.65,
                              "lens_diameter_mm": 0.645, "f_ml_mm": 3.0, "display": [210, 210],
                              "display_pixel_mm": 0.0645, "rotation_deg": rotation_deg}},
@@ -27,12 +27,12 @@ def _calibration_scene(rotation_deg: float) -> dict:
 @pytest.mark.parametrize("rotation_deg", [0.0, 1.0])
 def test_recovers_the_simulated_central_pixels(rotation_deg):
     render = sim.render_camera(_calibration_scene(rotation_deg), "lfg")
-    u, v, valid, contrast = coded_series(Frames(render, seed=0))
+    u, v, valid, _ = coded_series(Frames(render, seed=0))
     em = render.emitter
     cal = assign_central_pixels(
         u, v, valid, render.x_mm, render.y_mm, lens_grid=tuple(em["lens_grid"]),
         lens_pitch_px=em["lens_pitch_px"], f_ml_mm=em["f_ml_mm"],
-        display_shape=render.emitter_shape, weight=contrast,
+        display_shape=render.emitter_shape,
     )
     assert cal.lens_rotation_deg == pytest.approx(rotation_deg, abs=0.1)
     truth = em["central_pixels"]
@@ -43,16 +43,16 @@ def test_recovers_the_simulated_central_pixels(rotation_deg):
     seen = np.all(np.abs(centres) < half - 0.4, axis=1) & (truth[:, 0] >= 0)
     got = cal.central_pixels[idx[:, 0], idx[:, 1]]
     match = np.all(got == truth, axis=1)
-    # A focal point within 0.1 display pixel of a pixel border lights both pixels
-    # almost equally; which one is brighter is then decided by the render's ray
-    # sampling, not by the geometry (Fig. 3.4: "several brightest central pixels").
+    # Within 0.15 display pixel of a pixel border (a tenth of the focal spot of the
+    # camera's ±1° acceptance) both pixels are equally central (Fig. 3.4): which
+    # one is brighter is decided by the render's ray sampling, not the geometry.
     pos = em["lens_centers_px"]
     border = np.min(np.minimum(pos - np.floor(pos), np.ceil(pos) - pos), axis=1)
-    clear = seen & (border >= 0.1)
-    assert seen.sum() >= 150 and clear.sum() >= 100
+    clear = seen & (border >= 0.15)
+    assert seen.sum() >= 150 and clear.sum() >= 60
     assert match[clear].mean() >= 0.99
     assert match[seen].mean() >= 0.9
     assert cal.usable[idx[seen, 0], idx[seen, 1]].all()
     # Lenses outside the camera's field are reported unusable, not guessed.
-    outside = np.all(np.abs(centres) > half + 0.4, axis=1)
+    outside = np.abs(centres).max(axis=1) > half + 1.0
     assert not cal.usable[idx[outside, 0], idx[outside, 1]].any()

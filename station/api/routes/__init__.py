@@ -19,6 +19,7 @@ ROUTE_MODULES: list[str] = [
     "results",
     "events",
     "sim",
+    "calibration",
     "dashboard",
 ]
 
