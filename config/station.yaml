@@ -23,6 +23,7 @@ store:
   keep_artifacts_days: 14
   save_images: true        # inspection image (.npy) and pseudo-colour PNG per result
   save_raw: false          # raw acquisition (.npz) per result
+  render_png: on_demand    # pseudo-colour PNG on first request (eager: with the result)
 
 auth:
   enabled: true

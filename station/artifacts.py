@@ -1,11 +1,18 @@
 """Result artifacts on disk: the inspection image and a pseudo-colour PNG with outlines.
 
 Per job, under ``var/artifacts/<job_id>/``: ``score.npy`` (the float32 score
-image, exact), ``score.png`` (pseudo colours as the thesis shows its inspection
-images, non-inspectable pixels dimmed, each defect outlined and numbered), and
-optionally ``raw.npz`` (the acquisition). Files are written to a temporary name
-and renamed, so a crash never leaves a half-written artifact behind a
-"Completed" result.
+image, exact), ``overlay.npz`` (the inspected mask, bit-packed, and the defect
+labels as pixel lists), ``score.png`` (pseudo colours as the thesis shows its
+inspection images, non-inspectable pixels dimmed, each defect outlined and
+numbered), and optionally ``raw.npz`` (the acquisition). Files are written to a
+temporary name and renamed, so a crash never leaves a half-written artifact
+behind a "Completed" result.
+
+Design choice: the exact data (score, mask, labels) is written on the critical
+path — a few milliseconds — and the PNG, which costs 0.1–0.2 s of zlib for a
+headlamp-size image, is rendered from it on the first request and then kept
+(``store.render_png: eager`` renders it with the result instead). Most parts of
+a shift are never looked at; the ones that are get the same picture.
 """
 
 from __future__ import annotations
@@ -17,10 +24,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-__all__ = ["ARTIFACT_KINDS", "pseudo_colour", "write_artifacts"]
+__all__ = ["ARTIFACT_KINDS", "pseudo_colour", "render_png", "write_artifacts"]
 
 ARTIFACT_KINDS = {"score.npy": "application/octet-stream", "score.png": "image/png",
-                  "raw.npz": "application/octet-stream"}
+                  "overlay.npz": "application/octet-stream", "raw.npz": "application/octet-stream"}
 
 
 def pseudo_colour(
@@ -72,9 +79,10 @@ def write_artifacts(
     labels: np.ndarray | None,
     *,
     raw: dict[str, np.ndarray] | None = None,
-    extra: dict[str, np.ndarray] | None = None,
+    png: bool = False,
 ) -> dict[str, Any]:
-    """Write the artifacts of one result; returns ``{name: size_bytes}``."""
+    """Write the artifacts of one result; returns ``{name: size_bytes}``
+    (``score.png``: ``"on_demand"`` until the first request renders it, unless ``png``)."""
     folder.mkdir(parents=True, exist_ok=True)
 
     def npy(p: Path) -> None:
@@ -82,16 +90,44 @@ def write_artifacts(
             np.save(f, score.astype(np.float32, copy=False))
 
     _atomic(folder / "score.npy", npy)
-    png = pseudo_colour(score, mask, labels)
-    # Fast zlib level: the PNG is for eyes; score.npy keeps the exact values.
-    ok, buf = cv2.imencode(".png", png, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise OSError(f"OpenCV could not encode the PNG for {folder}")
-    _atomic(folder / "score.png", lambda p: p.write_bytes(buf.tobytes()))
+    lab = labels if labels is not None else np.zeros(score.shape, np.int32)
+    rows, cols = np.nonzero(lab)
+
+    def overlay(p: Path) -> None:
+        with open(p, "wb") as f:
+            np.savez(f, shape=np.asarray(score.shape), mask=np.packbits(mask.astype(bool)),
+                     rows=rows.astype(np.int32), cols=cols.astype(np.int32),
+                     ids=lab[rows, cols].astype(np.int32))
+
+    _atomic(folder / "overlay.npz", overlay)
     if raw:
         def npz(p: Path) -> None:
             with open(p, "wb") as f:
-                np.savez(f, **raw, **(extra or {}))
+                np.savez(f, **raw)
 
         _atomic(folder / "raw.npz", npz)
-    return {p.name: p.stat().st_size for p in sorted(folder.iterdir()) if p.suffix != ".tmp"}
+    if png:
+        render_png(folder)
+    out: dict[str, Any] = {p.name: p.stat().st_size for p in sorted(folder.iterdir())
+                           if p.suffix != ".tmp"}
+    out.setdefault("score.png", "on_demand")
+    return out
+
+
+def render_png(folder: Path) -> Path:
+    """Render ``score.png`` from ``score.npy`` and ``overlay.npz`` (once; later calls reuse it)."""
+    path = folder / "score.png"
+    if path.is_file():
+        return path
+    score = np.load(folder / "score.npy")
+    with np.load(folder / "overlay.npz") as ov:
+        shape = tuple(int(v) for v in ov["shape"])
+        mask = np.unpackbits(ov["mask"], count=shape[0] * shape[1]).reshape(shape).astype(bool)
+        labels = np.zeros(shape, np.int32)
+        labels[ov["rows"], ov["cols"]] = ov["ids"]
+    img = pseudo_colour(score, mask, labels)
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise OSError(f"OpenCV could not encode the PNG for {folder}")
+    _atomic(path, lambda p: p.write_bytes(buf.tobytes()))
+    return path

@@ -592,7 +592,7 @@ class Station:
         if st.save_images:
             return artifacts.write_artifacts(
                 folder, processed.score, decision.mask, decision.labels,
-                raw=acq.data if st.save_raw else None)
+                raw=acq.data if st.save_raw else None, png=st.render_png == "eager")
         folder.mkdir(parents=True, exist_ok=True)
         np.savez(folder / "raw.npz", **acq.data)
         return {"raw.npz": (folder / "raw.npz").stat().st_size}

@@ -78,6 +78,7 @@ class StoreConfig(_Section):
     keep_artifacts_days: float = Field(14.0, gt=0)
     save_raw: bool = False
     save_images: bool = True
+    render_png: Literal["on_demand", "eager"] = "on_demand"
 
 
 class WebhookConfig(_Section):

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse
 
 from station.api.deps import Operator, StationDep
-from station.artifacts import ARTIFACT_KINDS
+from station.artifacts import ARTIFACT_KINDS, render_png
 from station.errors import NotFoundError
 
 router = APIRouter(prefix="/api/v1/results", tags=["results"])
@@ -40,11 +40,15 @@ async def get_result(job_id: str, station: StationDep, caller: Operator) -> dict
 @router.get("/{job_id}/artifacts/{name}", operation_id="get_artifact")
 async def get_artifact(job_id: str, name: str, station: StationDep,
                        caller: Operator) -> FileResponse:
-    """``score.png`` (pseudo colours, defects outlined), ``score.npy``, ``raw.npz``."""
+    """``score.png`` (pseudo colours, defects outlined; rendered on the first request),
+    ``score.npy`` (exact float32 scores), ``overlay.npz`` (mask, labels), ``raw.npz``."""
     if name not in ARTIFACT_KINDS:
         raise NotFoundError(f"unknown artifact {name!r}", device="results",
                             hint=f"one of {sorted(ARTIFACT_KINDS)}")
-    path = station.store.artifact_dir(job_id) / name
+    folder = station.store.artifact_dir(job_id)
+    path = folder / name
+    if name == "score.png" and not path.is_file() and (folder / "overlay.npz").is_file():
+        path = await asyncio.to_thread(render_png, folder)  # first request renders it
     if not path.is_file():
         raise NotFoundError(f"job {job_id!r} has no {name}", device="results",
                             hint="artifacts expire after store.keep_artifacts_days")
