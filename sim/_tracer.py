@@ -137,9 +137,13 @@ def _march(pr, feats, lx, ly, lz, ldx, ldy, ldz, ta, tb, step):
 @njit(cache=True, nogil=True)
 def _intersect(pr, feats, px, py, pz, dx, dy, dz, tmin):
     """Distance to the next crossing of primitive ``pr`` beyond ``tmin`` (inf if none)."""
-    lx, ly, lz = _local(pr, px, py, pz)
-    ldx, ldy, ldz = _local_dir(pr, dx, dy, dz)
     kind = pr[0]
+    if kind == 0.0:  # spheres ignore their rotation: stay in world coordinates (fast path)
+        lx, ly, lz = px - pr[1], py - pr[2], pz - pr[3]
+        ldx, ldy, ldz = dx, dy, dz
+    else:
+        lx, ly, lz = _local(pr, px, py, pz)
+        ldx, ldy, ldz = _local_dir(pr, dx, dy, dz)
     if kind == 0.0 or kind == 2.0:  # sphere / cylinder about local z
         r = pr[13]
         if kind == 0.0:
@@ -201,8 +205,12 @@ def _intersect(pr, feats, px, py, pz, dx, dy, dz, tmin):
 @njit(cache=True, nogil=True)
 def _normal(pr, feats, px, py, pz):
     """Unit normal (world, outward of the primitive's inside) at a point on its surface."""
-    lx, ly, lz = _local(pr, px, py, pz)
     kind = pr[0]
+    if kind == 0.0:
+        nx, ny, nz = px - pr[1], py - pr[2], pz - pr[3]
+        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+        return nx / norm, ny / norm, nz / norm
+    lx, ly, lz = _local(pr, px, py, pz)
     if kind == 0.0:
         nx, ny, nz = lx, ly, lz
     elif kind == 1.0:
@@ -223,10 +231,11 @@ def _normal(pr, feats, px, py, pz):
 
 @njit(cache=True, nogil=True)
 def _inside(pr, feats, px, py, pz):
-    lx, ly, lz = _local(pr, px, py, pz)
     kind = pr[0]
     if kind == 0.0:
-        return lx * lx + ly * ly + lz * lz < pr[13] * pr[13]
+        qx, qy, qz = px - pr[1], py - pr[2], pz - pr[3]
+        return qx * qx + qy * qy + qz * qz < pr[13] * pr[13]
+    lx, ly, lz = _local(pr, px, py, pz)
     if kind == 1.0:
         return lz < 0.0
     if kind == 2.0:
