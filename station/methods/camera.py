@@ -99,9 +99,25 @@ async def _snap(cam: Any, p: CameraParams) -> np.ndarray:
 
 
 async def _lfg(ctx: MethodContext) -> Any:
+    """The generator (or display) driver, connected, its INFO matching the bench's setup."""
+    from drivers.errors import DeviceConfigError
+
     lfg = ctx.device("lfg")
     if not lfg.connected:
         await lfg.connect(timeout_s=5.0)
+    render = getattr(ctx.bench, "camera_render", None) if ctx.bench is not None else None
+    if render is not None and render.emitter_shape != (1, 1):
+        want = tuple(render.emitter_shape)
+        if tuple(lfg.info.display) != want:
+            # The simulated display changed with the setup: re-read INFO.
+            await lfg.connect(timeout_s=5.0)
+        if tuple(lfg.info.display) != want:
+            raise DeviceConfigError(
+                f"the display reports {lfg.info.display[0]}x{lfg.info.display[1]} pixels, the "
+                f"simulated {render.emitter_kind!r} emitter has {want[0]}x{want[1]}",
+                device="lfg",
+                hint="the simulator bench must serve a display of the emitter's shape",
+            )
     return lfg
 
 
@@ -119,8 +135,8 @@ class InverseLfMethod:
 
         p = CameraParams.from_recipe(recipe.acquisition)
         await ctx.present_part(recipe.teach.reference, "reference part")
-        lfg = await _lfg(ctx)
         cam = await _camera(ctx, p, "lfg")
+        lfg = await _lfg(ctx)
         v_n, u_n = lfg.info.display
         total = ilf.teach_image_count((v_n, u_n))
         done = 0
@@ -169,8 +185,8 @@ class InverseLfMethod:
                 device="lfg",
                 hint="prepare the recipe, and pass its taught data as MethodContext.taught",
             )
-        lfg = await _lfg(ctx)
         cam = await _camera(ctx, p, "lfg")
+        lfg = await _lfg(ctx)
         t0 = time.perf_counter()
         await lfg.set_pixels(np.asarray(taught["field"], bool))
         image = await _snap(cam, p)
@@ -299,8 +315,8 @@ async def calibrate_lfg(
         opts["pixel_mm"] = CALIBRATION_SCENE["camera"]["pixel_mm"]
     p = CameraParams.from_recipe(opts)
     await ctx.present_part(scene, "empty field (remove every part) for the LFG calibration")
-    lfg = await _lfg(ctx)
     cam = await _camera(ctx, p, "lfg")
+    lfg = await _lfg(ctx)
     info = lfg.info
     v_n, u_n = info.display
     total = 1 + 2 * (mx.code_bit_count(u_n) + mx.code_bit_count(v_n))

@@ -88,8 +88,8 @@ class _LtmMethod:
         from pipeline import multiplex as mx
 
         lp, cp = LtmParams.from_recipe(recipe.acquisition)
-        lfg = await _lfg(ctx)
         cam = await _camera(ctx, cp, "display")
+        lfg = await _lfg(ctx)
         display = tuple(lfg.info.display)
         n_src = lp.blocks[0] * lp.blocks[1]
         patterns = (mx.multiplex_patterns(n_src) if lp.mode == "hadamard"

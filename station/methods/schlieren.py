@@ -74,8 +74,8 @@ class SchlierenCmdMethod:
         from pipeline import schlieren as sch
 
         sp, cp = SchlierenParams.from_recipe(recipe.acquisition)
-        lfg = await _lfg(ctx)
         cam = await _camera(ctx, cp, "schlieren")
+        lfg = await _lfg(ctx)
         display = tuple(lfg.info.display)
         pixels = sch.illumination_pixels(
             sp.angular, sp.max_angle_deg, focal_length_mm=sp.collimator_focal_mm,
