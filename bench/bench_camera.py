@@ -212,12 +212,128 @@ def _bench_compressive(quick: bool) -> list[str]:
     ]
 
 
+def _bench_scatter_cnr(quick: bool) -> list[str]:
+    """CNR of the centre bubbles (6.4.2 table) from the simulated transport matrix."""
+    import sim
+    from pipeline.metrics import cnr_of_defects
+
+    scene = yaml_scene("bubbles-subpixel")
+    scene["camera"] = {"shape": [60, 60], "pixel_mm": 0.3, "acceptance_deg": 1.0,
+                       "samples_per_pixel": 64}
+    scene["emitters"] = {"display": {"distance_mm": 30.0, "pixels": [64, 64],
+                                     "pixel_mm": 60 / 64, "cone_deg": 60.0}}
+    r = sim.render_camera(scene, "display")
+    rng = np.random.default_rng(0)
+    t = r.transport.copy()
+    sigma = 0.6  # one demultiplexed entry of a 4095-image S-matrix series (DN)
+    t.data = t.data * np.float32(_FULL_DN) + rng.normal(0, sigma, t.data.size).astype(np.float32)
+    thr = ltm.noise_threshold(sigma, t.shape[1])
+    sc, sw = ltm.scatter_features(t, thr, image_shape=r.image_shape,
+                                  emitter_shape=r.emitter_shape, width="chebyshev")
+    sw_index = ltm.scatter_width(t, thr, image_shape=r.image_shape)
+    area = sim.render_camera({**scene, "emitters": {}}, "area")
+    bright = area.image(1.0) * _FULL_DN + _DARK_DN
+    bright = bright + rng.normal(0, 1, bright.shape) * _sigma(bright)
+    names = [d.name for d in r.truth]
+    masks = [d.mask for d in r.truth]
+    cols = {}
+    for label, img in (("ScatterCount", sc), ("ScatterWidth (Chebyshev)", sw),
+                       ("ScatterWidth (Eq. 6.43 index)", sw_index),
+                       ("conventional bright field", -bright)):
+        cnr = dict(zip(names, cnr_of_defects(img, masks, valid_mask=r.object_mask),
+                       strict=True))
+        cols[label] = [cnr["r0.5-0"], cnr["r1-0"], cnr["r1.5-0"]]
+    thesis = {"ScatterCount": (17.92, 42.37, 68.55), "ScatterWidth (Chebyshev)": (13.82, 16.55,
+              19.45), "ScatterWidth (Eq. 6.43 index)": (13.82, 16.55, 19.45),
+              "conventional bright field": (9.62, 25.77, 35.00)}
+    rows = ["| CNR of the centre bubble | r = 0.5 | r = 1.0 | r = 1.5 | thesis (0.5 / 1.0 / 1.5) |",
+            "|---|---:|---:|---:|---:|"]
+    for label, v in cols.items():
+        th = " / ".join(f"{x:g}" for x in thesis[label])
+        rows.append(f"| {label} | {v[0]:.1f} | {v[1]:.1f} | {v[2]:.1f} | {th} |")
+    rows.append(f"| (camera 60×60 at 0.3 mm, display 64×64 at 0.94 mm, threshold {thr:.2f} DN "
+                f"= {thr / sigma:.1f} σ) | | | | |")
+    return rows
+
+
+def _bench_inverse_lf_devices(quick: bool) -> list[str]:
+    """Teach and inspect through LfgClient ↔ LfgSimulator (TCP) and SimCamera."""
+    import asyncio
+
+    import sim
+    from drivers.lfg import LfgClient
+    from sim.devices.camera import SimCamera
+    from sim.devices.lfg import LfgSimulator
+    from station.methods import MethodContext, get_method
+    from station.recipes import Recipe
+
+    camera = {"shape": [64, 64], "pixel_mm": 0.4, "acceptance_deg": 1.0, "samples_per_pixel": 16}
+    ok = sim.render_camera({**yaml_scene("lens-biconvex-ok"), "camera": camera}, "lfg")
+    bad = sim.render_camera({**yaml_scene("lens-biconvex-bubble"), "camera": camera}, "lfg")
+    state = {"render": ok}
+
+    async def main():
+        lfg_sim = LfgSimulator(display=ok.emitter_shape, lens_grid=(60, 60),
+                               lens_pitch_px=10.0775, f_ml_mm=3.0, seed=0)
+        url = await lfg_sim.start()
+        lfg = LfgClient.from_url(url, timeout_s=5.0, heartbeat_s=0)
+        cam = SimCamera(lambda: state["render"], lambda: lfg_sim.display, seed=0)
+        try:
+            await lfg.connect(timeout_s=5.0)
+            await cam.connect(timeout_s=5.0)
+            ctx = MethodContext(devices={"lfg": lfg, "camera": cam}, bench=None)
+            recipe = Recipe.model_validate({"id": "bench-ilf", "method": "inverse-lf",
+                                            "acquisition": {"exposure_us": 8000.0,
+                                                            "pixel_mm": 0.4}})
+            method = get_method("inverse-lf")
+
+            async def progress(done, total, text):
+                return None
+
+            t0 = time.perf_counter()
+            taught = await method.teach(ctx, recipe, progress)
+            t_teach = time.perf_counter() - t0
+            ctx.taught = taught
+            state["render"] = bad
+            times = []
+            for _ in range(10 if quick else 50):
+                t0 = time.perf_counter()
+                acq = await method.acquire(ctx, recipe)
+                method.process(acq, taught, recipe)
+                times.append(time.perf_counter() - t0)
+            return t_teach, int(taught["teach_images"]), float(np.median(times))
+        finally:
+            await lfg.close()
+            await cam.close()
+            await lfg_sim.close()
+
+    t_teach, n_img, t_part = asyncio.run(main())
+    return [
+        "| through the drivers (TCP generator, simulated 64×64 camera) | ours | thesis |",
+        "|---|---:|---:|",
+        f"| teach: {n_img} images, decode, light field, reference | {t_teach:.2f} s | — |",
+        f"| inspect one part: show field, snap, process | {t_part * 1e3:.1f} ms "
+        "| 0.075 s acquisition (Tab. 8.1) |",
+    ]
+
+
+def yaml_scene(name: str) -> dict:
+    import yaml
+
+    from station.settings import REPO_ROOT
+
+    return yaml.safe_load((REPO_ROOT / "config" / "scenes" / f"{name}.yaml").read_text())
+
+
 def run(quick: bool) -> str:
     parts = [
         "### ScatterCount and ScatterWidth (6.4.2)", *_bench_scatter(quick), "",
         "### Coded-series decoding under camera noise (30 % of the pixels straddle two "
         "display pixels; pattern vs complement, validity at 3σ)", *_bench_decoding(quick), "",
+        "### ScatterCount / ScatterWidth CNR on the 6.4.2 bubbles (simulated transport)",
+        *_bench_scatter_cnr(quick), "",
         "### Inverse light field (7.2.2, Tab. 8.1)", *_bench_inverse_lf(quick), "",
+        *_bench_inverse_lf_devices(quick), "",
         "### Is a compressive transport acquisition worth building?",
         *_bench_compressive(quick),
     ]
