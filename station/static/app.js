@@ -92,6 +92,7 @@
   // ------------------------------------------------------------------ login
   function showLogin(msg) {
     stopStream();
+    delete document.body.dataset.ready;
     $("login").hidden = false;
     $("login-msg").textContent = msg || "";
     $("login-msg").className = "msg" + (msg ? " err" : "");
@@ -140,11 +141,15 @@
   let timers = [];
   async function start() {
     applyRole();
-    await Promise.all([refreshSystem(), loadScenes()]);   // the teach wizard lists the scenes
-    await Promise.all([refreshRecipes(), refreshStats(), refreshDevices(),
-      loadHistory(), refreshFilm(), loadCharts()]);
-    if (S.live && S.film.length) showResult(S.film[0]);
+    S.shown = null;
+    // The history first, then the stream from its last id, then everything else: an event
+    // that happens while the page loads is replayed by the stream, never lost in between.
+    await Promise.all([refreshSystem(), loadScenes(), loadHistory()]);
     startStream();
+    await Promise.all([refreshRecipes(), refreshStats(), refreshDevices(), refreshFilm(),
+      loadCharts()]);
+    if (S.live && !S.shown && S.film.length) showResult(S.film[0]);
+    document.body.dataset.ready = "1";   // for automation: the page is wired up
     timers.forEach(clearInterval);
     // Fallback polls: the event stream carries everything, these only repair a missed beat.
     timers = [setInterval(refreshSystem, 5000), setInterval(refreshDevices, 10000)];
@@ -196,14 +201,19 @@
   async function inspectOne() {
     if (!S.recipe) { toast("Select a recipe first"); return; }
     const pid = partId();
+    const before = S.shown;
+    // Busy first: the result can arrive (over the stream) before the POST has answered.
+    S.live = true; $("live").hidden = true;
+    $("cur-part").textContent = pid;
+    setBusy(pid, "queued");
     const r = await post("/api/v1/jobs", { part_id: pid, recipe_id: S.recipe }, "start inspection");
-    if (r) {
-      S.live = true; $("live").hidden = true;
-      $("cur-part").textContent = pid;
-      setBusy(pid, "queued");
-    }
+    if (!r && before && S.shown === before) showResult(before);
   }
   $("btn-single").addEventListener("click", inspectOne);
+  // A barcode scanner types the part id and Enter: inspect it.
+  $("part-id").addEventListener("keydown", (e) => {
+    if (e.key === "Enter" && !$("btn-single").disabled) { e.preventDefault(); inspectOne(); }
+  });
   $("btn-cont").addEventListener("click", () => {
     if (!S.recipe) { toast("Select a recipe first"); return; }
     S.live = true;
@@ -235,6 +245,7 @@
     sel.innerHTML = S.recipes.map((r) =>
       `<option value="${esc(r.id)}">${esc(r.id)} · ${esc(r.method)} v${r.version}${r.is_prepared ? "" : " (not prepared)"}</option>`).join("");
     if (S.recipe) sel.value = S.recipe;
+    renderTeach();
     const fr = $("f-recipe"), keep = fr.value;
     fr.innerHTML = `<option value="">All recipes</option>` +
       S.recipes.map((r) => `<option value="${esc(r.id)}">${esc(r.id)}</option>`).join("");
@@ -445,7 +456,15 @@
     try { url = await blobUrl(`/api/v1/results/${r.job_id}/artifacts/score.png`); }
     catch (err) { $("img-empty").hidden = false; $("img-empty").textContent = "Image expired"; img.hidden = true; return; }
     if (S.shown !== r) return;            // a newer result arrived meanwhile
-    await new Promise((ok) => { img.onload = ok; img.onerror = ok; img.src = url; });
+    if (img.src !== url || !img.complete) {
+      // Setting the same src again fires no load event: only wait for a real load, bounded.
+      await new Promise((ok) => {
+        const t = setTimeout(ok, 5000);
+        img.onload = img.onerror = () => { clearTimeout(t); ok(); };
+        img.src = url;
+      });
+    }
+    if (S.shown !== r) return;
     const [h, w] = c.image_shape || [img.naturalHeight, img.naturalWidth];
     $("img-caption").textContent = `${w} × ${h} px · ${(r.content.recipe || {}).method || ""} score`;
     drawOverlay(c, w, h);
@@ -790,8 +809,31 @@
     return { id, type, data: parsed, ts: Date.now() / 1000 };
   }
 
+  // In continuous mode results come faster than a screen is read: fetch one at a time and
+  // skip to the newest, never queue up a backlog of images.
+  let wantJob = null, fetching = false;
+  async function showLatest(jobId) {
+    wantJob = jobId;
+    if (fetching) return;
+    fetching = true;
+    try {
+      while (wantJob) {
+        const id = wantJob; wantJob = null;
+        try {
+          const r = await api("GET", `/api/v1/results/${id}`);
+          if (S.live) await showResult(r);
+        } catch (_) { /* the next poll shows it */ }
+      }
+    } finally { fetching = false; }
+  }
+
   let statsTimer = null;
-  function soon(fn, ms) { clearTimeout(statsTimer); statsTimer = setTimeout(fn, ms || 150); }
+  // Throttle, not debounce: in continuous mode results never pause long enough for a
+  // debounce to fire, and the counters must still move.
+  function soon(fn, ms) {
+    if (statsTimer) return;
+    statsTimer = setTimeout(() => { statsTimer = null; fn(); }, ms || 250);
+  }
 
   async function handle(e) {
     if (e.id !== null) {
@@ -809,13 +851,10 @@
         $("cur-part").textContent = d.part_id;
         setBusy(d.part_id, "acquired — processing");
         break;
-      case "ResultReady": {
+      case "ResultReady":
         soon(async () => { await refreshStats(); await refreshFilm(); markFilm(); });
-        if (S.live) {
-          try { showResult(await api("GET", `/api/v1/results/${d.job_id}`)); } catch (_) { /* shown at next poll */ }
-        }
+        if (S.live) showLatest(d.job_id);
         break;
-      }
       case "RecipePrepareProgress":
         {
           const sum = S.recipes.find((r) => r.id === d.recipe_id);

@@ -130,7 +130,9 @@ def page(browser, tmp_path):
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.set_default_timeout(20_000)
+    # Generous: the first part of a session may wait for numba to load or compile its
+    # kernels on a busy 2-core machine; a normal part takes well under a second.
+    pg.set_default_timeout(60_000)
     yield pg
     ctx.close()
     assert not errors, f"JavaScript errors on the page: {errors}"
@@ -146,13 +148,14 @@ def _login(page, url: str, token: str) -> None:
     page.get_by_test_id("login-token").fill(token)
     page.get_by_test_id("login-submit").click()
     page.get_by_test_id("login").wait_for(state="hidden")
+    page.locator("body[data-ready]").wait_for(state="attached")
 
 
 def _text(page, testid: str) -> str:
     return page.get_by_test_id(testid).inner_text().strip()
 
 
-def _wait_text(page, testid: str, want: str, timeout_s: float = 20) -> None:
+def _wait_text(page, testid: str, want: str, timeout_s: float = 60) -> None:
     page.wait_for_function(
         "([id, want]) => { const e = document.querySelector(`[data-testid=\"${id}\"]`);"
         " return e && e.innerText.trim() === want; }", arg=[testid, want],
@@ -467,8 +470,7 @@ def test_external_trigger_fault_reset_halt(page, station_app, station_url, test_
     _wait_text(page, "state", "Ready")
     page.get_by_test_id("conditions").wait_for(state="hidden")
     page.wait_for_function(
-        "document.querySelector('#devices li[data-kind=scanner]').classList.contains('connected')",
-        timeout=15_000)
+        "document.querySelector('#devices li[data-kind=scanner]').classList.contains('connected')")
     page.screenshot(path=test_output_dir / "02-reset.png")
 
     page.get_by_test_id("halt").click()
@@ -477,3 +479,42 @@ def test_external_trigger_fault_reset_halt(page, station_app, station_url, test_
     page.screenshot(path=test_output_dir / "03-halted.png")
     page.get_by_test_id("reset").click()
     _wait_text(page, "state", "Ready")
+
+
+def test_continuous_stop_and_part_id_entry(page, station_url, test_output_dir):
+    """Continuous mode from the page, stopped from the page; a typed part id + Enter
+    inspects that part; the part-id filter finds it again."""
+    with _api(station_url, LINE) as api:  # self-contained when run alone
+        assert api.post("/api/v1/recipes/tiny-cmd/prepare",
+                        params={"wait": "true"}).status_code == 200
+        assert api.put("/api/v1/sim/part", json={"scene": "lens-ok"}).status_code == 200
+    _login(page, station_url, LINE)
+    _wait_text(page, "state", "Ready")
+    page.get_by_test_id("part-id").fill("SN-4711")
+    page.get_by_test_id("part-id").press("Enter")
+    _wait_text(page, "current-part", "SN-4711")
+    page.wait_for_function("document.getElementById('verdict-meta').innerText"
+                           ".startsWith('SN-4711')")
+    page.wait_for_function("document.getElementById('c-parts').innerText !== '0'")
+    parts = int(_text(page, "count-parts"))
+
+    page.get_by_test_id("part-id").fill("")
+    page.get_by_test_id("start-continuous").click()
+    _wait_text(page, "state", "ContinuousExecution")
+    page.wait_for_function(f"+document.getElementById('c-parts').innerText >= {parts + 3}")
+    page.screenshot(path=test_output_dir / "01-continuous.png")
+    page.get_by_test_id("stop").click()
+    _wait_text(page, "state", "Ready")
+    page.wait_for_function("document.getElementById('verdict-meta').innerText"
+                           ".startsWith('cont-')")
+    with _api(station_url, LINE) as api:
+        done = api.get("/api/v1/results", params={"limit": 500}).json()["items"]
+    assert sum(r["part_id"].startswith("cont-") for r in done) >= 3
+    # The newest result is on screen once the stream has calmed down.
+    page.wait_for_function(
+        "([part]) => document.getElementById('verdict-meta').innerText.startsWith(part)",
+        arg=[done[0]["part_id"]])
+
+    page.get_by_test_id("filter-part").fill("SN-4711")
+    page.wait_for_function("document.querySelectorAll('#filmstrip .thumb').length === 1")
+    assert "SN-4711" in page.locator("#filmstrip .thumb").inner_text()

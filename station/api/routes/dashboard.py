@@ -99,12 +99,9 @@ async def stats(station: StationDep, caller: Operator,
     failed = sum(n for (state, _), n in counts.items() if state == "Failed")
     aborted = sum(n for (state, _), n in counts.items() if state == "Aborted")
     processing = sum(n for (state, _), n in counts.items() if state == "Processing")
-    rows = await asyncio.to_thread(station.store.list_results, recipe_id=recipe_id,
-                                   limit=window)
+    rows = await asyncio.to_thread(_completed, station.store, recipe_id, window)
     trend = []
     for r in reversed(rows):  # oldest first, as a chart reads
-        if r["result_state"] != "Completed" or r["finished_at"] is None:
-            continue
         timings = (r["content"] or {}).get("timings_s", {})
         trend.append({
             "seq": r["seq"], "job_id": r["job_id"], "part_id": r["part_id"],
@@ -127,6 +124,21 @@ async def stats(station: StationDep, caller: Operator,
         "trend": trend,
         "at": time.time(),
     }
+
+
+def _completed(store, recipe_id: str | None, n: int, *, max_pages: int = 10) -> list[dict]:
+    """The newest ``n`` completed results (newest first), paging past failed and aborted
+    ones; bounded so a long run of failures cannot make the call scan the whole store."""
+    out: list[dict] = []
+    before = None
+    for _ in range(max_pages):
+        page = store.list_results(recipe_id=recipe_id, limit=max(n, 50), before_seq=before)
+        out += [r for r in page if r["result_state"] == "Completed"
+                and r["finished_at"] is not None]
+        if len(out) >= n or len(page) < max(n, 50):
+            break
+        before = page[-1]["seq"]
+    return out[:n]
 
 
 # ---------------------------------------------------------------------- devices
