@@ -12,7 +12,8 @@ c) EMD per 9 x 9 pair against POT's ``ot.emd2`` on the dense L1 cost matrix,
    and the whole-map EMD gradient at two thesis sizes;
 d) the PSD Jacobian Frobenius norm at 1000 x 1397.
 
-Quick mode skips the naive CMD above 60^2 bins (it alone takes ~10 s more);
+Quick mode skips the naive CMD above 60^2 bins (it alone takes ~10 s more)
+and times the whole-map EMD on 64 full-width rows, scaled to the map;
 everything else runs at the thesis's sizes. Data are uniform random
 histograms (float32 maps): CMD's cost does not depend on the data, and for
 the EMD they are a hard case (many sources and sinks).
@@ -136,6 +137,23 @@ def _lens_like_map(shape: tuple[int, int, int, int], rng) -> np.ndarray:
     return out
 
 
+# Quick mode times the EMD map gradient on this many rows (full width) and
+# scales to the whole map: the cost per row is uniform for these maps.
+_EMD_QUICK_ROWS = 64
+
+
+def _emd_map_time(a: np.ndarray, quick: bool) -> float:
+    rows = a.shape[0] - 2
+    if quick and rows > _EMD_QUICK_ROWS:
+        band = a[: _EMD_QUICK_ROWS + 2]
+        t0 = time.perf_counter()
+        deflection_gradient(band, distance="emd")
+        return (time.perf_counter() - t0) * rows / _EMD_QUICK_ROWS
+    t0 = time.perf_counter()
+    deflection_gradient(a, distance="emd")
+    return time.perf_counter() - t0
+
+
 def _peak_extra_mb(fn) -> float:
     tracemalloc.start()
     tracemalloc.reset_peak()
@@ -146,7 +164,7 @@ def _peak_extra_mb(fn) -> float:
     return (peak - base) / 2**20
 
 
-def _maps() -> tuple[str, str]:
+def _maps(quick: bool) -> tuple[str, str]:
     rng = np.random.default_rng(0)
     cmd_rows, emd_rows = [], []
     deflection_gradient(rng.random((4, 4, 9, 9), dtype=np.float32))  # warm caches
@@ -165,14 +183,10 @@ def _maps() -> tuple[str, str]:
             f"{mem:.0f} / {a.nbytes / 2**20:.0f} | {err:.1e} |"
         )
         if "gob" not in name:
-            t0 = time.perf_counter()
-            deflection_gradient(a, distance="emd")
-            emd_random = time.perf_counter() - t0
+            emd_random = _emd_map_time(a, quick)
             del a
             a = _lens_like_map(shape, rng)
-            t0 = time.perf_counter()
-            deflection_gradient(a, distance="emd")
-            emd_lens = time.perf_counter() - t0
+            emd_lens = _emd_map_time(a, quick)
             emd_rows.append(f"| {name} | {emd_random:.2f} | {emd_lens:.2f} | {t_emd:g} |")
         del a
     cmd_table = (
@@ -186,7 +200,7 @@ def _maps() -> tuple[str, str]:
     return cmd_table, emd_table
 
 
-def _emd_pairs(emd_map_rows: str) -> str:
+def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
     rng = np.random.default_rng(0)
     j, k = np.mgrid[0:9, 0:9]
     pos = np.stack([j.ravel(), k.ravel()], 1)
@@ -221,7 +235,12 @@ def _emd_pairs(emd_map_rows: str) -> str:
         + "\n".join(rows)
         + "\n\nWhole-map EMD gradient, s: uniform random histograms (a hard case) and a "
         "lens-like map (one Gaussian spot per position, drifting smoothly, plus a noise floor)"
-        "\n\n| map | ours, random | ours, lens-like | thesis (Tree-EMD, C++) |\n"
+        + (
+            f"; quick mode: timed on {_EMD_QUICK_ROWS} full-width rows, scaled to the map"
+            if quick
+            else ""
+        )
+        + "\n\n| map | ours, random | ours, lens-like | thesis (Tree-EMD, C++) |\n"
         "|---|---|---|---|\n" + emd_map_rows
     )
 
@@ -243,9 +262,9 @@ def run(quick: bool) -> str:
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     parts = [_per_pair_cmd(quick)]
-    cmd_table, emd_map_rows = _maps()
+    cmd_table, emd_map_rows = _maps(quick)
     parts.append(cmd_table)
-    parts.append(_emd_pairs(emd_map_rows))
+    parts.append(_emd_pairs(emd_map_rows, quick))
     parts.append(_psd())
     parts.append(
         f"_{os.cpu_count()} CPUs, numba threads {numba.get_num_threads()}; 1-min load average "
