@@ -87,9 +87,37 @@ async def _run(quick: bool) -> list[tuple]:
                 med = {k: statistics.median(s[k] for s in singles)
                        for k in ("acquisition", "transfer", "processing", "persistence")}
                 serial = sum(med.values())
+                best = await _best_software_time(station, rid)
                 rows.append((label, size, med, serial, jobs * 3600.0 / wall,
-                             3600.0 / serial))
+                             3600.0 / serial, best))
     return rows
+
+
+async def _best_software_time(station, rid: str, repeats: int = 5) -> tuple[float, float]:
+    """Best-of-``repeats`` processing and persistence of one acquired part, outside the
+    job loop: the software's own cost, least disturbed by other load on the machine."""
+    import tempfile as _tf
+
+    from station import artifacts
+    from station.methods import get_method
+    from station.runtime import _process_and_decide
+
+    recipe = station.book.get(rid)
+    taught = station.book.taught(recipe)
+    method = get_method(recipe.method)
+    acq = await method.acquire(station.context(taught), recipe)
+    proc_best = pers_best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        processed, decision = await asyncio.to_thread(_process_and_decide, method, acq, taught,
+                                                      recipe)
+        t1 = time.perf_counter()
+        folder = Path(_tf.mkdtemp(prefix="bench-art-"))
+        await asyncio.to_thread(artifacts.write_artifacts, folder, processed.score,
+                                decision.mask, decision.labels)
+        t2 = time.perf_counter()
+        proc_best, pers_best = min(proc_best, t1 - t0), min(pers_best, t2 - t1)
+    return proc_best, pers_best
 
 
 async def _job(c, station, rid: str, part: str) -> dict:
@@ -107,14 +135,15 @@ def run(quick: bool) -> str:
     targets = {"CMD": (0.5, "thesis: 2.6 s CMD processing (6.1.3.2)"),
                "PSD": (0.1, "thesis: 0.054 s Jacobian, 1.2 s acquisition (6.2.1)")}
     out = ["| job | size | acquisition s | transfer s | processing s | persistence s | "
-           "processing + persistence s (target) | trigger → stored s | serial parts/h | "
-           "sustained parts/h (overlap) | thesis |",
-           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
-    for label, size, med, serial, sustained, serial_rate in rows:
+           "processing + persistence s (target) | best of 5: processing + artifacts s | "
+           "trigger → stored s | serial parts/h | sustained parts/h (overlap) | thesis |",
+           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for label, size, med, serial, sustained, serial_rate, best in rows:
         target, thesis = targets[label]
         pp = med["processing"] + med["persistence"]
         out.append(
             f"| {label} | {size} | {med['acquisition']:.3f} | {med['transfer']:.3f} | "
             f"{med['processing']:.3f} | {med['persistence']:.3f} | {pp:.3f} (≤ {target}) | "
+            f"{best[0]:.3f} + {best[1]:.3f} | "
             f"{serial:.3f} | {serial_rate:.0f} | {sustained:.0f} | {thesis} |")
     return "\n".join(out)

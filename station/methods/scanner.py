@@ -170,15 +170,14 @@ class _DeflectionMapMethod:
         if self.scale_power:
             score *= np.float32(full_scale ** -self.scale_power)
         j, k = counts.shape[2] // 2, counts.shape[3] // 2
-        intensity = counts.sum(axis=(2, 3), dtype=np.uint32)
-        # Full beam power: a high percentile of a subsample is as good as of all pixels.
-        reference = float(np.percentile(intensity[::4, ::4], 99))
+        # Full beam power: a high percentile of a subsample is as good as of all pixels,
+        # at a sixteenth of the cost of summing a headlamp-size map.
+        sample = counts[::4, ::4].sum(axis=(2, 3), dtype=np.uint32)
+        reference = float(np.percentile(sample, 99))
         background = counts[:, :, j, k] >= p.background_fraction * max(reference, 1.0)
         mask = part_mask(background)
         reason = None if mask.any() else "no part found in the field"
-        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
-                         images={"intensity": intensity.astype(np.float32) / np.float32(
-                             full_scale)})
+        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
 
 
 @register
