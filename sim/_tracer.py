@@ -324,7 +324,7 @@ def _fresnel_t(cosi, cost, n1, n2):
 
 @njit(cache=True, nogil=True)
 def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-          ox, oy, oz, dx, dy, dz, fresnel):
+          ox, oy, oz, dx, dy, dz, fresnel, seed):
     """Trace one ray through the part.
 
     Returns ``(x, y, z, dx, dy, dz, power, status, hit_part, touched)`` with the
@@ -333,6 +333,12 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
     whether the ray met a boundary of the part, and the bit of the first defect
     whose boundary acted on it (bit d for defect d, 0 for none; ``prim_defect``
     maps primitives to defects, -1 for none).
+
+    ``fresnel``: 0 pure refraction; 1 refraction with the unpolarised Fresnel
+    transmission as a power loss; 2 Fresnel reflection: at every refraction the
+    ray reflects with probability R, else transmits (power kept, so the energy
+    is right on average), drawn from a hash of ``seed`` and the event number so
+    renders stay deterministic.
     """
     pw = 1.0
     hit = False
@@ -346,7 +352,7 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
     med = _medium_at(prims, feats, media, terms, ox, oy, oz)
     n_prims = prims.shape[0]
     lx, ly, lz = ox, oy, oz  # last point where the medium changed
-    for _ in range(MAX_EVENTS):
+    for ev in range(MAX_EVENTS):
         if med < 0:
             # in the ambient air, outside the bounding sphere and leaving it: done
             qx, qy, qz = ox - bc[0], oy - bc[1], oz - bc[2]
@@ -404,11 +410,18 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
             dx, dy, dz = dx + 2.0 * cosi * nx, dy + 2.0 * cosi * ny, dz + 2.0 * cosi * nz
         else:
             cost = math.sqrt(k)
-            if fresnel:
+            reflect = False
+            if fresnel == 1:
                 pw *= _fresnel_t(cosi, cost, n1, n2)
-            f = eta * cosi - cost
-            dx, dy, dz = eta * dx + f * nx, eta * dy + f * ny, eta * dz + f * nz
-            med = m2
+            elif fresnel == 2:
+                u = _unit(_mix(_mix(seed, np.int64(ev)), np.int64(0x5F3759DF)))
+                reflect = u < 1.0 - _fresnel_t(cosi, cost, n1, n2)
+            if reflect:
+                dx, dy, dz = dx + 2.0 * cosi * nx, dy + 2.0 * cosi * ny, dz + 2.0 * cosi * nz
+            else:
+                f = eta * cosi - cost
+                dx, dy, dz = eta * dx + f * nx, eta * dy + f * ny, eta * dz + f * nz
+                med = m2
         nd = math.sqrt(dx * dx + dy * dy + dz * dz)
         dx, dy, dz = dx / nd, dy / nd, dz / nd
     return lx, ly, lz, dx, dy, dz, 0.0, LOST, hit, touched
@@ -426,8 +439,11 @@ def _sunflower(i, n):
 
 @njit(cache=True, nogil=True, parallel=True)
 def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-                   xs, ys, z0, beam_r, rays, tmax, J, K, fresnel):
-    """Deflection map of parallel beams along +z; see :func:`sim.render.render_scanner`."""
+                   xs, ys, m0, z0, beam_r, rays, tmax, J, K, fresnel):
+    """Deflection map of parallel beams along +z; see :func:`sim.render.render_scanner`.
+
+    ``ys`` holds lines ``m0 ...`` of the field (the offset keeps ray seeds global).
+    """
     M = ys.shape[0]
     N = xs.shape[0]
     dm = np.zeros((M, N, J, K), np.float32)
@@ -447,7 +463,8 @@ def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_de
         for r in range(rays):
             u, v = _sunflower(r, rays)
             res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-                        xs[n] + beam_r * u, ys[m] + beam_r * v, z0, 0.0, 0.0, 1.0, fresnel)
+                        xs[n] + beam_r * u, ys[m] + beam_r * v, z0, 0.0, 0.0, 1.0, fresnel,
+                        np.int64(((m0 + m) * N + n) * rays + r))
             if res[8]:
                 nh += 1
             tb |= res[9]
@@ -506,7 +523,8 @@ def object_plane_kernel(prims, feats, media, terms, scratches, frame, bc, br, pr
                 fu = (0.5 + r * 0.7548776662466927) % 1.0
                 fv = (0.5 + r * 0.5698402909980532) % 1.0
             res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-                        x0 + (n + fu) * cw, y0 + (m + fv) * ch, z0, 0.0, 0.0, 1.0, fresnel)
+                        x0 + (n + fu) * cw, y0 + (m + fv) * ch, z0, 0.0, 0.0, 1.0, fresnel,
+                        np.int64(idx * rays + r))
             hit[q] = res[8]
             touched[q] = res[9]
             if res[7] != 0 or res[5] <= 0.0:
@@ -647,7 +665,7 @@ def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_def
             dx, dy, dz = tx / nd, ty / nd, -1.0 / nd
             ox, oy, oz = xp - tx * z_start, yp - ty * z_start, z_start
             res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-                        ox, oy, oz, dx, dy, dz, fresnel)
+                        ox, oy, oz, dx, dy, dz, fresnel, np.int64(p * spp + s))
             if res[8]:
                 nh += 1
             tb |= res[9]

@@ -118,6 +118,11 @@ class CameraRender:
 
 
 # ----------------------------------------------------------------------------- helpers
+def _fresnel_mode(value: bool | str) -> int:
+    """Kernel code: 0 refraction only, 1 transmission loss, 2 stochastic reflection."""
+    return 2 if value == "reflect" else int(bool(value))
+
+
 def _short(err: ValidationError) -> str:
     return "; ".join(f"{'.'.join(map(str, e['loc'])) or 'setup'}: "
                      f"{e['msg'].removeprefix('Value error, ')}" for e in err.errors())
@@ -221,7 +226,7 @@ def render_scanner(
     rays_per_beam: int | None = None,
     beam_diameter_mm: float | None = None,
     sampling: str | None = None,
-    fresnel: bool | None = None,
+    fresnel: bool | str | None = None,
     cache: bool = True,
     progress: Progress | None = None,
 ) -> ScannerRender:
@@ -247,8 +252,9 @@ def render_scanner(
         ray crosses the plane of focus ``focus_z_mm``, under a collimated flood with
         ``rays_per_beam`` rays per cell); focusing can put more than one cell's
         power into a cell.
-    fresnel : bool, optional
-        Apply Fresnel transmission losses at every refraction.
+    fresnel : bool or "reflect", optional
+        ``True``: Fresnel transmission losses at every refraction; ``"reflect"``: Fresnel
+        reflection (each refraction reflects with probability R, deterministic per ray).
     cache : bool
         Read and write the on-disk cache.
     progress : callable, optional
@@ -315,8 +321,8 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
         for a, b in chunks:
             with _KERNEL_LOCK:
                 parts.append(_tracer.scanner_kernel(
-                    *_kernel_args(c), xs, ys[a:b], z0, s.beam_diameter_mm / 2,
-                    s.rays_per_beam, tmax, J, K, s.fresnel))
+                    *_kernel_args(c), xs, ys[a:b], a, z0, s.beam_diameter_mm / 2,
+                    s.rays_per_beam, tmax, J, K, _fresnel_mode(s.fresnel)))
             if progress is not None:
                 progress(b, M)
         dm, wsum, inten, hits, touched = (np.concatenate([p[i] for p in parts])
@@ -334,7 +340,7 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
                 cin, cout, bins, pw, tan, hit, ray_bits = _tracer.object_plane_kernel(
                     *_kernel_args(c), float(xs[0] - cw / 2), float(ys[0] - ch / 2), cw, ch,
                     M, N, a, b, z0, float(s.focus_z_mm), s.rays_per_beam, tmax, J, K,
-                    s.fresnel)
+                    _fresnel_mode(s.fresnel))
             ok = bins >= 0
             dm += np.bincount(cout[ok] * (J * K) + bins[ok], weights=pw[ok],
                               minlength=M * N * J * K)
@@ -427,7 +433,7 @@ def render_camera(
     pixel_mm: float | None = None,
     samples_per_pixel: int | None = None,
     acceptance_deg: float | None = None,
-    fresnel: bool | None = None,
+    fresnel: bool | str | None = None,
     cache: bool = True,
     progress: Progress | None = None,
 ) -> CameraRender:
@@ -498,7 +504,7 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray, eshape: tuple
             parts.append(_tracer.camera_kernel(
                 *_kernel_args(c), H, W, a, b, cam.pixel_mm,
                 math.tan(math.radians(cam.acceptance_deg)), z_start, cam.samples_per_pixel,
-                em, cam.fresnel))
+                em, _fresnel_mode(cam.fresnel)))
         if progress is not None:
             progress(b, H)
     idx, w, hits, touched = (np.concatenate([p[i] for p in parts]) for i in range(4))

@@ -364,7 +364,7 @@ class ScannerSetup(_Model):
     max_angle_deg: Annotated[float, Field(gt=0, lt=80)] = 20.0
     beam_diameter_mm: Pos = 0.2
     rays_per_beam: Annotated[int, Field(ge=1, le=4096)] = 16
-    fresnel: bool = False
+    fresnel: bool | Literal["reflect"] = False  # true: transmission loss; reflect: split
     sampling: Literal["beam", "object_plane"] = "beam"
     focus_z_mm: float = 0.0  # object_plane: plane of focus of the 4f camera
 
@@ -385,7 +385,7 @@ class CameraSetup(_Model):
     pixel_mm: Pos = 0.4
     acceptance_deg: Annotated[float, Field(gt=0, lt=45)] = 1.0
     samples_per_pixel: Annotated[int, Field(ge=1, le=4096)] = 16
-    fresnel: bool = False
+    fresnel: bool | Literal["reflect"] = False  # true: transmission loss; reflect: split
 
     @model_validator(mode="after")
     def _check(self) -> CameraSetup:

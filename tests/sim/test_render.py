@@ -339,3 +339,20 @@ def test_large_renders_go_in_blocks_with_the_same_result(monkeypatch):
     lf_blocks = sim.render_scanner(cam, spatial=(9, 9), sampling="object_plane",
                                    rays_per_beam=4, cache=False)
     np.testing.assert_allclose(lf.deflection_map, lf_blocks.deflection_map, atol=1e-6)
+
+
+def test_fresnel_reflection_mode_splits_light_as_the_slab_formula():
+    # incoherent multiple reflections in a slab: T = (1 - R) / (1 + R) at normal incidence
+    plate = {"object": {"kind": "plate", "width_mm": 20, "height_mm": 20, "thickness_mm": 2,
+                        "ior": 1.5}}
+    kw = {"spatial": (8, 8), "field_mm": (8, 8), "rays_per_beam": 256, "cache": False}
+    r = sim.render_scanner(plate, fresnel="reflect", **kw)
+    R = 0.04
+    assert float(r.intensity.mean()) == pytest.approx((1 - R) / (1 + R), abs=0.01)
+    assert r.intensity.max() < 1.0
+    again = sim.render_scanner(plate, fresnel="reflect", **kw)
+    np.testing.assert_array_equal(r.intensity, again.intensity)  # deterministic
+    c = sim.render_camera({**plate, "camera": {"shape": [8, 8], "pixel_mm": 1.0,
+                                              "samples_per_pixel": 64, "fresnel": "reflect"}},
+                          "area", cache=False)
+    assert float(c.image().mean()) == pytest.approx((1 - R) / (1 + R), abs=0.02)

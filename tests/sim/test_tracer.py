@@ -20,7 +20,7 @@ def _trace(scene, origin, direction, fresnel=False):
     d /= np.linalg.norm(d)
     return _tracer.trace(c.prims, c.feats, c.media, c.terms, c.scratches, c.frame,
                          c.bound_center, float(c.bound_radius), c.prim_defect,
-                         *map(float, origin), *d, fresnel)
+                         *map(float, origin), *d, int(fresnel), np.int64(0))
 
 
 PLATE = {"object": {"kind": "plate", "width_mm": 20, "height_mm": 20, "thickness_mm": 2,
