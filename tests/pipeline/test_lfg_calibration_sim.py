@@ -56,3 +56,38 @@ def test_recovers_the_simulated_central_pixels(rotation_deg):
     # Lenses outside the camera's field are reported unusable, not guessed.
     outside = np.abs(centres).max(axis=1) > half + 1.0
     assert not cal.usable[idx[outside, 0], idx[outside, 1]].any()
+
+
+def test_f_lf_steers_the_beams_of_a_tilted_generator():
+    """Thesis 3.4 (Fig. 3.7): request tilted beams with f_LF (Eq. 3.6) and tilt the
+    generator by the same angle the other way: the telecentric camera sees them again."""
+    from pipeline.lfg_calibration import f_lf
+
+    flat = sim.render_camera(_calibration_scene(0.0), "lfg")
+    u, v, valid, _ = coded_series(Frames(flat, seed=0))
+    em = flat.emitter
+    cal = assign_central_pixels(
+        u, v, valid, flat.x_mm, flat.y_mm, lens_grid=tuple(em["lens_grid"]),
+        lens_pitch_px=em["lens_pitch_px"], f_ml_mm=em["f_ml_mm"],
+        display_shape=flat.emitter_shape)
+    # Two display pixels of offset: tan θ = 2 · 0.0645 / 3.
+    theta = float(np.degrees(np.arctan(2 * 0.0645 / 3.0)))
+    tilted_scene = _calibration_scene(0.0)
+    tilted_scene["name"] = "lfg-calibration-tilted"
+    tilted_scene["emitters"]["lfg"]["tilt_deg"] = [0.0, theta]
+    tilted = sim.render_camera(tilted_scene, "lfg")
+    xx, yy = np.meshgrid(flat.x_mm, flat.y_mm)
+
+    def light(render, requested_deg):
+        px, ok = f_lf(cal, xx, yy, requested_deg, 0.0)
+        pattern = np.zeros(render.emitter_shape, np.float32)
+        pattern[px[ok][:, 0], px[ok][:, 1]] = 1.0
+        return float(render.image(pattern).mean())
+
+    reference = light(flat, 0.0)  # central pixels, generator aligned
+    assert reference > 0.3
+    # local -> world rotation about y by +θ: a beam leaves parallel to the camera
+    # axis when it is requested at -θ in the generator's frame.
+    assert light(tilted, -theta) > 0.6 * reference
+    assert light(tilted, 0.0) < 0.1 * reference
+    assert light(tilted, +theta) < 0.1 * reference
