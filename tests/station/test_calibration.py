@@ -84,3 +84,16 @@ async def test_calibration_needs_the_devices(mock_settings):
         r = await c.post("/api/v1/calibration/lfg")
         assert r.status_code == 404
         assert "camera and an lfg" in r.text
+
+
+async def test_calibration_running_at_shutdown_ends_with_the_station(tmp_path):
+    app = create_app(_settings(tmp_path))
+    async with client_for(app) as c:
+        r = await c.post("/api/v1/calibration/lfg", json={"exposure_us": 8000.0})
+        assert r.status_code == 202, r.text
+        assert r.json()["progress"]["state"] == "running"
+        again = await c.post("/api/v1/calibration/lfg")
+        assert again.status_code == 409
+    # Leaving the lifespan stopped the station; the task-leak fixture checks the rest.
+    task = app.state.lfg_calibration["task"]
+    assert task.done()

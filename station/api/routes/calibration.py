@@ -134,6 +134,12 @@ async def start_calibration(
     st["progress"] = {"state": "running", "done": 0, "total": 0, "text": "starting"}
     st["task"] = asyncio.create_task(_run(station, st, dict(body or {}), caller.who),
                                      name="station:calibrate-lfg")
+    # The station cancels and awaits its background tasks when it stops; a calibration
+    # running at shutdown must end with it (displays dark, no leaked task).
+    tasks = getattr(station, "_tasks", None)
+    if isinstance(tasks, list):
+        tasks[:] = [t for t in tasks if not (t.done() and t.get_name() == st["task"].get_name())]
+        tasks.append(st["task"])
     if wait:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(asyncio.shield(st["task"]), timeout_s)
