@@ -137,16 +137,16 @@ class DeviceSession:
         From ``SimBench`` when it cannot simulate a device kind the method needs.
     """
 
-    def __init__(self, method: Any, noise: NoiseModel, *, seed: int = 0,
+    def __init__(self, method: Any, noise: NoiseModel, first_part: Scene, *, seed: int = 0,
                  cache: bool = True) -> None:
         from sim.bench import SimBench
 
         self.method = method
         self.noise = noise
-        # As ``station inspect`` does: the bench serves the scanner and PSD itself and
-        # hands out camera and light-field-generator drivers where it offers them.
-        kinds = tuple(k for k in method.devices if k in ("scanner", "psd")) or ("scanner",)
-        self.bench = SimBench(seed=seed, devices=kinds, cache=cache)
+        self.first_part = first_part
+        # As ``station inspect`` does: one bench with the simulators the method needs.
+        self.bench = SimBench(seed=seed, devices=tuple(method.devices) or ("scanner",),
+                              cache=cache)
         self.ctx: MethodContext | None = None
 
     async def __aenter__(self) -> DeviceSession:
@@ -157,15 +157,15 @@ class DeviceSession:
                 kw = self.noise.scanner_kwargs()
                 kw.pop("bit_depth")  # the simulator's ADC is fixed at construction
                 self.bench.scanner_sim.noise = kw
+            self.bench.place_part(self.first_part)
+            prime = getattr(self.bench, "prime", None)
+            if prime is not None:  # the simulated camera reports its size from a render
+                await prime()
             drivers = self.bench.make_drivers()
-            wanted = {"camera", "lfg"} & set(self.method.devices)
-            if wanted:
-                extra = getattr(self.bench, "make_camera_drivers", None)
-                if extra is None:
-                    raise ValueError(f"the simulator bench cannot serve {sorted(wanted)} "
-                                     f"(no SimBench.make_camera_drivers) for method "
-                                     f"{self.method.name!r}")
-                drivers.update(await extra(self.method.devices))
+            missing = set(self.method.devices) - set(drivers)
+            if missing:
+                raise ValueError(f"the simulator bench cannot serve {sorted(missing)} for "
+                                 f"method {self.method.name!r}")
             await asyncio.gather(*(d.connect(timeout_s=10.0) for d in drivers.values()))
             self.ctx = MethodContext(devices=drivers, bench=self.bench)
         except BaseException:
@@ -186,7 +186,11 @@ class DeviceSession:
         async def progress(done: int, total: int, text: str) -> None:
             return None
 
-        return await self.method.teach(self.ctx, recipe, progress)
+        taught = await self.method.teach(self.ctx, recipe, progress)
+        # The station hands the prepared recipe's taught data to acquire (inverse-lf
+        # shows the taught light field before its snap).
+        self.ctx.taught = dict(taught)
+        return taught
 
     async def acquire(self, scene: Scene, recipe: Any) -> Acquisition:
         self.bench.place_part(scene)

@@ -353,7 +353,8 @@ async def run_variant(suite: Suite, family: Family, variant: Variant, acquirer: 
     """Teach and evaluate one variant on one family; the runner is kept for sweeps."""
     method = get_method(variant.method)
     direct = acquire_mode == "direct" and variant.method in DIRECT_METHODS
-    session = None if direct else DeviceSession(method, suite.noise, seed=suite.seed)
+    session = None if direct else DeviceSession(method, suite.noise, family.good_scene(),
+                                                 seed=suite.seed)
     if session is not None:
         await session.__aenter__()
     try:

@@ -25,12 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from drivers.errors import StationError
 from pipeline.metrics import ROSE_CNR
 from sim.scene import Scene
-from station.evaluation.acquire import DIRECT_METHODS, Acquirer
+from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
 from station.evaluation.runner import Progress, VariantRunner, _quiet
 from station.evaluation.suite import NoiseModel, Suite, Sweep
-from station.methods import method_names
+from station.methods import get_method, method_names
 
 __all__ = ["BREAKDOWN_FRR", "perturb_noise", "perturb_scene", "run_stability"]
 
@@ -148,44 +149,59 @@ async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress
             "points": points, "breakdown": _breakdown(sweep, points)}
 
 
+_SCANNER_NOISE = ("noise_scale", "laser_drift")
+
+
 async def run_stability_async(suite: Suite, *, progress: Progress = _quiet,
                               acquire_mode: str = "direct") -> dict[str, Any]:
-    """All sweeps of ``suite`` for its stability variants, as one JSON-ready dict."""
+    """All sweeps of ``suite`` for its stability variants, as one JSON-ready dict.
+
+    Each variant is taught once per family on the nominal lot; methods acquired
+    through the devices keep one :class:`~station.evaluation.acquire.DeviceSession`
+    for all their sweeps. The scanner's noise sweeps do not apply to camera methods.
+    """
     acquirer = Acquirer(suite.noise)
     labels = set(suite.stability_variants) or {v.label for v in suite.variants}
     known = set(method_names())
-    missing, sweeps_out = [], []
-    runners: dict[tuple[str, str], VariantRunner] = {}
+    missing: list[dict[str, str]] = []
+    curves: dict[int, list[dict[str, Any]]] = {i: [] for i in range(len(suite.sweeps))}
     t0 = time.perf_counter()
-    for sweep in suite.sweeps:
-        family = suite.family(sweep.family)
-        curves = []
-        for variant in suite.variants_for(family.name):
-            if variant.label not in labels:
+    for variant in suite.variants:
+        if variant.label not in labels:
+            continue
+        if variant.method not in known:
+            missing.append({"variant": variant.label, "method": variant.method,
+                            "why": "method not registered in station.methods"})
+            continue
+        method = get_method(variant.method)
+        direct = acquire_mode == "direct" and variant.method in DIRECT_METHODS
+        for family in suite.families:
+            todo = [(i, sw) for i, sw in enumerate(suite.sweeps) if sw.family == family.name
+                    and (not variant.families or family.name in variant.families)]
+            if not direct:
+                todo = [(i, sw) for i, sw in todo if sw.parameter not in _SCANNER_NOISE]
+            if not todo:
                 continue
-            if variant.method not in known:
-                missing.append({"variant": variant.label, "method": variant.method,
-                                "sweep": sweep.parameter,
-                                "why": "method not registered in station.methods"})
-                continue
-            if variant.method not in DIRECT_METHODS and acquire_mode == "direct":
-                # Device-acquired methods are swept only with --acquire devices: their
-                # teach is a coded series per reference part, minutes per sweep point.
-                missing.append({"variant": variant.label, "method": variant.method,
-                                "sweep": sweep.parameter,
-                                "why": "acquired through the devices; sweep it with "
-                                       "--acquire devices"})
-                continue
-            key = (family.name, variant.label)
-            runner = runners.get(key)
-            if runner is None:
-                runner = VariantRunner(suite, family, variant, acquirer)
+            session = None if direct else DeviceSession(method, suite.noise,
+                                                        family.good_scene(), seed=suite.seed)
+            try:
+                if session is not None:
+                    await session.__aenter__()
+                runner = VariantRunner(suite, family, variant, acquirer,
+                                       acquire_mode=acquire_mode, session=session)
                 await runner.teach(progress)
-                runners[key] = runner
-            curves.append(await _sweep_variant(runner, sweep, progress))
-        sweeps_out.append({"parameter": sweep.parameter, "family": family.name,
-                           "part": sweep.part.label, "values": list(sweep.values),
-                           "curves": curves})
+                for i, sweep in todo:
+                    curves[i].append(await _sweep_variant(runner, sweep, progress))
+            except (ValueError, NotImplementedError, StationError) as exc:
+                missing.append({"variant": variant.label, "method": variant.method,
+                                "why": str(exc)})
+                progress(f"{variant.label} · unavailable: {exc}")
+            finally:
+                if session is not None and session.ctx is not None:
+                    await session.__aexit__(None, None, None)
+    sweeps_out = [{"parameter": sw.parameter, "family": sw.family, "part": sw.part.label,
+                   "values": list(sw.values), "curves": curves[i]}
+                  for i, sw in enumerate(suite.sweeps)]
     return {"suite": suite.name, "noise_model": suite.noise.describe(),
             "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, or a defect revealed "
                               f"at the nominal value (found, CNR ≥ {ROSE_CNR:g}) missed or "

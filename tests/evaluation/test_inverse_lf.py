@@ -1,0 +1,37 @@
+"""Inverse light-field illumination (thesis 7.2, 7.3) through the simulated camera and LFG:
+it catches a global index change that the gradient cannot see, and rejects a part shifted
+by 2 mm as misaligned ("very sensitive to small variations of the position")."""
+
+from __future__ import annotations
+
+import pytest
+
+from station.evaluation.acquire import Acquirer, DeviceSession
+from station.evaluation.runner import VariantRunner
+from station.evaluation.stability import perturb_scene
+from station.evaluation.suite import Variant
+from station.methods import method_names
+
+pytestmark = pytest.mark.skipif("inverse-lf" not in method_names(),
+                                reason="inverse-lf method not registered")
+
+
+async def test_inverse_lf_catches_ior_and_fails_on_2mm_shift(small_suite):
+    family = small_suite.family("lens")
+    variant = Variant(label="inverse LF", method="inverse-lf")
+    from station.methods import get_method
+
+    async with DeviceSession(get_method("inverse-lf"), small_suite.noise, family.good_scene(),
+                             seed=small_suite.seed) as session:
+        runner = VariantRunner(small_suite, family, variant, Acquirer(small_suite.noise),
+                               acquire_mode="devices", session=session)
+        await runner.teach()
+        good = family.good_scene()
+        nominal = await runner.run_part(good.instance(5), "good", 5)
+        assert nominal.verdict == "OK", nominal.reason
+        ior = await runner.run_part(perturb_scene(good.instance(6), "ior_rel", 0.10), "ior", 6)
+        assert ior.verdict == "NOK"
+        shifted = await runner.run_part(perturb_scene(good.instance(7), "shift_x_mm", 2.0),
+                                        "shift", 7)
+        assert shifted.verdict == "NOK"
+        assert "misaligned" in (shifted.reason or "")

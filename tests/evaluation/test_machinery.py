@@ -1,0 +1,137 @@
+"""The evaluation's own machinery: suite validation, direct = device acquisition, ROC,
+perturbations, breakdown points, reports, charts and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import sim
+from station.evaluation import charts, report
+from station.evaluation.acquire import Acquirer, DeviceSession, scanner_acquisition
+from station.evaluation.runner import roc_curve
+from station.evaluation.stability import _breakdown, perturb_noise, perturb_scene
+from station.evaluation.suite import NoiseModel, Suite, Sweep, load_suite
+from station.methods import get_method
+from station.recipes import Recipe
+
+
+def test_quick_and_full_suites_validate():
+    for name in ("quick", "full"):
+        suite = load_suite(name)
+        assert suite.families and suite.variants
+        for fam in suite.families:
+            fam.good_scene()
+            for part in fam.parts:
+                part.load()
+
+
+def test_suite_errors_name_the_problem(small_suite):
+    data = small_suite.model_dump()
+    data["sweeps"] = [{"parameter": "shift_x_mm", "family": "nope",
+                       "part": {"scene": "lens-biconvex-bubble"}, "values": [0.0]}]
+    with pytest.raises(ValueError, match="unknown family 'nope'"):
+        Suite.model_validate(data)
+    with pytest.raises(ValueError, match="no benchmark suite 'missing'"):
+        load_suite("missing")
+
+
+async def test_direct_acquisition_equals_the_simulated_scanner():
+    # "Direct" is only honest if it is the data the devices deliver: one scan over TCP
+    # through the real driver, bit for bit equal to the render plus the same noise draw.
+    scene = sim.load_scene("lens-biconvex-bubble")
+    acquisition = scanner_acquisition(scene, {"spatial": [12, 12], "angular": [5, 5]})
+    recipe = Recipe(id="t", method="cmd", acquisition=acquisition)
+    noise = NoiseModel()
+    async with DeviceSession(get_method("cmd"), noise, scene, seed=7) as session:
+        via_devices = await session.acquire(scene, recipe)
+    direct, _ = Acquirer(noise).acquire("cmd", scene, acquisition, (7, 0))
+    np.testing.assert_array_equal(via_devices.data["deflection_map"],
+                                  direct.data["deflection_map"])
+
+
+def test_roc_curve_extremes():
+    rng = np.random.default_rng(0)
+    neg = rng.normal(0, 1, 500)
+    sep = roc_curve(neg + 10, neg, 50)
+    assert sep["auc"] == pytest.approx(1.0)
+    same = roc_curve(neg, neg, 50)
+    assert same["auc"] == pytest.approx(0.5)
+    assert sep["fpr"][0] == 0 and sep["tpr"][-1] == 1
+    with pytest.raises(ValueError, match="defect and background pixels"):
+        roc_curve(np.array([]), neg)
+
+
+def test_perturbations_change_the_scene_and_noise():
+    scene = sim.load_scene("lens-biconvex-bubble")
+    assert perturb_scene(scene, "shift_x_mm", 2.0).pose.shift_mm[0] == pytest.approx(2.0)
+    assert perturb_scene(scene, "tilt_deg", 1.5).pose.tilt_deg[0] == pytest.approx(1.5)
+    assert perturb_scene(scene, "ior_rel", 0.1).object.ior == pytest.approx(1.51509 * 1.1)
+    assert all(d.radius_mm == 0.1 for d in perturb_scene(scene, "defect_radius_mm", 0.1).defects)
+    ok = sim.load_scene("lens-biconvex-ok")
+    assert perturb_scene(ok, "variation_scale", 3.0).variation.radius_rel_sigma == \
+        pytest.approx(3 * ok.variation.radius_rel_sigma)
+    n = perturb_noise(NoiseModel(), "noise_scale", 2.0)
+    assert n.full_well_e == pytest.approx(5000.0) and n.read_noise_counts == pytest.approx(3.0)
+    assert perturb_noise(NoiseModel(), "laser_drift", 0.2).laser_drift == 0.2
+    with pytest.raises(ValueError, match="unknown sweep parameter"):
+        perturb_scene(scene, "wobble", 1.0)
+
+
+def _point(value, frr, cnr, found):
+    return {"value": value, "reject_rate": frr, "cnr_all": cnr, "found_all": found}
+
+
+def test_breakdown_is_relative_to_nominal():
+    sweep = Sweep(parameter="shift_x_mm", family="lens",
+                  part={"scene": "lens-biconvex-bubble"}, values=(0, 1, 2))
+    # A defect never seen at nominal cannot be lost: no breakdown from it.
+    assert _breakdown(sweep, [_point(0, 0, [1.0], [False]), _point(1, 0, [1.0], [False])]) \
+        is None
+    b = _breakdown(sweep, [_point(0, 0, [9.0], [True]), _point(1, 0, [6.0], [True]),
+                           _point(2, 0, [3.0], [True])])
+    assert b["value"] == 2 and "Rose" in b["why"]
+    b = _breakdown(sweep, [_point(0, 0, [9.0], [True]), _point(1, 0.5, [9.0], [True])])
+    assert b["value"] == 1 and "false-reject" in b["why"]
+    ior = sweep.model_copy(update={"parameter": "ior_rel"})
+    assert _breakdown(ior, [_point(0, 0, [9.0], [True]), _point(1, 1.0, [9.0], [True])]) is None
+
+
+def test_report_and_charts_from_a_run(small_accuracy, tmp_path):
+    md = report.accuracy_markdown(small_accuracy)
+    assert "| CMD |" in md and "lens-grey-absorber · grey-absorber" in md
+    thesis = report.thesis_markdown(small_accuracy)
+    assert "6.1.3.1" in thesis and "4.87" in thesis
+    report.write_json(tmp_path / "a.json", small_accuracy)
+    assert json.loads((tmp_path / "a.json").read_text())["suite"] == "test-small"
+    for draw, name in [(charts.accuracy_speed, "a.png"), (charts.roc, "r.png")]:
+        path = draw(small_accuracy, tmp_path / name)
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert path.stat().st_size < 300_000
+
+
+def test_station_bench_accuracy_cli(tmp_path, capsys):
+    from station.cli import main
+
+    suite = tmp_path / "tiny.yaml"
+    suite.write_text("""
+name: tiny
+scanner: {spatial: [24, 24], angular: [3, 3]}
+families:
+  - {name: lens, good: lens-biconvex-ok, teach_parts: 2, lot_parts: 1,
+     parts: [{scene: lens-biconvex-shape}]}
+variants: [{label: CMD, method: cmd}, {label: fusion, method: fusion-snr}]
+sweeps:
+  - {parameter: shift_x_mm, family: lens, part: {scene: lens-biconvex-shape},
+     values: [0.0, 1.0], lot_parts: 1}
+""")
+    assert main(["bench", "accuracy", "--suite", str(suite), "--out", str(tmp_path), "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "| CMD |" in out and "fusion (`fusion-snr`): method not registered" in out
+    assert (tmp_path / "accuracy.json").is_file() and (tmp_path / "accuracy_speed.png").is_file()
+    assert main(["bench", "stability", "--suite", str(suite), "--out", str(tmp_path),
+                 "-q"]) == 0
+    assert "**shift_x_mm**" in capsys.readouterr().out
+    assert (tmp_path / "stability.png").is_file()
