@@ -33,6 +33,19 @@ __all__ = ["BENCH_COMMANDS", "inspect_scene", "main"]
 BENCH_COMMANDS: dict[str, Callable[[list[str]], int]] = {}
 
 
+def _evaluation(what: str) -> Callable[[list[str]], int]:
+    # station bench accuracy|stability [--suite S] [--out DIR] ... (station.evaluation.cli)
+    def run(argv: list[str]) -> int:
+        from station.evaluation.cli import main as evaluation_main
+
+        return evaluation_main([what, *argv])
+
+    return run
+
+
+BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"))
+
+
 def _progress(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
