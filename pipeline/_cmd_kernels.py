@@ -23,8 +23,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+# Let LLVM reorder float sums so reductions vectorise (no "nnan"/"ninf":
+# NaN and inf must still propagate, callers detect them on the result).
+# Every kernel here, references included, is compiled with the same flags so
+# benchmarks compare algorithms, not compiler settings.
+_FM = {"reassoc", "contract"}
 
-@njit(cache=True, nogil=True)
+
+@njit(cache=True, nogil=True, fastmath=_FM)
 def naive_cmd(f, h):  # pragma: no cover - compiled
     J, K = f.shape
     bmax = max(J, K)
@@ -47,7 +53,7 @@ def naive_cmd(f, h):  # pragma: no cover - compiled
     return acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def _summed_area_table(i):  # pragma: no cover - compiled
     # Eq. 6.17 on a zero-padded table: s[m, n] = sum of i[:m, :n], so the
     # "m_f - 1" index of Alg. 6.2 never leaves the array.
@@ -59,7 +65,7 @@ def _summed_area_table(i):  # pragma: no cover - compiled
     return s
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FM)
 def _fast_lcd(s, m, n, b, M, N):  # pragma: no cover - compiled
     # Algorithm 6.2 with 1-based positions m in 1..M: clip the box to the domain
     # and read four SAT entries (Eq. 6.18).
@@ -70,7 +76,7 @@ def _fast_lcd(s, m, n, b, M, N):  # pragma: no cover - compiled
     return s[mt, nt] - s[mf - 1, nt] - s[mt, nf - 1] + s[mf - 1, nf - 1]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def fastcmd(f, h):  # pragma: no cover - compiled
     # Algorithm 6.1 as printed: two SATs, three nested loops, two fastLCDs.
     M, N = f.shape
@@ -86,7 +92,7 @@ def fastcmd(f, h):  # pragma: no cover - compiled
     return acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def _sat_cmd_work(d, s, t):  # pragma: no cover - compiled
     # d: difference histogram (J, K); s: (J + 1, K + 1) and t: (K + 1,) scratch.
     J, K = d.shape
@@ -124,7 +130,7 @@ def _sat_cmd_work(d, s, t):  # pragma: no cover - compiled
     return acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def sat_cmd(f, h):  # pragma: no cover - compiled
     J, K = f.shape
     d = np.empty((J, K))
@@ -134,7 +140,7 @@ def sat_cmd(f, h):  # pragma: no cover - compiled
     return _sat_cmd_work(d, np.empty((J + 1, K + 1)), np.empty(K + 1))
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=_FM)
 def sat_gradient(a, out):  # pragma: no cover - compiled
     # Eq. 6.4 with the per-pair SAT form: for angular grids too large for the
     # n x n quadratic form. a: (M, N, J, K) any real dtype; out (M, N) float32.
@@ -155,7 +161,7 @@ def sat_gradient(a, out):  # pragma: no cover - compiled
             out[m, n] = 0.5 * np.sqrt(dm * dm + dn * dn)
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=_FM)
 def fastcmd_gradient(a, out):  # pragma: no cover - compiled
     # The thesis's way of computing a whole map: Alg. 6.1 per neighbour pair,
     # parallel over rows. Kept as the benchmark's baseline.
@@ -177,7 +183,7 @@ def fastcmd_gradient(a, out):  # pragma: no cover - compiled
             out[m, n] = 0.5 * np.sqrt(dm * dm + dn * dn)
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=_FM)
 def quadratic_gradient_rows(y, out, row0):  # pragma: no cover - compiled
     # y: (R + 2, N, n) transformed rows y = vec(a) @ W for map rows
     # row0 - 1 .. row0 + R; writes out[row0 + i, 1:N-1] for i in 0..R-1.

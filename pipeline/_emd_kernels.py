@@ -35,6 +35,8 @@ import numpy as np
 from numba import njit, prange
 
 _INF = 1 << 30
+# Reorderable float sums for the Euclidean stencil (NaN/inf still propagate).
+_FM = {"reassoc", "contract"}
 # Mass below this (on histograms normalised to 1) is float rounding, not supply.
 _EPS = 1e-14
 
@@ -373,7 +375,7 @@ def emd_gradient(a, out):  # pragma: no cover - compiled
             out[m, c] = 0.5 * np.sqrt(dm * dm + dn * dn)
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=_FM)
 def euclidean_gradient(a, out):  # pragma: no cover - compiled
     # Eq. 6.4 with Eq. 6.20 on the raw (not normalised) intensities.
     M, N, J, K = a.shape
