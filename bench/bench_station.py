@@ -100,7 +100,7 @@ async def _best_software_time(station, rid: str, repeats: int = 5) -> tuple[floa
 
     from station import artifacts
     from station.methods import get_method
-    from station.runtime import _process_and_decide
+    from station.runtime import process_and_decide
 
     recipe = station.book.get(rid)
     taught = station.book.taught(recipe)
@@ -109,7 +109,7 @@ async def _best_software_time(station, rid: str, repeats: int = 5) -> tuple[floa
     proc_best = pers_best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        processed, decision = await asyncio.to_thread(_process_and_decide, method, acq, taught,
+        processed, decision = await asyncio.to_thread(process_and_decide, method, acq, taught,
                                                       recipe)
         t1 = time.perf_counter()
         folder = Path(_tf.mkdtemp(prefix="bench-art-"))

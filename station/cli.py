@@ -96,7 +96,7 @@ def cmd_render(args: argparse.Namespace) -> int:
                "truth": [{"name": t.name, "kind": t.kind, "center_mm": list(t.center_mm),
                           "pixels": int(t.mask.sum())} for t in r.truth]}
     out["seconds"] = round(time.perf_counter() - t0, 3)
-    _progress(f"done in {out['seconds']} s (cached; repeat renders load from the cache)")
+    _progress(f"done in {out['seconds']} s (kept in the render cache; repeats load from it)")
     print(json.dumps(out) if args.json else json.dumps(out, indent=2))
     return 0
 

@@ -54,7 +54,7 @@ from station.state import State, StateMachine
 from station.store import Store
 from station.webhooks import WebhookSender
 
-__all__ = ["Job", "Station", "run_inspection", "teach_recipe"]
+__all__ = ["Job", "Station", "process_and_decide", "run_inspection", "teach_recipe"]
 
 log = logging.getLogger("station")
 
@@ -135,7 +135,7 @@ async def run_inspection(
     t0 = time.perf_counter()
     acq = await method.acquire(ctx, recipe)
     t1 = time.perf_counter()
-    processed, decision = await asyncio.to_thread(_process_and_decide, method, acq, taught, recipe)
+    processed, decision = await asyncio.to_thread(process_and_decide, method, acq, taught, recipe)
     t2 = time.perf_counter()
     timings = {
         "acquisition": acq.timings_s.get("acquisition", t1 - t0),
@@ -189,7 +189,8 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
             "score_count": np.asarray(n)}
 
 
-def _process_and_decide(method, acq, taught, recipe):
+def process_and_decide(method, acq, taught, recipe):
+    """``method.process`` then the common decide step (blocking; run it in a thread)."""
     processed = method.process(acq, taught, recipe)
     return processed, decide(processed, recipe, taught)
 
@@ -563,7 +564,7 @@ class Station:
                 method = get_method(job.recipe.method)
                 t0 = time.perf_counter()
                 processed, decision = await asyncio.to_thread(
-                    _process_and_decide, method, acq, taught, job.recipe)
+                    process_and_decide, method, acq, taught, job.recipe)
                 job.timings_s["processing"] = time.perf_counter() - t0
                 t1 = time.perf_counter()
                 files = await asyncio.to_thread(self._write_artifacts, job, acq, processed,
