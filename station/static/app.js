@@ -51,17 +51,22 @@
   }
 
   /** An authenticated image as an object URL (cached; <img src> cannot send the token). */
-  async function blobUrl(path) {
+  function blobUrl(path) {
+    // The promise is cached, so the filmstrip and the viewer share one download.
     if (S.blobs.has(path)) return S.blobs.get(path);
-    const res = await fetch(path, { headers: { Authorization: "Bearer " + S.token } });
-    if (!res.ok) throw new ApiError(res.status, null);
-    const url = URL.createObjectURL(await res.blob());
-    S.blobs.set(path, url);
+    const p = (async () => {
+      const res = await fetch(path, { headers: { Authorization: "Bearer " + S.token } });
+      if (!res.ok) throw new ApiError(res.status, null);
+      return URL.createObjectURL(await res.blob());
+    })();
+    S.blobs.set(path, p);
+    p.catch(() => S.blobs.delete(path));
     if (S.blobs.size > 120) {           // keep memory bounded on a shift-long session
       const [old, u] = S.blobs.entries().next().value;
-      URL.revokeObjectURL(u); S.blobs.delete(old);
+      S.blobs.delete(old);
+      u.then((url) => URL.revokeObjectURL(url), () => {});
     }
-    return url;
+    return p;
   }
 
   function toast(msg, kind, hint) {
@@ -172,7 +177,9 @@
     $("btn-halt").disabled = !allowed.has("halt");
     $("btn-reset").disabled = !allowed.has("reset");
     $("teach-go").disabled = !allowed.has("prepare");
-    $("cur-stage").textContent = busy ? Object.values(sys.in_flight).join(", ") : "";
+    const stages = {};
+    Object.values(sys.in_flight || {}).forEach((st) => { stages[st] = (stages[st] || 0) + 1; });
+    $("cur-stage").textContent = busy ? Object.entries(stages).map(([st, n]) => `${n} ${st}`).join(" · ") : "";
     const conds = sys.conditions || [];
     $("conditions").hidden = conds.length === 0 && sys.state !== "Halted";
     $("cond-list").innerHTML = conds.length ? conds.map((c) =>
@@ -436,7 +443,7 @@
     $("verdict-meta").textContent =
       `${r.part_id} · ${r.recipe_id} v${r.recipe_version} · ${fmtTime(r.finished_at || r.created_at)}` +
       (total !== null ? ` · cycle ${LfChart.fmt(total)}` : "") + ` · job ${r.job_id.slice(0, 8)}`;
-    $("cur-part").textContent = r.part_id;
+    if ($("cur-part").textContent === "—") $("cur-part").textContent = r.part_id;
     $("ack").hidden = !(verdict === "NOK" || r.result_state === "Failed") || !!r.acknowledged_at;
     $("ack-info").textContent = r.acknowledged_at ? `acknowledged ${fmtTime(r.acknowledged_at)} by ${r.acknowledged_by}` : "";
     renderDefects(c);
@@ -616,8 +623,9 @@
     $("ct-mean").textContent = LfChart.fmt(s.cycle_s.mean);
     $("ct-max").textContent = LfChart.fmt(s.cycle_s.max);
     LfChart.drawTrend($("ct-chart"), s.trend.map((p) => ({
-      y: p.total_s, cls: p.verdict, title: `${p.part_id}: ${LfChart.fmt(p.total_s)} (${p.verdict})`,
-    })), { label: "trigger → result" });
+      y: p.cycle_s, cls: p.verdict,
+      title: `${p.part_id}: ${LfChart.fmt(p.cycle_s)} acquisition → result, ${LfChart.fmt(p.total_s)} trigger → result (${p.verdict})`,
+    })), { label: "acquisition → result" });
   }
 
   // ------------------------------------------------------------------ filmstrip
@@ -848,8 +856,9 @@
         if (d.new === "Error" || d.old === "Error") refreshDevices();
         break;
       case "AcquisitionDone":
+        // The banner keeps the last verdict until the next one: the top bar shows the part
+        // in the machine (in continuous mode the banner would otherwise never show a verdict).
         $("cur-part").textContent = d.part_id;
-        setBusy(d.part_id, "acquired — processing");
         break;
       case "ResultReady":
         soon(async () => { await refreshStats(); await refreshFilm(); markFilm(); });

@@ -511,9 +511,11 @@ def test_continuous_stop_and_part_id_entry(page, station_url, test_output_dir):
         done = api.get("/api/v1/results", params={"limit": 500}).json()["items"]
     assert sum(r["part_id"].startswith("cont-") for r in done) >= 3
     # The newest result is on screen once the stream has calmed down.
+    # (Newest *finished*: stopping can leave the job being submitted in Processing.)
+    newest = next(r for r in done if r["result_state"] != "Processing")
     page.wait_for_function(
         "([part]) => document.getElementById('verdict-meta').innerText.startsWith(part)",
-        arg=[done[0]["part_id"]])
+        arg=[newest["part_id"]])
 
     page.get_by_test_id("filter-part").fill("SN-4711")
     page.wait_for_function("document.querySelectorAll('#filmstrip .thumb').length === 1")

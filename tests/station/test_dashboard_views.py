@@ -79,19 +79,26 @@ async def test_stats_counts_yield_and_trend(client):
     empty = (await client.get("/api/v1/dashboard/stats")).json()
     assert empty["parts"] == 0 and empty["yield"] is None
     assert empty["cycle_s"] == {"n": 0, "min": None, "mean": None, "max": None}
-    _job(store, "OK", age_s=1.0, timings={"acquisition": 0.25, "processing": 0.5})
+    _job(store, "OK", age_s=1.5, timings={"queued": 0.5, "acquisition": 0.25,
+                                          "processing": 0.5})
     _job(store, "OK", age_s=3.0)
     _job(store, "NOK", age_s=2.0, recipe="r2")
     _job(store, None, "Failed", age_s=0.5)
     _job(store, None, "Aborted", age_s=0.5)
+    store.insert_job({"job_id": "in-flight", "part_id": "p-x", "recipe_id": "r1",
+                      "recipe_version": 1, "created_at": time.time()})
     s = (await client.get("/api/v1/dashboard/stats")).json()
-    assert (s["parts"], s["ok"], s["nok"], s["errors"], s["failed"], s["aborted"]) == \
-        (5, 2, 1, 2, 1, 1)
+    assert (s["parts"], s["ok"], s["nok"], s["errors"], s["failed"], s["aborted"],
+            s["processing"]) == (5, 2, 1, 2, 1, 1, 1)
     assert s["yield"] == pytest.approx(2 / 3, abs=1e-6)
     # The trend holds the completed jobs only, oldest first, with their stage timings.
     assert [p["verdict"] for p in s["trend"]] == ["OK", "OK", "NOK"]
-    assert [p["total_s"] for p in s["trend"]] == pytest.approx([1.0, 3.0, 2.0], abs=0.3)
+    assert [p["total_s"] for p in s["trend"]] == pytest.approx([1.5, 3.0, 2.0], abs=0.3)
+    # The cycle leaves out the queue wait (0.5 s of the first job).
+    assert [p["cycle_s"] for p in s["trend"]] == pytest.approx([1.0, 3.0, 2.0], abs=0.3)
     assert s["trend"][0]["acquisition_s"] == 0.25 and s["trend"][0]["processing_s"] == 0.5
+    assert s["trend"][0]["interval_s"] is None
+    assert s["trend"][1]["interval_s"] == pytest.approx(0.0, abs=0.3)
     assert s["cycle_s"]["n"] == 3
     assert s["cycle_s"]["min"] == pytest.approx(1.0, abs=0.3)
     assert s["cycle_s"]["max"] == pytest.approx(3.0, abs=0.3)

@@ -88,10 +88,17 @@ async def stats(station: StationDep, caller: Operator,
                                     description="recent results for the cycle-time trend"),
                 recipe_id: str | None = None) -> dict:
     """Counters since the store began (parts, OK, NOK, errors, yield) and the cycle-time
-    trend of the last ``window`` completed jobs (total = trigger → result, and per stage).
+    trend of the last ``window`` completed jobs.
 
-    ``errors`` counts jobs that produced no verdict (Failed or Aborted); ``yield`` is
-    OK / (OK + NOK), or ``null`` before the first verdict.
+    Per job: ``cycle_s`` = the station's own time for the part (start of acquisition →
+    result: trigger → result minus the time the job waited in the queue, so a full queue
+    in continuous mode does not read as a slow station), ``total_s`` = trigger → result,
+    ``interval_s`` = time since the previous completed result (throughput), and the stage
+    timings. ``cycle`` gives min/mean/max of ``cycle_s``.
+
+    ``parts`` counts finished jobs; ``errors`` those that produced no verdict (Failed or
+    Aborted); ``processing`` the unfinished ones; ``yield`` is OK / (OK + NOK), or
+    ``null`` before the first verdict.
     """
     counts = await asyncio.to_thread(station.store.counts)
     ok = sum(n for (state, v), n in counts.items() if state == "Completed" and v == "OK")
@@ -101,17 +108,24 @@ async def stats(station: StationDep, caller: Operator,
     processing = sum(n for (state, _), n in counts.items() if state == "Processing")
     rows = await asyncio.to_thread(_completed, station.store, recipe_id, window)
     trend = []
+    previous = None
     for r in reversed(rows):  # oldest first, as a chart reads
         timings = (r["content"] or {}).get("timings_s", {})
+        total = r["finished_at"] - r["created_at"]
+        queued = timings.get("queued", 0.0)
+        queued = queued if isinstance(queued, int | float) and 0 <= queued <= total else 0.0
         trend.append({
+            **{f"{k}_s": v for k, v in timings.items() if isinstance(v, int | float)},
             "seq": r["seq"], "job_id": r["job_id"], "part_id": r["part_id"],
             "verdict": (r["content"] or {}).get("verdict"),
-            "total_s": round(r["finished_at"] - r["created_at"], 6),
-            **{f"{k}_s": v for k, v in timings.items() if isinstance(v, int | float)},
+            "cycle_s": round(total - queued, 6),
+            "total_s": round(total, 6),
+            "interval_s": None if previous is None else round(r["finished_at"] - previous, 6),
         })
-    totals = [p["total_s"] for p in trend]
+        previous = r["finished_at"]
+    totals = [p["cycle_s"] for p in trend]
     return {
-        "parts": ok + nok + failed + aborted + processing,
+        "parts": ok + nok + failed + aborted,
         "ok": ok, "nok": nok, "errors": failed + aborted, "failed": failed,
         "aborted": aborted, "processing": processing,
         "yield": round(ok / (ok + nok), 6) if ok + nok else None,
