@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, HttpUrl, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl, ValidationError, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 __all__ = ["REPO_ROOT", "Settings", "load_settings"]
@@ -37,6 +37,12 @@ class PsdConfig(_Section):
     serial_port: str | None = None
     baudrate: int = 115200
     unit: int = Field(1, ge=0, le=247)
+
+    @model_validator(mode="after")
+    def _one_link(self) -> PsdConfig:
+        if (self.host is None) == (self.serial_port is None):
+            raise ValueError("give exactly one of 'host' (Modbus TCP) or 'serial_port' (RTU)")
+        return self
 
 
 class CameraConfig(_Section):

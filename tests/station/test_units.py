@@ -210,3 +210,20 @@ def test_scanner_score_is_in_beam_power_units(method):
                                                meta={"bit_depth": 12}), {}, recipe)
     want = deflection_gradient(counts.astype(np.float64) / 4095, distance=method)
     np.testing.assert_allclose(p.score, want, rtol=2e-4, atol=1e-6)
+
+
+def test_hardware_example_builds_the_real_drivers():
+    from drivers.psd import PsdDevice
+    from drivers.scanner import ScannerDevice
+    from station.runtime import _hardware_drivers
+    from station.settings import REPO_ROOT
+
+    s = load_settings(REPO_ROOT / "deploy" / "hardware.yaml")
+    assert s.mode == "hardware" and s.webhooks[0].events == ("ResultReady", "StateChanged",
+                                                             "ConditionRaised")
+    devices = _hardware_drivers(s)
+    assert isinstance(devices["scanner"], ScannerDevice)
+    assert isinstance(devices["psd"], PsdDevice)
+    with pytest.raises(ValueError, match="exactly one of 'host'"):
+        load_settings(REPO_ROOT / "deploy" / "hardware.yaml",
+                      devices={"psd": {"serial_port": "/dev/ttyUSB1"}})  # and host
