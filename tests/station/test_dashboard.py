@@ -324,6 +324,14 @@ def test_operator_cannot_change_recipe(page, station_url, test_output_dir):
         after = api.get("/api/v1/recipes/tiny-cmd").json()
     assert after["version"] == before["version"]
     assert after["threshold"] == before["threshold"]
+    # What an operator may do: acknowledge the NOK part on screen (recorded with who).
+    assert _text(page, "verdict").startswith("NOK")
+    page.locator("#ack").click()
+    page.wait_for_function("document.getElementById('ack-info').innerText.includes('operator:')")
+    assert page.locator("#ack").is_hidden()
+    with _api(station_url, OPERATOR) as api:
+        shown = api.get("/api/v1/results", params={"limit": 1}).json()["items"][0]
+    assert shown["acknowledged_by"].startswith("operator:") and shown["acknowledged_at"]
 
 
 def test_teach_wizard_n_good_parts(page, station_url, test_output_dir):
