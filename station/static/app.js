@@ -949,8 +949,16 @@
       fig.innerHTML = `<img alt="${esc(c.title)}"><figcaption>${esc(c.title)} · ${esc(c.name)}</figcaption>`;
       box.appendChild(fig);
       blobUrl(c.url).then((u) => { fig.firstChild.src = u; }, () => fig.remove());
+      fig.addEventListener("click", () => {
+        $("lightbox-img").src = fig.firstChild.src;
+        $("lightbox-cap").textContent = fig.lastChild.textContent;
+        $("lightbox").hidden = false;
+      });
     }
   }
+
+  $("lightbox").addEventListener("click", () => { $("lightbox").hidden = true; });
+  document.addEventListener("keydown", (e) => { if (e.key === "Escape") $("lightbox").hidden = true; });
 
   // ------------------------------------------------------------------ tabs
   document.querySelectorAll(".tab").forEach((t) => t.addEventListener("click", () => {

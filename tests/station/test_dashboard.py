@@ -409,6 +409,10 @@ def test_benchmark_chart_panel(page, station_url, test_output_dir, tmp_path, mon
                            " document.querySelector('#charts img').naturalWidth === 90")
     assert "Accuracy vs speed" in page.get_by_test_id("bench-charts").inner_text()
     page.screenshot(path=test_output_dir / "01-benchmark-chart.png")
+    page.locator("#charts figure").first.click()
+    page.get_by_test_id("lightbox").wait_for(state="visible")
+    page.keyboard.press("Escape")
+    page.get_by_test_id("lightbox").wait_for(state="hidden")
 
 
 def test_static_files_and_views(station_url):
