@@ -12,7 +12,8 @@ c) EMD per 9 x 9 pair against POT's ``ot.emd2`` on the dense L1 cost matrix,
    and the whole-map EMD gradient at two thesis sizes;
 d) the PSD Jacobian Frobenius norm at 1000 x 1397.
 
-Quick mode skips the naive CMD above 60^2 bins (it alone takes ~10 s more)
+Times are best-of-several (the machine may be shared; the minimum is the
+least disturbed run). Quick mode skips the naive CMD above 60^2 bins (it alone takes ~10 s more)
 and times the whole-map EMD on 64 full-width rows, scaled to the map;
 everything else runs at the thesis's sizes. Data are uniform random
 histograms (float32 maps): CMD's cost does not depend on the data, and for
@@ -70,6 +71,12 @@ def _time(fn, *, repeat: int, min_time: float = 0.05) -> float:
     return best
 
 
+def _once(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def _fit_exponent(ns: list[int], ts: list[float]) -> float:
     # t ~ c * n^p with n = number of bins; fit on the sizes where the call
     # overhead is negligible (n >= 30^2).
@@ -89,8 +96,8 @@ def _per_pair_cmd(quick: bool) -> str:
     naive_ns, naive_ts, fast_ts, ours_ts = [], [], [], []
     for s in sizes:
         f, h = rng.random((s, s)), rng.random((s, s))
-        ours = _time(lambda f=f, h=h: distances.cmd(f, h), repeat=5)
-        fast = _time(lambda f=f, h=h: distances.fastcmd(f, h), repeat=3)
+        ours = _time(lambda f=f, h=h: distances.cmd(f, h), repeat=9)
+        fast = _time(lambda f=f, h=h: distances.fastcmd(f, h), repeat=5)
         naive = None
         if s <= naive_max:
             naive = _time(lambda f=f, h=h: distances.cmd_reference(f, h), repeat=1 if s > 40 else 3)
@@ -146,12 +153,9 @@ def _emd_map_time(a: np.ndarray, quick: bool) -> float:
     rows = a.shape[0] - 2
     if quick and rows > _EMD_QUICK_ROWS:
         band = a[: _EMD_QUICK_ROWS + 2]
-        t0 = time.perf_counter()
-        deflection_gradient(band, distance="emd")
-        return (time.perf_counter() - t0) * rows / _EMD_QUICK_ROWS
-    t0 = time.perf_counter()
-    deflection_gradient(a, distance="emd")
-    return time.perf_counter() - t0
+        best = min(_once(lambda: deflection_gradient(band, distance="emd")) for _ in range(2))
+        return best * rows / _EMD_QUICK_ROWS
+    return _once(lambda: deflection_gradient(a, distance="emd"))
 
 
 def _peak_extra_mb(fn) -> float:
@@ -171,10 +175,13 @@ def _maps(quick: bool) -> tuple[str, str]:
     deflection_gradient(rng.random((4, 4, 3, 3), dtype=np.float32), distance="emd")
     for name, (shape, t_cmd, t_emd) in _THESIS_MAPS.items():
         a = rng.random(shape, dtype=np.float32)
-        ours = _time(lambda a=a: deflection_gradient(a), repeat=3, min_time=0.0)
+        ours = _time(lambda a=a: deflection_gradient(a), repeat=5, min_time=0.0)
         t0 = time.perf_counter()
         base = deflection_gradient(a, cmd_method="fastcmd")
-        fast = time.perf_counter() - t0
+        fast = min(
+            time.perf_counter() - t0,
+            _once(lambda a=a: deflection_gradient(a, cmd_method="fastcmd")),
+        )
         got = deflection_gradient(a)
         err = float(np.max(np.abs(got - base)) / np.max(base))
         mem = _peak_extra_mb(lambda a=a: deflection_gradient(a))
@@ -218,8 +225,8 @@ def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
             for f, h in norm:
                 ot.emd2(f, h, cost)
 
-        t_ours = _time(ours, repeat=3, min_time=0.0) / len(pairs)
-        t_pot = _time(pot, repeat=3, min_time=0.0) / len(pairs)
+        t_ours = _time(ours, repeat=7, min_time=0.0) / len(pairs)
+        t_pot = _time(pot, repeat=7, min_time=0.0) / len(pairs)
         diff = max(
             abs(distances.emd(f, h) - ot.emd2(fn, hn, cost))
             for (f, h), (fn, hn) in zip(pairs[:50], norm[:50], strict=True)
@@ -248,7 +255,7 @@ def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
 def _psd() -> str:
     rng = np.random.default_rng(0)
     w = rng.normal(0.0, 0.05, (1000, 1397, 2)).astype(np.float32)
-    t = _time(lambda: jacobian_frobenius(w), repeat=20, min_time=0.0)
+    t = _time(lambda: jacobian_frobenius(w), repeat=30, min_time=0.0)
     return (
         "**d) PSD Jacobian Frobenius norm** (Eq. 6.21-6.25), 1000×1397, float32 "
         "(target ≤ 20 ms)\n\n| ours (ms) | thesis (ms) |\n|---|---|\n"
