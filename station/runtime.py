@@ -232,6 +232,7 @@ class Station:
         self._teach_continue = asyncio.Event()
         self._acquire_lock = asyncio.Lock()
         self.in_flight: dict[str, str] = {}  # job_id -> stage
+        self._submit_lock = asyncio.Lock()
         self._idle = asyncio.Event()
         self._idle.set()
         self.webhooks = [WebhookSender(w, transport=http_transport, sleep=sleep)
@@ -474,7 +475,17 @@ class Station:
     # ------------------------------------------------------------------ jobs
     async def submit(self, body: dict[str, Any], *, idempotency_key: str | None,
                      who: str) -> tuple[str, bool]:
-        """Queue a job; returns ``(job_id, created)`` (``created`` False for a replay)."""
+        """Queue a job; returns ``(job_id, created)`` (``created`` False for a replay).
+
+        Submissions are serialised (one short DB write each), so the idempotency check,
+        the queue bound and the insert are one step: concurrent retries of one request
+        get one job, and a full queue is never overfilled.
+        """
+        async with self._submit_lock:
+            return await self._submit(body, idempotency_key, who)
+
+    async def _submit(self, body: dict[str, Any], idempotency_key: str | None,
+                      who: str) -> tuple[str, bool]:
         request_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
         if idempotency_key is not None:
             prior = await asyncio.to_thread(self.store.by_idempotency_key, idempotency_key)

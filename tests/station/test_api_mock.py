@@ -295,3 +295,26 @@ async def test_device_missing_at_start_is_error_until_reset(mock_settings):
         scanner.broken = False
         r = await c.post("/api/v1/system/reset")
         assert r.status_code == 200 and r.json()["state"] == "Initialized"
+
+
+async def test_concurrent_submits_never_overfill_or_duplicate(mock_settings):
+    scanner = FakeScanner()
+    scanner.gate = asyncio.Event()
+    async with mock_station(mock_settings(jobs={"queue_size": 2}), scanner) as c:
+        await prepare(c)
+        body = {"part_id": "same", "recipe_id": "fake"}
+        same = await asyncio.gather(*(c.post("/api/v1/jobs", json=body,
+                                             headers={"Idempotency-Key": "race"})
+                                      for _ in range(4)))
+        assert {r.status_code for r in same} == {202}
+        assert len({r.json()["job_id"] for r in same}) == 1
+        many = await asyncio.gather(*(c.post("/api/v1/jobs", json={"part_id": f"p{i}",
+                                                                    "recipe_id": "fake"})
+                                      for i in range(8)))
+        codes = sorted(r.status_code for r in many)
+        assert set(codes) <= {202, 503} and codes.count(202) <= 2
+        scanner.gate.set()
+        await c.station.wait_idle()
+        items = (await c.get("/api/v1/results")).json()["items"]
+        assert len(items) == 1 + codes.count(202)
+        assert {i["result_state"] for i in items} == {"Completed"}
