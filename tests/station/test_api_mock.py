@@ -318,3 +318,33 @@ async def test_concurrent_submits_never_overfill_or_duplicate(mock_settings):
         items = (await c.get("/api/v1/results")).json()["items"]
         assert len(items) == 1 + codes.count(202)
         assert {i["result_state"] for i in items} == {"Completed"}
+
+
+async def test_hardware_teach_asks_the_operator_for_each_good_part(mock_settings, tmp_path):
+    from tests.station.conftest import write_recipes
+
+    write_recipes(tmp_path / "recipes", [{
+        "id": "taught", "method": "test-fake", "masks": {"object_only": False},
+        "threshold": {"strategy": "sigma", "k": 5, "per_pixel": True, "floor": 0.1},
+        "teach": {"n_parts": 3}, "tolerance": "1/1×0.5"}])
+    async with mock_station(mock_settings()) as c:
+        r = await c.post("/api/v1/recipes/taught/prepare")
+        assert r.status_code == 202 and r.json()["prepare"]["state"] == "preparing"
+        for i in range(3):
+            async with asyncio.timeout(5):
+                while True:  # the station waits for the operator's "part is in place"
+                    ev = (await c.get("/api/v1/events/recent")).json()["items"]
+                    asks = [e for e in ev if e["type"] == "TeachPartRequested"]
+                    if len(asks) == i + 1:
+                        break
+                    await asyncio.sleep(0.01)
+            assert asks[-1]["data"]["what"] == f"good part {i + 1} of 3"
+            assert (await c.post("/api/v1/recipes/taught/prepare/continue")).status_code == 200
+        async with asyncio.timeout(5):
+            while True:
+                if (await c.get("/api/v1/recipes/taught")).json()["is_prepared"]:
+                    break
+                await asyncio.sleep(0.01)
+        assert c.scanner.scans == 3
+        taught = c.station.book.taught(c.station.book.get("taught"))
+        assert taught["score_mean"].shape == (16, 16) and int(taught["score_count"]) == 3

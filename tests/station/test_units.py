@@ -227,3 +227,33 @@ def test_hardware_example_builds_the_real_drivers():
     with pytest.raises(ValueError, match="exactly one of 'host'"):
         load_settings(REPO_ROOT / "deploy" / "hardware.yaml",
                       devices={"psd": {"serial_port": "/dev/ttyUSB1"}})  # and host
+
+
+def test_store_retention_and_crash_recovery(tmp_path):
+    import os
+    import time
+
+    from station.store import Store
+
+    store = Store(tmp_path).open()
+    now = time.time()
+    for job, age_days in (("old", 30), ("new", 1)):
+        store.insert_job({"job_id": job, "part_id": job, "recipe_id": "r", "recipe_version": 1,
+                          "created_at": now - age_days * 86400})
+        store.finish_job(job, "Completed", "OK", None, {"defects": []})
+        folder = store.artifact_dir(job)
+        folder.mkdir()
+        (folder / "score.npy").write_bytes(b"x")
+        os.utime(folder, (now - age_days * 86400,) * 2)
+    store.insert_job({"job_id": "flight", "part_id": "f", "recipe_id": "r", "recipe_version": 1,
+                      "created_at": now})
+    # Results are kept 60 days, artifacts 7: only old's artifacts go.
+    assert store.apply_retention(keep_results_days=60, keep_artifacts_days=7) == 1
+    assert not store.artifact_dir("old").exists() and store.artifact_dir("new").exists()
+    assert store.get_result("old")["result_state"] == "Completed"
+    store.close()
+    reopened = Store(tmp_path).open()  # as after a crash with "flight" still Processing
+    assert reopened.aborted_at_open == ["flight"]
+    assert reopened.get_result("flight")["result_state"] == "Aborted"
+    assert reopened.get_result("new")["content"] == {"defects": []}  # content as written
+    reopened.close()
