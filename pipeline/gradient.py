@@ -141,10 +141,14 @@ def _cmd_quadratic(arr: np.ndarray, out: np.ndarray) -> None:
     n = J * K
     work = np.float64 if arr.dtype == np.float64 else np.float32
     w = cmd_factor(J, K, work)
-    row_bytes = N * n * np.dtype(work).itemsize
-    rows = int(max(1, min(M - 2, _CHUNK_BYTES // row_bytes)))
+    convert = arr.dtype != work
+    # Buffers per row: y, plus the converted input for integer maps. Keep
+    # them (halo rows included) within the input's size and _CHUNK_BYTES.
+    row_bytes = N * n * np.dtype(work).itemsize * (2 if convert else 1)
+    budget = min(_CHUNK_BYTES, arr.nbytes)
+    rows = int(max(1, min(M - 2, budget // row_bytes - 2)))
     y = np.empty((rows + 2, N, n), dtype=work)
-    x_buf = None if arr.dtype == work else np.empty((rows + 2, N, n), dtype=work)
+    x_buf = np.empty((rows + 2, N, n), dtype=work) if convert else None
     flat = arr.reshape(M, N, n)
     for r0 in range(1, M - 1, rows):
         r1 = min(M - 1, r0 + rows)  # output rows r0..r1-1 need input rows r0-1..r1

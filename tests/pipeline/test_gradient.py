@@ -174,8 +174,24 @@ def test_quadratic_form_chunking_matches_per_pair(monkeypatch, dtype):
 
     a = (np.random.default_rng(0).random((11, 9, 4, 5)) * 900).astype(dtype)
     ref = deflection_gradient(a, cmd_method="sat")
-    row_bytes = 9 * 20 * (8 if dtype == np.float64 else 4)
+    row_bytes = 9 * 20 * (8 if dtype == np.float64 else 8 if dtype == np.uint16 else 4)
     for rows in (1, 3):
-        monkeypatch.setattr(gradient, "_CHUNK_BYTES", rows * row_bytes)
+        monkeypatch.setattr(gradient, "_CHUNK_BYTES", (rows + 2) * row_bytes)
         got = deflection_gradient(a, cmd_method="quadratic")
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6 * ref.max())
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.uint16])
+def test_cmd_extra_memory_stays_within_input_size(dtype):
+    import tracemalloc
+
+    a = (np.random.default_rng(0).random((60, 50, 9, 9)) * 1000).astype(dtype)
+    deflection_gradient(a)  # factor cached, kernels loaded
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        out = deflection_gradient(a)
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    assert peak <= a.nbytes + out.nbytes + 64 * 1024
