@@ -8,6 +8,7 @@ as many apps as they like and pass fakes through ``station_kwargs``.
 
 from __future__ import annotations
 
+import asyncio
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -38,6 +39,7 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
     async def lifespan(app: FastAPI):
         station = Station(settings, **station_kwargs)
         app.state.station = station
+        app.state.loop = asyncio.get_running_loop()
         try:
             await station.start()
             yield

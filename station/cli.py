@@ -66,7 +66,20 @@ def cmd_serve(args: argparse.Namespace) -> int:
     app = create_app(settings)
     _progress(f"station: {settings.mode} mode on http://{settings.host}:{settings.port} "
               f"(OpenAPI at /docs, data in {settings.var_dir})")
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+
+    class Server(uvicorn.Server):
+        # uvicorn waits for open connections before the lifespan shutdown; open event
+        # streams (dashboards) would hold it forever, so end them on the signal itself.
+        def handle_exit(self, sig, frame) -> None:
+            station = getattr(app.state, "station", None)
+            loop = getattr(app.state, "loop", None)
+            if station is not None and loop is not None:
+                loop.call_soon_threadsafe(station.begin_close)
+            super().handle_exit(sig, frame)
+
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
+                            timeout_graceful_shutdown=10)
+    Server(config).run()
     return 0
 
 

@@ -67,7 +67,8 @@ class EventBus:
         stop: asyncio.Event | None = None,
     ) -> AsyncIterator[str]:
         """SSE text chunks: missed history after ``after``, then live events, with comment
-        heartbeats; ends when ``stop`` is set."""
+        heartbeats; ends when ``stop`` is set (the setter publishes one more event to wake
+        every stream)."""
         q = self.subscribe()
         try:
             for e in self.history(after):
@@ -81,5 +82,7 @@ class EventBus:
                     continue
                 if e.id > after and (types is None or e.type in types):
                     yield e.sse()
+                if stop is not None and stop.is_set():
+                    break  # the publisher of the stop woke us with its last event
         finally:
             self.unsubscribe(q)

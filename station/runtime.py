@@ -239,6 +239,8 @@ class Station:
                          for w in settings.webhooks]
         self.ready = False
         self.ready_reason = "starting"
+        #: Set when the station begins to stop: event streams end so the server can drain.
+        self.closing = asyncio.Event()
         self.started_at = time.time()
         self._continuous: asyncio.Task | None = None
 
@@ -323,7 +325,14 @@ class Station:
             self.sm.conditions.append(_condition(code, str(exc), kind))
             self.store.raise_condition(code, str(exc), kind)
 
+    def begin_close(self) -> None:
+        """The server is about to stop: end event streams now (call on the loop)."""
+        if not self.closing.is_set():
+            self.closing.set()
+            self._publish("StationStopping")
+
     async def stop(self) -> None:
+        self.begin_close()
         self.ready, self.ready_reason = False, "stopping"
         if self._continuous is not None:
             self._continuous.cancel()

@@ -24,7 +24,8 @@ async def events(
 
     async def gen():
         async for chunk in station.events.stream(after=last_event_id or 0, types=wanted,
-                                                 heartbeat_s=heartbeat_s):
+                                                 heartbeat_s=heartbeat_s,
+                                                 stop=station.closing):
             if await request.is_disconnected():
                 break
             yield chunk
