@@ -139,6 +139,7 @@
       b.title = locked ? `needs the ${need} role (you are ${S.role}); the station will refuse` : "";
     });
     $("mode-badge").hidden = S.mode !== "simulator";
+    document.querySelectorAll(".sim-only").forEach((e) => { e.hidden = S.mode !== "simulator"; });
     $("tab-sim").hidden = S.mode !== "simulator";
   }
 
@@ -343,6 +344,8 @@
     refSel.innerHTML = `<option value="">— none —</option>` + names.map((n) => `<option>${esc(n)}</option>`).join("");
     refSel.value = ref;
     $("teach-n").value = (r.teach && r.teach.n_parts) || 0;
+    const parts = (r.teach && r.teach.parts) || [];
+    $("teach-lot").checked = parts.length === 0 || parts.every((p) => p.startsWith(ref + "#"));
     $("teach-strategy").value = (r.threshold && r.threshold.strategy) || "mad";
     $("teach-k").value = (r.threshold && r.threshold.k) || 8;
     // A taught statistic is per pixel unless the recipe says otherwise.
@@ -388,8 +391,12 @@
     const r = S.teachRecipe;
     if (!r) return;
     const body = JSON.parse($("recipe-json").value || "{}");
-    body.teach = { ...(body.teach || {}), reference: $("teach-ref").value || null,
-      n_parts: parseInt($("teach-n").value || "0", 10) };
+    const ref = $("teach-ref").value || null;
+    const n = parseInt($("teach-n").value || "0", 10);
+    // In simulation, statistics from N different parts of the lot (not N scans of one part).
+    const lot = S.mode === "simulator" && $("teach-lot").checked && ref && n > 0;
+    body.teach = { ...(body.teach || {}), reference: ref, n_parts: n,
+      parts: lot ? Array.from({ length: n }, (_, i) => `${ref}#${i + 1}`) : [] };
     body.threshold = { ...(body.threshold || {}), strategy: $("teach-strategy").value,
       k: parseFloat($("teach-k").value || "8") };
     if (body.threshold.strategy === "sigma") body.threshold.per_pixel = $("teach-perpixel").checked;
@@ -767,9 +774,17 @@
     stopStream();
     const ctl = new AbortController();
     S.stream = ctl;
-    let backoff = 500;
+    let backoff = 500, first = true;
     while (!ctl.signal.aborted) {
       try {
+        if (!first && S.lastEventId) {
+          // A restarted daemon numbers its events from 1 again: a Last-Event-ID from the
+          // old process would hide every new event. Its newest id tells.
+          const h = await api("GET", "/api/v1/events/recent?after=0");
+          const newest = h.items.length ? h.items[h.items.length - 1].id : 0;
+          if (newest < S.lastEventId) { S.lastEventId = 0; toast("Station restarted", "info"); }
+        }
+        first = false;
         const headers = { Authorization: "Bearer " + S.token, Accept: "text/event-stream" };
         if (S.lastEventId) headers["Last-Event-ID"] = String(S.lastEventId);
         const res = await fetch("/api/v1/events?heartbeat_s=10", { headers, signal: ctl.signal });

@@ -60,12 +60,13 @@ SCENES = {
 class _Server:
     """uvicorn on 127.0.0.1, port 0, in a thread with its own event loop."""
 
-    def __init__(self, app) -> None:
+    def __init__(self, app, port: int = 0) -> None:
         import uvicorn
 
         self.server = uvicorn.Server(uvicorn.Config(
-            app, host="127.0.0.1", port=0, log_level="warning", lifespan="on",
-            timeout_graceful_shutdown=5))
+            app, host="127.0.0.1", port=port, log_level="warning", lifespan="on",
+            # An open event stream would hold a graceful shutdown for the whole timeout.
+            timeout_graceful_shutdown=1))
         self.thread = threading.Thread(target=self.server.run, name="dashboard-uvicorn",
                                        daemon=True)
 
@@ -85,10 +86,20 @@ class _Server:
         assert not self.thread.is_alive(), "uvicorn did not stop within 30 s"
 
 
+def _settings(root: Path):
+    from station.settings import Settings
+
+    return Settings(
+        mode="simulator", var_dir=root / "var", recipes_dir=root / "recipes",
+        scenes_dir=root / "scenes", warm_kernels=False, admin_token=ADMIN,
+        simulator={"scene": "lens-ok", "seed": 0, "devices": ["scanner", "psd"]},
+        auth={"tokens": {LINE: "line", OPERATOR: "operator"}},
+    )
+
+
 @pytest.fixture(scope="module")
 def station_app(tmp_path_factory):
     from station.app import create_app
-    from station.settings import Settings
 
     root = tmp_path_factory.mktemp("dashboard")
     (root / "recipes").mkdir()
@@ -98,13 +109,7 @@ def station_app(tmp_path_factory):
     (root / "scenes").mkdir()
     for name, text in SCENES.items():
         (root / "scenes" / f"{name}.yaml").write_text(text)
-    settings = Settings(
-        mode="simulator", var_dir=root / "var", recipes_dir=root / "recipes",
-        scenes_dir=root / "scenes", warm_kernels=False, admin_token=ADMIN,
-        simulator={"scene": "lens-ok", "seed": 0, "devices": ["scanner", "psd"]},
-        auth={"tokens": {LINE: "line", OPERATOR: "operator"}},
-    )
-    return create_app(settings)
+    return create_app(_settings(root))
 
 
 @pytest.fixture(scope="module")
@@ -358,7 +363,9 @@ def test_teach_wizard_n_good_parts(page, station_url, test_output_dir):
         recipe = api.get("/api/v1/recipes/tiny-sigma").json()
         events = api.get("/api/v1/events/recent").json()["items"]
     assert recipe["version"] == 2 and recipe["is_prepared"]
-    assert recipe["teach"] == {"reference": "lens-ok", "parts": [], "n_parts": 3}
+    # Statistics from three parts of the reference's lot, not three scans of one part.
+    assert recipe["teach"] == {"reference": "lens-ok", "n_parts": 3,
+                               "parts": ["lens-ok#1", "lens-ok#2", "lens-ok#3"]}
     assert recipe["threshold"]["strategy"] == "sigma" and recipe["threshold"]["k"] == 6
     assert recipe["threshold"]["per_pixel"] is True
     steps = [e["data"]["text"] for e in events if e["type"] == "RecipePrepareProgress"
@@ -532,3 +539,33 @@ def test_continuous_stop_and_part_id_entry(page, station_url, test_output_dir):
     page.get_by_test_id("filter-part").fill("SN-4711")
     page.wait_for_function("document.querySelectorAll('#filmstrip .thumb').length === 1")
     assert "SN-4711" in page.locator("#filmstrip .thumb").inner_text()
+
+
+def test_page_follows_a_restarted_daemon(page, station_app, station_url, test_output_dir):
+    """The daemon restarts (event ids begin again at 1): the page reconnects by itself and
+    keeps showing new results, without a reload."""
+    import socket
+
+    from station.app import create_app
+
+    root = Path(station_app.state.settings.var_dir).parent
+    with socket.socket() as s:  # a fixed port, so the page finds the new process again
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with _Server(create_app(_settings(root)), port=port) as url:
+        with _api(url, LINE) as api:
+            api.post("/api/v1/recipes/tiny-cmd/prepare", params={"wait": "true"})
+            for _ in range(30):  # the old process left many events: let ids grow past 1
+                api.put("/api/v1/sim/part", json={"scene": "lens-ok"})
+        _login(page, url, LINE)
+        page.wait_for_function("document.getElementById('conn').innerText.includes('live')")
+    page.wait_for_function("document.getElementById('conn').innerText.includes('offline')")
+    with _Server(create_app(_settings(root)), port=port) as url:
+        page.wait_for_function("document.getElementById('conn').innerText.includes('live')")
+        with _api(url, LINE) as api:
+            assert api.post("/api/v1/jobs", json={"part_id": "AFTER-RESTART",
+                                                  "recipe_id": "tiny-cmd"}).status_code == 202
+        page.wait_for_function("document.getElementById('verdict-meta').innerText"
+                               ".startsWith('AFTER-RESTART')")
+        page.screenshot(path=test_output_dir / "01-after-restart.png")
+        page.goto("about:blank")  # close the stream before this server stops
