@@ -34,14 +34,15 @@ Width = Literal["index", "chebyshev"]
 
 
 def noise_threshold(
-    entry_sigma: float, n_sources: int, *, false_per_pixel: float = 0.01
-) -> float:
+    entry_sigma: float | np.ndarray, n_sources: int, *, false_per_pixel: float = 0.01
+) -> float | np.ndarray:
     """Threshold ``t`` for the scatter features from the background noise level.
 
     Parameters
     ----------
-    entry_sigma : float
-        Standard deviation of the noise of one entry of ``T``.
+    entry_sigma : float or ndarray of shape (S,)
+        Standard deviation of the noise of one entry of ``T`` (one value, or one per
+        camera pixel as returned by the acquisition functions with ``noise="pixel"``).
     n_sources : int
         Number of entries per correspondence vector (display pixels ``U · V``).
     false_per_pixel : float
@@ -51,24 +52,27 @@ def noise_threshold(
 
     Returns
     -------
-    float
+    float or ndarray of float32, shape (S,)
         ``t = entry_sigma · Φ⁻¹(1 - false_per_pixel / n_sources)``.
     """
-    if not np.isfinite(entry_sigma) or entry_sigma < 0:
-        raise ValueError(f"entry_sigma must be finite and >= 0, got {entry_sigma}")
+    sigma = np.asarray(entry_sigma, dtype=np.float64)
+    if sigma.ndim > 1 or not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
+        raise ValueError("entry_sigma must be finite, >= 0, a scalar or one value per pixel")
     if n_sources < 1:
         raise ValueError(f"n_sources must be >= 1, got {n_sources}")
     if not 0 < false_per_pixel < n_sources:
         raise ValueError(
             f"false_per_pixel must lie in (0, n_sources={n_sources}), got {false_per_pixel}"
         )
-    k = float(ndtri(1.0 - false_per_pixel / n_sources))
-    return float(entry_sigma) * max(k, 0.0)
+    k = max(float(ndtri(1.0 - false_per_pixel / n_sources)), 0.0)
+    if sigma.ndim == 0:
+        return float(sigma) * k
+    return (sigma * k).astype(np.float32)
 
 
 def scatter_features(
     transport: sp.spmatrix,
-    threshold: float,
+    threshold: float | np.ndarray,
     *,
     image_shape: tuple[int, int] | None = None,
     emitter_shape: tuple[int, int] | None = None,
@@ -81,9 +85,9 @@ def scatter_features(
     transport : scipy.sparse matrix, shape (S, P)
         Light transport matrix, rows = camera pixels ``m·N + n``, columns =
         display pixels ``v·U + u`` (row-major over the emitter).
-    threshold : float
-        ``t`` of Eq. 6.42-6.45 (entries ``>= t`` count), e.g. from
-        :func:`noise_threshold`. Must be positive.
+    threshold : float or ndarray of shape (S,)
+        ``t`` of Eq. 6.42-6.45 (entries ``>= t`` count), one value or one per
+        camera pixel, e.g. from :func:`noise_threshold`. Must be positive.
     image_shape : (H, W), optional
         Reshape the results to the camera image (``H · W == S``).
     emitter_shape : (V, U), optional
@@ -111,7 +115,8 @@ def scatter_features(
             raise ValueError(
                 f"emitter_shape {tuple(emitter_shape)} does not match {t.shape[1]} columns"
             )
-    keep = t.data >= np.float32(threshold)
+    thr = np.asarray(threshold, dtype=np.float32)
+    keep = t.data >= (thr if thr.ndim == 0 else np.repeat(thr, np.diff(t.indptr)))
     cum = np.concatenate(([0], np.cumsum(keep, dtype=np.int64)))
     seg = cum[t.indptr]  # kept entries of row i: cols[seg[i]:seg[i+1]]
     count = np.diff(seg)
@@ -139,7 +144,10 @@ def scatter_features(
 
 
 def scatter_count(
-    transport: sp.spmatrix, threshold: float, *, image_shape: tuple[int, int] | None = None
+    transport: sp.spmatrix,
+    threshold: float | np.ndarray,
+    *,
+    image_shape: tuple[int, int] | None = None,
 ) -> np.ndarray:
     """ScatterCount ``sc(m, n) = |{i : c_i(m, n) >= t}|`` (Eq. 6.42).
 
@@ -158,7 +166,7 @@ def scatter_count(
 
 def scatter_width(
     transport: sp.spmatrix,
-    threshold: float,
+    threshold: float | np.ndarray,
     *,
     image_shape: tuple[int, int] | None = None,
     emitter_shape: tuple[int, int] | None = None,
@@ -185,7 +193,7 @@ def scatter_width(
 
 
 def _check_transport(
-    transport: sp.spmatrix, threshold: float, image_shape: tuple[int, int] | None
+    transport: sp.spmatrix, threshold: float | np.ndarray, image_shape: tuple[int, int] | None
 ) -> sp.csr_matrix:
     if not sp.issparse(transport):
         raise ValueError(
@@ -193,10 +201,16 @@ def _check_transport(
         )
     if transport.ndim != 2:
         raise ValueError(f"transport must be 2-D, got shape {transport.shape}")
-    if not np.isfinite(threshold) or threshold <= 0:
+    thr = np.asarray(threshold, dtype=np.float64)
+    if thr.ndim > 1 or (thr.ndim == 1 and thr.shape != (transport.shape[0],)):
         raise ValueError(
-            f"threshold must be positive (entries >= t count; t <= 0 would count every "
-            f"stored zero), got {threshold}"
+            f"threshold must be a scalar or one value per row ({transport.shape[0]}), "
+            f"got shape {thr.shape}"
+        )
+    if not np.all(np.isfinite(thr)) or np.any(thr <= 0):
+        raise ValueError(
+            "threshold must be positive (entries >= t count; t <= 0 would count every "
+            f"stored zero), got min {float(thr.min()) if thr.size else thr}"
         )
     if image_shape is not None:
         if len(image_shape) != 2 or image_shape[0] * image_shape[1] != transport.shape[0]:

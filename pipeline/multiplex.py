@@ -49,6 +49,7 @@ __all__ = [
 
 Code = Literal["gray", "binary"]
 Order = Literal["natural", "sequency"]
+Noise = Literal["pixel", "global"]
 
 
 # ---------------------------------------------------------------------------
@@ -407,9 +408,10 @@ def transport_from_scan(
     images: np.ndarray,
     *,
     dark: np.ndarray | None = None,
-    noise_sigma: float | None = None,
+    noise_sigma: float | np.ndarray | None = None,
     k: float = 4.0,
-) -> tuple[sp.csr_matrix, float]:
+    noise: Noise = "global",
+) -> tuple[sp.csr_matrix, float | np.ndarray]:
     """Light transport matrix from single-source images (one source on per image).
 
     Parameters
@@ -418,27 +420,33 @@ def transport_from_scan(
         Image ``q`` with only source ``q`` on (column ``q`` of ``T``).
     dark : ndarray of shape (H, W), optional
         Image with every source off, subtracted first.
-    noise_sigma : float, optional
-        Noise of one frame; estimated robustly from the data when omitted
-        (most entries of a transport matrix are zero, so the median absolute
-        value is set by the noise).
+    noise_sigma : float or ndarray of shape (H, W), optional
+        Noise of one frame where a source is dark (read and dark-current noise);
+        estimated from the data when omitted (most entries of a transport matrix
+        are zero, so the median absolute entry is set by the noise).
     k : float
-        Entries below ``k · noise_sigma`` are dropped (stored zero).
+        Entries below ``k`` times the entry noise are dropped (stored zero).
+    noise : {"global", "pixel"}
+        When estimating: once for the whole matrix (the zero entries of a scan
+        carry only the dark noise, the same everywhere) or per camera pixel.
 
     Returns
     -------
     transport : scipy.sparse.csr_matrix of float32, shape (H*W, P)
-    noise_sigma : float
-        Noise level of one entry of ``transport`` (before dropping).
+    entry_sigma : float or ndarray of float32, shape (H*W,)
+        Noise of one entry of ``transport`` (per row for ``noise="pixel"``).
     """
     g = _check_stack(images, "images")
     if dark is not None:
         g = g - _check_dark(dark, g.shape[1:])
     p = g.shape[0]
     cols = g.reshape(p, -1)
-    if noise_sigma is None:
-        noise_sigma = _robust_sigma(cols)
-    return _sparsify_columns(cols, k * float(noise_sigma)), float(noise_sigma)
+    if noise_sigma is not None:
+        given = _frame_sigma(noise_sigma, g.shape[1:])
+        sigma = given if given.ndim else float(given)
+    else:
+        sigma = _entry_sigma(cols, None, noise)
+    return _sparsify_columns(cols, k * np.asarray(sigma)), sigma
 
 
 def transport_from_multiplexed(
@@ -446,11 +454,12 @@ def transport_from_multiplexed(
     n_sources: int,
     *,
     dark: np.ndarray | None = None,
-    noise_sigma: float | None = None,
+    noise_sigma: float | np.ndarray | None = None,
     k: float = 4.0,
     ordering: Order = "natural",
+    noise: Noise = "pixel",
     block_pixels: int = 4096,
-) -> tuple[sp.csr_matrix, float]:
+) -> tuple[sp.csr_matrix, float | np.ndarray]:
     """Light transport matrix from S-matrix multiplexed images.
 
     Parameters
@@ -462,13 +471,21 @@ def transport_from_multiplexed(
     dark : ndarray of shape (H, W), optional
         Image with every source off, subtracted first (otherwise the dark level
         adds ``2 · dark / (n+1)`` to every entry).
-    noise_sigma : float, optional
-        Noise of one *frame*. The noise of a demultiplexed entry is
-        ``noise_sigma · 2√n / (n+1)``. Estimated robustly from the demultiplexed
-        data when omitted.
+    noise_sigma : float or ndarray of shape (H, W), optional
+        Noise of one multiplexed *frame*, best per pixel from the camera's noise
+        model and the mean multiplexed signal (shot noise makes bright camera
+        pixels noisier in every multiplexed image, so one global level lets noise
+        entries through exactly where the light is, and ScatterWidth — the
+        distance to the farthest entry — jumps there). The noise of a
+        demultiplexed entry is ``noise_sigma · 2√n / (n+1)``. Estimated from the
+        demultiplexed data when omitted.
     k : float
         Entries below ``k`` times the entry noise are dropped.
     ordering : {"natural", "sequency"}
+    noise : {"pixel", "global"}
+        When estimating: per camera pixel (the median absolute entry of its row;
+        biased high on rows where most sources contribute, i.e. on strongly
+        scattering pixels — prefer ``noise_sigma`` from a noise model) or once.
     block_pixels : int
         Camera pixels demultiplexed at a time (bounds the dense scratch memory
         to ``n_sources · block_pixels`` floats).
@@ -476,8 +493,8 @@ def transport_from_multiplexed(
     Returns
     -------
     transport : scipy.sparse.csr_matrix of float32, shape (H*W, P)
-    entry_sigma : float
-        Noise level of one entry of ``transport``.
+    entry_sigma : float or ndarray of float32, shape (H*W,)
+        Noise of one entry of ``transport`` (per row for ``noise="pixel"``).
     """
     g = _check_stack(images, "images")
     if dark is not None:
@@ -487,22 +504,30 @@ def transport_from_multiplexed(
         raise ValueError(f"{n_sources} sources need {n} multiplexed images, got {g.shape[0]}")
     if block_pixels < 1:
         raise ValueError(f"block_pixels must be >= 1, got {block_pixels}")
+    if noise not in ("pixel", "global"):
+        raise ValueError(f"noise must be 'pixel' or 'global', got {noise!r}")
     flat = g.reshape(n, -1)
     s = flat.shape[1]
-    if noise_sigma is None:
+    gain = 2.0 * np.sqrt(n) / (n + 1)  # frame noise -> entry noise
+    given = None if noise_sigma is None else _frame_sigma(noise_sigma, g.shape[1:])
+    if given is not None:
+        sigma: float | np.ndarray = given * gain if given.ndim else float(given) * gain
+    elif noise == "global":
         # Estimate on an evenly spread subset of camera pixels: the entries of a
         # sparse transport matrix are mostly zero, so their spread is the noise.
         step = max(1, s // 2048)
-        entry_sigma = _robust_sigma(demultiplex(flat[:, ::step], n_sources, ordering=ordering))
+        sigma = _robust_sigma(demultiplex(flat[:, ::step], n_sources, ordering=ordering))
     else:
-        entry_sigma = float(noise_sigma) * 2.0 * np.sqrt(n) / (n + 1)
-    threshold = k * entry_sigma
+        sigma = np.empty(s, dtype=np.float32)
     parts = []
     for start in range(0, s, block_pixels):
         x = demultiplex(flat[:, start : start + block_pixels], n_sources, ordering=ordering)
-        parts.append(_sparsify_columns(x, threshold))
+        if given is None and noise == "pixel":
+            sigma[start : start + x.shape[1]] = _entry_sigma(x, None, "pixel")
+        thr = k * (sigma[start : start + x.shape[1]] if np.ndim(sigma) else float(sigma))
+        parts.append(_sparsify_columns(x, thr))
     transport = sp.vstack(parts, format="csr").astype(np.float32)
-    return transport, float(entry_sigma)
+    return transport, sigma
 
 
 def _check_stack(images: np.ndarray, name: str) -> np.ndarray:
@@ -526,9 +551,39 @@ def _robust_sigma(values: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(v)))
 
 
-def _sparsify_columns(cols: np.ndarray, threshold: float) -> sp.csr_matrix:
-    """(P, S) dense source-major block -> CSR (S, P) keeping entries >= threshold."""
-    src, pix = np.nonzero((cols >= threshold) & (cols > 0))
+def _frame_sigma(noise_sigma: float | np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """A given frame noise as a 0-d array or one value per camera pixel (H*W,)."""
+    sig = np.asarray(noise_sigma, dtype=np.float32)
+    if sig.ndim == 0:
+        out = sig
+    elif sig.shape == shape:
+        out = sig.ravel()
+    else:
+        raise ValueError(f"noise_sigma must be a scalar or have shape {shape}, got {sig.shape}")
+    if not np.all(np.isfinite(out)) or np.any(out < 0):
+        raise ValueError("noise_sigma must be finite and non-negative")
+    return out
+
+
+def _entry_sigma(cols: np.ndarray, frame_sigma: float | None, noise: str) -> float | np.ndarray:
+    """Entry noise of a (P, S) source-major block, estimated globally or per camera pixel."""
+    if noise not in ("pixel", "global"):
+        raise ValueError(f"noise must be 'pixel' or 'global', got {noise!r}")
+    if frame_sigma is not None:
+        return float(frame_sigma)
+    if noise == "global":
+        return _robust_sigma(cols)
+    # Per camera pixel: the median absolute entry of its row (mostly zeros = noise).
+    return (1.4826 * np.median(np.abs(cols), axis=0)).astype(np.float32)
+
+
+def _sparsify_columns(cols: np.ndarray, threshold: float | np.ndarray) -> sp.csr_matrix:
+    """(P, S) dense source-major block -> CSR (S, P) keeping entries >= threshold.
+
+    ``threshold`` is a scalar or one value per camera pixel (S,).
+    """
+    thr = np.asarray(threshold, dtype=np.float32)
+    src, pix = np.nonzero((cols >= (thr if thr.ndim == 0 else thr[None, :])) & (cols > 0))
     data = cols[src, pix].astype(np.float32)
     shape = (cols.shape[1], cols.shape[0])
     return sp.csr_matrix((data, (pix, src)), shape=shape)

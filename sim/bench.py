@@ -134,7 +134,7 @@ class SimBench:
                 # other emitters are one always-on source.
                 render = self.camera_render
                 if self.lfg_sim is not None and render is not None \
-                        and render.emitter_kind == "lfg":
+                        and render.emitter_kind in ("lfg", "display", "schlieren"):
                     return self.lfg_sim.display
                 return np.ones(1, np.float32)
 
@@ -166,8 +166,24 @@ class SimBench:
                 self.camera_render = await asyncio.to_thread(
                     sim.render_camera, self.current_scene, emitter=emitter, cache=self.cache)
                 self._camera_key = key
+                self._match_display(emitter)
         self.last_render = self.camera_render
         return self.camera_render
+
+    def _match_display(self, emitter: str) -> None:
+        """One display app drives the generator, the plain display (transport matrices)
+        and the schlieren collimator's display: serve the geometry of the setup in use."""
+        if self.lfg_sim is None or emitter not in ("lfg", "display", "schlieren"):
+            return
+        shape = tuple(self.camera_render.emitter_shape)
+        if tuple(self.lfg_sim.shape) == shape:
+            return
+        info = self.camera_render.emitter
+        if emitter == "lfg":
+            self.lfg_sim.set_geometry(shape, tuple(info["lens_grid"]),
+                                      float(info["lens_pitch_px"]), float(info["f_ml_mm"]))
+        else:
+            self.lfg_sim.set_geometry(shape, (1, 1), float(max(shape)), 1.0)
 
     async def stop(self) -> None:
         for sim in (self.lfg_sim, self.psd_sim, self.scanner_sim):

@@ -191,6 +191,29 @@ class LfgSimulator:
         self._callbacks.append(callback)
         return lambda: self._callbacks.remove(callback)
 
+    def set_geometry(
+        self,
+        display: tuple[int, int],
+        lens_grid: tuple[int, int] | None = None,
+        lens_pitch_px: float | None = None,
+        f_ml_mm: float | None = None,
+    ) -> None:
+        """Serve another display geometry (the bench's camera setups use the same display
+        app for the generator, a plain programmable display and the schlieren collimator's
+        display); the display goes dark and INFO reports the new geometry, so a client
+        re-reads it with ``connect()``."""
+        v_len, u_len = (int(x) for x in display)
+        if not (1 <= v_len <= codec.MAX_DISPLAY_SIDE and 1 <= u_len <= codec.MAX_DISPLAY_SIDE):
+            raise ValueError(f"display {display} outside 1..{codec.MAX_DISPLAY_SIDE} per side")
+        self.shape = (v_len, u_len)
+        if lens_grid is not None:
+            self.lens_grid = (int(lens_grid[0]), int(lens_grid[1]))
+        if lens_pitch_px is not None:
+            self.lens_pitch_px = float(lens_pitch_px)
+        if f_ml_mm is not None:
+            self.f_ml_mm = float(f_ml_mm)
+        self._show(np.zeros(self.shape, dtype=np.float32))
+
     @staticmethod
     def _freeze(a: np.ndarray) -> np.ndarray:
         a.flags.writeable = False

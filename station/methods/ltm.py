@@ -13,8 +13,13 @@ from the measured noise of one entry.
 Recipe ``acquisition`` keys (all optional): those of
 :class:`station.methods.camera.CameraParams` plus ``blocks`` [rows, cols]
 (default [15, 15]), ``mode`` ("hadamard" or "scan"), ``false_per_pixel``
-(expected pure-noise entries above the threshold per camera pixel, default 0.01)
-and ``width`` ("index": Eq. 6.43 literally, or "chebyshev": the spread in blocks).
+(expected pure-noise entries above the threshold per camera pixel, default 1e-4: one
+noise-touched pixel in a 100×100 image — a single false entry moves ScatterWidth far)
+``width`` ("index": Eq. 6.43 literally, or "chebyshev": the spread in blocks) and
+``display_pixel_mm`` (the display's pixel pitch, centred on the axis: with it the part is
+found as everything the free field around it does not enclose — where a line of sight
+reaches the block straight behind it, the light passed undeflected — so the recipe's
+``edge_margin_mm`` keeps the part's outline from being judged).
 
 Design choice: thresholds come from the data (the robust spread of the
 demultiplexed entries, most of which are zero), so the recipe needs no
@@ -35,15 +40,16 @@ from station.methods.camera import CameraParams, _camera, _lfg, _snap
 
 __all__ = ["LtmCountMethod", "LtmParams", "LtmWidthMethod", "block_mask"]
 
-_OWN_KEYS = ("blocks", "mode", "false_per_pixel", "width")
+_OWN_KEYS = ("blocks", "mode", "false_per_pixel", "width", "display_pixel_mm")
 
 
 @dataclass(frozen=True)
 class LtmParams:
     blocks: tuple[int, int] = (15, 15)
     mode: str = "hadamard"
-    false_per_pixel: float = 0.01
+    false_per_pixel: float = 1e-4
     width: str = "chebyshev"
+    display_pixel_mm: float | None = None
 
     @classmethod
     def from_recipe(cls, acquisition: dict[str, Any]) -> tuple[LtmParams, CameraParams]:
@@ -110,7 +116,7 @@ class _LtmMethod:
         return Acquisition(
             data={"images": images, "dark": dark}, x_mm=x, y_mm=y,
             meta={"mode": lp.mode, "blocks": list(lp.blocks), "images": len(frames) + 1,
-                  "exposure_us": cp.exposure_us},
+                  "exposure_us": cp.exposure_us, "display": list(display)},
             timings_s={"acquisition": t1 - t0, "transfer": 0.0},
         )
 
@@ -118,25 +124,55 @@ class _LtmMethod:
         from pipeline import ltm
         from pipeline import multiplex as mx
 
-        lp, _ = LtmParams.from_recipe(recipe.acquisition)
+        lp, cp = LtmParams.from_recipe(recipe.acquisition)
         images, dark = acq.data["images"], acq.data["dark"]
         n_src = lp.blocks[0] * lp.blocks[1]
+        # Frame noise per camera pixel from the camera's noise model: in a multiplexed
+        # image every pixel carries the shot noise of about half the sources' light;
+        # in a scan the zero entries carry only the dark frame's noise.
         if lp.mode == "hadamard":
-            transport, sigma = mx.transport_from_multiplexed(images, n_src, dark=dark)
+            frame_sigma = cp.sigma(images.mean(axis=0), dark)
+            transport, sigma = mx.transport_from_multiplexed(images, n_src, dark=dark,
+                                                             noise_sigma=frame_sigma)
         else:
-            transport, sigma = mx.transport_from_scan(images, dark=dark)
+            transport, sigma = mx.transport_from_scan(images, dark=dark,
+                                                      noise_sigma=cp.sigma(dark, dark))
         h, w = images.shape[1:]
-        t = ltm.noise_threshold(sigma, n_src, false_per_pixel=lp.false_per_pixel)
-        t = max(t, 1e-6)
+        # One threshold per camera pixel: shot noise makes bright pixels noisier.
+        t = np.maximum(ltm.noise_threshold(sigma, n_src, false_per_pixel=lp.false_per_pixel),
+                       1e-6)
         sc, sw = ltm.scatter_features(transport, t, image_shape=(h, w),
                                       emitter_shape=lp.blocks, width=lp.width)
         # Camera pixels that receive light at all: the part and the free field.
         mask = sc > 0
+        if lp.display_pixel_mm is not None and "display" in acq.meta:
+            mask &= _part(transport, acq.x_mm, acq.y_mm, lp.blocks,
+                          tuple(acq.meta["display"]), lp.display_pixel_mm)
         score = sc if self.feature == "count" else sw
         reason = None if mask.any() else "no light reaches the camera"
         return Processed(score=score.astype(np.float32), x_mm=acq.x_mm, y_mm=acq.y_mm,
                          mask=mask, reason=reason,
                          images={"scatter_count": sc, "scatter_width": sw})
+
+
+def _part(transport, x_mm, y_mm, blocks, display, pixel_mm) -> np.ndarray:
+    """The part: all but the free field, where the line of sight reaches the block
+    straight behind the camera pixel (within one block) and which touches the border."""
+    from station.methods.scanner import part_mask
+
+    rows, cols = blocks
+    v_n, u_n = display
+    h, w = y_mm.size, x_mm.size
+    col = np.clip(np.floor(x_mm / pixel_mm + u_n / 2).astype(int), 0, u_n - 1)
+    row = np.clip(np.floor(y_mm / pixel_mm + v_n / 2).astype(int), 0, v_n - 1)
+    straight_c = (col * cols) // u_n
+    straight_r = (row * rows) // v_n
+    brightest = np.asarray(transport.argmax(axis=1)).ravel().reshape(h, w)
+    seen_r, seen_c = brightest // cols, brightest % cols
+    lit = np.diff(transport.indptr).reshape(h, w) > 0
+    background = lit & (np.abs(seen_r - straight_r[:, None]) <= 1) & (
+        np.abs(seen_c - straight_c[None, :]) <= 1)
+    return part_mask(background)
 
 
 @register

@@ -95,3 +95,13 @@ def test_validation():
         ltm.scatter_width(m, 1.0, width="euclid")
     with pytest.raises(ValueError, match="false_per_pixel"):
         ltm.noise_threshold(1.0, 10, false_per_pixel=20)
+
+
+def test_per_pixel_threshold():
+    dense = np.array([[5.0, 5.0, 0.0], [5.0, 5.0, 5.0]], dtype=np.float32)
+    sc, sw = ltm.scatter_features(sp.csr_matrix(dense), np.array([1.0, 6.0]))
+    assert sc.tolist() == [2.0, 0.0] and sw.tolist() == [1.0, 0.0]
+    t = ltm.noise_threshold(np.array([1.0, 2.0]), 100)
+    assert t.shape == (2,) and t[1] == pytest.approx(2 * t[0])
+    with pytest.raises(ValueError, match="one value per row"):
+        ltm.scatter_count(sp.csr_matrix(dense), np.ones(3))

@@ -152,7 +152,8 @@ def test_transport_from_scan_and_multiplexed_agree_with_truth():
     pats = mx.multiplex_patterns(p).astype(np.float32)
     n = pats.shape[0]
     meas = (pats @ dense.T).reshape(n, h, w) + dark + rng.normal(0, sigma, (n, h, w))
-    t_mux, s_mux = mx.transport_from_multiplexed(meas, p, dark=dark, k=5, block_pixels=7)
+    t_mux, s_mux = mx.transport_from_multiplexed(meas, p, dark=dark, k=5, block_pixels=7,
+                                                 noise="global")
     assert t_mux.shape == (h * w, p)
     assert s_mux == pytest.approx(sigma * 2 * np.sqrt(n) / (n + 1), rel=0.35)
     assert np.array_equal(t_mux.toarray() > 0, dense > 0)
@@ -168,3 +169,31 @@ def test_transport_validation():
         mx.transport_from_scan(np.zeros((3, 2, 2)), dark=np.zeros((3, 3)))
     with pytest.raises(ValueError, match="power of two"):
         mx.hadamard_matrix(12)
+
+
+def test_per_pixel_noise_follows_shot_noise():
+    # Bright camera pixels are noisier (shot noise in every multiplexed image); the
+    # per-pixel estimate sees it, so its threshold keeps noise out of bright rows.
+    rng = np.random.default_rng(0)
+    h, w, p = 4, 50, 63
+    dense = np.zeros((h * w, p), dtype=np.float32)
+    dense[np.arange(h * w), rng.integers(0, p, h * w)] = 1.0
+    level = np.where(np.arange(h * w) < 100, 20.0, 2000.0)  # dim and bright pixels
+    pats = mx.multiplex_patterns(p).astype(np.float32)
+    mean = (pats @ (dense * level[:, None]).T) + 10.0
+    meas = (mean + rng.normal(0, 1, mean.shape) * np.sqrt(4 + mean)).reshape(-1, h, w)
+    t, sig = mx.transport_from_multiplexed(meas, p, dark=np.full((h, w), 10.0), k=5)
+    assert sig.shape == (h * w,)
+    assert np.median(sig[100:]) > 5 * np.median(sig[:100])
+    # Every row keeps its one true entry and (almost) no noise.
+    nnz = np.diff(t.indptr)
+    assert np.all(nnz >= 1) and nnz.mean() < 1.05
+    # A scan's zero entries carry the dark noise only: one global estimate fits.
+    _, sig_scan = mx.transport_from_scan(
+        (dense * level[:, None]).T.reshape(p, h, w) + rng.normal(0, 3, (p, h, w)))
+    assert sig_scan == pytest.approx(3, rel=0.1)
+    # Noise from a camera model, per pixel (H, W).
+    model = np.sqrt(4 + mean.mean(axis=0)).reshape(h, w)
+    t2, sig2 = mx.transport_from_multiplexed(meas, p, dark=np.full((h, w), 10.0), k=5,
+                                             noise_sigma=model)
+    assert sig2.shape == (h * w,) and np.diff(t2.indptr).mean() < 1.05

@@ -61,6 +61,7 @@ async def test_ltm_count_finds_scattering_bubbles(mode):
     # The larger bubbles stand out on this coarse 15x15 source grid.
     assert cnr["r1.5-0"] > 5 and cnr["r1-0"] > 3
     assert np.array_equal(width.images["scatter_width"], out.images["scatter_width"])
+    assert out.mask.all()  # without the display's pitch every lit pixel is judged
     assert width.score.max() > 0
 
 
@@ -104,3 +105,21 @@ async def test_schlieren_cmd_map_shows_the_bubble():
     ring &= ~near
     # The gradient rises at the bubble's border (its dark core against bright neighbours).
     assert diff[near].max() > 5 * np.std(diff[ring])
+
+
+def test_ltm_part_mask_from_the_free_field():
+    """With the display pitch known, the part is what the undeflected free field encloses."""
+    from scipy import ndimage
+
+    from station.methods.ltm import _part
+
+    render = sim.render_camera(scene(
+        "lens-biconvex-bubble",
+        camera={"shape": [64, 64], "pixel_mm": 0.45, "acceptance_deg": 1.0,
+                "samples_per_pixel": 16},
+        emitters={"display": {"distance_mm": 30.0, "pixels": [60, 60], "pixel_mm": 1.0,
+                              "cone_deg": 60.0}}), "display")
+    mask = _part(render.transport, render.x_mm, render.y_mm, (60, 60), (60, 60), 1.0)
+    obj = render.object_mask
+    assert not (mask & ~ndimage.binary_dilation(obj, iterations=2)).any()
+    assert mask[ndimage.binary_erosion(obj, iterations=2)].all()
