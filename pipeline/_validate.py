@@ -43,9 +43,3 @@ def check_histogram_pair(f, h) -> tuple[np.ndarray, np.ndarray]:
     if f.shape != h.shape:
         raise ValueError(f"f and h must have the same shape (J, K), got {f.shape} and {h.shape}")
     return np.ascontiguousarray(f, dtype=np.float64), np.ascontiguousarray(h, dtype=np.float64)
-
-
-def check_nonnegative(x: np.ndarray, name: str) -> None:
-    """Refuse negative entries (histograms, intensities)."""
-    if x.dtype.kind != "u" and x.size and x.min() < 0:
-        raise ValueError(f"{name}: has negative entries (min {x.min()!r}); intensities are >= 0")
