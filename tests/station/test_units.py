@@ -257,3 +257,29 @@ def test_store_retention_and_crash_recovery(tmp_path):
     assert reopened.get_result("flight")["result_state"] == "Aborted"
     assert reopened.get_result("new")["content"] == {"defects": []}  # content as written
     reopened.close()
+
+
+async def test_event_stream_replays_history_and_ends_on_stop():
+    import asyncio
+
+    from station.events import EventBus
+
+    bus = EventBus(history=4)
+    for i in range(6):
+        bus.publish("Tick", n=i)
+    stop = asyncio.Event()
+    chunks: list[str] = []
+
+    async def read():
+        async for chunk in bus.stream(after=3, stop=stop, heartbeat_s=0.05):
+            chunks.append(chunk)
+
+    reader = asyncio.create_task(read())
+    await asyncio.sleep(0.12)  # at least one heartbeat
+    stop.set()
+    bus.publish("StationStopping")
+    await asyncio.wait_for(reader, 2)
+    events = [c for c in chunks if c.startswith("id:")]
+    assert [e.split("\n")[0] for e in events] == ["id: 4", "id: 5", "id: 6", "id: 7"]
+    assert "event: StationStopping" in events[-1]
+    assert ": keep-alive\n\n" in chunks
