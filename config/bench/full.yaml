@@ -70,15 +70,15 @@ families:
 # Labels without a resolution use the scene's own detector (lens, gob, headlamp: 9×9 ... see
 # config/scenes; door glass: 3×3, as in the thesis) and the family's spatial sampling.
 variants:
-  - {label: "CMD", method: cmd}
+  - {label: "CMD", method: cmd, families: [lens, gob, headlamp, door]}
   - {label: "CMD 5×5", method: cmd, acquisition: {angular: [5, 5]}, families: [lens]}
   - {label: "CMD 3×3", method: cmd, acquisition: {angular: [3, 3]}, families: [lens]}
   - {label: "CMD 48×48 px", method: cmd, acquisition: {spatial: [48, 48]}, families: [lens]}
   - {label: "CMD float64", method: cmd, precision: float64, families: [lens]}
-  - {label: "EMD", method: emd}
+  - {label: "EMD", method: emd, families: [lens, gob, headlamp, door]}
   - {label: "EMD 3×3", method: emd, acquisition: {angular: [3, 3]}, families: [lens]}
-  - {label: "Euclidean", method: euclidean}
-  - {label: "PSD", method: psd}
+  - {label: "Euclidean", method: euclidean, families: [lens, gob, headlamp, door]}
+  - {label: "PSD", method: psd, families: [lens, gob, headlamp, door]}
   - {label: "bright field", method: brightfield}
   - {label: "collimated bright field", method: collimated, families: [lens]}
   - {label: "schlieren CMD", method: schlieren-cmd, families: [lens, gob]}

@@ -62,24 +62,31 @@ families:
     lot_parts: 4
     scanner: {spatial: [128, 128]}
     parts: [{scene: doorglass-scratch}]
+  # Thesis 6.4.2: bubbles of 0.5, 1.0, 1.5 camera-pixel areas for the transport features.
+  - name: bubbles
+    good: bubbles-subpixel
+    good_changes: {defects: []}
+    teach_parts: 2
+    lot_parts: 2
+    parts: [{scene: bubbles-subpixel}]
 # Labels without a resolution use the scene's own detector (lens, gob, headlamp: 9×9 ... see
 # config/scenes; door glass: 3×3, as in the thesis) and the family's spatial sampling.
 variants:
-  - {label: "CMD", method: cmd}
+  - {label: "CMD", method: cmd, families: [lens, gob, headlamp, door]}
   - {label: "CMD 5×5", method: cmd, acquisition: {angular: [5, 5]}, families: [lens]}
   - {label: "CMD 3×3", method: cmd, acquisition: {angular: [3, 3]}, families: [lens]}
   - {label: "CMD 32×32 px", method: cmd, acquisition: {spatial: [32, 32]}, families: [lens]}
   - {label: "CMD float64", method: cmd, precision: float64, families: [lens]}
-  - {label: "EMD", method: emd}
+  - {label: "EMD", method: emd, families: [lens, gob, headlamp, door]}
   - {label: "EMD 3×3", method: emd, acquisition: {angular: [3, 3]}, families: [lens]}
-  - {label: "Euclidean", method: euclidean}
-  - {label: "PSD", method: psd}
+  - {label: "Euclidean", method: euclidean, families: [lens, gob, headlamp, door]}
+  - {label: "PSD", method: psd, families: [lens, gob, headlamp, door]}
   - {label: "bright field", method: brightfield}
   - {label: "collimated bright field", method: collimated, families: [lens]}
   - {label: "schlieren CMD", method: schlieren-cmd, families: [lens, gob]}
   - {label: "inverse LF", method: inverse-lf, families: [lens]}
-  - {label: "ScatterCount", method: ltm-count, families: [lens]}
-  - {label: "ScatterWidth", method: ltm-width, families: [lens]}
+  - {label: "ScatterCount", method: ltm-count, families: [lens, bubbles]}
+  - {label: "ScatterWidth", method: ltm-width, families: [lens, bubbles]}
 stability_variants: ["CMD", "EMD", "Euclidean", "PSD", "bright field", "inverse LF"]
 sweeps:
   - {parameter: shift_x_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 0.5, 1.0, 2.0, 4.0], lot_parts: 3}

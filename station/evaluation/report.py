@@ -44,8 +44,18 @@ def _pct(x: float | None) -> str:
 
 def accuracy_markdown(acc: dict[str, Any]) -> str:
     """The accuracy-against-speed tables: one summary table and one per-defect table per family."""
-    lines = [f"Suite `{acc['suite']}` ({acc.get('description', '')}); acquisition: "
-             f"{acc['acquire_mode']} (see below); noise model: {acc['noise_model']}.", "",
+    direct = sorted({r["variant"] for r in acc["rows"] if r.get("acquired") == "direct"})
+    devices = sorted({r["variant"] for r in acc["rows"] if r.get("acquired") == "devices"})
+    how = []
+    if direct:
+        how.append("scanner and PSD methods directly from the renders with the simulated "
+                   "devices' own noise function (bit-identical to a scan through the "
+                   "ScannerSimulator, tested)")
+    if devices:
+        how.append("camera and light-field-generator methods through their own teach/acquire "
+                   "against the simulated camera and LFG (sim.devices; the camera's noise model)")
+    lines = [f"Suite `{acc['suite']}` ({acc.get('description', '')}). Acquisition: "
+             + "; ".join(how or ["none"]) + f". Noise model: {acc['noise_model']}.", "",
              f"CNR in **bold** meets the Rose criterion (≥ {ROSE_CNR:g}). Processing = "
              "median wall time of the method's `process` per part (acquisition, decide and "
              "metrics excluded). False rejects: NOK verdicts on the lot's defect-free parts.", ""]
