@@ -343,6 +343,18 @@ class Station:
         await asyncio.gather(*self._tasks, *(t for t in (self._continuous, self._teach_task)
                                              if t is not None), return_exceptions=True)
         self._tasks = []
+        # Jobs cut off by a clean stop end now, with the reason (after a crash the store
+        # marks them Aborted at the next start instead).
+        for job_id in list(self.in_flight):
+            try:
+                await asyncio.to_thread(
+                    self.store.finish_job, job_id, "Aborted", None,
+                    "station stopped while the job was in flight",
+                    {"verdict": None, "reason": "station stopped while the job was in flight",
+                     "defects": []})
+            except Exception:  # the store may be what failed; the next start cleans up
+                log.exception("could not mark job %s aborted", job_id)
+        self.in_flight.clear()
         # Laser off and displays dark first, whatever else fails afterwards.
         await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
                              return_exceptions=True)

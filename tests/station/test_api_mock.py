@@ -348,3 +348,17 @@ async def test_hardware_teach_asks_the_operator_for_each_good_part(mock_settings
         assert c.scanner.scans == 3
         taught = c.station.book.taught(c.station.book.get("taught"))
         assert taught["score_mean"].shape == (16, 16) and int(taught["score_count"]) == 3
+
+
+async def test_clean_stop_aborts_jobs_in_flight(mock_settings):
+    settings = mock_settings()
+    scanner = FakeScanner()
+    scanner.gate = asyncio.Event()
+    async with mock_station(settings, scanner) as c:
+        await prepare(c)
+        r = await c.post("/api/v1/jobs", json={"part_id": "cut", "recipe_id": "fake"})
+        job_id = r.json()["job_id"]
+    async with mock_station(settings) as c:
+        res = (await c.get(f"/api/v1/results/{job_id}")).json()
+        assert res["result_state"] == "Aborted"
+        assert res["content"]["reason"] == "station stopped while the job was in flight"
