@@ -153,7 +153,7 @@
     await Promise.all([refreshSystem(), loadScenes(), loadHistory()]);
     startStream();
     await Promise.all([refreshRecipes(), refreshStats(), refreshDevices(), refreshFilm(),
-      loadCharts()]);
+      loadCharts(), refreshCalibration()]);
     if (S.live && !S.shown && S.film.length) showResult(S.film[0]);
     document.body.dataset.ready = "1";   // for automation: the page is wired up
     timers.forEach(clearInterval);
@@ -414,6 +414,48 @@
     await post(`/api/v1/recipes/${encodeURIComponent(S.recipe)}/prepare/continue`, undefined, "continue teaching");
   });
   $("teach-verify").addEventListener("click", inspectOne);
+
+  // ------------------------------------------------------------------ LFG calibration
+  function hasLfg() {
+    const devs = (S.system && S.system.devices) || [];
+    return devs.includes("lfg") && devs.includes("camera");
+  }
+
+  async function refreshCalibration() {
+    $("lfg-cal").hidden = !hasLfg();
+    if (!hasLfg()) return;
+    let st;
+    try { st = await api("GET", "/api/v1/calibration/lfg"); } catch (_) { return; }
+    const c = st.calibration, p = st.progress || {};
+    $("lfg-cal-summary").innerHTML = c
+      ? `Calibrated ${esc(new Date(c.calibrated_at * 1000).toLocaleString())}: <b>${c.usable_lenses}</b> of ` +
+        `${c.usable_lenses + c.unusable_lenses} lenses usable, pitch ${num(c.lens_pitch_px, 2)} px, ` +
+        `rotation ${num(c.lens_rotation_deg, 3)}°, ${c.images} images`
+      : "Not calibrated yet.";
+    calProgress(p);
+  }
+
+  function calProgress(p) {
+    const bar = $("lfg-cal-bar");
+    bar.className = "bar";
+    if (p.state === "running") {
+      bar.style.width = Math.round(100 * Math.max(0.03, p.total ? p.done / p.total : 0)) + "%";
+      $("lfg-cal-text").textContent = `${p.text || "running"} (${p.done || 0}/${p.total || "?"})`;
+    } else if (p.state === "failed") {
+      bar.classList.add("failed"); bar.style.width = "100%";
+      $("lfg-cal-text").textContent = "Failed: " + (p.error || "");
+    } else if (p.state === "done") {
+      bar.classList.add("done"); bar.style.width = "100%";
+      $("lfg-cal-text").textContent = "Done";
+    } else {
+      bar.style.width = "0"; $("lfg-cal-text").textContent = "";
+    }
+  }
+
+  $("lfg-cal-go").addEventListener("click", async () => {
+    const r = await act("LFG calibration", () => api("POST", "/api/v1/calibration/lfg"));
+    if (r) calProgress(r.progress || {});
+  });
 
   // ------------------------------------------------------------------ verdict + image
   function setBusy(pid, stage) {
@@ -740,6 +782,9 @@
       case "RecipePrepareFailed": return `${d.recipe_id}: ${d.error}`;
       case "ConditionRaised": return `${d.device}: ${d.text} (${d.code})`;
       case "PartPlaced": return `scene ${d.scene}`;
+      case "LfgCalibrationProgress": return `${d.text} (${d.done}/${d.total})`;
+      case "LfgCalibrated": return `${d.usable_lenses} lenses usable`;
+      case "LfgCalibrationFailed": return d.error;
       case "TeachPartRequested": return `place ${d.what}`;
       default: return JSON.stringify(d);
     }
@@ -903,6 +948,17 @@
         break;
       case "PartPlaced":
         refreshSystem();
+        break;
+      case "LfgCalibrationProgress":
+        calProgress({ state: "running", ...d });
+        break;
+      case "LfgCalibrated":
+        toast("LFG calibrated", "info");
+        refreshCalibration();
+        break;
+      case "LfgCalibrationFailed":
+        calProgress({ state: "failed", error: d.error });
+        toast("LFG calibration failed", "", d.error);
         break;
       default:
     }

@@ -199,6 +199,7 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
 
     # Teach wizard: prepare the recipe; the state follows to Ready over SSE.
     _tab(page, "teach")
+    assert page.get_by_test_id("lfg-calibration").is_hidden()  # no camera + generator here
     page.get_by_test_id("prepare").click()
     _wait_text(page, "state", "Ready")
     page.wait_for_function("document.getElementById('recipe-prep').innerText === 'prepared'")
@@ -569,3 +570,27 @@ def test_page_follows_a_restarted_daemon(page, station_app, station_url, test_ou
                                ".startsWith('AFTER-RESTART')")
         page.screenshot(path=test_output_dir / "01-after-restart.png")
         page.goto("about:blank")  # close the stream before this server stops
+
+
+def test_lfg_calibration_card(page, tmp_path, test_output_dir):
+    """With a camera and a light-field generator the teach tab calibrates the generator."""
+    from station.app import create_app
+
+    (tmp_path / "recipes").mkdir()
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "lens-ok.yaml").write_text(SCENES["lens-ok"])
+    settings = _settings(tmp_path).model_copy(update={"simulator": _settings(
+        tmp_path).simulator.model_copy(update={"devices": ("scanner", "psd", "camera", "lfg")})})
+    with _Server(create_app(settings)) as url:
+        _login(page, url, ADMIN)
+        _tab(page, "teach")
+        page.get_by_test_id("lfg-calibration").wait_for(state="visible")
+        assert _text(page, "lfg-cal-summary") == "Not calibrated yet."
+        page.get_by_test_id("lfg-calibrate").click()
+        page.wait_for_function("document.querySelector('[data-testid=lfg-cal-summary]')"
+                               ".innerText.startsWith('Calibrated')")
+        with _api(url, ADMIN) as api:
+            cal = api.get("/api/v1/calibration/lfg").json()["calibration"]
+        assert f"{cal['usable_lenses']} of " in _text(page, "lfg-cal-summary")
+        page.screenshot(path=test_output_dir / "01-lfg-calibrated.png")
+        page.goto("about:blank")
