@@ -227,6 +227,7 @@ class Station:
         self.auth: Authenticator | None = None
         self.queue: asyncio.Queue[Job] = asyncio.Queue(settings.jobs.queue_size)
         self._handover: asyncio.Queue[tuple[Job, Any, float]] = asyncio.Queue(1)
+        self._ahead = asyncio.Semaphore(1)
         self._tasks: list[asyncio.Task] = []
         self._teach_task: asyncio.Task | None = None
         self._teach_continue = asyncio.Event()
@@ -542,54 +543,68 @@ class Station:
 
     async def _acquire_loop(self) -> None:
         while True:
-            job = await self.queue.get()
-            if job.job_id not in self.in_flight:
-                continue  # aborted while queued
-            if self.sm.state in (State.ERROR, State.HALTED):
-                await self._finish(job, "Aborted", None, f"station in {self.sm.state.value}", {})
-                continue
-            self.in_flight[job.job_id] = "acquiring"
-            t_start = time.perf_counter()
-            job.timings_s["queued"] = time.time() - job.created_at
+            # One part may be acquired ahead of the one being processed, no more: the
+            # overlap the line needs, with at most two acquisitions in memory. The slot is
+            # taken before the job leaves the queue, so the queue bound stays exact.
+            await self._ahead.acquire()
+            handed_over = False
             try:
-                async with self._acquire_lock:
-                    if self.bench is not None and job.scene is not None:
-                        self.bench.place_part(job.scene)
-                    method = get_method(job.recipe.method)
-                    taught = await asyncio.to_thread(self.book.taught, job.recipe)
-                    acq = await asyncio.wait_for(
-                        method.acquire(self.context(taught), job.recipe),
-                        self.settings.jobs.acquisition_timeout_s)
-            except asyncio.CancelledError:
-                raise
-            except (StationError, TimeoutError, OSError) as exc:
-                if isinstance(exc, TimeoutError):
-                    exc = DeviceError(f"acquisition exceeded "
-                                      f"{self.settings.jobs.acquisition_timeout_s} s",
-                                      device="station", code="timeout")
-                elif isinstance(exc, OSError):
-                    exc = DeviceError(str(exc), device="station", code="os_error")
-                self.device_fault(exc, job.job_id)
-                await self._finish(job, "Failed", None, f"acquisition failed: {exc}",
-                                   {"error": exc.to_dict()})
-                await self._abort_queued(f"station entered Error: {exc}")
-                continue
-            except Exception as exc:  # a bug in a method: fail the job, keep the station
-                log.exception("acquisition of job %s crashed", job.job_id)
-                await self._finish(job, "Failed", None, f"acquisition crashed: {exc!r}", {})
-                continue
-            wall = time.perf_counter() - t_start
-            job.timings_s["acquisition"] = acq.timings_s.get("acquisition", wall)
-            job.timings_s["transfer"] = acq.timings_s.get("transfer", 0.0)
-            self.metrics.observe("acquisition", job.timings_s["acquisition"])
-            self._publish("AcquisitionDone", job_id=job.job_id, part_id=job.part_id,
-                          recipe_id=job.recipe.id, bytes=acq.nbytes)
-            self.in_flight[job.job_id] = "waiting for processing"
-            await self._handover.put((job, acq, time.perf_counter()))
+                job = await self.queue.get()
+                if job.job_id in self.in_flight:  # else: aborted while queued
+                    handed_over = await self._acquire_one(job)
+            finally:
+                if not handed_over:
+                    self._ahead.release()
+
+    async def _acquire_one(self, job: Job) -> bool:
+        """Acquire ``job``'s part and hand it to processing; False when the job ended here."""
+        if self.sm.state in (State.ERROR, State.HALTED):
+            await self._finish(job, "Aborted", None, f"station in {self.sm.state.value}", {})
+            return False
+        self.in_flight[job.job_id] = "acquiring"
+        t_start = time.perf_counter()
+        job.timings_s["queued"] = time.time() - job.created_at
+        try:
+            async with self._acquire_lock:
+                if self.bench is not None and job.scene is not None:
+                    self.bench.place_part(job.scene)
+                method = get_method(job.recipe.method)
+                taught = await asyncio.to_thread(self.book.taught, job.recipe)
+                acq = await asyncio.wait_for(
+                    method.acquire(self.context(taught), job.recipe),
+                    self.settings.jobs.acquisition_timeout_s)
+        except asyncio.CancelledError:
+            raise
+        except (StationError, TimeoutError, OSError) as exc:
+            if isinstance(exc, TimeoutError):
+                exc = DeviceError(f"acquisition exceeded "
+                                  f"{self.settings.jobs.acquisition_timeout_s} s",
+                                  device="station", code="timeout")
+            elif isinstance(exc, OSError):
+                exc = DeviceError(str(exc), device="station", code="os_error")
+            self.device_fault(exc, job.job_id)
+            await self._finish(job, "Failed", None, f"acquisition failed: {exc}",
+                               {"error": exc.to_dict()})
+            await self._abort_queued(f"station entered Error: {exc}")
+            return False
+        except Exception as exc:  # a bug in a method: fail the job, keep the station
+            log.exception("acquisition of job %s crashed", job.job_id)
+            await self._finish(job, "Failed", None, f"acquisition crashed: {exc!r}", {})
+            return False
+        wall = time.perf_counter() - t_start
+        job.timings_s["acquisition"] = acq.timings_s.get("acquisition", wall)
+        job.timings_s["transfer"] = acq.timings_s.get("transfer", 0.0)
+        self.metrics.observe("acquisition", job.timings_s["acquisition"])
+        self._publish("AcquisitionDone", job_id=job.job_id, part_id=job.part_id,
+                      recipe_id=job.recipe.id, bytes=acq.nbytes)
+        self.in_flight[job.job_id] = "waiting for processing"
+        self._handover.put_nowait((job, acq, time.perf_counter()))
+        return True
 
     async def _process_loop(self) -> None:
         while True:
             job, acq, _t = await self._handover.get()
+            self._ahead.release()  # the next part may be acquired while this one is processed
             self.in_flight[job.job_id] = "processing"
             try:
                 taught = self.book.taught(job.recipe)

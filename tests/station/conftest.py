@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import threading
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -59,6 +60,7 @@ class FakeScanner:
         self.scans = 0
         self.stops: list[bool] = []
         self.defect_at: tuple[int, int] | None = None
+        self.process_gate: threading.Event | None = None  # holds FakeMethod.process
 
     async def connect(self, timeout_s: float = 5.0) -> None:
         if self.broken:
@@ -94,11 +96,16 @@ class FakeMethod:
         return {}
 
     async def acquire(self, ctx, recipe) -> Acquisition:
-        img = await ctx.device("scanner").scan()
+        scanner = ctx.device("scanner")
+        img = await scanner.scan()
         x = np.arange(16) * 0.5
-        return Acquisition({"image": img}, x, x.copy(), timings_s={"acquisition": 0.0})
+        return Acquisition({"image": img}, x, x.copy(), timings_s={"acquisition": 0.0},
+                           meta={"gate": scanner.process_gate})
 
     def process(self, acq, taught, recipe) -> Processed:
+        gate = acq.meta.get("gate")
+        if gate is not None:
+            assert gate.wait(30), "test never released the processing gate"
         img = acq.data["image"]
         return Processed(img, acq.x_mm, acq.y_mm, np.ones(img.shape, bool))
 
