@@ -283,7 +283,7 @@
 
   // Recipe editor (JSON) — the server refuses roles below admin and the page shows why.
   async function loadRecipeJson() {
-    if (!S.recipe) { $("recipe-json").value = ""; return; }
+    if (!S.recipe) { $("recipe-json").value = ""; S.teachRecipe = null; return; }
     try {
       const r = await api("GET", `/api/v1/recipes/${encodeURIComponent(S.recipe)}`);
       S.teachRecipe = r;
