@@ -29,6 +29,7 @@ __all__ = [
     "angle_bin_tangents",
     "deflection_map",
     "deflection_map_multiplexed",
+    "illumination_bins",
     "illumination_pixels",
 ]
 
@@ -112,6 +113,66 @@ def illumination_pixels(
     out[..., 0] = pv[:, None]
     out[..., 1] = pu[None, :]
     return out
+
+
+def illumination_bins(
+    angular: tuple[int, int],
+    max_angle_deg: float,
+    *,
+    focal_length_mm: float,
+    pixel_mm: float,
+    axis_px: tuple[float, float],
+    display_shape: tuple[int, int],
+) -> np.ndarray:
+    """Angle bin of every display pixel: light all pixels of a bin to illuminate it whole.
+
+    A single display pixel per bin samples the illumination tangents sparsely when
+    a bin is wider than a pixel (``2 tan α_max / K > pixel_mm / f_L``): deflections
+    between the lit pixels would be missed. Lighting every pixel whose tangent
+    ``-δ / f_L`` falls into the bin integrates the bin like the scanner's detector
+    element does.
+
+    Parameters
+    ----------
+    angular : (J, K)
+    max_angle_deg : float
+    focal_length_mm, pixel_mm : float
+        Collimator focal length and display pixel pitch.
+    axis_px : (u, v)
+        Display coordinates where the optical axis meets the display.
+    display_shape : (V, U)
+
+    Returns
+    -------
+    ndarray of int32, shape (V, U)
+        ``j · K + k`` of the illumination tangent bin ``(t_j, t_k)`` each pixel
+        serves, ``-1`` for pixels beyond ``±tan α_max``.
+    """
+    if focal_length_mm <= 0 or pixel_mm <= 0:
+        raise ValueError(
+            f"focal_length_mm and pixel_mm must be positive, got {focal_length_mm}, {pixel_mm}"
+        )
+    n_j, n_k = angular
+    if n_j < 1 or n_k < 1:
+        raise ValueError(f"angular must be >= 1 bins per axis, got {angular}")
+    if not 0 < max_angle_deg < 90:
+        raise ValueError(f"max_angle_deg must lie in (0, 90), got {max_angle_deg}")
+    t_max = np.tan(np.radians(max_angle_deg))
+    n_v, n_u = display_shape
+    tu = -(np.arange(n_u) - axis_px[0]) * pixel_mm / focal_length_mm
+    tv = -(np.arange(n_v) - axis_px[1]) * pixel_mm / focal_length_mm
+    k = np.floor((tu + t_max) / (2 * t_max) * n_k).astype(np.int64)
+    j = np.floor((tv + t_max) / (2 * t_max) * n_j).astype(np.int64)
+    ok = (j[:, None] >= 0) & (j[:, None] < n_j) & (k[None, :] >= 0) & (k[None, :] < n_k)
+    labels = np.where(ok, j[:, None] * n_k + k[None, :], -1).astype(np.int32)
+    present = np.unique(labels[labels >= 0])
+    if present.size < n_j * n_k:
+        raise ValueError(
+            f"{n_j}x{n_k} bins over ±{max_angle_deg}° need tangents up to {t_max:.3f}, the "
+            f"display reaches {pixel_mm * max(n_u, n_v) / 2 / focal_length_mm:.3f} at "
+            f"{pixel_mm} mm/pixel and f_L {focal_length_mm} mm; lower max_angle_deg or the bins"
+        )
+    return labels
 
 
 def deflection_map(

@@ -14,10 +14,13 @@ Recipe ``acquisition`` keys (all optional): those of
 100), ``display_pixel_mm`` (default 1.0), ``multiplex`` (default true),
 ``distance`` ("cmd", "emd" or "euclidean").
 
-Design choice: the map is normalised by the brightest undeflected signal of the
-free field around the part (99.5th percentile of the centre-bin image), so it
-holds fractions of a beam like the scanner's and the same recipe thresholds
-mean the same; no teaching is needed.
+Design choices: every display pixel whose tangent falls into an angle bin is lit
+for that bin (:func:`pipeline.schlieren.illumination_bins`), so the bins are
+illuminated whole — one pixel per bin would sample the tangents sparsely and miss
+deflections between the lit pixels. The map is normalised by the brightest
+undeflected signal of the free field around the part (99.5th percentile of the
+centre-bin image), so it holds fractions of a beam like the scanner's and the
+same recipe thresholds mean the same.
 """
 
 from __future__ import annotations
@@ -77,12 +80,13 @@ class SchlierenCmdMethod:
         cam = await _camera(ctx, cp, "schlieren")
         lfg = await _lfg(ctx)
         display = tuple(lfg.info.display)
-        pixels = sch.illumination_pixels(
+        # Every display pixel of an angle bin is lit, so the bin is illuminated whole.
+        labels = sch.illumination_bins(
             sp.angular, sp.max_angle_deg, focal_length_mm=sp.collimator_focal_mm,
             pixel_mm=sp.display_pixel_mm,
             axis_px=((display[1] - 1) / 2.0, (display[0] - 1) / 2.0), display_shape=display,
-        ).reshape(-1, 2)
-        n_src = pixels.shape[0]
+        )
+        n_src = sp.angular[0] * sp.angular[1]
         patterns = mx.multiplex_patterns(n_src) if sp.multiplex else np.eye(n_src, dtype=bool)
         t0 = time.perf_counter()
         try:
@@ -90,7 +94,7 @@ class SchlierenCmdMethod:
             dark = await _snap(cam, cp)
             frames = []
             for row in patterns:
-                await lfg.set_pixels(pixels[row].astype(np.int64))
+                await lfg.set_pixels(np.isin(labels, np.flatnonzero(row)))
                 frames.append(await _snap(cam, cp))
         finally:
             await lfg.clear()

@@ -78,3 +78,22 @@ def test_validation():
         sch.deflection_map_multiplexed(np.zeros((4, 4, 4)), (3, 3))
     with pytest.raises(ValueError, match="max_angle_deg"):
         sch.angle_bin_tangents(3, 95.0)
+
+
+def test_illumination_bins_cover_each_bin_whole():
+    labels = sch.illumination_bins((3, 5), 10.0, focal_length_mm=100.0, pixel_mm=0.5,
+                                   axis_px=(50.0, 40.0), display_shape=(100, 100))
+    assert labels.shape == (100, 100)
+    # Every bin has a block of pixels; the centre bin holds the axis pixel.
+    counts = np.bincount(labels[labels >= 0], minlength=15)
+    assert counts.min() > 100 and labels[40, 50] == 1 * 5 + 2
+    # The tangent -δ/f of every lit pixel lies inside its bin.
+    t = np.tan(np.radians(10.0))
+    edges = np.linspace(-t, t, 6)
+    v, u = np.nonzero(labels >= 0)
+    tu = -(u - 50.0) * 0.5 / 100.0
+    k = labels[v, u] % 5
+    assert np.all((tu >= edges[k]) & (tu < edges[k + 1]))
+    with pytest.raises(ValueError, match="lower max_angle_deg"):
+        sch.illumination_bins((3, 3), 40.0, focal_length_mm=100.0, pixel_mm=0.5,
+                              axis_px=(50.0, 40.0), display_shape=(100, 100))

@@ -28,13 +28,13 @@ def renders():
     return sim.render_camera(base, "schlieren"), sim.render_scanner(base)
 
 
-def _pixels(render):
+def _bins(render):
     em = render.emitter
     rows, cols = render.emitter_shape
-    return sch.illumination_pixels((J, K), MAX_DEG, focal_length_mm=em["focal_mm"],
-                                   pixel_mm=em["pixel_mm"],
-                                   axis_px=((cols - 1) / 2, (rows - 1) / 2),
-                                   display_shape=(rows, cols)).reshape(-1, 2)
+    return sch.illumination_bins((J, K), MAX_DEG, focal_length_mm=em["focal_mm"],
+                                 pixel_mm=em["pixel_mm"],
+                                 axis_px=((cols - 1) / 2, (rows - 1) / 2),
+                                 display_shape=(rows, cols))
 
 
 def _mean_tangents(a):
@@ -46,13 +46,11 @@ def _mean_tangents(a):
 
 def test_schlieren_map_agrees_with_the_scanner_map(renders):
     cam, scan = renders
-    px = _pixels(cam)
-    images = []
-    for v, u in px:
-        pattern = np.zeros(cam.emitter_shape, np.float32)
-        pattern[v, u] = 1.0
-        images.append(cam.image(pattern))
-    images = np.array(images).reshape(J, K, *cam.image_shape)
+    labels = _bins(cam)
+    # Every display pixel of a bin lit: the bin is illuminated whole, like a
+    # scanner's detector element integrates it.
+    images = np.array([cam.image((labels == q).astype(np.float32)) for q in range(J * K)])
+    images = images.reshape(J, K, *cam.image_shape)
     a = sch.deflection_map(images, flat=float(np.percentile(images[J // 2, K // 2], 99.5)))
     b = scan.deflection_map
     assert a.shape == b.shape
@@ -73,26 +71,17 @@ def test_schlieren_map_agrees_with_the_scanner_map(renders):
 
 def test_multiplexed_schlieren_equals_single_angle_and_gains_snr(renders):
     cam, _ = renders
-    px = _pixels(cam)
-    n_src = px.shape[0]
+    labels = _bins(cam)
+    n_src = J * K
     frames = Frames(cam, seed=0)
     dark = frames.snap(np.zeros(cam.emitter_shape, bool))
-    singles = []
-    for v, u in px:
-        p = np.zeros(cam.emitter_shape, bool)
-        p[v, u] = True
-        singles.append(frames.snap(p))
-    singles = np.array(singles)
-    mux = []
-    for row in mx.multiplex_patterns(n_src):
-        p = np.zeros(cam.emitter_shape, bool)
-        p[px[row, 0], px[row, 1]] = True
-        mux.append(frames.snap(p))
+    singles = np.array([frames.snap(labels == q) for q in range(n_src)])
+    mux = [frames.snap(np.isin(labels, np.flatnonzero(row)))
+           for row in mx.multiplex_patterns(n_src)]
     a_one = sch.deflection_map(singles.reshape(J, K, *cam.image_shape), dark=dark)
     a_mux = sch.deflection_map_multiplexed(np.array(mux), (J, K), dark=dark)
-    truth = np.array([cam.image(np.eye(1, cam.transport.shape[1], v * cam.emitter_shape[1] + u,
-                                       dtype=np.float32).reshape(cam.emitter_shape))
-                      for v, u in px]).reshape(J, K, *cam.image_shape) * 3000.0
+    truth = np.array([cam.image((labels == q).astype(np.float32)) for q in range(n_src)])
+    truth = truth.reshape(J, K, *cam.image_shape) * 3000.0
     a_true = sch.deflection_map(truth)
     err_one = np.sqrt(np.mean((a_one - a_true) ** 2))
     err_mux = np.sqrt(np.mean((a_mux - a_true) ** 2))
