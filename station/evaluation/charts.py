@@ -28,8 +28,13 @@ __all__ = ["accuracy_speed", "roc", "stability"]
 _MARKERS = "osD^v<>pPXh*"
 
 
+_COLOURS = {"cmd": "C0", "emd": "C1", "euclidean": "C2", "psd": "C3", "brightfield": "C4",
+            "collimated": "C5", "schlieren-cmd": "C6", "inverse-lf": "C7", "ltm-count": "C8",
+            "ltm-width": "C9"}
+
+
 def _family_of(method: str) -> str:
-    return {"cmd": "C0", "emd": "C1", "euclidean": "C2", "psd": "C3"}.get(method, "C4")
+    return _COLOURS.get(method, "k")
 
 
 def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None,
@@ -38,7 +43,7 @@ def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None
     rows = [r for r in acc["rows"] if r["process_s_median"]]
     family = family or (rows[0]["family"] if rows else "")
     rows = [r for r in rows if r["family"] == family]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 4.4))
     for i, r in enumerate(rows):
         t = r["process_s_median"] * 1e3
         kw = {"marker": _MARKERS[i % len(_MARKERS)], "color": _family_of(r["method"]),
@@ -58,9 +63,12 @@ def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None
         ax.set_xscale("log")
         ax.set_xlabel("processing time per part [ms] (log)")
         ax.grid(True, which="both", alpha=0.3)
-    axes[1].legend(fontsize=7, loc="best")
+    handles, labels = axes[1].get_legend_handles_labels()
+    if not handles:
+        handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="center right", frameon=False)
     fig.suptitle(f"Accuracy against speed — family '{family}' ({acc['suite']} suite)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.84, 1))
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path

@@ -80,11 +80,13 @@ def accuracy_markdown(acc: dict[str, Any]) -> str:
             for d in p["defects"]:
                 defects.append((p["part"], d["name"], d["kind"]))
         if defects:
-            lines += ["| part · defect (kind) | " + " | ".join(r["variant"] for r in rows) + " |",
-                      "|---|" + "---:|" * len(rows)]
-            for part, name, kind in defects:
+            # One row per method, one column per defect: tables stay readable with many methods.
+            lines += ["| CNR per defect | " + " | ".join(f"{name} ({kind})"
+                                                   for _, name, kind in defects) + " |",
+                      "|---|" + "---:|" * len(defects)]
+            for r in rows:
                 cells = []
-                for r in rows:
+                for part, name, kind in defects:
                     d = next((d for p in r["parts"] if p["part"] == part
                               for d in p["defects"] if d["name"] == name), None)
                     if d is None:
@@ -95,7 +97,9 @@ def accuracy_markdown(acc: dict[str, Any]) -> str:
                         cells.append("n/a" + ("" if d["found"] else " ✗"))
                     else:
                         cells.append(_cnr(d["cnr"]) + ("" if d["found"] else " ✗"))
-                lines.append(f"| {part} · {name} ({kind}) | " + " | ".join(cells) + " |")
+                lines.append(f"| {r['variant']} | " + " | ".join(cells) + " |")
+            parts = ", ".join(dict.fromkeys(f"`{p}`" for p, _, _ in defects))
+            lines += ["", f"Parts: {parts}."]
             lines += ["", "✗: not detected by the decide step; n/a: no defect-free ring "
                       "inside the judged area around it. A whole-part defect (`ior_shift`) has "
                       "no CNR: NOK = rejected, OK (missed) = passed.", ""]

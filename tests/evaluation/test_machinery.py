@@ -101,7 +101,7 @@ def test_breakdown_is_relative_to_nominal():
 
 def test_report_and_charts_from_a_run(small_accuracy, tmp_path):
     md = report.accuracy_markdown(small_accuracy)
-    assert "| CMD |" in md and "lens-grey-absorber · grey-absorber" in md
+    assert "| CMD |" in md and "grey-absorber (absorber)" in md
     thesis = report.thesis_markdown(small_accuracy)
     assert "6.1.3.1" in thesis and "4.87" in thesis
     report.write_json(tmp_path / "a.json", small_accuracy)
