@@ -31,6 +31,8 @@ async def test_calibration_through_the_api_recovers_the_central_pixels(tmp_path)
         r = await c.get("/api/v1/calibration/lfg")
         assert r.status_code == 200 and r.json()["calibration"] is None
         assert (await c.get("/api/v1/calibration/lfg/data")).status_code == 404
+        assert (await c.get("/api/v1/calibration/lfg/pixel",
+                            params={"x_mm": 0, "y_mm": 0})).status_code == 404
         r = await c.post("/api/v1/calibration/lfg", params={"wait": "true"},
                          json={"exposure_us": 8000.0})
         assert r.status_code == 200, r.text
@@ -43,6 +45,15 @@ async def test_calibration_through_the_api_recovers_the_central_pixels(tmp_path)
         assert progress[-1]["done"] == progress[-1]["total"] == summary["images"]
         assert any(e["type"] == "LfgCalibrated" for e in events)
         record = (await c.get("/api/v1/calibration/lfg/data")).json()
+        # f_LF for a ray from the camera's centre: the centre lens's central pixel, and
+        # two display pixels further for a beam tilted by -atan(2 · 0.065 / 3).
+        ray = (await c.get("/api/v1/calibration/lfg/pixel",
+                           params={"x_mm": 0.0, "y_mm": 0.0})).json()
+        tilt = float(np.degrees(np.arctan(-2 * 0.065 / 3.0)))
+        tilted = (await c.get("/api/v1/calibration/lfg/pixel",
+                              params={"x_mm": 0.0, "y_mm": 0.0, "theta_deg": tilt})).json()
+        assert ray["ok"] and tilted["ok"]
+        assert tilted["pixel"] == [ray["pixel"][0], ray["pixel"][1] + 2]
     # Stored with the station's data: a restart sees it.
     app2 = create_app(_settings_again(tmp_path))
     async with client_for(app2) as c:

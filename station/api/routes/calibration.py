@@ -7,7 +7,8 @@ empty field and assigns the central pixels to the microlenses (Fig. 3.4);
 (``<var_dir>/calibration/lfg.json``, written atomically, audited) and survives
 restarts; ``GET /api/v1/calibration/lfg`` returns its summary and the state of a
 running calibration, ``GET /api/v1/calibration/lfg/data`` the whole record
-(central pixels per lens, the camera-to-display map) for ``f_LF`` (Eq. 3.6).
+(central pixels per lens, the camera-to-display map), and
+``GET /api/v1/calibration/lfg/pixel`` evaluates ``f_LF`` (Eq. 3.6) for one ray.
 
 Design choice: the running task and its progress live on ``app.state`` (one per
 app, no module globals); the calibration takes the station's acquisition lock
@@ -168,3 +169,24 @@ async def get_calibration_data(station: StationDep, caller: Operator) -> dict:
         raise NotFoundError("the light-field generator has not been calibrated", device="lfg",
                             hint="POST /api/v1/calibration/lfg with an empty field")
     return record
+
+
+@router.get("/lfg/pixel", operation_id="lfg_pixel_for_ray")
+async def pixel_for_ray(
+    station: StationDep, caller: Operator,
+    x_mm: float = Query(..., description="ray origin x in the generator plane (camera frame)"),
+    y_mm: float = Query(..., description="ray origin y"),
+    theta_deg: float = Query(0.0, gt=-90, lt=90, description="direction: tan θ = dx/dz"),
+    phi_deg: float = Query(0.0, gt=-90, lt=90, description="direction: tan φ = dy/dz"),
+) -> dict:
+    """``f_LF(x, y, θ, φ)`` (Eq. 3.6): the display pixel ``[v, u]`` that emits the ray, or
+    ``ok: false`` when its microlens is unusable or the angle needs a neighbour's lens."""
+    from pipeline.lfg_calibration import LfgCalibration, f_lf
+
+    record = await asyncio.to_thread(_load, station)
+    if record is None:
+        raise NotFoundError("the light-field generator has not been calibrated", device="lfg",
+                            hint="POST /api/v1/calibration/lfg with an empty field")
+    cal = LfgCalibration.from_dict(record)
+    px, ok = f_lf(cal, x_mm, y_mm, theta_deg, phi_deg)
+    return {"pixel": [int(px[0]), int(px[1])], "ok": bool(ok)}
