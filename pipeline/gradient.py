@@ -45,9 +45,13 @@ CmdMethod = Literal["auto", "quadratic", "sat", "fastcmd"]
 # but W (n^2 floats) and its one-off factorisation (~1 s at 40 x 40) grow
 # quadratically, so above 40 x 40 the memory-free SAT form is chosen.
 _SAT_ABOVE_BINS = 1600
-# Rows per matrix product: large enough that BLAS runs at full speed and the
-# two recomputed halo rows per chunk are cheap, small enough to stay in memory.
-_CHUNK_BYTES = 32 << 20
+# Buffer per chunk of rows (never more than the input's size). Few, large
+# chunks: every chunk is two parallel regions (BLAS, numba), and on a busy
+# machine each region can wait a scheduler time slice for a descheduled
+# thread; measured at 1210 x 1210 x 9 x 9 under load, 2 MiB chunks took 4-9 s,
+# 32 MiB 0.24-0.9 s, 128 MiB 0.2-0.7 s. The two halo rows per chunk are
+# recomputed, which is negligible at this size.
+_CHUNK_BYTES = 128 << 20
 
 
 @njit(cache=True, nogil=True, parallel=True)
