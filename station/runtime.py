@@ -650,6 +650,8 @@ class Station:
         t0 = time.perf_counter()
         content = {"verdict": verdict, "reason": reason, "defects": [], **content}
         content["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
+        # Trigger → result stored (the commit below adds a few ms more).
+        content["timings_s"]["total"] = round(time.time() - job.created_at, 6)
         await asyncio.to_thread(self.store.finish_job, job.job_id, state, verdict, reason,
                                 content)
         job.timings_s["persistence"] = job.timings_s.get("persistence", 0.0) + (

@@ -37,8 +37,10 @@ async def test_cycle_state_machine_and_result(mock_settings):
         assert content["verdict"] == "NOK"
         assert content["defects"][0]["center_mm"] == [3.25, 2.25]
         assert content["defects"][0]["area_mm2"] == 1.0
-        assert set(content["timings_s"]) >= {"acquisition", "transfer", "processing",
-                                             "persistence"}
+        timings = content["timings_s"]
+        assert set(timings) >= {"queued", "acquisition", "transfer", "processing",
+                                "persistence", "total"}
+        assert timings["total"] >= timings["processing"] + timings["persistence"]
         c.scanner.defect_at = None
         r = await c.post("/api/v1/jobs", json={"part_id": "p2", "recipe_id": "fake"})
         res = await wait_result(c, r.json()["job_id"])
