@@ -398,12 +398,15 @@ class Station:
     async def halt(self, who: str) -> None:
         self.sm.require("halt")
         self._stop_continuous()
+        old = self.sm.state.value
+        # Halted first: an acquisition the stop below interrupts then ends as Aborted,
+        # not as a device fault.
+        self.sm.to(State.HALTED, f"halted by {who}")
         await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
                              return_exceptions=True)
         await self._abort_queued("station halted")
-        await asyncio.to_thread(self.store.audit, who, "system.halt", "system",
-                                self.sm.state.value, State.HALTED.value)
-        self.sm.to(State.HALTED, f"halted by {who}")
+        await asyncio.to_thread(self.store.audit, who, "system.halt", "system", old,
+                                State.HALTED.value)
 
     async def reset(self, who: str) -> None:
         """Leave Error/Halted: reconnect faulted devices; stay in Error while one still fails."""
@@ -576,6 +579,10 @@ class Station:
         except asyncio.CancelledError:
             raise
         except (StationError, TimeoutError, OSError) as exc:
+            if self.sm.state is State.HALTED:
+                await self._finish(job, "Aborted", None,
+                                   f"station halted during the acquisition ({exc})", {})
+                return False
             if isinstance(exc, TimeoutError):
                 exc = DeviceError(f"acquisition exceeded "
                                   f"{self.settings.jobs.acquisition_timeout_s} s",

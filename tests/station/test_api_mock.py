@@ -391,3 +391,22 @@ async def test_next_acquisition_overlaps_current_processing(mock_settings):
         scanner.process_gate.set()
         for job_id in ids:
             assert (await wait_result(c, job_id))["result_state"] == "Completed"
+
+
+async def test_halt_during_acquisition_aborts_the_job_not_error(mock_settings):
+    scanner = FakeScanner()
+    scanner.gate = asyncio.Event()
+    async with mock_station(mock_settings(), scanner) as c:
+        await prepare(c)
+        r = await c.post("/api/v1/jobs", json={"part_id": "h", "recipe_id": "fake"})
+        job_id = r.json()["job_id"]
+        await asyncio.sleep(0.05)
+        assert (await c.get("/api/v1/system")).json()["in_flight"][job_id] == "acquiring"
+        scanner.fault = "scan stopped"  # what a device does when told to stop mid-scan
+        halt = await c.post("/api/v1/system/halt")
+        assert halt.status_code == 200
+        scanner.gate.set()
+        res = await wait_result(c, job_id)
+        assert res["result_state"] == "Aborted" and "halted" in res["content"]["reason"]
+        system = (await c.get("/api/v1/system")).json()
+        assert system["state"] == "Halted" and system["conditions"] == []
