@@ -137,7 +137,8 @@ async def inspect_scene(
     recipe_id: str | None = None, recipes_dir: Path | None = None,
     scenes_dir: Path | None = None, seed: int = 0,
 ) -> dict[str, Any]:
-    """Inspect one simulated part as the daemon would; returns the ARCHITECTURE.md JSON."""
+    """Inspect one simulated part as the daemon would; returns exactly the JSON object of
+    ARCHITECTURE.md ("CLI": verdict, reason, defects, truth with CNR and detected, timings)."""
     from pipeline import metrics
     from sim.bench import SimBench
     from station.methods import MethodContext, get_method
@@ -156,6 +157,7 @@ async def inspect_scene(
             "reference": reference, "parts": tuple(f"{reference}#{k}" for k in range(1, n + 1))})
         recipe = recipe.model_copy(update={"teach": teach})
     m = get_method(method)
+    _progress(f"recipe {recipe.id} v{recipe.version} ({recipe.method})")
     kinds = tuple(m.devices)
     timings: dict[str, float] = {}
     async with SimBench(scenes_dir=scenes_dir, seed=seed, devices=kinds or ("scanner",)) as bench:
@@ -188,7 +190,7 @@ async def inspect_scene(
         cnrs = metrics.cnr_of_defects(processed.score, masks, valid_mask=processed.mask)
         match = metrics.match_detections(decision.labels, masks)
         for t, c, hit in zip(truths, cnrs, match.detected, strict=True):
-            truth_out.append({"kind": t.kind, "name": t.name,
+            truth_out.append({"kind": t.kind,
                               "center_mm": [round(float(v), 4) for v in t.center_mm],
                               "cnr": None if c != c else round(float(c), 3),
                               "detected": bool(hit)})
@@ -199,7 +201,6 @@ async def inspect_scene(
                     for d in decision.defects],
         "truth": truth_out,
         "timings_s": {k: round(v, 6) for k, v in timings.items()},
-        "recipe": {"id": recipe.id, "version": recipe.version, "method": recipe.method},
     }
 
 

@@ -116,10 +116,11 @@ def test_cli_inspect_json(sim_settings, capsys):
                "--recipes-dir", str(s.recipes_dir), "--scenes-dir", str(s.scenes_dir), "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) >= {"verdict", "reason", "defects", "truth", "timings_s"}
+    assert set(out) == {"verdict", "reason", "defects", "truth", "timings_s"}
     assert out["verdict"] == "NOK"
     assert set(out["defects"][0]) == {"center_mm", "area_mm2", "grade_mm", "score"}
     (truth,) = out["truth"]
+    assert set(truth) == {"kind", "center_mm", "cnr", "detected"}
     assert truth["kind"] == "bubble" and truth["detected"] is True and truth["cnr"] >= 5
     assert {"acquisition", "transfer", "processing"} <= set(out["timings_s"])
 
