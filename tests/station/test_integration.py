@@ -149,3 +149,11 @@ async def test_admin_token_generated_once(tmp_path, fake_method, capsys, monkeyp
     err = capsys.readouterr().err
     assert err.count("generated admin token") == 1 and token in err
     assert (tmp_path / "var" / "admin_token").stat().st_mode & 0o077 == 0
+
+
+def test_cli_serve_refuses_bad_settings(tmp_path, capsys):
+    bad = tmp_path / "station.yaml"
+    bad.write_text("mode: simulatr\n")
+    assert main(["serve", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "mode: Input should be 'simulator' or 'hardware'" in err and str(bad) in err
