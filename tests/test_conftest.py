@@ -1,6 +1,6 @@
 import asyncio
 
-from conftest import cancel_leaked_tasks
+from tests.conftest import cancel_leaked_tasks
 
 from drivers.errors import DeviceTimeoutError, StationError
 
