@@ -40,12 +40,12 @@ def _family_of(method: str) -> str:
 def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None,
                    dpi: int = 100) -> Path:
     """CNR and recall against processing time (log axis) for one family (default: first)."""
-    rows = [r for r in acc["rows"] if r["process_s_median"]]
+    rows = [r for r in acc["rows"] if r.get("process_s_min")]
     family = family or (rows[0]["family"] if rows else "")
     rows = [r for r in rows if r["family"] == family]
     fig, axes = plt.subplots(1, 2, figsize=(12.5, 4.4))
     for i, r in enumerate(rows):
-        t = r["process_s_median"] * 1e3
+        t = r["process_s_min"] * 1e3  # best of the parts: least disturbed by other load
         kw = {"marker": _MARKERS[i % len(_MARKERS)], "color": _family_of(r["method"]),
               "linestyle": "none", "markersize": 8, "label": r["variant"]}
         if r["cnr_median"] is not None:
@@ -61,7 +61,7 @@ def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None
     axes[1].set_ylim(-5, 105)
     for ax in axes:
         ax.set_xscale("log")
-        ax.set_xlabel("processing time per part [ms] (log)")
+        ax.set_xlabel("processing time per part, best of the parts [ms] (log)")
         ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[1].get_legend_handles_labels()
     if not handles:

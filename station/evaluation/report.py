@@ -57,20 +57,23 @@ def accuracy_markdown(acc: dict[str, Any]) -> str:
     lines = [f"Suite `{acc['suite']}` ({acc.get('description', '')}). Acquisition: "
              + "; ".join(how or ["none"]) + f". Noise model: {acc['noise_model']}.", "",
              f"CNR in **bold** meets the Rose criterion (≥ {ROSE_CNR:g}). Processing = "
-             "median wall time of the method's `process` per part (acquisition, decide and "
-             "metrics excluded). False rejects: NOK verdicts on the lot's defect-free parts.", ""]
+             "wall time of the method's `process` per part, best and median over the family's "
+             "parts (acquisition, decide and metrics excluded; on a shared machine the best "
+             "is the cleaner figure). False rejects: NOK verdicts on the lot's defect-free "
+             "parts.", ""]
     families = list(dict.fromkeys(r["family"] for r in acc["rows"]))
     for fam in families:
         rows = [r for r in acc["rows"] if r["family"] == fam]
         lot = rows[0]["lot_parts"] if rows else 0
         lines += [f"**Family `{fam}`** (lot of {lot} defect-free parts)", "",
-                  "| method | processing ms | median CNR | defects ≥ Rose | recall | "
+                  "| method | processing ms best / median | median CNR | defects ≥ Rose | recall | "
                   "false det./part | false rejects | pixel AUC |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for r in rows:
             auc = r["roc"]["auc"] if r.get("roc") else None
             lines.append(
-                f"| {r['variant']} | {_ms(r['process_s_median'])} | {_cnr(r['cnr_median'])} | "
+                f"| {r['variant']} | {_ms(r['process_s_min'])} / {_ms(r['process_s_median'])} | "
+                f"{_cnr(r['cnr_median'])} | "
                 f"{_pct(r['rose_fraction'])} | {_pct(r['recall'])} | "
                 f"{_f(r['false_detections_per_part'])} | {_pct(r['false_reject_rate'])} | "
                 f"{_f(auc, 3)} |")

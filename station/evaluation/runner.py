@@ -162,9 +162,10 @@ class VariantRunner:
 
     def _float64(self, acq: Acquisition, processed: Processed, elapsed: float,
                  ) -> tuple[Processed, float]:
-        # The station's deflection-map methods convert to float32; the float64 variant
-        # swaps the gradient kernel for one on float64 input and accounts its time in
-        # place of the float32 kernel's, both measured on this part.
+        # The station's deflection-map methods run the gradient on the raw counts (float32
+        # work); the float64 variant swaps that kernel for one on float64 beam-power
+        # fractions (the same score: the distances are homogeneous in their inputs) and
+        # accounts its time in place of the method's kernel, both measured on this part.
         from pipeline.gradient import deflection_gradient
 
         counts = acq.data.get("deflection_map")
@@ -173,15 +174,14 @@ class VariantRunner:
                              "deflection-map methods only")
         scale = 1.0 / ((1 << int(acq.meta.get("bit_depth", 12))) - 1)
         t0 = time.perf_counter()
-        deflection_gradient(counts.astype(np.float32) * np.float32(scale),
-                            distance=self.method.distance)
-        t32 = time.perf_counter() - t0
+        deflection_gradient(counts, distance=self.method.distance)
+        t_method = time.perf_counter() - t0
         t0 = time.perf_counter()
         score = deflection_gradient(counts.astype(np.float64) * scale,
                                     distance=self.method.distance)
         t64 = time.perf_counter() - t0
         processed.score = score
-        return processed, max(elapsed - t32, 0.0) + t64
+        return processed, max(elapsed - t_method, 0.0) + t64
 
     # ------------------------------------------------------------------ teach
     async def teach(self, progress: Progress = _quiet) -> None:

@@ -135,3 +135,15 @@ sweeps:
                  "-q"]) == 0
     assert "**shift_x_mm**" in capsys.readouterr().out
     assert (tmp_path / "stability.png").is_file()
+
+
+def test_runs_are_deterministic_except_timings(small_suite, small_accuracy):
+    from station.evaluation.runner import run_accuracy
+
+    def strip(acc):
+        return [{k: v for k, v in r.items() if not k.startswith("process_s")}
+                | {"parts": [{k: v for k, v in p.items() if k != "process_s"}
+                             for p in r["parts"]]} for r in acc["rows"]]
+
+    again = run_accuracy(small_suite.model_copy(update={"variants": small_suite.variants[:1]}))
+    assert strip(again) == strip(small_accuracy)[:1]
