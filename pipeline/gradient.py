@@ -147,9 +147,10 @@ def _cmd_quadratic(arr: np.ndarray, out: np.ndarray) -> None:
     w = cmd_factor(J, K, work)
     convert = arr.dtype != work
     # Buffers per row: y, plus the converted input for integer maps. Keep
-    # them (halo rows included) within the input's size and _CHUNK_BYTES.
+    # them (halo rows included) within half the input's size and _CHUNK_BYTES,
+    # so that with the (M, N) result the extra memory stays below the input's.
     row_bytes = N * n * np.dtype(work).itemsize * (2 if convert else 1)
-    budget = min(_CHUNK_BYTES, arr.nbytes)
+    budget = min(_CHUNK_BYTES, arr.nbytes // 2)
     rows = int(max(1, min(M - 2, budget // row_bytes - 2)))
     y = np.empty((rows + 2, N, n), dtype=work)
     x_buf = np.empty((rows + 2, N, n), dtype=work) if convert else None

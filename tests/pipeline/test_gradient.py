@@ -194,4 +194,5 @@ def test_cmd_extra_memory_stays_within_input_size(dtype):
         peak = tracemalloc.get_traced_memory()[1] - base
     finally:
         tracemalloc.stop()
-    assert peak <= a.nbytes + out.nbytes + 64 * 1024
+    assert out.shape == (60, 50)
+    assert peak <= a.nbytes
