@@ -52,8 +52,8 @@ def accuracy_markdown(acc: dict[str, Any]) -> str:
                    "devices' own noise function (bit-identical to a scan through the "
                    "ScannerSimulator, tested)")
     if devices:
-        how.append("camera and light-field-generator methods through their own teach/acquire "
-                   "against the simulated camera and LFG (sim.devices; the camera's noise model)")
+        how.append(", ".join(devices) + " through their own teach/acquire against the "
+                   "simulated devices (sim.devices, with their noise models)")
     lines = [f"Suite `{acc['suite']}` ({acc.get('description', '')}). Acquisition: "
              + "; ".join(how or ["none"]) + f". Noise model: {acc['noise_model']}.", "",
              f"CNR in **bold** meets the Rose criterion (≥ {ROSE_CNR:g}). Processing = "
