@@ -349,8 +349,8 @@ def _rank(v: np.ndarray) -> np.ndarray:
 
 async def run_variant(suite: Suite, family: Family, variant: Variant, acquirer: Acquirer,
                       *, acquire_mode: str = "direct", progress: Progress = _quiet,
-                      ) -> tuple[dict[str, Any], VariantRunner | None]:
-    """Teach and evaluate one variant on one family; the runner is kept for sweeps."""
+                      ) -> dict[str, Any]:
+    """Teach and evaluate one variant on one family: its row of the accuracy result."""
     method = get_method(variant.method)
     direct = acquire_mode == "direct" and variant.method in DIRECT_METHODS
     session = None if direct else DeviceSession(method, suite.noise, family.good_scene(),
@@ -379,21 +379,19 @@ async def run_variant(suite: Suite, family: Family, variant: Variant, acquirer: 
         row["roc"] = roc_curve(np.concatenate(pos), np.concatenate(neg), suite.roc_points) \
             if pos and neg else None
         row["acquired"] = "direct" if direct else "devices"
-        return row, (runner if direct else None)
+        return row
     finally:
         if session is not None:
             await session.__aexit__(None, None, None)
 
 
 async def run_accuracy_async(suite: Suite, *, acquire_mode: str = "direct",
-                             progress: Progress = _quiet, keep_runners: bool = False,
-                             ) -> dict[str, Any]:
+                             progress: Progress = _quiet) -> dict[str, Any]:
     """The accuracy-against-speed results of ``suite`` as one JSON-ready dict."""
     acquirer = Acquirer(suite.noise)
     known = set(method_names())
     rows: list[dict[str, Any]] = []
     missing: list[dict[str, str]] = []
-    runners: dict[tuple[str, str], VariantRunner] = {}
     t0 = time.perf_counter()
     for family in suite.families:
         for variant in suite.variants_for(family.name):
@@ -403,8 +401,8 @@ async def run_accuracy_async(suite: Suite, *, acquire_mode: str = "direct",
                                 "why": "method not registered in station.methods"})
                 continue
             try:
-                row, runner = await run_variant(suite, family, variant, acquirer,
-                                                acquire_mode=acquire_mode, progress=progress)
+                row = await run_variant(suite, family, variant, acquirer,
+                                        acquire_mode=acquire_mode, progress=progress)
             except (ValueError, NotImplementedError, StationError) as exc:
                 # e.g. the bench cannot simulate a device the method needs: report, go on
                 missing.append({"variant": variant.label, "method": variant.method,
@@ -412,16 +410,12 @@ async def run_accuracy_async(suite: Suite, *, acquire_mode: str = "direct",
                 progress(f"{family.name} · {variant.label} · unavailable: {exc}")
                 continue
             rows.append(row)
-            if keep_runners and runner is not None:
-                runners[(family.name, variant.label)] = runner
     out = {
         "suite": suite.name, "description": suite.description, "seed": suite.seed,
         "noise_model": suite.noise.describe(), "acquire_mode": acquire_mode,
         "rows": rows, "missing": missing, "wall_s": time.perf_counter() - t0,
         "render_s": acquirer.render_s,
     }
-    if keep_runners:
-        out["_runners"] = runners
     return out
 
 
