@@ -105,9 +105,27 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
     ) = ws
     n = J * K
     for u in range(n):
-        pi[u] = 0
         for d in range(4):
             flow[u, d] = 0.0
+    # Phase 1 without a search: with potentials 0 on the sources and 1
+    # elsewhere (what Dijkstra would set, all reduced costs >= 0), the
+    # admissible paths of length 1 are the moves from a source to an adjacent
+    # deficit; push them greedily. Re-routings through these moves are left
+    # to the next phase, which then starts at distance 0.
+    for u in range(n):
+        pi[u] = 0 if excess[u] > _EPS else 1
+    for u in range(n):
+        if excess[u] <= _EPS:
+            continue
+        for d in range(4):
+            v = nbr[u, d]
+            if v >= 0 and excess[v] < -_EPS:
+                delta = min(excess[u], -excess[v])
+                flow[u, d] += delta
+                excess[u] -= delta
+                excess[v] += delta
+                if excess[u] <= _EPS:
+                    break
     while True:
         # --- Dijkstra from every remaining source, stop at the first deficit
         # node. Reduced costs are small non-negative integers, so a circular
