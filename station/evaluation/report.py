@@ -38,6 +38,10 @@ def _ms(x: float | None) -> str:
     return f"{x * 1e3:.2f}" if x < 0.1 else f"{x * 1e3:.0f}"
 
 
+def _range(values: list[float]) -> str:
+    return f"{min(values):g}–{max(values):g}" if values else ""
+
+
 def _pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.0f} %"
 
@@ -150,6 +154,31 @@ def stability_markdown(stab: dict[str, Any]) -> str:
     lines = [f"Suite `{stab['suite']}`; noise model: {stab['noise_model']}. Breakdown: "
              f"{stab['breakdown_rule']}. Cells: false-reject rate · median CNR of the part's "
              "defects (for `ior_rel` the rate is the *reject* rate: rejecting is right).", ""]
+    sweeps = [sw for sw in stab["sweeps"] if sw["curves"]]
+    variants = list(dict.fromkeys(c["variant"] for sw in sweeps for c in sw["curves"]))
+    if sweeps:
+        # Summary first: where each method breaks, one column per perturbation.
+        lines += ["**Breakdown points** (first value that breaks the method; – none in the "
+                  "range — a method that reveals nothing at nominal cannot lose it, so read "
+                  "this with the accuracy table; for `ior_rel` the value from which it "
+                  "rejects)", "",
+                  "| method | " + " | ".join(f"{sw['parameter']} ({_range(sw['values'])})"
+                                            for sw in sweeps) + " |",
+                  "|---|" + "---:|" * len(sweeps)]
+        for v in variants:
+            cells = []
+            for sw in sweeps:
+                c = next((c for c in sw["curves"] if c["variant"] == v), None)
+                if c is None:
+                    cells.append("n/a")
+                elif sw["parameter"] == "ior_rel":
+                    first = next((p["value"] for p in c["points"]
+                                  if p["reject_rate"] > 0.5), None)
+                    cells.append("blind" if first is None else f"rejects from {first:g}")
+                else:
+                    cells.append(f"{c['breakdown']['value']:g}" if c["breakdown"] else "–")
+            lines.append(f"| {v} | " + " | ".join(cells) + " |")
+        lines.append("")
     for sw in stab["sweeps"]:
         if not sw["curves"]:
             continue

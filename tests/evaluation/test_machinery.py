@@ -133,7 +133,8 @@ sweeps:
     assert (tmp_path / "accuracy.json").is_file() and (tmp_path / "accuracy_speed.png").is_file()
     assert main(["bench", "stability", "--suite", str(suite), "--out", str(tmp_path),
                  "-q"]) == 0
-    assert "**shift_x_mm**" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "**shift_x_mm**" in out and "**Breakdown points**" in out
     assert (tmp_path / "stability.png").is_file()
 
 
