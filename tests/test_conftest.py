@@ -1,8 +1,7 @@
 import asyncio
 
-from tests.conftest import cancel_leaked_tasks
-
 from drivers.errors import DeviceTimeoutError, StationError
+from tests.conftest import cancel_leaked_tasks
 
 
 def test_error_message_names_device_and_hint():
