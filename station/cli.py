@@ -79,7 +79,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
                             timeout_graceful_shutdown=10)
-    Server(config).run()
+    try:
+        Server(config).run()
+    except KeyboardInterrupt:
+        # uvicorn re-raises the captured SIGINT after a clean lifespan shutdown;
+        # by then the laser is off and the devices are closed, so exit quietly.
+        _progress("station: stopped")
     return 0
 
 
