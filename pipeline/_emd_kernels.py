@@ -19,10 +19,14 @@ shortest paths in primal-dual form:
   follow arcs one level down with persistent current-arc pointers, so no arc
   is scanned twice per round.
 
-Residual shortest-path lengths never exceed the L1 diameter J + K - 2 and grow
-by at least 1 per phase, so there are at most J + K - 1 phases, each a few
-linear passes over the grid: a 9 x 9 pair of random histograms takes some
-tens of microseconds (about 9 phases), a peaky pair less.
+Phase 1 (potentials 0 on the sources, 1 elsewhere: moves to an adjacent
+deficit) needs no search and is done greedily first. Every later phase ends
+with no admissible path left, so the residual shortest-path length grows by
+at least 1 per phase after the first Dijkstra (which may be at distance 0,
+re-routing greedy moves); it never exceeds the L1 diameter J + K - 2, so there
+are at most J + K phases, each a few linear passes over the grid (blocking
+flow by levels, Edmonds-Karp-like, terminates with real-valued masses). A
+9 x 9 pair of random histograms takes some tens of microseconds.
 
 Flow is stored per node and direction (right, left, down, up); at most one of
 an edge's two directions carries flow, the other direction's residual arc is
@@ -126,7 +130,13 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
                 excess[v] += delta
                 if excess[u] <= _EPS:
                     break
+    phases = 0
     while True:
+        phases += 1
+        if phases > 2 * (J + K) + 8:
+            # Cannot happen by the bound in the module docstring; a NaN makes
+            # a violated invariant visible instead of looping forever.
+            return np.nan
         # --- Dijkstra from every remaining source, stop at the first deficit
         # node. Reduced costs are small non-negative integers, so a circular
         # bucket queue (Dial) of C + 1 buckets replaces the heap: O(arcs + C).

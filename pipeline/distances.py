@@ -129,6 +129,11 @@ def emd(f, h) -> float:
     f, h = _histogram_pair_fast(f, h)
     value, status = _emd_kernels.emd_pair(f, h)
     if status == _emd_kernels.STATUS_OK:
+        if np.isnan(value):
+            raise RuntimeError(
+                "EMD solver exceeded its phase bound (an internal invariant failed); "
+                f"please report with the two histograms (shape {f.shape})"
+            )
         return float(value)
     if status == _emd_kernels.STATUS_NOT_FINITE:
         raise ValueError("f or h: contains NaN or infinite values; replace or mask them")

@@ -242,6 +242,11 @@ def deflection_gradient(
                 "compares normalised histograms of non-negative intensities"
             )
         _emd_kernels.emd_gradient(arr, out)
+        if not np.isfinite(out).all():
+            raise RuntimeError(
+                "EMD solver exceeded its phase bound (an internal invariant failed) on "
+                f"{int(np.count_nonzero(~np.isfinite(out)))} position(s); please report"
+            )
     else:
         method = cmd_method
         if method == "auto":
