@@ -98,6 +98,38 @@ async def _snap(cam: Any, p: CameraParams) -> np.ndarray:
     return (await cam.snap(timeout_s=p.timeout_s)).astype(np.float32)
 
 
+async def _coded_series(
+    cam: Any, lfg: Any, p: CameraParams, dark: np.ndarray, progress: Progress,
+    done: int, total: int,
+) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
+    """Show and decode the coded series of both display axes (pattern/complement pairs).
+
+    Returns the decoded display coordinates per camera pixel (``"u"``, ``"v"``), where
+    both axes decoded above the noise, and ``done`` advanced by the frames taken;
+    ``progress`` is awaited after every bit. The caller clears the display afterwards.
+    """
+    from pipeline import multiplex as mx
+
+    v_n, u_n = lfg.info.display
+    coords: dict[str, np.ndarray] = {}
+    valid: np.ndarray | None = None
+    for axis, size in (("u", u_n), ("v", v_n)):
+        pats, coms = [], []
+        for bit in range(mx.code_bit_count(size)):
+            for inverted, out in ((False, pats), (True, coms)):
+                await lfg.set_pattern(p.code, axis, bit, inverted)
+                out.append(await _snap(cam, p))
+                done += 1
+            await progress(done, total, f"coded series {axis} bit {bit}")
+        pats_a, coms_a = np.array(pats), np.array(coms)
+        noise = p.sigma(np.maximum(pats_a, coms_a), dark).max(axis=0)
+        coords[axis], ok = mx.decode_coded_series(pats_a, coms_a, size=size,
+                                                  noise_sigma=noise, code=p.code)
+        valid = ok if valid is None else valid & ok
+    assert valid is not None
+    return coords, valid, done
+
+
 async def _lfg(ctx: MethodContext) -> Any:
     """The generator (or display) driver, connected, its INFO matching the bench's setup."""
     from drivers.errors import DeviceConfigError
@@ -131,7 +163,6 @@ class InverseLfMethod:
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         from pipeline import inverse_lf as ilf
-        from pipeline import multiplex as mx
 
         p = CameraParams.from_recipe(recipe.acquisition)
         await ctx.present_part(recipe.teach.reference, "reference part")
@@ -145,22 +176,7 @@ class InverseLfMethod:
             await lfg.clear()
             dark = await _snap(cam, p)
             done += 1
-            coords: dict[str, np.ndarray] = {}
-            valid: np.ndarray | None = None
-            for axis, size in (("u", u_n), ("v", v_n)):
-                pats, coms = [], []
-                for bit in range(mx.code_bit_count(size)):
-                    for inverted, out in ((False, pats), (True, coms)):
-                        await lfg.set_pattern(p.code, axis, bit, inverted)
-                        out.append(await _snap(cam, p))
-                        done += 1
-                    await progress(done, total, f"coded series {axis} bit {bit}")
-                pats_a, coms_a = np.array(pats), np.array(coms)
-                noise = p.sigma(np.maximum(pats_a, coms_a), dark).max(axis=0)
-                coords[axis], ok = mx.decode_coded_series(
-                    pats_a, coms_a, size=size, noise_sigma=noise, code=p.code)
-                valid = ok if valid is None else valid & ok
-            assert valid is not None
+            coords, valid, done = await _coded_series(cam, lfg, p, dark, progress, done, total)
             field = ilf.inverse_light_field(coords["u"], coords["v"], valid,
                                             display_shape=(v_n, u_n))
             await lfg.set_pixels(field)
@@ -322,29 +338,14 @@ async def calibrate_lfg(
     total = 1 + 2 * (mx.code_bit_count(u_n) + mx.code_bit_count(v_n))
     done = 0
     t0 = time.perf_counter()
-    coords: dict[str, np.ndarray] = {}
-    valid: np.ndarray | None = None
     try:
         await lfg.clear()
         dark = await _snap(cam, p)
         done += 1
         await progress(done, total, "dark frame")
-        for axis, size in (("u", u_n), ("v", v_n)):
-            pats, coms = [], []
-            for bit in range(mx.code_bit_count(size)):
-                for inverted, out in ((False, pats), (True, coms)):
-                    await lfg.set_pattern(p.code, axis, bit, inverted)
-                    out.append(await _snap(cam, p))
-                    done += 1
-                await progress(done, total, f"coded series {axis} bit {bit}")
-            pats_a, coms_a = np.array(pats), np.array(coms)
-            noise = p.sigma(np.maximum(pats_a, coms_a), dark).max(axis=0)
-            coords[axis], ok = mx.decode_coded_series(pats_a, coms_a, size=size,
-                                                      noise_sigma=noise, code=p.code)
-            valid = ok if valid is None else valid & ok
+        coords, valid, done = await _coded_series(cam, lfg, p, dark, progress, done, total)
     finally:
         await lfg.clear()
-    assert valid is not None
     x, y = p.grid_mm(valid.shape)
     cal = assign_central_pixels(
         coords["u"], coords["v"], valid, x, y, lens_grid=tuple(info.lens_grid),
