@@ -29,6 +29,7 @@ fixed threshold (``dark_fraction``) that means the same on every part.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
@@ -96,6 +97,25 @@ async def _camera(ctx: MethodContext, p: CameraParams, emitter: str) -> Any:
 
 async def _snap(cam: Any, p: CameraParams) -> np.ndarray:
     return (await cam.snap(timeout_s=p.timeout_s)).astype(np.float32)
+
+
+async def _pattern_series(
+    cam: Any, lfg: Any, p: CameraParams, masks: Iterable[np.ndarray]
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A dark frame, then one frame per display mask; the display is dark before and after.
+
+    ``masks`` is iterated lazily, one (V, U) bool mask shown per frame.
+    """
+    try:
+        await lfg.clear()
+        dark = await _snap(cam, p)
+        frames = []
+        for mask in masks:
+            await lfg.set_pixels(mask)
+            frames.append(await _snap(cam, p))
+    finally:
+        await lfg.clear()
+    return dark, frames
 
 
 async def _coded_series(

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
-from station.methods.camera import CameraParams, _camera, _lfg, _snap
+from station.methods.camera import CameraParams, _camera, _lfg, _pattern_series
 
 __all__ = ["LtmCountMethod", "LtmParams", "LtmWidthMethod", "block_mask"]
 
@@ -101,15 +101,8 @@ class _LtmMethod:
         patterns = (mx.multiplex_patterns(n_src) if lp.mode == "hadamard"
                     else np.eye(n_src, dtype=bool))
         t0 = time.perf_counter()
-        try:
-            await lfg.clear()
-            dark = await _snap(cam, cp)
-            frames = []
-            for row in patterns:
-                await lfg.set_pixels(block_mask(row, lp.blocks, display))
-                frames.append(await _snap(cam, cp))
-        finally:
-            await lfg.clear()
+        dark, frames = await _pattern_series(
+            cam, lfg, cp, (block_mask(row, lp.blocks, display) for row in patterns))
         t1 = time.perf_counter()
         images = np.stack(frames)
         x, y = cp.grid_mm(images.shape[1:])

@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
-from station.methods.camera import CameraParams, _camera, _lfg, _snap
+from station.methods.camera import CameraParams, _camera, _lfg, _pattern_series
 
 __all__ = ["SchlierenCmdMethod", "SchlierenParams"]
 
@@ -89,15 +89,8 @@ class SchlierenCmdMethod:
         n_src = sp.angular[0] * sp.angular[1]
         patterns = mx.multiplex_patterns(n_src) if sp.multiplex else np.eye(n_src, dtype=bool)
         t0 = time.perf_counter()
-        try:
-            await lfg.clear()
-            dark = await _snap(cam, cp)
-            frames = []
-            for row in patterns:
-                await lfg.set_pixels(np.isin(labels, np.flatnonzero(row)))
-                frames.append(await _snap(cam, cp))
-        finally:
-            await lfg.clear()
+        dark, frames = await _pattern_series(
+            cam, lfg, cp, (np.isin(labels, np.flatnonzero(row)) for row in patterns))
         t1 = time.perf_counter()
         images = np.stack(frames)
         x, y = cp.grid_mm(images.shape[1:])
