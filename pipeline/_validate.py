@@ -43,3 +43,13 @@ def check_histogram_pair(f, h) -> tuple[np.ndarray, np.ndarray]:
     if f.shape != h.shape:
         raise ValueError(f"f and h must have the same shape (J, K), got {f.shape} and {h.shape}")
     return np.ascontiguousarray(f, dtype=np.float64), np.ascontiguousarray(h, dtype=np.float64)
+
+
+def as_float32_like(a, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """Return ``a`` as float32 of ``shape``: a scalar is broadcast, an array must match."""
+    arr = np.asarray(a, dtype=np.float32)
+    if arr.ndim == 0:
+        return np.full(shape, arr, dtype=np.float32)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must be a scalar or have shape {shape}, got {arr.shape}")
+    return arr

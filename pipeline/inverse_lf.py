@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from pipeline._validate import as_float32_like
 from pipeline.multiplex import code_bit_count
 
 __all__ = [
@@ -127,8 +128,8 @@ def inspectable_mask(
     ndarray of bool, shape (H, W)
     """
     ref = _as_image(reference, "reference")
-    signal = ref - _as_like(dark, ref.shape, "dark")
-    sigma = _as_like(noise_sigma, ref.shape, "noise_sigma")
+    signal = ref - as_float32_like(dark, ref.shape, "dark")
+    sigma = as_float32_like(noise_sigma, ref.shape, "noise_sigma")
     mask = signal >= k * sigma
     mask &= signal > 0
     if valid is not None:
@@ -173,7 +174,7 @@ def darkness_score(
     mask = np.asarray(mask, dtype=bool)
     if mask.shape != img.shape:
         raise ValueError(f"mask must have shape {img.shape}, got {mask.shape}")
-    d = _as_like(dark, img.shape, "dark")
+    d = as_float32_like(dark, img.shape, "dark")
     den = exp - d
     ok = mask & (den > 0)
     score = np.zeros(img.shape, dtype=np.float32)
@@ -284,12 +285,3 @@ def _as_image(a: np.ndarray, name: str) -> np.ndarray:
     if not np.all(np.isfinite(img)):
         raise ValueError(f"{name} contains NaN or infinite values")
     return img
-
-
-def _as_like(a: np.ndarray | float, shape: tuple[int, ...], name: str) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float32)
-    if arr.ndim == 0:
-        return np.full(shape, arr, dtype=np.float32)
-    if arr.shape != shape:
-        raise ValueError(f"{name} must be a scalar or have shape {shape}, got {arr.shape}")
-    return arr

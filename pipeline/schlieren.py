@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline._validate import as_float32_like
 from pipeline.multiplex import Order, demultiplex
 
 __all__ = [
@@ -210,8 +211,8 @@ def deflection_map(
     if g.ndim != 4:
         raise ValueError(f"images must have shape (J, K, H, W), got {g.shape}")
     h, w = g.shape[2:]
-    d = _as_like(dark, (h, w), "dark")
-    f = _as_like(flat, (h, w), "flat")
+    d = as_float32_like(dark, (h, w), "dark")
+    f = as_float32_like(flat, (h, w), "flat")
     if np.any(f <= 0):
         raise ValueError("flat must be positive everywhere (a pixel without light cannot be used)")
     a = (g - d) / f
@@ -252,15 +253,6 @@ def deflection_map_multiplexed(
         raise ValueError(f"images must have shape (n, H, W), got {g.shape}")
     n_j, n_k = angular
     h, w = g.shape[1:]
-    d = _as_like(dark, (h, w), "dark")
+    d = as_float32_like(dark, (h, w), "dark")
     single = demultiplex(g - d, n_j * n_k, ordering=ordering)
     return deflection_map(single.reshape(n_j, n_k, h, w), dark=0.0, flat=flat, mirror=mirror)
-
-
-def _as_like(a: np.ndarray | float, shape: tuple[int, ...], name: str) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float32)
-    if arr.ndim == 0:
-        return np.full(shape, arr, dtype=np.float32)
-    if arr.shape != shape:
-        raise ValueError(f"{name} must be a scalar or have shape {shape}, got {arr.shape}")
-    return arr
