@@ -53,3 +53,15 @@ def as_float32_like(a, shape: tuple[int, ...], name: str) -> np.ndarray:
     if arr.shape != shape:
         raise ValueError(f"{name} must be a scalar or have shape {shape}, got {arr.shape}")
     return arr
+
+
+def as_code_maps(u, v, valid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Decoded display coordinates ``u``, ``v`` and their ``valid`` mask, one shape (H, W)."""
+    u = np.asarray(u)
+    v = np.asarray(v)
+    valid = np.asarray(valid, dtype=bool)
+    if u.ndim != 2 or u.shape != v.shape or u.shape != valid.shape:
+        raise ValueError(
+            f"u, v and valid must share one shape (H, W), got {u.shape}, {v.shape}, {valid.shape}"
+        )
+    return u, v, valid

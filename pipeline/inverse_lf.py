@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from pipeline._validate import as_float32_like
+from pipeline._validate import as_code_maps, as_float32_like
 from pipeline.multiplex import code_bit_count
 
 __all__ = [
@@ -79,13 +79,7 @@ def inverse_light_field(
     ndarray of bool, shape (V, U)
         The inverse light field ``L̃'`` as a display mask.
     """
-    u = np.asarray(u)
-    v = np.asarray(v)
-    valid = np.asarray(valid, dtype=bool)
-    if u.ndim != 2 or u.shape != v.shape or u.shape != valid.shape:
-        raise ValueError(
-            f"u, v and valid must share one shape (H, W), got {u.shape}, {v.shape}, {valid.shape}"
-        )
+    u, v, valid = as_code_maps(u, v, valid)
     n_v, n_u = (int(display_shape[0]), int(display_shape[1]))
     if n_v < 1 or n_u < 1:
         raise ValueError(f"display_shape must be positive, got {display_shape}")

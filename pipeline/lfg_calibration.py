@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline._validate import as_code_maps
+
 __all__ = ["LfgCalibration", "assign_central_pixels", "f_lf", "fit_world_to_display"]
 
 
@@ -490,13 +492,7 @@ def _circular_phase(s: np.ndarray) -> float:
 def _check_codes(
     u: np.ndarray, v: np.ndarray, valid: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    u = np.asarray(u)
-    v = np.asarray(v)
-    valid = np.asarray(valid, dtype=bool)
-    if u.ndim != 2 or u.shape != v.shape or u.shape != valid.shape:
-        raise ValueError(
-            f"u, v and valid must share one shape (H, W), got {u.shape}, {v.shape}, {valid.shape}"
-        )
+    u, v, valid = as_code_maps(u, v, valid)
     if not (np.issubdtype(u.dtype, np.integer) and np.issubdtype(v.dtype, np.integer)):
         raise ValueError("u and v must be integer display coordinates")
     valid = valid & (u >= 0) & (v >= 0)
