@@ -532,17 +532,49 @@ class Station:
                   meas_id=body.get("meas_id"), created_at=time.time(),
                   scene=self.bench.current_scene if self.bench is not None else None)
         # Commit before answering: a job_id a client received always exists.
-        await asyncio.to_thread(self.store.insert_job, {
+        await self._insert_job_row(job, {
             "job_id": job.job_id, "part_id": job.part_id, "recipe_id": recipe.id,
             "recipe_version": recipe.version, "meas_id": job.meas_id,
             "created_at": job.created_at, "idempotency_key": idempotency_key,
             "request_hash": request_hash, "submitted_by": who})
+        # No await from here to the return: the row and the queue cannot part ways.
         self.in_flight[job.job_id] = "queued"
         self._idle.clear()
         self.queue.put_nowait(job)
         if self.sm.state is State.READY:
             self.sm.to(State.SINGLE_EXECUTION, f"job {job.job_id} for part {job.part_id}")
         return job.job_id, True
+
+    async def _insert_job_row(self, job: Job, row: dict[str, Any]) -> None:
+        """Insert ``job``'s row; when cancelled meanwhile, leave no row behind in Processing.
+
+        ``asyncio.to_thread`` cannot stop its thread, so a cancellation (stopping
+        continuous mode, a client hanging up) during the insert may still commit the row
+        while the job never reaches the queue: it would stay ``Processing`` forever. On
+        cancellation the insert is therefore awaited to its end and a committed row is
+        closed ``Aborted`` — shielded, so a second cancellation cannot split it again —
+        before the cancellation goes on.
+        """
+        insert = asyncio.ensure_future(asyncio.to_thread(self.store.insert_job, row))
+        try:
+            await asyncio.shield(insert)
+        except asyncio.CancelledError:
+            cleanup = asyncio.ensure_future(self._abort_unqueued(job, insert))
+            while not cleanup.done():
+                with contextlib.suppress(asyncio.CancelledError):
+                    await asyncio.shield(cleanup)
+            if not cleanup.cancelled() and cleanup.exception() is not None:
+                log.error("could not close the cancelled job %s: %s", job.job_id,
+                          cleanup.exception())
+            raise
+
+    async def _abort_unqueued(self, job: Job, insert: asyncio.Future) -> None:
+        try:
+            await insert
+        except Exception:  # nothing was committed: nothing to close
+            return
+        await self._finish(job, "Aborted", None,
+                           "submission cancelled before the job was queued", {})
 
     async def _acquire_loop(self) -> None:
         while True:
