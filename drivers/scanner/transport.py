@@ -83,6 +83,19 @@ class _Threaded:
             # Every call in the pool ends within poll_s, so this wait is bounded.
             await asyncio.get_running_loop().run_in_executor(None, pool.shutdown, True)
 
+    def _read_blocking(self, timeout_s: float) -> bytes:
+        """One blocking read of at most ``min(timeout_s, poll_s)``; ``b""`` when nothing came."""
+        raise NotImplementedError
+
+    async def read(self, timeout_s: float) -> bytes:
+        # Blocking reads of at most poll_s each, so close() never waits long on the pool.
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            data = await self._call(self._read_blocking, max(0.0, deadline - loop.time()))
+            if data or loop.time() >= deadline:
+                return data
+
     def _lost(self, exc: BaseException) -> ConnectionLostError:
         return ConnectionLostError(
             f"link {self.description} failed: {exc}",
@@ -186,14 +199,6 @@ class SerialTransport(_Threaded):
             return first + port.read(self.chunk_bytes - 1)
         except (serial.SerialException, OSError) as exc:
             raise self._lost(exc) from exc
-
-    async def read(self, timeout_s: float) -> bytes:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while True:
-            data = await self._call(self._read_blocking, max(0.0, deadline - loop.time()))
-            if data or loop.time() >= deadline:
-                return data
 
     def _write_blocking(self, data: bytes) -> None:
         import serial
@@ -388,14 +393,6 @@ class UsbTransport(_Threaded):
             if exc.errno == errno.ETIMEDOUT:
                 return b""
             raise self._lost(exc) from exc
-
-    async def read(self, timeout_s: float) -> bytes:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while True:
-            data = await self._call(self._read_blocking, max(0.0, deadline - loop.time()))
-            if data or loop.time() >= deadline:
-                return data
 
     def _write_blocking(self, data: bytes, timeout_s: float) -> None:
         import usb.core
