@@ -74,6 +74,17 @@ async def psd_sim():
         await s.close()
 
 
+@pytest.fixture
+async def dev(psd_sim):
+    """A PsdDevice with default settings on ``psd_sim``'s TCP server, not yet connected."""
+    host, port = await psd_sim.serve_tcp()
+    device = PsdDevice.tcp(host, port)
+    try:
+        yield device
+    finally:
+        await device.close()
+
+
 @pytest.mark.parametrize("word_order", ["big", "little"])
 async def test_read_means_over_tcp_exact(word_order):
     async with PsdSimulator(seed=0, word_order=word_order) as sim:
@@ -128,51 +139,36 @@ async def test_lines_are_read_as_the_counter_releases_them():
     np.testing.assert_array_equal(got, means())
 
 
-async def test_read_means_times_out_without_data_and_returns_nothing(psd_sim):
-    host, port = await psd_sim.serve_tcp()
-    dev = PsdDevice.tcp(host, port)
-    try:
-        await dev.connect()
-        await dev.arm(M, N)
-        with pytest.raises(DeviceTimeoutError, match=f"acquired 0 of {M} lines") as err:
-            await dev.read_means(M, N, timeout_s=0.2)
-        assert "psd=True" in err.value.hint
-        with pytest.raises(AcquisitionError, match=r"armed for 4×150, asked to read 5×150"):
-            await dev.read_means(5, N, timeout_s=0.2)
-        with pytest.raises(DeviceConfigError, match="points=5000 outside"):
-            await dev.arm(1, 5000)
-    finally:
-        await dev.close()
+async def test_read_means_times_out_without_data_and_returns_nothing(dev):
+    await dev.connect()
+    await dev.arm(M, N)
+    with pytest.raises(DeviceTimeoutError, match=f"acquired 0 of {M} lines") as err:
+        await dev.read_means(M, N, timeout_s=0.2)
+    assert "psd=True" in err.value.hint
+    with pytest.raises(AcquisitionError, match=r"armed for 4×150, asked to read 5×150"):
+        await dev.read_means(5, N, timeout_s=0.2)
+    with pytest.raises(DeviceConfigError, match="points=5000 outside"):
+        await dev.arm(1, 5000)
 
 
-async def test_modbus_exception_reply_is_a_clear_fault_and_the_device_carries_on(psd_sim):
-    host, port = await psd_sim.serve_tcp()
-    dev = PsdDevice.tcp(host, port)
-    try:
-        await dev.connect()
-        await dev.arm(M, N)
-        psd_sim.load(means())
-        psd_sim.faults.add("exception", after=3, code=4)
-        with pytest.raises(DeviceFaultError, match=r"exception 4 \(SERVER_DEVICE_FAILURE\)") as err:
-            await dev.read_means(M, N, timeout_s=2.0)
-        assert err.value.device == "psd" and "power-cycle" in err.value.hint
-        assert err.value.modbus_exception == 4
-        np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
-    finally:
-        await dev.close()
+async def test_modbus_exception_reply_is_a_clear_fault_and_the_device_carries_on(dev, psd_sim):
+    await dev.connect()
+    await dev.arm(M, N)
+    psd_sim.load(means())
+    psd_sim.faults.add("exception", after=3, code=4)
+    with pytest.raises(DeviceFaultError, match=r"exception 4 \(SERVER_DEVICE_FAILURE\)") as err:
+        await dev.read_means(M, N, timeout_s=2.0)
+    assert err.value.device == "psd" and "power-cycle" in err.value.hint
+    assert err.value.modbus_exception == 4
+    np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
 
 
-async def test_sim_refuses_bad_arm_with_illegal_value(psd_sim):
-    host, port = await psd_sim.serve_tcp()
-    dev = PsdDevice.tcp(host, port)
-    try:
-        info = await dev.connect()
-        # Bypass the driver's own check to see the device's answer.
-        dev.info = type(info)(info.map_version, 100_000, info.max_points)
-        with pytest.raises(DeviceFaultError, match="ILLEGAL_DATA_VALUE"):
-            await dev.arm(5000, 10)
-    finally:
-        await dev.close()
+async def test_sim_refuses_bad_arm_with_illegal_value(dev):
+    info = await dev.connect()
+    # Bypass the driver's own check to see the device's answer.
+    dev.info = type(info)(info.map_version, 100_000, info.max_points)
+    with pytest.raises(DeviceFaultError, match="ILLEGAL_DATA_VALUE"):
+        await dev.arm(5000, 10)
 
 
 async def test_stall_times_out_then_recovers(psd_sim):
@@ -190,27 +186,20 @@ async def test_stall_times_out_then_recovers(psd_sim):
         await dev.close()
 
 
-async def test_disconnect_is_connection_lost_then_reconnect(psd_sim):
-    host, port = await psd_sim.serve_tcp()
-    dev = PsdDevice.tcp(host, port)
-    try:
-        await dev.connect()
-        await dev.arm(M, N)
-        psd_sim.load(means())
-        psd_sim.faults.add("disconnect", after=2)
-        with pytest.raises(ConnectionLostError, match="lost"):
-            await dev.read_means(M, N, timeout_s=2.0)
-        with pytest.raises(ConnectionLostError, match="connect"):
-            await dev.status()
-        await dev.connect()
-        np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
-    finally:
-        await dev.close()
+async def test_disconnect_is_connection_lost_then_reconnect(dev, psd_sim):
+    await dev.connect()
+    await dev.arm(M, N)
+    psd_sim.load(means())
+    psd_sim.faults.add("disconnect", after=2)
+    with pytest.raises(ConnectionLostError, match="lost"):
+        await dev.read_means(M, N, timeout_s=2.0)
+    with pytest.raises(ConnectionLostError, match="connect"):
+        await dev.status()
+    await dev.connect()
+    np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
 
 
-async def test_stop_disarms_and_never_raises(psd_sim):
-    host, port = await psd_sim.serve_tcp()
-    dev = PsdDevice.tcp(host, port)
+async def test_stop_disarms_and_never_raises(dev, psd_sim):
     await dev.connect()
     await dev.arm(M, N)
     await dev.stop(success=False)
@@ -252,26 +241,21 @@ async def test_read_means_over_rtu_on_a_pty_pair():
     assert set(os.listdir("/proc/self/fd")) - before_fds == set()
 
 
-async def test_device_fault_bit_stops_the_read_and_rearm_clears_it(psd_sim):
-    host, port = await psd_sim.serve_tcp()
-    dev = PsdDevice.tcp(host, port)
-    try:
-        await dev.connect()
-        await dev.arm(M, N)
-        psd_sim.load(means())
-        psd_sim.faults.add("device_fault", code=0x21)
-        with pytest.raises(DeviceFaultError, match="fault code 33 after 4 of 4 lines") as err:
-            await dev.read_means(M, N, timeout_s=2.0)
-        assert "trigger" in err.value.hint
-        st = await dev.status()
-        assert st.fault and st.fault_code == 0x21
-        await dev.arm(M, N)
-        st = await dev.status()
-        assert not st.fault and st.lines_done == 0  # arming starts afresh: no stale data
-        psd_sim.load(means())
-        np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
-    finally:
-        await dev.close()
+async def test_device_fault_bit_stops_the_read_and_rearm_clears_it(dev, psd_sim):
+    await dev.connect()
+    await dev.arm(M, N)
+    psd_sim.load(means())
+    psd_sim.faults.add("device_fault", code=0x21)
+    with pytest.raises(DeviceFaultError, match="fault code 33 after 4 of 4 lines") as err:
+        await dev.read_means(M, N, timeout_s=2.0)
+    assert "trigger" in err.value.hint
+    st = await dev.status()
+    assert st.fault and st.fault_code == 0x21
+    await dev.arm(M, N)
+    st = await dev.status()
+    assert not st.fault and st.lines_done == 0  # arming starts afresh: no stale data
+    psd_sim.load(means())
+    np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
 
 
 @settings(max_examples=100, deadline=None)
