@@ -530,9 +530,11 @@ def test_continuous_stop_and_part_id_entry(page, station_url, test_output_dir):
     with _api(station_url, LINE) as api:
         done = api.get("/api/v1/results", params={"limit": 500}).json()["items"]
     assert sum(r["part_id"].startswith("cont-") for r in done) >= 3
-    # The newest result is on screen once the stream has calmed down.
-    # (Newest *finished*: stopping can leave the job being submitted in Processing.)
-    newest = next(r for r in done if r["result_state"] != "Processing")
+    # The last result to finish is on screen once the stream has calmed down. (Last
+    # *finished*, not last created: a submission cut off by the stop ends Aborted at
+    # once, before the job still in the machine completes.)
+    newest = max((r for r in done if r["result_state"] != "Processing"),
+                 key=lambda r: r["finished_at"])
     page.wait_for_function(
         "([part]) => document.getElementById('verdict-meta').innerText.startsWith(part)",
         arg=[newest["part_id"]])
