@@ -4,7 +4,8 @@ Every method ends in a :class:`~station.methods.base.Processed` score image; thi
 module turns it into a decision the same way for all of them, so the daemon and
 ``station inspect`` cannot disagree:
 
-1. the inspectable mask = the method's mask (the part), shrunk by the recipe's
+1. the inspectable mask = the method's mask (the part) — or the outline the recipe
+   gives (``masks.part``: ``field``, a circle, a rect) — shrunk by the recipe's
    edge margin (the outline is an intense edge in every light-field image, not
    a defect) minus the recipe's excluded design features;
 2. the threshold by the recipe's strategy (fixed, taught k·σ, or the part's own
@@ -25,7 +26,7 @@ import numpy as np
 from pipeline import segment
 from station import tolerance as iso
 from station.methods.base import Processed
-from station.recipes import MaskSpec, Recipe, ThresholdSpec
+from station.recipes import MaskSpec, Recipe, Region, ThresholdSpec
 
 __all__ = ["Decision", "decide", "inspectable_mask", "pixel_pitch_mm", "threshold_image"]
 
@@ -65,21 +66,26 @@ def inspectable_mask(
 ) -> np.ndarray:
     """Apply a recipe's masks to a method's part mask; bool (H, W)."""
     h, w = mask.shape
-    part = mask.astype(bool) if spec.object_only else np.ones((h, w), bool)
+    xx, yy = np.meshgrid(x_mm, y_mm)
+    if not spec.object_only or spec.part == "field":
+        part = np.ones((h, w), bool)
+    elif spec.part == "auto":
+        part = mask.astype(bool)
+    else:  # the recipe draws the outline
+        part = _region(spec.part, xx, yy)
     dx, dy = pixel_pitch_mm(x_mm, y_mm)
     margin_px = int(np.ceil(spec.edge_margin_mm / min(dx, dy))) if spec.object_only else 0
-    exclude = []
-    if spec.exclude:
-        xx, yy = np.meshgrid(x_mm, y_mm)
-        for region in spec.exclude:
-            if region.circle_mm is not None:
-                cx, cy, r = region.circle_mm
-                exclude.append((xx - cx) ** 2 + (yy - cy) ** 2 <= r * r)
-            else:
-                x0, y0, x1, y1 = region.rect_mm  # type: ignore[misc]
-                inside = (xx >= min(x0, x1)) & (xx <= max(x0, x1))
-                exclude.append(inside & (yy >= min(y0, y1)) & (yy <= max(y0, y1)))
+    exclude = [_region(region, xx, yy) for region in spec.exclude]
     return segment.inspection_mask(part, edge_margin_px=margin_px, exclude=exclude or None)
+
+
+def _region(region: Region, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    if region.circle_mm is not None:
+        cx, cy, r = region.circle_mm
+        return (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+    x0, y0, x1, y1 = region.rect_mm  # type: ignore[misc]
+    inside = (xx >= min(x0, x1)) & (xx <= max(x0, x1))
+    return inside & (yy >= min(y0, y1)) & (yy <= max(y0, y1))
 
 
 def threshold_image(

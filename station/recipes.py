@@ -77,11 +77,17 @@ class Region(_Model):
 class MaskSpec(_Model):
     """Which pixels are judged: the part (found per part) shrunk by ``edge_margin_mm``
     so its outline — an intense edge in every light-field image — is not a defect,
-    minus the ``exclude`` regions (design features)."""
+    minus the ``exclude`` regions (design features).
+
+    ``part`` sets the outline: ``auto`` (the method finds it in each acquisition),
+    ``field`` (the whole field: a part that fills it) or a region in mm
+    (``{circle_mm: [x, y, r]}``, ``{rect_mm: [x0, y0, x1, y1]}``) for parts the data
+    cannot outline (e.g. a pane without visible edges in the field)."""
 
     object_only: bool = True
     edge_margin_mm: float = Field(0.5, ge=0)
     exclude: tuple[Region, ...] = ()
+    part: Literal["auto", "field"] | Region = "auto"
 
 
 class TeachSpec(_Model):

@@ -7,16 +7,27 @@ means (M, N, 2) — whether the devices are hardware or the bench's simulators.
 
 Recipe ``acquisition`` keys (all optional): ``spatial`` [M, N] (lines × points),
 ``field_mm`` [width, height], ``angular`` [J, K], ``max_angle_deg``, ``exposure_us``,
-``rays_per_beam`` and ``beam_diameter_mm`` (simulator optics), ``timeout_s``,
-``background_fraction`` (see :func:`part_mask`).
+``rays_per_beam`` and ``beam_diameter_mm`` (simulator optics), ``timeout_s``, and the
+part finder's ``part_k`` (robust σ), ``part_completion`` (``hull`` | ``fill``) and the
+legacy fixed levels ``background_fraction`` / ``background_tan`` (see
+:func:`deflection_part_mask`, :func:`psd_part_mask`).
 
-Design choice: the part's outline is found per part from the data itself, not
-from a taught mask, so a shifted part is still masked right: where the beam
-passes the bench undisturbed (almost all power in the undeflected bin, or a
-near-zero mean deflection for the PSD) and that region touches the field's
-border, it is background; everything it encloses is the part. The recipe's
-``edge_margin_mm`` then keeps the outline — a strong edge in every light-field
-image — from being judged as a defect.
+Design choice: the part's outline is found per part from what the part does to the
+beam *relative to the empty field*, not from a taught mask, so a shifted part is still
+masked right. A sample is disturbed when its beam differs from a free-field beam by
+more than ``part_k`` robust standard deviations of the data's own scatter: for the
+deflection map, the fraction of the beam's power in the undeflected bin (a ratio within
+one sample, so laser-power drift cancels) and the transmitted power relative to its own
+line's free-field level (drift is per line); for the PSD, the mean deflection against
+the PSD's noise (estimated from second differences, blind to smooth deflection). What
+no measurement can see — a locally parallel, non-absorbing slab (a gob's central
+column, a cover's flat zone, the middle of a door pane) sends the beam on as the empty
+field does — is completed geometrically: by default the outline is the convex hull of
+everything the part disturbs (right for lenses, plates, covers, gobs, vials);
+``part_completion: fill`` only fills enclosed holes, for concave parts. A recipe may
+instead give the outline outright (``masks.part``: ``field``, a circle or a rect), for
+parts that fill the field. The recipe's ``edge_margin_mm`` then keeps the outline — a
+strong edge in every light-field image — from being judged as a defect.
 """
 
 from __future__ import annotations
@@ -27,11 +38,16 @@ from typing import Any, ClassVar
 
 import cv2
 import numpy as np
+from scipy.ndimage import median_filter
 
 from drivers.errors import DeviceConfigError
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
 
-__all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams", "part_mask"]
+__all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams",
+           "deflection_part_mask", "outline_from_disturbance", "part_mask", "psd_part_mask"]
+
+#: Scale of the median absolute deviation to σ for normal data.
+_MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
@@ -44,8 +60,14 @@ class ScanParams:
     rays_per_beam: int | None = None
     beam_diameter_mm: float | None = None
     timeout_s: float = 120.0
-    background_fraction: float = 0.9
-    background_tan: float = 0.01
+    #: Disturbed = more than this many robust σ from the free-field beam.
+    part_k: float = 6.0
+    part_completion: str = "hull"
+    #: Legacy fixed levels (None: derived from the data): undeflected-bin fraction of the
+    #: beam power above which a deflection-map sample is free; PSD tangent below which a
+    #: PSD sample is free. When set they replace the data-derived level.
+    background_fraction: float | None = None
+    background_tan: float | None = None
 
     @classmethod
     def from_recipe(cls, acquisition: dict[str, Any]) -> ScanParams:
@@ -63,6 +85,11 @@ class ScanParams:
             raise ValueError(f"spatial must be [M, N] with M, N >= 3, got {list(p.spatial)}")
         if min(p.field_mm) <= 0:
             raise ValueError(f"field_mm must be positive, got {list(p.field_mm)}")
+        if p.part_completion not in ("hull", "fill"):
+            raise ValueError(f"part_completion must be 'hull' or 'fill', got "
+                             f"{p.part_completion!r}")
+        if not p.part_k > 0:
+            raise ValueError(f"part_k must be > 0 robust standard deviations, got {p.part_k}")
         return p
 
     def grid_mm(self) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +127,185 @@ def part_mask(background: np.ndarray) -> np.ndarray:
     return ~np.isin(labels, border)
 
 
+def _robust(values: np.ndarray) -> tuple[float, float]:
+    """Median and 1.4826·MAD (σ for normal data) of ``values``."""
+    med = float(np.median(values))
+    return med, _MAD_TO_SIGMA * float(np.median(np.abs(values - med)))
+
+
+def outline_from_disturbance(
+    disturbed: np.ndarray, *, completion: str = "hull", min_fraction: float = 0.01
+) -> np.ndarray:
+    """The part, from the samples where it visibly disturbs the beam.
+
+    Parameters
+    ----------
+    disturbed : ndarray of shape (M, N), bool
+        Samples whose beam differs from a free-field beam.
+    completion : {"hull", "fill"}, optional
+        ``hull``: the convex hull of the disturbed samples — it also covers what the part
+        does not visibly disturb (flat, clear zones between visible ones, even where they
+        reach the outline). ``fill``: every sample not in a free region that touches the
+        field's border (:func:`part_mask`), for concave parts.
+    min_fraction : float, optional
+        Connected groups of disturbed samples smaller than this fraction of the largest
+        are dropped first: stray specks (dust on the bench, a noise outlier) are no part.
+
+    Returns
+    -------
+    ndarray of shape (M, N), bool
+        All False when nothing is disturbed.
+    """
+    dist = np.asarray(disturbed, bool)
+    if dist.ndim != 2:
+        raise ValueError(f"disturbed: expected (M, N), got shape {dist.shape}")
+    if completion not in ("hull", "fill"):
+        raise ValueError(f"completion must be 'hull' or 'fill', got {completion!r}")
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(dist.astype(np.uint8), connectivity=8)
+    if n < 2:
+        return np.zeros(dist.shape, bool)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.zeros(n, bool)
+    keep[1:] = areas >= min_fraction * areas.max()
+    kept = keep[labels]
+    if completion == "fill":
+        return part_mask(~kept)
+    ys, xs = np.nonzero(kept)
+    hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
+    out = np.zeros(dist.shape, np.uint8)
+    cv2.fillConvexPoly(out, hull, 1)
+    return out.astype(bool) | kept
+
+
+def deflection_part_mask(
+    counts: np.ndarray, *, k: float = 6.0, completion: str = "hull",
+    free_fraction: float | None = None, full_scale: float | None = None,
+) -> np.ndarray:
+    """The part in a deflection map: where the beam is not a free-field beam.
+
+    A sample's beam is free when (1) the share of its power in the undeflected bin is
+    within ``k`` robust σ of the free field's share — a ratio inside one sample, so
+    laser-power drift cancels — and (2) its total power is within ``k`` robust σ of its
+    own line's free-field level (drift changes from line to line, not along one). Both
+    levels and spreads come from the data (median and MAD over the samples that keep
+    most of their power undeflected); a part that deflects every beam fills the field.
+
+    Parameters
+    ----------
+    counts : ndarray of shape (M, N, J, K)
+        Detector counts (or beam-power fractions); odd J, K, bin ``(J//2, K//2)``
+        undeflected.
+    k : float, optional
+        Robust standard deviations from the free field that count as disturbed.
+    completion : {"hull", "fill"}, optional
+        See :func:`outline_from_disturbance`.
+    free_fraction : float, optional
+        Legacy fixed level: a sample is undeflected when at least this share of its
+        power is in the undeflected bin (replaces the data-derived level (1)).
+    full_scale : float, optional
+        The ADC's full scale: a sample whose undeflected bin reaches it is clipped, so its
+        power is only a lower bound — it is taken as transmitted and left out of the
+        free-field statistics (its scatter is the clipping's, not the beam's).
+
+    Returns
+    -------
+    ndarray of shape (M, N), bool
+    """
+    c = np.asarray(counts)
+    if c.ndim != 4 or c.shape[2] % 2 == 0 or c.shape[3] % 2 == 0:
+        raise ValueError(f"counts: expected (M, N, J, K) with odd J, K, got shape {c.shape}")
+    m_lines = c.shape[0]
+    power = c.sum(axis=(2, 3), dtype=np.float64)
+    centre = c[:, :, c.shape[2] // 2, c.shape[3] // 2].astype(np.float64)
+    share = np.divide(centre, power, out=np.zeros_like(power), where=power > 0)
+    mostly_straight = share > 0.5
+    if not mostly_straight.any():
+        return np.ones(power.shape, bool)
+    # Counts are quantised: no scatter is taken as smaller than one count.
+    unit = 1.0 if c.dtype.kind in "iu" else 0.0
+    one_count = unit / max(float(np.median(power[mostly_straight])), 1e-12)
+    if free_fraction is None:
+        s0, s_sigma = _robust(share[mostly_straight])
+        straight = share >= s0 - k * max(s_sigma, one_count, 1e-9)
+    else:
+        straight = share >= free_fraction
+    if not straight.any():
+        return np.ones(power.shape, bool)
+    # Free-field level per line: the laser's power drifts from line to line, not along
+    # one. The relative scatter (shot noise) is one for the field, estimated over all
+    # free samples; samples clipped at full scale are only a lower bound on the power.
+    clipped = (centre >= full_scale if full_scale is not None
+               else np.zeros(power.shape, bool))
+    reference = straight & ~clipped
+    if not reference.any():
+        reference = straight
+    level = np.full(m_lines, np.nan)
+    for m in range(m_lines):
+        free = power[m, reference[m]]
+        if free.size >= 3:
+            level[m] = np.median(free)
+    known = np.flatnonzero(np.isfinite(level))
+    if known.size == 0:
+        level[:] = np.median(power[reference])
+    else:
+        level = np.interp(np.arange(m_lines), known, level[known])
+    # Drift is slow over the lines; a line along a part's edge (beams half clipped, yet
+    # undeflected) is an outlier among its neighbours: a running median over 5 lines.
+    level = median_filter(level, size=min(5, m_lines), mode="nearest")
+    rel = power / np.maximum(level, 1e-12)[:, None]
+    t0, t_sigma = _robust(rel[reference])
+    transmitted = (np.abs(rel - t0) <= k * max(t_sigma, one_count, 1e-9)) | clipped
+    return outline_from_disturbance(~(straight & transmitted), completion=completion)
+
+
+#: Φ⁻¹(0.625): the 25th percentile of |x| for x ~ N(0, 1).
+_Q25_ABS_NORMAL = 0.31864
+
+
+def psd_part_mask(
+    w: np.ndarray, *, k: float = 6.0, completion: str = "hull", free_tan: float | None = None,
+) -> np.ndarray:
+    """The part in PSD means: where the mean deflection exceeds the PSD's noise.
+
+    The noise σ is estimated from second differences along both axes (blind to the
+    smooth deflection of a lens or a curved pane) by the 25th percentile of their
+    magnitude, which stays right with up to three quarters of the samples on structure
+    (ripples, prism rows); the free-field offset is the median of the samples within
+    ``k``·σ of zero.
+
+    Parameters
+    ----------
+    w : ndarray of shape (M, N, 2)
+        Mean deflection tangents (x, y).
+    k : float, optional
+        Standard deviations of the noise that count as disturbed.
+    completion : {"hull", "fill"}, optional
+        See :func:`outline_from_disturbance`.
+    free_tan : float, optional
+        Legacy fixed level: free where the deflection's tangent is at most this.
+
+    Returns
+    -------
+    ndarray of shape (M, N), bool
+    """
+    v = np.asarray(w, np.float64)
+    if v.ndim != 3 or v.shape[2] != 2:
+        raise ValueError(f"w: expected (M, N, 2), got shape {v.shape}")
+    if free_tan is None:
+        d2 = [v[:, :-2] - 2 * v[:, 1:-1] + v[:, 2:], v[:-2] - 2 * v[1:-1] + v[2:]]
+        diffs = np.concatenate([np.abs(d).ravel() for d in d2])
+        # Var(x₋ − 2x + x₊) = 6σ² for white noise.
+        sigma = (float(np.percentile(diffs, 25)) / _Q25_ABS_NORMAL / np.sqrt(6.0)
+                 if diffs.size else 0.0)
+        level = k * sigma
+    else:
+        level = float(free_tan)
+    near_zero = np.hypot(v[..., 0], v[..., 1]) <= level
+    offset = np.median(v[near_zero], axis=0) if near_zero.any() else np.zeros(2)
+    free = np.hypot(v[..., 0] - offset[0], v[..., 1] - offset[1]) <= level
+    return outline_from_disturbance(~free, completion=completion)
+
+
 async def _prepare_scan(ctx: MethodContext, p: ScanParams, *, psd: bool) -> Any:
     """Configure the scanner for ``p``; in simulator mode make the bench's optics match."""
     from drivers.scanner import ScanConfig
@@ -123,6 +329,16 @@ async def _prepare_scan(ctx: MethodContext, p: ScanParams, *, psd: bool) -> Any:
             hint="set acquisition.angular to the scanner's bins or leave it out")
     await scanner.configure(ScanConfig(lines=m, points=n, exposure_us=p.exposure_us, psd=psd))
     return scanner
+
+
+def _part(recipe: Any, shape: tuple[int, ...], find: Any) -> tuple[np.ndarray, str | None]:
+    """The method's part mask and its reason: found by ``find()``, unless the recipe's
+    ``masks.part`` gives the outline (then the decide step draws it on the whole field)."""
+    given = getattr(getattr(recipe, "masks", None), "part", "auto")
+    if given != "auto":
+        return np.ones(shape, bool), None
+    mask = find()
+    return mask, (None if mask.any() else "no part found in the field")
 
 
 class _DeflectionMapMethod:
@@ -169,14 +385,9 @@ class _DeflectionMapMethod:
         score = deflection_gradient(counts, distance=self.distance)
         if self.scale_power:
             score *= np.float32(full_scale ** -self.scale_power)
-        j, k = counts.shape[2] // 2, counts.shape[3] // 2
-        # Full beam power: a high percentile of a subsample is as good as of all pixels,
-        # at a sixteenth of the cost of summing a headlamp-size map.
-        sample = counts[::4, ::4].sum(axis=(2, 3), dtype=np.uint32)
-        reference = float(np.percentile(sample, 99))
-        background = counts[:, :, j, k] >= p.background_fraction * max(reference, 1.0)
-        mask = part_mask(background)
-        reason = None if mask.any() else "no part found in the field"
+        mask, reason = _part(recipe, counts.shape[:2], lambda: deflection_part_mask(
+            counts, k=p.part_k, completion=p.part_completion,
+            free_fraction=p.background_fraction, full_scale=full_scale))
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
 
 
@@ -234,7 +445,6 @@ class PsdMethod:
         p = ScanParams.from_recipe(recipe.acquisition)
         w = np.asarray(acq.data["psd"], dtype=np.float32)
         score = jacobian_frobenius(w).astype(np.float32, copy=False)
-        background = np.hypot(w[..., 0], w[..., 1]) <= p.background_tan
-        mask = part_mask(background)
-        reason = None if mask.any() else "no part found in the field"
+        mask, reason = _part(recipe, w.shape[:2], lambda: psd_part_mask(
+            w, k=p.part_k, completion=p.part_completion, free_tan=p.background_tan))
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
