@@ -12,8 +12,10 @@ norm, fused image ...). This module turns it into defects:
    thesis masks out "intense edges and design structures" (Fig. 6.6, 6.8).
 2. *How high is high* — a threshold: fixed; k·σ from statistics of defect-free
    reference score images, per pixel or global (:func:`reference_statistics`,
-   :func:`threshold_sigma`); or robust k·MAD of the image itself
-   (:func:`threshold_mad`). :func:`compute_threshold` dispatches by name.
+   :func:`threshold_sigma`, each pixel's σ floored by the typical taught σ,
+   :func:`robust_sigma`, so pixels still by chance in teaching do not fire on
+   noise); or robust k·MAD of the image itself (:func:`threshold_mad`).
+   :func:`compute_threshold` dispatches by name.
 3. *What is a defect* — 8-connected components (OpenCV) of
    ``score > threshold`` inside the mask, each measured in pixels and mm:
    centroid, bounding box, area, ISO 10110 grade number sqrt(area) in mm,
@@ -46,6 +48,7 @@ __all__ = [
     "find_part",
     "inspection_mask",
     "reference_statistics",
+    "robust_sigma",
     "threshold_mad",
     "threshold_sigma",
 ]
@@ -140,6 +143,7 @@ def threshold_sigma(
     per_pixel: bool = True,
     mask=None,
     floor: float = 0.0,
+    sigma_floor: float = 0.0,
 ) -> np.ndarray | float:
     """k·σ threshold from defect-free references.
 
@@ -156,6 +160,11 @@ def threshold_sigma(
         Pixels the global statistics are taken over (default all).
     floor : float, optional
         Lower bound of the threshold (guards against a zero spread).
+    sigma_floor : float, optional
+        Lower bound of each pixel's σ. A spread estimated from a few references
+        scatters widely (with R = 4, one pixel in thirty comes out below a third of its
+        true σ), so pixels that happened to be still in teaching would fire on
+        ordinary noise; :func:`robust_sigma` of the taught spreads is a natural floor.
 
     Returns
     -------
@@ -163,15 +172,29 @@ def threshold_sigma(
     """
     if not np.isfinite(k) or k < 0:
         raise ValueError(f"k must be a finite number >= 0, got {k!r}")
+    if not np.isfinite(sigma_floor) or sigma_floor < 0:
+        raise ValueError(f"sigma_floor must be a finite number >= 0, got {sigma_floor!r}")
+    std = np.maximum(stats.std, np.float32(sigma_floor))
     if per_pixel:
-        return np.maximum(stats.mean + np.float32(k) * stats.std, np.float32(floor))
+        return np.maximum(stats.mean + np.float32(k) * std, np.float32(floor))
     sel = np.ones(stats.mean.shape, bool) if mask is None else _mask(mask, "mask", stats.mean.shape)
     if not sel.any():
         raise ValueError("mask: is empty; no pixels to take global statistics over")
     mean = float(stats.mean[sel].astype(np.float64).mean())
     # Pool the variance (not the std) so the global sigma is a proper RMS spread.
-    sigma = float(np.sqrt(np.mean(stats.std[sel].astype(np.float64) ** 2)))
+    sigma = float(np.sqrt(np.mean(std[sel].astype(np.float64) ** 2)))
     return max(mean + k * sigma, float(floor))
+
+
+def robust_sigma(stats: ReferenceStatistics, *, mask=None) -> float:
+    """The typical taught spread: the median of the per-pixel σ over ``mask``.
+
+    Robust to the few pixels of strong structure (edges, features) whose σ is large,
+    and to the many that happened to be still; the σ floor of :func:`threshold_sigma`
+    is a multiple of it. 0 for an empty mask.
+    """
+    sel = np.ones(stats.std.shape, bool) if mask is None else _mask(mask, "mask", stats.std.shape)
+    return float(np.median(stats.std[sel])) if sel.any() else 0.0
 
 
 def threshold_mad(score, k: float, *, mask=None, floor: float = 0.0) -> float:
@@ -219,6 +242,7 @@ def compute_threshold(
     per_pixel: bool = True,
     mask=None,
     floor: float = 0.0,
+    sigma_floor: float = 0.0,
 ) -> np.ndarray | float:
     """Threshold for ``score`` by strategy name (see the module docstring).
 
@@ -232,7 +256,7 @@ def compute_threshold(
         Multiplier for "sigma" and "mad" (default 5, the Rose criterion's level).
     reference : ReferenceStatistics, optional
         Needed by "sigma"; its shape must equal the score's.
-    per_pixel, mask, floor
+    per_pixel, mask, floor, sigma_floor
         As in :func:`threshold_sigma` / :func:`threshold_mad`.
 
     Returns
@@ -257,7 +281,8 @@ def compute_threshold(
                 f"reference statistics have shape {reference.mean.shape}, the score image "
                 f"{img.shape}; teach the references with the same acquisition settings"
             )
-        return threshold_sigma(reference, k, per_pixel=per_pixel, mask=mask, floor=floor)
+        return threshold_sigma(reference, k, per_pixel=per_pixel, mask=mask, floor=floor,
+                               sigma_floor=sigma_floor)
     raise ValueError(f"strategy must be 'fixed', 'sigma' or 'mad', got {strategy!r}")
 
 

@@ -8,8 +8,9 @@ module turns it into a decision the same way for all of them, so the daemon and
    gives (``masks.part``: ``field``, a circle, a rect) — shrunk by the recipe's
    edge margin (the outline is an intense edge in every light-field image, not
    a defect) minus the recipe's excluded design features;
-2. the threshold by the recipe's strategy (fixed, taught k·σ, or the part's own
-   robust k·MAD) — or the method's own threshold when it derived one;
+2. the threshold by the recipe's strategy (fixed, taught k·σ — each pixel's σ floored
+   at ``sigma_floor_factor`` × the median taught σ of the judged pixels — or the
+   part's own robust k·MAD) — or the method's own threshold when it derived one;
 3. connected components (:func:`pipeline.segment.find_defects`) → defects with centre (mm), area
    (mm²), ISO 10110 grade number √area (mm), peak score;
 4. the tolerance (:mod:`station.tolerance`) → verdict OK/NOK with a reason.
@@ -116,9 +117,13 @@ def threshold_image(
         reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
     if spec.strategy == "mad" and not mask.any():
         return float("inf")
+    sigma_floor = 0.0
+    if reference is not None:
+        sigma_floor = max(spec.sigma_floor,
+                          spec.sigma_floor_factor * segment.robust_sigma(reference, mask=mask))
     thr = segment.compute_threshold(
         score, spec.strategy, value=spec.value, k=spec.k, reference=reference,
-        per_pixel=spec.per_pixel, mask=mask, floor=spec.floor)
+        per_pixel=spec.per_pixel, mask=mask, floor=spec.floor, sigma_floor=sigma_floor)
     if spec.strategy == "sigma" and spec.per_pixel and spec.dilate_px > 0:
         size = 2 * spec.dilate_px + 1
         thr = cv2.dilate(np.asarray(thr, np.float32), np.ones((size, size), np.uint8))

@@ -46,6 +46,14 @@ class ThresholdSpec(_Model):
     k: float = Field(8.0, gt=0)
     per_pixel: bool = False
     floor: float = Field(0.0, ge=0, description="absolute minimum threshold (score units)")
+    sigma_floor_factor: float = Field(
+        1.0, ge=0,
+        description="sigma: no pixel's taught σ is taken below this multiple of the typical "
+        "(median) taught σ over the judged pixels — a σ from a few parts scatters, and "
+        "pixels still by chance in teaching would fire on noise; 0 turns it off",
+    )
+    sigma_floor: float = Field(
+        0.0, ge=0, description="sigma: absolute minimum of each pixel's σ (score units)")
     dilate_px: int = Field(
         1, ge=0, le=10,
         description="sigma per pixel: take the largest taught threshold within this many "
