@@ -38,7 +38,11 @@ class ThresholdSpec(_Model):
     * ``sigma``: score > mean + ``k``·σ of the taught defect-free parts (per pixel, or
       global when ``per_pixel`` is false); needs teaching.
     * ``mad``: score > median + ``k``·1.4826·MAD of the part's own inspectable pixels
-      (robust, needs no teaching).
+      (robust, needs no teaching); when the recipe teaches good parts, of the departure
+      from their mean score (so a good part's own structure is not taken for defects).
+
+    A recipe that teaches good parts and names no threshold gets ``sigma`` (k = 6, per
+    pixel); one that teaches nothing gets ``mad``.
     """
 
     strategy: Literal["fixed", "sigma", "mad"] = "mad"
@@ -123,6 +127,24 @@ class Recipe(_Model):
     min_grade_fraction: float = Field(0.0, ge=0, lt=1)
     min_area_px: int = Field(2, ge=1)
     teach: TeachSpec = TeachSpec()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_threshold(cls, data: Any) -> Any:
+        # A recipe that teaches good parts but names no threshold is judged against them
+        # (taught per-pixel k·σ): the part's own k·MAD takes every structure of a good part
+        # (a lens's bin-crossing rings) for a defect. Without teaching, k·MAD stays.
+        if not isinstance(data, dict) or data.get("threshold") is not None:
+            return data
+        teach = data.get("teach") or {}
+        if isinstance(teach, TeachSpec):
+            teach = teach.model_dump()
+        if not isinstance(teach, dict):
+            return data
+        n = max(len(teach.get("parts") or ()), int(teach.get("n_parts") or 0))
+        if n >= 2:
+            data = {**data, "threshold": {"strategy": "sigma", "k": 6.0, "per_pixel": True}}
+        return data
 
     @field_validator("tolerance", mode="before")
     @classmethod

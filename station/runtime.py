@@ -146,7 +146,8 @@ async def run_inspection(
 
 
 async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str, np.ndarray]:
-    """Prepare ``recipe``: the method's own teach, then good-part statistics for ``sigma``.
+    """Prepare ``recipe``: the method's own teach, then good-part statistics for ``sigma``
+    (and for ``mad`` when the recipe lists good parts).
 
     The path the daemon's ``prepare`` and ``station inspect`` share.
     """
@@ -155,7 +156,10 @@ async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str
     ctx.taught = taught
     if method.needs_teach:
         taught.update(await method.teach(ctx, recipe, progress))
-    if recipe.threshold.strategy == "sigma":
+    n_good = recipe.teach.n_parts or len(recipe.teach.parts)
+    if recipe.threshold.strategy == "sigma" or (recipe.threshold.strategy == "mad"
+                                                and n_good >= 2):
+        # k·MAD recipes that teach judge the departure from the good parts' mean score.
         taught.update(await _teach_statistics(ctx, method, recipe, taught, progress))
     taught.setdefault("_prepared_at", np.asarray(time.time()))
     return taught
