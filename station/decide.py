@@ -10,9 +10,8 @@ module turns it into a decision the same way for all of them, so the daemon and
    a defect) minus the recipe's excluded design features;
 2. the threshold by the recipe's strategy (fixed, taught k·σ — each pixel's σ floored
    at ``sigma_floor_factor`` × the median taught σ of the judged pixels — or the
-   part's own robust k·MAD over the judged pixels, of its departure from the taught
-   mean score when the recipe teaches) — or the method's own threshold when it
-   derived one;
+   part's own robust k·MAD over the judged pixels) — or the method's own threshold
+   when it derived one;
 3. connected components (:func:`pipeline.segment.find_defects`) → defects with centre (mm), area
    (mm²), ISO 10110 grade number √area (mm), peak score;
 4. the tolerance (:mod:`station.tolerance`) → verdict OK/NOK with a reason.
@@ -119,13 +118,6 @@ def threshold_image(
         reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
     if spec.strategy == "mad" and not mask.any():
         return float("inf")
-    if spec.strategy == "mad" and taught.get("score_mean") is not None:
-        mean = np.asarray(taught["score_mean"], np.float32)
-        if mean.shape == score.shape:
-            # Judge the departure from the good parts' mean score: structure every good
-            # part has (rings of bin crossings, design features) is no scatter of this one.
-            resid = segment.threshold_mad(score - mean, spec.k, mask=mask)
-            return np.maximum(mean + np.float32(resid), np.float32(spec.floor))
     sigma_floor = 0.0
     if reference is not None:
         sigma_floor = max(spec.sigma_floor,

@@ -38,8 +38,9 @@ class ThresholdSpec(_Model):
     * ``sigma``: score > mean + ``k``·σ of the taught defect-free parts (per pixel, or
       global when ``per_pixel`` is false); needs teaching.
     * ``mad``: score > median + ``k``·1.4826·MAD of the part's own inspectable pixels
-      (robust, needs no teaching); when the recipe teaches good parts, of the departure
-      from their mean score (so a good part's own structure is not taken for defects).
+      (robust, needs no teaching, but blind to the difference between a good part's own
+      structure — a lens's bin-crossing rings in CMD — and a defect: use ``sigma``
+      for structured parts).
 
     A recipe that teaches good parts and names no threshold gets ``sigma`` (k = 6, per
     pixel); one that teaches nothing gets ``mad``.

@@ -146,8 +146,7 @@ async def run_inspection(
 
 
 async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str, np.ndarray]:
-    """Prepare ``recipe``: the method's own teach, then good-part statistics for ``sigma``
-    (and for ``mad`` when the recipe lists good parts).
+    """Prepare ``recipe``: the method's own teach, then good-part statistics for ``sigma``.
 
     The path the daemon's ``prepare`` and ``station inspect`` share.
     """
@@ -156,10 +155,7 @@ async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str
     ctx.taught = taught
     if method.needs_teach:
         taught.update(await method.teach(ctx, recipe, progress))
-    n_good = recipe.teach.n_parts or len(recipe.teach.parts)
-    if recipe.threshold.strategy == "sigma" or (recipe.threshold.strategy == "mad"
-                                                and n_good >= 2):
-        # k·MAD recipes that teach judge the departure from the good parts' mean score.
+    if recipe.threshold.strategy == "sigma":
         taught.update(await _teach_statistics(ctx, method, recipe, taught, progress))
     taught.setdefault("_prepared_at", np.asarray(time.time()))
     return taught

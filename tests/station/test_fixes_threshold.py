@@ -78,33 +78,3 @@ def test_recipe_that_teaches_defaults_to_taught_sigma():
     assert explicit.threshold.strategy == "mad"
     # A stored version round-trips unchanged.
     assert Recipe(**taught.model_dump()).threshold == taught.threshold
-
-
-def _rings(shape=(48, 48)) -> np.ndarray:
-    """A good part's own structure: bright rings (a lens's bin crossings in CMD)."""
-    yy, xx = np.mgrid[: shape[0], : shape[1]]
-    r = np.hypot(yy - 23.5, xx - 23.5)
-    return np.where(np.abs(np.sin(r / 2.0)) > 0.95, 0.2, 0.0).astype(np.float32)
-
-
-def test_mad_judges_the_departure_from_the_taught_good_parts():
-    rng = np.random.default_rng(3)
-    refs = np.stack([_rings() + rng.normal(0, 0.002, (48, 48)) for _ in range(4)])
-    stats = segment.reference_statistics(refs.astype(np.float32))
-    taught = {"score_mean": stats.mean, "score_std": stats.std, "score_count": np.asarray(4)}
-    recipe = Recipe(id="r", method="cmd", min_area_px=2, masks={"edge_margin_mm": 0.0},
-                    threshold={"strategy": "mad", "k": 8}, tolerance="1/1×0.25")
-    x = np.arange(48) * 1.0
-
-    def part(defect: bool) -> Processed:
-        s = _rings() + rng.normal(0, 0.002, (48, 48)).astype(np.float32)
-        if defect:
-            s[5:7, 40:42] += 0.1
-        return Processed(score=s.astype(np.float32), x_mm=x, y_mm=x,
-                         mask=np.ones((48, 48), bool))
-
-    good = part(False)
-    assert decide(good, recipe, {}).verdict == "NOK"  # untaught: the rings are "defects"
-    assert decide(good, recipe, taught).verdict == "OK"
-    d = decide(part(True), recipe, taught)
-    assert d.verdict == "NOK" and [x["bbox_px"] for x in d.defects] == [[5, 40, 7, 42]]
