@@ -26,13 +26,8 @@ field does — is completed geometrically: by default the outline is the convex 
 everything the part disturbs (right for lenses, plates, covers, gobs, vials);
 ``part_completion: fill`` only fills enclosed holes, for concave parts. A recipe may
 instead give the outline outright (``masks.part``: ``field``, a circle or a rect), for
-parts that fill the field. Any sample whose beam meets the part is disturbed, so the
-found outline runs a beam radius outside the part and its outer samples hold beams the
-rim cuts; the deflection-map methods judge only where the whole beam — and the beams
-of the four neighbours the gradient compares it with — lies on the part
-(:func:`beam_inside`, from the acquisition's ``beam_diameter_mm``; unknown: a point
-beam), and the recipe's ``edge_margin_mm`` is measured from there and keeps the
-outline — a strong edge in every light-field image — from being judged as a defect.
+parts that fill the field. The recipe's ``edge_margin_mm`` then keeps the outline — a
+strong edge in every light-field image — from being judged as a defect.
 """
 
 from __future__ import annotations
@@ -43,14 +38,13 @@ from typing import Any, ClassVar
 
 import cv2
 import numpy as np
-from scipy.ndimage import distance_transform_edt, median_filter
+from scipy.ndimage import median_filter
 
 from drivers.errors import DeviceConfigError
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
 
 __all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams",
-           "beam_inside", "deflection_part_mask", "outline_from_disturbance", "part_mask",
-           "psd_part_mask"]
+           "deflection_part_mask", "outline_from_disturbance", "part_mask", "psd_part_mask"]
 
 #: Scale of the median absolute deviation to σ for normal data.
 _MAD_TO_SIGMA = 1.4826
@@ -264,78 +258,6 @@ def deflection_part_mask(
     return outline_from_disturbance(~(straight & transmitted), completion=completion)
 
 
-def beam_inside(
-    touched: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray,
-    beam_diameter_mm: float | None = None, *, reach_px: int = 0,
-) -> np.ndarray:
-    """The part where the whole beam lies on it, from the samples the part touches.
-
-    A free-field test calls a sample disturbed as soon as any of its beam meets the
-    part, so the outline it finds runs up to a beam radius *outside* the part, and its
-    outer samples hold beams cut by the rim — the most intense edge of the image. The
-    nearest free sample's beam misses the part, so the part's edge lies at least a beam
-    radius inside that sample's centre and at most one sampling pitch further in; a
-    sample's beam lies wholly on the part when its centre is at least one pitch plus one
-    beam diameter from every free sample centre. The recipe's edge margin is then
-    measured from this outline, as from a part found by its fully covered beams.
-
-    Parameters
-    ----------
-    touched : ndarray of shape (M, N), bool
-        Samples whose beam meets the part (e.g. :func:`deflection_part_mask`).
-    x_mm : ndarray of shape (N,)
-        Sample centres along a line.
-    y_mm : ndarray of shape (M,)
-        Line positions.
-    beam_diameter_mm : float, optional
-        The beam's diameter on the part; ``None`` (unknown) counts only the pitch.
-    reach_px : int, optional
-        Samples (4-neighbour steps) the score at a sample compares it with — 1 for the
-        central-difference gradient: kept only where all of them hold whole beams.
-
-    Returns
-    -------
-    ndarray of shape (M, N), bool
-        ``touched`` less the band of partly covered beams. A part that covers the whole
-        border of the field keeps its samples along it (nothing free is seen beyond).
-    """
-    t = np.asarray(touched, bool)
-    x, y = np.asarray(x_mm, np.float64), np.asarray(y_mm, np.float64)
-    if t.ndim != 2 or x.shape != (t.shape[1],) or y.shape != (t.shape[0],):
-        raise ValueError(f"touched {t.shape}, x_mm {x.shape}, y_mm {y.shape}: expected "
-                         "(M, N), (N,), (M,)")
-    beam = 0.0 if beam_diameter_mm is None else float(beam_diameter_mm)
-    if not beam >= 0:
-        raise ValueError(f"beam_diameter_mm must be >= 0, got {beam_diameter_mm}")
-    if reach_px < 0:
-        raise ValueError(f"reach_px must be >= 0 samples, got {reach_px}")
-    if t.all() or not t.any():
-        return t.copy()
-    dx = float(np.median(np.abs(np.diff(x)))) if x.size > 1 else 1.0
-    dy = float(np.median(np.abs(np.diff(y)))) if y.size > 1 else dx
-    dx, dy = (dx or dy or 1.0), (dy or dx or 1.0)
-    # Where the field's border also holds free samples the part lies within the field,
-    # and a touched sample on the border is a rim sample like any other: beyond the
-    # field counts as free. Only a part that covers the whole border may go on past it.
-    border = np.concatenate([t[0], t[-1], t[:, 0], t[:, -1]])
-    if not border.all():
-        t_pad = np.pad(t, 1, constant_values=False)
-        distance = distance_transform_edt(t_pad, sampling=(dy, dx))[1:-1, 1:-1]
-    else:
-        distance = distance_transform_edt(t, sampling=(dy, dx))
-    # A small tolerance so a sample exactly on the bound (grid arithmetic) stays.
-    inside = t & (distance >= max(dx, dy) + beam - 1e-9 * max(dx, dy))
-    if reach_px:
-        # A score from neighbour differences is the rim's as long as one of the samples
-        # it compares holds a cut beam: its own support must lie wholly on the part.
-        cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-        pad = 0 if border.all() else 1
-        grown = np.pad(inside, pad, constant_values=False).astype(np.uint8)
-        grown = cv2.erode(grown, cross, iterations=int(reach_px), borderValue=1)
-        inside = grown[pad:grown.shape[0] - pad, pad:grown.shape[1] - pad].astype(bool)
-    return inside
-
-
 #: Φ⁻¹(0.625): the 25th percentile of |x| for x ~ N(0, 1).
 _Q25_ABS_NORMAL = 0.31864
 
@@ -463,13 +385,9 @@ class _DeflectionMapMethod:
         score = deflection_gradient(counts, distance=self.distance)
         if self.scale_power:
             score *= np.float32(full_scale ** -self.scale_power)
-        # The judged outline is where the whole beam, and those of the four neighbours
-        # the central-difference gradient compares it with, lie on the part: the recipe's
-        # edge margin is measured from there, not from the ring of beams the rim cuts.
-        mask, reason = _part(recipe, counts.shape[:2], lambda: beam_inside(
-            deflection_part_mask(counts, k=p.part_k, completion=p.part_completion,
-                                 free_fraction=p.background_fraction, full_scale=full_scale),
-            acq.x_mm, acq.y_mm, p.beam_diameter_mm, reach_px=1))
+        mask, reason = _part(recipe, counts.shape[:2], lambda: deflection_part_mask(
+            counts, k=p.part_k, completion=p.part_completion,
+            free_fraction=p.background_fraction, full_scale=full_scale))
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
 
 

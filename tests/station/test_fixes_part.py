@@ -9,14 +9,13 @@ noise (shot noise, read noise, laser drift over the lines, 12-bit ADC).
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 
 from sim.devices.scanner import acquire_counts
 from station.decide import inspectable_mask
 from station.methods import Acquisition, get_method
-from station.methods.scanner import beam_inside, deflection_part_mask, outline_from_disturbance
+from station.methods.scanner import deflection_part_mask, outline_from_disturbance
 from station.recipes import MaskSpec, Recipe
 
 J = K = 5
@@ -59,13 +58,8 @@ def test_flat_central_column_is_part_of_the_gob():
     counts = acquire_counts(a, np.random.default_rng(0), laser_drift=0.01)
     p, _ = _process("cmd", {"deflection_map": counts}, *truth.shape)
     assert p.reason is None
-    outline = deflection_part_mask(counts, full_scale=4095)
-    assert outline[truth].all(), "the undeflected central column was taken for background"
-    assert not outline[~truth].any()
-    # judged: where the gradient's four neighbours all lie on the part
-    inner = np.zeros_like(truth)
-    inner[4:-4, 7:25] = True
-    assert (p.mask == inner).all()
+    assert p.mask[truth].all(), "the undeflected central column was taken for background"
+    assert not p.mask[~truth].any()
 
 
 @pytest.mark.parametrize("drift", [0.05, 0.1, 0.2])
@@ -142,58 +136,3 @@ def test_recipe_gives_the_outline():
     p, recipe = _process("cmd", {"deflection_map": counts}, m, n, part="field",
                          edge_margin_mm=0.0)
     assert inspectable_mask(p.mask, p.x_mm, p.y_mm, recipe.masks).all()
-
-
-@pytest.mark.parametrize(("pitch", "beam"), [(0.4375, 0.3), (0.25, 0.6), (0.5, 0.0)])
-def test_judged_outline_is_where_the_whole_beam_lies_on_the_part(pitch, beam):
-    """The free-field test finds every sample a beam of the part touches; the outline the
-    edge margin is measured from keeps only beams wholly on the part, and no more than
-    one pitch of those is lost."""
-    rng = np.random.default_rng(4)
-    n = 64
-    x = y = (np.arange(n) - n / 2 + 0.5) * pitch
-    xx, yy = np.meshgrid(x, y)
-    for _ in range(5):
-        cx, cy = rng.uniform(-pitch, pitch, 2)
-        radius = rng.uniform(0.3, 0.4) * n * pitch
-        r = np.hypot(xx - cx, yy - cy)
-        touched = r <= radius + beam / 2
-        inside = beam_inside(touched, x, y, beam)
-        assert not inside[r > radius - beam / 2].any(), "a beam cut by the rim is judged"
-        assert inside[r <= radius - beam / 2 - pitch].all()
-    assert beam_inside(np.ones((5, 5), bool), x[:5], y[:5], beam, reach_px=1).all()
-    one_step = beam_inside(touched, x, y, beam, reach_px=1)
-    assert one_step.sum() < inside.sum() and not (one_step & ~inside).any()
-    with pytest.raises(ValueError, match="beam_diameter_mm"):
-        beam_inside(touched, x, y, -1.0)
-    with pytest.raises(ValueError, match="reach_px"):
-        beam_inside(touched, x, y, beam, reach_px=-1)
-
-
-def test_cmd_leaves_the_ring_of_rim_cut_beams_out_of_the_judged_area():
-    """A lens-like disc whose rim cuts the beams of a one-sample ring: with the beam's
-    diameter in the recipe the cmd part mask keeps those beams, and the samples whose
-    gradient compares them, out, so the edge margin keeps the rim's intense score out of
-    the judged area."""
-    m = n = 48
-    yy, xx = np.mgrid[:m, :n]
-    r = np.hypot(yy - 23.5, xx - 23.5)
-    disc, rim = r <= 15, (r > 15) & (r <= 16)
-    a = np.broadcast_to(_free_beam(), (m, n, J, K)).copy()
-    a[disc] = _deflected_beam(1)
-    a[rim] = 0.5 * _free_beam() + 0.5 * _deflected_beam(2)  # half on the rim, half free
-    counts = acquire_counts(a, np.random.default_rng(5), laser_drift=0.01)
-    x, y = np.arange(n) * 0.5, np.arange(m) * 0.5
-    recipe = Recipe(id="r", method="cmd", masks=MaskSpec(edge_margin_mm=1.0),
-                    acquisition={"spatial": [m, n], "beam_diameter_mm": 0.5})
-    p = get_method("cmd").process(Acquisition({"deflection_map": counts}, x, y,
-                                              meta={"bit_depth": 12}), {}, recipe)
-    assert deflection_part_mask(counts, full_scale=4095)[rim].all()  # the rim is touched
-    assert p.reason is None and not p.mask[rim].any() and p.mask[r <= 13].all()
-    judged = inspectable_mask(p.mask, p.x_mm, p.y_mm, recipe.masks)
-    # the gradient reaches one sample: no judged sample has a rim-cut beam beside it
-    beside_rim = cv2.dilate(rim.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    assert judged.any() and not (judged & beside_rim).any()
-    # the same margin measured from the touched outline judges beside the rim
-    touched = deflection_part_mask(counts, full_scale=4095)
-    assert (inspectable_mask(touched, x, y, recipe.masks) & beside_rim).any()
