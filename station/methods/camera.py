@@ -95,6 +95,19 @@ async def _camera(ctx: MethodContext, p: CameraParams, emitter: str) -> Any:
     return cam
 
 
+async def _snap_acquisition(cam, p, meta: dict, show=None) -> Acquisition:
+    """Show a pattern (``show``, an awaitable) if given, snap one image, and wrap it with
+    the camera's grid; the acquisition time covers showing and snapping."""
+    t0 = time.perf_counter()
+    if show is not None:
+        await show
+    image = await _snap(cam, p)
+    t1 = time.perf_counter()
+    x, y = p.grid_mm(image.shape)
+    return Acquisition(data={"image": image}, x_mm=x, y_mm=y, meta=meta,
+                       timings_s={"acquisition": t1 - t0, "transfer": 0.0})
+
+
 async def _snap(cam: Any, p: CameraParams) -> np.ndarray:
     return (await cam.snap(timeout_s=p.timeout_s)).astype(np.float32)
 
@@ -223,14 +236,9 @@ class InverseLfMethod:
             )
         cam = await _camera(ctx, p, "lfg")
         lfg = await _lfg(ctx)
-        t0 = time.perf_counter()
-        await lfg.set_pixels(np.asarray(taught["field"], bool))
-        image = await _snap(cam, p)
-        t1 = time.perf_counter()
-        x, y = p.grid_mm(image.shape)
-        return Acquisition(data={"image": image}, x_mm=x, y_mm=y,
-                           meta={"exposure_us": p.exposure_us, "pixel_format": p.pixel_format},
-                           timings_s={"acquisition": t1 - t0, "transfer": 0.0})
+        return await _snap_acquisition(
+            cam, p, {"exposure_us": p.exposure_us, "pixel_format": p.pixel_format},
+            show=lfg.set_pixels(np.asarray(taught["field"], bool)))
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import inverse_lf as ilf
@@ -259,13 +267,8 @@ class _BrightfieldBase:
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         p = CameraParams.from_recipe(recipe.acquisition)
         cam = await _camera(ctx, p, self.emitter)
-        t0 = time.perf_counter()
-        image = await _snap(cam, p)
-        t1 = time.perf_counter()
-        x, y = p.grid_mm(image.shape)
-        return Acquisition(data={"image": image}, x_mm=x, y_mm=y,
-                           meta={"exposure_us": p.exposure_us, "emitter": self.emitter},
-                           timings_s={"acquisition": t1 - t0, "transfer": 0.0})
+        return await _snap_acquisition(cam, p, {"exposure_us": p.exposure_us,
+                                                "emitter": self.emitter})
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import inverse_lf as ilf
