@@ -102,9 +102,41 @@ class ProtocolError(DeviceError):
 
 
 class DeviceFaultError(DeviceError):
-    """The device answered with an error of its own (an ERROR frame, a Modbus exception)."""
+    """The device answered with an error of its own (an ERROR frame, a Modbus exception).
+
+    Parameters
+    ----------
+    message, device, hint, code
+        As for :class:`StationError`.
+    device_code : int, optional
+        The device's own fault number: the scanner's ERROR code, the Modbus exception
+        code of the PSD, the generator's ERR code. ``None`` when the device sent none.
+    """
 
     default_code = "device_fault"
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        device: str | None = None,
+        hint: str | None = None,
+        code: str | None = None,
+        device_code: int | None = None,
+    ) -> None:
+        self.device_code = device_code
+        super().__init__(message, device=device, hint=hint, code=code)
+
+    # The names the drivers used before the one ``device_code`` (read-only aliases).
+    @property
+    def modbus_exception(self) -> int | None:
+        """The Modbus exception code (PSD); the same as :attr:`device_code`."""
+        return self.device_code
+
+    @property
+    def error_code(self) -> int | None:
+        """The generator's ERR code (LFG); the same as :attr:`device_code`."""
+        return self.device_code
 
 
 class AcquisitionError(DeviceError):

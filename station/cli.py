@@ -144,6 +144,7 @@ async def inspect_scene(
 ) -> dict[str, Any]:
     """Inspect one simulated part as the daemon would; returns exactly the JSON object of
     ARCHITECTURE.md ("CLI": verdict, reason, defects, truth with CNR and detected, timings)."""
+    from drivers.base import DeviceSet
     from pipeline import metrics
     from sim.bench import SimBench
     from station.methods import MethodContext, get_method
@@ -168,9 +169,9 @@ async def inspect_scene(
     async with SimBench(scenes_dir=scenes_dir, seed=seed, devices=kinds or ("scanner",)) as bench:
         bench.place_part(scene)  # validates before anything is started
         await bench.prime()
-        drivers = bench.make_drivers()
+        drivers = DeviceSet(bench.make_drivers())
         try:
-            await asyncio.gather(*(d.connect(timeout_s=10.0) for d in drivers.values()))
+            await drivers.connect_all(timeout_s=10.0)
             ctx = MethodContext(devices=drivers, bench=bench)
             t0 = time.perf_counter()
             taught: dict[str, Any] = {}
@@ -185,9 +186,8 @@ async def inspect_scene(
             timings.update(t)
             render = bench.last_render
         finally:
-            await asyncio.gather(*(d.stop(success=False) for d in drivers.values()),
-                                 return_exceptions=True)
-            await asyncio.gather(*(d.close() for d in drivers.values()), return_exceptions=True)
+            await drivers.make_safe_all()
+            await drivers.close_all()
     truth_out = []
     truths = list(getattr(render, "truth", []) or [])
     masks = [t.mask for t in truths if t.mask.shape == processed.score.shape]

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.base import DeviceSet, DevicesNotConnectedError
 from drivers.errors import DeviceError, StationError
 from station import artifacts
 from station.auth import Authenticator
@@ -220,7 +221,7 @@ class Station:
         self.store = Store(settings.var_dir)
         self.book = RecipeBook(self.store, settings.recipes_dir)
         self.metrics = Metrics()
-        self.devices: dict[str, Any] = dict(devices or {})
+        self.devices = DeviceSet(devices or {})
         self._given_devices = devices is not None
         self.bench = bench
         self._own_bench = False
@@ -311,20 +312,16 @@ class Station:
                 await self.bench.start()
             self.bench.place_part(s.simulator.scene)
             await self.bench.prime()
-            self.devices = self.bench.make_drivers()
+            self.devices = DeviceSet(self.bench.make_drivers())
         else:
-            self.devices = _hardware_drivers(s)
-        timeout = s.devices.connect_timeout_s
-        results = await asyncio.gather(
-            *(dev.connect(timeout_s=timeout) for dev in self.devices.values()),
-            return_exceptions=True,
-        )
-        failed = {k: r for k, r in zip(self.devices, results, strict=True)
-                  if isinstance(r, BaseException)}
-        for kind, exc in failed.items():
-            code = getattr(exc, "code", "not_connected")
-            self.sm.conditions.append(_condition(code, str(exc), kind))
-            self.store.raise_condition(code, str(exc), kind)
+            self.devices = DeviceSet(_hardware_drivers(s))
+        try:
+            await self.devices.connect_all(timeout_s=s.devices.connect_timeout_s)
+        except DevicesNotConnectedError as failed:
+            for kind, exc in failed.errors.items():
+                code = getattr(exc, "code", "not_connected")
+                self.sm.conditions.append(_condition(code, str(exc), kind))
+                self.store.raise_condition(code, str(exc), kind)
 
     def begin_close(self) -> None:
         """The server is about to stop: end event streams now (call on the loop)."""
@@ -357,10 +354,8 @@ class Station:
                 log.exception("could not mark job %s aborted", job_id)
         self.in_flight.clear()
         # Laser off and displays dark first, whatever else fails afterwards.
-        await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
-                             return_exceptions=True)
-        await asyncio.gather(*(d.close() for d in self.devices.values()),
-                             return_exceptions=True)
+        await self.devices.make_safe_all()
+        await self.devices.close_all()
         if self._own_bench and self.bench is not None:
             await self.bench.stop()
         for w in self.webhooks:
@@ -402,8 +397,7 @@ class Station:
         # Halted first: an acquisition the stop below interrupts then ends as Aborted,
         # not as a device fault.
         self.sm.to(State.HALTED, f"halted by {who}")
-        await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
-                             return_exceptions=True)
+        await self.devices.make_safe_all()
         await self._abort_queued("station halted")
         await asyncio.to_thread(self.store.audit, who, "system.halt", "system", old,
                                 State.HALTED.value)
@@ -415,15 +409,12 @@ class Station:
         faulted = {c.device for c in self.sm.conditions if c.device in self.devices}
         if self.sm.state is State.HALTED:
             faulted = set(self.devices)
-        still = []
-        for kind in sorted(faulted):
-            dev = self.devices[kind]
-            try:
-                with contextlib.suppress(Exception):
-                    await dev.close()
-                await dev.connect(timeout_s=timeout)
-            except (DeviceError, OSError) as exc:
-                still.append((kind, exc))
+        still: list[tuple[str, BaseException]] = []
+        try:
+            await self.devices.connect_all(timeout_s=timeout, kinds=sorted(faulted),
+                                           reconnect=True)
+        except DevicesNotConnectedError as failed:
+            still = sorted(failed.errors.items())
         for kind in faulted - {k for k, _ in still}:
             self.sm.clear(kind)
             await asyncio.to_thread(self.store.clear_conditions, kind)

@@ -14,6 +14,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from drivers.base import Device
+
 __all__ = ["Camera", "CameraInfo"]
 
 
@@ -52,14 +54,18 @@ class CameraInfo:
 
 
 @runtime_checkable
-class Camera(Protocol):
+class Camera(Device, Protocol):
     """One monochrome area camera, one software-triggered frame per ``snap``.
 
-    All methods are coroutines; blocking work runs in a thread. ``stop(success=False)``
-    aborts any acquisition and never raises.
+    A :class:`drivers.base.Device` (``info`` is the :class:`CameraInfo` of the last
+    ``connect``, ``None`` while not connected). All methods are coroutines; blocking
+    work runs in a thread. ``stop(success=False)`` aborts any acquisition and never raises.
     """
 
     name: str
+
+    @property
+    def info(self) -> CameraInfo | None: ...
 
     async def connect(self, timeout_s: float = 10.0) -> CameraInfo: ...
 

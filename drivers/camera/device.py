@@ -149,7 +149,15 @@ class GenICamCamera:
         return cls(message, device=self.name, hint=hint)
 
     @property
-    def info(self) -> CameraInfo:
+    def info(self) -> CameraInfo | None:
+        """What the camera offers, read at ``connect``; ``None`` while not connected."""
+        return self._info
+
+    @property
+    def connected(self) -> bool:
+        return self._info is not None
+
+    def _need_info(self) -> CameraInfo:
         if self._info is None:
             raise self._err(NotConnectedError, "camera not connected", "call connect() first")
         return self._info
@@ -334,7 +342,7 @@ class GenICamCamera:
 
     async def configure(self, *, exposure_us: float, pixel_format: str = "Mono12") -> None:
         """Set pixel format, exposure and software triggering (where the camera has them)."""
-        self.info  # noqa: B018 - raises NotConnectedError first
+        self._need_info()  # raises NotConnectedError first
         if not exposure_us > 0:
             raise ValueError(f"exposure_us must be > 0, got {exposure_us}")
         cfg = {"exposure_us": float(exposure_us), "pixel_format": str(pixel_format)}
@@ -446,7 +454,7 @@ class GenICamCamera:
 
     async def snap(self, *, timeout_s: float) -> np.ndarray:
         """One frame as uint16 (height, width); software-triggered where possible."""
-        self.info  # noqa: B018
+        self._need_info()
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         if self._config is None:

@@ -147,8 +147,12 @@ class LfgClient:
     # -- state ---------------------------------------------------------------
 
     @property
-    def info(self) -> LfgInfo:
-        """Geometry read at ``connect``."""
+    def info(self) -> LfgInfo | None:
+        """Geometry read at ``connect``; ``None`` while not connected (never raises)."""
+        return self._info if self.connected else None
+
+    def _need_info(self) -> LfgInfo:
+        """The geometry, or ``NotConnectedError`` before any I/O."""
         if self._info is None:
             raise NotConnectedError(
                 "no generator info yet", device=self.name, hint="call connect() first"
@@ -249,7 +253,7 @@ class LfgClient:
         int
             The display's frame counter after the change.
         """
-        info = self.info
+        info = self._need_info()
         mask = self._as_mask(mask_or_coords, info.display)
         msg = codec.SetPixels(mask, int(value), encoding)
         return await self._command(msg, timeout_s, big=mask.size >= _THREAD_ENCODE_PIXELS)
@@ -269,7 +273,7 @@ class LfgClient:
         The formula is ``drivers.lfg.patterns.stripe_pattern``; the app draws it,
         so only 5 bytes travel. Returns the display's frame counter.
         """
-        info = self.info
+        info = self._need_info()
         if kind not in ("gray", "binary"):
             raise ValueError(f"pattern kind must be 'gray' or 'binary', got {kind!r}")
         if axis not in ("u", "v"):
@@ -287,7 +291,7 @@ class LfgClient:
 
     async def set_image(self, image: np.ndarray, *, timeout_s: float | None = None) -> int:
         """Show a uint8 (V, U) grey-level image. Returns the display's frame counter."""
-        info = self.info
+        info = self._need_info()
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.shape != info.display:
             raise ValueError(
@@ -298,7 +302,7 @@ class LfgClient:
 
     async def fill(self, value: int = 255, *, timeout_s: float | None = None) -> int:
         """Set every pixel to ``value``."""
-        self.info  # noqa: B018 - raises NotConnectedError before any I/O
+        self._need_info()  # raises NotConnectedError before any I/O
         return await self._command(codec.Fill(int(value)), timeout_s)
 
     async def clear(self, *, timeout_s: float | None = None) -> int:
@@ -407,13 +411,12 @@ class LfgClient:
         except ValueError:
             code_name = "UNKNOWN"
         text = f"; the app says: {err.message}" if err.message else ""
-        exc = DeviceFaultError(
+        return DeviceFaultError(
             f"{what} refused with error {err.code} ({code_name}): {meaning}{text}",
             device=self.name,
             hint=hint,
+            device_code=err.code,
         )
-        exc.error_code = err.code  # type: ignore[attr-defined]
-        return exc
 
     def _fail_pending(self, exc: StationError) -> None:
         for fut, _ in list(self._pending.values()):

@@ -125,7 +125,7 @@ class PsdDevice:
         self.unit = unit
         self.word_order = codec.check_word_order(word_order)
         self.timeout_s = timeout_s
-        self.info: PsdInfo | None = None
+        self._info: PsdInfo | None = None
         self.requests = 0
         self._client: Any = None
         self._lock = asyncio.Lock()
@@ -239,13 +239,12 @@ class PsdDevice:
         if response.isError():
             code = int(getattr(response, "exception_code", 0))
             name = _EXCEPTION_NAMES.get(code, f"0x{code:02X}")
-            exc = DeviceFaultError(
+            raise DeviceFaultError(
                 f"{self.description} answered {what} with Modbus exception {code} ({name})",
                 device=self.name,
                 hint=_EXCEPTION_HINTS.get(code, "see the PSD manual for this exception code"),
+                device_code=code,
             )
-            exc.modbus_exception = code  # type: ignore[attr-defined]
-            raise exc
         return response
 
     async def _read_input(self, address: int, count: int) -> list[int]:
@@ -272,10 +271,20 @@ class PsdDevice:
             values,
         )
 
+    @property
+    def info(self) -> PsdInfo | None:
+        """The identity registers read at ``connect``; ``None`` while not connected."""
+        return self._info if self._client is not None else None
+
+    @property
+    def connected(self) -> bool:
+        return self.info is not None and bool(getattr(self._client, "connected", True))
+
     def _need_info(self) -> PsdInfo:
-        if self.info is None:
+        info = self.info
+        if info is None:
             raise self._err(NotConnectedError, f"{self.description} not connected", "connect()")
-        return self.info
+        return info
 
     # ------------------------------------------------------------------ public API
 
@@ -318,8 +327,8 @@ class PsdDevice:
                     f"this driver knows version {codec.MAP_VERSION}",
                     "update the driver or the PSD firmware",
                 )
-            self.info = PsdInfo(regs[IR.MAP_VERSION], regs[IR.MAX_LINES], regs[IR.MAX_POINTS])
-            return self.info
+            self._info = PsdInfo(regs[IR.MAP_VERSION], regs[IR.MAX_LINES], regs[IR.MAX_POINTS])
+            return self._info
 
     async def arm(self, lines: int, points: int) -> None:
         """Configure and arm an acquisition of ``lines`` × ``points`` samples."""
@@ -478,4 +487,4 @@ class PsdDevice:
     async def close(self) -> None:
         """Close the link (no disarm: call ``stop`` first if needed)."""
         await self._close_client()
-        self.info = None
+        self._info = None

@@ -96,7 +96,7 @@ class ScannerDevice:
         self.transport = transport
         self.name = name
         self.line_timeout_s = line_timeout_s
-        self.info: ScannerInfo | None = None
+        self._info: ScannerInfo | None = None
         self.config: ScanConfig | None = None
         self.stats = ScanStats()
         self._decoder = codec.FrameDecoder()
@@ -170,11 +170,10 @@ class ScannerDevice:
     def _fault(self, err: codec.Error, during: str) -> DeviceFaultError:
         name = codec.ErrorCode.name_of(err.code)
         hint = codec.ERROR_HINTS.get(err.code, "see the scanner manual for this code; reconnect")
-        exc = DeviceFaultError(
-            f"scanner reported {name} during {during}: {err.message}", device=self.name, hint=hint
+        return DeviceFaultError(
+            f"scanner reported {name} during {during}: {err.message}", device=self.name,
+            hint=hint, device_code=err.code,
         )
-        exc.device_code = err.code  # type: ignore[attr-defined]
-        return exc
 
     async def _request(
         self, msg: codec.Message, timeout_s: float, reply: type, *, skip_errors: bool = False
@@ -232,7 +231,7 @@ class ScannerDevice:
             except BaseException:
                 await self.transport.close()
                 raise
-            self.info = ScannerInfo(
+            self._info = ScannerInfo(
                 angular=(info.bins_j, info.bins_k),
                 max_lines=info.max_lines,
                 max_points=info.max_points,
@@ -241,7 +240,7 @@ class ScannerDevice:
                 serial=info.serial,
             )
             self.config = None
-            return self.info
+            return self._info
 
     async def configure(self, config: ScanConfig, timeout_s: float = 2.0) -> None:
         """Set lines, points, exposure and PSD trigger for the next scan."""
@@ -413,10 +412,20 @@ class ScannerDevice:
                 "rescan; the scanner aborted early",
             )
 
+    @property
+    def info(self) -> ScannerInfo | None:
+        """What the scanner reported at ``connect``; ``None`` while the link is closed."""
+        return self._info if self.transport.is_open else None
+
+    @property
+    def connected(self) -> bool:
+        return self.info is not None
+
     def _need_info(self) -> ScannerInfo:
-        if self.info is None or not self.transport.is_open:
+        info = self.info
+        if info is None:
             raise self._err(NotConnectedError, "not connected", "call connect() first")
-        return self.info
+        return info
 
     async def _make_safe(self, *, reset: bool = True) -> None:
         """Best effort: tell the scanner to stop (laser off). Never raises."""
@@ -461,5 +470,5 @@ class ScannerDevice:
             if self.transport.is_open:
                 await self._make_safe()
         await self.transport.close()
-        self.info = None
+        self._info = None
         self.config = None

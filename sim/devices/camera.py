@@ -132,6 +132,7 @@ class SimCamera:
         self.pixel_format = "Mono12" if bit_depth >= 12 else "Mono8"
         self._rng = np.random.default_rng(seed)
         self._connected = False
+        self._shape: tuple[int, int] | None = None  # image shape read at connect
         self._lock = asyncio.Lock()
 
     @property
@@ -145,9 +146,21 @@ class SimCamera:
         _, shape = self._transport()
         self.faults.unplugged = False
         self._connected = True
-        return self._info(shape)
+        self._shape = (int(shape[0]), int(shape[1]))
+        return self._make_info(self._shape)
 
-    def _info(self, shape: tuple[int, int]) -> CameraInfo:
+    @property
+    def info(self) -> CameraInfo | None:
+        """What the camera offers (as at the last ``connect``); ``None`` while not connected."""
+        if not self.connected or self._shape is None:
+            return None
+        return self._make_info(self._shape)
+
+    @property
+    def connected(self) -> bool:
+        return self._connected and not self.faults.unplugged
+
+    def _make_info(self, shape: tuple[int, int]) -> CameraInfo:
         return CameraInfo(
             width=int(shape[1]),
             height=int(shape[0]),

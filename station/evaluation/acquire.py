@@ -21,7 +21,6 @@ and — with the same seed — one noise draw: they are compared on identical da
 
 from __future__ import annotations
 
-import asyncio
 import math
 import time
 from typing import Any
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 
 import sim
+from drivers.base import DeviceSet
 from sim.devices.scanner import acquire_counts
 from sim.scene import Scene
 from station.evaluation.suite import NoiseModel
@@ -151,7 +151,7 @@ class DeviceSession:
 
     async def __aenter__(self) -> DeviceSession:
         await self.bench.start()
-        drivers: dict[str, Any] = {}
+        drivers = DeviceSet()
         try:
             if self.bench.scanner_sim is not None:
                 kw = self.noise.scanner_kwargs()
@@ -161,26 +161,25 @@ class DeviceSession:
             prime = getattr(self.bench, "prime", None)
             if prime is not None:  # the simulated camera reports its size from a render
                 await prime()
-            drivers = self.bench.make_drivers()
+            drivers = DeviceSet(self.bench.make_drivers())
             missing = set(self.method.devices) - set(drivers)
             if missing:
                 raise ValueError(f"the simulator bench cannot serve {sorted(missing)} for "
                                  f"method {self.method.name!r}")
-            await asyncio.gather(*(d.connect(timeout_s=10.0) for d in drivers.values()))
+            await drivers.connect_all(timeout_s=10.0)
             self.ctx = MethodContext(devices=drivers, bench=self.bench)
         except BaseException:
             await self._close(drivers)
             raise
         return self
 
-    async def _close(self, drivers: dict[str, Any]) -> None:
-        await asyncio.gather(*(d.stop(success=False) for d in drivers.values()),
-                             return_exceptions=True)
-        await asyncio.gather(*(d.close() for d in drivers.values()), return_exceptions=True)
+    async def _close(self, drivers: DeviceSet) -> None:
+        await drivers.make_safe_all()
+        await drivers.close_all()
         await self.bench.stop()
 
     async def __aexit__(self, *exc: object) -> None:
-        await self._close(self.ctx.devices if self.ctx is not None else {})
+        await self._close(DeviceSet(self.ctx.devices) if self.ctx is not None else DeviceSet())
 
     async def teach(self, recipe: Any) -> dict[str, np.ndarray]:
         async def progress(done: int, total: int, text: str) -> None:

@@ -166,7 +166,7 @@ async def test_modbus_exception_reply_is_a_clear_fault_and_the_device_carries_on
 async def test_sim_refuses_bad_arm_with_illegal_value(dev):
     info = await dev.connect()
     # Bypass the driver's own check to see the device's answer.
-    dev.info = type(info)(info.map_version, 100_000, info.max_points)
+    dev._info = type(info)(info.map_version, 100_000, info.max_points)
     with pytest.raises(DeviceFaultError, match="ILLEGAL_DATA_VALUE"):
         await dev.arm(5000, 10)
 

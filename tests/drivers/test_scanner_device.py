@@ -116,7 +116,7 @@ async def test_configure_validates_against_info(sim):
         with pytest.raises(DeviceConfigError, match="exposure_us"):
             await dev.configure(ScanConfig(10, 10, exposure_us=0.0))
         # Pretend the driver believed a larger limit: the scanner itself refuses.
-        dev.info = dataclasses.replace(dev.info, max_lines=100_000)
+        dev._info = dataclasses.replace(dev.info, max_lines=100_000)
         with pytest.raises(DeviceFaultError, match="CONFIG_RANGE") as err:
             await dev.configure(ScanConfig(5000, 10))
         assert err.value.device == "scanner" and "at most" in err.value.hint

@@ -148,3 +148,57 @@ async def test_page_and_static_files(client):
     for bad in ("/static/../app.py", "/static/%2e%2e/%2e%2e/pyproject.toml", "/static/",
                 "/static/nope.js"):
         assert (await client.get(bad)).status_code == 404, bad
+
+
+# ---------------------------------------------------------------- a real camera, disconnected
+# Regression (issue 13): ``GenICamCamera.info`` used to raise NotConnectedError, so the
+# devices page answered 503 "camera not connected" exactly when the operator needed it.
+def _viky() -> str:
+    import os
+
+    import genicam
+
+    return os.path.join(os.path.dirname(os.path.realpath(genicam.__file__)), "viky.cti")
+
+
+_VIKY = _viky()
+
+
+def _genicam_station(tmp_path, cti):
+    from drivers.camera import GenICamCamera
+
+    settings = Settings(mode="hardware", var_dir=tmp_path / "var", recipes_dir=tmp_path / "r",
+                        warm_kernels=False, admin_token=ADMIN)
+    cam = GenICamCamera(cti, device=0, name="camera")
+    return create_app(settings, devices={"camera": cam}), cam
+
+
+async def _devices(app) -> httpx.Response:
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
+                                 base_url="http://station",
+                                 headers={"Authorization": f"Bearer {ADMIN}"}) as c:
+        return await c.get("/api/v1/dashboard/devices")
+
+
+async def test_devices_lists_a_camera_that_was_unplugged_as_disconnected(tmp_path):
+    app, cam = _genicam_station(tmp_path, _VIKY)
+    async with app.router.lifespan_context(app):
+        assert cam.connected and cam.info is not None
+        await cam.close()  # the cable is pulled: the driver no longer holds the camera
+        assert cam.info is None  # never raises
+        r = await _devices(app)
+    assert r.status_code == 200, r.text
+    item = next(i for i in r.json()["items"] if i["kind"] == "camera")
+    assert item["status"] == "disconnected" and item["info"] is None
+    assert item["driver"] == "GenICamCamera"
+
+
+async def test_devices_lists_a_camera_that_never_connected(tmp_path):
+    app, _ = _genicam_station(tmp_path, [])  # no GenTL producer: connect fails at start
+    async with app.router.lifespan_context(app):
+        r = await _devices(app)
+    assert r.status_code == 200, r.text
+    item = next(i for i in r.json()["items"] if i["kind"] == "camera")
+    # The failed connect raised a condition naming the camera: shown as a fault, with it.
+    assert item["status"] == "fault" and item["info"] is None
+    assert any("GenTL producer" in c["text"] for c in item["conditions"])
