@@ -32,6 +32,8 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
+from pipeline.robust import mad_sigma
+
 __all__ = [
     "code_bit_count",
     "coded_bit_planes",
@@ -239,9 +241,7 @@ def noise_sigma_from_differences(a: np.ndarray, b: np.ndarray) -> float:
     b = np.asarray(b, dtype=np.float64)
     if a.shape != b.shape or a.ndim != 2:
         raise ValueError(f"need two frames of the same shape (H, W), got {a.shape}, {b.shape}")
-    d = (a - b).ravel()
-    mad = np.median(np.abs(d - np.median(d)))
-    return float(1.4826 * mad / np.sqrt(2.0))
+    return float(mad_sigma(a - b) / np.sqrt(2.0))
 
 
 def _check_code(code: str) -> None:
@@ -547,8 +547,7 @@ def _check_dark(dark: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _robust_sigma(values: np.ndarray) -> float:
-    v = np.asarray(values, dtype=np.float64).ravel()
-    return float(1.4826 * np.median(np.abs(v)))
+    return float(mad_sigma(values, center=0.0))
 
 
 def _frame_sigma(noise_sigma: float | np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -574,7 +573,7 @@ def _entry_sigma(cols: np.ndarray, frame_sigma: float | None, noise: str) -> flo
     if noise == "global":
         return _robust_sigma(cols)
     # Per camera pixel: the median absolute entry of its row (mostly zeros = noise).
-    return (1.4826 * np.median(np.abs(cols), axis=0)).astype(np.float32)
+    return mad_sigma(cols, center=0.0, axis=0).astype(np.float32)
 
 
 def _sparsify_columns(cols: np.ndarray, threshold: float | np.ndarray) -> sp.csr_matrix:

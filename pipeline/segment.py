@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from pipeline._validate import as_real_array
+from pipeline.robust import median_sigma
 
 __all__ = [
     "Defect",
@@ -52,10 +53,6 @@ __all__ = [
     "threshold_mad",
     "threshold_sigma",
 ]
-
-# Scale of the median absolute deviation to sigma for normal data.
-_MAD_TO_SIGMA = 1.4826
-
 
 def _image(x, name: str) -> np.ndarray:
     return as_real_array(x, name, 2, min_shape=(1, 1))
@@ -227,8 +224,7 @@ def threshold_mad(score, k: float, *, mask=None, floor: float = 0.0) -> float:
     values = img[sel].astype(np.float64)
     if values.size == 0:
         return float("inf")
-    med = float(np.median(values))
-    mad = _MAD_TO_SIGMA * float(np.median(np.abs(values - med)))
+    med, mad = median_sigma(values)
     return max(med + k * mad, float(floor))
 
 

@@ -151,7 +151,7 @@ class _LtmMethod:
 def _part(transport, x_mm, y_mm, blocks, display, pixel_mm) -> np.ndarray:
     """The part: all but the free field, where the line of sight reaches the block
     straight behind the camera pixel (within one block) and which touches the border."""
-    from station.methods.scanner import part_mask
+    from pipeline.part import part_mask
 
     rows, cols = blocks
     v_n, u_n = display

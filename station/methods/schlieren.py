@@ -119,7 +119,7 @@ class SchlierenCmdMethod:
         score = deflection_gradient(a, distance=sp.distance)
         intensity = a.sum(axis=(2, 3))
         straight = a[:, :, j_n // 2, k_n // 2]
-        from station.methods.scanner import part_mask
+        from pipeline.part import part_mask
 
         mask = part_mask(straight >= 0.9)
         reason = None if mask.any() else "no part found in the field"

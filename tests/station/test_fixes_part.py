@@ -1,5 +1,6 @@
-"""The scanner methods' part finder: flat zones, laser drift, weakly deflecting panes, and
-the recipe's explicit outline (``masks.part``).
+"""The scanner methods' part finder through the methods: flat zones, weakly deflecting
+panes, and the recipe's explicit outline (``masks.part``); the finder itself is tested in
+``tests/pipeline/test_part.py``.
 
 Synthetic deflection maps keep these fast: a free-field beam puts 99 % of its power in the
 undeflected bin; a part either deflects the beam out of it or — a locally parallel slab —
@@ -10,12 +11,10 @@ noise (shot noise, read noise, laser drift over the lines, 12-bit ADC).
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from sim.devices.scanner import acquire_counts
 from station.decide import inspectable_mask
 from station.methods import Acquisition, get_method
-from station.methods.scanner import deflection_part_mask, outline_from_disturbance
 from station.recipes import MaskSpec, Recipe
 
 J = K = 5
@@ -62,37 +61,6 @@ def test_flat_central_column_is_part_of_the_gob():
     assert not p.mask[~truth].any()
 
 
-@pytest.mark.parametrize("drift", [0.05, 0.1, 0.2])
-def test_laser_drift_does_not_move_the_outline(drift):
-    m = n = 48
-    yy, xx = np.mgrid[:m, :n]
-    disc = (yy - 23.5) ** 2 + (xx - 23.5) ** 2 <= 16**2
-    a = np.broadcast_to(_free_beam(), (m, n, J, K)).copy()
-    a[disc] = _deflected_beam(1)
-    # The hull of a digital disc may take a pixel just outside it, no further.
-    near = (yy - 23.5) ** 2 + (xx - 23.5) ** 2 <= 17**2
-    for seed in range(3):
-        counts = acquire_counts(a, np.random.default_rng(seed), laser_drift=drift)
-        mask = deflection_part_mask(counts, full_scale=4095)
-        assert mask[disc].all()
-        assert not mask[~near].any(), f"free field judged as part at drift {drift}"
-
-
-def test_clear_part_with_only_absorbing_edges_is_found_and_clipping_is_no_edge():
-    """A pane deflecting nothing: its edge clips half the beam; its interior saturates."""
-    m = n = 64
-    a = np.broadcast_to(_free_beam(), (m, n, J, K)).copy()
-    truth = np.zeros((m, n), bool)
-    truth[4:60, 4:60] = True
-    a[truth] *= 1.02  # a little more power than the free field: clips at full scale
-    ring = truth & ~np.pad(np.ones((54, 54), bool), 5)
-    a[ring] *= 0.5  # beams cut by the pane's edge faces
-    counts = acquire_counts(a, np.random.default_rng(1), laser_drift=0.05)
-    assert (counts[truth & ~ring, :, :][:, J // 2, K // 2] == 4095).mean() > 0.2
-    mask = deflection_part_mask(counts, full_scale=4095)
-    assert mask[truth].all() and not mask[~truth].any()
-
-
 def test_psd_finds_a_pane_deflecting_less_than_the_old_fixed_level():
     """A curved pane deflects a few 1e-3 (less than the former fixed 0.01 level)."""
     m = n = 64
@@ -107,17 +75,6 @@ def test_psd_finds_a_pane_deflecting_less_than_the_old_fixed_level():
     p, _ = _process("psd", {"psd": w.astype(np.float32)}, m, n)
     assert p.reason is None
     assert p.mask[truth].all() and not p.mask[~truth].any()
-
-
-def test_hull_and_fill_completion():
-    d = np.zeros((40, 40), bool)
-    d[2:38, 2:10] = d[2:38, 30:38] = True  # two flanks, nothing visible between them
-    d[0, 39] = True  # a one-sample speck far off: dropped, does not stretch the hull
-    hull = outline_from_disturbance(d)
-    assert hull[2:38, 2:38].all() and hull.sum() == 36 * 36
-    fill = outline_from_disturbance(d, completion="fill")
-    assert not fill[20, 20] and not fill[0, 39] and fill[2:38, 2:10].all()
-    assert not outline_from_disturbance(np.zeros((5, 5), bool)).any()
 
 
 def test_recipe_gives_the_outline():

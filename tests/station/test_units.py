@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pipeline.part import part_mask
 from station import tolerance as iso
 from station.decide import decide, inspectable_mask
 from station.errors import StateError
 from station.methods import Processed, method_names
-from station.methods.scanner import part_mask
 from station.recipes import MaskSpec, Recipe
 from station.settings import load_settings
 from station.state import State, StateMachine
