@@ -18,7 +18,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from station import tolerance as iso
 
@@ -128,6 +136,9 @@ class Recipe(_Model):
     min_grade_fraction: float = Field(0.0, ge=0, lt=1)
     min_area_px: int = Field(2, ge=1)
     teach: TeachSpec = TeachSpec()
+    #: The method's parsed ``acquisition`` (``station.params``), set at validation.
+    _params: Any = PrivateAttr(None)
+    _params_key: Any = PrivateAttr(None)
 
     @model_validator(mode="before")
     @classmethod
@@ -166,6 +177,32 @@ class Recipe(_Model):
         if v not in method_names():
             raise ValueError(f"unknown method {v!r}; known methods: {method_names()}")
         return v
+
+    @model_validator(mode="after")
+    def _acquisition_valid(self) -> Recipe:
+        # The acquisition block is the method's typed parameters: an unknown or
+        # out-of-range key is an error naming its path (acquisition.<key>...).
+        self._params = self._parse_params()
+        self._params_key = (self.method, id(self.acquisition))
+        return self
+
+    def _parse_params(self) -> Any:
+        from station.methods import method_params
+        from station.params import prefixed
+
+        try:
+            return method_params(self.method).model_validate(self.acquisition)
+        except ValidationError as exc:
+            raise prefixed(exc, "acquisition", title=f"Recipe {self.id!r}") from None
+
+    @property
+    def params(self) -> Any:
+        """The method's ``Params`` parsed from ``acquisition`` (a ``MethodParams``)."""
+        if self._params is None or self._params_key != (self.method, id(self.acquisition)):
+            # model_copy(update=...) skips validation: parse the copy's own block.
+            self._params = self._parse_params()
+            self._params_key = (self.method, id(self.acquisition))
+        return self._params
 
     @property
     def iso_tolerance(self) -> iso.Tolerance:

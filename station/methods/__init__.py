@@ -17,6 +17,7 @@ from station.methods.base import (
     Progress,
     get_method,
     method_names,
+    method_params,
     register,
 )
 
@@ -28,6 +29,7 @@ __all__ = [
     "Progress",
     "get_method",
     "method_names",
+    "method_params",
     "register",
 ]
 

@@ -23,6 +23,8 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from station.params import MethodParams, NoParams
+
 if TYPE_CHECKING:
     from sim.bench import SimBench
     from station.recipes import Recipe
@@ -36,6 +38,7 @@ __all__ = [
     "Progress",
     "get_method",
     "method_names",
+    "method_params",
     "register",
 ]
 
@@ -177,6 +180,9 @@ class Method(Protocol):
     name: ClassVar[str]
     devices: ClassVar[tuple[str, ...]]
     needs_teach: ClassVar[bool]
+    #: The recipe's ``acquisition`` keys, validated at load and at ``PUT``
+    #: (:class:`station.params.MethodParams`; a method without ``Params`` takes none).
+    Params: ClassVar[type[MethodParams]]
 
     async def teach(
         self, ctx: MethodContext, recipe: Recipe, progress: Progress
@@ -227,6 +233,26 @@ def get_method(name: str) -> Method:
         return _REGISTRY[name]()
     except KeyError:
         raise KeyError(f"unknown method {name!r}; known methods: {method_names()}") from None
+
+
+def method_params(name: str) -> type[MethodParams]:
+    """The ``Params`` model of the method registered as ``name`` (``NoParams`` if it has none).
+
+    Raises
+    ------
+    KeyError
+        With the known names, when ``name`` is not registered.
+    """
+    _load_all()
+    try:
+        cls = _REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"unknown method {name!r}; known methods: {method_names()}") from None
+    params = getattr(cls, "Params", NoParams)
+    if not (isinstance(params, type) and issubclass(params, MethodParams)):
+        raise TypeError(f"method {name!r}: Params must be a station.params.MethodParams "
+                        f"subclass, got {params!r}")
+    return params
 
 
 def method_names() -> list[str]:

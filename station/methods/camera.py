@@ -30,42 +30,31 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field
 
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.params import Exposure, MethodParams, Pitch, Timeout
 
 __all__ = ["BrightfieldMethod", "CameraParams", "CollimatedMethod", "InverseLfMethod"]
 
 
-@dataclass(frozen=True)
-class CameraParams:
-    exposure_us: float = 1000.0
-    pixel_format: str = "Mono12"
-    pixel_mm: float = 0.4
-    timeout_s: float = 5.0
-    read_noise_dn: float = 4.1
-    gain_dn_per_e: float = 0.41
-    code: str = "gray"
-    dark_fraction: float = 0.5
-    global_limit: float = 0.15
-    background_window: int | None = None
+class CameraParams(MethodParams):
+    """Acquisition keys of the camera methods (``inverse-lf``, ``brightfield``, ``collimated``;
+    the LTM and schlieren parameters extend them)."""
 
-    @classmethod
-    def from_recipe(cls, acquisition: dict[str, Any]) -> CameraParams:
-        known = {f.name for f in fields(cls)}
-        unknown = set(acquisition) - known
-        if unknown:
-            raise ValueError(f"unknown camera acquisition keys {sorted(unknown)}; "
-                             f"known: {sorted(known)}")
-        p = cls(**acquisition)
-        if p.pixel_mm <= 0 or p.exposure_us <= 0 or p.timeout_s <= 0:
-            raise ValueError("pixel_mm, exposure_us and timeout_s must be positive")
-        if p.code not in ("gray", "binary"):
-            raise ValueError(f"code must be 'gray' or 'binary', got {p.code!r}")
-        return p
+    exposure_us: Exposure = 1000.0
+    pixel_format: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9]{0,31}$")] = "Mono12"
+    pixel_mm: Pitch = 0.4
+    timeout_s: Timeout = 5.0
+    read_noise_dn: Annotated[float, Field(ge=0, le=1e4)] = 4.1
+    gain_dn_per_e: Annotated[float, Field(gt=0, le=1e3)] = 0.41
+    code: Literal["gray", "binary"] = "gray"
+    dark_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    global_limit: Annotated[float, Field(gt=0, le=1)] = 0.15
+    background_window: Annotated[int, Field(ge=1, le=255)] | None = None
 
     def sigma(self, image: np.ndarray, dark: np.ndarray | float) -> np.ndarray:
         """Frame noise (DN) of a frame with mean ``image``: read noise and shot noise."""
@@ -193,11 +182,12 @@ class InverseLfMethod:
     name: ClassVar[str] = "inverse-lf"
     devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
     needs_teach: ClassVar[bool] = True
+    Params: ClassVar[type[CameraParams]] = CameraParams
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         from pipeline import inverse_lf as ilf
 
-        p = CameraParams.from_recipe(recipe.acquisition)
+        p = CameraParams.of(recipe)
         await ctx.present_part(recipe.teach.reference, "reference part")
         cam = await _camera(ctx, p, "lfg")
         lfg = await _lfg(ctx)
@@ -226,7 +216,7 @@ class InverseLfMethod:
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         from drivers.errors import DeviceConfigError
 
-        p = CameraParams.from_recipe(recipe.acquisition)
+        p = CameraParams.of(recipe)
         taught = getattr(ctx, "taught", None)
         if not taught or "field" not in taught:
             raise DeviceConfigError(
@@ -243,7 +233,7 @@ class InverseLfMethod:
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import inverse_lf as ilf
 
-        p = CameraParams.from_recipe(recipe.acquisition)
+        p = CameraParams.of(recipe)
         res = ilf.inspect_inverse_lf(acq.data["image"], taught["reference"], taught["mask"],
                                      dark=taught["dark"], dark_fraction=p.dark_fraction,
                                      global_limit=p.global_limit)
@@ -258,6 +248,7 @@ class _BrightfieldBase:
 
     devices: ClassVar[tuple[str, ...]] = ("camera",)
     needs_teach: ClassVar[bool] = False
+    Params: ClassVar[type[CameraParams]] = CameraParams
     emitter: ClassVar[str] = "area"
     default_window: ClassVar[int] = 15
 
@@ -265,7 +256,7 @@ class _BrightfieldBase:
         return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
-        p = CameraParams.from_recipe(recipe.acquisition)
+        p = CameraParams.of(recipe)
         cam = await _camera(ctx, p, self.emitter)
         return await _snap_acquisition(cam, p, {"exposure_us": p.exposure_us,
                                                 "emitter": self.emitter})
@@ -273,7 +264,7 @@ class _BrightfieldBase:
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import inverse_lf as ilf
 
-        p = CameraParams.from_recipe(recipe.acquisition)
+        p = CameraParams.of(recipe)
         image = np.asarray(acq.data["image"], np.float32)
         window = p.background_window or self.default_window
         background = ilf.local_background(image, size=window)

@@ -30,41 +30,47 @@ finer source grid is visible (``n = 2^k - 1 >= rows · cols``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
 from station.methods.camera import CameraParams, _camera, _lfg, _pattern_series
+from station.params import Bins, Pitch
 
 __all__ = ["LtmCountMethod", "LtmParams", "LtmWidthMethod", "block_mask"]
 
-_OWN_KEYS = ("blocks", "mode", "false_per_pixel", "width", "display_pixel_mm")
+#: Most images one coded series may take (pattern count n = 2^k - 1 or rows·cols).
+MAX_IMAGES = 1023
 
 
-@dataclass(frozen=True)
-class LtmParams:
-    blocks: tuple[int, int] = (15, 15)
-    mode: str = "hadamard"
-    false_per_pixel: float = 1e-4
-    width: str = "chebyshev"
-    display_pixel_mm: float | None = None
+class LtmParams(CameraParams):
+    """Acquisition keys of ``ltm-count`` / ``ltm-width``: the camera's plus the source grid.
+
+    An ``LtmParams`` is a :class:`CameraParams` too (the camera keys sit beside these).
+    """
+
+    blocks: tuple[Bins, Bins] = (15, 15)
+    mode: Literal["hadamard", "scan"] = "hadamard"
+    false_per_pixel: Annotated[float, Field(gt=0, lt=1)] = 1e-4
+    width: Literal["index", "chebyshev"] = "chebyshev"
+    display_pixel_mm: Pitch | None = None
+
+    @model_validator(mode="after")
+    def _bounded_series(self) -> LtmParams:
+        n = self.blocks[0] * self.blocks[1]
+        images = (1 << n.bit_length()) - 1 if self.mode == "hadamard" else n
+        if images > MAX_IMAGES:
+            raise ValueError(f"blocks {list(self.blocks)} need {images} images in "
+                             f"{self.mode} mode, more than {MAX_IMAGES}; use fewer blocks")
+        return self
 
     @classmethod
-    def from_recipe(cls, acquisition: dict[str, Any]) -> tuple[LtmParams, CameraParams]:
-        own = {k: v for k, v in acquisition.items() if k in _OWN_KEYS}
-        rest = {k: v for k, v in acquisition.items() if k not in _OWN_KEYS}
-        if "blocks" in own:
-            own["blocks"] = tuple(int(b) for b in own["blocks"])
-        p = cls(**own)
-        if len(p.blocks) != 2 or min(p.blocks) < 1:
-            raise ValueError(f"blocks must be [rows, cols] >= 1, got {list(p.blocks)}")
-        if p.mode not in ("hadamard", "scan"):
-            raise ValueError(f"mode must be 'hadamard' or 'scan', got {p.mode!r}")
-        if p.width not in ("index", "chebyshev"):
-            raise ValueError(f"width must be 'index' or 'chebyshev', got {p.width!r}")
-        return p, CameraParams.from_recipe(rest)
+    def from_recipe(cls, acquisition: dict[str, Any]) -> tuple[LtmParams, LtmParams]:  # type: ignore[override]
+        """``(ltm, camera)`` parameters of an ``acquisition`` mapping (one object twice)."""
+        p = cls.model_validate(dict(acquisition))
+        return p, p
 
 
 def block_mask(on: np.ndarray, blocks: tuple[int, int], display: tuple[int, int]) -> np.ndarray:
@@ -85,6 +91,7 @@ def block_mask(on: np.ndarray, blocks: tuple[int, int], display: tuple[int, int]
 class _LtmMethod:
     devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
     needs_teach: ClassVar[bool] = False
+    Params: ClassVar[type[LtmParams]] = LtmParams
     feature: ClassVar[str] = "count"
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
@@ -93,7 +100,7 @@ class _LtmMethod:
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         from pipeline import multiplex as mx
 
-        lp, cp = LtmParams.from_recipe(recipe.acquisition)
+        lp = cp = LtmParams.of(recipe)
         cam = await _camera(ctx, cp, "display")
         lfg = await _lfg(ctx)
         display = tuple(lfg.info.display)
@@ -117,7 +124,7 @@ class _LtmMethod:
         from pipeline import ltm
         from pipeline import multiplex as mx
 
-        lp, cp = LtmParams.from_recipe(recipe.acquisition)
+        lp = cp = LtmParams.of(recipe)
         images, dark = acq.data["images"], acq.data["dark"]
         n_src = lp.blocks[0] * lp.blocks[1]
         # Frame noise per camera pixel from the camera's noise model: in a multiplexed

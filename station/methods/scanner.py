@@ -33,61 +33,53 @@ strong edge in every light-field image — from being judged as a defect.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from drivers.errors import DeviceConfigError
 from pipeline.part import deflection_part_mask, outline_from_disturbance, part_mask, psd_part_mask
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.params import MAX_RAW_BYTES, Angle, Bins, MethodParams, Pitch, Samples
 
 # The part finder lives in :mod:`pipeline.part`; its names stay importable from here.
 __all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams",
            "deflection_part_mask", "outline_from_disturbance", "part_mask", "psd_part_mask"]
 
 
-@dataclass(frozen=True)
-class ScanParams:
-    spatial: tuple[int, int] = (128, 128)
-    field_mm: tuple[float, float] = (28.0, 28.0)
-    angular: tuple[int, int] | None = None
-    max_angle_deg: float | None = None
-    exposure_us: float = 10.0
-    rays_per_beam: int | None = None
-    beam_diameter_mm: float | None = None
-    timeout_s: float = 120.0
+class ScanParams(MethodParams):
+    """Acquisition keys of the scanner methods (``cmd``, ``emd``, ``euclidean``, ``psd``)."""
+
+    spatial: tuple[Samples, Samples] = (128, 128)
+    field_mm: tuple[Annotated[float, Field(gt=0, le=1000)],
+                    Annotated[float, Field(gt=0, le=1000)]] = (28.0, 28.0)
+    angular: tuple[Bins, Bins] | None = None
+    max_angle_deg: Angle | None = None
+    exposure_us: Annotated[float, Field(gt=0, le=1e6)] = 10.0
+    rays_per_beam: Annotated[int, Field(ge=1, le=4096)] | None = None
+    beam_diameter_mm: Pitch | None = None
+    timeout_s: Annotated[float, Field(gt=0, le=3600)] = 120.0
     #: Disturbed = more than this many robust σ from the free-field beam.
-    part_k: float = 6.0
-    part_completion: str = "hull"
+    part_k: Annotated[float, Field(gt=0, le=100)] = 6.0
+    part_completion: Literal["hull", "fill"] = "hull"
     #: Legacy fixed levels (None: derived from the data): undeflected-bin fraction of the
     #: beam power above which a deflection-map sample is free; PSD tangent below which a
     #: PSD sample is free. When set they replace the data-derived level.
-    background_fraction: float | None = None
-    background_tan: float | None = None
+    background_fraction: Annotated[float, Field(ge=0, le=1)] | None = None
+    background_tan: Annotated[float, Field(ge=0, le=10)] | None = None
 
-    @classmethod
-    def from_recipe(cls, acquisition: dict[str, Any]) -> ScanParams:
-        known = set(cls.__dataclass_fields__)
-        unknown = set(acquisition) - known
-        if unknown:
-            raise ValueError(f"unknown scanner acquisition keys {sorted(unknown)}; "
-                             f"known: {sorted(known)}")
-        kw = dict(acquisition)
-        for key in ("spatial", "field_mm", "angular"):
-            if kw.get(key) is not None:
-                kw[key] = tuple(kw[key])
-        p = cls(**kw)
-        if len(p.spatial) != 2 or min(p.spatial) < 3:
-            raise ValueError(f"spatial must be [M, N] with M, N >= 3, got {list(p.spatial)}")
-        if min(p.field_mm) <= 0:
-            raise ValueError(f"field_mm must be positive, got {list(p.field_mm)}")
-        if p.part_completion not in ("hull", "fill"):
-            raise ValueError(f"part_completion must be 'hull' or 'fill', got "
-                             f"{p.part_completion!r}")
-        if not p.part_k > 0:
-            raise ValueError(f"part_k must be > 0 robust standard deviations, got {p.part_k}")
-        return p
+    @model_validator(mode="after")
+    def _fits_in_memory(self) -> ScanParams:
+        if self.angular is not None:
+            (m, n), (j, k) = self.spatial, self.angular
+            raw = 2 * m * n * j * k  # uint16 counts
+            if raw > MAX_RAW_BYTES:
+                raise ValueError(
+                    f"a {m}x{n}x{j}x{k} deflection map is {raw / 2**30:.1f} GiB, over the "
+                    f"{MAX_RAW_BYTES / 2**30:.0f} GiB one acquisition may hold; scan fewer "
+                    "points or bins")
+        return self
 
     def grid_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """Sample centres (x_mm (N,), y_mm (M,)) of a field centred on the axis."""
@@ -146,12 +138,13 @@ class _DeflectionMapMethod:
     scale_power: ClassVar[int]
     devices: ClassVar[tuple[str, ...]] = ("scanner",)
     needs_teach: ClassVar[bool] = False
+    Params: ClassVar[type[ScanParams]] = ScanParams
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         t0 = time.perf_counter()
         scanner = await _prepare_scan(ctx, p, psd=False)
         t1 = time.perf_counter()
@@ -173,7 +166,7 @@ class _DeflectionMapMethod:
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline.gradient import deflection_gradient
 
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         counts = acq.data["deflection_map"]
         full_scale = float((1 << int(acq.meta.get("bit_depth", 12))) - 1)
         # The gradient runs on the raw counts (no float copy of a 25 MB map); scores are then
@@ -216,12 +209,13 @@ class PsdMethod:
     name: ClassVar[str] = "psd"
     devices: ClassVar[tuple[str, ...]] = ("scanner", "psd")
     needs_teach: ClassVar[bool] = False
+    Params: ClassVar[type[ScanParams]] = ScanParams
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         m, n = p.spatial
         psd = ctx.device("psd")
         t0 = time.perf_counter()
@@ -239,7 +233,7 @@ class PsdMethod:
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline.psd import jacobian_frobenius
 
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         w = np.asarray(acq.data["psd"], dtype=np.float32)
         score = jacobian_frobenius(w).astype(np.float32, copy=False)
         mask, reason = _part(recipe, w.shape[:2], lambda: psd_part_mask(

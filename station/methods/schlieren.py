@@ -26,41 +26,49 @@ same recipe thresholds mean the same.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
 from station.methods.camera import CameraParams, _camera, _lfg, _pattern_series
+from station.params import Angle, Bins, Pitch
 
 __all__ = ["SchlierenCmdMethod", "SchlierenParams"]
 
-_OWN_KEYS = ("angular", "max_angle_deg", "collimator_focal_mm", "display_pixel_mm",
-             "multiplex", "distance")
+#: Most images one schlieren series may take.
+MAX_IMAGES = 1023
 
 
-@dataclass(frozen=True)
-class SchlierenParams:
-    angular: tuple[int, int] = (9, 9)
-    max_angle_deg: float = 8.0
-    collimator_focal_mm: float = 100.0
-    display_pixel_mm: float = 1.0
+class SchlierenParams(CameraParams):
+    """Acquisition keys of ``schlieren-cmd``: the camera's plus the angle bins and optics.
+
+    A ``SchlierenParams`` is a :class:`CameraParams` too.
+    """
+
+    angular: tuple[Bins, Bins] = (9, 9)
+    max_angle_deg: Angle = 8.0
+    collimator_focal_mm: Annotated[float, Field(gt=0, le=10_000)] = 100.0
+    display_pixel_mm: Pitch = 1.0
     multiplex: bool = True
-    distance: str = "cmd"
+    distance: Literal["cmd", "emd", "euclidean"] = "cmd"
+
+    @model_validator(mode="after")
+    def _bounded_series(self) -> SchlierenParams:
+        n = self.angular[0] * self.angular[1]
+        if n > MAX_IMAGES:
+            raise ValueError(f"angular {list(self.angular)} needs {n} bins, more than "
+                             f"{MAX_IMAGES} images; use fewer bins")
+        return self
 
     @classmethod
-    def from_recipe(cls, acquisition: dict[str, Any]) -> tuple[SchlierenParams, CameraParams]:
-        own = {k: v for k, v in acquisition.items() if k in _OWN_KEYS}
-        rest = {k: v for k, v in acquisition.items() if k not in _OWN_KEYS}
-        if "angular" in own:
-            own["angular"] = tuple(int(a) for a in own["angular"])
-        p = cls(**own)
-        if len(p.angular) != 2 or min(p.angular) < 1:
-            raise ValueError(f"angular must be [J, K] >= 1, got {list(p.angular)}")
-        if p.distance not in ("cmd", "emd", "euclidean"):
-            raise ValueError(f"distance must be cmd, emd or euclidean, got {p.distance!r}")
-        return p, CameraParams.from_recipe(rest)
+    def from_recipe(  # type: ignore[override]
+        cls, acquisition: dict[str, Any]
+    ) -> tuple[SchlierenParams, SchlierenParams]:
+        """``(schlieren, camera)`` parameters of an ``acquisition`` mapping (one object twice)."""
+        p = cls.model_validate(dict(acquisition))
+        return p, p
 
 
 @register
@@ -68,6 +76,7 @@ class SchlierenCmdMethod:
     name: ClassVar[str] = "schlieren-cmd"
     devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
     needs_teach: ClassVar[bool] = False
+    Params: ClassVar[type[SchlierenParams]] = SchlierenParams
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         return {}
@@ -76,7 +85,7 @@ class SchlierenCmdMethod:
         from pipeline import multiplex as mx
         from pipeline import schlieren as sch
 
-        sp, cp = SchlierenParams.from_recipe(recipe.acquisition)
+        sp = cp = SchlierenParams.of(recipe)
         cam = await _camera(ctx, cp, "schlieren")
         lfg = await _lfg(ctx)
         display = tuple(lfg.info.display)
@@ -105,7 +114,7 @@ class SchlierenCmdMethod:
         from pipeline import schlieren as sch
         from pipeline.gradient import deflection_gradient
 
-        sp, _ = SchlierenParams.from_recipe(recipe.acquisition)
+        sp = SchlierenParams.of(recipe)
         images, dark = acq.data["images"], acq.data["dark"]
         j_n, k_n = sp.angular
         if sp.multiplex:

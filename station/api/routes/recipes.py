@@ -48,8 +48,24 @@ async def put_recipe(recipe_id: str, station: StationDep, caller: Admin,
                                          caller.who)
     except ValidationError as exc:
         msgs = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-        raise InvalidRequestError(f"invalid recipe: {msgs}", device="recipes") from None
+        raise InvalidRequestError(f"invalid recipe: {msgs}", device="recipes",
+                                  hint=_acquisition_hint(exc, body.get("method"))) from None
     return {**recipe.public(), **station.book.summary(recipe_id)}
+
+
+def _acquisition_hint(exc: ValidationError, method: Any) -> str | None:
+    """The method's known acquisition keys, when an unknown one was the problem."""
+    unknown = [e for e in exc.errors() if e["type"] == "extra_forbidden"
+               and tuple(e["loc"][:1]) == ("acquisition",)]
+    if not unknown or not isinstance(method, str):
+        return None
+    from station.methods import method_params
+
+    try:
+        known = sorted(method_params(method).model_fields)
+    except KeyError:
+        return None
+    return f"known acquisition keys of {method!r}: {', '.join(known) or 'none'}"
 
 
 @router.post("/{recipe_id}/prepare", operation_id="prepare_recipe",
