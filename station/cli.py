@@ -147,6 +147,7 @@ async def inspect_scene(
     from drivers.base import DeviceSet
     from pipeline import metrics
     from sim.bench import SimBench
+    from station.fixtures import SimFixture
     from station.methods import MethodContext, get_method
     from station.runtime import run_inspection, teach_recipe
     from station.settings import REPO_ROOT
@@ -172,7 +173,7 @@ async def inspect_scene(
         drivers = DeviceSet(bench.make_drivers())
         try:
             await drivers.connect_all(timeout_s=10.0)
-            ctx = MethodContext(devices=drivers, bench=bench)
+            ctx = MethodContext(devices=drivers, fixture=SimFixture(bench))
             t0 = time.perf_counter()
             taught: dict[str, Any] = {}
             if m.needs_teach or recipe.threshold.strategy == "sigma":

@@ -42,12 +42,12 @@ from station.decide import decide
 from station.errors import (
     ConflictError,
     IdempotencyError,
-    InvalidRequestError,
     NotFoundError,
     QueueFullError,
     TeachError,
 )
 from station.events import EventBus
+from station.fixtures import Fixture, LineFixture, SimFixture
 from station.methods import MethodContext, get_method
 from station.recipes import Recipe, RecipeBook
 from station.settings import Settings
@@ -207,6 +207,10 @@ class Station:
         settings (hardware) or the simulator bench.
     bench : SimBench, optional
         A bench to use instead of creating one in simulator mode.
+    fixture : Fixture, optional
+        The part handling (:mod:`station.fixtures`); by default the simulator bench in
+        simulator mode and the operator/PLC (:class:`~station.fixtures.LineFixture`) on
+        hardware.
     http_transport : httpx transport, optional
         For webhooks (tests inject a mock transport).
     """
@@ -214,6 +218,7 @@ class Station:
     def __init__(
         self, settings: Settings, *, devices: dict[str, Any] | None = None, bench: Any = None,
         http_transport: Any = None, sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        fixture: Fixture | None = None,
     ) -> None:
         self.settings = settings
         self.events = EventBus()
@@ -223,15 +228,13 @@ class Station:
         self.metrics = Metrics()
         self.devices = DeviceSet(devices or {})
         self._given_devices = devices is not None
-        self.bench = bench
-        self._own_bench = False
+        self.fixture: Fixture = fixture or self._default_fixture(bench)
         self.auth: Authenticator | None = None
         self.queue: asyncio.Queue[Job] = asyncio.Queue(settings.jobs.queue_size)
         self._handover: asyncio.Queue[tuple[Job, Any, float]] = asyncio.Queue(1)
         self._ahead = asyncio.Semaphore(1)
         self._tasks: list[asyncio.Task] = []
         self._teach_task: asyncio.Task | None = None
-        self._teach_continue = asyncio.Event()
         self._acquire_lock = asyncio.Lock()
         self.in_flight: dict[str, str] = {}  # job_id -> stage
         self._submit_lock = asyncio.Lock()
@@ -247,6 +250,40 @@ class Station:
         self._continuous: asyncio.Task | None = None
 
     # ------------------------------------------------------------------ lifecycle
+    def _default_fixture(self, bench: Any) -> Fixture:
+        s = self.settings
+        if bench:
+            return SimFixture(bench, require_parts=True)
+        if s.mode == "simulator" and not self._given_devices:
+            from sim.bench import SimBench
+
+            return SimFixture(SimBench(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
+                                       devices=s.simulator.devices,
+                                       scanner_transport=s.simulator.scanner_transport),
+                              own=True, require_parts=True)
+        return LineFixture(publish=lambda type_, **data: self._publish(type_, **data))
+
+    @property
+    def bench(self) -> Any:
+        """The simulator bench (tests, the evaluation), ``None`` on a line. Production
+        code goes through :attr:`fixture`."""
+        return getattr(self.fixture, "bench", None)
+
+    def publish(self, type_: str, **data: Any) -> None:
+        """Publish an event to the bus and the webhooks (for routes and services)."""
+        self._publish(type_, **data)
+
+    def exclusive(self) -> contextlib.AbstractAsyncContextManager[Any]:
+        """``async with station.exclusive():`` — the devices, with no acquisition or
+        teaching running meanwhile (what a calibration needs)."""
+        return self._acquire_lock
+
+    def adopt_task(self, task: asyncio.Task) -> None:
+        """Have ``task`` cancelled and awaited when the station stops (a calibration, ...)."""
+        self._tasks[:] = [t for t in self._tasks
+                          if not (t.done() and t.get_name() == task.get_name())]
+        self._tasks.append(task)
+
     def _state_changed(self, old: State, new: State, why: str) -> None:
         self._publish("StateChanged", old=old.value, new=new.value, reason=why)
 
@@ -298,23 +335,12 @@ class Station:
     async def _connect_devices(self) -> None:
         s = self.settings
         self.ready_reason = "connecting devices"
-        if self._given_devices:
-            pass
-        elif s.mode == "simulator":
-            if self.bench is None:
-                from sim.bench import SimBench
-
-                self.bench = SimBench(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
-                                      devices=s.simulator.devices,
-                                      scanner_transport=s.simulator.scanner_transport)
-                self._own_bench = True
-            if not self.bench.running:
-                await self.bench.start()
-            self.bench.place_part(s.simulator.scene)
-            await self.bench.prime()
-            self.devices = DeviceSet(self.bench.make_drivers())
-        else:
-            self.devices = DeviceSet(_hardware_drivers(s))
+        if not self._given_devices:
+            # The simulator starts with its part in place (the simulated camera reports
+            # its size from it); a line has its part handling already running.
+            await self.fixture.start(s.simulator.scene if s.mode == "simulator" else None)
+            made = self.fixture.make_devices()
+            self.devices = DeviceSet(_hardware_drivers(s)) if made is None else made
         try:
             await self.devices.connect_all(timeout_s=s.devices.connect_timeout_s)
         except DevicesNotConnectedError as failed:
@@ -356,26 +382,14 @@ class Station:
         # Laser off and displays dark first, whatever else fails afterwards.
         await self.devices.make_safe_all()
         await self.devices.close_all()
-        if self._own_bench and self.bench is not None:
-            await self.bench.stop()
+        await self.fixture.close()
         for w in self.webhooks:
             await w.close()
         await asyncio.to_thread(self.store.close)
 
     def context(self, taught: dict[str, Any] | None = None) -> MethodContext:
-        return MethodContext(devices=self.devices, bench=self.bench, settings=self.settings,
-                             present=self._present, taught=dict(taught or {}))
-
-    async def _present(self, scene: str | None, what: str) -> None:
-        if self.bench is not None:
-            if scene is None:
-                raise TeachError(f"no simulated scene given for the {what}", device="recipes",
-                                 hint="set teach.reference / teach.parts in the recipe")
-            self.bench.place_part(scene)
-            return
-        self._teach_continue.clear()
-        self._publish("TeachPartRequested", what=what)
-        await self._teach_continue.wait()
+        return MethodContext(devices=self.devices, fixture=self.fixture, settings=self.settings,
+                             taught=dict(taught or {}))
 
     # ------------------------------------------------------------------ system actions
     def system(self) -> dict[str, Any]:
@@ -387,7 +401,7 @@ class Station:
             "queue": {"depth": self.queue.qsize(), "size": self.settings.jobs.queue_size},
             "in_flight": dict(self.in_flight),
             "uptime_s": round(time.time() - self.started_at, 3),
-            "simulator": self.bench.describe() if self.bench is not None else None,
+            "simulator": self.fixture.describe(),
         }
 
     async def halt(self, who: str) -> None:
@@ -455,7 +469,7 @@ class Station:
         return self._teach_task
 
     async def continue_teach(self) -> None:
-        self._teach_continue.set()
+        self.fixture.confirm_part()
 
     async def _prepare(self, recipe: Recipe, who: str) -> None:
         rid = recipe.id
@@ -521,7 +535,7 @@ class Station:
             raise QueueFullError(self.queue.qsize(), self.settings.jobs.retry_after_s)
         job = Job(job_id=uuid.uuid4().hex, part_id=body["part_id"], recipe=recipe,
                   meas_id=body.get("meas_id"), created_at=time.time(),
-                  scene=self.bench.current_scene if self.bench is not None else None)
+                  scene=self.fixture.current_part())
         # Commit before answering: a job_id a client received always exists.
         await self._insert_job_row(job, {
             "job_id": job.job_id, "part_id": job.part_id, "recipe_id": recipe.id,
@@ -592,8 +606,7 @@ class Station:
         job.timings_s["queued"] = time.time() - job.created_at
         try:
             async with self._acquire_lock:
-                if self.bench is not None and job.scene is not None:
-                    self.bench.place_part(job.scene)
+                await self.fixture.load(job.scene)
                 method = get_method(job.recipe.method)
                 taught = await asyncio.to_thread(self.book.taught, job.recipe)
                 acq = await asyncio.wait_for(
@@ -760,13 +773,7 @@ class Station:
         return r
 
     def place_part(self, scene: Any) -> dict[str, Any]:
-        if self.bench is None:
-            raise NotFoundError("no simulator in hardware mode", device="sim",
-                                hint="PUT /api/v1/sim/part exists only in simulator mode")
-        try:
-            info = self.bench.place_part(scene)
-        except (ValueError, FileNotFoundError, TypeError) as exc:
-            raise InvalidRequestError(f"invalid scene: {exc}", device="sim") from exc
+        info = self.fixture.place(scene)  # NotFoundError on a line, 422 for a bad scene
         self._publish("PartPlaced", scene=info.get("name"))
         return info
 

@@ -32,6 +32,7 @@ from drivers.base import DeviceSet
 from sim.devices.scanner import acquire_counts
 from sim.scene import Scene
 from station.evaluation.suite import NoiseModel
+from station.fixtures import SimFixture
 from station.methods.base import Acquisition, MethodContext
 
 __all__ = ["DIRECT_METHODS", "Acquirer", "DeviceSession", "camera_acquisition",
@@ -167,7 +168,7 @@ class DeviceSession:
                 raise ValueError(f"the simulator bench cannot serve {sorted(missing)} for "
                                  f"method {self.method.name!r}")
             await drivers.connect_all(timeout_s=10.0)
-            self.ctx = MethodContext(devices=drivers, bench=self.bench)
+            self.ctx = MethodContext(devices=drivers, fixture=SimFixture(self.bench))
         except BaseException:
             await self._close(drivers)
             raise

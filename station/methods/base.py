@@ -18,7 +18,7 @@ next part can be acquired while the current one is processed.
 from __future__ import annotations
 
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -26,7 +26,7 @@ import numpy as np
 from station.params import MethodParams, NoParams
 
 if TYPE_CHECKING:
-    from sim.bench import SimBench
+    from station.fixtures import Fixture
     from station.recipes import Recipe
     from station.settings import Settings
 
@@ -59,9 +59,14 @@ class MethodContext:
         ``"psd"``: :class:`drivers.psd.PsdDevice`, ``"camera"``: a
         :class:`drivers.camera.Camera`, ``"lfg"``: :class:`drivers.lfg.LfgClient`).
         Only the kinds the station has configured are present.
-    bench : SimBench or None
-        The in-process simulator bench in simulator mode (it knows the placed part
-        and its ground truth, and can place teach parts); ``None`` on hardware.
+    fixture : Fixture
+        What handles the part (:mod:`station.fixtures`): presents teach parts, prepares
+        the optics for the method, says what display to expect. The simulator bench
+        (:class:`~station.fixtures.SimFixture`) or the line
+        (:class:`~station.fixtures.LineFixture`); methods never ask which.
+    bench : SimBench, optional
+        Init-only shorthand: ``bench=`` builds the fixture around a simulator bench
+        (``None``: a line fixture).
     settings : Settings
         The station's validated settings.
     present : callable, optional
@@ -72,21 +77,27 @@ class MethodContext:
     """
 
     devices: dict[str, Any]
-    bench: SimBench | None
+    bench: InitVar[Any] = None
     settings: Settings | None = None
-    #: ``await present(scene, what)`` puts a teach part in front of the devices: in simulator
-    #: mode it places ``scene`` on the bench, on hardware it asks the operator and waits.
+    #: ``await present(scene, what)`` overrides the fixture's way of presenting a teach part.
     present: Callable[[str | None, str], Awaitable[None]] | None = None
     #: What the recipe was taught (empty while teaching starts); methods whose
     #: acquisition depends on it (the inverse light field to display) read it here.
     taught: dict[str, np.ndarray] = field(default_factory=dict)
+    fixture: Fixture = None  # type: ignore[assignment]  # set in __post_init__
+
+    def __post_init__(self, bench: Any) -> None:
+        if self.fixture is None:
+            from station.fixtures import fixture_for
+
+            self.fixture = fixture_for(bench)
 
     async def present_part(self, scene: str | None, what: str) -> None:
         """Have a teach part (``scene`` in simulator mode) in place before acquiring it."""
         if self.present is not None:
             await self.present(scene, what)
-        elif self.bench is not None and scene is not None:
-            self.bench.place_part(scene)
+        else:
+            await self.fixture.present(scene, what)
 
     def device(self, kind: str) -> Any:
         """The connected driver of ``kind``; a clear error when it is not configured."""

@@ -17,8 +17,9 @@ part as a whole is rejected as misaligned or of the wrong type),
 ``background_window`` (bright field: median window in pixels; default 15 for
 the area light, 7 for collimated light, whose bright region on a lens is small).
 
-In simulator mode the bench is asked to put the recipe's emitter behind the
-part (``bench.prepare_camera(emitter)``) when it offers that hook.
+The fixture (:mod:`station.fixtures`) is asked to put the method's emitter behind the
+part (``ctx.fixture.prepare_camera(emitter)``; the simulator renders it, a line has it
+installed).
 
 Design choice: ``inverse-lf`` teaches with pattern/complement pairs of the
 Gray-coded series (no global threshold), and its score is the relative loss of
@@ -69,8 +70,7 @@ class CameraParams(MethodParams):
 
 
 async def _camera(ctx: MethodContext, p: CameraParams, emitter: str) -> Any:
-    if ctx.bench is not None and hasattr(ctx.bench, "prepare_camera"):
-        await ctx.bench.prepare_camera(emitter)
+    await ctx.fixture.prepare_camera(emitter)
     from drivers.errors import NotConnectedError
 
     cam = ctx.device("camera")
@@ -153,24 +153,26 @@ async def _coded_series(
 
 
 async def _lfg(ctx: MethodContext) -> Any:
-    """The generator (or display) driver, connected, its INFO matching the bench's setup."""
+    """The generator (or display) driver, connected, its INFO matching the fixture's setup."""
     from drivers.errors import DeviceConfigError
 
     lfg = ctx.device("lfg")
     if not lfg.connected:
         await lfg.connect(timeout_s=5.0)
-    render = getattr(ctx.bench, "camera_render", None) if ctx.bench is not None else None
-    if render is not None and render.emitter_shape != (1, 1):
-        want = tuple(render.emitter_shape)
+    expected = ctx.fixture.expected_display()
+    if expected is not None:
+        want = tuple(expected.shape)
         if tuple(lfg.info.display) != want:
-            # The simulated display changed with the setup: re-read INFO.
+            # The display changed with the setup (the simulator serves the emitter's
+            # shape): re-read INFO.
             await lfg.connect(timeout_s=5.0)
         if tuple(lfg.info.display) != want:
             raise DeviceConfigError(
                 f"the display reports {lfg.info.display[0]}x{lfg.info.display[1]} pixels, the "
-                f"simulated {render.emitter_kind!r} emitter has {want[0]}x{want[1]}",
+                f"{expected.source} has {want[0]}x{want[1]}",
                 device="lfg",
-                hint="the simulator bench must serve a display of the emitter's shape",
+                hint="the display must be of the emitter's shape (the simulator bench "
+                "serves it)",
             )
     return lfg
 

@@ -96,20 +96,18 @@ class ScanParams(MethodParams):
 
 
 async def _prepare_scan(ctx: MethodContext, p: ScanParams, *, psd: bool) -> Any:
-    """Configure the scanner for ``p``; in simulator mode make the bench's optics match."""
+    """Configure the scanner for ``p``; the fixture sets its optics (the simulator's) to match."""
     from drivers.scanner import ScanConfig
 
     scanner = ctx.device("scanner")
     m, n = p.spatial
-    if ctx.bench is not None:
-        await ctx.bench.prepare_scanner(m, n, **p.sim_setup())
-        want = tuple(ctx.bench.last_render.angular)
-        if scanner.info is None or tuple(scanner.info.angular) != want or (
-            p.max_angle_deg is not None and scanner.info.max_angle_deg != p.max_angle_deg
-        ):
-            await scanner.connect(timeout_s=5.0)  # the simulated optics changed: re-read INFO
-    elif scanner.info is None:
-        await scanner.connect(timeout_s=5.0)
+    want = await ctx.fixture.prepare_scanner(m, n, **p.sim_setup())
+    info = scanner.info
+    optics_changed = want is not None and info is not None and (
+        tuple(info.angular) != want
+        or (p.max_angle_deg is not None and info.max_angle_deg != p.max_angle_deg))
+    if info is None or optics_changed:
+        await scanner.connect(timeout_s=5.0)  # not connected, or new optics: re-read INFO
     info = scanner.info
     if p.angular is not None and tuple(info.angular) != tuple(p.angular):
         raise DeviceConfigError(

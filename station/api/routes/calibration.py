@@ -78,9 +78,7 @@ def _save(station: Any, record: dict[str, Any]) -> None:
 
 
 def _publish(station: Any, type_: str, **data: Any) -> None:
-    # The station's own publisher also feeds the webhooks; fall back to the bus.
-    publish = getattr(station, "_publish", None) or station.events.publish
-    publish(type_, **data)
+    station.publish(type_, **data)  # the bus and the webhooks
 
 
 async def _run(station: Any, st: dict[str, Any], options: dict[str, Any], who: str) -> None:
@@ -91,7 +89,7 @@ async def _run(station: Any, st: dict[str, Any], options: dict[str, Any], who: s
         _publish(station, "LfgCalibrationProgress", done=done, total=total, text=text)
 
     try:
-        async with station._acquire_lock:
+        async with station.exclusive():
             cal = await calibrate_lfg(station.context(), options, progress)
         record = {**cal.to_dict(), "calibrated_at": time.time()}
         await asyncio.to_thread(_save, station, record)
@@ -137,10 +135,7 @@ async def start_calibration(
                                      name="station:calibrate-lfg")
     # The station cancels and awaits its background tasks when it stops; a calibration
     # running at shutdown must end with it (displays dark, no leaked task).
-    tasks = getattr(station, "_tasks", None)
-    if isinstance(tasks, list):
-        tasks[:] = [t for t in tasks if not (t.done() and t.get_name() == st["task"].get_name())]
-        tasks.append(st["task"])
+    station.adopt_task(st["task"])
     if wait:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(asyncio.shield(st["task"]), timeout_s)

@@ -211,7 +211,7 @@ async def scenes(station: StationDep, caller: Operator) -> dict:
     """The simulator's scenes (``config/scenes/*.yaml``) with their content, so the page can
     send one back inline with another pose (``PUT /api/v1/sim/part``). Empty in hardware
     mode."""
-    if station.bench is None:
+    if station.fixture.describe() is None:  # a line: no simulated scenes to offer
         return {"items": [], "mode": station.settings.mode}
     return {"items": await asyncio.to_thread(_read_scenes, Path(station.settings.scenes_dir)),
             "mode": station.settings.mode}

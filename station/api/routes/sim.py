@@ -29,6 +29,7 @@ async def place_part(body: PartPlacement, station: StationDep, caller: Line) -> 
 @router.get("/part", operation_id="get_part")
 async def get_part(station: StationDep, caller: Operator) -> dict:
     """The placed part (scene name, ground-truth defects) and the bench's setup."""
-    if station.bench is None:
+    described = station.fixture.describe()
+    if described is None:
         raise NotFoundError("no simulator in hardware mode", device="sim")
-    return station.bench.describe()
+    return described
