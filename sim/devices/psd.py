@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import os
 import tty
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -57,7 +58,7 @@ class PsdFaults:
     def __init__(self) -> None:
         self._armed: list[tuple[int, PsdFault]] = []
         self.requests = 0
-        self.fired: list[PsdFault] = []
+        self.fired: deque[PsdFault] = deque(maxlen=1000)  # the latest (bounded)
 
     def add(
         self,
@@ -136,7 +137,7 @@ class PsdSimulator:
         self.hr = np.zeros(HR.COUNT, dtype=np.int64)
         self.means: np.ndarray | None = None
         self.loads = 0
-        self.armed_events: list[tuple[bool, int, int]] = []
+        self.armed_events: deque[tuple[bool, int, int]] = deque(maxlen=1000)
         self.fault_code = 0
         self._loaded_at = 0.0
         self._page = np.zeros(IR.DATA + 4 * max_points, dtype=np.uint16)

@@ -90,7 +90,7 @@ class ScannerFaults:
     def __init__(self) -> None:
         self._faults: list[Fault] = []
         self._lock = threading.Lock()
-        self.fired: list[Fault] = []
+        self.fired: deque[Fault] = deque(maxlen=1000)  # the latest fired faults (bounded)
 
     def add(
         self,
@@ -395,6 +395,10 @@ class ScannerSimulator:
     noise : dict, optional
         Keyword arguments for ``acquire_counts`` (``full_well_e``,
         ``read_noise_counts``, ``laser_drift``, ``reference_exposure_us``).
+    keep_scans : int
+        How many recent :class:`ScanRecord` (each with its counts) ``scans`` keeps; older
+        ones are dropped so a long-running simulator does not grow by one acquisition per
+        job. ``scan_count`` counts all scans.
     """
 
     def __init__(
@@ -409,9 +413,12 @@ class ScannerSimulator:
         max_angle_deg: float = 2.0,
         serial: str = "LDS-SIM-0001",
         noise: dict[str, float] | None = None,
+        keep_scans: int = 4,
     ) -> None:
         if not 1 <= bit_depth <= 16:
             raise ValueError(f"bit_depth must be in 1..16, got {bit_depth}")
+        if keep_scans < 1:
+            raise ValueError(f"keep_scans must be >= 1, got {keep_scans}")
         self.render_provider = render_provider
         self.seed = int(seed)
         self.bit_depth = bit_depth
@@ -427,9 +434,13 @@ class ScannerSimulator:
         self.faults = ScannerFaults()
         self.rng = np.random.default_rng([self.seed, 0xFA17])
         self.config: codec.Configure | None = None
-        self.scans: list[ScanRecord] = []
+        #: The most recent scans (bounded: a daemon runs thousands of jobs, and each record
+        #: holds one acquisition's counts). ``scan_count`` counts every scan ever begun and
+        #: seeds the next scan's noise.
+        self.scans: deque[ScanRecord] = deque(maxlen=keep_scans)
+        self.scan_count = 0
         self.laser_on = False
-        self.laser_events: list[tuple[bool, str]] = []
+        self.laser_events: deque[tuple[bool, str]] = deque(maxlen=1000)
         self._scan_start_callbacks: list[ScanStartCallback] = []
         self._lock = threading.Lock()
         self._tasks: set[asyncio.Task] = set()
@@ -479,7 +490,8 @@ class ScannerSimulator:
 
     def _begin_scan(self, config: codec.Configure, link: str) -> ScanRecord:
         with self._lock:
-            index = len(self.scans)
+            index = self.scan_count
+            self.scan_count += 1
             render = self._render(config.lines, config.points)
             for callback in self._scan_start_callbacks:
                 callback(render, config)

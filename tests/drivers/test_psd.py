@@ -203,7 +203,7 @@ async def test_stop_disarms_and_never_raises(dev, psd_sim):
     await dev.connect()
     await dev.arm(M, N)
     await dev.stop(success=False)
-    assert psd_sim.armed_events == [(True, M, N), (False, M, N)]
+    assert list(psd_sim.armed_events) == [(True, M, N), (False, M, N)]
     assert not (await dev.status()).armed
     await dev.close()
     await dev.stop(success=False)  # closed: no-op

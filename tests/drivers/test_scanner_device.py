@@ -159,7 +159,7 @@ async def _clean_rescan(sim, dev):
     await dev.connect(2.0)
     await dev.configure(ScanConfig(M, N))
     a = await dev.scan(timeout_s=10.0)
-    np.testing.assert_array_equal(a, sim.expected_counts(M, N, scan_index=len(sim.scans) - 1))
+    np.testing.assert_array_equal(a, sim.expected_counts(M, N, scan_index=sim.scan_count - 1))
 
 
 FAILING_FAULTS = [

@@ -159,3 +159,37 @@ async def test_simulator_answers_bad_host_frames_with_bad_frame_errors():
     assert kinds == ["Error"] * 500 + ["Info"]
     assert replies[0].message.code == codec.ErrorCode.BAD_FRAME
     assert s.config is None  # nothing of the damaged CONFIGURE was applied
+
+
+async def test_simulator_memory_stays_flat_over_many_scans():
+    """Each scan's counts are one acquisition (here 48×48×3×3 uint16 = 41 kB); a simulator
+    that kept every scan grew by that much per job (issue 14: ≈1.45 MB per daemon job)."""
+    import gc
+    import tracemalloc
+
+    shape = (48, 48, 3, 3)
+    m = flat_map(0.3, shape)
+    s = ScannerSimulator(lambda lines, points: SimpleNamespace(deflection_map=m), seed=5)
+    dev = ScannerDevice.from_url(await s.serve_tcp())
+    per_scan = int(np.prod(shape)) * 2
+    try:
+        await dev.connect(2.0)
+        await dev.configure(ScanConfig(shape[0], shape[1]))
+        tracemalloc.start()
+        for _ in range(6):  # warm-up: fills the bounded history
+            await dev.scan(timeout_s=10.0)
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        for _ in range(30):
+            last = await dev.scan(timeout_s=10.0)
+        gc.collect()
+        grown = tracemalloc.get_traced_memory()[0] - before
+        tracemalloc.stop()
+    finally:
+        await dev.close()
+        await s.close()
+    assert s.scan_count == 36 and len(s.scans) <= 4
+    # The latest scan is still there for tests, and its noise seed follows the scan count.
+    np.testing.assert_array_equal(last, s.scans[-1].counts)
+    np.testing.assert_array_equal(last, s.expected_counts(shape[0], shape[1], scan_index=35))
+    assert grown < 5 * per_scan, f"grew {grown} B over 30 scans ({per_scan} B per scan)"
