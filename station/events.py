@@ -5,12 +5,24 @@ SSE ``id:`` line), so a reconnecting SSE client sends ``Last-Event-ID`` and
 gets what it missed from a bounded history, and a webhook retry carries the
 same id. A slow subscriber never blocks the station: its queue is bounded and
 it loses the oldest events first (and can catch up from the history).
+
+Across restarts: :meth:`EventBus.use_store` takes ids from blocks reserved in the
+results database (so they keep increasing after a restart or a crash, with a gap
+at most), seeds the history with the latest durable events and, for a client
+whose ``Last-Event-ID`` is older than the in-memory history, replays the durable
+events (every ``ResultReady``) from the database first.
+
+Durable events are *allocated* (:meth:`EventBus.allocate`), written to the
+database, then *committed* (:meth:`EventBus.commit`); events published meanwhile
+are held back until no lower id is outstanding, so subscribers always see ids in
+increasing order and a client resuming from ``Last-Event-ID`` skips nothing.
 """
 
 from __future__ import annotations
 
 import asyncio
-import itertools
+import bisect
+import contextlib
 import json
 import time
 from collections import deque
@@ -37,22 +49,86 @@ class Event:
 
 class EventBus:
     def __init__(self, *, history: int = 256, subscriber_queue: int = 256) -> None:
-        self._ids = itertools.count(1)
+        self._next_id = 1
+        self._reserved = float("inf")  # without a store: ids are not persisted
+        self._store: Any = None
+        self._block = 1000
+        self._pending: set[int] = set()  # allocated ids not yet committed or cancelled
+        self._held: list[Event] = []  # ready events waiting for a lower pending id
         self._history: deque[Event] = deque(maxlen=history)
         self._subscribers: set[asyncio.Queue[Event]] = set()
         self._queue_size = subscriber_queue
 
+    def use_store(self, store: Any, *, block: int = 1000) -> None:
+        """Take ids from ``store``'s reserved blocks and seed the history from it."""
+        self._store, self._block = store, block
+        first, last = store.reserve_event_ids(block)
+        self._next_id, self._reserved = max(first, self._next_id), last
+        for d in store.latest_events(self._history.maxlen or 256):
+            if d["id"] < first:
+                self._history.append(Event(d["id"], d["type"], d["data"], d["ts"]))
+
+    def _new_id(self) -> int:
+        i = self._next_id
+        self._next_id += 1
+        if i > self._reserved:  # a rare, small write: one per ``block`` events
+            first, last = self._store.reserve_event_ids(self._block)
+            i, self._next_id, self._reserved = first, first + 1, last
+        return i
+
     def publish(self, type_: str, **data: Any) -> Event:
-        event = Event(next(self._ids), type_, data, time.time())
+        event = Event(self._new_id(), type_, data, time.time())
+        self._ready(event)
+        return event
+
+    def allocate(self, type_: str, **data: Any) -> Event:
+        """An event with its id, not yet published: persist it, then :meth:`commit`."""
+        event = Event(self._new_id(), type_, data, time.time())
+        self._pending.add(event.id)
+        return event
+
+    def commit(self, event: Event) -> None:
+        self._pending.discard(event.id)
+        self._ready(event)
+
+    def cancel(self, event: Event) -> None:
+        """An allocated event that will never be published (its id stays a gap)."""
+        self._pending.discard(event.id)
+        self._ready(None)
+
+    def publish_existing(self, event: Event) -> None:
+        """Publish an event that already has an id (e.g. persisted while the store opened)."""
+        self._ready(event)
+
+    def _ready(self, event: Event | None) -> None:
+        if event is not None:
+            bisect.insort(self._held, event, key=lambda e: e.id)
+        low = min(self._pending) if self._pending else None
+        while self._held and (low is None or self._held[0].id < low):
+            self._emit(self._held.pop(0))
+
+    def _emit(self, event: Event) -> None:
         self._history.append(event)
         for q in list(self._subscribers):
             if q.full():
                 q.get_nowait()  # drop the oldest: a slow client must not stall the station
             q.put_nowait(event)
-        return event
 
     def history(self, after: int = 0) -> list[Event]:
         return [e for e in self._history if e.id > after]
+
+    async def _missed(self, after: int) -> list[Event]:
+        """What a client that saw ``after`` missed: durable events older than the in-memory
+        history from the store, then the history."""
+        mem = self.history(after)
+        out: list[Event] = []
+        if self._store is not None and after > 0 and (not mem or mem[0].id > after + 1):
+            upto = mem[0].id if mem else self._next_id
+            with contextlib.suppress(Exception):  # a store problem must not end the stream
+                for d in await asyncio.to_thread(self._store.events_after, after, 1000):
+                    if d["id"] < upto:
+                        out.append(Event(d["id"], d["type"], d["data"], d["ts"]))
+        return out + mem
 
     def subscribe(self) -> asyncio.Queue[Event]:
         q: asyncio.Queue[Event] = asyncio.Queue(self._queue_size)
@@ -71,9 +147,10 @@ class EventBus:
         every stream)."""
         q = self.subscribe()
         try:
-            for e in self.history(after):
+            for e in await self._missed(after):
                 if types is None or e.type in types:
                     yield e.sse()
+                after = max(after, e.id)
             while stop is None or not stop.is_set():
                 try:
                     e = await asyncio.wait_for(q.get(), heartbeat_s)
@@ -82,7 +159,13 @@ class EventBus:
                     continue
                 if e.id > after and (types is None or e.type in types):
                     yield e.sse()
+                after = max(after, e.id)
                 if stop is not None and stop.is_set():
                     break  # the publisher of the stop woke us with its last event
+            while not q.empty():  # stopped: what was published up to the stop still goes
+                e = q.get_nowait()
+                if e.id > after and (types is None or e.type in types):
+                    yield e.sse()
+                after = max(after, e.id)
         finally:
             self.unsubscribe(q)

@@ -38,6 +38,7 @@ from drivers.errors import DeviceError, StationError
 from station import artifacts
 from station.auth import Authenticator
 from station.decide import decide
+from station.durable import endpoint_keys
 from station.errors import (
     ConflictError,
     IdempotencyError,
@@ -236,8 +237,12 @@ class Station:
         self._submit_lock = asyncio.Lock()
         self._idle = asyncio.Event()
         self._idle.set()
-        self.webhooks = [WebhookSender(w, transport=http_transport, sleep=sleep)
-                         for w in settings.webhooks]
+        keys = endpoint_keys([str(w.url) for w in settings.webhooks])
+        self.webhooks = [WebhookSender(w, store=self.store, key=k, transport=http_transport,
+                                       sleep=sleep)
+                         for w, k in zip(settings.webhooks, keys, strict=True)]
+        self.store.result_endpoints = [w.key for w in self.webhooks if w.wants("ResultReady")]
+        self._background: set[asyncio.Task] = set()  # durable events being written
         self.ready = False
         self.ready_reason = "starting"
         #: Set when the station begins to stop: event streams end so the server can drain.
@@ -250,20 +255,41 @@ class Station:
         self._publish("StateChanged", old=old.value, new=new.value, reason=why)
 
     def _publish(self, type_: str, **data: Any) -> None:
-        event = self.events.publish(type_, **data)
+        """Publish an event; one a webhook subscribes to is persisted to the outbox first."""
+        keys = tuple(w.key for w in self.webhooks if w.wants(type_))
+        if not keys or not self.store.is_open:
+            self.events.publish(type_, **data)
+            return
+        event = self.events.allocate(type_, **data)
+        task = asyncio.get_running_loop().create_task(self._persist_event(event, keys))
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    async def _persist_event(self, event: Any, keys: tuple[str, ...]) -> None:
+        try:
+            await asyncio.to_thread(self.store.persist_event, event, keys)
+        except Exception:
+            log.exception("could not queue event %s for the webhooks", event.id)
+        finally:
+            self.events.commit(event)
+        self._notify_webhooks(keys)
+
+    def _notify_webhooks(self, keys: Any) -> None:
         for w in self.webhooks:
-            w.offer(event)
+            if w.key in keys:
+                w.notify()
 
     async def start(self) -> None:
         s = self.settings
         await asyncio.to_thread(self.store.open)
         for job_id in self.store.aborted_at_open:
             log.warning("job %s was in flight at the last stop; marked Aborted", job_id)
+        # Event ids continue above every id used before (a crash leaves a gap); the
+        # ResultReady of the jobs just aborted is in the history and the outbox already.
+        await asyncio.to_thread(self.events.use_store, self.store)
         self.auth = Authenticator.from_settings(s, self.store)
         await asyncio.to_thread(self.book.load)
-        await asyncio.to_thread(self.store.apply_retention,
-                                keep_results_days=s.store.keep_results_days,
-                                keep_artifacts_days=s.store.keep_artifacts_days)
+        await asyncio.to_thread(self.store.apply_retention, **self._retention())
         for w in self.webhooks:
             w.start()
         await self._connect_devices()
@@ -284,15 +310,19 @@ class Station:
 
     async def _housekeeping(self, every_s: float = 3600.0) -> None:
         """Apply the store's retention once an hour (it also runs at every start)."""
-        st = self.settings.store
         while True:
             await asyncio.sleep(every_s)
             try:
-                await asyncio.to_thread(self.store.apply_retention,
-                                        keep_results_days=st.keep_results_days,
-                                        keep_artifacts_days=st.keep_artifacts_days)
+                await asyncio.to_thread(self.store.apply_retention, **self._retention())
             except Exception:  # a full disk must not stop inspections
                 log.exception("retention failed")
+
+    def _retention(self) -> dict[str, Any]:
+        st = self.settings.store
+        return {"keep_results_days": st.keep_results_days,
+                "keep_artifacts_days": st.keep_artifacts_days,
+                "keep_events_days": st.keep_events_days,
+                "idempotency_window_s": self.settings.jobs.idempotency_window_s}
 
     async def _connect_devices(self) -> None:
         s = self.settings
@@ -344,15 +374,15 @@ class Station:
         await asyncio.gather(*self._tasks, *(t for t in (self._continuous, self._teach_task)
                                              if t is not None), return_exceptions=True)
         self._tasks = []
-        # Jobs cut off by a clean stop end now, with the reason (after a crash the store
-        # marks them Aborted at the next start instead).
+        # Jobs cut off by a clean stop end now, with the reason and their ResultReady
+        # (after a crash the store marks them Aborted at the next start instead).
+        reason = "station stopped while the job was in flight"
         for job_id in list(self.in_flight):
             try:
-                await asyncio.to_thread(
-                    self.store.finish_job, job_id, "Aborted", None,
-                    "station stopped while the job was in flight",
-                    {"verdict": None, "reason": "station stopped while the job was in flight",
-                     "defects": []})
+                row = await asyncio.to_thread(self.store.get_result, job_id)
+                part_id = row["part_id"] if row else None
+                await self._close_result(job_id, part_id, "Aborted", None, reason,
+                                         {"verdict": None, "reason": reason, "defects": []})
             except Exception:  # the store may be what failed; the next start cleans up
                 log.exception("could not mark job %s aborted", job_id)
         self.in_flight.clear()
@@ -363,6 +393,12 @@ class Station:
                              return_exceptions=True)
         if self._own_bench and self.bench is not None:
             await self.bench.stop()
+        # Drain the webhook outbox for a bounded time; what is left goes after the next start.
+        await asyncio.gather(*self._background, return_exceptions=True)
+        drained = await asyncio.gather(*(w.drain(w.config.drain_s) for w in self.webhooks
+                                         if w.running), return_exceptions=True)
+        if any(d is not True for d in drained):
+            log.warning("webhook deliveries still pending at stop; they resume at the next start")
         for w in self.webhooks:
             await w.close()
         await asyncio.to_thread(self.store.close)
@@ -513,7 +549,8 @@ class Station:
                       who: str) -> tuple[str, bool]:
         request_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
         if idempotency_key is not None:
-            prior = await asyncio.to_thread(self.store.by_idempotency_key, idempotency_key)
+            prior = await asyncio.to_thread(self.store.by_idempotency_key, idempotency_key,
+                                            window_s=self.settings.jobs.idempotency_window_s)
             if prior is not None:
                 if prior["request_hash"] != request_hash:
                     raise IdempotencyError(
@@ -691,8 +728,13 @@ class Station:
         content["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
         # Trigger → result stored (the commit below adds a few ms more).
         content["timings_s"]["total"] = round(time.time() - job.created_at, 6)
-        await asyncio.to_thread(self.store.finish_job, job.job_id, state, verdict, reason,
-                                content)
+        closed = await self._close_result(job.job_id, job.part_id, state, verdict, reason,
+                                          content)
+        if not closed:  # ended elsewhere already (its one ResultReady went then)
+            self.in_flight.pop(job.job_id, None)
+            if not self.in_flight:
+                self._idle.set()
+            return
         job.timings_s["persistence"] = job.timings_s.get("persistence", 0.0) + (
             time.perf_counter() - t0)
         for stage in ("transfer", "processing", "persistence"):
@@ -705,10 +747,31 @@ class Station:
         self.in_flight.pop(job.job_id, None)
         if not self.in_flight:
             self._idle.set()
-        self._publish("ResultReady", job_id=job.job_id, part_id=job.part_id,
-                      result_state=state, verdict=verdict, reason=reason)
         if not self.in_flight and self.sm.state is State.SINGLE_EXECUTION:
             self.sm.to(self.sm.idle_state(any_prepared=self.book.any_prepared()), "jobs done")
+
+    async def _close_result(self, job_id: str, part_id: str | None, state: str,
+                            verdict: str | None, reason: str | None,
+                            content: dict[str, Any]) -> bool:
+        """Store the final state with its one ``ResultReady`` (and its webhook deliveries) in
+        one commit, then publish it; False when the job had been closed already."""
+        event = self.events.allocate("ResultReady", job_id=job_id, part_id=part_id,
+                                     result_state=state, verdict=verdict, reason=reason)
+        keys = tuple(self.store.result_endpoints)
+        try:
+            closed = await asyncio.to_thread(self.store.finish_job, job_id, state, verdict,
+                                             reason, content, event=event, endpoints=keys)
+        except BaseException:
+            # Not committed (or cancelled while committing: then it is in the store, and
+            # SSE clients get it from there when they resume).
+            self.events.cancel(event)
+            raise
+        if not closed:
+            self.events.cancel(event)
+            return False
+        self.events.commit(event)
+        self._notify_webhooks(keys)
+        return True
 
     async def _abort_queued(self, reason: str) -> None:
         while not self.queue.empty():

@@ -77,6 +77,8 @@ class JobsConfig(_Section):
     queue_size: int = Field(8, ge=1, le=10_000)
     retry_after_s: int = Field(2, ge=1)
     acquisition_timeout_s: float = Field(120.0, gt=0)
+    idempotency_window_s: float = Field(
+        86_400.0, gt=0, description="how long an Idempotency-Key maps to its job (then forgotten)")
 
 
 class StoreConfig(_Section):
@@ -85,6 +87,8 @@ class StoreConfig(_Section):
     save_raw: bool = False
     save_images: bool = True
     render_png: Literal["on_demand", "eager"] = "on_demand"
+    keep_events_days: float = Field(
+        7.0, gt=0, description="durable events and finished webhook deliveries kept this long")
 
 
 class WebhookConfig(_Section):
@@ -93,7 +97,12 @@ class WebhookConfig(_Section):
     events: tuple[str, ...] = ("ResultReady",)
     max_attempts: int = Field(5, ge=1, le=20)
     backoff_s: float = Field(1.0, gt=0)
+    backoff_max_s: float = Field(300.0, gt=0, description="cap of the exponential back-off")
+    jitter: float = Field(0.5, ge=0, le=1, description="back-off shortened by up to this "
+                          "random fraction")
     timeout_s: float = Field(5.0, gt=0)
+    drain_s: float = Field(3.0, ge=0, le=60, description="a graceful stop waits this long "
+                           "for pending deliveries (the rest go after the next start)")
 
 
 class AuthConfig(_Section):
@@ -101,6 +110,13 @@ class AuthConfig(_Section):
     tokens: dict[str, Literal["operator", "line", "admin"]] = Field(
         default_factory=dict, description="extra tokens → role"
     )
+    token_ttl_days: float | None = Field(
+        90.0, gt=0, description="default lifetime of tokens created through the API "
+        "(null: no expiry)")
+    max_failures: int = Field(
+        20, ge=1, description="failed authentications per client address and window before "
+        "429 + Retry-After")
+    failure_window_s: float = Field(60.0, gt=0)
 
 
 def _yaml_path() -> Path:

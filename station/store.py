@@ -30,6 +30,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+from station import durable, tokens
+from station.durable import DURABLE_SCHEMA
+
 __all__ = ["RESULT_STATES", "Store"]
 
 RESULT_STATES = ("Processing", "Completed", "Aborted", "Failed")
@@ -82,7 +85,7 @@ CREATE TABLE IF NOT EXISTS tokens (
     token_hash TEXT PRIMARY KEY, role TEXT NOT NULL, label TEXT,
     created_at REAL NOT NULL, created_by TEXT
 );
-"""
+""" + DURABLE_SCHEMA
 
 
 def token_hash(token: str) -> str:
@@ -99,6 +102,11 @@ class Store:
         self._db: sqlite3.Connection | None = None
         self._lock = threading.Lock()
         self.aborted_at_open: list[str] = []
+        #: Outbox keys of the webhooks that receive ``ResultReady`` (set before :meth:`open`,
+        #: so the jobs aborted there are queued for them too).
+        self.result_endpoints: list[str] = []
+        #: The ``ResultReady`` events of :attr:`aborted_at_open` (to publish at start).
+        self.aborted_events: list[dict[str, Any]] = []
 
     # --- lifecycle ------------------------------------------------------------------------
     def open(self) -> Store:
@@ -112,18 +120,39 @@ class Store:
         db.execute("PRAGMA synchronous=FULL")
         db.execute("PRAGMA foreign_keys=ON")
         db.executescript(_SCHEMA)
+        tokens.migrate(db)
         self._db = db
-        # Jobs in flight at a crash (or an unclean stop) can never finish now.
-        rows = db.execute("SELECT job_id FROM results WHERE result_state='Processing'").fetchall()
-        self.aborted_at_open = [r["job_id"] for r in rows]
-        if rows:
-            db.execute(
-                "UPDATE results SET result_state='Aborted', finished_at=?, "
-                "reason='station restarted while the job was in flight' "
-                "WHERE result_state='Processing'",
-                (time.time(),),
-            )
+        # Jobs in flight at a crash (or an unclean stop) can never finish now: close them
+        # Aborted, each with its one ResultReady (and webhook deliveries), in one commit.
+        reason = "station restarted while the job was in flight"
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            rows = db.execute("SELECT job_id, part_id FROM results"
+                              " WHERE result_state='Processing' ORDER BY seq").fetchall()
+            self.aborted_at_open = [r["job_id"] for r in rows]
+            self.aborted_events = []
+            if rows:
+                now = time.time()
+                first, _ = durable.reserve_event_ids(db, len(rows))
+                for i, r in enumerate(rows):
+                    data = {"job_id": r["job_id"], "part_id": r["part_id"],
+                            "result_state": "Aborted", "verdict": None, "reason": reason}
+                    db.execute(
+                        "UPDATE results SET result_state='Aborted', finished_at=?, reason=?"
+                        " WHERE job_id=?", (now, reason, r["job_id"]))
+                    durable.insert_event(db, first + i, "ResultReady", now, data,
+                                         self.result_endpoints, job_id=r["job_id"])
+                    self.aborted_events.append({"id": first + i, "type": "ResultReady",
+                                                "ts": now, "data": data})
+            db.execute("COMMIT")
+        except BaseException:
+            db.execute("ROLLBACK")
+            raise
         return self
+
+    @property
+    def is_open(self) -> bool:
+        return self._db is not None
 
     def close(self) -> None:
         if self._db is not None:
@@ -158,19 +187,30 @@ class Store:
 
     def finish_job(
         self, job_id: str, state: str, verdict: str | None, reason: str | None,
-        content: dict[str, Any],
-    ) -> None:
+        content: dict[str, Any], *, event: Any = None, endpoints: tuple[str, ...] = (),
+    ) -> bool:
+        """Close a ``Processing`` job; False (and nothing written) when it was closed already.
+
+        ``event`` (an :class:`station.events.Event`, its ``ResultReady``) is persisted and
+        queued for ``endpoints`` in the same transaction as the final state.
+        """
         if state not in RESULT_STATES:
             raise ValueError(f"result state {state!r} not in {RESULT_STATES}")
 
-        def fn(db: sqlite3.Connection) -> None:
+        def fn(db: sqlite3.Connection) -> bool:
             db.execute("BEGIN IMMEDIATE")
             try:
-                db.execute(
+                cur = db.execute(
                     "UPDATE results SET result_state=?, verdict=?, reason=?, content=?,"
-                    " finished_at=? WHERE job_id=?",
+                    " finished_at=? WHERE job_id=? AND result_state='Processing'",
                     (state, verdict, reason, json.dumps(content), time.time(), job_id),
                 )
+                if cur.rowcount == 0:
+                    db.execute("ROLLBACK")
+                    return False
+                if event is not None:
+                    durable.insert_event(db, event.id, event.type, event.ts, event.data,
+                                         endpoints, job_id=job_id)
                 db.executemany(
                     "INSERT OR REPLACE INTO defects VALUES (?, ?, ?, ?, ?, ?, ?)",
                     [
@@ -181,16 +221,27 @@ class Store:
                 )
                 db.execute("COMMIT")
             except BaseException:
-                db.execute("ROLLBACK")
+                if db.in_transaction:
+                    db.execute("ROLLBACK")
                 raise
+            return True
 
-        self._run(fn)
+        return self._run(fn)
 
-    def by_idempotency_key(self, key: str) -> dict[str, Any] | None:
+    def by_idempotency_key(self, key: str, *, window_s: float | None = None
+                           ) -> dict[str, Any] | None:
+        """The job a key was used for, within ``window_s`` of its creation (None: forever).
+        A key found older than the window is forgotten here, so it can be used again."""
         row = self._run(lambda db: db.execute(
-            "SELECT job_id, request_hash FROM results WHERE idempotency_key=?", (key,)
-        ).fetchone())
-        return dict(row) if row else None
+            "SELECT job_id, request_hash, created_at FROM results WHERE idempotency_key=?",
+            (key,)).fetchone())
+        if row is None:
+            return None
+        if window_s is not None and row["created_at"] < time.time() - window_s:
+            self._run(lambda db: db.execute(
+                "UPDATE results SET idempotency_key=NULL WHERE job_id=?", (row["job_id"],)))
+            return None
+        return {"job_id": row["job_id"], "request_hash": row["request_hash"]}
 
     def get_result(self, job_id: str) -> dict[str, Any] | None:
         row = self._run(lambda db: db.execute(
@@ -290,21 +341,78 @@ class Store:
             " ON r.recipe_id=m.recipe_id AND r.version=m.v").fetchall())
         return {r["recipe_id"]: json.loads(r["body"]) for r in rows}
 
-    def add_token(self, token: str, role: str, label: str | None, who: str | None) -> None:
-        self._run(lambda db: db.execute(
-            "INSERT OR REPLACE INTO tokens VALUES (?,?,?,?,?)",
-            (token_hash(token), role, label, time.time(), who)))
+    def add_token(self, token: str, role: str, label: str | None, who: str | None, *,
+                  expires_at: float | None = None) -> dict[str, Any]:
+        """Store ``token`` hashed; returns its public record (with ``id``, never the hash)."""
+        return self._run(lambda db: tokens.add(db, token, role, label, who, expires_at))
 
     def token_role(self, token: str) -> str | None:
-        row = self._run(lambda db: db.execute(
-            "SELECT role FROM tokens WHERE token_hash=?", (token_hash(token),)).fetchone())
-        return row["role"] if row else None
+        found = self.token_lookup(token)
+        return found[1] if found else None
+
+    def token_lookup(self, token: str) -> tuple[str, str] | None:
+        """``(id, role)`` of a live (not expired, not revoked) token, else None."""
+        return self._run(lambda db: tokens.lookup(db, token, time.time()))
+
+    def list_tokens(self, *, include_revoked: bool = False) -> list[dict[str, Any]]:
+        return self._run(lambda db: tokens.listing(db, include_revoked=include_revoked))
+
+    def revoke_token(self, token_id: str, who: str) -> dict[str, Any] | None:
+        return self._run(lambda db: tokens.revoke(db, token_id, who))
+
+    # --- durable events and the webhook outbox (station.durable) ---------------------------
+    def reserve_event_ids(self, count: int) -> tuple[int, int]:
+        return self._run(lambda db: durable.reserve_event_ids(db, count))
+
+    def persist_event(self, event: Any, endpoints: tuple[str, ...]) -> None:
+        def fn(db: sqlite3.Connection) -> None:
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                durable.insert_event(db, event.id, event.type, event.ts, event.data, endpoints,
+                                     job_id=event.data.get("job_id"))
+                db.execute("COMMIT")
+            except BaseException:
+                db.execute("ROLLBACK")
+                raise
+
+        self._run(fn)
+
+    def events_after(self, after: int, limit: int = 1000) -> list[dict[str, Any]]:
+        return self._run(lambda db: durable.events_after(db, after, limit))
+
+    def latest_events(self, limit: int) -> list[dict[str, Any]]:
+        return self._run(lambda db: durable.latest_events(db, limit))
+
+    def outbox_head(self, endpoint: str) -> dict[str, Any] | None:
+        return self._run(lambda db: durable.outbox_head(db, endpoint))
+
+    def outbox_record(self, row_id: int, *, state: str, attempts: int, next_attempt_at: float,
+                      error: str | None) -> None:
+        self._run(lambda db: durable.outbox_record(db, row_id, state=state, attempts=attempts,
+                                                   next_attempt_at=next_attempt_at,
+                                                   error=error))
+
+    def outbox_count(self, endpoint: str | None = None, state: str = "pending") -> int:
+        return self._run(lambda db: durable.outbox_count(db, endpoint, state))
+
+    def outbox_list(self, *, state: str | None = None, endpoint: str | None = None,
+                    limit: int = 100, before: int | None = None) -> list[dict[str, Any]]:
+        return self._run(lambda db: durable.outbox_list(db, state=state, endpoint=endpoint,
+                                                        limit=limit, before=before))
+
+    def outbox_summary(self) -> dict[str, dict[str, int]]:
+        return self._run(durable.outbox_summary)
+
+    def outbox_retry(self, row_id: int) -> bool:
+        return self._run(lambda db: durable.outbox_retry(db, row_id))
 
     # --- artifacts and retention ------------------------------------------------------------
     def artifact_dir(self, job_id: str) -> Path:
         return self.artifacts_dir / job_id
 
-    def apply_retention(self, *, keep_results_days: float, keep_artifacts_days: float) -> int:
+    def apply_retention(self, *, keep_results_days: float, keep_artifacts_days: float,
+                        keep_events_days: float = 7.0,
+                        idempotency_window_s: float | None = None) -> int:
         """Delete artifacts and results past their retention; returns the artifact dirs removed."""
         now = time.time()
         cutoff_art = now - keep_artifacts_days * 86400
@@ -317,7 +425,17 @@ class Store:
         self._run(lambda db: db.execute(
             "DELETE FROM results WHERE finished_at IS NOT NULL AND finished_at < ?",
             (cutoff_res,)))
+        self._run(lambda db: durable.prune(db, before_ts=now - keep_events_days * 86400))
+        if idempotency_window_s is not None:
+            self.forget_idempotency_keys(now - idempotency_window_s)
         return removed
+
+    def forget_idempotency_keys(self, before_ts: float) -> None:
+        """Idempotency keys of jobs created before ``before_ts`` are forgotten (the key may
+        then be used again, for a new job)."""
+        self._run(lambda db: db.execute(
+            "UPDATE results SET idempotency_key=NULL WHERE idempotency_key IS NOT NULL"
+            " AND created_at < ?", (before_ts,)))
 
 
 def _public(row: sqlite3.Row) -> dict[str, Any]:

@@ -29,7 +29,7 @@ def install_error_handlers(app: FastAPI) -> None:
         status = getattr(exc, "status_code", None) or (503 if isinstance(exc, DeviceError)
                                                        else 500)
         headers = {}
-        if isinstance(exc, QueueFullError):
+        if isinstance(exc, QueueFullError) or getattr(exc, "retry_after_s", None) is not None:
             headers["Retry-After"] = str(exc.retry_after_s)
         if status == 401:
             headers["WWW-Authenticate"] = "Bearer"

@@ -93,7 +93,8 @@ async def test_webhooks_signed_retried_with_stable_id(mock_settings):
         sleeps.append(s)
 
     settings = mock_settings(webhooks=[{"url": "https://mes.example/hook", "secret": secret,
-                                        "events": ["ResultReady"], "backoff_s": 0.5}])
+                                        "events": ["ResultReady"], "backoff_s": 0.5,
+                                        "jitter": 0}])
     async with mock_station(settings, http_transport=httpx.MockTransport(handler),
                             sleep=fake_sleep) as c:
         await c.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})

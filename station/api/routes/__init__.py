@@ -21,6 +21,8 @@ ROUTE_MODULES: list[str] = [
     "sim",
     "calibration",
     "dashboard",
+    "tokens",
+    "webhooks",
 ]
 
 

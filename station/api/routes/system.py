@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import Literal
 
 from fastapi import APIRouter, Query
@@ -23,6 +24,9 @@ class TokenCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     role: Literal["operator", "line", "admin"]
     label: str | None = Field(None, max_length=200)
+    expires_in_s: float | None = Field(
+        None, gt=0, le=10 * 365 * 86400,
+        description="lifetime in seconds (default: auth.token_ttl_days; at most 10 years)")
 
 
 @router.get("/system", operation_id="get_system")
@@ -76,9 +80,16 @@ async def list_audit(station: StationDep, caller: Admin, target: str | None = No
 
 @router.post("/tokens", operation_id="create_token", status_code=201)
 async def create_token(body: TokenCreate, station: StationDep, caller: Admin) -> dict:
-    """Issue a bearer token with a role; it is shown only in this answer."""
+    """Issue a bearer token with a role; it is shown only in this answer (the station keeps
+    its SHA-256). ``id`` names it for ``GET``/``DELETE /api/v1/tokens``."""
     token = station.auth.new_token()
-    await asyncio.to_thread(station.store.add_token, token, body.role, body.label, caller.who)
-    await asyncio.to_thread(station.store.audit, caller.who, "token.create", body.role, None,
-                            {"role": body.role, "label": body.label})
-    return {"token": token, "role": body.role, "label": body.label}
+    ttl = body.expires_in_s
+    if ttl is None and station.auth.token_ttl_days is not None:
+        ttl = station.auth.token_ttl_days * 86400
+    expires_at = None if ttl is None else time.time() + ttl
+    rec = await asyncio.to_thread(station.store.add_token, token, body.role, body.label,
+                                  caller.who, expires_at=expires_at)
+    await asyncio.to_thread(station.store.audit, caller.who, "token.create", rec["id"], None,
+                            {"role": body.role, "label": body.label, "expires_at": expires_at})
+    return {"token": token, "role": body.role, "label": body.label, "id": rec["id"],
+            "expires_at": expires_at}

@@ -1,0 +1,55 @@
+"""The webhook outbox (admin): deliveries per endpoint and state, the dead letters, and
+putting a dead delivery back in line."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Literal
+
+from fastapi import APIRouter, Query
+
+from station.api.deps import Admin, Operator, StationDep
+from station.errors import ConflictError
+
+router = APIRouter(prefix="/api/v1/webhooks", tags=["webhooks"])
+
+
+@router.get("", operation_id="webhook_summary")
+async def summary(station: StationDep, caller: Operator) -> dict:
+    """Each configured endpoint with its count of pending, delivered and dead deliveries
+    (the URL only, never the secret)."""
+    counts = await asyncio.to_thread(station.store.outbox_summary)
+    items = []
+    for w in station.webhooks:
+        c = counts.get(w.key, {"pending": 0, "delivered": 0, "dead": 0})
+        items.append({"endpoint": w.key, "events": list(w.config.events), **c})
+    return {"items": items}
+
+
+@router.get("/deliveries", operation_id="list_webhook_deliveries")
+async def deliveries(
+    station: StationDep, caller: Admin,
+    state: Literal["pending", "delivered", "dead"] | None = Query(
+        None, description="dead: the dead-letter list (given up after the last attempt)"),
+    endpoint: str | None = Query(None, max_length=2000),
+    limit: int = Query(100, ge=1, le=1000),
+    before: int | None = Query(None, ge=1, le=2**62, description="page: rows with a lower id"),
+) -> dict:
+    """Webhook deliveries, newest first: ``id``, ``endpoint``, ``event_id``, ``event_type``,
+    ``job_id``, ``state``, ``attempts``, ``next_attempt_at``, ``last_error``, times."""
+    return {"items": await asyncio.to_thread(station.store.outbox_list, state=state,
+                                             endpoint=endpoint, limit=limit, before=before)}
+
+
+@router.post("/deliveries/{delivery_id}/retry", operation_id="retry_webhook_delivery")
+async def retry(delivery_id: int, station: StationDep, caller: Admin) -> dict:
+    """Put a dead delivery back in line (a fresh round of attempts, in its original order)."""
+    if delivery_id < 1 or delivery_id > 2**62 or not await asyncio.to_thread(
+            station.store.outbox_retry, delivery_id):
+        raise ConflictError(f"delivery {delivery_id} is not dead (or does not exist)",
+                            device="webhooks", hint="GET /api/v1/webhooks/deliveries?state=dead")
+    await asyncio.to_thread(station.store.audit, caller.who, "webhook.retry", str(delivery_id),
+                            "dead", "pending")
+    for w in station.webhooks:
+        w.notify()
+    return {"id": delivery_id, "state": "pending"}
