@@ -59,6 +59,7 @@ CREATE TABLE IF NOT EXISTS webhook_outbox (
     UNIQUE (endpoint, event_id)
 );
 CREATE INDEX IF NOT EXISTS outbox_head ON webhook_outbox(endpoint, state, id);
+CREATE INDEX IF NOT EXISTS outbox_event ON webhook_outbox(event_id);
 """
 
 
