@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench run browser clean
+.PHONY: install test lint bench run browser clean soak
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,12 @@ test: $(STAMP) browser lint
 
 bench: $(STAMP)
 	$(PY) -m bench
+
+# Reliability soak (not part of `make test`): real `station serve`, kill -9 cycles, seeded
+# device faults, a flaky webhook receiver. Reduced: make soak SOAK_ARGS="--jobs 500 --cycles 5"
+SOAK_ARGS ?= --jobs 5000 --cycles 20
+soak: $(STAMP)
+	$(PY) -m bench.soak $(SOAK_ARGS)
 
 run: $(STAMP)
 	$(VENV)/bin/station serve --host 127.0.0.1 --port 8000

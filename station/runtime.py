@@ -340,6 +340,7 @@ class Station:
                 self._own_bench = True
             if not self.bench.running:
                 await self.bench.start()
+                _arm_sim_faults(self.bench, s.simulator.faults)
             self.bench.place_part(s.simulator.scene)
             await self.bench.prime()
             self.devices = DeviceSet(self.bench.make_drivers())
@@ -864,6 +865,16 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
 
         devices["camera"] = GenICamCamera(cti=d.camera.cti, serial=d.camera.serial)
     return devices
+
+
+def _arm_sim_faults(bench: Any, faults: Any) -> None:
+    """Seeded random scanner faults in simulator mode (``simulator.faults``; soak runs)."""
+    scanner_sim = getattr(bench, "scanner_sim", None)
+    if faults.rate > 0 and scanner_sim is not None:
+        from sim.chaos import arm_random_scanner_faults
+
+        arm_random_scanner_faults(scanner_sim, rate=faults.rate, kinds=faults.kinds,
+                                  seed=faults.seed)
 
 
 def _warm_kernels() -> None:

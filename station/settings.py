@@ -65,12 +65,22 @@ class DevicesConfig(_Section):
     connect_timeout_s: float = Field(5.0, gt=0)
 
 
+class SimFaultsConfig(_Section):
+    """Seeded random scanner faults (soak runs; ``sim.chaos``); off by default."""
+
+    rate: float = Field(0.0, ge=0, le=1, description="probability that a scan gets a fault")
+    kinds: tuple[Literal["corrupt", "garbage", "drop", "duplicate", "conflict", "disconnect",
+                         "error"], ...] = Field(("error", "drop", "corrupt"), min_length=1)
+    seed: int = 0
+
+
 class SimulatorConfig(_Section):
     scene: str = Field("lens-biconvex-ok", description="part placed at start-up (config/scenes/)")
     seed: int = 0
     scanner_transport: Literal["tcp", "pty"] = "tcp"
     devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = (
         "scanner", "psd", "camera", "lfg")
+    faults: SimFaultsConfig = SimFaultsConfig()
 
 
 class JobsConfig(_Section):
