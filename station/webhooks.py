@@ -124,7 +124,12 @@ class WebhookSender:
                 if row is None:
                     self._idle.set()
                     break
-                await self._deliver(row)
+                try:
+                    await self._deliver(row)
+                except Exception:  # recording failed (store closing?): the row stays pending
+                    log.exception("webhook delivery %s to %s interrupted", row["id"],
+                                  self.config.url)
+                    await asyncio.sleep(1.0)
 
     async def _deliver(self, row: dict[str, Any]) -> None:
         """Attempt ``row`` until it is delivered or dead; every attempt is recorded."""

@@ -288,3 +288,34 @@ def test_admin_token_minimum_length(tmp_path):
 
     with pytest.raises(ValueError, match="at least 16"):
         Authenticator(admin_token="short", static={}, store=None)
+
+
+async def test_failed_aborted_and_stopped_jobs_each_emit_one_result_event(mock_settings):
+    """A device fault fails the job in acquisition and aborts the queued ones; a clean stop
+    aborts the job held in acquisition: each ends with exactly one ResultReady."""
+    from tests.station.conftest import FakeScanner
+
+    settings = mock_settings()
+    scanner = FakeScanner()
+    async with mock_station(settings, scanner) as c:
+        await c.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        scanner.gate = asyncio.Event()
+        ids = [(await c.post("/api/v1/jobs", json={"part_id": f"f{i}", "recipe_id": "fake"}
+                             )).json()["job_id"] for i in range(3)]
+        scanner.fault = "laser interlock tripped"
+        scanner.gate.set()
+        states = [(await wait_result(c, j))["result_state"] for j in ids]
+        assert states[0] == "Failed" and set(states[1:]) <= {"Aborted", "Failed"}
+        assert (await c.post("/api/v1/system/reset")).status_code == 200
+        scanner.gate.clear()  # the next job hangs in acquisition until the stop
+        held = (await c.post("/api/v1/jobs", json={"part_id": "held", "recipe_id": "fake"}
+                             )).json()["job_id"]
+        await asyncio.sleep(0.1)
+    counts: dict[str, int] = {}
+    for e in _result_events(settings.var_dir):
+        counts[e["data"]["job_id"]] = counts.get(e["data"]["job_id"], 0) + 1
+    assert counts == dict.fromkeys([*ids, held], 1)
+    store = Store(settings.var_dir).open()
+    assert store.get_result(held)["result_state"] == "Aborted"
+    assert store.aborted_at_open == []  # the clean stop closed it, not the restart
+    store.close()
