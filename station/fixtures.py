@@ -174,18 +174,25 @@ class SimFixture:
     require_parts : bool
         ``present(None, ...)`` is an error (the daemon: a recipe must name its teach
         scenes); otherwise the part in place is used.
+    on_start : callable, optional
+        ``on_start(bench)`` right after ``start`` started the bench (arming the
+        simulator's seeded faults for soak runs).
     """
 
     name = "simulator"
 
-    def __init__(self, bench: Any, *, own: bool = False, require_parts: bool = False) -> None:
+    def __init__(self, bench: Any, *, own: bool = False, require_parts: bool = False,
+                 on_start: Callable[[Any], None] | None = None) -> None:
         self.bench = bench
         self.own = own
         self.require_parts = require_parts
+        self.on_start = on_start
 
     async def start(self, part: Any | None = None) -> None:
         if not self.bench.running:
             await self.bench.start()
+            if self.on_start is not None:
+                self.on_start(self.bench)
         if part is not None:
             self.bench.place_part(part)
             await self.bench.prime()
