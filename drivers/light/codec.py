@@ -129,10 +129,12 @@ def _unframe(line: bytes) -> list[str]:
     if star < 0 or len(line) - star != 3:
         raise ProtocolError(f"line {line[:40]!r} has no '*CK' checksum", device="light")
     body, ck = line[:star], line[star + 1 :]
-    try:
-        want = int(ck, 16)
-    except ValueError:
-        raise ProtocolError(f"checksum {ck!r} is not hex", device="light") from None
+    # PROTOCOL.md: two upper-case hex digits; int(ck, 16) alone would also take "e3",
+    # " 3" or "+3", so a flipped case bit could go unnoticed.
+    if re.fullmatch(rb"[0-9A-F]{2}", ck) is None:
+        raise ProtocolError(f"checksum {ck!r} is not hex (two upper-case digits)",
+                            device="light")
+    want = int(ck, 16)
     if checksum(body) != want:
         raise ProtocolError(
             f"checksum mismatch in {body[:40]!r}: {ck.decode()} != {checksum(body):02X}",
