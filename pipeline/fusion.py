@@ -163,7 +163,7 @@ def learn_noise(good, *, k: float = 4.0) -> NoiseEstimate:
     pairs = [(i, j) for i in range(n_parts) for j in range(i + 1, n_parts)]
     floor = np.zeros(stack.shape[1], dtype=np.float32)
     rel = np.zeros(stack.shape[1], dtype=np.float32)
-    tiny = np.finfo(np.float32).eps * max(float(np.abs(center).max(initial=0.0)), 1.0)
+    tiny = float(np.finfo(np.float32).eps) * max(float(np.abs(center).max(initial=0.0)), 1.0)
     for c in range(stack.shape[1]):
         if pairs:
             d = np.stack([np.abs(stack[i, c] - stack[j, c]) for i, j in pairs])

@@ -130,6 +130,7 @@ def scatter_features(
             hi = np.maximum.reduceat(cols, starts)
             widths[rows] = hi - lo
         else:
+            assert emitter_shape is not None  # checked above for chebyshev
             n_u = int(emitter_shape[1])
             u, v = cols % n_u, cols // n_u
             ru = np.maximum.reduceat(u, starts) - np.minimum.reduceat(u, starts)

@@ -333,8 +333,8 @@ def match_detections(
     touched: set[int] = set()
     matched: list[tuple[int, ...]] = []
     for m in masks:
-        hits = np.unique(labels[_dilate(m, tolerance_px)])
-        hits = tuple(int(x) for x in hits if x > 0)
+        found = np.unique(labels[_dilate(m, tolerance_px)])
+        hits = tuple(int(x) for x in found if x > 0)
         matched.append(hits)
         touched.update(hits)
     return MatchResult(

@@ -523,8 +523,10 @@ def transport_from_multiplexed(
     for start in range(0, s, block_pixels):
         x = demultiplex(flat[:, start : start + block_pixels], n_sources, ordering=ordering)
         if given is None and noise == "pixel":
+            assert isinstance(sigma, np.ndarray)
             sigma[start : start + x.shape[1]] = _entry_sigma(x, None, "pixel")
-        thr = k * (sigma[start : start + x.shape[1]] if np.ndim(sigma) else float(sigma))
+        thr = k * (sigma[start : start + x.shape[1]] if isinstance(sigma, np.ndarray)
+                   and sigma.ndim else float(sigma))
         parts.append(_sparsify_columns(x, thr))
     transport = sp.vstack(parts, format="csr").astype(np.float32)
     return transport, sigma

@@ -17,6 +17,8 @@ neighbourhood (the one-pixel border) are 0, as in
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
@@ -63,7 +65,8 @@ def jacobian_frobenius(w) -> np.ndarray:
             f"w: expected shape (M, N, 2) holding the (x, y) mean deflection, got {arr.shape}"
         )
     depth = cv2.CV_64F if arr.dtype == np.float64 else cv2.CV_32F
-    src = np.ascontiguousarray(arr, dtype=np.float64 if depth == cv2.CV_64F else np.float32)
+    src: np.ndarray[Any, np.dtype[np.floating[Any]]] = np.ascontiguousarray(
+        arr, dtype=np.float64 if depth == cv2.CV_64F else np.float32)
     M, N = src.shape[:2]
     out = np.zeros((M, N), np.float32)
     if M < 3 or N < 3:

@@ -728,7 +728,7 @@ def find_defects(
     relabel = np.zeros(n, np.int32)
     for new, (_, old, props) in enumerate(found, start=1):
         relabel[old] = new
-        defects.append(Defect(label=new, **props))
+        defects.append(Defect(label=new, **props))  # type: ignore[arg-type]
     if n > 1:
         labels = relabel[raw]
     return Segmentation(defects=tuple(defects), labels=labels, threshold=thr, mask=sel)

@@ -103,7 +103,7 @@ def write_artifacts(
     if raw:
         def npz(p: Path) -> None:
             with open(p, "wb") as f:
-                np.savez(f, **raw)
+                np.savez(f, **raw)  # type: ignore[arg-type]  # numpy's stub
 
         _atomic(folder / "raw.npz", npz)
     if png:

@@ -101,6 +101,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         return 2
     _progress(f"rendering {scene.name!r} ({args.setup}) ...")
     t0 = time.perf_counter()
+    out: dict[str, Any]
     if args.setup == "scanner":
         r = sim.render_scanner(scene)
         out = {"scene": scene.name, "setup": "scanner",

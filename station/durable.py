@@ -138,7 +138,8 @@ def outbox_count(db: sqlite3.Connection, endpoint: str | None = None,
 
 def outbox_list(db: sqlite3.Connection, *, state: str | None, endpoint: str | None,
                 limit: int, before: int | None) -> list[dict[str, Any]]:
-    where, args = [], []
+    where: list[str] = []
+    args: list[Any] = []
     for col, val in (("o.state", state), ("o.endpoint", endpoint)):
         if val is not None:
             where.append(f"{col}=?")

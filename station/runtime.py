@@ -186,6 +186,7 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
         mean += delta / (i + 1)
         m2 += delta * (x - mean)
     await progress(n, n, "statistics done")
+    assert mean is not None and m2 is not None  # n >= 2 parts were scored
     return {"score_mean": mean.astype(np.float32),
             "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32),
             "score_count": np.asarray(n)}
@@ -283,6 +284,14 @@ class Station:
         """``async with station.exclusive():`` — the devices, with no acquisition or
         teaching running meanwhile (what a calibration needs)."""
         return self._acquire_lock
+
+    @property
+    def authenticator(self) -> Authenticator:
+        """The token checker, set by ``start`` (the API serves only after it)."""
+        if self.auth is None:
+            raise StationError("the station has not started yet", device="station",
+                               code="not_ready", hint="retry when /ready answers 200")
+        return self.auth
 
     def adopt_task(self, task: asyncio.Task) -> None:
         """Have ``task`` cancelled and awaited when the station stops (a calibration, ...)."""
@@ -457,7 +466,8 @@ class Station:
         """Leave Error/Halted: reconnect faulted devices; stay in Error while one still fails."""
         self.sm.require("reset")
         timeout = self.settings.devices.connect_timeout_s
-        faulted = {c.device for c in self.sm.conditions if c.device in self.devices}
+        faulted = {c.device for c in self.sm.conditions
+                   if c.device is not None and c.device in self.devices}
         if self.sm.state is State.HALTED:
             faulted = set(self.devices)
         still: list[tuple[str, BaseException]] = []
@@ -862,7 +872,8 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
         if d.psd.host:
             devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit)
         else:
-            devices["psd"] = PsdDevice.rtu(d.psd.serial_port, d.psd.baudrate, unit=d.psd.unit)
+            devices["psd"] = PsdDevice.rtu(str(d.psd.serial_port), d.psd.baudrate,
+                                           unit=d.psd.unit)
     if d.lfg is not None:
         from drivers.lfg import LfgClient
 

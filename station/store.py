@@ -252,7 +252,8 @@ class Store:
         self, *, part_id: str | None = None, recipe_id: str | None = None,
         verdict: str | None = None, limit: int = 50, before_seq: int | None = None,
     ) -> list[dict[str, Any]]:
-        where, args = [], []
+        where: list[str] = []
+        args: list[Any] = []
         for col, val in (("part_id", part_id), ("recipe_id", recipe_id), ("verdict", verdict)):
             if val is not None:
                 where.append(f"{col}=?")
@@ -309,7 +310,8 @@ class Store:
              None if new is None else json.dumps(new, default=str))))
 
     def list_audit(self, *, limit: int = 100, target: str | None = None) -> list[dict]:
-        sql, args = "SELECT * FROM audit", []
+        sql = "SELECT * FROM audit"
+        args: list[Any] = []
         if target is not None:
             sql += " WHERE target=?"
             args.append(target)

@@ -202,9 +202,9 @@ def encode_frame(image: np.ndarray, pixel_format: str) -> bytes:
     _, npix = _GROUP[(fmt.layout, fmt.bits)]
     n = flat.size
     groups = -(-n // npix)
-    p = np.zeros(groups * npix, dtype=np.uint32)
-    p[:n] = flat
-    p = p.reshape(groups, npix)
+    padded = np.zeros(groups * npix, dtype=np.uint32)
+    padded[:n] = flat
+    p = padded.reshape(groups, npix)
     if fmt.layout == "group":
         low = fmt.bits - 8
         mask = (1 << low) - 1

@@ -284,7 +284,9 @@ def varint_encode(values: np.ndarray) -> bytes:
         return b""
     if int(v.max()) > 0xFFFFFFFF:
         raise ValueError("varint values must fit in uint32")
-    nbytes = 1 + sum((v >= (1 << (7 * k))).astype(np.int64) for k in range(1, 5))
+    nbytes = np.ones(v.shape, np.int64)
+    for k in range(1, 5):
+        nbytes += v >= (1 << (7 * k))
     starts = np.concatenate(([0], np.cumsum(nbytes)[:-1]))
     total = int(nbytes.sum())
     owner = np.repeat(np.arange(v.size), nbytes)
@@ -662,9 +664,9 @@ def decode_message(frame: Frame) -> Message:
     t, p = frame.type, frame.payload
     if t in (MsgType.INFO, MsgType.CLEAR, MsgType.HEARTBEAT):
         _expect_len(frame, 0)
-        return {MsgType.INFO: InfoRequest, MsgType.CLEAR: Clear, MsgType.HEARTBEAT: Heartbeat}[
-            MsgType(t)
-        ]()
+        empty: dict[MsgType, type[InfoRequest | Clear | Heartbeat]] = {
+            MsgType.INFO: InfoRequest, MsgType.CLEAR: Clear, MsgType.HEARTBEAT: Heartbeat}
+        return empty[MsgType(t)]()
     if t == MsgType.INFO_REPLY:
         if len(p) < _INFO.size:
             raise _perr(f"INFO_REPLY payload is {len(p)} bytes, needs at least {_INFO.size}")

@@ -187,8 +187,8 @@ class LfgClient:
                 hint="the peer is not a light-field generator app",
             )
         self._info = LfgInfo(
-            display=tuple(reply.display),
-            lens_grid=tuple(reply.lens_grid),
+            display=(int(reply.display[0]), int(reply.display[1])),
+            lens_grid=(int(reply.lens_grid[0]), int(reply.lens_grid[1])),
             lens_pitch_px=float(reply.lens_pitch_px),
             f_ml_mm=float(reply.f_ml_mm),
             model=reply.model,

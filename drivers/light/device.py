@@ -45,7 +45,8 @@ __all__ = ["LightController", "LightInfo", "LightStatus"]
 
 log = logging.getLogger(__name__)
 
-_HINTS = {
+_CODES = {int(c) for c in ErrorCode}
+_HINTS: dict[ErrorCode | None, str] = {
     ErrorCode.CHANNEL_FAULT: "the controller switched every channel off; check the named "
     "channel's LED and cable, then clear_faults()",
     ErrorCode.FAULT_LATCHED: "a channel fault is latched; fix it and call clear_faults()",
@@ -83,7 +84,8 @@ def _fault_from(reply: Reply, device: str, what: str) -> DeviceFaultError:
     err = DeviceFaultError(
         f"{what} refused: {name} ({reply.text})",
         device=device,
-        hint=_HINTS.get(reply.code, "see drivers/light/PROTOCOL.md for the error codes"),
+        hint=_HINTS.get(ErrorCode(reply.code) if reply.code in _CODES else None,
+                        "see drivers/light/PROTOCOL.md for the error codes"),
     )
     # The contracts' DeviceFaultError(device_code=...) carries the device's own code.
     err.device_code = int(reply.code)

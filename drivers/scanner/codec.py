@@ -274,7 +274,7 @@ def encode_line(index: int, values: np.ndarray, seq: int) -> bytes:
     data = np.ascontiguousarray(values, dtype="<u2").reshape(-1)
     payload = bytearray(4 + data.nbytes)
     _U32.pack_into(payload, 0, index)
-    payload[4:] = memoryview(data).cast("B")
+    payload[4:] = data.view(np.uint8).data  # the little-endian bytes, no copy
     return _frame(MsgType.LINE, seq, payload)
 
 
@@ -315,9 +315,9 @@ def decode_payload(msg_type: int, payload: bytes) -> Message:
         return Line(_U32.unpack_from(payload)[0], payload[4:])
     if msg_type in (MsgType.GET_INFO, MsgType.START, MsgType.STOP):
         _expect_size(payload, 0, MsgType(msg_type).name)
-        return {MsgType.GET_INFO: GetInfo, MsgType.START: Start, MsgType.STOP: Stop}[
-            MsgType(msg_type)
-        ]()
+        empty: dict[MsgType, type[GetInfo | Start | Stop]] = {
+            MsgType.GET_INFO: GetInfo, MsgType.START: Start, MsgType.STOP: Stop}
+        return empty[MsgType(msg_type)]()
     if msg_type == MsgType.INFO:
         if len(payload) < _INFO.size + 1:
             raise _bad(f"INFO payload of {len(payload)} bytes is too short")

@@ -30,7 +30,7 @@ def _require(needed: str):
     def dep(request: Request, station: StationDep,
             authorization: Annotated[str | None, Header()] = None) -> Caller:
         client = request.client.host if request.client else "unknown"
-        role, token_id = station.auth.require_caller(authorization, needed, client)
+        role, token_id = station.authenticator.require_caller(authorization, needed, client)
         tag = token_id or hashlib.sha256((authorization or "").encode()).hexdigest()[:8]
         return Caller(role, f"{role}:{tag}")
 

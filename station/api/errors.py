@@ -30,7 +30,7 @@ def install_error_handlers(app: FastAPI) -> None:
                                                        else 500)
         headers = {}
         if isinstance(exc, QueueFullError) or getattr(exc, "retry_after_s", None) is not None:
-            headers["Retry-After"] = str(exc.retry_after_s)
+            headers["Retry-After"] = str(getattr(exc, "retry_after_s", None))
         if status == 401:
             headers["WWW-Authenticate"] = "Bearer"
         return JSONResponse(_body(exc.code, str(exc), device=exc.device, hint=exc.hint),

@@ -110,7 +110,7 @@ class Acquirer:
         if method == "psd":
             means = psd_with_noise(r, noise, rng)
             return Acquisition(data={"psd": means}, x_mm=r.x_mm, y_mm=r.y_mm, meta=meta), r
-        counts = acquire_counts(r.deflection_map, rng, **noise.scanner_kwargs())
+        counts = acquire_counts(r.deflection_map, rng, **noise.scanner_kwargs())  # type: ignore[arg-type]
         return Acquisition(data={"deflection_map": counts}, x_mm=r.x_mm, y_mm=r.y_mm,
                            meta=meta), r
 
@@ -186,6 +186,7 @@ class DeviceSession:
         async def progress(done: int, total: int, text: str) -> None:
             return None
 
+        assert self.ctx is not None, "use DeviceSession as 'async with'"
         taught = await self.method.teach(self.ctx, recipe, progress)
         # The station hands the prepared recipe's taught data to acquire (inverse-lf
         # shows the taught light field before its snap).

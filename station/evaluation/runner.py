@@ -174,11 +174,12 @@ class VariantRunner:
                              "deflection-map methods only")
         scale = 1.0 / ((1 << int(acq.meta.get("bit_depth", 12))) - 1)
         t0 = time.perf_counter()
-        deflection_gradient(counts, distance=self.method.distance)
+        distance = getattr(self.method, "distance")  # noqa: B009 - deflection-map methods
+        deflection_gradient(counts, distance=distance)
         t_method = time.perf_counter() - t0
         t0 = time.perf_counter()
         score = deflection_gradient(counts.astype(np.float64) * scale,
-                                    distance=self.method.distance)
+                                    distance=distance)
         t64 = time.perf_counter() - t0
         processed.score = score
         return processed, max(elapsed - t_method, 0.0) + t64

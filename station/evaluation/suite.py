@@ -129,6 +129,7 @@ class PartSpec(_Model):
             return load_scene(_scene_path(self.scene))
         changes = dict(self.changes)
         changes["name"] = self.name
+        assert self.base is not None  # a part is either a scene or a base with changes
         return load_scene(_scene_path(self.base)).with_updates(**changes)
 
     @property

@@ -209,7 +209,7 @@ class Method(Protocol):
 _REGISTRY: dict[str, type] = {}
 
 
-def register(cls: type) -> type:
+def register(cls: Any) -> Any:
     """Class decorator: make ``cls`` findable by ``cls.name``.
 
     Raises

@@ -136,7 +136,8 @@ async def _coded_series(
     coords: dict[str, np.ndarray] = {}
     valid: np.ndarray | None = None
     for axis, size in (("u", u_n), ("v", v_n)):
-        pats, coms = [], []
+        pats: list[np.ndarray] = []
+        coms: list[np.ndarray] = []
         for bit in range(mx.code_bit_count(size)):
             for inverted, out in ((False, pats), (True, coms)):
                 await lfg.set_pattern(p.code, axis, bit, inverted)

@@ -132,7 +132,7 @@ class _DeflectionMapMethod:
     """Deflection map → :func:`pipeline.gradient.deflection_gradient` with ``distance``."""
 
     name: ClassVar[str]
-    distance: ClassVar[str]
+    distance: ClassVar[Literal["cmd", "emd", "euclidean"]]
     scale_power: ClassVar[int]
     devices: ClassVar[tuple[str, ...]] = ("scanner",)
     needs_teach: ClassVar[bool] = False

@@ -176,6 +176,8 @@ async def pixel_for_ray(
 ) -> dict:
     """``f_LF(x, y, θ, φ)`` (Eq. 3.6): the display pixel ``[v, u]`` that emits the ray, or
     ``ok: false`` when its microlens is unusable or the angle needs a neighbour's lens."""
+    import numpy as np
+
     from pipeline.lfg_calibration import LfgCalibration, f_lf
 
     record = await asyncio.to_thread(_load, station)
@@ -183,5 +185,6 @@ async def pixel_for_ray(
         raise NotFoundError("the light-field generator has not been calibrated", device="lfg",
                             hint="POST /api/v1/calibration/lfg with an empty field")
     cal = LfgCalibration.from_dict(record)
-    px, ok = f_lf(cal, x_mm, y_mm, theta_deg, phi_deg)
+    px, ok = f_lf(cal, np.asarray(x_mm), np.asarray(y_mm), np.asarray(theta_deg),
+                  np.asarray(phi_deg))
     return {"pixel": [int(px[0]), int(px[1])], "ok": bool(ok)}

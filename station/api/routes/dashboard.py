@@ -218,7 +218,7 @@ async def scenes(station: StationDep, caller: Operator) -> dict:
 
 
 def _read_scenes(folder: Path) -> list[dict[str, Any]]:
-    out = []
+    out: list[dict[str, Any]] = []
     for path in sorted(folder.glob("*.yaml")):
         try:
             body = yaml.safe_load(path.read_text()) or {}
@@ -242,7 +242,7 @@ async def charts(caller: Operator) -> dict:
         if folder.is_dir():
             for p in folder.rglob("*.png"):
                 found[p.relative_to(folder).as_posix()] = p
-    items = sorted(
+    items: list[dict[str, Any]] = sorted(
         ({"name": name, "title": _title(name), "bytes": p.stat().st_size,
           "modified": p.stat().st_mtime, "url": f"/api/v1/dashboard/charts/{name}"}
          for name, p in found.items()),

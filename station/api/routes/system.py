@@ -82,10 +82,11 @@ async def list_audit(station: StationDep, caller: Admin, target: str | None = No
 async def create_token(body: TokenCreate, station: StationDep, caller: Admin) -> dict:
     """Issue a bearer token with a role; it is shown only in this answer (the station keeps
     its SHA-256). ``id`` names it for ``GET``/``DELETE /api/v1/tokens``."""
-    token = station.auth.new_token()
+    auth = station.authenticator
+    token = auth.new_token()
     ttl = body.expires_in_s
-    if ttl is None and station.auth.token_ttl_days is not None:
-        ttl = station.auth.token_ttl_days * 86400
+    if ttl is None and auth.token_ttl_days is not None:
+        ttl = auth.token_ttl_days * 86400
     expires_at = None if ttl is None else time.time() + ttl
     rec = await asyncio.to_thread(station.store.add_token, token, body.role, body.label,
                                   caller.who, expires_at=expires_at)
