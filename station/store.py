@@ -3,14 +3,17 @@
 Tables: ``results`` (one row per job: ResultState, verdict, content, timings),
 ``defects`` (one row per defect, for queries), ``conditions`` (device faults,
 raised and cleared), ``audit`` (who changed what: old and new value),
-``recipe_versions`` (every recipe version ever used), ``tokens`` (hashed API
-tokens with roles).
+``recipe_versions`` (every recipe version ever used), ``tokens`` (SHA-256 of API
+tokens with roles, ids, expiry and revocation: :mod:`station.tokens`), and the durable
+events with the webhook outbox (``meta``, ``events``, ``webhook_outbox``:
+:mod:`station.durable`).
 
 Durability: every write commits before it returns (``synchronous=FULL`` in WAL
 mode), and the API answers only after the write returned, so a result a client
 was told about survives a crash. Rows still ``Processing`` when the station
 starts belong to jobs that were in flight at a crash; :meth:`Store.open` marks
-them ``Aborted``.
+them ``Aborted``, each with its one ``ResultReady`` event and webhook deliveries in the
+same commit (as :meth:`Store.finish_job` does for every other end of a job).
 
 Design choice: one connection guarded by a lock and driven from worker threads
 (``asyncio.to_thread``) — SQLite serialises writers anyway, and a single
