@@ -273,35 +273,44 @@ class Soak:
                 i = self._take(limit)
                 if i is None:
                     return
-                while not stop.is_set():
-                    try:
-                        r = c.post("/api/v1/jobs", json={"part_id": f"soak-{i}",
-                                                         "recipe_id": "soak"},
-                                   headers={"Idempotency-Key": f"soak-key-{i}"})
-                    except httpx.HTTPError:
+                try:
+                    self._submit(c, i, stop, alive)
+                finally:
+                    if i not in self.accepted:
                         with self._lock:
-                            self.counts["lost_answers"] += 1
-                        if alive() and not stop.is_set():
-                            time.sleep(0.5)  # a slow answer: the same key again, now
-                            continue
-                        with self._lock:
-                            self.retry.append(i)  # station gone: same key next cycle
-                        return
-                    if r.status_code == 202:
-                        with self._lock:
-                            self.accepted[i] = r.json()["job_id"]
-                            self.counts["replayed" if r.json()["replayed"] else "created"] += 1
-                        break
-                    self.counts[f"http_{r.status_code}"] += 1
-                    if r.status_code == 503:
-                        time.sleep(min(0.5, float(r.headers.get("Retry-After", 1))))
-                    elif r.status_code == 409:  # Error after a device fault: reset
-                        with contextlib.suppress(httpx.HTTPError):
-                            if c.post("/api/v1/system/reset").status_code == 200:
-                                self.counts["resets"] += 1
-                        time.sleep(0.1)
-                    else:
-                        raise RuntimeError(f"unexpected {r.status_code}: {r.text[:300]}")
+                            if i not in self.retry:
+                                self.retry.append(i)  # not accepted yet: same key later
+                if stop.is_set():
+                    return
+
+    def _submit(self, c: httpx.Client, i: int, stop: threading.Event, alive) -> None:
+        while not stop.is_set():
+            try:
+                r = c.post("/api/v1/jobs", json={"part_id": f"soak-{i}",
+                                                 "recipe_id": "soak"},
+                           headers={"Idempotency-Key": f"soak-key-{i}"})
+            except httpx.HTTPError:
+                with self._lock:
+                    self.counts["lost_answers"] += 1
+                if alive() and not stop.is_set():
+                    time.sleep(0.5)  # a slow answer: the same key again, now
+                    continue
+                return  # station gone: the same key in the next cycle
+            if r.status_code == 202:
+                with self._lock:
+                    self.accepted[i] = r.json()["job_id"]
+                    self.counts["replayed" if r.json()["replayed"] else "created"] += 1
+                break
+            self.counts[f"http_{r.status_code}"] += 1
+            if r.status_code == 503:
+                time.sleep(min(0.5, float(r.headers.get("Retry-After", 1))))
+            elif r.status_code == 409:  # Error after a device fault: reset
+                with contextlib.suppress(httpx.HTTPError):
+                    if c.post("/api/v1/system/reset").status_code == 200:
+                        self.counts["resets"] += 1
+                time.sleep(0.1)
+            else:
+                raise RuntimeError(f"unexpected {r.status_code}: {r.text[:300]}")
 
     # -- one cycle
     def cycle(self, k: int, limit: int, last: bool) -> None:
@@ -463,6 +472,7 @@ class Soak:
                      "seed": a.seed, "recipe": "cmd 32×32×3×3, k·MAD"},
             "wall_s": round(wall, 1),
             "accepted": len(jobs),
+            "never_accepted": a.jobs - len(self.accepted),
             "result_states": dict(states),
             "lost_results": len(not_final),
             "result_ready_db_not_one": len(db_bad),
@@ -485,7 +495,8 @@ class Soak:
             "examples": {"not_final": not_final[:5], "db": db_bad[:5], "sse": sse_bad[:5],
                          "webhook_lost": hook_lost[:5]},
         }
-        rep["ok"] = (not not_final and not db_bad and not sse_bad and not hook_lost
+        rep["ok"] = (rep["never_accepted"] == 0 and not not_final and not db_bad
+                     and not sse_bad and not hook_lost
                      and not hook_dup and rep["integrity"] == "ok"
                      and (rep["rss_growth_mb_max"] or 0) < a.rss_limit_mb)
         return rep
@@ -493,7 +504,9 @@ class Soak:
 
 def _table(r: dict[str, Any]) -> str:
     rows = [
-        ("jobs accepted (202)", r["accepted"]),
+        ("jobs accepted (202) / never accepted", f"{r['accepted']} / {r['never_accepted']}"),
+        ("submissions answered again after a lost answer (same key)",
+         r["client_counts"].get("replayed", 0)),
         ("crash/restart cycles (kill -9)", r["size"]["cycles"] - 1),
         ("result states", ", ".join(f"{k} {v}" for k, v in sorted(r["result_states"].items()))),
         ("lost results (missing / still Processing)", r["lost_results"]),

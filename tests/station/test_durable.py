@@ -319,3 +319,17 @@ async def test_failed_aborted_and_stopped_jobs_each_emit_one_result_event(mock_s
     assert store.get_result(held)["result_state"] == "Aborted"
     assert store.aborted_at_open == []  # the clean stop closed it, not the restart
     store.close()
+
+
+async def test_webhook_summary_hides_credentials_below_admin(mock_settings):
+    op = "operator-token-0123456789"
+    settings = mock_settings(webhooks=[_hook("https://user:pw@mes.example/hook?key=s3cret")],
+                             auth={"tokens": {op: "operator"}})
+    async with mock_station(settings) as c:
+        seen = (await c.get("/api/v1/webhooks",
+                            headers={"Authorization": f"Bearer {op}"})).json()["items"]
+        assert seen[0]["endpoint"] == "https://mes.example/hook"
+        assert (await c.get("/api/v1/webhooks/deliveries",
+                            headers={"Authorization": f"Bearer {op}"})).status_code == 403
+        admin = (await c.get("/api/v1/webhooks")).json()["items"]
+        assert "s3cret" in admin[0]["endpoint"]

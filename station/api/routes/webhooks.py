@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 from typing import Literal
+from urllib.parse import urlsplit, urlunsplit
 
 from fastapi import APIRouter, Query
 
@@ -14,15 +15,26 @@ from station.errors import ConflictError
 router = APIRouter(prefix="/api/v1/webhooks", tags=["webhooks"])
 
 
+def _shown(url: str, role: str) -> str:
+    """Below admin, an endpoint is shown without credentials or query (they may hold keys)."""
+    if role == "admin":
+        return url
+    p = urlsplit(url)
+    host = p.hostname or ""
+    netloc = host + (f":{p.port}" if p.port else "")
+    return urlunsplit((p.scheme, netloc, p.path, "", p.fragment))
+
+
 @router.get("", operation_id="webhook_summary")
 async def summary(station: StationDep, caller: Operator) -> dict:
     """Each configured endpoint with its count of pending, delivered and dead deliveries
-    (the URL only, never the secret)."""
+    (never the secret; below admin, the URL without credentials or query)."""
     counts = await asyncio.to_thread(station.store.outbox_summary)
     items = []
     for w in station.webhooks:
         c = counts.get(w.key, {"pending": 0, "delivered": 0, "dead": 0})
-        items.append({"endpoint": w.key, "events": list(w.config.events), **c})
+        items.append({"endpoint": _shown(w.key, caller.role), "events": list(w.config.events),
+                      **c})
     return {"items": items}
 
 
