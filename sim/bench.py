@@ -28,11 +28,11 @@ Design choices:
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any
 
-from drivers.scanner import codec as scanner_codec
 from sim.scene import Scene, SceneError, load_scene
 
 __all__ = ["SimBench"]
@@ -115,6 +115,9 @@ class SimBench:
             if self.scanner_sim is not None:
                 self.scanner_sim.on_scan_start(
                     lambda render, config: self.psd_sim.load(render.psd))
+                # The PSD hangs on the scanner's DAQ too (protocol 2): its LINE frames can
+                # carry the very means the PSD serves over Modbus for the same scan.
+                self.scanner_sim.psd_source = lambda render, config: self.psd_sim.means
         if "lfg" in self.kinds:
             from sim.devices.lfg import LfgSimulator
             from sim.scene import LfgEmitter
@@ -307,10 +310,9 @@ class SimBench:
         sim = self.scanner_sim
         if sim.angular == angular and sim.info.max_angle_deg == max_angle_deg:
             return
-        info = sim.info
         sim.angular = angular
-        sim.info = scanner_codec.Info(angular[0], angular[1], info.bit_depth, info.max_points,
-                                      info.max_lines, max_angle_deg, info.serial)
+        sim.info = dataclasses.replace(sim.info, bins_j=angular[0], bins_k=angular[1],
+                                       max_angle_deg=max_angle_deg)
 
     def _render_provider(self, lines: int, points: int) -> Any:
         if self._prepared is not None:

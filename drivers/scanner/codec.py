@@ -11,6 +11,14 @@ to occur inside line data or line noise, so it resynchronises immediately
 instead of waiting for a bogus length's worth of bytes; a CRC-32 over the
 payload then rejects a frame whose header is intact but whose body is not.
 The wire format is described in ``drivers/scanner/PROTOCOL.md``.
+
+Protocol version 2 adds the PSD means to the LINE stream (the PSD is sampled by
+the scanner's DAQ clock, so each line's means arrive with its counts) and lets
+the host switch the counts off when it only wants the means. Version 1 frames
+are still encoded and decoded unchanged: the header's version byte says which
+LINE layout a frame has, and INFO's byte 3 (reserved, 0, in version 1) says
+which version the scanner speaks, so a version-2 host talks version 1 to a
+version-1 scanner.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ __all__ = [
     "SYNC",
     "TRAILER_SIZE",
     "VERSION",
+    "VERSIONS",
     "Ack",
     "Configure",
     "Done",
@@ -49,7 +58,9 @@ __all__ = [
 ]
 
 SYNC = b"\xa5\x5c"
-VERSION = 1
+#: Highest protocol version this codec speaks; it decodes every one of ``VERSIONS``.
+VERSION = 2
+VERSIONS = (1, 2)
 #: sync(2) version(1) type(1) seq(2) flags(2) length(4) header_crc(4)
 _HEADER = struct.Struct("<2sBBHHI")
 HEADER_SIZE = _HEADER.size + 4
@@ -129,20 +140,40 @@ class Info:
     max_lines: int
     max_angle_deg: float
     serial: str
+    #: Highest protocol version the scanner speaks (INFO byte 3, low nibble; 0 = 1).
+    protocol: int = 1
+    #: The scanner's DAQ samples a PSD and can put its means in LINE frames (byte 3, bit 4).
+    psd_stream: bool = False
 
     type = MsgType.INFO
 
 
 @dataclass(frozen=True, slots=True)
 class Configure:
-    """Host sets the next scan: ``lines`` M, ``points`` N per line, exposure, PSD trigger."""
+    """Host sets the next scan: ``lines`` M, ``points`` N per line, exposure, PSD trigger.
+
+    Version 2 adds ``psd_stream`` (flag bit 1: each LINE carries the PSD's means)
+    and ``counts`` (flag bit 2 *cleared* means counts on; set: LINE frames carry
+    no detector counts).
+    """
 
     lines: int
     points: int
     exposure_us: float
     psd: bool
+    psd_stream: bool = False
+    counts: bool = True
 
     type = MsgType.CONFIGURE
+
+    @property
+    def flags(self) -> int:
+        return (1 if self.psd else 0) | (2 if self.psd_stream else 0) | (0 if self.counts else 4)
+
+    @property
+    def min_version(self) -> int:
+        """Lowest protocol version that can carry this configuration."""
+        return 2 if (self.psd_stream or not self.counts) else 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,20 +202,29 @@ class Ack:
 
 @dataclass(frozen=True, slots=True)
 class Line:
-    """One scan line: ``index`` and N×J×K uint16 little-endian detector values.
+    """One scan line: ``index``, N×J×K uint16 detector values and (version 2) PSD means.
 
-    ``data`` is the raw little-endian payload after the index (2·N·J·K bytes);
-    ``values()`` gives it as a uint16 array without copying.
+    ``data`` is the raw little-endian counts (2·N·J·K bytes, empty when the
+    counts are off); ``psd`` the raw little-endian PSD means, P × (f32 w_x,
+    f32 w_y), empty when the line carries none. ``values()`` and
+    ``psd_values()`` view them as arrays without copying. ``version`` is the
+    frame's protocol version (a version-1 LINE has no PSD field).
     """
 
     index: int
     data: bytes
+    psd: bytes = b""
+    version: int = 1
 
     type = MsgType.LINE
 
     def values(self) -> np.ndarray:
         """Detector values as a flat uint16 array of length N·J·K (read-only view)."""
         return np.frombuffer(self.data, dtype="<u2")
+
+    def psd_values(self) -> np.ndarray:
+        """PSD means as a float32 array of shape (P, 2), x then y tangent (read-only view)."""
+        return np.frombuffer(self.psd, dtype="<f4").reshape(-1, 2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +252,7 @@ _INFO = struct.Struct("<BBBBIIf")
 _CONFIGURE = struct.Struct("<IIfB")
 _ACK = struct.Struct("<BH")
 _U32 = struct.Struct("<I")
+_LINE2 = struct.Struct("<II")  # version-2 LINE: index m, PSD points P
 _ERROR = struct.Struct("<H")
 _MAX_TEXT = 255
 
@@ -226,23 +267,34 @@ def _text(value: str, what: str) -> bytes:
     return bytes([len(raw)]) + raw
 
 
-def _payload(msg: Message) -> bytes:
+def _payload(msg: Message, version: int = 1) -> bytes:
     if isinstance(msg, GetInfo | Start | Stop):
         return b""
     if isinstance(msg, Info):
+        if not 1 <= msg.protocol <= 15:
+            raise ValueError(f"INFO protocol version {msg.protocol} outside 1..15")
+        features = (msg.protocol if msg.protocol > 1 else 0) | (0x10 if msg.psd_stream else 0)
         return (
             _INFO.pack(
-                msg.bins_j, msg.bins_k, msg.bit_depth, 0, msg.max_points, msg.max_lines,
+                msg.bins_j, msg.bins_k, msg.bit_depth, features, msg.max_points, msg.max_lines,
                 msg.max_angle_deg,
             )
             + _text(msg.serial, "serial number")
         )
     if isinstance(msg, Configure):
-        return _CONFIGURE.pack(msg.lines, msg.points, msg.exposure_us, 1 if msg.psd else 0)
+        if msg.min_version > version:
+            raise ValueError("CONFIGURE with psd_stream or counts off needs protocol version 2")
+        return _CONFIGURE.pack(msg.lines, msg.points, msg.exposure_us, msg.flags)
     if isinstance(msg, Ack):
         return _ACK.pack(msg.of_type, msg.of_seq)
     if isinstance(msg, Line):
-        return _U32.pack(msg.index) + msg.data
+        if version == 1:
+            if msg.psd:
+                raise ValueError("a version-1 LINE cannot carry PSD means")
+            return _U32.pack(msg.index) + msg.data
+        if len(msg.psd) % 8 or len(msg.data) % 2:
+            raise ValueError("LINE counts must be whole u16 and PSD means whole (f32, f32) pairs")
+        return _LINE2.pack(msg.index, len(msg.psd) // 8) + msg.data + msg.psd
     if isinstance(msg, Done):
         return _U32.pack(msg.lines)
     if isinstance(msg, Error):
@@ -250,10 +302,16 @@ def _payload(msg: Message) -> bytes:
     raise TypeError(f"not a scanner message: {msg!r}")
 
 
-def _frame(msg_type: int, seq: int, payload: bytes | bytearray) -> bytes:
+def _check_version(version: int) -> None:
+    if version not in VERSIONS:
+        raise ValueError(f"protocol version {version} not one of {VERSIONS}")
+
+
+def _frame(msg_type: int, seq: int, payload: bytes | bytearray, version: int = 1) -> bytes:
     if not 0 <= seq <= 0xFFFF:
         raise ValueError(f"sequence number {seq} outside 0..65535")
-    head = _HEADER.pack(SYNC, VERSION, msg_type, seq, 0, len(payload))
+    _check_version(version)
+    head = _HEADER.pack(SYNC, version, msg_type, seq, 0, len(payload))
     return b"".join(
         (
             head,
@@ -264,18 +322,51 @@ def _frame(msg_type: int, seq: int, payload: bytes | bytearray) -> bytes:
     )
 
 
-def encode(msg: Message, seq: int) -> bytes:
-    """Encode one message as a complete frame with sequence number ``seq`` (0..65535)."""
-    return _frame(msg.type, seq, _payload(msg))
+def encode(msg: Message, seq: int, version: int = 1) -> bytes:
+    """Encode one message as a complete frame with sequence number ``seq`` (0..65535).
+
+    ``version`` is the frame's protocol version (1 or 2); only LINE frames differ
+    between them, and CONFIGURE's version-2 flags need a version-2 frame.
+    """
+    _check_version(version)
+    return _frame(msg.type, seq, _payload(msg, version), version)
 
 
-def encode_line(index: int, values: np.ndarray, seq: int) -> bytes:
-    """Encode a LINE frame straight from a uint16 array of N·J·K values (any shape)."""
+def encode_line(
+    index: int,
+    values: np.ndarray,
+    seq: int,
+    *,
+    psd: np.ndarray | None = None,
+    version: int | None = None,
+) -> bytes:
+    """Encode a LINE frame straight from a uint16 array of N·J·K values (any shape).
+
+    ``psd`` (float32 (P, 2), x then y tangent) adds the PSD means; that, or
+    ``version=2``, makes a version-2 frame (index, P, counts, means). ``values``
+    may be empty (counts off, version 2 only).
+    """
     data = np.ascontiguousarray(values, dtype="<u2").reshape(-1)
-    payload = bytearray(4 + data.nbytes)
-    _U32.pack_into(payload, 0, index)
-    payload[4:] = memoryview(data).cast("B")
-    return _frame(MsgType.LINE, seq, payload)
+    if version is None:
+        version = 1 if psd is None else 2
+    _check_version(version)
+    if version == 1:
+        if psd is not None:
+            raise ValueError("a version-1 LINE cannot carry PSD means")
+        payload = bytearray(4 + data.nbytes)
+        _U32.pack_into(payload, 0, index)
+        payload[4:] = memoryview(data).cast("B")
+        return _frame(MsgType.LINE, seq, payload, 1)
+    means = (np.empty((0, 2), "<f4") if psd is None
+             else np.ascontiguousarray(psd, dtype="<f4"))
+    if means.ndim != 2 or means.shape[1] != 2:
+        raise ValueError(f"psd must have shape (P, 2), got {means.shape}")
+    payload = bytearray(_LINE2.size + data.nbytes + means.nbytes)
+    _LINE2.pack_into(payload, 0, index, means.shape[0])
+    end = _LINE2.size + data.nbytes
+    payload[_LINE2.size:end] = memoryview(data.view(np.uint8))
+    payload[end:] = memoryview(means.reshape(-1).view(np.uint8))
+    return _frame(MsgType.LINE, seq, payload, 2)
 
 
 # --------------------------------------------------------------------------- decoding
@@ -307,12 +398,30 @@ def _expect_size(payload: bytes, size: int, name: str) -> None:
         raise _bad(f"{name} payload is {len(payload)} bytes, expected {size}")
 
 
-def decode_payload(msg_type: int, payload: bytes) -> Message:
-    """Turn a frame's type and CRC-checked payload into a message (``ProtocolError`` if bad)."""
+def _decode_line(payload: bytes | memoryview, version: int) -> Line:
+    size = len(payload)
+    if version == 1:
+        if size < 4 or (size - 4) % 2:
+            raise _bad(f"LINE payload of {size} bytes is not an index plus uint16 values")
+        return Line(_U32.unpack_from(payload)[0], bytes(payload[4:]))
+    if size < _LINE2.size:
+        raise _bad(f"version-2 LINE payload of {size} bytes has no index and PSD count")
+    index, n_psd = _LINE2.unpack_from(payload)
+    counts = size - _LINE2.size - 8 * n_psd
+    if counts < 0 or counts % 2:
+        raise _bad(f"LINE {index}: a PSD field of {n_psd} points does not fit its {size}-byte "
+                   "payload of counts and means")
+    end = _LINE2.size + counts
+    return Line(index, bytes(payload[_LINE2.size:end]), bytes(payload[end:]), 2)
+
+
+def decode_payload(msg_type: int, payload: bytes, version: int = 1) -> Message:
+    """Turn a frame's type and CRC-checked payload into a message (``ProtocolError`` if bad).
+
+    ``version`` is the frame's protocol version (it selects the LINE layout).
+    """
     if msg_type == MsgType.LINE:
-        if len(payload) < 4 or (len(payload) - 4) % 2:
-            raise _bad(f"LINE payload of {len(payload)} bytes is not an index plus uint16 values")
-        return Line(_U32.unpack_from(payload)[0], payload[4:])
+        return _decode_line(payload, version)
     if msg_type in (MsgType.GET_INFO, MsgType.START, MsgType.STOP):
         _expect_size(payload, 0, MsgType(msg_type).name)
         return {MsgType.GET_INFO: GetInfo, MsgType.START: Start, MsgType.STOP: Stop}[
@@ -321,13 +430,19 @@ def decode_payload(msg_type: int, payload: bytes) -> Message:
     if msg_type == MsgType.INFO:
         if len(payload) < _INFO.size + 1:
             raise _bad(f"INFO payload of {len(payload)} bytes is too short")
-        j, k, bits, _reserved, max_points, max_lines, angle = _INFO.unpack_from(payload)
+        j, k, bits, features, max_points, max_lines, angle = _INFO.unpack_from(payload)
         serial = _read_text(payload, _INFO.size, "INFO serial number")
-        return Info(j, k, bits, max_points, max_lines, float(angle), serial)
+        return Info(j, k, bits, max_points, max_lines, float(angle), serial,
+                    protocol=max(1, features & 0x0F), psd_stream=bool(features & 0x10))
     if msg_type == MsgType.CONFIGURE:
         _expect_size(payload, _CONFIGURE.size, "CONFIGURE")
         lines, points, exposure, flags = _CONFIGURE.unpack(payload)
-        return Configure(lines, points, float(exposure), bool(flags & 1))
+        allowed = 0x01 if version == 1 else 0x07
+        if flags & ~allowed:
+            raise _bad(f"CONFIGURE flags 0x{flags:02X} undefined in protocol version {version}",
+                       "driver and firmware disagree on the protocol; check versions")
+        return Configure(lines, points, float(exposure), bool(flags & 1),
+                         psd_stream=bool(flags & 2), counts=not flags & 4)
     if msg_type == MsgType.ACK:
         _expect_size(payload, _ACK.size, "ACK")
         return Ack(*_ACK.unpack(payload))
@@ -348,6 +463,7 @@ class Frame:
 
     seq: int
     message: Message
+    version: int = 1
 
 
 class FrameDecoder:
@@ -414,11 +530,12 @@ class FrameDecoder:
                     pos += 1
                     continue
                 _sync, version, msg_type, seq, _flags, length = _HEADER.unpack(head)
-                if version != VERSION:
+                if version not in VERSIONS:
                     pos += HEADER_SIZE
                     self.frames_rejected += 1
                     raise _bad(
-                        f"frame version {version}, this driver speaks version {VERSION}",
+                        f"frame version {version}, this driver speaks versions "
+                        f"{', '.join(map(str, VERSIONS))}",
                         "update the driver or the scanner firmware so they match",
                     )
                 if length > self.max_payload:
@@ -438,10 +555,23 @@ class FrameDecoder:
                 with memoryview(buf) as mv:
                     good = zlib.crc32(mv[p0:p1]) == crc
                     is_line = msg_type == MsgType.LINE and length >= 4 and length % 2 == 0
-                    if good and is_line:
+                    if good and is_line and version == 1:
                         index = _U32.unpack_from(buf, p0)[0]
                         message: Message = Line(index, bytes(mv[p0 + 4 : p1]))
+                    elif good and msg_type == MsgType.LINE and version == 2:
+                        is_line = True
+                        line_error: str | None = None
+                        with mv[p0:p1] as body:
+                            try:
+                                message = _decode_line(body, 2)
+                            except ProtocolError as exc:
+                                line_error = exc.message
+                        if line_error is not None:
+                            # Raised outside the views, so the buffer can be trimmed.
+                            self.frames_rejected += 1
+                            raise _bad(line_error)
                     elif good:
+                        is_line = False
                         payload = bytes(mv[p0:p1])
                 if not good:
                     self.frames_rejected += 1
@@ -451,11 +581,11 @@ class FrameDecoder:
                     )
                 if not is_line:
                     try:
-                        message = decode_payload(msg_type, payload)
+                        message = decode_payload(msg_type, payload, version)
                     except ProtocolError:
                         self.frames_rejected += 1
                         raise
-                out.append(Frame(seq, message))
+                out.append(Frame(seq, message, version))
                 self.frames_decoded += 1
         except ProtocolError as exc:
             exc.frames = out  # type: ignore[attr-defined]

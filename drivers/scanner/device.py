@@ -9,6 +9,11 @@ a stall longer than ``line_timeout_s``, a lost link, an ERROR frame — stops th
 laser and raises. Duplicates with identical data are dropped: a retransmitted
 line is harmless. The laser is also stopped on ``stop(success=False)``, which
 never raises, so the station can always call it on the way out.
+
+Protocol version 2 (negotiated from INFO: the host opens every session in
+version 1, which every scanner speaks) lets a scan carry the PSD's mean
+tangents in its LINE frames and switch the counts off; ``scan_lines`` returns
+both, ``scan`` the counts as before.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from drivers.errors import (
 from drivers.scanner import codec
 from drivers.scanner.transport import SerialTransport, Transport, UsbTransport
 
-__all__ = ["ScanConfig", "ScanStats", "ScannerDevice", "ScannerInfo"]
+__all__ = ["ScanConfig", "ScanResult", "ScanStats", "ScannerDevice", "ScannerInfo"]
 
 _log = logging.getLogger(__name__)
 
@@ -53,16 +58,35 @@ class ScannerInfo:
     bit_depth: int
     max_angle_deg: float
     serial: str
+    #: Protocol version of this session: min(driver, scanner).
+    protocol: int = 1
+    #: The scanner can carry its PSD's means in the LINE stream (``ScanConfig.psd_stream``).
+    psd_stream: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class ScanConfig:
-    """One scan: ``lines`` M laser lines of ``points`` N positions each."""
+    """One scan: ``lines`` M laser lines of ``points`` N positions each.
+
+    ``psd`` triggers the PSD; ``psd_stream`` (protocol 2, a scanner whose INFO
+    offers it) puts the PSD's two mean tangents per point into every LINE;
+    ``counts=False`` (protocol 2) leaves the detector counts out of the lines.
+    """
 
     lines: int
     points: int
     exposure_us: float = 10.0
     psd: bool = False
+    psd_stream: bool = False
+    counts: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class ScanResult:
+    """What a scan delivered: counts (M, N, J, K) uint16 and/or PSD means (M, N, 2) float32."""
+
+    counts: np.ndarray | None
+    psd: np.ndarray | None
 
 
 @dataclass(slots=True)
@@ -102,6 +126,7 @@ class ScannerDevice:
         self._decoder = codec.FrameDecoder()
         self._pending: deque[codec.Frame] = deque()
         self._seq = 0
+        self._version = 1  # frames go out in version 1 until INFO says more is spoken
         self._lock = asyncio.Lock()
         self._scanning = False
         self._abort_requested = False
@@ -141,7 +166,7 @@ class ScannerDevice:
         if not self.transport.is_open:
             raise self._err(NotConnectedError, "not connected", "call connect() first")
         seq = self._next_seq()
-        await self.transport.write(codec.encode(msg, seq), timeout_s)
+        await self.transport.write(codec.encode(msg, seq, self._version), timeout_s)
         return seq
 
     async def _next_frame(self, timeout_s: float, waiting_for: str) -> codec.Frame:
@@ -210,6 +235,7 @@ class ScannerDevice:
         await self.transport.close()
         self._decoder.reset()
         self._pending.clear()
+        self._version = 1
         await self.transport.open(timeout_s)
 
     # ------------------------------------------------------------------ public API
@@ -232,6 +258,8 @@ class ScannerDevice:
             except BaseException:
                 await self.transport.close()
                 raise
+            protocol = min(codec.VERSION, info.protocol)
+            self._version = protocol
             self.info = ScannerInfo(
                 angular=(info.bins_j, info.bins_k),
                 max_lines=info.max_lines,
@@ -239,6 +267,8 @@ class ScannerDevice:
                 bit_depth=info.bit_depth,
                 max_angle_deg=info.max_angle_deg,
                 serial=info.serial,
+                protocol=protocol,
+                psd_stream=protocol >= 2 and info.psd_stream,
             )
             self.config = None
             return self.info
@@ -260,7 +290,23 @@ class ScannerDevice:
             raise self._err(
                 DeviceConfigError, f"exposure_us={config.exposure_us} must be > 0", "use e.g. 10.0"
             )
-        payload = 4 + 2 * config.points * info.angular[0] * info.angular[1]
+        if (config.psd_stream or not config.counts) and info.protocol < 2:
+            raise self._err(
+                DeviceConfigError,
+                f"psd_stream / counts off need scanner protocol 2, {info.serial} speaks "
+                f"{info.protocol}",
+                "read the PSD over Modbus and keep the counts on with this scanner",
+            )
+        if config.psd_stream and not info.psd_stream:
+            raise self._err(
+                DeviceConfigError,
+                f"scanner {info.serial} has no PSD on its DAQ (INFO offers no PSD stream)",
+                "read the PSD over Modbus (psd_stream=False)",
+            )
+        if config.psd_stream and not config.psd:
+            raise self._err(DeviceConfigError, "psd_stream needs psd=True (the PSD trigger)",
+                            "set psd=True")
+        payload = self._line_payload(config)
         if payload > self._decoder.max_payload:
             raise self._err(
                 DeviceConfigError,
@@ -270,14 +316,37 @@ class ScannerDevice:
             )
         async with self._lock:
             await self._request(
-                codec.Configure(config.lines, config.points, config.exposure_us, config.psd),
+                codec.Configure(config.lines, config.points, config.exposure_us, config.psd,
+                                psd_stream=config.psd_stream, counts=config.counts),
                 timeout_s,
                 codec.Ack,
             )
             self.config = config
 
+    def _line_payload(self, config: ScanConfig) -> int:
+        info = self._need_info()
+        counts = 2 * config.points * info.angular[0] * info.angular[1] if config.counts else 0
+        if info.protocol < 2:
+            return 4 + counts
+        return 8 + counts + (8 * config.points if config.psd_stream else 0)
+
     async def scan(self, *, timeout_s: float, progress: Progress | None = None) -> np.ndarray:
-        """Run the configured scan and return the deflection map.
+        """Run the configured scan and return the deflection map (``scan_lines().counts``).
+
+        Raises ``DeviceConfigError`` if the scan was configured with ``counts=False``;
+        see :meth:`scan_lines` for the rest.
+        """
+        if self.config is not None and not self.config.counts:
+            raise self._err(DeviceConfigError, "scan() of a scan configured without counts",
+                            "call scan_lines() for the PSD means, or configure counts=True")
+        result = await self.scan_lines(timeout_s=timeout_s, progress=progress)
+        assert result.counts is not None
+        return result.counts
+
+    async def scan_lines(
+        self, *, timeout_s: float, progress: Progress | None = None
+    ) -> ScanResult:
+        """Run the configured scan and return what its lines carried.
 
         Parameters
         ----------
@@ -289,15 +358,18 @@ class ScannerDevice:
 
         Returns
         -------
-        ndarray of shape (M, N, J, K), uint16
-            Detector counts, ``M = config.lines``, ``N = config.points``.
+        ScanResult
+            ``counts``: ndarray (M, N, J, K) uint16 (None when configured without
+            counts); ``psd``: ndarray (M, N, 2) float32, x then y mean tangent
+            (None unless ``psd_stream``). ``M = config.lines``, ``N = config.points``.
 
         Raises
         ------
         AcquisitionError
             Lines missing, conflicting duplicates, or the scan ended early.
         DeviceTimeoutError, ConnectionLostError, ProtocolError, DeviceFaultError
-            The link stalled, dropped, corrupted a frame, or the scanner reported a fault.
+            The link stalled, dropped, corrupted a frame (a damaged or non-finite PSD
+            field included), or the scanner reported a fault.
             In every case the laser has been told to stop and no map is returned.
         """
         info = self._need_info()
@@ -306,9 +378,11 @@ class ScannerDevice:
             raise self._err(NotConnectedError, "scan() before configure()", "call configure()")
         m_lines, n_points = config.lines, config.points
         j, k = info.angular
-        line_bytes = 2 * n_points * j * k
-        out = np.empty((m_lines, n_points, j, k), dtype=np.uint16)
+        line_bytes = 2 * n_points * j * k if config.counts else 0
+        out = np.empty((m_lines, n_points, j, k) if config.counts else (m_lines, 0, 0, 0),
+                       dtype=np.uint16)
         flat = out.reshape(m_lines, -1)
+        psd = np.empty((m_lines, n_points, 2), np.float32) if config.psd_stream else None
         seen = np.zeros(m_lines, dtype=bool)
         stats = self.stats = ScanStats()
         skipped0 = self._decoder.skipped_bytes
@@ -339,7 +413,7 @@ class ScannerDevice:
                     )
                     msg = frame.message
                     if isinstance(msg, codec.Line):
-                        new = self._store_line(msg, flat, seen, line_bytes, stats)
+                        new = self._store_line(msg, flat, seen, line_bytes, stats, psd)
                         if new and progress is not None:
                             result = progress(stats.lines, m_lines)
                             if inspect.isawaitable(result):
@@ -357,7 +431,7 @@ class ScannerDevice:
             finally:
                 self._scanning = False
                 stats.skipped_bytes = self._decoder.skipped_bytes - skipped0
-        return out
+        return ScanResult(out if config.counts else None, psd)
 
     def _store_line(
         self,
@@ -366,6 +440,7 @@ class ScannerDevice:
         seen: np.ndarray,
         line_bytes: int,
         stats: ScanStats,
+        psd: np.ndarray | None = None,
     ) -> bool:
         """Store one line; True if it was new, False for an identical duplicate."""
         m_lines = flat.shape[0]
@@ -382,8 +457,10 @@ class ScannerDevice:
                 "the scanner and the driver disagree on points or bins; reconnect and reconfigure",
             )
         values = msg.values()
+        means = self._line_psd(msg, psd)
         if seen[msg.index]:
-            if not np.array_equal(flat[msg.index], values):
+            same_psd = psd is None or psd[msg.index].tobytes() == means.tobytes()
+            if not (np.array_equal(flat[msg.index], values) and same_psd):
                 raise self._err(
                     AcquisitionError,
                     f"line {msg.index} arrived twice with different data",
@@ -392,9 +469,32 @@ class ScannerDevice:
             stats.duplicates_dropped += 1
             return False
         flat[msg.index] = values
+        if psd is not None:
+            psd[msg.index] = means
         seen[msg.index] = True
         stats.lines += 1
         return True
+
+    def _line_psd(self, msg: codec.Line, psd: np.ndarray | None) -> np.ndarray:
+        """The line's PSD means (N, 2), checked: present iff streamed, N points, finite."""
+        n_points = 0 if psd is None else psd.shape[1]
+        got = len(msg.psd) // 8
+        if got != n_points:
+            raise self._err(
+                ProtocolError,
+                f"line {msg.index} carries a PSD field of {got} points, expected {n_points}",
+                "the scanner and the driver disagree on the PSD stream; reconnect and rescan",
+            )
+        means = msg.psd_values()
+        if n_points and not np.isfinite(means).all():
+            bad = int(np.flatnonzero(~np.isfinite(means).all(axis=1))[0])
+            raise self._err(
+                ProtocolError,
+                f"line {msg.index}: PSD mean at point {bad} is not a finite number "
+                f"({means[bad].tolist()})",
+                "the PSD or its DAQ input is faulty (saturated, unplugged); check it and rescan",
+            )
+        return means
 
     def _check_complete(self, seen: np.ndarray, reported: int) -> None:
         missing = np.flatnonzero(~seen)

@@ -22,6 +22,13 @@ Design choices:
   where they need random bytes they draw them from the simulator's seeded
   generator, so a faulty scan is reproducible. A fault fires once, so the
   next scan after a reconnect is clean: that is how recovery is tested.
+* Protocol version 2 (``protocol=2``, the default): with a ``psd_source`` the
+  scanner's DAQ samples a PSD, INFO offers the PSD stream, and a scan
+  configured with ``psd_stream`` carries ``psd_source(render, configure)``
+  — the very array the PSD simulator serves over Modbus — in its LINE frames.
+  With the counts off no noise is drawn at START (the PSD path's START cost is
+  then the render lookup and the PSD's own noise). Each host frame is answered
+  in that frame's version; a scan's LINE and DONE frames use START's.
 """
 
 from __future__ import annotations
@@ -59,8 +66,12 @@ __all__ = [
 #: later with different data), stall (``seconds`` of silence), disconnect (TCP
 #: closed, USB unplugged, pty goes silent), error (an ERROR frame with ``code``;
 #: the scanner aborts).
+#: psd_corrupt (a flipped byte inside the LINE's PSD field: CRC error), psd_nan
+#: (the PSD field holds a NaN mean and a valid CRC, as a saturated or unplugged
+#: PSD input would give; the driver must reject it).
 FAULT_KINDS = (
     "corrupt", "garbage", "drop", "duplicate", "conflict", "stall", "disconnect", "error",
+    "psd_corrupt", "psd_nan",
 )
 
 
@@ -72,6 +83,8 @@ class ScannerRender(Protocol):
 
 RenderProvider = Callable[[int, int], ScannerRender]
 ScanStartCallback = Callable[[ScannerRender, codec.Configure], Any]
+#: ``psd_source(render, configure)`` -> float32 (M, N, 2): the PSD means of this scan.
+PsdSource = Callable[[ScannerRender, codec.Configure], np.ndarray]
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,6 +216,8 @@ class ScanRecord:
     config: codec.Configure
     counts: np.ndarray
     completed: bool = False
+    #: PSD means (M, N, 2) float32 the LINE frames carried (``psd_stream`` scans only).
+    psd: np.ndarray | None = None
     #: ``time.perf_counter()`` when the first LINE frame was handed to the link
     #: (benchmarks time the link and the driver from here).
     stream_started: float | None = None
@@ -235,13 +250,14 @@ class _Session:
         self.scan: Iterator[_Action] | None = None
         self.seq = 0
         self.closed = False
+        self.version = 1  # of the last host frame: replies go out in it
 
     def _next_seq(self) -> int:
         self.seq = (self.seq + 1) & 0xFFFF
         return self.seq
 
     def _send(self, msg: codec.Message) -> None:
-        self.outbox.append(codec.encode(msg, self._next_seq()))
+        self.outbox.append(codec.encode(msg, self._next_seq(), self.version))
 
     def _error(self, code: int, text: str) -> None:
         self._send(codec.Error(code, text))
@@ -263,6 +279,12 @@ class _Session:
     def _handle(self, frame: codec.Frame) -> None:
         sim, msg = self.sim, frame.message
         ack = codec.Ack(msg.type, frame.seq)
+        if frame.version > sim.protocol:
+            self.version = sim.protocol
+            self._error(codec.ErrorCode.BAD_FRAME,
+                        f"frame version {frame.version}; this scanner speaks {sim.protocol}")
+            return
+        self.version = frame.version
         if isinstance(msg, codec.Stop):
             self.abort("STOP")
             self._send(ack)
@@ -278,6 +300,8 @@ class _Session:
                 )
             elif not msg.exposure_us > 0:
                 self._error(codec.ErrorCode.CONFIG_RANGE, f"exposure {msg.exposure_us} us")
+            elif msg.psd_stream and sim.psd_source is None:
+                self._error(codec.ErrorCode.CONFIG_RANGE, "no PSD on the DAQ input")
             else:
                 sim.config = msg
                 self._send(ack)
@@ -293,7 +317,7 @@ class _Session:
                     self._error(codec.ErrorCode.INTERNAL, f"render failed: {exc}"[:200])
                     return
                 self._send(ack)
-                self.scan = self._scan_actions(record)
+                self.scan = self._scan_actions(record, self.version)
         else:
             self._error(codec.ErrorCode.BAD_COMMAND, f"unexpected {msg.type.name} from host")
 
@@ -302,18 +326,36 @@ class _Session:
             self.scan = None
             self.sim._laser(False, reason)
 
-    def _scan_actions(self, record: ScanRecord) -> Iterator[_Action]:
+    def _scan_actions(self, record: ScanRecord, version: int = 1) -> Iterator[_Action]:
         sim = self.sim
-        counts = record.counts
+        counts, psd = record.counts, record.psd
         m_lines = counts.shape[0]
         conflicts: list[int] = []
         record.stream_started = time.perf_counter()
+
+        def line(m: int, values: np.ndarray, means: np.ndarray | None = None) -> bytes:
+            if psd is not None and means is None:
+                means = psd[m]
+            return codec.encode_line(m, values, self._next_seq(), psd=means, version=version)
+
         for m in range(m_lines):
-            frame = codec.encode_line(m, counts[m], self._next_seq())
+            frame = line(m, counts[m])
             send = [frame]
             for fault in sim.faults.take(m):
                 kind = fault.kind
-                if kind == "corrupt":
+                if kind in ("psd_corrupt", "psd_nan") and psd is None:
+                    continue  # no PSD field in this scan's lines
+                if kind == "psd_corrupt":
+                    bad = bytearray(frame)
+                    field = psd[m].nbytes
+                    end = len(frame) - codec.TRAILER_SIZE
+                    bad[end - field + int(sim.rng.integers(0, field))] ^= 0xFF
+                    send = [bytes(bad)]
+                elif kind == "psd_nan":
+                    means = psd[m].copy()
+                    means[int(sim.rng.integers(0, means.shape[0])), 0] = np.nan
+                    send = [line(m, counts[m], means)]
+                elif kind == "corrupt":
                     bad = bytearray(frame)
                     body = len(frame) - codec.HEADER_SIZE - 8
                     pos = codec.HEADER_SIZE + 4 + int(sim.rng.integers(0, body))
@@ -327,7 +369,7 @@ class _Session:
                 elif kind == "drop":
                     send = []
                 elif kind == "duplicate":
-                    send.append(codec.encode_line(m, counts[m], self._next_seq()))
+                    send.append(line(m, counts[m]))
                 elif kind == "conflict":
                     conflicts.append(m)
                 elif kind == "stall":
@@ -346,12 +388,17 @@ class _Session:
                 return
         for m in conflicts:
             other = counts[m].copy()
-            other.flat[0] ^= 1
-            yield codec.encode_line(m, other, self._next_seq())
+            if other.size:
+                other.flat[0] ^= 1
+                yield line(m, other)
+            else:
+                means = psd[m].copy()
+                means[0, 0] += 1.0
+                yield line(m, other, means)
         record.completed = True
         sim._laser(False, "DONE")
         self.scan = None
-        yield codec.encode(codec.Done(m_lines), self._next_seq())
+        yield codec.encode(codec.Done(m_lines), self._next_seq(), version)
 
     def next_action(self) -> _Action | None:
         """The next thing to put on the wire, or None when idle."""
@@ -409,6 +456,8 @@ class ScannerSimulator:
         max_angle_deg: float = 2.0,
         serial: str = "LDS-SIM-0001",
         noise: dict[str, float] | None = None,
+        protocol: int = codec.VERSION,
+        psd_source: PsdSource | None = None,
     ) -> None:
         if not 1 <= bit_depth <= 16:
             raise ValueError(f"bit_depth must be in 1..16, got {bit_depth}")
@@ -419,9 +468,14 @@ class ScannerSimulator:
         self.max_lines = max_lines
         self.max_points = max_points
         self.noise = dict(noise or {})
+        if protocol not in codec.VERSIONS:
+            raise ValueError(f"protocol must be one of {codec.VERSIONS}, got {protocol}")
+        self.protocol = protocol
+        self._psd_source = psd_source
         self.info = codec.Info(
             self.angular[0], self.angular[1], bit_depth, max_points, max_lines,
-            float(max_angle_deg), serial,
+            float(max_angle_deg), serial, protocol=protocol,
+            psd_stream=protocol >= 2 and psd_source is not None,
         )
         self.serial = serial
         self.faults = ScannerFaults()
@@ -447,7 +501,23 @@ class ScannerSimulator:
         self.angular = (j, k)
         info = self.info
         self.info = codec.Info(
-            j, k, info.bit_depth, info.max_points, info.max_lines, float(max_angle_deg), info.serial
+            j, k, info.bit_depth, info.max_points, info.max_lines, float(max_angle_deg),
+            info.serial, protocol=info.protocol, psd_stream=info.psd_stream,
+        )
+
+    @property
+    def psd_source(self) -> PsdSource | None:
+        """Where the DAQ's PSD channel reads from (None: no PSD on the DAQ)."""
+        return self._psd_source
+
+    @psd_source.setter
+    def psd_source(self, source: PsdSource | None) -> None:
+        self._psd_source = source
+        info = self.info
+        self.info = codec.Info(
+            info.bins_j, info.bins_k, info.bit_depth, info.max_points, info.max_lines,
+            info.max_angle_deg, info.serial, protocol=info.protocol,
+            psd_stream=info.protocol >= 2 and source is not None,
         )
 
     # ----------------------------------------------------------------- data
@@ -483,14 +553,24 @@ class ScannerSimulator:
             render = self._render(config.lines, config.points)
             for callback in self._scan_start_callbacks:
                 callback(render, config)
-            counts = acquire_counts(
-                render.deflection_map,
-                np.random.default_rng([self.seed, index]),
-                bit_depth=self.bit_depth,
-                exposure_us=config.exposure_us,
-                **self.noise,
-            )
-            record = ScanRecord(index, config, counts)
+            if config.counts:
+                counts = acquire_counts(
+                    render.deflection_map,
+                    np.random.default_rng([self.seed, index]),
+                    bit_depth=self.bit_depth,
+                    exposure_us=config.exposure_us,
+                    **self.noise,
+                )
+            else:  # the detector array is not read out: no counts, no noise to draw
+                counts = np.empty((config.lines, config.points, 0), np.uint16)
+            psd = None
+            if config.psd_stream:
+                assert self._psd_source is not None  # CONFIGURE checked it
+                psd = np.ascontiguousarray(self._psd_source(render, config), dtype=np.float32)
+                if psd.shape != (config.lines, config.points, 2):
+                    raise ValueError(f"psd_source gave means of shape {psd.shape}, expected "
+                                     f"{(config.lines, config.points, 2)}")
+            record = ScanRecord(index, config, counts, psd=psd)
             self.scans.append(record)
         self._laser(True, f"START via {link}")
         return record

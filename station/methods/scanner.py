@@ -32,6 +32,7 @@ strong edge in every light-field image — from being judged as a defect.
 
 from __future__ import annotations
 
+import asyncio
 import time
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -40,7 +41,7 @@ import cv2
 import numpy as np
 from scipy.ndimage import median_filter
 
-from drivers.errors import DeviceConfigError
+from drivers.errors import DeviceConfigError, DeviceFaultError
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
 
 __all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams",
@@ -48,6 +49,9 @@ __all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams
 
 #: Scale of the median absolute deviation to σ for normal data.
 _MAD_TO_SIGMA = 1.4826
+
+
+PSD_SOURCES = ("auto", "stream", "modbus")
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,9 @@ class ScanParams:
     #: PSD sample is free. When set they replace the data-derived level.
     background_fraction: float | None = None
     background_tan: float | None = None
+    #: Where the PSD method reads the PSD's means: "auto" (the scanner's LINE stream
+    #: when its INFO offers it, else Modbus), "stream" (required), "modbus" (always).
+    psd_source: str = "auto"
 
     @classmethod
     def from_recipe(cls, acquisition: dict[str, Any]) -> ScanParams:
@@ -90,6 +97,9 @@ class ScanParams:
                              f"{p.part_completion!r}")
         if not p.part_k > 0:
             raise ValueError(f"part_k must be > 0 robust standard deviations, got {p.part_k}")
+        if p.psd_source not in PSD_SOURCES:
+            raise ValueError(f"psd_source must be one of {list(PSD_SOURCES)}, got "
+                             f"{p.psd_source!r}")
         return p
 
     def grid_mm(self) -> tuple[np.ndarray, np.ndarray]:
@@ -307,7 +317,13 @@ def psd_part_mask(
 
 
 async def _prepare_scan(ctx: MethodContext, p: ScanParams, *, psd: bool) -> Any:
-    """Configure the scanner for ``p``; in simulator mode make the bench's optics match."""
+    """Configure the scanner for ``p``; in simulator mode make the bench's optics match.
+
+    With ``psd`` the scan triggers the PSD and, where the scanner's INFO offers it
+    and ``p.psd_source`` allows, carries the PSD's means in its lines (no counts);
+    otherwise the counts are left out where the scanner can (protocol 2) and the
+    means are read over Modbus.
+    """
     from drivers.scanner import ScanConfig
 
     scanner = ctx.device("scanner")
@@ -327,8 +343,50 @@ async def _prepare_scan(ctx: MethodContext, p: ScanParams, *, psd: bool) -> Any:
             f"recipe asks for {list(p.angular)} angular bins, the scanner has "
             f"{list(info.angular)}", device="scanner",
             hint="set acquisition.angular to the scanner's bins or leave it out")
-    await scanner.configure(ScanConfig(lines=m, points=n, exposure_us=p.exposure_us, psd=psd))
+    stream, counts = False, True
+    if psd:
+        offered = bool(getattr(info, "psd_stream", False))
+        if p.psd_source == "stream" and not offered:
+            raise DeviceConfigError(
+                f"recipe asks for psd_source 'stream', scanner {info.serial} offers no PSD "
+                "stream (protocol 1, or no PSD on its DAQ)", device="scanner",
+                hint="set acquisition.psd_source to 'auto' or 'modbus'")
+        stream = offered and p.psd_source != "modbus"
+        counts = getattr(info, "protocol", 1) < 2  # the PSD method needs no counts
+    await scanner.configure(ScanConfig(lines=m, points=n, exposure_us=p.exposure_us, psd=psd,
+                                       psd_stream=stream, counts=counts))
     return scanner
+
+
+async def _check_psd_status(psd: Any) -> None:
+    """After a streamed scan: the PSD's own fault bit (read over Modbus) still counts."""
+    status = await psd.status()
+    if status.fault:
+        raise DeviceFaultError(
+            f"PSD reports fault code {status.fault_code} after the scan", device="psd",
+            hint="check the PSD and its trigger cable; re-arm and rescan")
+
+
+async def _scan_and_read_modbus(scanner: Any, psd: Any, m: int, n: int,
+                                timeout_s: float) -> np.ndarray:
+    """Scan and read the PSD over Modbus at once (lines are read as the PSD's counter
+    releases them). The first failure on either side stops both: the scan's laser goes
+    off, the PSD is disarmed, and the error is raised."""
+    scan = asyncio.ensure_future(scanner.scan_lines(timeout_s=timeout_s))
+    read = asyncio.ensure_future(psd.read_means(m, n, timeout_s=timeout_s))
+    try:
+        done, _ = await asyncio.wait({scan, read}, return_when=asyncio.FIRST_EXCEPTION)
+        for task in done:
+            task.result()  # raise the first failure
+        await scan
+        return await read
+    except BaseException:
+        for task in (scan, read):
+            task.cancel()
+        await asyncio.gather(scan, read, return_exceptions=True)
+        await asyncio.gather(scanner.stop(success=False), psd.stop(success=False),
+                             return_exceptions=True)
+        raise
 
 
 def _part(recipe: Any, shape: tuple[int, ...], find: Any) -> tuple[np.ndarray, str | None]:
@@ -429,14 +487,19 @@ class PsdMethod:
         psd = ctx.device("psd")
         t0 = time.perf_counter()
         scanner = await _prepare_scan(ctx, p, psd=True)
-        await psd.arm(m, n)
-        await scanner.scan(timeout_s=p.timeout_s)  # moves the laser; the PSD integrates
+        await psd.arm(m, n)  # Modbus configures and arms the PSD on either path
         t1 = time.perf_counter()
-        means = await psd.read_means(m, n, timeout_s=p.timeout_s)
+        if scanner.config.psd_stream:
+            means = (await scanner.scan_lines(timeout_s=p.timeout_s)).psd
+            await _check_psd_status(psd)
+        else:
+            means = await _scan_and_read_modbus(scanner, psd, m, n, p.timeout_s)
         t2 = time.perf_counter()
         x, y = p.grid_mm()
         return Acquisition(data={"psd": means}, x_mm=x, y_mm=y,
-                           meta={"exposure_us": p.exposure_us},
+                           meta={"exposure_us": p.exposure_us,
+                                 "psd_source": "stream" if scanner.config.psd_stream
+                                 else "modbus"},
                            timings_s={"acquisition": t1 - t0, "transfer": t2 - t1})
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:

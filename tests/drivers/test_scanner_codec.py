@@ -110,7 +110,13 @@ def _raw_frame(msg_type: int, payload: bytes, *, version: int = 1, length: int |
 @pytest.mark.parametrize(
     ("frame", "match"),
     [
-        (_raw_frame(0x03, b"", version=2), "version 2"),
+        (_raw_frame(0x03, b"", version=3), "version 3"),
+        (_raw_frame(0x83, b"\x01\x00\x00\x00", version=2), "no index and PSD count"),
+        (_raw_frame(0x83, b"\x01\x00\x00\x00\x02\x00\x00\x00" + bytes(12), version=2),
+         "PSD field of 2 points does not fit"),
+        (_raw_frame(0x02, struct.pack("<IIfB", 4, 4, 10.0, 2)), "flags 0x02 undefined in "
+         "protocol version 1"),
+        (_raw_frame(0x02, struct.pack("<IIfB", 4, 4, 10.0, 8), version=2), "flags 0x08"),
         (_raw_frame(0x83, b"", length=codec.DEFAULT_MAX_PAYLOAD + 1), "exceeds the limit"),
         (_raw_frame(0x83, b"\x01\x00\x00\x00\x01"), "not an index plus uint16"),
         (_raw_frame(0x82, b"\x03\x01"), "ACK payload is 2 bytes, expected 3"),
