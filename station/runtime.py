@@ -798,7 +798,9 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
         from drivers.psd import PsdDevice
 
         if d.psd.host:
-            devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit)
+            devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit,
+                                           connections=d.psd.connections, window=d.psd.window,
+                                           data_format=d.psd.data_format)
         else:
             devices["psd"] = PsdDevice.rtu(d.psd.serial_port, d.psd.baudrate, unit=d.psd.unit)
     if d.lfg is not None:

@@ -37,6 +37,12 @@ class PsdConfig(_Section):
     serial_port: str | None = None
     baudrate: int = 115200
     unit: int = Field(1, ge=0, le=247)
+    #: Modbus TCP data-page reads (drivers/psd/REGISTERS.md): parallel connections (0: one
+    #: request at a time over pymodbus), outstanding transactions per connection (1 for a
+    #: PSD that answers one at a time), float32 or 16-bit fixed-point means (map v2).
+    connections: int = Field(1, ge=0, le=16)
+    window: int = Field(8, ge=1, le=64)
+    data_format: Literal["float32", "fixed16"] = "float32"
 
     @model_validator(mode="after")
     def _one_link(self) -> PsdConfig:

@@ -30,6 +30,8 @@ __all__ = [
     "Status",
     "WordOrder",
     "chunks",
+    "fixed_to_floats",
+    "floats_to_fixed",
     "floats_to_registers",
     "max_points_for_map",
     "registers_to_floats",
@@ -42,7 +44,14 @@ WordOrder = Literal["big", "little"]
 #: Modbus limit for FC 3/4 reads (253-byte PDU).
 MAX_REGS_PER_READ = 125
 DEVICE_ID = 0x5053  # "PS"
-MAP_VERSION = 1
+#: Register map version 2 adds the FORMAT holding register and FIXED_SHIFT (16-bit means).
+MAP_VERSION = 2
+MAP_VERSIONS = (1, 2)
+#: Data formats (``HR.FORMAT``): float32 pairs, or one int16 fixed-point register per value.
+FORMAT_FLOAT32 = 0
+FORMAT_FIXED16 = 1
+#: int16 value marking a mean outside the fixed-point range (saturated or invalid).
+FIXED_INVALID = -32768
 
 
 class HR:
@@ -52,7 +61,8 @@ class HR:
     POINTS = 1  # points N per line
     CONTROL = 2  # 0 = idle (disarm), 1 = arm
     LINE_SELECT = 3  # line whose X/Y blocks the input-register page shows
-    COUNT = 4
+    FORMAT = 4  # map version 2: 0 float32 (two registers a value), 1 int16 fixed point
+    COUNT = 5
 
 
 class IR:
@@ -65,7 +75,8 @@ class IR:
     MAX_LINES = 4
     MAX_POINTS = 5
     FAULT_CODE = 6  # device fault code when Status.FAULT is set, else 0
-    HEADER_COUNT = 7
+    FIXED_SHIFT = 7  # map version 2: fixed-point means are raw / 2**FIXED_SHIFT
+    HEADER_COUNT = 8
     PAGE_LINE = 16  # echo of LINE_SELECT for the page now shown (0xFFFF: none)
     PAGE_POINTS = 17  # valid points in the page
     DATA = 32  # X block: float32 × MAX_POINTS; then Y block: float32 × MAX_POINTS
@@ -90,9 +101,33 @@ def x_base() -> int:
     return IR.DATA
 
 
-def y_base(max_points: int) -> int:
+def y_base(max_points: int, data_format: int = FORMAT_FLOAT32) -> int:
     """First register of the Y block for a device with ``max_points`` points per line."""
-    return IR.DATA + 2 * max_points
+    return IR.DATA + (max_points if data_format == FORMAT_FIXED16 else 2 * max_points)
+
+
+def registers_per_value(data_format: int) -> int:
+    """Registers one mean takes: 2 (float32) or 1 (int16 fixed point)."""
+    return 1 if data_format == FORMAT_FIXED16 else 2
+
+
+def floats_to_fixed(values: np.ndarray, shift: int) -> np.ndarray:
+    """float -> int16 fixed point ``round(v · 2**shift)`` as uint16 registers.
+
+    Values outside the int16 range, and non-finite ones, become ``FIXED_INVALID``.
+    """
+    v = np.asarray(values, dtype=np.float64).reshape(-1) * float(1 << shift)
+    raw = np.rint(np.nan_to_num(v, nan=np.inf))
+    out = np.where(np.abs(raw) <= 32767, raw, FIXED_INVALID).astype(np.int16)
+    return out.view(np.uint16)
+
+
+def fixed_to_floats(registers: np.ndarray | list[int], shift: int) -> np.ndarray:
+    """int16 fixed-point registers -> float32 ``raw / 2**shift`` (``FIXED_INVALID`` -> NaN)."""
+    raw = np.asarray(registers, dtype=np.uint16).view(np.int16)
+    out = raw.astype(np.float32) * np.float32(1.0 / (1 << shift))
+    out[raw == FIXED_INVALID] = np.nan
+    return out
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,6 +12,13 @@ timeout and a reconnect is an explicit ``connect()``, never a background task;
 an ``asyncio.Lock`` makes each multi-request operation (select a page, then
 read it) atomic per device. Modbus exception replies become
 ``DeviceFaultError`` naming the function, the address range and the exception.
+
+Over Modbus TCP the data pages are read through ``mbtcp.PipelinedReader``
+(``connections`` sockets, ``window`` outstanding transactions each): a line's
+reads go out together instead of one round trip at a time. With
+``data_format="fixed16"`` (register map version 2) the means come as int16
+fixed point, ``raw / 2**FIXED_SHIFT``, half the registers. Both are documented
+in ``REGISTERS.md``; ``connections=0`` keeps the old one-request-at-a-time path.
 """
 
 from __future__ import annotations
@@ -35,33 +42,12 @@ from drivers.errors import (
     NotConnectedError,
     ProtocolError,
 )
-from drivers.psd import codec
+from drivers.psd import codec, mbtcp
 from drivers.psd.codec import HR, IR, Status
 
 __all__ = ["PsdDevice", "PsdInfo", "PsdStatus"]
 
 _log = logging.getLogger(__name__)
-
-_EXCEPTION_NAMES = {
-    1: "ILLEGAL_FUNCTION",
-    2: "ILLEGAL_DATA_ADDRESS",
-    3: "ILLEGAL_DATA_VALUE",
-    4: "SERVER_DEVICE_FAILURE",
-    5: "ACKNOWLEDGE",
-    6: "SERVER_DEVICE_BUSY",
-    8: "MEMORY_PARITY_ERROR",
-    10: "GATEWAY_PATH_UNAVAILABLE",
-    11: "GATEWAY_TARGET_NO_RESPONSE",
-}
-_EXCEPTION_HINTS = {
-    1: "the device does not support this function; check the PSD model and register map",
-    2: "the register range is outside the device's map; check max points and the map version",
-    3: "a value is out of range; check lines and points against the device limits",
-    4: "the PSD reports an internal failure; power-cycle it and reconnect",
-    6: "the PSD is busy; retry after the acquisition finishes",
-    11: "the gateway got no answer from the PSD; check the RS-485 line and unit id",
-}
-
 
 @dataclass(frozen=True, slots=True)
 class PsdInfo:
@@ -70,6 +56,8 @@ class PsdInfo:
     map_version: int
     max_lines: int
     max_points: int
+    #: Fixed-point means are raw / 2**fixed_shift (map version 2; 0 on version 1).
+    fixed_shift: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,7 +102,11 @@ class PsdDevice:
         unit: int = 1,
         word_order: str = "big",
         timeout_s: float = 1.0,
+        bulk_factory: Callable[[], mbtcp.PipelinedReader] | None = None,
+        data_format: str = "float32",
     ) -> None:
+        if data_format not in ("float32", "fixed16"):
+            raise ValueError(f"data_format must be 'float32' or 'fixed16', got {data_format!r}")
         if not 0 <= unit <= 247:
             raise ValueError(f"Modbus unit id must be in 0..247, got {unit}")
         if timeout_s <= 0:
@@ -127,6 +119,9 @@ class PsdDevice:
         self.timeout_s = timeout_s
         self.info: PsdInfo | None = None
         self.requests = 0
+        self.data_format = data_format
+        self._bulk_factory = bulk_factory
+        self._bulk: mbtcp.PipelinedReader | None = None
         self._client: Any = None
         self._lock = asyncio.Lock()
 
@@ -140,22 +135,42 @@ class PsdDevice:
         word_order: str = "big",
         timeout_s: float = 1.0,
         name: str = "psd",
+        connections: int = 1,
+        window: int = 8,
+        data_format: str = "float32",
     ) -> PsdDevice:
-        """A PSD behind Modbus TCP."""
+        """A PSD behind Modbus TCP.
+
+        ``connections`` parallel sockets with ``window`` outstanding transactions
+        each read the data pages (``connections=0``: one request at a time over the
+        pymodbus client, as before); ``window=1`` for a PSD that answers one request
+        per connection at a time. ``data_format="fixed16"``: 16-bit means (map v2).
+        """
         from pymodbus.client import AsyncModbusTcpClient
+
+        description = f"modbus tcp {host}:{port} unit {unit}"
 
         def factory(timeout: float) -> Any:
             return AsyncModbusTcpClient(
                 host, port=port, timeout=timeout, retries=0, reconnect_delay=0, name=name
             )
 
+        def bulk() -> mbtcp.PipelinedReader:
+            return mbtcp.PipelinedReader(host, port, unit=unit, connections=connections,
+                                         window=window, timeout_s=timeout_s, name=name,
+                                         description=description)
+
+        if connections:
+            bulk()  # validate the numbers now, not at the first connect
         return cls(
             factory,
-            description=f"modbus tcp {host}:{port} unit {unit}",
+            description=description,
             name=name,
             unit=unit,
             word_order=word_order,
             timeout_s=timeout_s,
+            bulk_factory=bulk if connections else None,
+            data_format=data_format,
         )
 
     @classmethod
@@ -238,14 +253,7 @@ class PsdDevice:
             ) from exc
         if response.isError():
             code = int(getattr(response, "exception_code", 0))
-            name = _EXCEPTION_NAMES.get(code, f"0x{code:02X}")
-            exc = DeviceFaultError(
-                f"{self.description} answered {what} with Modbus exception {code} ({name})",
-                device=self.name,
-                hint=_EXCEPTION_HINTS.get(code, "see the PSD manual for this exception code"),
-            )
-            exc.modbus_exception = code  # type: ignore[attr-defined]
-            raise exc
+            raise mbtcp.modbus_fault(self.name, self.description, what, code)
         return response
 
     async def _read_input(self, address: int, count: int) -> list[int]:
@@ -310,15 +318,32 @@ class PsdDevice:
                     f"0x{codec.DEVICE_ID:04X}",
                     "the address or unit id points at another device",
                 )
-            if regs[IR.MAP_VERSION] != codec.MAP_VERSION:
+            version = regs[IR.MAP_VERSION]
+            if version not in codec.MAP_VERSIONS:
                 await self._close_client()
                 raise self._err(
                     NotConnectedError,
-                    f"{self.description} uses register map version {regs[IR.MAP_VERSION]}, "
-                    f"this driver knows version {codec.MAP_VERSION}",
+                    f"{self.description} uses register map version {version}, "
+                    f"this driver knows versions {', '.join(map(str, codec.MAP_VERSIONS))}",
                     "update the driver or the PSD firmware",
                 )
-            self.info = PsdInfo(regs[IR.MAP_VERSION], regs[IR.MAX_LINES], regs[IR.MAX_POINTS])
+            if self.data_format == "fixed16" and version < 2:
+                await self._close_client()
+                raise self._err(
+                    DeviceConfigError,
+                    f"{self.description} has register map version {version}: no 16-bit means",
+                    "use data_format float32 with this PSD",
+                )
+            shift = regs[IR.FIXED_SHIFT] if version >= 2 else 0
+            if self._bulk_factory is not None:
+                self._bulk = self._bulk_factory()
+                try:
+                    await self._bulk.connect()
+                except BaseException:
+                    self._bulk = None
+                    await self._close_client()
+                    raise
+            self.info = PsdInfo(version, regs[IR.MAX_LINES], regs[IR.MAX_POINTS], shift)
             return self.info
 
     async def arm(self, lines: int, points: int) -> None:
@@ -335,7 +360,14 @@ class PsdDevice:
                     f"this PSD supports at most {limit} {what}",
                 )
         async with self._lock:
-            await self._write(HR.LINES, [lines, points, 1])
+            if info.map_version >= 2:
+                await self._write(HR.LINES, [lines, points, 1, 0, self._format])
+            else:
+                await self._write(HR.LINES, [lines, points, 1])
+
+    @property
+    def _format(self) -> int:
+        return codec.FORMAT_FIXED16 if self.data_format == "fixed16" else codec.FORMAT_FLOAT32
 
     async def status(self) -> PsdStatus:
         """Status bits and line counter."""
@@ -355,14 +387,18 @@ class PsdDevice:
             fault_code=regs[IR.FAULT_CODE - IR.STATUS],
         )
 
-    async def _read_page(self, line: int, points: int, info: PsdInfo) -> np.ndarray:
-        await self._write(HR.LINE_SELECT, [line])
-        n_regs = 2 * points
-        x_regs: list[int] = []
+    def _page_reads(self, points: int, info: PsdInfo) -> tuple[list, list]:
+        fmt = self._format
+        n_regs = codec.registers_per_value(fmt) * points
+        limit = codec.MAX_REGS_PER_READ if fmt == codec.FORMAT_FIXED16 else None
+        kw = {"limit": limit} if limit else {}
         first = IR.PAGE_LINE
-        for chunk in codec.chunks(first, IR.DATA - first + n_regs):
-            x_regs += await self._read_input(chunk.address, chunk.count)
-        page_line, page_points = x_regs[0], x_regs[1]
+        return (codec.chunks(first, IR.DATA - first + n_regs, **kw),
+                codec.chunks(codec.y_base(info.max_points, fmt), n_regs, **kw))
+
+    def _page_values(self, line: int, x_regs: Any, y_regs: Any, points: int) -> np.ndarray:
+        x_regs = np.asarray(x_regs, np.uint16)
+        page_line, page_points = int(x_regs[0]), int(x_regs[1])
         if page_line != line or page_points < points:
             raise self._err(
                 AcquisitionError,
@@ -370,13 +406,42 @@ class PsdDevice:
                 f"({page_points} points)",
                 "another client may be driving the PSD; reconnect and re-read",
             )
-        y_regs: list[int] = []
-        for chunk in codec.chunks(codec.y_base(info.max_points), n_regs):
-            y_regs += await self._read_input(chunk.address, chunk.count)
         out = np.empty((points, 2), dtype=np.float32)
-        out[:, 0] = codec.registers_to_floats(x_regs[IR.DATA - first :], self.word_order)
-        out[:, 1] = codec.registers_to_floats(y_regs, self.word_order)
+        x_regs = x_regs[IR.DATA - IR.PAGE_LINE :]
+        if self._format == codec.FORMAT_FIXED16:
+            shift = self._need_info().fixed_shift
+            out[:, 0] = codec.fixed_to_floats(x_regs, shift)
+            out[:, 1] = codec.fixed_to_floats(y_regs, shift)
+            if np.isnan(out).any():
+                bad = int(np.flatnonzero(np.isnan(out).any(axis=1))[0])
+                raise self._err(
+                    AcquisitionError,
+                    f"line {line}: PSD mean at point {bad} is outside the 16-bit range "
+                    f"±{32767 / (1 << shift):.4g}",
+                    "read with data_format float32, or lower the PSD's FIXED_SHIFT",
+                )
+        else:
+            out[:, 0] = codec.registers_to_floats(x_regs, self.word_order)
+            out[:, 1] = codec.registers_to_floats(y_regs, self.word_order)
         return out
+
+    async def _read_page(self, line: int, points: int, info: PsdInfo) -> np.ndarray:
+        x_chunks, y_chunks = self._page_reads(points, info)
+        if self._bulk is not None:
+            await self._bulk.write(HR.LINE_SELECT, [line])
+            reads = [mbtcp.Read(4, c.address, c.count) for c in (*x_chunks, *y_chunks)]
+            blocks = await self._bulk.read(reads)
+            self.requests += 1 + len(reads)
+            x = np.concatenate(blocks[: len(x_chunks)])
+            return self._page_values(line, x, np.concatenate(blocks[len(x_chunks):]), points)
+        await self._write(HR.LINE_SELECT, [line])
+        x_regs: list[int] = []
+        for chunk in x_chunks:
+            x_regs += await self._read_input(chunk.address, chunk.count)
+        y_regs: list[int] = []
+        for chunk in y_chunks:
+            y_regs += await self._read_input(chunk.address, chunk.count)
+        return self._page_values(line, x_regs, y_regs, points)
 
     async def read_means(self, lines: int, points: int, *, timeout_s: float) -> np.ndarray:
         """Wait for the acquisition and read every line's mean deflection.
@@ -469,6 +534,9 @@ class PsdDevice:
             _log.warning("%s: disarm failed: %s", self.name, exc)
 
     async def _close_client(self) -> None:
+        bulk, self._bulk = self._bulk, None
+        if bulk is not None:
+            await bulk.close()
         client, self._client = self._client, None
         if client is not None:
             with contextlib.suppress(Exception):

@@ -13,6 +13,16 @@ Data arrive through ``load(means)``, normally from the scanner simulator's
 them, as a real acquisition would, so load after arming. Faults are
 one-shot and counted in requests: a Modbus exception reply, a stall (no answer
 for ``seconds``), or a disconnect (the server drops every connection).
+
+Two Modbus TCP servers serve the same register logic: pymodbus' own
+(``serve_tcp(server="pymodbus")``; one request per connection at a time,
+≈ 0.2–1 ms of Python per request) and a small asyncio server
+(``server="fast"``, the default) that answers pipelined requests — several
+outstanding transaction ids on a connection — in order, as Modbus TCP allows
+and a PSD's firmware would, at a few tens of µs per request. The driver's
+pymodbus client talks to both (a cross-check of each against the other).
+Map version 2: ``HR.FORMAT`` selects float32 means or int16 fixed point
+(``raw / 2**fixed_shift``), half the registers.
 """
 
 from __future__ import annotations
@@ -30,7 +40,7 @@ from pymodbus.framer import FramerType
 from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
-from drivers.psd import codec
+from drivers.psd import codec, mbtcp
 from drivers.psd.codec import HR, IR, Status
 
 __all__ = ["PSD_FAULT_KINDS", "PsdFault", "PsdFaults", "PsdSimulator"]
@@ -121,6 +131,8 @@ class PsdSimulator:
         max_points: int = 4096,
         noise_std: float = 0.0,
         line_rate_hz: float | None = None,
+        fixed_shift: int = 15,
+        map_version: int = codec.MAP_VERSION,
     ) -> None:
         if not 1 <= max_points <= codec.max_points_for_map():
             raise ValueError(f"max_points must be in 1..{codec.max_points_for_map()}")
@@ -131,6 +143,13 @@ class PsdSimulator:
         self.max_points = max_points
         self.noise_std = noise_std
         self.line_rate_hz = line_rate_hz
+        if not 0 <= fixed_shift <= 30:
+            raise ValueError(f"fixed_shift must be in 0..30, got {fixed_shift}")
+        if map_version not in codec.MAP_VERSIONS:
+            raise ValueError(f"map_version must be one of {codec.MAP_VERSIONS}")
+        self.fixed_shift = fixed_shift
+        self.map_version = map_version
+        self._fast_writers: set[asyncio.StreamWriter] = set()
         self.rng = np.random.default_rng(seed)
         self.faults = PsdFaults()
         self.hr = np.zeros(HR.COUNT, dtype=np.int64)
@@ -142,6 +161,7 @@ class PsdSimulator:
         self._page = np.zeros(IR.DATA + 4 * max_points, dtype=np.uint16)
         self._page_line = -1
         self._servers: list[Any] = []
+        self._fast_servers: list[asyncio.AbstractServer] = []
         self._closing = asyncio.Event()
         self._inflight = 0
         self._idle = asyncio.Event()
@@ -201,8 +221,8 @@ class PsdSimulator:
         if self.fault_code:
             bits |= Status.FAULT
         return [
-            codec.DEVICE_ID, codec.MAP_VERSION, bits, done, self.max_lines, self.max_points,
-            self.fault_code,
+            codec.DEVICE_ID, self.map_version, bits, done, self.max_lines, self.max_points,
+            self.fault_code, self.fixed_shift if self.map_version >= 2 else 0,
         ]
 
     def _fill_page(self, line: int) -> None:
@@ -216,9 +236,14 @@ class PsdSimulator:
         n = w.shape[1]
         page[IR.PAGE_LINE] = line
         page[IR.PAGE_POINTS] = n
-        xb, yb = codec.x_base(), codec.y_base(self.max_points)
-        page[xb : xb + 2 * n] = codec.floats_to_registers(w[line, :, 0], self.word_order)
-        page[yb : yb + 2 * n] = codec.floats_to_registers(w[line, :, 1], self.word_order)
+        fmt = int(self.hr[HR.FORMAT])
+        xb, yb = codec.x_base(), codec.y_base(self.max_points, fmt)
+        if fmt == codec.FORMAT_FIXED16:
+            page[xb : xb + n] = codec.floats_to_fixed(w[line, :, 0], self.fixed_shift)
+            page[yb : yb + n] = codec.floats_to_fixed(w[line, :, 1], self.fixed_shift)
+        else:
+            page[xb : xb + 2 * n] = codec.floats_to_registers(w[line, :, 0], self.word_order)
+            page[yb : yb + 2 * n] = codec.floats_to_registers(w[line, :, 1], self.word_order)
         self._page_line = line
 
     # ------------------------------------------------------------------ pymodbus hook
@@ -276,8 +301,13 @@ class PsdSimulator:
             registers[off : off + count] = self.hr[address : address + count].tolist()
             return None
         if fc in (6, 16) and values is not None:
+            n_hr = HR.COUNT if self.map_version >= 2 else HR.FORMAT
+            if address + len(values) > n_hr:
+                return ExcCodes.ILLEGAL_ADDRESS
             new = self.hr.copy()
             new[address : address + len(values)] = [int(v) for v in values]
+            if new[HR.FORMAT] not in (codec.FORMAT_FLOAT32, codec.FORMAT_FIXED16):
+                return ExcCodes.ILLEGAL_VALUE
             lines, points, control = int(new[HR.LINES]), int(new[HR.POINTS]), int(new[HR.CONTROL])
             if control not in (0, 1):
                 return ExcCodes.ILLEGAL_VALUE
@@ -293,7 +323,8 @@ class PsdSimulator:
                 self._page_line = -1
             elif control == 0 and self.hr[HR.CONTROL] == 1:
                 self.armed_events.append((False, lines, points))
-            if new[HR.LINE_SELECT] != self.hr[HR.LINE_SELECT] or address <= HR.LINE_SELECT:
+            if new[HR.LINE_SELECT] != self.hr[HR.LINE_SELECT] or address <= HR.LINE_SELECT \
+                    or new[HR.FORMAT] != self.hr[HR.FORMAT]:
                 self._page_line = -1
             self.hr[:] = new
             return None
@@ -314,12 +345,133 @@ class PsdSimulator:
 
     # ------------------------------------------------------------------ serving
 
-    async def serve_tcp(self) -> tuple[str, int]:
-        """Start Modbus TCP on 127.0.0.1, port 0; return ``(host, port)``."""
-        server = ModbusTcpServer(self._device(), address=("127.0.0.1", 0))
-        await server.serve_forever(background=True)
-        self._servers.append(server)
-        return "127.0.0.1", server.transport.sockets[0].getsockname()[1]
+    async def serve_tcp(self, *, server: str = "fast") -> tuple[str, int]:
+        """Start Modbus TCP on 127.0.0.1, port 0; return ``(host, port)``.
+
+        ``server="fast"``: the simulator's own pipelining server; ``"pymodbus"``:
+        pymodbus' ``ModbusTcpServer`` (one request per connection at a time).
+        """
+        if server == "fast":
+            srv = await asyncio.start_server(self._fast_connection, "127.0.0.1", 0)
+            self._fast_servers.append(srv)
+            return "127.0.0.1", srv.sockets[0].getsockname()[1]
+        if server != "pymodbus":
+            raise ValueError(f"server must be 'fast' or 'pymodbus', got {server!r}")
+        pm = ModbusTcpServer(self._device(), address=("127.0.0.1", 0))
+        await pm.serve_forever(background=True)
+        self._servers.append(pm)
+        return "127.0.0.1", pm.transport.sockets[0].getsockname()[1]
+
+    # ------------------------------------------------------------------ fast server
+    def _read_block(self, fc: int, address: int, count: int) -> np.ndarray | ExcCodes:
+        if fc == 3:
+            if address + count > HR.COUNT:
+                return ExcCodes.ILLEGAL_ADDRESS
+            return self.hr[address : address + count].astype(np.uint16)
+        if address + count > self._page.size:
+            return ExcCodes.ILLEGAL_ADDRESS
+        if address + count > IR.PAGE_LINE:
+            line = int(self.hr[HR.LINE_SELECT])
+            if self._page_line != line:
+                self._fill_page(line)
+        block = self._page[address : address + count].copy()
+        if address < IR.HEADER_COUNT:
+            head = np.array(self._header(), np.uint16)
+            hi = min(IR.HEADER_COUNT, address + count)
+            block[: hi - address] = head[address:hi]
+        elif address < IR.PAGE_LINE:
+            block[: min(IR.PAGE_LINE, address + count) - address] = 0
+        return block
+
+    async def _fast_request(self, frame: bytes) -> bytes:
+        """Answer one Modbus TCP request frame (MBAP + PDU)."""
+        tid, _proto, _length, unit = mbtcp.MBAP.unpack_from(frame)
+        pdu = frame[mbtcp.MBAP.size :]
+        fc = pdu[0]
+
+        def reply(body: bytes) -> bytes:
+            return mbtcp.MBAP.pack(tid, 0, 1 + len(body), unit) + body
+
+        def exception(code: int) -> bytes:
+            return reply(bytes([fc | 0x80, int(code)]))
+
+        for fault in self.faults.take():
+            if fault.kind == "exception":
+                return exception(fault.code)
+            if fault.kind == "stall":
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._closing.wait(), fault.seconds)
+            if fault.kind == "disconnect":
+                asyncio.get_running_loop().call_soon(self.drop_connections)
+                return b""
+            if fault.kind == "device_fault":
+                self.fault_code = fault.code
+        if unit != self.unit:
+            return b""  # not for this device: no answer, as on a shared bus
+        if fc in (3, 4) and len(pdu) == 5:
+            address, count = int.from_bytes(pdu[1:3], "big"), int.from_bytes(pdu[3:5], "big")
+            if not 1 <= count <= 125:
+                return exception(ExcCodes.ILLEGAL_VALUE)
+            block = self._read_block(fc, address, count)
+            if not isinstance(block, np.ndarray):
+                return exception(block)
+            return reply(bytes([fc, 2 * count]) + block.astype(">u2").tobytes())
+        if fc in (6, 16):
+            if fc == 6 and len(pdu) == 5:
+                address, values = int.from_bytes(pdu[1:3], "big"), [
+                    int.from_bytes(pdu[3:5], "big")]
+            elif fc == 16 and len(pdu) >= 6 and len(pdu) == 6 + pdu[5] and pdu[5] % 2 == 0:
+                address = int.from_bytes(pdu[1:3], "big")
+                values = np.frombuffer(pdu, ">u2", offset=6).astype(int).tolist()
+                if len(values) != int.from_bytes(pdu[3:5], "big") or not values:
+                    return exception(ExcCodes.ILLEGAL_VALUE)
+            else:
+                return exception(ExcCodes.ILLEGAL_VALUE)
+            code = self._serve(fc, address, address, len(values), [0] * len(values), values)
+            if code is not None:
+                return exception(code)
+            echo = pdu[1:5] if fc == 6 else pdu[1:3] + len(values).to_bytes(2, "big")
+            return reply(bytes([fc]) + echo)
+        return exception(ExcCodes.ILLEGAL_FUNCTION)
+
+    async def _fast_connection(self, reader: asyncio.StreamReader,
+                               writer: asyncio.StreamWriter) -> None:
+        self._fast_writers.add(writer)
+        buf = bytearray()
+        try:
+            while not self._closing.is_set():
+                data = await reader.read(65536)
+                if not data:
+                    return
+                buf += data
+                out = []
+                while len(buf) >= mbtcp.MBAP.size + 1:
+                    _tid, proto, length, _unit = mbtcp.MBAP.unpack_from(buf)
+                    if proto != 0 or not 2 <= length <= 254:
+                        return  # not Modbus: drop the connection
+                    end = 6 + length
+                    if len(buf) < end:
+                        break
+                    frame = bytes(buf[:end])
+                    del buf[:end]
+                    self._inflight += 1
+                    self._idle.clear()
+                    try:
+                        out.append(await self._fast_request(frame))
+                    finally:
+                        self._inflight -= 1
+                        if not self._inflight:
+                            self._idle.set()
+                    if writer.is_closing():
+                        return
+                if out:
+                    writer.write(b"".join(out))
+                    await writer.drain()
+        except (ConnectionError, asyncio.CancelledError):
+            pass
+        finally:
+            self._fast_writers.discard(writer)
+            writer.close()
 
     async def serve_rtu_pty(self, *, baudrate: int = 115_200) -> str:
         """Serve Modbus RTU on one end of a pty pair; return the other end's path.
@@ -370,6 +522,9 @@ class PsdSimulator:
 
     def drop_connections(self) -> None:
         """Close every client connection (a cable pulled or a device reset)."""
+        for writer in list(self._fast_writers):
+            with contextlib.suppress(Exception):
+                writer.transport.abort()
         for server in self._servers:
             for conn in list(getattr(server, "active_connections", {}).values()):
                 with contextlib.suppress(Exception):
@@ -384,6 +539,13 @@ class PsdSimulator:
             with contextlib.suppress(Exception):
                 await server.shutdown()
         self._servers.clear()
+        for srv in self._fast_servers:
+            srv.close()
+        self.drop_connections()
+        for srv in self._fast_servers:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(srv.wait_closed(), 1.0)
+        self._fast_servers.clear()
         for task in self._bridge_tasks:
             task.cancel()
         await asyncio.gather(*self._bridge_tasks, return_exceptions=True)

@@ -92,7 +92,7 @@ async def test_read_means_over_tcp_exact(word_order):
         dev = PsdDevice.tcp(host, port, word_order=word_order, timeout_s=1.0)
         try:
             info = await dev.connect()
-            assert (info.max_lines, info.max_points, info.map_version) == (4096, 4096, 1)
+            assert (info.max_lines, info.max_points, info.map_version) == (4096, 4096, 2)
             await dev.arm(M, N)
             st = await dev.status()
             assert st.armed and not st.complete and st.lines_done == 0

@@ -28,14 +28,15 @@ def test_load_validates_and_adds_seeded_noise():
         PsdSimulator(seed=0, max_points=20_000)
 
 
-async def test_register_map_seen_by_a_plain_pymodbus_client():
+@pytest.mark.parametrize("server", ["fast", "pymodbus"])
+async def test_register_map_seen_by_a_plain_pymodbus_client(server):
     async with PsdSimulator(seed=0, max_points=8, unit=3) as s:
-        host, port = await s.serve_tcp()
+        host, port = await s.serve_tcp(server=server)
         client = AsyncModbusTcpClient(host, port=port, timeout=1.0, retries=0, reconnect_delay=0)
         try:
             assert await client.connect()
             head = await client.read_input_registers(0, count=IR.HEADER_COUNT, device_id=3)
-            assert head.registers == [DEVICE_ID, 1, 0, 0, 4096, 8, 0]
+            assert head.registers == [DEVICE_ID, 2, 0, 0, 4096, 8, 0, 15]
             await client.write_registers(HR.LINES, [2, 3, 1], device_id=3)
             s.load(np.array([[[1.0, -2.5]] * 3, [[0.5, 0.25]] * 3], dtype=np.float32))
             head = await client.read_input_registers(0, count=IR.HEADER_COUNT, device_id=3)
