@@ -117,7 +117,7 @@ class PsdDevice:
         self.unit = unit
         self.word_order = codec.check_word_order(word_order)
         self.timeout_s = timeout_s
-        self.info: PsdInfo | None = None
+        self._info: PsdInfo | None = None
         self.requests = 0
         self.data_format = data_format
         self._bulk_factory = bulk_factory
@@ -280,10 +280,20 @@ class PsdDevice:
             values,
         )
 
+    @property
+    def info(self) -> PsdInfo | None:
+        """The identity registers read at ``connect``; ``None`` while not connected."""
+        return self._info if self._client is not None else None
+
+    @property
+    def connected(self) -> bool:
+        return self.info is not None and bool(getattr(self._client, "connected", True))
+
     def _need_info(self) -> PsdInfo:
-        if self.info is None:
+        info = self.info
+        if info is None:
             raise self._err(NotConnectedError, f"{self.description} not connected", "connect()")
-        return self.info
+        return info
 
     # ------------------------------------------------------------------ public API
 
@@ -343,8 +353,8 @@ class PsdDevice:
                     self._bulk = None
                     await self._close_client()
                     raise
-            self.info = PsdInfo(version, regs[IR.MAX_LINES], regs[IR.MAX_POINTS], shift)
-            return self.info
+            self._info = PsdInfo(version, regs[IR.MAX_LINES], regs[IR.MAX_POINTS], shift)
+            return self._info
 
     async def arm(self, lines: int, points: int) -> None:
         """Configure and arm an acquisition of ``lines`` × ``points`` samples."""
@@ -546,4 +556,4 @@ class PsdDevice:
     async def close(self) -> None:
         """Close the link (no disarm: call ``stop`` first if needed)."""
         await self._close_client()
-        self.info = None
+        self._info = None

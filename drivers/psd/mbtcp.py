@@ -78,13 +78,12 @@ EXCEPTION_HINTS = {
 def modbus_fault(device: str, description: str, what: str, code: int) -> DeviceFaultError:
     """The driver's error for a Modbus exception reply ``code`` to request ``what``."""
     name = EXCEPTION_NAMES.get(code, f"0x{code:02X}")
-    exc = DeviceFaultError(
+    return DeviceFaultError(
         f"{description} answered {what} with Modbus exception {code} ({name})",
         device=device,
         hint=EXCEPTION_HINTS.get(code, "see the PSD manual for this exception code"),
+        device_code=code,
     )
-    exc.modbus_exception = code  # type: ignore[attr-defined]
-    return exc
 
 
 def encode_read(tid: int, unit: int, function: int, address: int, count: int) -> bytes:
