@@ -1,6 +1,6 @@
 # Station settings. Every key can be overridden from the environment:
 # STATION_<KEY>, nested with "__" (STATION_JOBS__QUEUE_SIZE=4). See README "Configuration".
-mode: simulator            # simulator: devices simulated in-process; hardware: see deploy/hardware.yaml
+mode: simulator            # simulator: devices simulated (see simulator.process); hardware: see deploy/hardware.yaml
 host: 127.0.0.1
 port: 8000
 # var_dir: var             # results database and artifacts (default: $LFINSPECT_VAR_DIR or var/)
@@ -12,6 +12,7 @@ simulator:
   seed: 0
   scanner_transport: tcp   # tcp or pty (the scanner's serial protocol either way)
   devices: [scanner, psd, camera, lfg]
+  process: true            # scanner + PSD simulators in a child process (sim/process.py)
 
 jobs:
   queue_size: 8            # a full queue answers 503 with Retry-After

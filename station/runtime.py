@@ -303,10 +303,13 @@ class Station:
         elif s.mode == "simulator":
             if self.bench is None:
                 from sim.bench import SimBench
+                from sim.process import ProcessBench
 
-                self.bench = SimBench(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
-                                      devices=s.simulator.devices,
-                                      scanner_transport=s.simulator.scanner_transport)
+                # process: the wired simulators in a child process (sim/process.py).
+                bench_cls = ProcessBench if s.simulator.process else SimBench
+                self.bench = bench_cls(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
+                                       devices=s.simulator.devices,
+                                       scanner_transport=s.simulator.scanner_transport)
                 self._own_bench = True
             if not self.bench.running:
                 await self.bench.start()

@@ -77,6 +77,9 @@ class SimulatorConfig(_Section):
     scanner_transport: Literal["tcp", "pty"] = "tcp"
     devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = (
         "scanner", "psd", "camera", "lfg")
+    #: Host the scanner and PSD simulators in a child process of the daemon (same wires;
+    #: the daemon's event loop then does only the daemon's work). config/station.yaml sets it.
+    process: bool = False
 
 
 class JobsConfig(_Section):
