@@ -17,6 +17,9 @@ Rows:
   rate (a batch posted back to back: part k+1 is acquired while part k is
   processed);
 * the p99 latency of ``GET /api/v1/system`` over all of the above;
+* all of it with the scanner and PSD simulators in their own process
+  (``simulator.process: true``, the shipped configuration) and, side by side,
+  the CMD and latency rows with them in the daemon's process (as before);
 * side by side, the PSD Modbus read of the same map by the old path (pymodbus
   client and server, one request at a time) and the new one, driver only.
 
@@ -141,7 +144,7 @@ async def _modbus_side_by_side(lines: int) -> list[tuple[str, float, int]]:
     return out
 
 
-async def _run(quick: bool) -> dict:
+async def _run(quick: bool, process: bool) -> dict:
     from station.app import create_app
     from station.settings import load_settings
 
@@ -156,7 +159,8 @@ async def _run(quick: bool) -> dict:
         (recipes / f"{r['id']}.yaml").write_text(yaml.safe_dump(r))
     settings = load_settings(tmp / "none.yaml", mode="simulator", var_dir=tmp / "var",
                              recipes_dir=recipes, admin_token=TOKEN,
-                             simulator={"scene": SCENE, "devices": ["scanner", "psd"]},
+                             simulator={"scene": SCENE, "devices": ["scanner", "psd"],
+                                        "process": process},
                              jobs={"queue_size": 16, "acquisition_timeout_s": 900})
     app = create_app(settings)
     res: dict = {"rows": {}, "load": os.getloadavg()}
@@ -170,13 +174,14 @@ async def _run(quick: bool) -> dict:
                                  params={"wait": "true", "timeout_s": 3600})
                 r.raise_for_status()
             # Warm-up (renders the part once into the cache, loads kernels), not timed.
-            for rid in ("hl-psd-stream", "hl-cmd"):
+            for rid in ("hl-psd-stream", "hl-cmd") if process else ("hl-cmd",):
                 await _one(c, rid, "warm-up")
             with _SystemPoller(c) as poller:
                 psd = station.devices["psd"]
-                for label, rid, fmt in (("PSD, LINE stream", "hl-psd-stream", "float32"),
-                                        ("PSD, Modbus float32", "hl-psd-modbus", "float32"),
-                                        ("PSD, Modbus 16-bit", "hl-psd-modbus", "fixed16")):
+                psd_rows = (("PSD, LINE stream", "hl-psd-stream", "float32"),
+                            ("PSD, Modbus float32", "hl-psd-modbus", "float32"),
+                            ("PSD, Modbus 16-bit", "hl-psd-modbus", "fixed16"))
+                for label, rid, fmt in psd_rows if process else ():
                     psd.data_format = fmt
                     runs = [await _one(c, rid, f"{rid}-{i}") for i in range(timed)]
                     res["rows"][label] = runs
@@ -185,14 +190,24 @@ async def _run(quick: bool) -> dict:
                                       for i in range(timed)]
                 res["cmd_batch"] = (batch, await _batch(c, "hl-cmd", batch))
                 res["system_latencies"] = list(poller.latencies)
-    res["modbus_lines"] = 100 if quick else 1000
-    res["modbus"] = await _modbus_side_by_side(res["modbus_lines"])
+    if process:
+        res["modbus_lines"] = 100 if quick else 1000
+        res["modbus"] = await _modbus_side_by_side(res["modbus_lines"])
     res["load_after"] = os.getloadavg()
     return res
 
 
 def run(quick: bool) -> str:
-    res = asyncio.run(_run(quick))
+    new = asyncio.run(_run(quick, process=True))
+    old = asyncio.run(_run(quick, process=False))
+    return "\n".join([
+        "### simulators in their own process (`simulator.process: true`)", "",
+        _table(new), "",
+        "### simulators in the daemon's process (as before), CMD and latency only", "",
+        _table(old)])
+
+
+def _table(res: dict) -> str:
     rows = res["rows"]
     out = [f"load average before {res['load'][0]:.1f} / after {res['load_after'][0]:.1f} "
            f"(1 min) on {os.cpu_count()} cores", "",
@@ -222,6 +237,8 @@ def run(quick: bool) -> str:
             f"| `GET /api/v1/system` p50 / p99 / max ms ({lat.size} requests) | "
             f"{np.percentile(lat, 50):.1f} / {np.percentile(lat, 99):.1f} / {lat.max():.1f} "
             "| p99 ≤ 50 ms |"]
+    if "modbus" not in res:
+        return "\n".join(out)
     base = res["modbus"][0][1]
     out += ["", f"| PSD Modbus read of one {res['modbus_lines']}×{SIZE[1]} map, driver only "
             "| s | requests | × old |",
