@@ -140,8 +140,13 @@ async def _child_op(bench: SimBench, op: str, args: tuple, kwargs: dict) -> Any:
         sim = bench.scanner_sim
         return {"laser_on": bool(sim.laser_on) if sim else None,
                 "laser_events": list(sim.laser_events) if sim else [],
-                "scans": len(sim.scans) if sim else 0,
+                "scans": sim.scan_count if sim else 0,
                 "psd_loads": bench.psd_sim.loads if bench.psd_sim else 0}
+    if op == "arm_random_scanner_faults":
+        from sim.chaos import arm_random_scanner_faults
+
+        arm_random_scanner_faults(bench.scanner_sim, **kwargs)
+        return None
     if op == "set_psd_noise":
         if bench.psd_sim is not None:
             bench.psd_sim.noise_std = float(args[0])
@@ -370,6 +375,13 @@ class ProcessBench(SimBench):
         if device not in self.remote_kinds:
             return super().inject_fault(device, kind, **kwargs)
         return await self._call("inject_fault", device, kind, **kwargs)
+
+    def arm_random_scanner_faults(self, *, rate: float, kinds: tuple[str, ...],
+                                  seed: int) -> None:
+        """:func:`sim.chaos.arm_random_scanner_faults` on the child's scanner simulator."""
+        if "scanner" not in self.remote_kinds:
+            raise ValueError("no scanner simulator on this bench")
+        self._call_sync("arm_random_scanner_faults", rate=rate, kinds=kinds, seed=seed)
 
     async def device_state(self) -> dict[str, Any]:
         """The child's scanner laser state and counters (tests, diagnostics)."""
