@@ -262,10 +262,13 @@ class Station:
             return SimFixture(bench, require_parts=True)
         if s.mode == "simulator" and not self._given_devices:
             from sim.bench import SimBench
+            from sim.process import ProcessBench
 
-            return SimFixture(SimBench(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
-                                       devices=s.simulator.devices,
-                                       scanner_transport=s.simulator.scanner_transport),
+            # process: the wired simulators in a child process (sim/process.py).
+            bench_cls = ProcessBench if s.simulator.process else SimBench
+            return SimFixture(bench_cls(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
+                                        devices=s.simulator.devices,
+                                        scanner_transport=s.simulator.scanner_transport),
                               own=True, require_parts=True,
                               on_start=lambda b: _arm_sim_faults(b, s.simulator.faults))
         return LineFixture(publish=lambda type_, **data: self._publish(type_, **data))
@@ -870,7 +873,9 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
         from drivers.psd import PsdDevice
 
         if d.psd.host:
-            devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit)
+            devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit,
+                                           connections=d.psd.connections, window=d.psd.window,
+                                           data_format=d.psd.data_format)
         else:
             devices["psd"] = PsdDevice.rtu(str(d.psd.serial_port), d.psd.baudrate,
                                            unit=d.psd.unit)
@@ -893,6 +898,9 @@ def _arm_sim_faults(bench: Any, faults: Any) -> None:
 
         arm_random_scanner_faults(scanner_sim, rate=faults.rate, kinds=faults.kinds,
                                   seed=faults.seed)
+    elif faults.rate > 0 and hasattr(bench, "arm_random_scanner_faults"):  # ProcessBench
+        bench.arm_random_scanner_faults(rate=faults.rate, kinds=tuple(faults.kinds),
+                                        seed=faults.seed)
 
 
 def _warm_kernels() -> None:
