@@ -12,6 +12,9 @@ at most), seeds the history with the latest durable events and, for a client
 whose ``Last-Event-ID`` is older than the in-memory history, replays the durable
 events (every ``ResultReady``) from the database first.
 
+Payloads are typed: :mod:`station.event_types` has one model per event type, and
+``publish``/``allocate`` send the model's JSON form (a wrong field fails there).
+
 Durable events are *allocated* (:meth:`EventBus.allocate`), written to the
 database, then *committed* (:meth:`EventBus.commit`); events published meanwhile
 are held back until no lower id is outstanding, so subscribers always see ids in
@@ -29,6 +32,8 @@ from collections import deque
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any
+
+from station.event_types import payload
 
 __all__ = ["Event", "EventBus"]
 
@@ -77,13 +82,15 @@ class EventBus:
         return i
 
     def publish(self, type_: str, **data: Any) -> Event:
-        event = Event(self._new_id(), type_, data, time.time())
+        body = payload(type_, data)  # validated before an id is spent
+        event = Event(self._new_id(), type_, body, time.time())
         self._ready(event)
         return event
 
     def allocate(self, type_: str, **data: Any) -> Event:
         """An event with its id, not yet published: persist it, then :meth:`commit`."""
-        event = Event(self._new_id(), type_, data, time.time())
+        body = payload(type_, data)
+        event = Event(self._new_id(), type_, body, time.time())
         self._pending.add(event.id)
         return event
 
