@@ -48,7 +48,13 @@ class Event:
 
 
 class EventBus:
-    def __init__(self, *, history: int = 256, subscriber_queue: int = 256) -> None:
+    def __init__(self, *, history: int = 256, subscriber_queue: int = 256,
+                 wait_for_store: bool = False) -> None:
+        #: With ``wait_for_store``, events published before :meth:`use_store` are kept
+        #: (unnumbered, unsent) and numbered from the store's block when it comes, so no
+        #: id is handed out that a previous run of the station may have used.
+        self._early: list[tuple[str, dict[str, Any], float]] | None = (
+            [] if wait_for_store else None)
         self._next_id = 1
         self._reserved = float("inf")  # without a store: ids are not persisted
         self._store: Any = None
@@ -67,6 +73,9 @@ class EventBus:
         for d in store.latest_events(self._history.maxlen or 256):
             if d["id"] < first:
                 self._history.append(Event(d["id"], d["type"], d["data"], d["ts"]))
+        early, self._early = self._early or [], None
+        for type_, data, ts in early:
+            self._ready(Event(self._new_id(), type_, data, ts))
 
     def _new_id(self) -> int:
         i = self._next_id
@@ -76,13 +85,19 @@ class EventBus:
             i, self._next_id, self._reserved = first, first + 1, last
         return i
 
-    def publish(self, type_: str, **data: Any) -> Event:
+    def publish(self, type_: str, **data: Any) -> Event | None:
+        """Number and send an event (None while it waits for :meth:`use_store`)."""
+        if self._early is not None:
+            self._early.append((type_, data, time.time()))
+            return None
         event = Event(self._new_id(), type_, data, time.time())
         self._ready(event)
         return event
 
     def allocate(self, type_: str, **data: Any) -> Event:
         """An event with its id, not yet published: persist it, then :meth:`commit`."""
+        if self._early is not None:
+            raise RuntimeError("durable event before the store is open")
         event = Event(self._new_id(), type_, data, time.time())
         self._pending.add(event.id)
         return event

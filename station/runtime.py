@@ -217,7 +217,7 @@ class Station:
         http_transport: Any = None, sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
     ) -> None:
         self.settings = settings
-        self.events = EventBus()
+        self.events = EventBus(wait_for_store=True)  # ids continue from the results DB
         self.sm = StateMachine(self._state_changed)
         self.store = Store(settings.var_dir)
         self.book = RecipeBook(self.store, settings.recipes_dir)
@@ -287,7 +287,7 @@ class Station:
             log.warning("job %s was in flight at the last stop; marked Aborted", job_id)
         # Event ids continue above every id used before (a crash leaves a gap); the
         # ResultReady of the jobs just aborted is in the history and the outbox already.
-        await asyncio.to_thread(self.events.use_store, self.store)
+        self.events.use_store(self.store)  # on the loop: two small queries
         self.auth = Authenticator.from_settings(s, self.store)
         await asyncio.to_thread(self.book.load)
         await asyncio.to_thread(self.store.apply_retention, **self._retention())

@@ -333,3 +333,21 @@ async def test_webhook_summary_hides_credentials_below_admin(mock_settings):
                             headers={"Authorization": f"Bearer {op}"})).status_code == 403
         admin = (await c.get("/api/v1/webhooks")).json()["items"]
         assert "s3cret" in admin[0]["endpoint"]
+
+
+def test_events_before_the_store_wait_and_get_ids_above_the_previous_run(tmp_path):
+    from station.events import EventBus
+
+    store = Store(tmp_path).open()
+    _first, last = store.reserve_event_ids(1000)  # a previous run used ids up to `last`
+    bus = EventBus(wait_for_store=True)
+    assert bus.publish("StateChanged", new="Initialized") is None
+    q = bus.subscribe()
+    assert q.empty() and bus.history() == []
+    with pytest.raises(RuntimeError):
+        bus.allocate("ResultReady", job_id="x")
+    bus.use_store(store)
+    e = q.get_nowait()
+    assert e.type == "StateChanged" and e.id > last
+    assert bus.publish("Tick").id == e.id + 1
+    store.close()
