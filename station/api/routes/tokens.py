@@ -7,16 +7,35 @@ import asyncio
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Query
+from pydantic import BaseModel, Field
 
 from station.api.deps import Admin, StationDep
 from station.errors import NotFoundError
 
 router = APIRouter(prefix="/api/v1/tokens", tags=["system"])
 
+
+class TokenRecord(BaseModel):
+    """A token as the station knows it: never the secret, never its hash."""
+
+    id: str = Field(description="tok_<12 hex>: names the token in the audit log and DELETE")
+    role: str
+    label: str | None
+    created_at: float
+    created_by: str | None
+    expires_at: float | None = Field(description="Unix time; null: no expiry")
+    revoked_at: float | None
+    revoked_by: str | None = None
+    last_used_at: float | None = Field(description="to the minute")
+
+
+class TokenList(BaseModel):
+    items: list[TokenRecord]
+
 TokenId = Annotated[str, Path(min_length=1, max_length=64, pattern=r"^tok_[0-9a-f]+$")]
 
 
-@router.get("", operation_id="list_tokens")
+@router.get("", operation_id="list_tokens", response_model=TokenList)
 async def list_tokens(station: StationDep, caller: Admin,
                       revoked: bool = Query(False, description="include revoked tokens")
                       ) -> dict:
@@ -26,7 +45,8 @@ async def list_tokens(station: StationDep, caller: Admin,
                                              include_revoked=revoked)}
 
 
-@router.delete("/{token_id}", operation_id="revoke_token")
+@router.delete("/{token_id}", operation_id="revoke_token", response_model=TokenRecord,
+               responses={404: {"description": "no token with this id"}})
 async def revoke_token(token_id: TokenId, station: StationDep, caller: Admin) -> dict:
     """Revoke a token: it is refused from the next request on (401). Recorded in the audit
     log (``token.revoke``); revoking a revoked token answers the record unchanged."""

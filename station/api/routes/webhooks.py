@@ -8,11 +8,47 @@ from typing import Literal
 from urllib.parse import urlsplit, urlunsplit
 
 from fastapi import APIRouter, Query
+from pydantic import BaseModel, Field
 
 from station.api.deps import Admin, Operator, StationDep
 from station.errors import ConflictError
 
 router = APIRouter(prefix="/api/v1/webhooks", tags=["webhooks"])
+
+
+class EndpointSummary(BaseModel):
+    endpoint: str = Field(description="the URL (below admin without credentials or query)")
+    events: list[str]
+    pending: int
+    delivered: int
+    dead: int
+
+
+class Summary(BaseModel):
+    items: list[EndpointSummary]
+
+
+class Delivery(BaseModel):
+    id: int
+    endpoint: str
+    event_id: int
+    event_type: str
+    job_id: str | None
+    state: Literal["pending", "delivered", "dead"]
+    attempts: int
+    next_attempt_at: float
+    last_error: str | None
+    created_at: float
+    finished_at: float | None
+
+
+class Deliveries(BaseModel):
+    items: list[Delivery]
+
+
+class Retried(BaseModel):
+    id: int
+    state: Literal["pending"]
 
 
 def _shown(url: str, role: str) -> str:
@@ -25,7 +61,7 @@ def _shown(url: str, role: str) -> str:
     return urlunsplit((p.scheme, netloc, p.path, "", p.fragment))
 
 
-@router.get("", operation_id="webhook_summary")
+@router.get("", operation_id="webhook_summary", response_model=Summary)
 async def summary(station: StationDep, caller: Operator) -> dict:
     """Each configured endpoint with its count of pending, delivered and dead deliveries
     (never the secret; below admin, the URL without credentials or query)."""
@@ -38,7 +74,7 @@ async def summary(station: StationDep, caller: Operator) -> dict:
     return {"items": items}
 
 
-@router.get("/deliveries", operation_id="list_webhook_deliveries")
+@router.get("/deliveries", operation_id="list_webhook_deliveries", response_model=Deliveries)
 async def deliveries(
     station: StationDep, caller: Admin,
     state: Literal["pending", "delivered", "dead"] | None = Query(
@@ -53,7 +89,9 @@ async def deliveries(
                                              endpoint=endpoint, limit=limit, before=before)}
 
 
-@router.post("/deliveries/{delivery_id}/retry", operation_id="retry_webhook_delivery")
+@router.post("/deliveries/{delivery_id}/retry", operation_id="retry_webhook_delivery",
+             response_model=Retried,
+             responses={409: {"description": "the delivery is not dead (or does not exist)"}})
 async def retry(delivery_id: int, station: StationDep, caller: Admin) -> dict:
     """Put a dead delivery back in line (a fresh round of attempts, in its original order)."""
     if delivery_id < 1 or delivery_id > 2**62 or not await asyncio.to_thread(
