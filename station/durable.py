@@ -28,6 +28,7 @@ import sqlite3
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
+from urllib.parse import urlsplit, urlunsplit
 
 __all__ = [
     "DURABLE_SCHEMA",
@@ -196,3 +197,11 @@ def endpoint_keys(urls: Sequence[str]) -> list[str]:
         seen[u] = seen.get(u, 0) + 1
         keys.append(u if seen[u] == 1 else f"{u}#{seen[u]}")
     return keys
+
+
+def public_url(url: str) -> str:
+    """An endpoint as shown below admin and in ``/metrics``: without credentials or query
+    (they may hold keys)."""
+    p = urlsplit(url)
+    netloc = (p.hostname or "") + (f":{p.port}" if p.port else "")
+    return urlunsplit((p.scheme, netloc, p.path, "", p.fragment))

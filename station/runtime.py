@@ -39,7 +39,7 @@ from drivers.errors import DeviceError, StationError
 from station import artifacts
 from station.auth import Authenticator
 from station.decide import decide
-from station.durable import endpoint_keys
+from station.durable import endpoint_keys, public_url
 from station.errors import (
     ConflictError,
     IdempotencyError,
@@ -110,6 +110,13 @@ class Metrics:
         lines += ["# HELP station_queue_depth Jobs waiting for acquisition.",
                   "# TYPE station_queue_depth gauge",
                   f"station_queue_depth {station.queue.qsize()}",
+                  "# HELP station_webhook_deliveries_total Webhook deliveries since start "
+                  "(delivered, or dead: given up; GET /api/v1/webhooks/deliveries).",
+                  "# TYPE station_webhook_deliveries_total counter",
+                  *(f'station_webhook_deliveries_total{{endpoint="{public_url(w.key)}",'
+                    f'result="{r}"}} {n}'
+                    for w in station.webhooks
+                    for r, n in (("delivered", w.delivered), ("dead", w.failed))),
                   "# HELP station_cycle_seconds Per-job stage durations.",
                   "# TYPE station_cycle_seconds histogram"]
         for stage, values in sorted(self.cycle.items()):

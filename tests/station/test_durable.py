@@ -351,3 +351,16 @@ def test_events_before_the_store_wait_and_get_ids_above_the_previous_run(tmp_pat
     assert e.type == "StateChanged" and e.id > last
     assert bus.publish("Tick").id == e.id + 1
     store.close()
+
+
+async def test_metrics_count_deliveries_without_credentials(mock_settings):
+    settings = mock_settings(webhooks=[_hook("https://user:pw@mes.example/hook?key=s3cret")])
+    async with mock_station(settings, http_transport=httpx.MockTransport(
+            lambda r: httpx.Response(204))) as c:
+        await c.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        await _run_job(c, "m1")
+        assert await c.station.webhooks[0].drain(10)
+        text = (await c.get("/metrics")).text
+    assert ('station_webhook_deliveries_total{endpoint="https://mes.example/hook",'
+            'result="delivered"} 1') in text
+    assert "s3cret" not in text and "pw@" not in text

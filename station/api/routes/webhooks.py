@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import asyncio
 from typing import Literal
-from urllib.parse import urlsplit, urlunsplit
 
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
 from station.api.deps import Admin, Operator, StationDep
+from station.durable import public_url
 from station.errors import ConflictError
 
 router = APIRouter(prefix="/api/v1/webhooks", tags=["webhooks"])
@@ -53,12 +53,7 @@ class Retried(BaseModel):
 
 def _shown(url: str, role: str) -> str:
     """Below admin, an endpoint is shown without credentials or query (they may hold keys)."""
-    if role == "admin":
-        return url
-    p = urlsplit(url)
-    host = p.hostname or ""
-    netloc = host + (f":{p.port}" if p.port else "")
-    return urlunsplit((p.scheme, netloc, p.path, "", p.fragment))
+    return url if role == "admin" else public_url(url)
 
 
 @router.get("", operation_id="webhook_summary", response_model=Summary)
