@@ -176,7 +176,8 @@ class StationProcess:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "station.cli", "serve", "--config", str(config),
              "--port", str(self.port)],
-            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+            start_new_session=True)  # its own group: simulator children go with it
         self.rss: list[tuple[int, float]] = []  # (jobs accepted by this process, MB)
 
     def wait_ready(self, timeout_s: float = 300.0) -> None:
@@ -190,16 +191,36 @@ class StationProcess:
             time.sleep(0.2)
         raise RuntimeError("station not ready in time")
 
+    def _tree(self) -> list[int]:
+        """The station's pid and its descendants (simulator child processes)."""
+        out, todo = [], [self.proc.pid]
+        while todo:
+            pid = todo.pop()
+            out.append(pid)
+            with contextlib.suppress(OSError):
+                for task in Path(f"/proc/{pid}/task").iterdir():
+                    todo += [int(c) for c in (task / "children").read_text().split()]
+        return out
+
     def rss_mb(self) -> float | None:
-        with contextlib.suppress(OSError):
-            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-        return None
+        """RSS of the station and its child processes together."""
+        total = None
+        for pid in self._tree():
+            with contextlib.suppress(OSError):
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmRSS:"):
+                        total = (total or 0.0) + int(line.split()[1]) / 1024
+        return total
+
+    def _reap_group(self) -> None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGKILL)  # leftovers of its group, if any
 
     def kill9(self) -> None:
-        self.proc.send_signal(signal.SIGKILL)
+        self.proc.send_signal(signal.SIGKILL)  # the daemon only, as a crash would
         self.proc.wait(30)
+        time.sleep(0.5)
+        self._reap_group()
         self._log.close()
 
     def terminate(self, timeout_s: float = 60.0) -> float:
@@ -210,8 +231,10 @@ class StationProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(30)
+        took = time.monotonic() - t0
+        self._reap_group()
         self._log.close()
-        return time.monotonic() - t0
+        return took
 
 
 # ------------------------------------------------------------------ the soak
@@ -242,7 +265,7 @@ class Soak:
             "recipes_dir": str(w / "recipes"), "scenes_dir": str(w / "scenes"),
             "warm_kernels": False,
             "simulator": {"scene": "soak-ok", "seed": self.args.seed,
-                          "devices": ["scanner", "psd"],
+                          "devices": ["scanner", "psd"], "process": self.args.sim_process,
                           "faults": {"rate": self.args.fault_rate,
                                      "kinds": ["error", "drop", "corrupt", "disconnect"],
                                      "seed": self.args.seed}},
@@ -469,6 +492,7 @@ class Soak:
                 growth.append(round(max(warm) - warm[0], 1))
         rep = {
             "size": {"jobs": a.jobs, "cycles": a.cycles, "fault_rate": a.fault_rate,
+                     "sim_process": a.sim_process,
                      "seed": a.seed, "recipe": "cmd 32×32×3×3, k·MAD"},
             "wall_s": round(wall, 1),
             "accepted": len(jobs),
@@ -491,6 +515,9 @@ class Soak:
             "graceful_stop_s": [p.get("stop_s") for p in self.processes if "stop_s" in p]
             + [f["stop_s"]],
             "integrity": f["integrity"],
+            "processes": [{k: v for k, v in p.items() if k != "rss"}
+                          | {"rss_samples_jobs_mb": p["rss"][:: max(1, len(p["rss"]) // 40)]}
+                          for p in self.processes],
             "outbox_after_drain": f["outbox"],
             "examples": {"not_final": not_final[:5], "db": db_bad[:5], "sse": sse_bad[:5],
                          "webhook_lost": hook_lost[:5]},
@@ -535,6 +562,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fault-rate", type=float, default=0.02, help="scanner fault per scan")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--webhook-attempts", type=int, default=8)
+    p.add_argument("--sim-process", action="store_true",
+                   help="simulators in a child process (simulator.process); RSS counts both")
     p.add_argument("--warmup", type=float, default=0.3,
                    help="fraction of a process's jobs before its RSS baseline")
     p.add_argument("--rss-limit-mb", type=float, default=50.0)
