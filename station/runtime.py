@@ -43,12 +43,12 @@ from station.durable import endpoint_keys, public_url
 from station.errors import (
     ConflictError,
     IdempotencyError,
-    InvalidRequestError,
     NotFoundError,
     QueueFullError,
     TeachError,
 )
 from station.events import EventBus
+from station.fixtures import Fixture, LineFixture, SimFixture
 from station.methods import MethodContext, get_method
 from station.recipes import Recipe, RecipeBook
 from station.settings import Settings
@@ -193,6 +193,7 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
         mean += delta / (i + 1)
         m2 += delta * (x - mean)
     await progress(n, n, "statistics done")
+    assert mean is not None and m2 is not None  # n >= 2 parts were scored
     return {"score_mean": mean.astype(np.float32),
             "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32),
             "score_count": np.asarray(n)}
@@ -215,6 +216,10 @@ class Station:
         settings (hardware) or the simulator bench.
     bench : SimBench, optional
         A bench to use instead of creating one in simulator mode.
+    fixture : Fixture, optional
+        The part handling (:mod:`station.fixtures`); by default the simulator bench in
+        simulator mode and the operator/PLC (:class:`~station.fixtures.LineFixture`) on
+        hardware.
     http_transport : httpx transport, optional
         For webhooks (tests inject a mock transport).
     """
@@ -222,6 +227,7 @@ class Station:
     def __init__(
         self, settings: Settings, *, devices: dict[str, Any] | None = None, bench: Any = None,
         http_transport: Any = None, sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        fixture: Fixture | None = None,
     ) -> None:
         self.settings = settings
         self.events = EventBus(wait_for_store=True)  # ids continue from the results DB
@@ -231,15 +237,13 @@ class Station:
         self.metrics = Metrics()
         self.devices = DeviceSet(devices or {})
         self._given_devices = devices is not None
-        self.bench = bench
-        self._own_bench = False
+        self.fixture: Fixture = fixture or self._default_fixture(bench)
         self.auth: Authenticator | None = None
         self.queue: asyncio.Queue[Job] = asyncio.Queue(settings.jobs.queue_size)
         self._handover: asyncio.Queue[tuple[Job, Any, float]] = asyncio.Queue(1)
         self._ahead = asyncio.Semaphore(1)
         self._tasks: list[asyncio.Task] = []
         self._teach_task: asyncio.Task | None = None
-        self._teach_continue = asyncio.Event()
         self._acquire_lock = asyncio.Lock()
         self.in_flight: dict[str, str] = {}  # job_id -> stage
         self._submit_lock = asyncio.Lock()
@@ -259,6 +263,52 @@ class Station:
         self._continuous: asyncio.Task | None = None
 
     # ------------------------------------------------------------------ lifecycle
+    def _default_fixture(self, bench: Any) -> Fixture:
+        s = self.settings
+        if bench:
+            return SimFixture(bench, require_parts=True)
+        if s.mode == "simulator" and not self._given_devices:
+            from sim.bench import SimBench
+            from sim.process import ProcessBench
+
+            # process: the wired simulators in a child process (sim/process.py).
+            bench_cls = ProcessBench if s.simulator.process else SimBench
+            return SimFixture(bench_cls(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
+                                        devices=s.simulator.devices,
+                                        scanner_transport=s.simulator.scanner_transport),
+                              own=True, require_parts=True,
+                              on_start=lambda b: _arm_sim_faults(b, s.simulator.faults))
+        return LineFixture(publish=lambda type_, **data: self._publish(type_, **data))
+
+    @property
+    def bench(self) -> Any:
+        """The simulator bench (tests, the evaluation), ``None`` on a line. Production
+        code goes through :attr:`fixture`."""
+        return getattr(self.fixture, "bench", None)
+
+    def publish(self, type_: str, **data: Any) -> None:
+        """Publish an event to the bus and the webhooks (for routes and services)."""
+        self._publish(type_, **data)
+
+    def exclusive(self) -> contextlib.AbstractAsyncContextManager[Any]:
+        """``async with station.exclusive():`` — the devices, with no acquisition or
+        teaching running meanwhile (what a calibration needs)."""
+        return self._acquire_lock
+
+    @property
+    def authenticator(self) -> Authenticator:
+        """The token checker, set by ``start`` (the API serves only after it)."""
+        if self.auth is None:
+            raise StationError("the station has not started yet", device="station",
+                               code="not_ready", hint="retry when /ready answers 200")
+        return self.auth
+
+    def adopt_task(self, task: asyncio.Task) -> None:
+        """Have ``task`` cancelled and awaited when the station stops (a calibration, ...)."""
+        self._tasks[:] = [t for t in self._tasks
+                          if not (t.done() and t.get_name() == task.get_name())]
+        self._tasks.append(task)
+
     def _state_changed(self, old: State, new: State, why: str) -> None:
         self._publish("StateChanged", old=old.value, new=new.value, reason=why)
 
@@ -335,27 +385,12 @@ class Station:
     async def _connect_devices(self) -> None:
         s = self.settings
         self.ready_reason = "connecting devices"
-        if self._given_devices:
-            pass
-        elif s.mode == "simulator":
-            if self.bench is None:
-                from sim.bench import SimBench
-                from sim.process import ProcessBench
-
-                # process: the wired simulators in a child process (sim/process.py).
-                bench_cls = ProcessBench if s.simulator.process else SimBench
-                self.bench = bench_cls(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
-                                       devices=s.simulator.devices,
-                                       scanner_transport=s.simulator.scanner_transport)
-                self._own_bench = True
-            if not self.bench.running:
-                await self.bench.start()
-                _arm_sim_faults(self.bench, s.simulator.faults)
-            self.bench.place_part(s.simulator.scene)
-            await self.bench.prime()
-            self.devices = DeviceSet(self.bench.make_drivers())
-        else:
-            self.devices = DeviceSet(_hardware_drivers(s))
+        if not self._given_devices:
+            # The simulator starts with its part in place (the simulated camera reports
+            # its size from it); a line has its part handling already running.
+            await self.fixture.start(s.simulator.scene if s.mode == "simulator" else None)
+            made = self.fixture.make_devices()
+            self.devices = DeviceSet(_hardware_drivers(s)) if made is None else made
         try:
             await self.devices.connect_all(timeout_s=s.devices.connect_timeout_s)
         except DevicesNotConnectedError as failed:
@@ -397,8 +432,7 @@ class Station:
         # Laser off and displays dark first, whatever else fails afterwards.
         await self.devices.make_safe_all()
         await self.devices.close_all()
-        if self._own_bench and self.bench is not None:
-            await self.bench.stop()
+        await self.fixture.close()
         # Drain the webhook outbox for a bounded time; what is left goes after the next start.
         await asyncio.gather(*self._background, return_exceptions=True)
         drained = await asyncio.gather(*(w.drain(w.config.drain_s) for w in self.webhooks
@@ -410,19 +444,8 @@ class Station:
         await asyncio.to_thread(self.store.close)
 
     def context(self, taught: dict[str, Any] | None = None) -> MethodContext:
-        return MethodContext(devices=self.devices, bench=self.bench, settings=self.settings,
-                             present=self._present, taught=dict(taught or {}))
-
-    async def _present(self, scene: str | None, what: str) -> None:
-        if self.bench is not None:
-            if scene is None:
-                raise TeachError(f"no simulated scene given for the {what}", device="recipes",
-                                 hint="set teach.reference / teach.parts in the recipe")
-            self.bench.place_part(scene)
-            return
-        self._teach_continue.clear()
-        self._publish("TeachPartRequested", what=what)
-        await self._teach_continue.wait()
+        return MethodContext(devices=self.devices, fixture=self.fixture, settings=self.settings,
+                             taught=dict(taught or {}))
 
     # ------------------------------------------------------------------ system actions
     def system(self) -> dict[str, Any]:
@@ -434,7 +457,7 @@ class Station:
             "queue": {"depth": self.queue.qsize(), "size": self.settings.jobs.queue_size},
             "in_flight": dict(self.in_flight),
             "uptime_s": round(time.time() - self.started_at, 3),
-            "simulator": self.bench.describe() if self.bench is not None else None,
+            "simulator": self.fixture.describe(),
         }
 
     async def halt(self, who: str) -> None:
@@ -453,7 +476,8 @@ class Station:
         """Leave Error/Halted: reconnect faulted devices; stay in Error while one still fails."""
         self.sm.require("reset")
         timeout = self.settings.devices.connect_timeout_s
-        faulted = {c.device for c in self.sm.conditions if c.device in self.devices}
+        faulted = {c.device for c in self.sm.conditions
+                   if c.device is not None and c.device in self.devices}
         if self.sm.state is State.HALTED:
             faulted = set(self.devices)
         still: list[tuple[str, BaseException]] = []
@@ -502,7 +526,7 @@ class Station:
         return self._teach_task
 
     async def continue_teach(self) -> None:
-        self._teach_continue.set()
+        self.fixture.confirm_part()
 
     async def _prepare(self, recipe: Recipe, who: str) -> None:
         rid = recipe.id
@@ -569,7 +593,7 @@ class Station:
             raise QueueFullError(self.queue.qsize(), self.settings.jobs.retry_after_s)
         job = Job(job_id=uuid.uuid4().hex, part_id=body["part_id"], recipe=recipe,
                   meas_id=body.get("meas_id"), created_at=time.time(),
-                  scene=self.bench.current_scene if self.bench is not None else None)
+                  scene=self.fixture.current_part())
         # Commit before answering: a job_id a client received always exists.
         await self._insert_job_row(job, {
             "job_id": job.job_id, "part_id": job.part_id, "recipe_id": recipe.id,
@@ -640,8 +664,7 @@ class Station:
         job.timings_s["queued"] = time.time() - job.created_at
         try:
             async with self._acquire_lock:
-                if self.bench is not None and job.scene is not None:
-                    self.bench.place_part(job.scene)
+                await self.fixture.load(job.scene)
                 method = get_method(job.recipe.method)
                 taught = await asyncio.to_thread(self.book.taught, job.recipe)
                 acq = await asyncio.wait_for(
@@ -834,13 +857,7 @@ class Station:
         return r
 
     def place_part(self, scene: Any) -> dict[str, Any]:
-        if self.bench is None:
-            raise NotFoundError("no simulator in hardware mode", device="sim",
-                                hint="PUT /api/v1/sim/part exists only in simulator mode")
-        try:
-            info = self.bench.place_part(scene)
-        except (ValueError, FileNotFoundError, TypeError) as exc:
-            raise InvalidRequestError(f"invalid scene: {exc}", device="sim") from exc
+        info = self.fixture.place(scene)  # NotFoundError on a line, 422 for a bad scene
         self._publish("PartPlaced", scene=info.get("name"))
         return info
 
@@ -867,7 +884,8 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
                                            connections=d.psd.connections, window=d.psd.window,
                                            data_format=d.psd.data_format)
         else:
-            devices["psd"] = PsdDevice.rtu(d.psd.serial_port, d.psd.baudrate, unit=d.psd.unit)
+            devices["psd"] = PsdDevice.rtu(str(d.psd.serial_port), d.psd.baudrate,
+                                           unit=d.psd.unit)
     if d.lfg is not None:
         from drivers.lfg import LfgClient
 
