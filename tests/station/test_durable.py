@@ -341,7 +341,7 @@ def test_events_before_the_store_wait_and_get_ids_above_the_previous_run(tmp_pat
     store = Store(tmp_path).open()
     _first, last = store.reserve_event_ids(1000)  # a previous run used ids up to `last`
     bus = EventBus(wait_for_store=True)
-    assert bus.publish("StateChanged", new="Initialized") is None
+    assert bus.publish("StateChanged", old="Starting", new="Initialized", reason="started") is None
     q = bus.subscribe()
     assert q.empty() and bus.history() == []
     with pytest.raises(RuntimeError):
