@@ -18,17 +18,24 @@ field does — is completed geometrically (:func:`outline_from_disturbance`): by
 the outline is the convex hull of everything the part disturbs (right for lenses,
 plates, covers, gobs, vials); ``fill`` only fills enclosed holes (:func:`part_mask`),
 for concave parts.
+
+Any sample whose beam meets the part is disturbed, so the found outline runs a beam
+radius outside the part and its outer samples hold beams the rim cuts — the most intense
+edge of the image. :func:`beam_inside` keeps only samples whose whole beam (and those of
+the neighbours a gradient compares it with) lies on the part: the outline a recipe's
+edge margin is measured from.
 """
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.ndimage import median_filter
+from scipy.ndimage import distance_transform_edt, median_filter
 
 from pipeline.robust import median_sigma
 
-__all__ = ["deflection_part_mask", "outline_from_disturbance", "part_mask", "psd_part_mask"]
+__all__ = ["beam_inside", "deflection_part_mask", "outline_from_disturbance", "part_mask",
+           "psd_part_mask"]
 
 
 def part_mask(background: np.ndarray) -> np.ndarray:
@@ -175,6 +182,78 @@ def deflection_part_mask(
     t0, t_sigma = median_sigma(rel[reference])
     transmitted = (np.abs(rel - t0) <= k * max(t_sigma, one_count, 1e-9)) | clipped
     return outline_from_disturbance(~(straight & transmitted), completion=completion)
+
+
+def beam_inside(
+    touched: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray,
+    beam_diameter_mm: float | None = None, *, reach_px: int = 0,
+) -> np.ndarray:
+    """The part where the whole beam lies on it, from the samples the part touches.
+
+    A free-field test calls a sample disturbed as soon as any of its beam meets the
+    part, so the outline it finds runs up to a beam radius *outside* the part, and its
+    outer samples hold beams cut by the rim — the most intense edge of the image. The
+    nearest free sample's beam misses the part, so the part's edge lies at least a beam
+    radius inside that sample's centre and at most one sampling pitch further in; a
+    sample's beam lies wholly on the part when its centre is at least one pitch plus one
+    beam diameter from every free sample centre. The recipe's edge margin is then
+    measured from this outline, as from a part found by its fully covered beams.
+
+    Parameters
+    ----------
+    touched : ndarray of shape (M, N), bool
+        Samples whose beam meets the part (e.g. :func:`deflection_part_mask`).
+    x_mm : ndarray of shape (N,)
+        Sample centres along a line.
+    y_mm : ndarray of shape (M,)
+        Line positions.
+    beam_diameter_mm : float, optional
+        The beam's diameter on the part; ``None`` (unknown) counts only the pitch.
+    reach_px : int, optional
+        Samples (4-neighbour steps) the score at a sample compares it with — 1 for the
+        central-difference gradient: kept only where all of them hold whole beams.
+
+    Returns
+    -------
+    ndarray of shape (M, N), bool
+        ``touched`` less the band of partly covered beams. A part that covers the whole
+        border of the field keeps its samples along it (nothing free is seen beyond).
+    """
+    t = np.asarray(touched, bool)
+    x, y = np.asarray(x_mm, np.float64), np.asarray(y_mm, np.float64)
+    if t.ndim != 2 or x.shape != (t.shape[1],) or y.shape != (t.shape[0],):
+        raise ValueError(f"touched {t.shape}, x_mm {x.shape}, y_mm {y.shape}: expected "
+                         "(M, N), (N,), (M,)")
+    beam = 0.0 if beam_diameter_mm is None else float(beam_diameter_mm)
+    if not beam >= 0:
+        raise ValueError(f"beam_diameter_mm must be >= 0, got {beam_diameter_mm}")
+    if reach_px < 0:
+        raise ValueError(f"reach_px must be >= 0 samples, got {reach_px}")
+    if t.all() or not t.any():
+        return t.copy()
+    dx = float(np.median(np.abs(np.diff(x)))) if x.size > 1 else 1.0
+    dy = float(np.median(np.abs(np.diff(y)))) if y.size > 1 else dx
+    dx, dy = (dx or dy or 1.0), (dy or dx or 1.0)
+    # Where the field's border also holds free samples the part lies within the field,
+    # and a touched sample on the border is a rim sample like any other: beyond the
+    # field counts as free. Only a part that covers the whole border may go on past it.
+    border = np.concatenate([t[0], t[-1], t[:, 0], t[:, -1]])
+    if not border.all():
+        t_pad = np.pad(t, 1, constant_values=False)
+        distance = distance_transform_edt(t_pad, sampling=(dy, dx))[1:-1, 1:-1]
+    else:
+        distance = distance_transform_edt(t, sampling=(dy, dx))
+    # A small tolerance so a sample exactly on the bound (grid arithmetic) stays.
+    inside = t & (distance >= max(dx, dy) + beam - 1e-9 * max(dx, dy))
+    if reach_px:
+        # A score from neighbour differences is the rim's as long as one of the samples
+        # it compares holds a cut beam: its own support must lie wholly on the part.
+        cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+        pad = 0 if border.all() else 1
+        grown = np.pad(inside, pad, constant_values=False).astype(np.uint8)
+        grown = cv2.erode(grown, cross, iterations=int(reach_px), borderValue=1)
+        inside = grown[pad:grown.shape[0] - pad, pad:grown.shape[1] - pad].astype(bool)
+    return inside
 
 
 #: Φ⁻¹(0.625): the 25th percentile of |x| for x ~ N(0, 1).

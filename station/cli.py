@@ -206,6 +206,7 @@ async def inspect_scene(
                     for d in decision.defects],
         "truth": truth_out,
         "timings_s": {k: round(v, 6) for k, v in timings.items()},
+        "pose": decision.pose,
     }
 
 
@@ -227,6 +228,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         print(f"{out['verdict']}" + (f": {out['reason']}" if out["reason"] else ""))
+        if out["pose"] is not None:
+            sx, sy = out["pose"]["shift_mm"]
+            print(f"  pose: shifted ({sx:+.2f}, {sy:+.2f}) mm, rotated "
+                  f"{out['pose']['rotation_deg']:+.1f}° from the taught reference")
         for d in out["defects"]:
             print(f"  defect at ({d['center_mm'][0]:.2f}, {d['center_mm'][1]:.2f}) mm, "
                   f"{d['area_mm2']:.3f} mm², grade {d['grade_mm']:.3f} mm, score {d['score']:.3g}")

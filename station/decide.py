@@ -4,10 +4,15 @@ Every method ends in a :class:`~station.methods.base.Processed` score image; thi
 module turns it into a decision the same way for all of them, so the daemon and
 ``station inspect`` cannot disagree:
 
+0. registration (:mod:`station.registration`, recipes taught on good parts): the part's
+   pose relative to the taught reference; the taught images and excluded design
+   features move with it; a part that cannot be registered is NOK "misplaced" or
+   "wrong part type";
 1. the inspectable mask = the method's mask (the part) — or the outline the recipe
    gives (``masks.part``: ``field``, a circle, a rect) — shrunk by the recipe's
    edge margin (the outline is an intense edge in every light-field image, not
-   a defect) minus the recipe's excluded design features;
+   a defect) minus the recipe's excluded design features, grown by the score's
+   reach (a gradient at a sample next to a zone sees into it);
 2. the threshold by the recipe's strategy (fixed, taught k·σ — each pixel's σ floored
    at ``sigma_floor_factor`` × the median taught σ of the judged pixels — or the
    part's own robust k·MAD over the judged pixels) — or the method's own threshold
@@ -26,6 +31,8 @@ import cv2
 import numpy as np
 
 from pipeline import segment
+from pipeline.register import Pose, reference_coordinates
+from station import registration
 from station import tolerance as iso
 from station.methods.base import Processed
 from station.recipes import MaskSpec, Recipe, Region, ThresholdSpec
@@ -42,6 +49,11 @@ class Decision:
     threshold: float | None = None
     mask: np.ndarray | None = None
     labels: np.ndarray | None = None
+    #: ``{"shift_mm": [x, y], "rotation_deg": r}`` relative to the taught reference; None
+    #: when the recipe has no registration model (nothing taught, or a given outline).
+    pose: dict[str, Any] | None = None
+    #: The registration's pose itself (sample units), for callers that move masks with it.
+    placement: Pose | None = None
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -51,6 +63,7 @@ class Decision:
             "defects": self.defects,
             "tolerance": self.tolerance,
             "threshold": self.threshold,
+            "pose": self.pose,
         }
 
 
@@ -64,9 +77,16 @@ def pixel_pitch_mm(x_mm: np.ndarray, y_mm: np.ndarray) -> tuple[float, float]:
 
 
 def inspectable_mask(
-    mask: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, spec: MaskSpec
+    mask: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, spec: MaskSpec,
+    pose: Pose | None = None, reach_px: int = 0,
 ) -> np.ndarray:
-    """Apply a recipe's masks to a method's part mask; bool (H, W)."""
+    """Apply a recipe's masks to a method's part mask; bool (H, W).
+
+    ``pose`` (the part's registration): the excluded design features, drawn for the
+    taught part, are drawn where the part lies. ``reach_px`` (the score's reach,
+    :attr:`Processed.reach_px`): each excluded zone grows by it, so a sample whose score
+    compares it with one inside the zone is not judged either.
+    """
     h, w = mask.shape
     xx, yy = np.meshgrid(x_mm, y_mm)
     if not spec.object_only or spec.part == "field":
@@ -77,7 +97,13 @@ def inspectable_mask(
         part = _region(spec.part, xx, yy)
     dx, dy = pixel_pitch_mm(x_mm, y_mm)
     margin_px = int(np.ceil(spec.edge_margin_mm / min(dx, dy))) if spec.object_only else 0
+    if pose is not None and spec.exclude:
+        xx, yy = reference_coordinates(x_mm, y_mm, pose)
     exclude = [_region(region, xx, yy) for region in spec.exclude]
+    if reach_px > 0:
+        cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+        exclude = [cv2.dilate(m.astype(np.uint8), cross, iterations=int(reach_px)).astype(bool)
+                   for m in exclude]
     return segment.inspection_mask(part, edge_margin_px=margin_px, exclude=exclude or None)
 
 
@@ -168,7 +194,18 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     score = np.asarray(processed.score, dtype=np.float32)
     if not np.all(np.isfinite(score[processed.mask])):
         raise ValueError("score image has NaN or infinite values inside the inspectable mask")
-    mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks)
+    reg = registration.register(processed, recipe, taught)
+    if reg is not None:
+        taught = reg.taught
+    mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks,
+                            pose=reg.pose if reg is not None else None,
+                            reach_px=processed.reach_px)
+    pose = reg.pose_dict if reg is not None else None
+    placement = reg.pose if reg is not None else None
+    if reg is not None and reg.reason:
+        # Not the taught part, or not where it can be judged: no list of defects.
+        return Decision("NOK", reg.reason, [], [], None, mask, np.zeros(score.shape, np.int32),
+                        pose, reg.pose)
     if processed.threshold is not None:
         thr: np.ndarray | float = processed.threshold
     else:
@@ -182,9 +219,10 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     for d in defects:
         d["score_ratio"] = round(d["score"] / thr_value, 4) if thr_value else None
     if processed.reason:
-        return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels)
+        return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels, pose,
+                        placement)
     ok, reason, results = iso.evaluate(recipe.iso_tolerance, defects)
     return Decision(
         "OK" if ok else "NOK", reason, defects, [r.to_dict() for r in results], thr_value, mask,
-        labels,
+        labels, pose, placement,
     )

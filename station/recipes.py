@@ -116,6 +116,20 @@ class TeachSpec(_Model):
     n_parts: int = Field(0, ge=0, le=1000)
 
 
+class RegistrationSpec(_Model):
+    """Registration of a recipe taught on good parts (:mod:`station.registration`): each
+    part's pose is estimated from its outline and the taught images and design features
+    move with it. A part shifted more than ``capture_mm`` or rotated more than
+    ``capture_deg`` from the taught position is NOK "misplaced"; one whose outline lies
+    outside ``spread_k`` standard deviations of the taught lot's (at least 1.5 samples)
+    is NOK "wrong part type"."""
+
+    enabled: bool = True
+    capture_mm: float = Field(5.0, gt=0, le=1000)
+    capture_deg: float = Field(10.0, ge=0, le=180)
+    spread_k: float = Field(4.0, gt=0, le=100)
+
+
 class Recipe(_Model):
     id: str = Field(pattern=RECIPE_ID)
     method: str
@@ -128,6 +142,7 @@ class Recipe(_Model):
     min_grade_fraction: float = Field(0.0, ge=0, lt=1)
     min_area_px: int = Field(2, ge=1)
     teach: TeachSpec = TeachSpec()
+    registration: RegistrationSpec = RegistrationSpec()
 
     @model_validator(mode="before")
     @classmethod

@@ -162,31 +162,27 @@ async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str
 
 
 async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, np.ndarray]:
-    """Per-pixel mean and σ of the score over the recipe's defect-free teach parts."""
+    """Per-pixel mean, σ and maximum of the score over the recipe's defect-free teach parts,
+    registered to the first (:class:`station.registration.TeachLot`)."""
+    from station.registration import TeachLot
+
     parts = list(recipe.teach.parts) or [recipe.teach.reference]
     n = recipe.teach.n_parts or len(parts)
     if n < 2:
         raise TeachError(f"threshold 'sigma' needs at least 2 good parts, recipe gives {n}",
                          device="recipes", hint="set teach.n_parts / teach.parts")
-    mean = m2 = None
+    lot = TeachLot(recipe)
     for i in range(n):
         await progress(i, n, f"good part {i + 1} of {n}")
         await ctx.present_part(parts[i % len(parts)], f"good part {i + 1} of {n}")
         acq = await method.acquire(ctx, recipe)
         processed = await asyncio.to_thread(method.process, acq, taught, recipe)
-        x = processed.score.astype(np.float64)
-        if mean is None:
-            mean, m2 = np.zeros_like(x), np.zeros_like(x)
-        elif x.shape != mean.shape:
-            raise TeachError(f"good part {i + 1} gave a {x.shape} image, earlier ones "
-                             f"{mean.shape}", device="recipes")
-        delta = x - mean  # Welford: a numerically stable running variance, one part in memory
-        mean += delta / (i + 1)
-        m2 += delta * (x - mean)
+        try:
+            lot.add(processed)
+        except ValueError as exc:
+            raise TeachError(str(exc), device="recipes") from exc
     await progress(n, n, "statistics done")
-    return {"score_mean": mean.astype(np.float32),
-            "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32),
-            "score_count": np.asarray(n)}
+    return lot.taught()
 
 
 def process_and_decide(method, acq, taught, recipe):

@@ -17,7 +17,9 @@ object:
 defects:
   - {kind: absorber, name: particle, center_mm: [-8.0, 2.0, 0.0], radius_mm: 0.3}
   - {kind: bubble, name: impurity-1, center_mm: [6.0, 2.5, 0.2], radius_mm: 0.25}
-  - {kind: bubble, name: impurity-2, center_mm: [10.0, -8.0, -0.3], radius_mm: 0.2}
+  # In the clear band between the ripple zones and the prism rows: a defect inside a zone
+  # the recipes exclude can never be found (it lay in the right ripple zone before).
+  - {kind: bubble, name: impurity-2, center_mm: [12.0, 2.5, -0.3], radius_mm: 0.2}
 variation: {thickness_sigma_mm: 0.01, phase_sigma_deg: 20.0}
 scanner: {field_mm: [42, 32], spatial: [64, 84], angular: [9, 9], max_angle_deg: 15, beam_diameter_mm: 0.3, rays_per_beam: 16}
 camera: {shape: [64, 84], pixel_mm: 0.5, acceptance_deg: 1.0, samples_per_pixel: 16}

@@ -128,7 +128,8 @@ def thesis_markdown(acc: dict[str, Any]) -> str:
              f"model ({acc['noise_model']}); the thesis's from real sensors or Mitsuba "
              "rendering noise, so compare the orderings. *pairs* = method pairs ordered as in "
              "the thesis.", ""]
-    total_agree = total_pairs = 0
+    total_agree = total_pairs = all_agree = all_pairs = 0
+    reasons: dict[str, str] = {}
     for t in compare(acc):
         methods = list(t["regions"][0]["thesis"])
         lines += [f"**{t['key']}** — {t['part']}, {t['where']}"
@@ -137,15 +138,29 @@ def thesis_markdown(acc: dict[str, Any]) -> str:
                   + " | pairs | best (thesis / ours) |",
                   "|---|" + "---:|" * len(methods) + "---:|---|"]
         for r in t["regions"]:
-            cells = [f"{r['thesis'][m]:.2f} / {_cnr(r['ours'][m])}" for m in methods]
+            cells = []
+            for m in methods:
+                cell = f"{r['thesis'][m]:.2f} / {_cnr(r['ours'][m])}"
+                why = r.get("noncomparable", {}).get(m)
+                if why:
+                    mark = reasons.setdefault(why, f"n/c{len(reasons) + 1}")
+                    cell += f" ({mark})"
+                cells.append(cell)
             pairs = f"{r['pairs_agree']}/{r['pairs']}" if r["pairs"] else "–"
             total_agree += r["pairs_agree"]
             total_pairs += r["pairs"]
+            all_agree += r.get("pairs_all_agree", r["pairs_agree"])
+            all_pairs += r.get("pairs_all", r["pairs"])
             lines.append(f"| {r['region']} ({r['defect'] or '–'}) | " + " | ".join(cells)
                          + f" | {pairs} | {r['best_thesis']} / {r['best_ours'] or '–'} |")
         lines.append("")
-    if total_pairs:
-        lines += [f"Orderings: {total_agree} of {total_pairs} method pairs as in the thesis.", ""]
+    if reasons:
+        lines += ["Non-comparable cells (their pairs are not counted): "
+                  + "; ".join(f"({mark}) {why}" for why, mark in reasons.items()) + ".", ""]
+    if total_pairs or all_pairs:
+        lines += [f"Orderings: {total_agree} of {total_pairs} comparable method pairs as in "
+                  f"the thesis (counted over every cell with a number, non-comparable ones "
+                  f"included: {all_agree} of {all_pairs}).", ""]
     return "\n".join(lines)
 
 

@@ -52,6 +52,7 @@ from station.evaluation.suite import Family, NoiseModel, Suite, ThresholdChoice,
 from station.methods import method_names
 from station.methods.base import Acquisition, Processed, get_method
 from station.recipes import MaskSpec, Recipe, TeachSpec, ThresholdSpec
+from station.registration import TeachLot
 
 __all__ = ["Progress", "VariantRunner", "run_accuracy", "stderr_progress"]
 
@@ -191,25 +192,30 @@ class VariantRunner:
                 raise ValueError(f"method {self.variant.method!r} teaches through the devices")
             self.taught = dict(await self.session.teach(self.recipe))
         scores, masks = [], []
+        lot = TeachLot(self.recipe)
         for k in range(self.family.teach_parts):
             progress(f"{self.family.name} · {self.variant.label} · teach part {k + 1}/"
                      f"{self.family.teach_parts}")
             acq, _ = await self.acquire(self.good.instance(k), "teach", k)
             processed, _ = self.process(acq)
+            pose = lot.add(processed)
             scores.append(processed.score.astype(np.float32))
             masks.append(inspectable_mask(processed.mask, processed.x_mm, processed.y_mm,
-                                          self.recipe.masks))
+                                          self.recipe.masks, pose=pose,
+                                          reach_px=processed.reach_px))
+        # Every strategy gets the registration model (pose, wrong part, moved design
+        # features); the per-pixel statistics are taught in the reference frame.
+        registered = lot.taught() if lot.n >= 2 else {}
+        self.taught.update({k: v for k, v in registered.items()
+                            if k.startswith("reg_")})
         c = self.choice
         if c.strategy == "taught-max":
             peak = max(float(s[m].max()) if m.any() else 0.0
                        for s, m in zip(scores, masks, strict=True))
             spec = ThresholdSpec(strategy="fixed", value=c.margin * peak)
         elif c.strategy == "sigma":
-            from pipeline.segment import reference_statistics
-
-            stats = reference_statistics(np.stack(scores))
-            self.taught.update(score_mean=stats.mean, score_std=stats.std,
-                               score_count=np.asarray(stats.count))
+            self.taught.update({k: registered[k] for k in
+                                ("score_mean", "score_std", "score_max", "score_count")})
             spec = ThresholdSpec(strategy="sigma", k=c.k, per_pixel=c.per_pixel,
                                  dilate_px=c.dilate_px)
         elif c.strategy == "mad":
@@ -244,7 +250,8 @@ class VariantRunner:
         # Detection, false detections and the verdict use the method's own mask.
         true_part = getattr(render, "object_mask", None)
         cnr_valid = valid if true_part is None else inspectable_mask(
-            true_part, processed.x_mm, processed.y_mm, self.recipe.masks)
+            true_part, processed.x_mm, processed.y_mm, self.recipe.masks,
+            pose=decision.placement, reach_px=processed.reach_px)
         cnrs = _cnrs(score, [t.mask for t in local], cnr_valid)
         for t, c, found in zip(local, cnrs, match.detected, strict=True):
             out.defects.append({"name": t.name, "kind": t.kind, "cnr": c, "found": bool(found)})

@@ -15,11 +15,18 @@ not have (the fusion strategies) stays in the table with no number of ours.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 from typing import Any
 
 __all__ = ["THESIS_TABLES", "ThesisTable", "compare"]
+
+#: Eq. 6.19 takes the *maximum* over the defect's region: on a raw bright-field image a
+#: dark defect (absorber, bubble) has its maximum at background level, so the thesis's
+#: bright-field CNRs of dark defects are near 0 by construction; our bright-field score
+#: is the image's darkness against the free field, where a dark defect is the peak.
+_BRIGHT_FIELD = (None, "thesis: Eq. 6.19's maximum on the raw bright-field image (a dark "
+                       "defect's maximum is background); ours: the darkness score")
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,9 @@ class ThesisTable:
     defects: tuple[str, ...]  # our ground-truth defect name per region
     parts: tuple[str, ...]  # our part (label) holding each region's defect
     note: str = ""
+    #: Cells whose CNRs measure different quantities in the thesis and here: thesis
+    #: method → (its regions, None = all; the reason). Their pairs are not counted.
+    noncomparable: dict[str, tuple[tuple[int, ...] | None, str]] = field(default_factory=dict)
 
 
 THESIS_TABLES: tuple[ThesisTable, ...] = (
@@ -42,6 +52,7 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
         part="biconvex lens", regions=("shape defect", "scattering inclusion"),
         cnr={"EMD": (6.64, 4.87), "CMD": (6.94, 6.67), "Telecentric camera": (136.33, 0.22)},
         methods={"EMD": "EMD", "CMD": "CMD", "Telecentric camera": "bright field"},
+        noncomparable={"Telecentric camera": _BRIGHT_FIELD},
         family="lens", defects=("cut-front", "bubble-center"),
         parts=("lens-biconvex-shape", "lens-biconvex-bubble"),
         note="ours: laser deflection scanner sampling (one beam per sample), not the 4f camera"),
@@ -52,6 +63,7 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
              "Euclidean": (3.84, 5.09, 5.41), "Conventional bright field": (1.83, 1.05, 0.46)},
         methods={"EMD": "EMD", "CMD": "CMD", "Euclidean": "Euclidean",
                  "Conventional bright field": "bright field"},
+        noncomparable={"Conventional bright field": _BRIGHT_FIELD},
         family="gob", defects=("particle-1", "bubble-1", "bubble-2"),
         parts=("gob-particles",) * 3,
         note="ours: scanner deflection maps of the gob (the schlieren method is listed apart)"),
@@ -61,6 +73,9 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
         cnr={"EMD": (12.29, 30.73, 30.22), "CMD": (23.04, 31.11, 40.91),
              "Conventional bright field": (4.29, 22.86, 4.29)},
         methods={"EMD": "EMD", "CMD": "CMD", "Conventional bright field": "bright field"},
+        noncomparable={"Conventional bright field": _BRIGHT_FIELD,
+                       **{m: ((2,), "thesis region 3 is an absorber; ours a bubble")
+                          for m in ("EMD", "CMD")}},
         family="headlamp", defects=("impurity-1", "particle", "impurity-2"),
         parts=("headlamp-features",) * 3,
         note="our scene has one absorber: region 3 is played by a second bubble"),
@@ -70,6 +85,7 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
         cnr={"EMD": (11.59, 26.90, 34.86), "CMD": (11.55, 41.77, 40.41),
              "Conventional bright field": (3.76, 3.09, 3.09)},
         methods={"EMD": "EMD", "CMD": "CMD", "Conventional bright field": "bright field"},
+        noncomparable={"Conventional bright field": _BRIGHT_FIELD},
         family="door", defects=("scratch", "impurity-1", "shape-defect"),
         parts=("doorglass-scratch",) * 3),
     ThesisTable(
@@ -78,6 +94,9 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
         cnr={"CMD": (23.04, 31.11, 40.91), "PSD": (17.92, 24.95, 10.19),
              "Conventional bright field": (4.29, 22.86, 4.29)},
         methods={"CMD": "CMD", "PSD": "PSD", "Conventional bright field": "bright field"},
+        noncomparable={"Conventional bright field": _BRIGHT_FIELD,
+                       **{m: ((2,), "thesis region 3 is an absorber; ours a bubble")
+                          for m in ("CMD", "PSD")}},
         family="headlamp", defects=("impurity-1", "particle", "impurity-2"),
         parts=("headlamp-features",) * 3),
     ThesisTable(
@@ -87,6 +106,7 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
              "Conventional bright field": (9.62, 25.77, 35.00)},
         methods={"ScatterCount": "ScatterCount", "ScatterWidth": "ScatterWidth",
                  "Conventional bright field": "bright field"},
+        noncomparable={"Conventional bright field": _BRIGHT_FIELD},
         family="bubbles", defects=("r0.5-0", "r1-0", "r1.5-0"),
         parts=("bubbles-subpixel",) * 3),
     ThesisTable(
@@ -103,10 +123,12 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
 )
 
 
-def _order_agreement(ours: dict[str, float | None], theirs: dict[str, float]) -> tuple[int, int]:
-    """(agreeing, compared) method pairs: same sign of the CNR difference."""
+def _order_agreement(ours: dict[str, float | None], theirs: dict[str, float],
+                     skip: frozenset[str] = frozenset()) -> tuple[int, int]:
+    """(agreeing, compared) method pairs: same sign of the CNR difference; pairs with a
+    method in ``skip`` (non-comparable cells) are not counted."""
     agree = total = 0
-    names = [m for m in theirs if ours.get(m) is not None]
+    names = [m for m in theirs if ours.get(m) is not None and m not in skip]
     for a, b in combinations(names, 2):
         if theirs[a] == theirs[b]:
             continue
@@ -117,6 +139,11 @@ def _order_agreement(ours: dict[str, float | None], theirs: dict[str, float]) ->
 
 def compare(accuracy: dict[str, Any]) -> list[dict[str, Any]]:
     """Each thesis table with our CNRs beside it and the agreement of the orderings.
+
+    Each region reports ``pairs_agree`` / ``pairs`` over the comparable cells, the cells
+    that are not (``noncomparable``: method → reason), and ``pairs_all_agree`` /
+    ``pairs_all`` counted over every cell with a number (the count before cells were
+    told apart).
 
     Parameters
     ----------
@@ -133,12 +160,17 @@ def compare(accuracy: dict[str, Any]) -> list[dict[str, Any]]:
             for m, label in t.methods.items():
                 row = rows.get((t.family, label)) if label else None
                 ours[m] = _cnr_of(row, t.parts[i], t.defects[i]) if row else None
-            agree, total = _order_agreement(ours, theirs)
+            nc = {m: why for m, (where, why) in t.noncomparable.items()
+                  if where is None or i in where}
+            agree, total = _order_agreement(ours, theirs, frozenset(nc))
+            agree_all, total_all = _order_agreement(ours, theirs)
             best_theirs = max(theirs, key=lambda m: theirs[m])
             have = {m: v for m, v in ours.items() if v is not None}
             best_ours = max(have, key=lambda m: have[m]) if have else None
             regions.append({"region": region, "defect": t.defects[i], "thesis": theirs,
                             "ours": ours, "pairs_agree": agree, "pairs": total,
+                            "pairs_all_agree": agree_all, "pairs_all": total_all,
+                            "noncomparable": nc,
                             "best_thesis": best_theirs, "best_ours": best_ours})
         out.append({"key": t.key, "where": t.where, "part": t.part, "family": t.family,
                     "note": t.note, "regions": regions})

@@ -147,6 +147,10 @@ class Processed:
         lets the recipe's threshold strategy decide.
     images : dict[str, ndarray]
         Extra images worth keeping as artifacts (e.g. ``"intensity"``).
+    reach_px : int
+        Samples (4-neighbour steps) a score compares each sample with — 1 for a
+        central-difference gradient: the decide step grows excluded zones by it, so a
+        sample whose score sees into an excluded feature is not judged either.
     """
 
     score: np.ndarray
@@ -156,6 +160,7 @@ class Processed:
     reason: str | None = None
     threshold: np.ndarray | float | None = None
     images: dict[str, np.ndarray] = field(default_factory=dict)
+    reach_px: int = 0
 
     def __post_init__(self) -> None:
         if self.score.ndim != 2:

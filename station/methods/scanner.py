@@ -26,8 +26,13 @@ field does — is completed geometrically: by default the outline is the convex 
 everything the part disturbs (right for lenses, plates, covers, gobs, vials);
 ``part_completion: fill`` only fills enclosed holes, for concave parts. A recipe may
 instead give the outline outright (``masks.part``: ``field``, a circle or a rect), for
-parts that fill the field. The recipe's ``edge_margin_mm`` then keeps the outline — a
-strong edge in every light-field image — from being judged as a defect.
+parts that fill the field. The deflection-map methods judge only where the whole beam —
+and the beams of the four neighbours the gradient compares it with — lies on the part
+(:func:`pipeline.part.beam_inside`, from ``beam_diameter_mm``; unknown: a point beam),
+and the recipe's ``edge_margin_mm`` is measured from there and keeps the outline — a
+strong edge in every light-field image — from being judged as a defect. Every score
+here is a one-sample central-difference gradient (``Processed.reach_px = 1``): the
+decide step grows the recipe's excluded zones by that reach.
 """
 
 from __future__ import annotations
@@ -39,12 +44,19 @@ from typing import Any, ClassVar
 import numpy as np
 
 from drivers.errors import DeviceConfigError
-from pipeline.part import deflection_part_mask, outline_from_disturbance, part_mask, psd_part_mask
+from pipeline.part import (
+    beam_inside,
+    deflection_part_mask,
+    outline_from_disturbance,
+    part_mask,
+    psd_part_mask,
+)
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
 
 # The part finder lives in :mod:`pipeline.part`; its names stay importable from here.
 __all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams",
-           "deflection_part_mask", "outline_from_disturbance", "part_mask", "psd_part_mask"]
+           "beam_inside", "deflection_part_mask", "outline_from_disturbance", "part_mask",
+           "psd_part_mask"]
 
 
 @dataclass(frozen=True)
@@ -182,10 +194,15 @@ class _DeflectionMapMethod:
         score = deflection_gradient(counts, distance=self.distance)
         if self.scale_power:
             score *= np.float32(full_scale ** -self.scale_power)
-        mask, reason = _part(recipe, counts.shape[:2], lambda: deflection_part_mask(
-            counts, k=p.part_k, completion=p.part_completion,
-            free_fraction=p.background_fraction, full_scale=full_scale))
-        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
+        # The judged outline is where the whole beam, and those of the four neighbours
+        # the central-difference gradient compares it with, lie on the part: the recipe's
+        # edge margin is measured from there, not from the ring of beams the rim cuts.
+        mask, reason = _part(recipe, counts.shape[:2], lambda: beam_inside(
+            deflection_part_mask(counts, k=p.part_k, completion=p.part_completion,
+                                 free_fraction=p.background_fraction, full_scale=full_scale),
+            acq.x_mm, acq.y_mm, p.beam_diameter_mm, reach_px=1))
+        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
+                         reach_px=1)
 
 
 @register
@@ -244,4 +261,5 @@ class PsdMethod:
         score = jacobian_frobenius(w).astype(np.float32, copy=False)
         mask, reason = _part(recipe, w.shape[:2], lambda: psd_part_mask(
             w, k=p.part_k, completion=p.part_completion, free_tan=p.background_tan))
-        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
+        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
+                         reach_px=1)

@@ -124,4 +124,4 @@ class SchlierenCmdMethod:
         mask = part_mask(straight >= 0.9)
         reason = None if mask.any() else "no part found in the field"
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
-                         images={"intensity": intensity})
+                         images={"intensity": intensity}, reach_px=1)

@@ -464,6 +464,7 @@
     v.className = "verdict v-busy";
     $("verdict-word").textContent = "…";
     $("verdict-reason").textContent = `Inspecting ${pid}`;
+    $("verdict-pose").textContent = "";
     $("verdict-meta").textContent = stage || "";
     $("ack").hidden = true; $("ack-info").textContent = "";
   }
@@ -492,6 +493,10 @@
     $("verdict-meta").textContent =
       `${r.part_id} · ${r.recipe_id} v${r.recipe_version} · ${fmtTime(r.finished_at || r.created_at)}` +
       (total !== null ? ` · cycle ${LfChart.fmt(total)}` : "") + ` · job ${r.job_id.slice(0, 8)}`;
+    // The part's placement relative to the taught reference (registered recipes).
+    const pose = c.pose;
+    $("verdict-pose").textContent = pose && pose.shift_mm ?
+      `pose: shift (${num(pose.shift_mm[0], 2)}, ${num(pose.shift_mm[1], 2)}) mm · rotation ${num(pose.rotation_deg, 1)}°` : "";
     if ($("cur-part").textContent === "—") $("cur-part").textContent = r.part_id;
     $("ack").hidden = !(verdict === "NOK" || r.result_state === "Failed") || !!r.acknowledged_at;
     $("ack-info").textContent = r.acknowledged_at ? `acknowledged ${fmtTime(r.acknowledged_at)} by ${r.acknowledged_by}` : "";

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.part import deflection_part_mask, outline_from_disturbance, part_mask
+from pipeline.part import beam_inside, deflection_part_mask, outline_from_disturbance, part_mask
 from pipeline.robust import MAD_TO_SIGMA, mad_sigma, median_sigma
 from sim.devices.scanner import acquire_counts
 
@@ -100,3 +100,29 @@ def test_robust_sigma_helper():
     assert per_col.dtype == np.float32 and per_col.shape == (2,)
     assert per_col == pytest.approx([MAD_TO_SIGMA * 1.0, MAD_TO_SIGMA * 2.0])
     assert mad_sigma(np.arange(5)) == pytest.approx(MAD_TO_SIGMA * 1.0)  # integers
+
+
+@pytest.mark.parametrize(("pitch", "beam"), [(0.4375, 0.3), (0.25, 0.6), (0.5, 0.0)])
+def test_judged_outline_is_where_the_whole_beam_lies_on_the_part(pitch, beam):
+    """The free-field test finds every sample a beam of the part touches; the outline the
+    edge margin is measured from keeps only beams wholly on the part, and no more than
+    one pitch of those is lost."""
+    rng = np.random.default_rng(4)
+    n = 64
+    x = y = (np.arange(n) - n / 2 + 0.5) * pitch
+    xx, yy = np.meshgrid(x, y)
+    for _ in range(5):
+        cx, cy = rng.uniform(-pitch, pitch, 2)
+        radius = rng.uniform(0.3, 0.4) * n * pitch
+        r = np.hypot(xx - cx, yy - cy)
+        touched = r <= radius + beam / 2
+        inside = beam_inside(touched, x, y, beam)
+        assert not inside[r > radius - beam / 2].any(), "a beam cut by the rim is judged"
+        assert inside[r <= radius - beam / 2 - pitch].all()
+    assert beam_inside(np.ones((5, 5), bool), x[:5], y[:5], beam, reach_px=1).all()
+    one_step = beam_inside(touched, x, y, beam, reach_px=1)
+    assert one_step.sum() < inside.sum() and not (one_step & ~inside).any()
+    with pytest.raises(ValueError, match="beam_diameter_mm"):
+        beam_inside(touched, x, y, -1.0)
+    with pytest.raises(ValueError, match="reach_px"):
+        beam_inside(touched, x, y, beam, reach_px=-1)

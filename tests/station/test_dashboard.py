@@ -37,12 +37,20 @@ pytestmark = [
                               "chromium); the dashboard browser tests need it"),
 ]
 
+# The station's model for a lens: the registered variation model (taught per-pixel k·σ
+# over good parts). The part's own k·MAD is no model for a lens on a 5×5 detector: the
+# bin-crossing grid scores ~6 where the flat zones between its lines score 0.006 ± 0.009
+# (median, robust σ over the judged area), so median + 8·MAD = 0.08 lies far below the
+# grid. It only passed while the rim-cut beams were judged: with them 54 % of the judged
+# samples scored above 0.5, the median was 3.9 and the threshold 50; judged honestly
+# (pipeline.part.beam_inside) the good lens came out as one 147 mm² "defect".
 RECIPE = """\
 method: cmd
 description: tiny dashboard test recipe (32 x 32 scan)
 acquisition: {spatial: [32, 32], field_mm: [28, 28], angular: [5, 5], max_angle_deg: 20,
               rays_per_beam: 4, beam_diameter_mm: 0.4}
-threshold: {strategy: mad, k: 8}
+threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}
+teach: {parts: [lens-ok#1, lens-ok#2, lens-ok#3]}
 tolerance: "1/1×0.25"
 """
 LENS = ("{kind: lens, diameter_mm: 25.4, center_thickness_mm: 5.24, front_radius_mm: 50.6, "
@@ -104,8 +112,9 @@ def station_app(tmp_path_factory):
     root = tmp_path_factory.mktemp("dashboard")
     (root / "recipes").mkdir()
     (root / "recipes" / "tiny-cmd.yaml").write_text(RECIPE)
-    (root / "recipes" / "tiny-sigma.yaml").write_text(
-        RECIPE.replace("tiny dashboard test recipe", "part type taught in the wizard"))
+    (root / "recipes" / "tiny-sigma.yaml").write_text(  # its good parts come from the wizard
+        RECIPE.replace("tiny dashboard test recipe", "part type taught in the wizard")
+        .replace("teach: {parts: [lens-ok#1, lens-ok#2, lens-ok#3]}\n", ""))
     (root / "scenes").mkdir()
     for name, text in SCENES.items():
         (root / "scenes" / f"{name}.yaml").write_text(text)
@@ -381,6 +390,8 @@ def test_teach_wizard_n_good_parts(page, station_url, test_output_dir):
                            ".includes('tiny-sigma v2')")
     page.screenshot(path=test_output_dir / "03-teach-verified.png")
     assert _text(page, "verdict").split()[0] in ("OK", "NOK")
+    # A registered recipe's result shows where the part lay against the taught reference.
+    assert _text(page, "verdict-pose").startswith("pose: shift (")
 
 
 def test_benchmark_chart_panel(page, station_url, test_output_dir, tmp_path, monkeypatch):

@@ -10,8 +10,10 @@ noise (shot noise, read noise, laser drift over the lines, 12-bit ADC).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
+from pipeline.part import deflection_part_mask
 from sim.devices.scanner import acquire_counts
 from station.decide import inspectable_mask
 from station.methods import Acquisition, get_method
@@ -57,8 +59,13 @@ def test_flat_central_column_is_part_of_the_gob():
     counts = acquire_counts(a, np.random.default_rng(0), laser_drift=0.01)
     p, _ = _process("cmd", {"deflection_map": counts}, *truth.shape)
     assert p.reason is None
-    assert p.mask[truth].all(), "the undeflected central column was taken for background"
-    assert not p.mask[~truth].any()
+    outline = deflection_part_mask(counts, full_scale=4095)
+    assert outline[truth].all(), "the undeflected central column was taken for background"
+    assert not outline[~truth].any()
+    # judged: where the gradient's four neighbours all lie on the part
+    inner = np.zeros_like(truth)
+    inner[4:-4, 7:25] = True
+    assert (p.mask == inner).all()
 
 
 def test_psd_finds_a_pane_deflecting_less_than_the_old_fixed_level():
@@ -93,3 +100,48 @@ def test_recipe_gives_the_outline():
     p, recipe = _process("cmd", {"deflection_map": counts}, m, n, part="field",
                          edge_margin_mm=0.0)
     assert inspectable_mask(p.mask, p.x_mm, p.y_mm, recipe.masks).all()
+
+
+def test_cmd_leaves_the_ring_of_rim_cut_beams_out_of_the_judged_area():
+    """A lens-like disc whose rim cuts the beams of a one-sample ring: with the beam's
+    diameter in the recipe the cmd part mask keeps those beams, and the samples whose
+    gradient compares them, out, so the edge margin keeps the rim's intense score out of
+    the judged area."""
+    m = n = 48
+    yy, xx = np.mgrid[:m, :n]
+    r = np.hypot(yy - 23.5, xx - 23.5)
+    disc, rim = r <= 15, (r > 15) & (r <= 16)
+    a = np.broadcast_to(_free_beam(), (m, n, J, K)).copy()
+    a[disc] = _deflected_beam(1)
+    a[rim] = 0.5 * _free_beam() + 0.5 * _deflected_beam(2)  # half on the rim, half free
+    counts = acquire_counts(a, np.random.default_rng(5), laser_drift=0.01)
+    x, y = np.arange(n) * 0.5, np.arange(m) * 0.5
+    recipe = Recipe(id="r", method="cmd", masks=MaskSpec(edge_margin_mm=1.0),
+                    acquisition={"spatial": [m, n], "beam_diameter_mm": 0.5})
+    p = get_method("cmd").process(Acquisition({"deflection_map": counts}, x, y,
+                                              meta={"bit_depth": 12}), {}, recipe)
+    assert deflection_part_mask(counts, full_scale=4095)[rim].all()  # the rim is touched
+    assert p.reason is None and not p.mask[rim].any() and p.mask[r <= 13].all()
+    judged = inspectable_mask(p.mask, p.x_mm, p.y_mm, recipe.masks)
+    # the gradient reaches one sample: no judged sample has a rim-cut beam beside it
+    beside_rim = cv2.dilate(rim.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    assert judged.any() and not (judged & beside_rim).any()
+    # the same margin measured from the touched outline judges beside the rim
+    touched = deflection_part_mask(counts, full_scale=4095)
+    assert (inspectable_mask(touched, x, y, recipe.masks) & beside_rim).any()
+
+
+def test_excluded_zones_grow_by_the_gradients_reach():
+    """A gradient at a sample beside an excluded zone compares it with one inside: such
+    samples are not judged either (the rows next to a headlamp's ripple zone)."""
+    m, n = 40, 32
+    counts = acquire_counts(np.broadcast_to(_free_beam(), (m, n, J, K)),
+                            np.random.default_rng(6))
+    p, recipe = _process("cmd", {"deflection_map": counts}, m, n, part="field",
+                         edge_margin_mm=0.0, exclude=({"rect_mm": [4.0, 4.0, 8.0, 8.0]},))
+    assert p.reach_px == 1
+    zone = inspectable_mask(p.mask, p.x_mm, p.y_mm, recipe.masks)
+    grown = inspectable_mask(p.mask, p.x_mm, p.y_mm, recipe.masks, reach_px=1)
+    lost = zone & ~grown
+    assert lost.sum() == 4 * 9  # one sample round the 9×9-sample zone, no corners
+    assert lost[7, 8:17].all() and lost[17, 8:17].all() and not lost[7, 7]

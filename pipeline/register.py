@@ -1,0 +1,346 @@
+"""Registration: where a part lies relative to a taught reference, and moving taught
+images and masks with it (the first step of a variation model).
+
+A taught variation model (per-pixel mean and spread of defect-free parts' scores) only
+means something where the current part lies as the taught ones did. The pose is
+estimated from the part's outline as the method finds it (any bool part mask): the
+lateral shift from the outline's centre of area, the in-plane rotation from the
+orientation of its principal axis where the outline has one (an elongated outline;
+a round part's rotation is invisible in its outline and reported as 0). Taught images
+are moved by **nearest-sample** moves (:func:`move_image`): interpolating the
+one-sample-wide structures of a score image (bin-crossing rings of a lens) would lower
+the taught level on them and make them fire; the threshold's dilation absorbs the
+half-sample a nearest move may be off.
+
+Conventions: pixel coordinates (row, column) of sample centres; a pose maps the
+reference frame to the current one, ``p_cur = R(θ) (p_ref − c_ref) + c_ref + t`` with
+``c_ref`` the reference outline's centre, ``t`` the shift (rows, columns) and θ the
+rotation (counter-clockwise in the (x = column, y = row) plane).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["Outline", "Pose", "describe_outline", "estimate_pose", "match_outline",
+           "move_image", "move_mask", "outline_residual", "reference_coordinates"]
+
+#: Below this anisotropy ((λ₁ − λ₂)/(λ₁ + λ₂) of the outline's second moments) the
+#: principal axis is not defined well enough to measure a rotation: a disc's is noise.
+MIN_ANISOTROPY = 0.05
+
+
+@dataclass(frozen=True)
+class Outline:
+    """Shape descriptors of a part outline (a bool mask).
+
+    Attributes
+    ----------
+    centre_px : (float, float)
+        (row, column) of the centre of area.
+    area_px : int
+    orientation_rad : float
+        Angle of the principal axis against the column axis, in (−π/2, π/2].
+    anisotropy : float
+        (λ₁ − λ₂)/(λ₁ + λ₂) of the second central moments: 0 for a disc or a square.
+    touches_border : bool
+        The outline reaches the field's border: part of the part may lie outside.
+    """
+
+    centre_px: tuple[float, float]
+    area_px: int
+    orientation_rad: float
+    anisotropy: float
+    touches_border: bool
+
+    @property
+    def diameter_px(self) -> float:
+        """Equivalent diameter 2·√(area/π)."""
+        return 2.0 * math.sqrt(self.area_px / math.pi)
+
+    def to_array(self) -> np.ndarray:
+        """(6,) float64: row, column, area, orientation, anisotropy, touches_border."""
+        return np.array([*self.centre_px, self.area_px, self.orientation_rad,
+                         self.anisotropy, float(self.touches_border)], np.float64)
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> Outline:
+        v = np.asarray(a, np.float64).ravel()
+        if v.shape != (6,):
+            raise ValueError(f"outline descriptor: expected 6 values, got shape {v.shape}")
+        return cls((float(v[0]), float(v[1])), int(v[2]), float(v[3]), float(v[4]),
+                   bool(v[5]))
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A placement relative to a reference outline.
+
+    Attributes
+    ----------
+    shift_px : (float, float)
+        (rows, columns) the part's centre moved.
+    rotation_rad : float
+        In-plane rotation about the reference centre.
+    centre_px : (float, float)
+        The reference outline's centre (the rotation's centre).
+    """
+
+    shift_px: tuple[float, float] = (0.0, 0.0)
+    rotation_rad: float = 0.0
+    centre_px: tuple[float, float] = (0.0, 0.0)
+
+    def to_dict(self, pitch_mm: tuple[float, float]) -> dict:
+        """``{"shift_mm": [x, y], "rotation_deg": r}`` for sample pitch (dx, dy) in mm."""
+        dx, dy = pitch_mm
+        return {"shift_mm": [round(self.shift_px[1] * dx, 4), round(self.shift_px[0] * dy, 4)],
+                "rotation_deg": round(math.degrees(self.rotation_rad), 3)}
+
+    def is_identity(self) -> bool:
+        """True when a nearest-sample move by this pose changes nothing."""
+        return (round(self.shift_px[0]) == 0 and round(self.shift_px[1]) == 0
+                and self.rotation_rad == 0.0)
+
+
+def _bool_mask(mask, name: str) -> np.ndarray:
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise ValueError(f"{name}: expected a 2-D mask (H, W), got shape {m.shape}")
+    if m.dtype != bool:
+        if m.dtype.kind not in "iu":
+            raise ValueError(f"{name}: expected a bool mask, got dtype {m.dtype}")
+        m = m != 0
+    return m
+
+
+def describe_outline(mask) -> Outline:
+    """Centre, area, principal axis and border contact of a part mask.
+
+    Parameters
+    ----------
+    mask : array_like of bool, shape (H, W)
+
+    Returns
+    -------
+    Outline
+
+    Raises
+    ------
+    ValueError
+        An empty mask (no part).
+    """
+    m = _bool_mask(mask, "mask")
+    ys, xs = np.nonzero(m)
+    if ys.size == 0:
+        raise ValueError("mask: is empty; no outline to describe")
+    cy, cx = float(ys.mean()), float(xs.mean())
+    dy, dx = ys - cy, xs - cx
+    mu20, mu02, mu11 = float((dx * dx).mean()), float((dy * dy).mean()), float((dx * dy).mean())
+    orientation = 0.5 * math.atan2(2.0 * mu11, mu20 - mu02)
+    spread = mu20 + mu02
+    aniso = math.hypot(mu20 - mu02, 2.0 * mu11) / spread if spread > 0 else 0.0
+    border = bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())
+    return Outline((cy, cx), int(ys.size), orientation, aniso, border)
+
+
+def estimate_pose(reference: Outline, part: Outline, *,
+                  min_anisotropy: float = MIN_ANISOTROPY) -> Pose:
+    """The pose of ``part`` relative to ``reference`` (shift of the centres, rotation of
+    the principal axes where both outlines have one; else 0).
+
+    Parameters
+    ----------
+    reference, part : Outline
+    min_anisotropy : float, optional
+        Outlines rounder than this have no measurable rotation.
+
+    Returns
+    -------
+    Pose
+    """
+    shift = (part.centre_px[0] - reference.centre_px[0],
+             part.centre_px[1] - reference.centre_px[1])
+    rotation = 0.0
+    if min(reference.anisotropy, part.anisotropy) >= min_anisotropy:
+        d = part.orientation_rad - reference.orientation_rad
+        # An axis has no sign: the difference is defined modulo π.
+        rotation = (d + math.pi / 2) % math.pi - math.pi / 2
+    return Pose(shift, rotation, reference.centre_px)
+
+
+def match_outline(reference_mask, mask, pose: Pose, *, max_steps: int = 64) -> Pose:
+    """Refine ``pose``'s shift to the whole-sample shift at which the reference outline,
+    moved and cut by the field like the part, overlaps the part's outline best (largest
+    IoU; a hill climb over the 8 neighbouring shifts from ``pose``'s rounded shift).
+
+    For a part the field's border cuts the centre of area of what is seen is biased
+    towards the field; the overlap of like with like is not.
+
+    Parameters
+    ----------
+    reference_mask, mask : array_like of bool, shape (H, W)
+        The reference outline and the current part's.
+    pose : Pose
+        The starting pose (e.g. :func:`estimate_pose`); its rotation is kept.
+    max_steps : int, optional
+
+    Returns
+    -------
+    Pose
+    """
+    ref = _bool_mask(reference_mask, "reference_mask")
+    cur = _bool_mask(mask, "mask")
+    if ref.shape != cur.shape:
+        raise ValueError(f"reference_mask {ref.shape} and mask {cur.shape} differ")
+
+    def iou(dy: int, dx: int) -> float:
+        moved = move_mask(ref, Pose((float(dy), float(dx)), pose.rotation_rad, pose.centre_px))
+        union = int((moved | cur).sum())
+        return int((moved & cur).sum()) / union if union else 0.0
+
+    best = (round(pose.shift_px[0]), round(pose.shift_px[1]))
+    seen = {best: iou(*best)}
+    for _ in range(max_steps):
+        cands = [(best[0] + a, best[1] + b) for a in (-1, 0, 1) for b in (-1, 0, 1)]
+        for c in cands:
+            if c not in seen:
+                seen[c] = iou(*c)
+        nxt = max(cands, key=lambda c: (seen[c], -abs(c[0] - best[0]) - abs(c[1] - best[1])))
+        if seen[nxt] <= seen[best]:
+            break
+        best = nxt
+    return Pose((float(best[0]), float(best[1])), pose.rotation_rad, pose.centre_px)
+
+
+def _inverse_map(pose: Pose) -> np.ndarray:
+    """2×3 affine matrix (x = column, y = row) from current to reference coordinates."""
+    c, s = math.cos(pose.rotation_rad), math.sin(pose.rotation_rad)
+    cy, cx = pose.centre_px
+    ty, tx = pose.shift_px
+    # p_ref = R(−θ)(p_cur − c − t) + c
+    ox, oy = cx + tx, cy + ty
+    return np.array([[c, s, cx - (c * ox + s * oy)],
+                     [-s, c, cy - (-s * ox + c * oy)]], np.float64)
+
+
+def move_image(image, pose: Pose, *, to_reference: bool = False) -> np.ndarray:
+    """Move a taught image by ``pose`` with nearest-sample moves.
+
+    Parameters
+    ----------
+    image : array_like of shape (H, W), real
+        An image in the reference frame (``to_reference=False``: it is moved to where the
+        current part lies), or in the current frame (``to_reference=True``: moved back
+        into the reference frame, e.g. a teach part's score before it is accumulated).
+    pose : Pose
+    to_reference : bool, optional
+
+    Returns
+    -------
+    ndarray of shape (H, W), float32
+        Samples that would come from outside the field take the nearest edge sample.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    if img.ndim != 2:
+        raise ValueError(f"image: expected (H, W), got shape {img.shape}")
+    if pose.rotation_rad == 0.0:
+        return _shift(img, round(pose.shift_px[0]), round(pose.shift_px[1]), to_reference,
+                      fill=None)
+    m = _inverse_map(pose)  # current → reference: a move to the current part samples it
+    if to_reference:
+        m = cv2.invertAffineTransform(m)  # reference → current
+    h, w = img.shape
+    return cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+def move_mask(mask, pose: Pose) -> np.ndarray:
+    """Move a bool mask taught in the reference frame to the current part (nearest-sample);
+    nothing comes in from outside the field.
+
+    Returns
+    -------
+    ndarray of bool, shape (H, W)
+    """
+    m = _bool_mask(mask, "mask")
+    if pose.rotation_rad == 0.0:
+        return _shift(m, round(pose.shift_px[0]), round(pose.shift_px[1]), False, fill=False)
+    h, w = m.shape
+    out = cv2.warpAffine(m.astype(np.uint8), _inverse_map(pose), (w, h),
+                         flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.astype(bool)
+
+
+def _shift(a: np.ndarray, dy: int, dx: int, to_reference: bool, fill) -> np.ndarray:
+    """Integer shift by (dy, dx) (or back by it); edge-replicate (``fill=None``) or fill."""
+    if to_reference:
+        dy, dx = -dy, -dx
+    h, w = a.shape
+    rows = np.clip(np.arange(h) - dy, 0, h - 1)
+    cols = np.clip(np.arange(w) - dx, 0, w - 1)
+    out = a[np.ix_(rows, cols)]
+    if fill is not None:
+        out = out.copy()
+        if dy > 0:
+            out[:min(dy, h)] = fill
+        elif dy < 0:
+            out[max(h + dy, 0):] = fill
+        if dx > 0:
+            out[:, :min(dx, w)] = fill
+        elif dx < 0:
+            out[:, max(w + dx, 0):] = fill
+    return out
+
+
+def reference_coordinates(x_mm: np.ndarray, y_mm: np.ndarray, pose: Pose,
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Where each current sample (H, W grid of ``x_mm`` × ``y_mm``) lay in the reference
+    frame, in mm: regions drawn for the reference part (design features) are evaluated
+    there, so they move with the part exactly.
+
+    Parameters
+    ----------
+    x_mm : ndarray of shape (W,), y_mm : ndarray of shape (H,)
+        Uniform sample centres.
+    pose : Pose
+
+    Returns
+    -------
+    (xx, yy) : two ndarrays of shape (H, W)
+    """
+    x = np.asarray(x_mm, np.float64)
+    y = np.asarray(y_mm, np.float64)
+    cols, rows = np.meshgrid(np.arange(x.size, dtype=np.float64),
+                             np.arange(y.size, dtype=np.float64))
+    m = _inverse_map(pose)
+    rc = m[0, 0] * cols + m[0, 1] * rows + m[0, 2]
+    rr = m[1, 0] * cols + m[1, 1] * rows + m[1, 2]
+    dx = float(np.mean(np.diff(x))) if x.size > 1 else 1.0
+    dy = float(np.mean(np.diff(y))) if y.size > 1 else 1.0
+    return x[0] + rc * dx, y[0] + rr * dy
+
+
+def outline_residual(reference_mask, part_mask, pose: Pose) -> float:
+    """1 − IoU of the reference outline moved by ``pose`` and the part's outline: 0 for
+    the same shape in the same place, 1 for no overlap.
+
+    Parameters
+    ----------
+    reference_mask, part_mask : array_like of bool, shape (H, W)
+    pose : Pose
+
+    Returns
+    -------
+    float
+    """
+    ref = move_mask(reference_mask, pose)
+    cur = _bool_mask(part_mask, "part_mask")
+    if ref.shape != cur.shape:
+        raise ValueError(f"reference_mask {ref.shape} and part_mask {cur.shape} differ")
+    union = int((ref | cur).sum())
+    return 1.0 - int((ref & cur).sum()) / union if union else 0.0

@@ -1,0 +1,239 @@
+"""The registered variation model: teach good parts in one reference frame, then register
+every inspected part before it is judged against them.
+
+Teaching (:class:`TeachLot`): the first good part's outline (the method's own part mask)
+is the reference; every good part's pose relative to it is estimated
+(:func:`pipeline.register.estimate_pose`) and its score image moved back into the
+reference frame before it enters the per-pixel mean, σ and maximum, so the lot's own
+placement scatter does not blur the model. The lot's outline descriptors (diameter,
+area, the outline's residual after registration) give the taught spread.
+
+Inspection (:func:`register`): the part's pose relative to the reference is estimated
+from its outline; the taught images (``score_mean``, ``score_std``, ``score_max``) are
+moved to it by nearest-sample moves, the recipe's design-feature exclusions are drawn
+where the part lies (:func:`station.decide.inspectable_mask` with the pose). A part that
+cannot be registered is NOK with a reason in words instead of a list of defects:
+
+* ``misplaced`` — the shift or rotation exceeds the recipe's capture range
+  (``registration.capture_mm`` / ``capture_deg``);
+* ``wrong part type`` — the outline's diameter or area lies outside the taught spread
+  (mean ± max(``spread_k``·σ, 1.5 samples)), or after registration the outline still
+  differs from the taught one by more than twice the lot's largest residual (and more
+  than a ring one sample wide).
+
+A part the field's border cuts is registered by the overlap of its outline with the
+reference outline moved and cut alike (:func:`pipeline.register.match_outline`) — the
+centre of what is seen is biased — and judged where it is seen; its type is told by that
+overlap alone (its diameter and area are those of the cut outline).
+
+Registration applies where the method finds the part's outline (``masks.part: auto``)
+and the taught outlines lie wholly inside the field; otherwise nothing is stored and
+results carry no pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline.register import (
+    Outline,
+    Pose,
+    describe_outline,
+    estimate_pose,
+    match_outline,
+    move_image,
+    outline_residual,
+)
+
+__all__ = ["MOVED_KEYS", "Registration", "TeachLot", "register"]
+
+#: Taught images that are moved with the part.
+MOVED_KEYS = ("score_mean", "score_std", "score_max")
+#: An outline may differ from the taught ones by this many samples of its diameter
+#: (the outline of a sampled part jitters by about one sample with its sub-sample place).
+_SAMPLES_TOLERANCE = 1.5
+
+
+def _pitch(x_mm: np.ndarray, y_mm: np.ndarray) -> tuple[float, float]:
+    dx = float(np.mean(np.diff(x_mm))) if np.size(x_mm) > 1 else 1.0
+    dy = float(np.mean(np.diff(y_mm))) if np.size(y_mm) > 1 else 1.0
+    return dx, dy
+
+
+def _registrable(recipe: Any) -> bool:
+    spec = getattr(recipe, "registration", None)
+    masks = getattr(recipe, "masks", None)
+    return (spec is None or spec.enabled) and masks is not None and masks.object_only \
+        and masks.part == "auto"
+
+
+class TeachLot:
+    """Per-pixel mean, σ and maximum of good parts' scores in the reference frame.
+
+    Feed every good part's :class:`~station.methods.base.Processed` to :meth:`add`, then
+    take :meth:`taught`. Without a usable outline (none found, a given outline, or one
+    reaching the field's border) the scores are accumulated where they lie, unmoved, and
+    no registration model is stored.
+    """
+
+    def __init__(self, recipe: Any) -> None:
+        self.register = _registrable(recipe)
+        self.reference: Outline | None = None
+        self.reference_mask: np.ndarray | None = None
+        self.poses: list[Pose] = []
+        self.outlines: list[Outline] = []
+        self.masks: list[np.ndarray] = []
+        self.n = 0
+        self._mean: np.ndarray | None = None
+        self._m2: np.ndarray | None = None
+        self._max: np.ndarray | None = None
+
+    def add(self, processed: Any) -> Pose | None:
+        """Accumulate one good part; returns its pose (None when not registered)."""
+        score = np.asarray(processed.score, np.float64)
+        mask = np.asarray(processed.mask, bool)
+        pose = None
+        if self.register:
+            if not mask.any() or mask.all():
+                self.register = False
+            else:
+                outline = describe_outline(mask)
+                if outline.touches_border:
+                    # The taught parts must lie wholly in the field: the reference outline
+                    # and the lot's spread are measured on whole outlines.
+                    self.register = False
+                else:
+                    if self.reference is None:
+                        self.reference, self.reference_mask = outline, mask.copy()
+                    pose = estimate_pose(self.reference, outline)
+                    self.outlines.append(outline)
+                    self.masks.append(mask.copy())
+                    self.poses.append(pose)
+        if pose is not None:
+            score = move_image(score, pose, to_reference=True).astype(np.float64)
+        if self._mean is None:
+            self._mean, self._m2 = np.zeros_like(score), np.zeros_like(score)
+            self._max = np.full_like(score, -np.inf)
+        elif score.shape != self._mean.shape:
+            raise ValueError(f"good part {self.n + 1} gave a {score.shape} image, earlier ones "
+                             f"{self._mean.shape}")
+        self.n += 1
+        delta = score - self._mean  # Welford: a numerically stable running variance
+        self._mean += delta / self.n
+        self._m2 += delta * (score - self._mean)
+        np.maximum(self._max, score, out=self._max)
+        return pose
+
+    def taught(self) -> dict[str, np.ndarray]:
+        """``score_mean``, ``score_std``, ``score_max``, ``score_count`` and, when the lot
+        was registered, the reference outline and the lot's spread (``reg_*``)."""
+        if self.n < 2 or self._mean is None:
+            raise ValueError(f"a variation model needs at least 2 good parts, got {self.n}")
+        out = {"score_mean": self._mean.astype(np.float32),
+               "score_std": np.sqrt(self._m2 / (self.n - 1)).astype(np.float32),
+               "score_max": self._max.astype(np.float32),
+               "score_count": np.asarray(self.n)}
+        if self.register and self.reference is not None and len(self.outlines) == self.n:
+            residuals = [outline_residual(self.reference_mask, m, p)
+                         for m, p in zip(self.masks, self.poses, strict=True)]
+            out.update(
+                reg_outline=self.reference.to_array(),
+                reg_mask=self.reference_mask.astype(np.uint8),
+                reg_lot=np.array([[o.diameter_px, o.area_px, r]
+                                  for o, r in zip(self.outlines, residuals, strict=True)],
+                                 np.float64),
+            )
+        return out
+
+
+@dataclass
+class Registration:
+    """The outcome of registering one part.
+
+    Attributes
+    ----------
+    pose : Pose
+    pose_dict : dict
+        ``{"shift_mm": [x, y], "rotation_deg": r}`` (the result's ``pose``).
+    reason : str or None
+        Why the part cannot be judged ("misplaced: ...", "wrong part type: ..."), or None.
+    taught : dict
+        The taught images moved to the part (other entries as taught).
+    """
+
+    pose: Pose
+    pose_dict: dict[str, Any]
+    reason: str | None
+    taught: dict[str, Any]
+
+
+def _spread(values: np.ndarray, k: float, floor: float) -> tuple[float, float]:
+    mean = float(np.mean(values))
+    sd = float(np.std(values, ddof=1)) if values.size > 1 else 0.0
+    return mean, max(k * sd, floor)
+
+
+def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registration | None:
+    """Register ``processed`` (its part mask) against the taught reference.
+
+    Returns
+    -------
+    Registration, or None when the recipe has no registration model (nothing taught,
+    registration disabled, or the outline is given by the recipe) or no part was found.
+    """
+    ref_arr = taught.get("reg_outline")
+    if ref_arr is None or not _registrable(recipe):
+        return None
+    mask = np.asarray(processed.mask, bool)
+    if not mask.any():
+        return None
+    spec = recipe.registration
+    reference = Outline.from_array(ref_arr)
+    part = describe_outline(mask)
+    pose = estimate_pose(reference, part)
+    if part.touches_border:
+        pose = match_outline(taught["reg_mask"], mask, pose)
+    dx, dy = _pitch(processed.x_mm, processed.y_mm)
+    pose_dict = pose.to_dict((dx, dy))
+    sx, sy = pose_dict["shift_mm"]
+    shift = math.hypot(sx, sy)
+    rot = abs(pose_dict["rotation_deg"])
+    pitch = math.sqrt(dx * dy)
+    reason = None
+    if shift > spec.capture_mm:
+        reason = (f"misplaced: shifted {shift:.2f} mm ({sx:+.2f}, {sy:+.2f}) from the taught "
+                  f"position, capture range {spec.capture_mm:g} mm")
+    elif rot > spec.capture_deg:
+        reason = (f"misplaced: rotated {rot:.1f}° from the taught position, capture range "
+                  f"{spec.capture_deg:g}°")
+    lot = np.asarray(taught.get("reg_lot", np.zeros((0, 3))), np.float64).reshape(-1, 3)
+    if reason is None and lot.shape[0]:
+        d_mean, d_tol = _spread(lot[:, 0], spec.spread_k, _SAMPLES_TOLERANCE)
+        a_mean, a_tol = _spread(lot[:, 1], spec.spread_k,
+                                math.pi * d_mean * _SAMPLES_TOLERANCE / 2)
+        # A part the field's border cuts is seen smaller: only the outline's overlap with
+        # the reference (moved and cut alike) can tell its type.
+        whole = not part.touches_border
+        if whole and abs(part.diameter_px - d_mean) > d_tol:
+            reason = (f"wrong part type: outline diameter {part.diameter_px * pitch:.2f} mm, "
+                      f"taught {d_mean * pitch:.2f} ± {d_tol * pitch:.2f} mm")
+        elif whole and abs(part.area_px - a_mean) > a_tol:
+            reason = (f"wrong part type: outline area {part.area_px * dx * dy:.1f} mm², "
+                      f"taught {a_mean * dx * dy:.1f} ± {a_tol * dx * dy:.1f} mm²")
+        else:
+            residual = outline_residual(taught["reg_mask"], mask, pose)
+            # A ring one sample wide round an outline of diameter d is ≈ 4/d of its area.
+            limit = max(2.0 * float(lot[:, 2].max()), 4.0 / max(d_mean, 1.0))
+            if residual > limit:
+                reason = (f"wrong part type: the outline differs from the taught one after "
+                          f"registration ({residual:.1%} of it, taught up to {limit:.1%})")
+    moved = dict(taught)
+    if reason is None and not pose.is_identity():
+        for key in MOVED_KEYS:
+            if key in taught:
+                moved[key] = move_image(taught[key], pose)
+    return Registration(pose, pose_dict, reason, moved)

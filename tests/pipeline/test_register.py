@@ -1,0 +1,91 @@
+"""Registration (:mod:`pipeline.register`): pose from the outline, nearest-sample moves,
+overlap matching for a part the field cuts, and the outline residual."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.register import (
+    Outline,
+    Pose,
+    describe_outline,
+    estimate_pose,
+    match_outline,
+    move_image,
+    move_mask,
+    outline_residual,
+    reference_coordinates,
+)
+
+
+def _ellipse(h, w, cy, cx, a, b, angle_deg=0.0):
+    yy, xx = np.mgrid[:h, :w].astype(np.float64)
+    t = math.radians(angle_deg)
+    u = (xx - cx) * math.cos(t) + (yy - cy) * math.sin(t)
+    v = -(xx - cx) * math.sin(t) + (yy - cy) * math.cos(t)
+    return (u / a) ** 2 + (v / b) ** 2 <= 1.0
+
+
+def test_pose_of_a_shifted_disc_and_a_rotated_ellipse():
+    ref = describe_outline(_ellipse(64, 64, 31.5, 31.5, 20, 20))
+    cur = describe_outline(_ellipse(64, 64, 34.5, 28.5, 20, 20))
+    pose = estimate_pose(ref, cur)
+    assert pose.shift_px == pytest.approx((3.0, -3.0), abs=0.05)
+    assert pose.rotation_rad == 0.0  # a disc's rotation is invisible: reported as none
+    assert ref.anisotropy < 0.01 and not ref.touches_border
+    ref = describe_outline(_ellipse(80, 80, 40, 40, 30, 15))
+    cur = describe_outline(_ellipse(80, 80, 42, 39, 30, 15, angle_deg=7.0))
+    pose = estimate_pose(ref, cur)
+    assert math.degrees(pose.rotation_rad) == pytest.approx(7.0, abs=0.3)
+    assert pose.to_dict((0.5, 0.25)) == {
+        "shift_mm": [pytest.approx(-0.5, abs=0.02), pytest.approx(0.5, abs=0.01)],
+        "rotation_deg": pytest.approx(7.0, abs=0.3)}
+    assert Outline.from_array(ref.to_array()) == ref
+    with pytest.raises(ValueError, match="empty"):
+        describe_outline(np.zeros((4, 4), bool))
+
+
+def test_nearest_sample_moves_keep_one_sample_rings_intact():
+    """A one-sample-wide ring keeps its peak value when moved (bilinear would halve it)."""
+    yy, xx = np.mgrid[:48, :48]
+    ring = (np.abs(np.hypot(yy - 23.5, xx - 23.5) - 12) < 0.5).astype(np.float32) * 10
+    pose = Pose((2.4, -3.6), 0.0, (23.5, 23.5))
+    moved = move_image(ring, pose)
+    assert set(np.unique(moved)) <= {0.0, 10.0}
+    assert np.array_equal(moved[2:, :44], ring[:46, 4:])  # rounded to (2, -4) samples
+    back = move_image(moved, pose, to_reference=True)
+    assert np.array_equal(back[2:46, 4:44], ring[2:46, 4:44])
+    rot = move_image(ring, Pose((0.0, 0.0), math.radians(10), (23.5, 23.5)))
+    assert set(np.unique(rot)) <= {0.0, 10.0} and rot.max() == 10.0
+    m = move_mask(ring > 0, pose)
+    assert m.dtype == bool and m.sum() <= (ring > 0).sum()
+
+
+def test_design_features_follow_the_part_exactly():
+    x = np.arange(40) * 0.5
+    y = np.arange(30) * 0.5
+    pose = Pose((4.0, 6.0), 0.0, (15.0, 20.0))  # 2 mm down, 3 mm right
+    xx, yy = reference_coordinates(x, y, pose)
+    assert xx[10, 26] == pytest.approx(x[20]) and yy[10, 26] == pytest.approx(y[6])
+    rot = Pose((0.0, 0.0), math.pi / 2, (15.0, 20.0))
+    xx, yy = reference_coordinates(x, y, rot)
+    # 5 samples right of the centre after a quarter turn (counter-clockwise in x, y)
+    # came from 5 samples above it
+    assert (xx[15, 25], yy[15, 25]) == (pytest.approx(x[20]), pytest.approx(y[10]))
+
+
+def test_a_part_cut_by_the_field_is_matched_by_overlap():
+    ref_mask = _ellipse(64, 64, 31.5, 31.5, 29, 29)
+    cur_mask = _ellipse(64, 64, 31.5, 41.5, 29, 29)  # 10 samples right: cut by the border
+    ref, cur = describe_outline(ref_mask), describe_outline(cur_mask)
+    assert cur.touches_border
+    rough = estimate_pose(ref, cur)
+    assert rough.shift_px[1] < 9.0  # the centre of what is seen lags
+    pose = match_outline(ref_mask, cur_mask, rough)
+    assert pose.shift_px == (0.0, 10.0)
+    assert outline_residual(ref_mask, cur_mask, pose) == 0.0
+    assert outline_residual(ref_mask, _ellipse(64, 64, 31.5, 31.5, 20, 20), Pose(
+        centre_px=ref.centre_px)) > 0.3
