@@ -43,7 +43,8 @@ def _evaluation(what: str) -> Callable[[list[str]], int]:
     return run
 
 
-BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"))
+BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"),
+                      limit=_evaluation("limit"))
 
 
 def _progress(text: str) -> None:

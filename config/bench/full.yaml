@@ -78,7 +78,9 @@ variants:
   # The same CMD score judged by the station's other threshold strategies: taught per-pixel
   # mean + 8σ (follows the nominal structure, so it moves with nothing) and the part's own
   # median + 8·MAD (the recipe default).
-  - {label: "CMD k·σ per pixel", method: cmd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}, families: [lens]}
+  - {label: "CMD k·σ per pixel", method: cmd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}, families: [lens, gob, headlamp]}
+  # The registered variation model on the EMD score (registration: station.registration).
+  - {label: "EMD k·σ per pixel", method: emd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}, families: [lens, gob, headlamp]}
   - {label: "CMD k·MAD", method: cmd, threshold: {strategy: mad, k: 8}, families: [lens]}
   - {label: "EMD", method: emd, families: [lens, gob, headlamp, door]}
   - {label: "EMD 3×3", method: emd, acquisition: {angular: [3, 3]}, families: [lens]}
@@ -90,7 +92,7 @@ variants:
   - {label: "inverse LF", method: inverse-lf, families: [lens]}
   - {label: "ScatterCount", method: ltm-count, families: [lens, bubbles]}
   - {label: "ScatterWidth", method: ltm-width, families: [lens, bubbles]}
-stability_variants: ["CMD", "CMD k·σ per pixel", "EMD", "Euclidean", "PSD", "bright field", "inverse LF"]
+stability_variants: ["CMD", "CMD k·σ per pixel", "EMD", "EMD k·σ per pixel", "Euclidean", "PSD", "bright field", "inverse LF"]
 sweeps:
   - {parameter: shift_x_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 0.5, 1.0, 2.0, 4.0], lot_parts: 8}
   - {parameter: shift_z_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 1.0, 2.0, 4.0], lot_parts: 8}

@@ -44,7 +44,9 @@ families:
     good_changes: {defects: []}
     teach_parts: 3
     lot_parts: 4
-    scanner: {spatial: [64, 48]}
+    # The scene's native sampling (1/3 mm): at 0.5 mm the 0.25–0.3 mm particles are
+    # sub-sample (measured: CMD median CNR 2.5 at 64×48, 15.7 at 96×72).
+    scanner: {spatial: [96, 72]}
     parts: [{scene: gob-particles}]
   - name: headlamp
     good: headlamp-features

@@ -4,10 +4,12 @@
 
     station bench accuracy  [--suite quick|full|PATH] [--out DIR] [--acquire direct|devices] [-q]
     station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
+    station bench limit     [--full] [--out DIR] [-q]
 
 Outputs go to ``bench/out/`` by default: ``accuracy.json``, ``accuracy.md`` (with the
 thesis's tables side by side), ``accuracy_speed.png`` (one per family),
-``roc.png``; ``stability.json``, ``stability.md``, ``stability.png``. Progress goes
+``roc.png``; ``stability.json``, ``stability.md``, ``stability.png``;
+``detection_limit.json``, ``detection_limit.md``, ``detection_limit.png``. Progress goes
 to stderr, the Markdown report to stdout.
 """
 
@@ -23,7 +25,7 @@ from station.evaluation.runner import run_accuracy, stderr_progress
 from station.evaluation.stability import run_stability
 from station.evaluation.suite import load_suite
 
-__all__ = ["DEFAULT_OUT", "accuracy", "main", "stability"]
+__all__ = ["DEFAULT_OUT", "accuracy", "detection_limit", "main", "stability"]
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "bench" / "out"
 
@@ -62,10 +64,29 @@ def stability(suite_name: str, out: Path, *, acquire: str = "direct",
     return stab, md
 
 
+def detection_limit(suite_name: str, out: Path, *, acquire: str = "direct",
+                    quiet: bool = False) -> tuple[dict[str, Any], str]:
+    """The detection-limit sweep (reduced; ``full`` suite: the full plan); write its files
+    under ``out``; return (result, markdown)."""
+    from station.evaluation import detection_limit as dl
+
+    if acquire != "direct":
+        raise ValueError("the detection-limit sweep runs direct acquisitions only")
+    out.mkdir(parents=True, exist_ok=True)
+    progress = (lambda text: None) if quiet else stderr_progress("limit")
+    full = suite_name == "full"
+    res = dl.run_detection_limit("full" if full else suite_name, full=full, progress=progress)
+    report.write_json(out / "detection_limit.json", res)
+    md = "### Detection limit against cycle time\n\n" + dl.markdown(res)
+    (out / "detection_limit.md").write_text(md)
+    dl.chart(res, out / "detection_limit.png")
+    return res, md
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="station bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["accuracy", "stability"])
+    p.add_argument("what", choices=["accuracy", "stability", "limit"])
     p.add_argument("--suite", default="quick", help="suite name in config/bench or a path")
     p.add_argument("--full", action="store_true", help="shorthand for --suite full")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default {DEFAULT_OUT}")
@@ -76,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     suite = "full" if args.full else args.suite
     try:
-        run = accuracy if args.what == "accuracy" else stability
+        run = {"accuracy": accuracy, "stability": stability,
+               "limit": detection_limit}[args.what]
         _, md = run(suite, args.out, acquire=args.acquire, quiet=args.quiet)
     except ValueError as exc:
         print(f"station bench {args.what}: {exc}", file=sys.stderr)
