@@ -26,8 +26,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["Outline", "Pose", "describe_outline", "estimate_pose", "match_outline",
-           "move_image", "move_mask", "outline_residual", "reference_coordinates"]
+__all__ = ["Outline", "Pose", "border_band", "describe_outline", "estimate_pose",
+           "match_outline", "move_image", "move_mask", "outline_residual",
+           "reference_coordinates"]
 
 #: Below this anisotropy ((λ₁ − λ₂)/(λ₁ + λ₂) of the outline's second moments) the
 #: principal axis is not defined well enough to measure a rotation: a disc's is noise.
@@ -216,6 +217,16 @@ def match_outline(reference_mask, mask, pose: Pose, *, max_steps: int = 64) -> P
     return Pose((float(best[0]), float(best[1])), pose.rotation_rad, pose.centre_px)
 
 
+def border_band(shape: tuple[int, int], width_px: int) -> np.ndarray:
+    """The samples within ``width_px`` of the field's border; bool (H, W)."""
+    h, w = shape
+    band = np.zeros((h, w), bool)
+    if width_px > 0:
+        band[:width_px] = band[-width_px:] = True
+        band[:, :width_px] = band[:, -width_px:] = True
+    return band
+
+
 def _inverse_map(pose: Pose) -> np.ndarray:
     """2×3 affine matrix (x = column, y = row) from current to reference coordinates."""
     c, s = math.cos(pose.rotation_rad), math.sin(pose.rotation_rad)
@@ -325,7 +336,7 @@ def reference_coordinates(x_mm: np.ndarray, y_mm: np.ndarray, pose: Pose,
     return x[0] + rc * dx, y[0] + rr * dy
 
 
-def outline_residual(reference_mask, part_mask, pose: Pose) -> float:
+def outline_residual(reference_mask, part_mask, pose: Pose, *, ignore=None) -> float:
     """1 − IoU of the reference outline moved by ``pose`` and the part's outline: 0 for
     the same shape in the same place, 1 for no overlap.
 
@@ -333,6 +344,9 @@ def outline_residual(reference_mask, part_mask, pose: Pose) -> float:
     ----------
     reference_mask, part_mask : array_like of bool, shape (H, W)
     pose : Pose
+    ignore : array_like of bool, shape (H, W), optional
+        Samples left out of both (e.g. a band along the field's border, where the data
+        cannot tell the part's outline).
 
     Returns
     -------
@@ -342,5 +356,8 @@ def outline_residual(reference_mask, part_mask, pose: Pose) -> float:
     cur = _bool_mask(part_mask, "part_mask")
     if ref.shape != cur.shape:
         raise ValueError(f"reference_mask {ref.shape} and part_mask {cur.shape} differ")
+    if ignore is not None:
+        keep = ~_bool_mask(ignore, "ignore")
+        ref, cur = ref & keep, cur & keep
     union = int((ref | cur).sum())
     return 1.0 - int((ref & cur).sum()) / union if union else 0.0

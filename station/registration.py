@@ -21,10 +21,12 @@ cannot be registered is NOK with a reason in words instead of a list of defects:
   differs from the taught one by more than twice the lot's largest residual (and more
   than a ring one sample wide).
 
-A part the field's border cuts is registered by the overlap of its outline with the
-reference outline moved and cut alike (:func:`pipeline.register.match_outline`) — the
-centre of what is seen is biased — and judged where it is seen; its type is told by that
-overlap alone (its diameter and area are those of the cut outline).
+A part near the field's border, which may cut it, is registered by the overlap of its
+outline with the reference outline moved and cut alike
+(:func:`pipeline.register.match_outline`) — the centre of what is seen is biased — and
+judged where it is seen; its type is told by that overlap away from the border alone
+(its diameter and area are those of the cut outline, and the judged outline recedes from
+the field's edge where the edge cuts the part).
 
 Registration applies where the method finds the part's outline (``masks.part: auto``)
 and the taught outlines lie wholly inside the field; otherwise nothing is stored and
@@ -42,10 +44,12 @@ import numpy as np
 from pipeline.register import (
     Outline,
     Pose,
+    border_band,
     describe_outline,
     estimate_pose,
     match_outline,
     move_image,
+    move_mask,
     outline_residual,
 )
 
@@ -56,6 +60,12 @@ MOVED_KEYS = ("score_mean", "score_std", "score_max")
 #: An outline may differ from the taught ones by this many samples of its diameter
 #: (the outline of a sampled part jitters by about one sample with its sub-sample place).
 _SAMPLES_TOLERANCE = 1.5
+#: A part whose outline comes this close to the field's border (samples) may be cut by
+#: it: where the field's edge cuts a part, the judged outline recedes from the edge (a
+#: sample is judged only where its whole beam and its gradient neighbours lie on the part,
+#: pipeline.part.beam_inside: one pitch, a beam and one sample), so such a part is told by
+#: the overlap of its outline away from the border, not by its diameter or area.
+_EDGE_PX = 3
 
 
 def _pitch(x_mm: np.ndarray, y_mm: np.ndarray) -> tuple[float, float]:
@@ -171,6 +181,11 @@ class Registration:
     taught: dict[str, Any]
 
 
+def _band_grown(band: np.ndarray) -> np.ndarray:
+    """The border band grown by the judged outline's recession (``_EDGE_PX`` more)."""
+    return border_band(band.shape, 2 * _EDGE_PX)
+
+
 def _spread(values: np.ndarray, k: float, floor: float) -> tuple[float, float]:
     mean = float(np.mean(values))
     sd = float(np.std(values, ddof=1)) if values.size > 1 else 0.0
@@ -194,9 +209,16 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
     spec = recipe.registration
     reference = Outline.from_array(ref_arr)
     part = describe_outline(mask)
+    ref_mask = np.asarray(taught["reg_mask"]).astype(bool)
+    band = border_band(mask.shape, _EDGE_PX)
     pose = estimate_pose(reference, part)
-    if part.touches_border:
-        pose = match_outline(taught["reg_mask"], mask, pose)
+    near_edge = bool((mask & band).any())
+    if near_edge or bool((move_mask(ref_mask, pose) & band).any()):
+        # The centre of what is seen is biased by the cut: match like with like.
+        pose = match_outline(ref_mask, mask, pose)
+        moved_ref = move_mask(ref_mask, pose)
+        near_edge = near_edge or bool((moved_ref & band).any()) \
+            or int(moved_ref.sum()) < int(ref_mask.sum())
     dx, dy = _pitch(processed.x_mm, processed.y_mm)
     pose_dict = pose.to_dict((dx, dy))
     sx, sy = pose_dict["shift_mm"]
@@ -215,9 +237,9 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
         d_mean, d_tol = _spread(lot[:, 0], spec.spread_k, _SAMPLES_TOLERANCE)
         a_mean, a_tol = _spread(lot[:, 1], spec.spread_k,
                                 math.pi * d_mean * _SAMPLES_TOLERANCE / 2)
-        # A part the field's border cuts is seen smaller: only the outline's overlap with
-        # the reference (moved and cut alike) can tell its type.
-        whole = not part.touches_border
+        # A part the field's border may cut is seen smaller: only the outline's overlap
+        # with the reference away from the border can tell its type.
+        whole = not near_edge
         if whole and abs(part.diameter_px - d_mean) > d_tol:
             reason = (f"wrong part type: outline diameter {part.diameter_px * pitch:.2f} mm, "
                       f"taught {d_mean * pitch:.2f} ± {d_tol * pitch:.2f} mm")
@@ -225,7 +247,8 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
             reason = (f"wrong part type: outline area {part.area_px * dx * dy:.1f} mm², "
                       f"taught {a_mean * dx * dy:.1f} ± {a_tol * dx * dy:.1f} mm²")
         else:
-            residual = outline_residual(taught["reg_mask"], mask, pose)
+            residual = outline_residual(ref_mask, mask, pose,
+                                        ignore=_band_grown(band) if near_edge else None)
             # A ring one sample wide round an outline of diameter d is ≈ 4/d of its area.
             limit = max(2.0 * float(lot[:, 2].max()), 4.0 / max(d_mean, 1.0))
             if residual > limit:

@@ -40,11 +40,13 @@ _CENTER_MM = (-3.0, 2.5, 0.0)
 
 
 def plan(suite: Suite, *, full: bool = False, family: str = "lens",
-         variants: tuple[str, ...] = ("CMD", "CMD 3×3", "EMD", "PSD")) -> list[dict[str, Any]]:
+         variants: tuple[str, ...] = ("CMD", "CMD k·σ per pixel", "CMD 3×3", "EMD",
+                                      "EMD k·σ per pixel", "PSD")) -> list[dict[str, Any]]:
     """The work units of the sweep (JSON-ready dicts), one per variant and knob value.
 
-    Reduced (default): spatial sampling 48² and 64², radii 0.4–0.05 mm, bubble and
-    opaque absorber, 8 lot parts. Full: sampling 48², 64², 96², radii 0.5–0.05 mm in
+    The suite's thresholds (taught maximum, and the registered variation model of the
+    k·σ variants). Reduced (default): spatial sampling 48² and 64², radii 0.4–0.05 mm,
+    bubble and opaque absorber, 8 lot parts. Full: sampling 48², 64², 96², radii 0.5–0.05 mm in
     six steps, 24 lot parts.
     """
     labels = {v.label for v in suite.variants}
@@ -213,13 +215,17 @@ def chart(res: dict[str, Any], path: Path, *, dpi: int = 100) -> Path:
                             color=f"C{i}", linestyle="none")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("cycle time: modelled scan + measured processing [s] (log)")
-        ax.set_ylabel(f"smallest {kind} found at 100 % recall, 0 false rejects [mm radius]")
-        ax.set_title(kind)
+        radii = sorted({r for u in units for r in u["radii_mm"]})
+        ax.set_yticks(radii)
+        ax.set_yticklabels([f"{r:g}" for r in radii])
+        ax.minorticks_off()
+        ax.set_xlabel("cycle time: modelled scan + processing [s] (log)")
+        ax.set_ylabel("smallest radius found [mm]")
+        ax.set_title(f"{kind}: 100 % recall, 0 false rejects")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Detection limit against cycle time (× : no limit — missed at every radius "
-                 "or false rejects)", fontsize=10)
+    fig.suptitle("Detection limit against cycle time (labels: sampling; ×: no limit)",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

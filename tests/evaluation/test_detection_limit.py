@@ -15,10 +15,11 @@ from station.evaluation.suite import load_suite
 def test_plan_is_json_ready_work_units():
     suite = load_suite("quick")
     units = dl.plan(suite)
-    assert len(units) == 4 * 2 and json.loads(json.dumps(units)) == units
-    assert {u["variant"] for u in units} == {"CMD", "CMD 3×3", "EMD", "PSD"}
+    assert len(units) == 6 * 2 and json.loads(json.dumps(units)) == units
+    assert {u["variant"] for u in units} == {"CMD", "CMD k·σ per pixel", "CMD 3×3", "EMD",
+                                            "EMD k·σ per pixel", "PSD"}
     assert all(u["lot_parts"] == 8 and u["radii_mm"][0] == 0.4 for u in units)
-    assert len(dl.plan(suite, full=True)) == 12
+    assert len(dl.plan(suite, full=True)) == 18
     with pytest.raises(ValueError, match="not in suite"):
         dl.plan(suite, variants=("nope",))
 

@@ -99,6 +99,24 @@ def test_wrong_part_type_and_misplaced_parts_are_named():
     assert decide(_part(radius=14.0, seed=7), off, _teach(off)).pose is None
 
 
+def test_a_part_the_field_cuts_is_registered_and_judged_where_seen():
+    recipe = _recipe()
+    taught = _teach(recipe)
+    cut = _part((0, 8), seed=3)  # the disc reaches 2.5 samples past the field's edge
+    inner = np.zeros((N, N), bool)
+    inner[3:-3, 3:-3] = True  # the judged outline recedes from the cut edge
+    cut.mask &= inner
+    d = decide(cut, recipe, taught)
+    assert d.verdict == "OK", d.reason
+    assert d.pose["shift_mm"][0] == pytest.approx(4.0, abs=0.3)
+    small = _part((0, 8), radius=14.0, seed=3)
+    small.mask &= inner
+    d = decide(small, recipe, taught)
+    # Near the edge only the overlap can tell: the small part slides the match outwards.
+    assert d.verdict == "NOK" and d.defects == []
+    assert d.reason.startswith(("wrong part type", "misplaced")), d.reason
+
+
 def test_registration_recipe_keys_are_bounded():
     with pytest.raises(ValueError, match="capture_mm"):
         _recipe(registration={"capture_mm": -1})
