@@ -250,8 +250,8 @@ def beam_inside(
         # it compares holds a cut beam: its own support must lie wholly on the part.
         cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
         pad = 0 if border.all() else 1
-        grown = np.pad(inside, pad, constant_values=False).astype(np.uint8)
-        grown = cv2.erode(grown, cross, iterations=int(reach_px), borderValue=1)
+        padded = np.pad(inside, pad, constant_values=False).astype(np.uint8)
+        grown = cv2.erode(padded, cross, iterations=int(reach_px), borderValue=1)
         inside = grown[pad:grown.shape[0] - pad, pad:grown.shape[1] - pad].astype(bool)
     return inside
 

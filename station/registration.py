@@ -125,29 +125,31 @@ class TeachLot:
                     self.poses.append(pose)
         if pose is not None:
             score = move_image(score, pose, to_reference=True).astype(np.float64)
-        if self._mean is None:
+        if self._mean is None or self._m2 is None or self._max is None:
             self._mean, self._m2 = np.zeros_like(score), np.zeros_like(score)
             self._max = np.full_like(score, -np.inf)
         elif score.shape != self._mean.shape:
             raise ValueError(f"good part {self.n + 1} gave a {score.shape} image, earlier ones "
                              f"{self._mean.shape}")
+        mean, m2 = self._mean, self._m2
         self.n += 1
-        delta = score - self._mean  # Welford: a numerically stable running variance
-        self._mean += delta / self.n
-        self._m2 += delta * (score - self._mean)
+        delta = score - mean  # Welford: a numerically stable running variance
+        mean += delta / self.n
+        m2 += delta * (score - mean)
         np.maximum(self._max, score, out=self._max)
         return pose
 
     def taught(self) -> dict[str, np.ndarray]:
         """``score_mean``, ``score_std``, ``score_max``, ``score_count`` and, when the lot
         was registered, the reference outline and the lot's spread (``reg_*``)."""
-        if self.n < 2 or self._mean is None:
+        if self.n < 2 or self._mean is None or self._m2 is None or self._max is None:
             raise ValueError(f"a variation model needs at least 2 good parts, got {self.n}")
         out = {"score_mean": self._mean.astype(np.float32),
                "score_std": np.sqrt(self._m2 / (self.n - 1)).astype(np.float32),
                "score_max": self._max.astype(np.float32),
                "score_count": np.asarray(self.n)}
-        if self.register and self.reference is not None and len(self.outlines) == self.n:
+        if (self.register and self.reference is not None and self.reference_mask is not None
+                and len(self.outlines) == self.n):
             residuals = [outline_residual(self.reference_mask, m, p)
                          for m, p in zip(self.masks, self.poses, strict=True)]
             out.update(

@@ -211,14 +211,14 @@ async def scenes(station: StationDep, caller: Operator) -> dict:
     """The simulator's scenes (``config/scenes/*.yaml``) with their content, so the page can
     send one back inline with another pose (``PUT /api/v1/sim/part``). Empty in hardware
     mode."""
-    if station.bench is None:
+    if station.fixture.describe() is None:  # a line: no simulated scenes to offer
         return {"items": [], "mode": station.settings.mode}
     return {"items": await asyncio.to_thread(_read_scenes, Path(station.settings.scenes_dir)),
             "mode": station.settings.mode}
 
 
 def _read_scenes(folder: Path) -> list[dict[str, Any]]:
-    out = []
+    out: list[dict[str, Any]] = []
     for path in sorted(folder.glob("*.yaml")):
         try:
             body = yaml.safe_load(path.read_text()) or {}
@@ -242,7 +242,7 @@ async def charts(caller: Operator) -> dict:
         if folder.is_dir():
             for p in folder.rglob("*.png"):
                 found[p.relative_to(folder).as_posix()] = p
-    items = sorted(
+    items: list[dict[str, Any]] = sorted(
         ({"name": name, "title": _title(name), "bytes": p.stat().st_size,
           "modified": p.stat().st_mtime, "url": f"/api/v1/dashboard/charts/{name}"}
          for name, p in found.items()),
