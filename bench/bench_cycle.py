@@ -51,9 +51,11 @@ def _recipe(rid: str, method: str, **acq) -> dict:
         "id": rid, "method": method,
         "acquisition": {"spatial": list(SIZE), "field_mm": [42, 32], "angular": [3, 3],
                         "max_angle_deg": 15, "rays_per_beam": 4, "timeout_s": 600, **acq},
-        # A fixed threshold: no teaching needed to time the cycle.
+        # A fixed threshold: no teaching needed to time the cycle. The cover fills the
+        # field, so the recipe gives the outline (masks.part: field) instead of finding it
+        # per part (the part finder alone takes seconds at this size; docs/benchmarks.md).
         "threshold": {"strategy": "fixed", "value": 1.0},
-        "masks": {"object_only": False}, "tolerance": "1/3×0.4",
+        "masks": {"object_only": False, "part": "field"}, "tolerance": "1/3×0.4",
     }
 
 
@@ -100,10 +102,26 @@ async def _stored(c: httpx.AsyncClient, job_id: str, poll_s: float = 0.02) -> di
         await asyncio.sleep(poll_s)
 
 
-async def _one(c: httpx.AsyncClient, rid: str, part: str) -> tuple[float, dict]:
+def _cpu_s(pid: int | None) -> float:
+    """CPU seconds (user + system, all threads) a process has used so far."""
+    if pid is None:
+        return 0.0
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+_CHILD: list[int | None] = [None]  # pid of the simulator process, when there is one
+
+
+async def _one(c: httpx.AsyncClient, rid: str, part: str) -> tuple[float, dict, float, float]:
+    """Trigger → stored wall time, stage timings, daemon and simulator-process CPU s."""
+    cpu0, child0 = time.process_time(), _cpu_s(_CHILD[0])
     t0 = time.perf_counter()
     body = await _stored(c, await _trigger(c, rid, part))
-    return time.perf_counter() - t0, body["content"]["timings_s"]
+    wall = time.perf_counter() - t0
+    return (wall, body["content"]["timings_s"], time.process_time() - cpu0,
+            _cpu_s(_CHILD[0]) - child0)
 
 
 async def _batch(c: httpx.AsyncClient, rid: str, n: int) -> float:
@@ -166,6 +184,7 @@ async def _run(quick: bool, process: bool) -> dict:
     res: dict = {"rows": {}, "load": os.getloadavg()}
     async with app.router.lifespan_context(app):
         station = app.state.station
+        _CHILD[0] = getattr(station.bench, "child_pid", None)
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
                                      base_url="http://station", timeout=900,
                                      headers={"Authorization": f"Bearer {TOKEN}"}) as c:
@@ -186,6 +205,8 @@ async def _run(quick: bool, process: bool) -> dict:
                     runs = [await _one(c, rid, f"{rid}-{i}") for i in range(timed)]
                     res["rows"][label] = runs
                 psd.data_format = "float32"
+                res["psd_latencies"] = list(poller.latencies)
+                poller.latencies.clear()
                 res["rows"]["CMD"] = [await _one(c, "hl-cmd", f"cmd-{i}")
                                       for i in range(timed)]
                 res["cmd_batch"] = (batch, await _batch(c, "hl-cmd", batch))
@@ -212,8 +233,9 @@ def _table(res: dict) -> str:
     out = [f"load average before {res['load'][0]:.1f} / after {res['load_after'][0]:.1f} "
            f"(1 min) on {os.cpu_count()} cores", "",
            "| row | trigger → stored s (median) | acquisition s | transfer s | processing s | "
-           "persistence s | target | thesis |",
-           "|---|---:|---:|---:|---:|---:|---|---|"]
+           "persistence s | daemon CPU s / part | simulator-process CPU s / part | target | "
+           "thesis |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     targets = {"PSD, LINE stream": "≤ 0.5 s", "PSD, Modbus float32": "≤ 3 s",
                "PSD, Modbus 16-bit": "≤ 3 s", "CMD": "—"}
     thesis = {"CMD": "2.6 s CMD processing (6.1.3.2)"}
@@ -223,20 +245,27 @@ def _table(res: dict) -> str:
         medians[label] = wall
         st = {k: statistics.median(r[1].get(k, 0.0) for r in runs)
               for k in ("acquisition", "transfer", "processing", "persistence")}
+        cpu = statistics.median(r[2] for r in runs)
+        child = statistics.median(r[3] for r in runs)
         out.append(f"| {label} | {wall:.3f} | {st['acquisition']:.3f} | {st['transfer']:.3f} | "
-                   f"{st['processing']:.3f} | {st['persistence']:.3f} | {targets[label]} | "
-                   f"{thesis.get(label, THESIS_PSD)} |")
+                   f"{st['processing']:.3f} | {st['persistence']:.3f} | {cpu:.2f} | "
+                   f"{child:.2f} | {targets[label]} | {thesis.get(label, THESIS_PSD)} |")
     n, wall = res["cmd_batch"]
     serial = 3600.0 / medians["CMD"]
     overlapped = n * 3600.0 / wall
-    lat = np.asarray(res["system_latencies"]) * 1000
     out += ["", "| throughput / latency | value | target |", "|---|---:|---|",
             f"| CMD serial parts/h (3600 / median trigger → stored) | {serial:.0f} | — |",
             f"| CMD overlapped parts/h ({n} parts posted back to back) | {overlapped:.0f} | — |",
-            f"| overlapped / serial | {overlapped / serial:.2f}× | ≥ 1.3× |",
-            f"| `GET /api/v1/system` p50 / p99 / max ms ({lat.size} requests) | "
-            f"{np.percentile(lat, 50):.1f} / {np.percentile(lat, 99):.1f} / {lat.max():.1f} "
-            "| p99 ≤ 50 ms |"]
+            f"| overlapped / serial | {overlapped / serial:.2f}× | ≥ 1.3× |"]
+    for what, key in (("during the CMD jobs", "system_latencies"),
+                      ("during the PSD jobs", "psd_latencies")):
+        if not res.get(key):
+            continue
+        lat = np.asarray(res[key]) * 1000
+        out.append(f"| `GET /api/v1/system` {what}: p50 / p99 / max ms ({lat.size} requests, "
+                   f"one every 50 ms when the loop serves them) "
+                   f"| {np.percentile(lat, 50):.1f} / {np.percentile(lat, 99):.1f} / "
+                   f"{lat.max():.1f} | p99 ≤ 50 ms |")
     if "modbus" not in res:
         return "\n".join(out)
     base = res["modbus"][0][1]
