@@ -259,7 +259,10 @@ class Soak:
         (w / "recipes").mkdir()
         for scene in (LENS, BUBBLE):
             (w / "scenes" / f"{scene['name']}.yaml").write_text(yaml.safe_dump(scene))
-        (w / "recipes" / "soak.yaml").write_text(yaml.safe_dump(RECIPE, allow_unicode=True))
+        recipe = {**RECIPE, "acquisition": {**RECIPE["acquisition"],
+                                            "spatial": [self.args.spatial] * 2,
+                                            "angular": [self.args.angular] * 2}}
+        (w / "recipes" / "soak.yaml").write_text(yaml.safe_dump(recipe, allow_unicode=True))
         cfg = {
             "mode": "simulator", "host": "127.0.0.1", "var_dir": str(w / "var"),
             "recipes_dir": str(w / "recipes"), "scenes_dir": str(w / "scenes"),
@@ -493,7 +496,8 @@ class Soak:
         rep = {
             "size": {"jobs": a.jobs, "cycles": a.cycles, "fault_rate": a.fault_rate,
                      "sim_process": a.sim_process,
-                     "seed": a.seed, "recipe": "cmd 32×32×3×3, k·MAD"},
+                     "seed": a.seed,
+                     "recipe": f"cmd {a.spatial}×{a.spatial}×{a.angular}×{a.angular}, k·MAD"},
             "wall_s": round(wall, 1),
             "accepted": len(jobs),
             "never_accepted": a.jobs - len(self.accepted),
@@ -562,6 +566,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fault-rate", type=float, default=0.02, help="scanner fault per scan")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--webhook-attempts", type=int, default=8)
+    p.add_argument("--spatial", type=int, default=32, help="beams per side of the recipe "
+                   "(bigger: more memory per job, so a per-job leak shows sooner)")
+    p.add_argument("--angular", type=int, default=3, help="detector bins per side")
     p.add_argument("--sim-process", action="store_true",
                    help="simulators in a child process (simulator.process); RSS counts both")
     p.add_argument("--warmup", type=float, default=0.3,
