@@ -333,3 +333,34 @@ async def test_webhook_summary_hides_credentials_below_admin(mock_settings):
                             headers={"Authorization": f"Bearer {op}"})).status_code == 403
         admin = (await c.get("/api/v1/webhooks")).json()["items"]
         assert "s3cret" in admin[0]["endpoint"]
+
+
+def test_events_before_the_store_wait_and_get_ids_above_the_previous_run(tmp_path):
+    from station.events import EventBus
+
+    store = Store(tmp_path).open()
+    _first, last = store.reserve_event_ids(1000)  # a previous run used ids up to `last`
+    bus = EventBus(wait_for_store=True)
+    assert bus.publish("StateChanged", new="Initialized") is None
+    q = bus.subscribe()
+    assert q.empty() and bus.history() == []
+    with pytest.raises(RuntimeError):
+        bus.allocate("ResultReady", job_id="x")
+    bus.use_store(store)
+    e = q.get_nowait()
+    assert e.type == "StateChanged" and e.id > last
+    assert bus.publish("Tick").id == e.id + 1
+    store.close()
+
+
+async def test_metrics_count_deliveries_without_credentials(mock_settings):
+    settings = mock_settings(webhooks=[_hook("https://user:pw@mes.example/hook?key=s3cret")])
+    async with mock_station(settings, http_transport=httpx.MockTransport(
+            lambda r: httpx.Response(204))) as c:
+        await c.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        await _run_job(c, "m1")
+        assert await c.station.webhooks[0].drain(10)
+        text = (await c.get("/metrics")).text
+    assert ('station_webhook_deliveries_total{endpoint="https://mes.example/hook",'
+            'result="delivered"} 1') in text
+    assert "s3cret" not in text and "pw@" not in text
