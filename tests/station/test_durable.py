@@ -364,3 +364,39 @@ async def test_metrics_count_deliveries_without_credentials(mock_settings):
     assert ('station_webhook_deliveries_total{endpoint="https://mes.example/hook",'
             'result="delivered"} 1') in text
     assert "s3cret" not in text and "pw@" not in text
+
+
+async def test_sse_last_event_id_resumes_over_http_after_a_restart(mock_settings):
+    """The real route over a socket (uvicorn, port 0): Last-Event-ID from before the restart
+    replays the ResultReady of the job the crash aborted."""
+    from station.app import create_app
+    from tests.station.conftest import FakeScanner
+    from tests.station.test_integration import _serve
+
+    settings = mock_settings()
+    async with mock_station(settings) as c:
+        await c.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        await _run_job(c, "h1")
+        last_id = c.station.events.history()[-1].id
+    _crash_with_job_in_flight(settings.var_dir, "crashed-h", "p-h")
+    server, task, base = await _serve(create_app(settings, devices={"scanner": FakeScanner()}))
+    got: dict = {}
+    try:
+        async with httpx.AsyncClient(base_url=base, timeout=10, headers={
+                "Authorization": f"Bearer {settings.admin_token}"}) as client:
+            async with client.stream("GET", "/api/v1/events",
+                                     params={"types": "ResultReady", "heartbeat_s": 0.5},
+                                     headers={"Last-Event-ID": str(last_id)}) as r:
+                assert r.status_code == 200
+                eid = None
+                async for line in r.aiter_lines():
+                    if line.startswith("id: "):
+                        eid = int(line[4:])
+                    elif line.startswith("data: "):
+                        got = {"id": eid, **json.loads(line[6:])}
+                        break
+    finally:
+        server.should_exit = True
+        await asyncio.wait_for(task, 30)
+    assert got["job_id"] == "crashed-h" and got["result_state"] == "Aborted"
+    assert got["id"] > last_id
