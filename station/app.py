@@ -16,6 +16,7 @@ from fastapi import FastAPI
 
 from station.api.errors import BodyLimit, install_error_handlers
 from station.api.routes import routers
+from station.lineio import LineInterfaces
 from station.runtime import Station
 from station.settings import Settings, load_settings
 
@@ -40,10 +41,13 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
         station = Station(settings, **station_kwargs)
         app.state.station = station
         app.state.loop = asyncio.get_running_loop()
+        app.state.line = line = LineInterfaces(station)  # OPC UA + PLC handshake, if enabled
         try:
             await station.start()
+            await line.start()
             yield
         finally:
+            await line.stop()
             await station.stop()
 
     app = FastAPI(

@@ -299,6 +299,16 @@ class RecipeBook:
         os.replace(tmp, path)
         self._taught[f"{recipe.id}-v{recipe.version}"] = dict(taught)
 
+    def unprepare(self, rid: str) -> bool:
+        """Forget what ``rid``'s current version was taught; True when it was prepared."""
+        recipe = self.get(rid)
+        path = self.taught_path(recipe)
+        existed = path.is_file()
+        path.unlink(missing_ok=True)
+        self._taught.pop(f"{recipe.id}-v{recipe.version}", None)
+        self.progress[rid] = {"state": "idle"}
+        return existed
+
     def summary(self, rid: str) -> dict[str, Any]:
         r = self.recipes[rid]
         return {

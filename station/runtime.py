@@ -497,6 +497,34 @@ class Station:
         if self.sm.state is State.INITIALIZED:
             self.sm.to(State.READY, f"recipe {rid} prepared")
 
+    async def unprepare(self, rid: str, who: str) -> None:
+        """Forget what ``rid`` was taught (OPC 40100 UnprepareRecipe); Ready falls back to
+        Initialized when no recipe stays prepared."""
+        self.sm.require("edit_recipe")
+        if (self._teach_task is not None and not self._teach_task.done()) or self.in_flight:
+            raise ConflictError("a recipe is being prepared or jobs are in flight",
+                                device="recipes", hint="unprepare when the station is idle")
+        was = await asyncio.to_thread(self.book.unprepare, rid)
+        await asyncio.to_thread(self.store.audit, who, "recipe.unprepare", rid, was, False)
+        self._publish("RecipeUnprepared", recipe_id=rid)
+        if self.sm.state is State.READY and not self.book.any_prepared():
+            self.sm.to(State.INITIALIZED, f"recipe {rid} unprepared")
+
+    async def abort(self, who: str) -> int:
+        """OPC 40100 Abort: continuous mode ends and queued jobs end ``Aborted``; the part
+        being acquired or processed is finished. Returns how many jobs were aborted."""
+        self.sm.require("abort")
+        task, n = self._continuous, self.queue.qsize()
+        self._stop_continuous()
+        if task is not None:
+            await asyncio.gather(task, return_exceptions=True)
+        await self._abort_queued(f"aborted by {who}")
+        if self.sm.state is State.CONTINUOUS_EXECUTION:
+            self.sm.to(State.SINGLE_EXECUTION if self.in_flight else
+                       self.sm.idle_state(any_prepared=self.book.any_prepared()),
+                       f"aborted by {who}")
+        return n
+
     # ------------------------------------------------------------------ jobs
     async def submit(self, body: dict[str, Any], *, idempotency_key: str | None,
                      who: str) -> tuple[str, bool]:

@@ -103,6 +103,37 @@ class AuthConfig(_Section):
     )
 
 
+class OpcUaConfig(_Section):
+    """OPC UA server after OPC 40100 (``station/opcua/``); see README "OPC UA"."""
+
+    enabled: bool = False
+    endpoint: str = Field("opc.tcp://127.0.0.1:4840", pattern=r"^opc\.tcp://[^/:\s]+:\d{1,5}/?$",
+                          description="opc.tcp://host:port (port 0: any free port, tests)")
+    allow_anonymous: bool = Field(False, description="anonymous sessions get role 'operator'")
+    trust_any_client: bool = Field(
+        False, description="accept any client application certificate; otherwise only those "
+        "in var/opcua/pki/trusted/ (rejected ones are saved to var/opcua/pki/rejected/)")
+    certificate_roles: dict[str, Literal["operator", "line", "admin"]] = Field(
+        default_factory=dict, description="X509 user identity: certificate SHA-256 hex → role")
+
+
+class ModbusPlcConfig(_Section):
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = Field(502, ge=0, le=65535, description="0: any free port (tests)")
+    unit: int = Field(1, ge=0, le=247)
+    heartbeat_s: float = Field(1.0, gt=0, le=60)
+    recipe_numbers: dict[int, str] = Field(
+        default_factory=dict,
+        description="RECIPE_NO → recipe id; empty: the recipe ids in sorted order from 1")
+
+
+class PlcConfig(_Section):
+    """PLC handshake (``station/plc/REGISTERS.md``)."""
+
+    modbus: ModbusPlcConfig = ModbusPlcConfig()
+
+
 def _yaml_path() -> Path:
     return Path(os.environ.get("STATION_CONFIG", REPO_ROOT / "config" / "station.yaml"))
 
@@ -127,6 +158,8 @@ class Settings(BaseSettings):
     webhooks: tuple[WebhookConfig, ...] = ()
     auth: AuthConfig = AuthConfig()
     admin_token: str | None = Field(None, min_length=16)
+    opcua: OpcUaConfig = OpcUaConfig()
+    plc: PlcConfig = PlcConfig()
 
     @classmethod
     def settings_customise_sources(

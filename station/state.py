@@ -57,6 +57,7 @@ ACTIONS: dict[str, set[State]] = {
     "run_job": _RUNNING,
     "start_continuous": {State.READY, State.SINGLE_EXECUTION},
     "stop_continuous": {State.CONTINUOUS_EXECUTION},
+    "abort": _RUNNING,
     "halt": _OPERATIONAL | {State.PREOPERATIONAL, State.ERROR},
     "reset": {State.HALTED, State.ERROR},
     "place_part": set(State),
