@@ -45,3 +45,24 @@ webhooks:
     events: [ResultReady, StateChanged, ConditionRaised]
     max_attempts: 5
     backoff_s: 1.0
+
+# Line interfaces (README "Line interfaces"; both drive the same station as REST).
+opcua:
+  enabled: true
+  endpoint: opc.tcp://0.0.0.0:4840    # OPC 40100 VisionSystem under Objects
+  allow_anonymous: false              # users: any name + a bearer token as password
+  trust_any_client: false             # trust clients: move their cert from
+                                      # /var/lib/lfinspect/opcua/pki/rejected/ to trusted/
+  certificate_roles: {}               # X509 user certs: "<sha256 hex>": line
+
+plc:
+  modbus:                             # station/plc/REGISTERS.md
+    enabled: true
+    host: 0.0.0.0                     # bind to the line network's interface
+    port: 502
+    unit: 1
+    heartbeat_s: 1.0
+    recipe_numbers:                   # PLC RECIPE_NO → recipe id (fix them on a line)
+      1: lens-cmd
+      2: lens-psd
+      3: vial-inverse-lf

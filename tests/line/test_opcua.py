@@ -187,3 +187,16 @@ async def test_certificate_made_once_and_reused(mock_settings, line_station):
 def test_settings_reject_bad_endpoint(mock_settings):
     with pytest.raises(ValueError, match=r"opcua\.endpoint"):
         mock_settings(opcua={"enabled": True, "endpoint": "http://127.0.0.1:4840"})
+
+
+async def test_rest_unprepare_is_the_same_as_opcua(mock_settings, line_station):
+    async with line_station(mock_settings(**LINE_CFG)) as (rest, _, line, certs), \
+            ua_client(line.opcua.endpoint, certs, password=LINE_TOKEN) as ua_c:
+        await rest.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        assert await call(ua_c, RM + "GetRecipeList") == [["fake"], [True]]
+        r = await rest.delete("/api/v1/recipes/fake/prepare")
+        assert r.status_code == 200 and r.json()["is_prepared"] is False
+        assert await call(ua_c, RM + "GetRecipeList") == [["fake"], [False]]
+        assert (await rest.delete("/api/v1/recipes/nope/prepare")).status_code == 404
+        audit = (await rest.get("/api/v1/audit", params={"target": "fake"})).json()["items"]
+        assert audit[0]["action"] == "recipe.unprepare"

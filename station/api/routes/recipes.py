@@ -70,6 +70,13 @@ async def prepare(recipe_id: str, station: StationDep, caller: Line,
     return JSONResponse(station.book.summary(recipe_id), status_code=202)
 
 
+@router.delete("/{recipe_id}/prepare", operation_id="unprepare_recipe")
+async def unprepare(recipe_id: str, station: StationDep, caller: Line) -> dict:
+    """Forget what the recipe was taught (OPC 40100 UnprepareRecipe; also over OPC UA)."""
+    await station.unprepare(recipe_id, caller.who)
+    return station.book.summary(recipe_id)
+
+
 @router.post("/{recipe_id}/prepare/continue", operation_id="continue_prepare")
 async def continue_prepare(recipe_id: str, station: StationDep, caller: Line) -> dict:
     """Hardware mode: the operator placed the part that ``TeachPartRequested`` asked for."""
