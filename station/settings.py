@@ -127,6 +127,13 @@ class ModbusPlcConfig(_Section):
         default_factory=dict,
         description="RECIPE_NO → recipe id; empty: the recipe ids in sorted order from 1")
 
+    @model_validator(mode="after")
+    def _numbers_fit(self) -> ModbusPlcConfig:
+        bad = sorted(n for n in self.recipe_numbers if not 1 <= n <= 0xFFFF)
+        if bad:
+            raise ValueError(f"recipe_numbers {bad}: RECIPE_NO is a register, 1…65535")
+        return self
+
 
 class PlcConfig(_Section):
     """PLC handshake (``station/plc/REGISTERS.md``)."""

@@ -226,6 +226,8 @@ def test_settings_bounds(mock_settings):
         mock_settings(plc={"modbus": {"unit": 300}})
     with pytest.raises(ValueError, match=r"plc\.modbus\.port"):
         mock_settings(plc={"modbus": {"port": 70000}})
+    with pytest.raises(ValueError, match="RECIPE_NO is a register"):
+        mock_settings(plc={"modbus": {"recipe_numbers": {0: "fake"}}})
 
 
 @pytest.mark.slow
