@@ -30,3 +30,13 @@ auth:
   tokens: {}               # extra bearer tokens: {"<token>": operator|line|admin}
 
 webhooks: []               # [{url: https://mes.example/hooks, secret: "whsec_...", events: [ResultReady]}]
+
+# Line interfaces (README "Line interfaces: OPC UA and PLC handshake"); off by default.
+opcua:
+  enabled: false           # STATION_OPCUA__ENABLED=true
+  endpoint: opc.tcp://127.0.0.1:4840
+plc:
+  modbus:                  # register map: station/plc/REGISTERS.md
+    enabled: false         # STATION_PLC__MODBUS__ENABLED=true
+    port: 502
+    unit: 1

@@ -122,6 +122,7 @@ class ModbusHandshake:
         self._server: ModbusTcpServer | None = None
         self._tasks: set[asyncio.Task] = set()
         self._heartbeat: asyncio.Task | None = None
+        self._gone_since: tuple[str, float] | None = None
         self.port: int | None = None
         #: trigger edge → DONE set, seconds, per completed handshake (bench, /metrics)
         self.latencies: list[float] = []
@@ -161,6 +162,34 @@ class ModbusHandshake:
         while True:
             await asyncio.sleep(self.cfg.heartbeat_s)
             self.hr[HR.HEARTBEAT] = (self.hr[HR.HEARTBEAT] + 1) & 0xFFFF
+            try:
+                await self._recover()
+            except Exception:
+                log.exception("PLC handshake recovery failed")
+
+    async def _recover(self, grace_s: float = 2.0) -> None:
+        """BUSY must end even if the job's ``ResultReady`` was lost (a slow subscriber's
+        bounded queue drops the oldest events): a job that left the station's in-flight
+        set ``grace_s`` ago without an event is completed from the store."""
+        job = self.job_id
+        if job is None or job in self.station.in_flight:
+            self._gone_since = None
+            return
+        now = time.monotonic()
+        if self._gone_since is None or self._gone_since[0] != job:
+            self._gone_since = (job, now)
+            return
+        if now - self._gone_since[1] < grace_s:
+            return
+        result = await self.station.result(job)
+        if self.job_id != job:  # the event arrived meanwhile
+            return
+        content = result.get("content") or {}
+        log.warning("PLC handshake: no ResultReady seen for job %s; completed from the store",
+                    job)
+        await self.on_event(Event(0, "ResultReady", {
+            "job_id": job, "result_state": result.get("result_state"),
+            "verdict": content.get("verdict")}, time.time()), result)
 
     def _spawn(self, coro) -> None:
         task = asyncio.get_running_loop().create_task(coro)

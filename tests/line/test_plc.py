@@ -254,3 +254,22 @@ async def test_sim_ok_and_nok_lenses_through_plc_and_opcua(sim_settings, line_st
             ev = await events.next(10)
             assert ev.PartId == str(100 + k) and ev.Verdict == ("OK" if verdict == OK else "NOK")
             assert ev.DefectCount == reg(block, HR.DEFECT_COUNT)
+
+
+async def test_busy_ends_even_if_the_result_event_was_lost(mock_settings, line_station):
+    """The bus's bounded subscriber queue may drop events; BUSY must not hang forever."""
+    async with line_station(mock_settings(**LINE_CFG)) as (rest, _station, line, _), \
+            plc_client(line) as plc:
+        await rest.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        line.modbus.on_event_orig = line.modbus.on_event
+        dropped = []
+
+        async def lose_result(event, result):
+            if event.type == "ResultReady" and event.id:
+                dropped.append(event.data["job_id"])  # as if the queue had overflowed
+                return None
+            return await line.modbus.on_event_orig(event, result)
+
+        line.modbus.on_event = lose_result
+        block = await cycle(plc, 1, recipe_no=1)
+        assert dropped and block[0] & OK and reg(block, HR.RESULT_SEQ) == 1
