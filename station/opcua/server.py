@@ -55,7 +55,7 @@ from asyncua.crypto.truststore import TrustStore
 from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 
 from drivers.errors import StationError
-from station.auth import AuthError, role_at_least
+from station.auth import role_at_least
 from station.errors import (
     ConflictError,
     InvalidRequestError,
@@ -126,9 +126,11 @@ class _Users:
         if not password or len(password) > 512:
             return None
         try:
-            role = self.station.auth.role_of(f"Bearer {password}")
-        except AuthError:
-            log.warning("OPC UA: rejected user %r (unknown or revoked token)", username)
+            # One failure budget for every OPC UA client (asyncua does not tell the peer
+            # here): guessing tokens over OPC UA is throttled like it is over REST.
+            role = self.station.auth.role_of(f"Bearer {password}", client="opcua")
+        except StationError as exc:  # AuthError, or too many failures (429 on REST)
+            log.warning("OPC UA: rejected user %r: %s", username, exc)
             return None
         name = (username or role)[:64]
         return StationUser(role=UserRole.User, name=name, station_role=role)
