@@ -355,7 +355,7 @@ def encode_line(
             raise ValueError("a version-1 LINE cannot carry PSD means")
         payload = bytearray(4 + data.nbytes)
         _U32.pack_into(payload, 0, index)
-        payload[4:] = memoryview(data).cast("B")
+        payload[4:] = data.view(np.uint8).data  # the little-endian bytes, no copy
         return _frame(MsgType.LINE, seq, payload, 1)
     means = (np.empty((0, 2), "<f4") if psd is None
              else np.ascontiguousarray(psd, dtype="<f4"))
@@ -364,8 +364,8 @@ def encode_line(
     payload = bytearray(_LINE2.size + data.nbytes + means.nbytes)
     _LINE2.pack_into(payload, 0, index, means.shape[0])
     end = _LINE2.size + data.nbytes
-    payload[_LINE2.size:end] = memoryview(data.view(np.uint8))
-    payload[end:] = memoryview(means.reshape(-1).view(np.uint8))
+    payload[_LINE2.size:end] = data.view(np.uint8).data
+    payload[end:] = means.reshape(-1).view(np.uint8).data
     return _frame(MsgType.LINE, seq, payload, 2)
 
 
@@ -424,9 +424,9 @@ def decode_payload(msg_type: int, payload: bytes, version: int = 1) -> Message:
         return _decode_line(payload, version)
     if msg_type in (MsgType.GET_INFO, MsgType.START, MsgType.STOP):
         _expect_size(payload, 0, MsgType(msg_type).name)
-        return {MsgType.GET_INFO: GetInfo, MsgType.START: Start, MsgType.STOP: Stop}[
-            MsgType(msg_type)
-        ]()
+        empty: dict[MsgType, type[GetInfo | Start | Stop]] = {
+            MsgType.GET_INFO: GetInfo, MsgType.START: Start, MsgType.STOP: Stop}
+        return empty[MsgType(msg_type)]()
     if msg_type == MsgType.INFO:
         if len(payload) < _INFO.size + 1:
             raise _bad(f"INFO payload of {len(payload)} bytes is too short")

@@ -78,9 +78,7 @@ def _save(station: Any, record: dict[str, Any]) -> None:
 
 
 def _publish(station: Any, type_: str, **data: Any) -> None:
-    # The station's own publisher also feeds the webhooks; fall back to the bus.
-    publish = getattr(station, "_publish", None) or station.events.publish
-    publish(type_, **data)
+    station.publish(type_, **data)  # the bus and the webhooks
 
 
 async def _run(station: Any, st: dict[str, Any], options: dict[str, Any], who: str) -> None:
@@ -91,7 +89,7 @@ async def _run(station: Any, st: dict[str, Any], options: dict[str, Any], who: s
         _publish(station, "LfgCalibrationProgress", done=done, total=total, text=text)
 
     try:
-        async with station._acquire_lock:
+        async with station.exclusive():
             cal = await calibrate_lfg(station.context(), options, progress)
         record = {**cal.to_dict(), "calibrated_at": time.time()}
         await asyncio.to_thread(_save, station, record)
@@ -137,10 +135,7 @@ async def start_calibration(
                                      name="station:calibrate-lfg")
     # The station cancels and awaits its background tasks when it stops; a calibration
     # running at shutdown must end with it (displays dark, no leaked task).
-    tasks = getattr(station, "_tasks", None)
-    if isinstance(tasks, list):
-        tasks[:] = [t for t in tasks if not (t.done() and t.get_name() == st["task"].get_name())]
-        tasks.append(st["task"])
+    station.adopt_task(st["task"])
     if wait:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(asyncio.shield(st["task"]), timeout_s)
@@ -181,6 +176,8 @@ async def pixel_for_ray(
 ) -> dict:
     """``f_LF(x, y, θ, φ)`` (Eq. 3.6): the display pixel ``[v, u]`` that emits the ray, or
     ``ok: false`` when its microlens is unusable or the angle needs a neighbour's lens."""
+    import numpy as np
+
     from pipeline.lfg_calibration import LfgCalibration, f_lf
 
     record = await asyncio.to_thread(_load, station)
@@ -188,5 +185,6 @@ async def pixel_for_ray(
         raise NotFoundError("the light-field generator has not been calibrated", device="lfg",
                             hint="POST /api/v1/calibration/lfg with an empty field")
     cal = LfgCalibration.from_dict(record)
-    px, ok = f_lf(cal, x_mm, y_mm, theta_deg, phi_deg)
+    px, ok = f_lf(cal, np.asarray(x_mm), np.asarray(y_mm), np.asarray(theta_deg),
+                  np.asarray(phi_deg))
     return {"pixel": [int(px[0]), int(px[1])], "ok": bool(ok)}
