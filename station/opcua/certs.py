@@ -18,6 +18,7 @@ from pathlib import Path
 from asyncua.crypto import cert_gen
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric import rsa
 from cryptography.hazmat.primitives.serialization import Encoding
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
@@ -66,7 +67,11 @@ def ensure_certificate(folder: Path, *, name: str, app_uri: str, hosts: list[str
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     cert_path, key_path = folder / f"{name}.der", folder / f"{name}.pem"
     if key_path.is_file():
-        key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+        loaded = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+        if not isinstance(loaded, rsa.RSAPrivateKey):
+            raise ValueError(f"{key_path}: not an RSA key (OPC UA Basic256Sha256 needs RSA); "
+                             "delete it to have a new one made")
+        key = loaded
     else:
         key = cert_gen.generate_private_key()
         fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)

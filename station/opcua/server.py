@@ -53,6 +53,7 @@ from asyncua.crypto import uacrypto
 from asyncua.crypto.permission_rules import SimpleRoleRuleset, User, UserRole
 from asyncua.crypto.truststore import TrustStore
 from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
+from asyncua.server.user_managers import UserManager
 
 from drivers.errors import StationError
 from station.auth import role_at_least
@@ -96,7 +97,7 @@ class _Ruleset(SimpleRoleRuleset):
         return super().check_validity(user, action_type_id, body)
 
 
-class _Users:
+class _Users(UserManager):
     """asyncua user manager: station tokens as passwords, mapped certificates, anonymous."""
 
     def __init__(self, station: Any) -> None:
@@ -191,7 +192,7 @@ def _status_for(exc: Exception) -> int:
 def _arg(name: str, vtype: ua.VariantType, text: str, array: bool = False) -> ua.Argument:
     a = ua.Argument()
     a.Name = name
-    a.DataType = ua.NodeId(vtype.value)
+    a.DataType = ua.NodeId(ua.Int32(vtype.value))
     a.ValueRank = 1 if array else -1
     a.ArrayDimensions = [0] if array else []
     a.Description = ua.LocalizedText(text)
@@ -260,8 +261,8 @@ class OpcUaServer:
         self.server = server
         await self._build()
         await server.start()
-        sockets = server.bserver._server.sockets if server.bserver and server.bserver._server \
-            else []
+        listener = server.bserver._server if server.bserver is not None else None
+        sockets = getattr(listener, "sockets", None) or []
         self.port = sockets[0].getsockname()[1] if sockets else url.port
         self.endpoint = f"opc.tcp://{host}:{self.port}"
         await self._refresh_all()
@@ -275,7 +276,7 @@ class OpcUaServer:
 
     # ------------------------------------------------------------------ address space
     def _nid(self, path: str) -> ua.NodeId:
-        return ua.NodeId(path, self.idx)
+        return ua.NodeId(ua.String(path), ua.Int16(self.idx))
 
     def _q(self, name: str) -> ua.QualifiedName:
         return ua.QualifiedName(name, self.idx)

@@ -141,7 +141,7 @@ class ModbusHandshake:
         )
         self._server = ModbusTcpServer(device, address=(self.cfg.host, self.cfg.port))
         await self._server.serve_forever(background=True)
-        self.port = self._server.transport.sockets[0].getsockname()[1]
+        self.port = getattr(self._server.transport, "sockets")[0].getsockname()[1]  # noqa: B009 (asyncio.Server)
         self._heartbeat = asyncio.create_task(self._beat(), name="plc:heartbeat")
         log.info("PLC handshake on modbus tcp %s:%s unit %s", self.cfg.host, self.port,
                  self.cfg.unit)
