@@ -39,7 +39,7 @@ from drivers.errors import DeviceError, StationError
 from station import artifacts
 from station.auth import Authenticator
 from station.decide import decide
-from station.durable import endpoint_keys
+from station.durable import endpoint_keys, public_url
 from station.errors import (
     ConflictError,
     IdempotencyError,
@@ -110,6 +110,13 @@ class Metrics:
         lines += ["# HELP station_queue_depth Jobs waiting for acquisition.",
                   "# TYPE station_queue_depth gauge",
                   f"station_queue_depth {station.queue.qsize()}",
+                  "# HELP station_webhook_deliveries_total Webhook deliveries since start "
+                  "(delivered, or dead: given up; GET /api/v1/webhooks/deliveries).",
+                  "# TYPE station_webhook_deliveries_total counter",
+                  *(f'station_webhook_deliveries_total{{endpoint="{public_url(w.key)}",'
+                    f'result="{r}"}} {n}'
+                    for w in station.webhooks
+                    for r, n in (("delivered", w.delivered), ("dead", w.failed))),
                   "# HELP station_cycle_seconds Per-job stage durations.",
                   "# TYPE station_cycle_seconds histogram"]
         for stage, values in sorted(self.cycle.items()):
@@ -223,7 +230,7 @@ class Station:
         fixture: Fixture | None = None,
     ) -> None:
         self.settings = settings
-        self.events = EventBus()
+        self.events = EventBus(wait_for_store=True)  # ids continue from the results DB
         self.sm = StateMachine(self._state_changed)
         self.store = Store(settings.var_dir)
         self.book = RecipeBook(self.store, settings.recipes_dir)
@@ -337,7 +344,7 @@ class Station:
             log.warning("job %s was in flight at the last stop; marked Aborted", job_id)
         # Event ids continue above every id used before (a crash leaves a gap); the
         # ResultReady of the jobs just aborted is in the history and the outbox already.
-        await asyncio.to_thread(self.events.use_store, self.store)
+        self.events.use_store(self.store)  # on the loop: two small queries
         self.auth = Authenticator.from_settings(s, self.store)
         await asyncio.to_thread(self.book.load)
         await asyncio.to_thread(self.store.apply_retention, **self._retention())
