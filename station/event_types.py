@@ -74,6 +74,10 @@ class RecipePrepareFailed(EventData):
     error: str
 
 
+class RecipeUnprepared(EventData):
+    recipe_id: str
+
+
 class TeachPartRequested(EventData):
     what: str
 
@@ -110,8 +114,9 @@ class LfgCalibrated(EventData):
 #: Event type name → payload model.
 EVENT_TYPES: dict[str, type[EventData]] = {cls.__name__: cls for cls in (
     StateChanged, StationStopping, ConditionRaised, AcquisitionDone, ResultReady,
-    RecipePrepareProgress, RecipePrepared, RecipePrepareFailed, TeachPartRequested,
-    PartPlaced, LfgCalibrationProgress, LfgCalibrationFailed, LfgCalibrated,
+    RecipePrepareProgress, RecipePrepared, RecipePrepareFailed, RecipeUnprepared,
+    TeachPartRequested, PartPlaced, LfgCalibrationProgress, LfgCalibrationFailed,
+    LfgCalibrated,
 )}
 
 
