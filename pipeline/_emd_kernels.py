@@ -28,6 +28,10 @@ are at most J + K phases, each a few linear passes over the grid (blocking
 flow by levels, Edmonds-Karp-like, terminates with real-valued masses). A
 9 x 9 pair of random histograms takes some tens of microseconds.
 
+Every loop has an explicit bound from this argument (phases, blocking-flow rounds per
+phase, bucket-queue scan length); exceeding one returns NaN, which the public functions
+raise as a RuntimeError, so no input can make a call spin forever.
+
 Flow is stored per node and direction (right, left, down, up); at most one of
 an edge's two directions carries flow, the other direction's residual arc is
 then the cancelling arc of cost -1.
@@ -173,7 +177,12 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
         reach = _INF
         sink = -1
         cur = 0
+        # Every distance is at most cmax per arc on a path of < n arcs; a bucket index
+        # past that means a violated invariant (NaN below), never an endless scan.
+        cur_limit = cmax * (n + 1) + 1
         while queued > 0:
+            if cur > cur_limit:
+                return np.nan
             slot = cur % nb
             e = head[slot]
             if e < 0:
@@ -228,7 +237,13 @@ def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
         # every search step moves one level closer to a deficit; arcs are
         # scanned with persistent current-arc pointers (the level graph is a
         # DAG, and augmenting only removes arcs from it or adds arcs upwards).
+        rounds = 0
         while True:
+            # Each round's blocking flow lengthens the shortest admissible path, which
+            # has fewer than n arcs: more rounds than that is a violated invariant.
+            rounds += 1
+            if rounds > n + 1:
+                return np.nan
             for u in range(n):
                 level[u] = -1
             qh = 0

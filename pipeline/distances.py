@@ -131,7 +131,7 @@ def emd(f, h) -> float:
     if status == _emd_kernels.STATUS_OK:
         if np.isnan(value):
             raise RuntimeError(
-                "EMD solver exceeded its phase bound (an internal invariant failed); "
+                "EMD solver exceeded its iteration bounds (an internal invariant failed); "
                 f"please report with the two histograms (shape {f.shape})"
             )
         return float(value)

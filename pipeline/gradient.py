@@ -244,7 +244,7 @@ def deflection_gradient(
         _emd_kernels.emd_gradient(arr, out)
         if not np.isfinite(out).all():
             raise RuntimeError(
-                "EMD solver exceeded its phase bound (an internal invariant failed) on "
+                "EMD solver exceeded its iteration bounds (an internal invariant failed) on "
                 f"{int(np.count_nonzero(~np.isfinite(out)))} position(s); please report"
             )
     else:

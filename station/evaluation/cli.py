@@ -4,6 +4,11 @@
 
     station bench accuracy  [--suite quick|full|PATH] [--out DIR] [--acquire direct|devices] [-q]
     station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
+        [--scheduler tcp://HOST:8786 | --workers N | --serial] [--unit-timeout-s S]
+
+The work units run on Dask (:mod:`station.evaluation.engine`): a LocalCluster of
+``--workers`` processes unless ``--scheduler`` (or ``STATION_DASK_SCHEDULER``) names a
+cluster; ``--serial`` runs them in this process instead, without timeouts.
 
 Outputs go to ``bench/out/`` by default: ``accuracy.json``, ``accuracy.md`` (with the
 thesis's tables side by side), ``accuracy_speed.png`` (one per family),
@@ -29,12 +34,23 @@ DEFAULT_OUT = Path(__file__).resolve().parents[2] / "bench" / "out"
 
 
 def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
-             quiet: bool = False) -> tuple[dict[str, Any], str]:
-    """Run the accuracy evaluation; write its files under ``out``; return (result, markdown)."""
+             quiet: bool = False, engine: dict[str, Any] | None = None,
+             ) -> tuple[dict[str, Any], str]:
+    """Run the accuracy evaluation; write its files under ``out``; return (result, markdown).
+
+    ``engine``: keyword arguments of :func:`station.evaluation.engine.run_accuracy_distributed`
+    (``scheduler``, ``workers``, ``unit_timeout_s``); None runs serially in this process.
+    """
     suite = load_suite(suite_name)
     out.mkdir(parents=True, exist_ok=True)
     progress = (lambda text: None) if quiet else stderr_progress("accuracy")
-    acc = run_accuracy(suite, acquire_mode=acquire, progress=progress)
+    if engine is not None:
+        from station.evaluation.engine import run_accuracy_distributed
+
+        acc = run_accuracy_distributed(suite, acquire_mode=acquire, progress=not quiet,
+                                       **engine)
+    else:
+        acc = run_accuracy(suite, acquire_mode=acquire, progress=progress)
     report.write_json(out / "accuracy.json", acc)
     md = ("### Accuracy against speed\n\n" + report.accuracy_markdown(acc)
           + "\n### The thesis side by side\n\n" + report.thesis_markdown(acc))
@@ -49,12 +65,22 @@ def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
 
 
 def stability(suite_name: str, out: Path, *, acquire: str = "direct",
-              quiet: bool = False) -> tuple[dict[str, Any], str]:
-    """Run the stability sweeps; write their files under ``out``; return (result, markdown)."""
+              quiet: bool = False, engine: dict[str, Any] | None = None,
+              ) -> tuple[dict[str, Any], str]:
+    """Run the stability sweeps; write their files under ``out``; return (result, markdown).
+
+    ``engine`` as for :func:`accuracy`.
+    """
     suite = load_suite(suite_name)
     out.mkdir(parents=True, exist_ok=True)
     progress = (lambda text: None) if quiet else stderr_progress("stability")
-    stab = run_stability(suite, acquire_mode=acquire, progress=progress)
+    if engine is not None:
+        from station.evaluation.engine import run_stability_distributed
+
+        stab = run_stability_distributed(suite, acquire_mode=acquire, progress=not quiet,
+                                         **engine)
+    else:
+        stab = run_stability(suite, acquire_mode=acquire, progress=progress)
     report.write_json(out / "stability.json", stab)
     md = "### Stability\n\n" + report.stability_markdown(stab)
     (out / "stability.md").write_text(md)
@@ -73,17 +99,46 @@ def main(argv: list[str] | None = None) -> int:
                    help="scanner methods: from the renders with the devices' noise model "
                         "(direct) or through the simulated devices")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    add_engine_arguments(p)
     args = p.parse_args(argv)
     suite = "full" if args.full else args.suite
     try:
         run = accuracy if args.what == "accuracy" else stability
-        _, md = run(suite, args.out, acquire=args.acquire, quiet=args.quiet)
+        _, md = run(suite, args.out, acquire=args.acquire, quiet=args.quiet,
+                    engine=engine_options(args))
     except ValueError as exc:
         print(f"station bench {args.what}: {exc}", file=sys.stderr)
         return 2
     print(md)
     print(f"\n(files in {args.out})", file=sys.stderr)
     return 0
+
+
+def add_engine_arguments(p: argparse.ArgumentParser) -> None:
+    """``--scheduler``, ``--workers``, ``--serial``, ``--unit-timeout-s`` (bench and replay)."""
+    from station.evaluation.engine import DEFAULT_UNIT_TIMEOUT_S, SCHEDULER_ENV
+
+    g = p.add_argument_group("engine (Dask)")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help=f"Dask scheduler, e.g. tcp://host:8786 (default: ${SCHEDULER_ENV}, "
+                        "else a LocalCluster on this machine)")
+    g.add_argument("--workers", type=int, default=None,
+                   help="LocalCluster worker processes (default: the CPU count)")
+    g.add_argument("--serial", action="store_true",
+                   help="run every unit in this process, no Dask (no unit timeouts)")
+    g.add_argument("--unit-timeout-s", type=float, default=DEFAULT_UNIT_TIMEOUT_S,
+                   help="a work unit running longer is recorded as failed and its worker "
+                        f"restarted (default {DEFAULT_UNIT_TIMEOUT_S:g} s)")
+
+
+def engine_options(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The engine keyword arguments of parsed :func:`add_engine_arguments`, None for serial."""
+    if args.serial:
+        if args.scheduler or args.workers is not None:
+            raise ValueError("--serial excludes --scheduler and --workers")
+        return None
+    return {"scheduler": args.scheduler, "workers": args.workers,
+            "unit_timeout_s": args.unit_timeout_s}
 
 
 if __name__ == "__main__":

@@ -242,3 +242,31 @@ def test_broad_distribution_beats_shift_by_one(p, noise):
     broad = noise / noise.sum()
     assert cmd(origin, broad) > cmd(origin, shifted)
     assert emd(origin, broad) > emd(origin, shifted)
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (9, 9), (16, 16), (1, 40)])
+def test_emd_terminates_and_is_exact_on_degenerate_histograms(shape):
+    # Inputs that stress the solver's float thresholds (issue 16: a full-suite sweep
+    # reported an EMD call that did not return): near-equal histograms whose differences
+    # sit at the 1e-14 dust level, 16-bit spikes on a floor of single counts, many
+    # exactly tied supplies. Every call must end, finite, and agree with POT.
+    rng = np.random.default_rng(16)
+    cost = l1_cost(shape)
+    for trial in range(40):
+        f = rng.integers(0, 3, shape).astype(float) + 1.0
+        kind = trial % 4
+        if kind == 0:
+            h = f * (1.0 + rng.normal(0, 1e-13, shape))
+        elif kind == 1:
+            f.flat[rng.integers(f.size)] = 65535.0
+            h = rng.integers(0, 3, shape).astype(float) + 1.0
+            h.flat[rng.integers(h.size)] = 65535.0
+        elif kind == 2:
+            h = np.roll(f, 1) + (rng.random(shape) < 0.5)
+        else:
+            f = (rng.random(shape) < 0.3) * 4095.0 + 1.0
+            h = np.flip(f) + 1e-9 * rng.random(shape)
+        got = emd(f, h)
+        ref = ot.emd2(f.ravel() / f.sum(), h.ravel() / h.sum(), cost)
+        assert np.isfinite(got)
+        assert got == pytest.approx(ref, rel=1e-7, abs=1e-9)
