@@ -11,6 +11,7 @@ Subcommands::
     station render SCENE [--setup scanner|area|collimated|display|schlieren|lfg] [--json]
     station inspect SCENE --method M [--reference SCENE] [--recipe ID] [--json]
     station bench [AREA ...] [--full]        # bench/bench_<AREA>.py, see BENCH_COMMANDS
+    station replay --recipe ID[@VERSION] --since DATE [--part-id GLOB] [--scheduler ADDR]
 """
 
 from __future__ import annotations
@@ -287,6 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
                        add_help=False)
     b.add_argument("rest", nargs=argparse.REMAINDER)
     b.set_defaults(func=cmd_bench)
+
+    from station.replay_cli import add_parser as add_replay
+
+    add_replay(sub)
     return p
 
 

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import DeviceError, StationError
-from station import artifacts
+from station import archive, artifacts
 from station.auth import Authenticator
 from station.decide import decide
 from station.errors import (
@@ -676,13 +676,19 @@ class Station:
         if not (st.save_images or st.save_raw):
             return {}
         folder = self.store.artifact_dir(job.job_id)
+        npz = st.save_raw and st.raw_format == "npz"
+        files: dict[str, Any] = {}
         if st.save_images:
-            return artifacts.write_artifacts(
+            files = artifacts.write_artifacts(
                 folder, processed.score, decision.mask, decision.labels,
-                raw=acq.data if st.save_raw else None, png=st.render_png == "eager")
-        folder.mkdir(parents=True, exist_ok=True)
-        np.savez(folder / "raw.npz", **acq.data)
-        return {"raw.npz": (folder / "raw.npz").stat().st_size}
+                raw=acq.data if npz else None, png=st.render_png == "eager")
+        elif npz:
+            folder.mkdir(parents=True, exist_ok=True)
+            np.savez(folder / "raw.npz", **acq.data)
+            files["raw.npz"] = (folder / "raw.npz").stat().st_size
+        if st.save_raw and not npz:
+            files[archive.RAW_GROUP] = archive.write_raw(folder, acq, archive.job_attrs(job))
+        return files
 
     async def _finish(self, job: Job, state: str, verdict: str | None, reason: str | None,
                       content: dict[str, Any]) -> None:

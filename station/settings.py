@@ -83,6 +83,12 @@ class StoreConfig(_Section):
     keep_results_days: float = Field(90.0, gt=0)
     keep_artifacts_days: float = Field(14.0, gt=0)
     save_raw: bool = False
+    #: raw acquisitions as a zarr group per result (``raw.zarr``, station/archive.py) or
+    #: the older ``raw.npz``
+    raw_format: Literal["zarr", "npz"] = "zarr"
+    #: the artifact root as Dask workers see it (an fsspec URL, e.g. a shared mount);
+    #: default: this station's artifact folder
+    archive_url: str | None = Field(None, max_length=1024)
     save_images: bool = True
     render_png: Literal["on_demand", "eager"] = "on_demand"
 

@@ -21,6 +21,7 @@ ROUTE_MODULES: list[str] = [
     "sim",
     "calibration",
     "dashboard",
+    "replays",
 ]
 
 
