@@ -10,7 +10,7 @@ Recipe ``acquisition`` keys (all optional): ``spatial`` [M, N] (lines × points)
 ``rays_per_beam`` and ``beam_diameter_mm`` (simulator optics), ``timeout_s``, and the
 part finder's ``part_k`` (robust σ), ``part_completion`` (``hull`` | ``fill``) and the
 legacy fixed levels ``background_fraction`` / ``background_tan`` (see
-:func:`deflection_part_mask`, :func:`psd_part_mask`).
+:func:`pipeline.part.deflection_part_mask`, :func:`pipeline.part.psd_part_mask`).
 
 Design choice: the part's outline is found per part from what the part does to the
 beam *relative to the empty field*, not from a taught mask, so a shifted part is still
@@ -33,64 +33,53 @@ strong edge in every light-field image — from being judged as a defect.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
-import cv2
 import numpy as np
-from scipy.ndimage import median_filter
+from pydantic import Field, model_validator
 
 from drivers.errors import DeviceConfigError
+from pipeline.part import deflection_part_mask, outline_from_disturbance, part_mask, psd_part_mask
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.params import MAX_RAW_BYTES, Angle, Bins, MethodParams, Pitch, Samples
 
+# The part finder lives in :mod:`pipeline.part`; its names stay importable from here.
 __all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams",
            "deflection_part_mask", "outline_from_disturbance", "part_mask", "psd_part_mask"]
 
-#: Scale of the median absolute deviation to σ for normal data.
-_MAD_TO_SIGMA = 1.4826
 
+class ScanParams(MethodParams):
+    """Acquisition keys of the scanner methods (``cmd``, ``emd``, ``euclidean``, ``psd``)."""
 
-@dataclass(frozen=True)
-class ScanParams:
-    spatial: tuple[int, int] = (128, 128)
-    field_mm: tuple[float, float] = (28.0, 28.0)
-    angular: tuple[int, int] | None = None
-    max_angle_deg: float | None = None
-    exposure_us: float = 10.0
-    rays_per_beam: int | None = None
-    beam_diameter_mm: float | None = None
-    timeout_s: float = 120.0
+    spatial: tuple[Samples, Samples] = (128, 128)
+    field_mm: tuple[Annotated[float, Field(gt=0, le=1000)],
+                    Annotated[float, Field(gt=0, le=1000)]] = (28.0, 28.0)
+    angular: tuple[Bins, Bins] | None = None
+    max_angle_deg: Angle | None = None
+    exposure_us: Annotated[float, Field(gt=0, le=1e6)] = 10.0
+    rays_per_beam: Annotated[int, Field(ge=1, le=4096)] | None = None
+    beam_diameter_mm: Pitch | None = None
+    timeout_s: Annotated[float, Field(gt=0, le=3600)] = 120.0
     #: Disturbed = more than this many robust σ from the free-field beam.
-    part_k: float = 6.0
-    part_completion: str = "hull"
+    part_k: Annotated[float, Field(gt=0, le=100)] = 6.0
+    part_completion: Literal["hull", "fill"] = "hull"
     #: Legacy fixed levels (None: derived from the data): undeflected-bin fraction of the
     #: beam power above which a deflection-map sample is free; PSD tangent below which a
     #: PSD sample is free. When set they replace the data-derived level.
-    background_fraction: float | None = None
-    background_tan: float | None = None
+    background_fraction: Annotated[float, Field(ge=0, le=1)] | None = None
+    background_tan: Annotated[float, Field(ge=0, le=10)] | None = None
 
-    @classmethod
-    def from_recipe(cls, acquisition: dict[str, Any]) -> ScanParams:
-        known = set(cls.__dataclass_fields__)
-        unknown = set(acquisition) - known
-        if unknown:
-            raise ValueError(f"unknown scanner acquisition keys {sorted(unknown)}; "
-                             f"known: {sorted(known)}")
-        kw = dict(acquisition)
-        for key in ("spatial", "field_mm", "angular"):
-            if kw.get(key) is not None:
-                kw[key] = tuple(kw[key])
-        p = cls(**kw)
-        if len(p.spatial) != 2 or min(p.spatial) < 3:
-            raise ValueError(f"spatial must be [M, N] with M, N >= 3, got {list(p.spatial)}")
-        if min(p.field_mm) <= 0:
-            raise ValueError(f"field_mm must be positive, got {list(p.field_mm)}")
-        if p.part_completion not in ("hull", "fill"):
-            raise ValueError(f"part_completion must be 'hull' or 'fill', got "
-                             f"{p.part_completion!r}")
-        if not p.part_k > 0:
-            raise ValueError(f"part_k must be > 0 robust standard deviations, got {p.part_k}")
-        return p
+    @model_validator(mode="after")
+    def _fits_in_memory(self) -> ScanParams:
+        if self.angular is not None:
+            (m, n), (j, k) = self.spatial, self.angular
+            raw = 2 * m * n * j * k  # uint16 counts
+            if raw > MAX_RAW_BYTES:
+                raise ValueError(
+                    f"a {m}x{n}x{j}x{k} deflection map is {raw / 2**30:.1f} GiB, over the "
+                    f"{MAX_RAW_BYTES / 2**30:.0f} GiB one acquisition may hold; scan fewer "
+                    "points or bins")
+        return self
 
     def grid_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """Sample centres (x_mm (N,), y_mm (M,)) of a field centred on the axis."""
@@ -104,206 +93,6 @@ class ScanParams:
         return {"field_mm": self.field_mm, "angular": self.angular,
                 "max_angle_deg": self.max_angle_deg, "rays_per_beam": self.rays_per_beam,
                 "beam_diameter_mm": self.beam_diameter_mm}
-
-
-def part_mask(background: np.ndarray) -> np.ndarray:
-    """The part: every pixel not in a ``background`` region that touches the border.
-
-    Parameters
-    ----------
-    background : ndarray of shape (M, N), bool
-        Pixels where the light passed undisturbed.
-
-    Returns
-    -------
-    ndarray of shape (M, N), bool
-        All True when no background touches the border (the part fills the field).
-    """
-    _, labels = cv2.connectedComponents(background.astype(np.uint8), connectivity=4)
-    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-    border = border[(border > 0)]
-    if border.size == 0:
-        return np.ones(background.shape, bool)
-    return ~np.isin(labels, border)
-
-
-def _robust(values: np.ndarray) -> tuple[float, float]:
-    """Median and 1.4826·MAD (σ for normal data) of ``values``."""
-    med = float(np.median(values))
-    return med, _MAD_TO_SIGMA * float(np.median(np.abs(values - med)))
-
-
-def outline_from_disturbance(
-    disturbed: np.ndarray, *, completion: str = "hull", min_fraction: float = 0.01
-) -> np.ndarray:
-    """The part, from the samples where it visibly disturbs the beam.
-
-    Parameters
-    ----------
-    disturbed : ndarray of shape (M, N), bool
-        Samples whose beam differs from a free-field beam.
-    completion : {"hull", "fill"}, optional
-        ``hull``: the convex hull of the disturbed samples — it also covers what the part
-        does not visibly disturb (flat, clear zones between visible ones, even where they
-        reach the outline). ``fill``: every sample not in a free region that touches the
-        field's border (:func:`part_mask`), for concave parts.
-    min_fraction : float, optional
-        Connected groups of disturbed samples smaller than this fraction of the largest
-        are dropped first: stray specks (dust on the bench, a noise outlier) are no part.
-
-    Returns
-    -------
-    ndarray of shape (M, N), bool
-        All False when nothing is disturbed.
-    """
-    dist = np.asarray(disturbed, bool)
-    if dist.ndim != 2:
-        raise ValueError(f"disturbed: expected (M, N), got shape {dist.shape}")
-    if completion not in ("hull", "fill"):
-        raise ValueError(f"completion must be 'hull' or 'fill', got {completion!r}")
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(dist.astype(np.uint8), connectivity=8)
-    if n < 2:
-        return np.zeros(dist.shape, bool)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    keep = np.zeros(n, bool)
-    keep[1:] = areas >= min_fraction * areas.max()
-    kept = keep[labels]
-    if completion == "fill":
-        return part_mask(~kept)
-    ys, xs = np.nonzero(kept)
-    hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
-    out = np.zeros(dist.shape, np.uint8)
-    cv2.fillConvexPoly(out, hull, 1)
-    return out.astype(bool) | kept
-
-
-def deflection_part_mask(
-    counts: np.ndarray, *, k: float = 6.0, completion: str = "hull",
-    free_fraction: float | None = None, full_scale: float | None = None,
-) -> np.ndarray:
-    """The part in a deflection map: where the beam is not a free-field beam.
-
-    A sample's beam is free when (1) the share of its power in the undeflected bin is
-    within ``k`` robust σ of the free field's share — a ratio inside one sample, so
-    laser-power drift cancels — and (2) its total power is within ``k`` robust σ of its
-    own line's free-field level (drift changes from line to line, not along one). Both
-    levels and spreads come from the data (median and MAD over the samples that keep
-    most of their power undeflected); a part that deflects every beam fills the field.
-
-    Parameters
-    ----------
-    counts : ndarray of shape (M, N, J, K)
-        Detector counts (or beam-power fractions); odd J, K, bin ``(J//2, K//2)``
-        undeflected.
-    k : float, optional
-        Robust standard deviations from the free field that count as disturbed.
-    completion : {"hull", "fill"}, optional
-        See :func:`outline_from_disturbance`.
-    free_fraction : float, optional
-        Legacy fixed level: a sample is undeflected when at least this share of its
-        power is in the undeflected bin (replaces the data-derived level (1)).
-    full_scale : float, optional
-        The ADC's full scale: a sample whose undeflected bin reaches it is clipped, so its
-        power is only a lower bound — it is taken as transmitted and left out of the
-        free-field statistics (its scatter is the clipping's, not the beam's).
-
-    Returns
-    -------
-    ndarray of shape (M, N), bool
-    """
-    c = np.asarray(counts)
-    if c.ndim != 4 or c.shape[2] % 2 == 0 or c.shape[3] % 2 == 0:
-        raise ValueError(f"counts: expected (M, N, J, K) with odd J, K, got shape {c.shape}")
-    m_lines = c.shape[0]
-    power = c.sum(axis=(2, 3), dtype=np.float64)
-    centre = c[:, :, c.shape[2] // 2, c.shape[3] // 2].astype(np.float64)
-    share = np.divide(centre, power, out=np.zeros_like(power), where=power > 0)
-    mostly_straight = share > 0.5
-    if not mostly_straight.any():
-        return np.ones(power.shape, bool)
-    # Counts are quantised: no scatter is taken as smaller than one count.
-    unit = 1.0 if c.dtype.kind in "iu" else 0.0
-    one_count = unit / max(float(np.median(power[mostly_straight])), 1e-12)
-    if free_fraction is None:
-        s0, s_sigma = _robust(share[mostly_straight])
-        straight = share >= s0 - k * max(s_sigma, one_count, 1e-9)
-    else:
-        straight = share >= free_fraction
-    if not straight.any():
-        return np.ones(power.shape, bool)
-    # Free-field level per line: the laser's power drifts from line to line, not along
-    # one. The relative scatter (shot noise) is one for the field, estimated over all
-    # free samples; samples clipped at full scale are only a lower bound on the power.
-    clipped = (centre >= full_scale if full_scale is not None
-               else np.zeros(power.shape, bool))
-    reference = straight & ~clipped
-    if not reference.any():
-        reference = straight
-    level = np.full(m_lines, np.nan)
-    for m in range(m_lines):
-        free = power[m, reference[m]]
-        if free.size >= 3:
-            level[m] = np.median(free)
-    known = np.flatnonzero(np.isfinite(level))
-    if known.size == 0:
-        level[:] = np.median(power[reference])
-    else:
-        level = np.interp(np.arange(m_lines), known, level[known])
-    # Drift is slow over the lines; a line along a part's edge (beams half clipped, yet
-    # undeflected) is an outlier among its neighbours: a running median over 5 lines.
-    level = median_filter(level, size=min(5, m_lines), mode="nearest")
-    rel = power / np.maximum(level, 1e-12)[:, None]
-    t0, t_sigma = _robust(rel[reference])
-    transmitted = (np.abs(rel - t0) <= k * max(t_sigma, one_count, 1e-9)) | clipped
-    return outline_from_disturbance(~(straight & transmitted), completion=completion)
-
-
-#: Φ⁻¹(0.625): the 25th percentile of |x| for x ~ N(0, 1).
-_Q25_ABS_NORMAL = 0.31864
-
-
-def psd_part_mask(
-    w: np.ndarray, *, k: float = 6.0, completion: str = "hull", free_tan: float | None = None,
-) -> np.ndarray:
-    """The part in PSD means: where the mean deflection exceeds the PSD's noise.
-
-    The noise σ is estimated from second differences along both axes (blind to the
-    smooth deflection of a lens or a curved pane) by the 25th percentile of their
-    magnitude, which stays right with up to three quarters of the samples on structure
-    (ripples, prism rows); the free-field offset is the median of the samples within
-    ``k``·σ of zero.
-
-    Parameters
-    ----------
-    w : ndarray of shape (M, N, 2)
-        Mean deflection tangents (x, y).
-    k : float, optional
-        Standard deviations of the noise that count as disturbed.
-    completion : {"hull", "fill"}, optional
-        See :func:`outline_from_disturbance`.
-    free_tan : float, optional
-        Legacy fixed level: free where the deflection's tangent is at most this.
-
-    Returns
-    -------
-    ndarray of shape (M, N), bool
-    """
-    v = np.asarray(w, np.float64)
-    if v.ndim != 3 or v.shape[2] != 2:
-        raise ValueError(f"w: expected (M, N, 2), got shape {v.shape}")
-    if free_tan is None:
-        d2 = [v[:, :-2] - 2 * v[:, 1:-1] + v[:, 2:], v[:-2] - 2 * v[1:-1] + v[2:]]
-        diffs = np.concatenate([np.abs(d).ravel() for d in d2])
-        # Var(x₋ − 2x + x₊) = 6σ² for white noise.
-        sigma = (float(np.percentile(diffs, 25)) / _Q25_ABS_NORMAL / np.sqrt(6.0)
-                 if diffs.size else 0.0)
-        level = k * sigma
-    else:
-        level = float(free_tan)
-    near_zero = np.hypot(v[..., 0], v[..., 1]) <= level
-    offset = np.median(v[near_zero], axis=0) if near_zero.any() else np.zeros(2)
-    free = np.hypot(v[..., 0] - offset[0], v[..., 1] - offset[1]) <= level
-    return outline_from_disturbance(~free, completion=completion)
 
 
 async def _prepare_scan(ctx: MethodContext, p: ScanParams, *, psd: bool) -> Any:
@@ -349,12 +138,13 @@ class _DeflectionMapMethod:
     scale_power: ClassVar[int]
     devices: ClassVar[tuple[str, ...]] = ("scanner",)
     needs_teach: ClassVar[bool] = False
+    Params: ClassVar[type[ScanParams]] = ScanParams
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         t0 = time.perf_counter()
         scanner = await _prepare_scan(ctx, p, psd=False)
         t1 = time.perf_counter()
@@ -376,7 +166,7 @@ class _DeflectionMapMethod:
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline.gradient import deflection_gradient
 
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         counts = acq.data["deflection_map"]
         full_scale = float((1 << int(acq.meta.get("bit_depth", 12))) - 1)
         # The gradient runs on the raw counts (no float copy of a 25 MB map); scores are then
@@ -419,12 +209,13 @@ class PsdMethod:
     name: ClassVar[str] = "psd"
     devices: ClassVar[tuple[str, ...]] = ("scanner", "psd")
     needs_teach: ClassVar[bool] = False
+    Params: ClassVar[type[ScanParams]] = ScanParams
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         m, n = p.spatial
         psd = ctx.device("psd")
         t0 = time.perf_counter()
@@ -442,7 +233,7 @@ class PsdMethod:
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline.psd import jacobian_frobenius
 
-        p = ScanParams.from_recipe(recipe.acquisition)
+        p = ScanParams.of(recipe)
         w = np.asarray(acq.data["psd"], dtype=np.float32)
         score = jacobian_frobenius(w).astype(np.float32, copy=False)
         mask, reason = _part(recipe, w.shape[:2], lambda: psd_part_mask(
