@@ -2,10 +2,11 @@
 
 Per job, ``<artifacts>/<job_id>/raw.zarr`` is a zarr (v3) group holding every array of
 the acquisition (``deflection_map`` uint16 (M, N, J, K), ``psd`` float32 (M, N, 2),
-``image`` …) plus ``x_mm`` (N,) and ``y_mm`` (M,), and as attributes the acquisition
-metadata (``meta``, ``timings_s``) and the result it belongs to (``job_id``,
-``part_id``, ``recipe`` {id, version, method}, ``created_at``). It lives in the job's
-artifact folder, so ``store.keep_artifacts_days`` retires it with the other artifacts.
+``image`` …), and as attributes their names (``arrays``), the grid ``x_mm`` (N,) and
+``y_mm`` (M,), the acquisition metadata (``meta``, ``timings_s``) and the result it
+belongs to (``job_id``, ``part_id``, ``recipe`` {id, version, method}, ``created_at``).
+It lives in the job's artifact folder, so ``store.keep_artifacts_days`` retires it with
+the other artifacts.
 
 Readers open it by path or by any fsspec URL (``file://``, ``memory://``, a shared
 file system, an object store), so Dask workers on other machines read the archive
@@ -83,10 +84,15 @@ def write_raw(folder: Path, acq: Acquisition, attrs: dict[str, Any] | None = Non
         raise ValueError(f"raw archive: an acquisition has 1..{MAX_ARRAYS} arrays, got "
                          f"{len(acq.data)}")
     for name in acq.data:
-        if not name.isidentifier() or name in ("x_mm", "y_mm"):
+        if not name.isidentifier():
             raise ValueError(f"raw archive: array name {name!r} is not a plain identifier")
-    meta = {"format": FORMAT, "meta": _json_safe(acq.meta),
-            "timings_s": _json_safe(acq.timings_s), **_json_safe(attrs or {})}
+    # The grid's coordinates are attributes (JSON floats round-trip float64 exactly), so a
+    # reader opens the group and the arrays it names, nothing else.
+    meta = {"format": FORMAT, "arrays": sorted(acq.data),
+            "x_mm": np.asarray(acq.x_mm, np.float64).tolist(),
+            "y_mm": np.asarray(acq.y_mm, np.float64).tolist(),
+            "meta": _json_safe(acq.meta), "timings_s": _json_safe(acq.timings_s),
+            **_json_safe(attrs or {})}
     if len(json.dumps(meta)) > MAX_ATTR_BYTES:
         raise ValueError(f"raw archive: metadata over {MAX_ATTR_BYTES} bytes")
     folder.mkdir(parents=True, exist_ok=True)
@@ -95,8 +101,7 @@ def write_raw(folder: Path, acq: Acquisition, attrs: dict[str, Any] | None = Non
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         group = zarr.open_group(str(tmp), mode="w")
-        arrays = {**acq.data, "x_mm": np.asarray(acq.x_mm), "y_mm": np.asarray(acq.y_mm)}
-        for name, arr in arrays.items():
+        for name, arr in acq.data.items():
             arr = np.ascontiguousarray(arr)
             group.create_array(name, shape=arr.shape, dtype=arr.dtype,
                                chunks=_line_chunks(arr.shape, arr.dtype.itemsize),
@@ -128,8 +133,11 @@ def open_raw(url: str | Path, storage_options: dict[str, Any] | None = None,
     """
     import zarr
 
+    where = str(url)
+    if where.startswith("file://") and not storage_options:
+        where = where[len("file://"):]  # a local or mounted path: zarr's LocalStore, no fsspec
     try:
-        group = zarr.open_group(str(url), mode="r", storage_options=storage_options)
+        group = zarr.open_group(where, mode="r", storage_options=storage_options)
     except (FileNotFoundError, zarr.errors.GroupNotFoundError) as exc:
         raise FileNotFoundError(f"no raw archive at {url} (retired by "
                                 "store.keep_artifacts_days, or store.save_raw was off)") from exc
@@ -137,11 +145,15 @@ def open_raw(url: str | Path, storage_options: dict[str, Any] | None = None,
     if attrs.get("format") != FORMAT:
         raise ValueError(f"{url}: not a raw archive of format {FORMAT!r} "
                          f"(format {attrs.get('format')!r})")
-    names = set(group.array_keys())
-    if not {"x_mm", "y_mm"} <= names or len(names) < 3:
-        raise ValueError(f"{url}: raw archive lacks its arrays (has {sorted(names)})")
-    data = {n: group[n][...] for n in sorted(names - {"x_mm", "y_mm"})}
-    acq = Acquisition(data=data, x_mm=group["x_mm"][...], y_mm=group["y_mm"][...],
+    names = attrs.get("arrays")
+    if not isinstance(names, list) or not names or "x_mm" not in attrs or "y_mm" not in attrs:
+        raise ValueError(f"{url}: raw archive without its array list or grid")
+    try:
+        data = {n: group[n][...] for n in names}
+    except KeyError as exc:
+        raise ValueError(f"{url}: raw archive lacks array {exc}") from None
+    acq = Acquisition(data=data, x_mm=np.asarray(attrs["x_mm"], np.float64),
+                      y_mm=np.asarray(attrs["y_mm"], np.float64),
                       meta=dict(attrs.get("meta") or {}),
                       timings_s=dict(attrs.get("timings_s") or {}))
     return acq, attrs

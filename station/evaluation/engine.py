@@ -271,7 +271,7 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None,
     # the cores out instead of oversubscribing them.
     numba_threads = max(1, (os.cpu_count() or 1) // n)
     cluster = LocalCluster(n_workers=n, threads_per_worker=threads_per_worker,
-                           processes=True, dashboard_address=None, host="127.0.0.1",
+                           processes=True, dashboard_address="127.0.0.1:0", host="127.0.0.1",
                            env={"NUMBA_NUM_THREADS": str(numba_threads)})
     try:
         client = Client(cluster, timeout=connect_timeout_s)

@@ -40,9 +40,10 @@ def test_memory_filesystem_url():
 
     acq = _acq(1)
     g = zarr.open_group("memory://archive-test/job-2/raw.zarr", mode="w")
-    for name, arr in {**acq.data, "x_mm": acq.x_mm, "y_mm": acq.y_mm}.items():
+    for name, arr in acq.data.items():
         g.create_array(name, data=arr)
-    g.attrs.update({"format": archive.FORMAT, "meta": {}})
+    g.attrs.update({"format": archive.FORMAT, "arrays": sorted(acq.data), "meta": {},
+                    "x_mm": acq.x_mm.tolist(), "y_mm": acq.y_mm.tolist()})
     back, _ = archive.open_raw("memory://archive-test/job-2/raw.zarr")
     assert np.array_equal(back.data["deflection_map"], acq.data["deflection_map"])
     fsspec.filesystem("memory").rm("/archive-test", recursive=True)

@@ -196,6 +196,9 @@ async def test_replay_api(archive_var, mock_settings, tmp_path):
         assert (await c.get(f"/api/v1/replays/{rid}/results/none")).status_code == 404
         assert (await c.get("/api/v1/replays/rp-000000000000")).status_code == 404
         assert (await c.get("/api/v1/replays/../x")).status_code == 404
+        js = await c.get("/static/replays.js")  # the dashboard's replay panel
+        assert js.status_code == 200 and "/api/v1/replays" in js.text
+        assert "/static/replays.js" in (await c.get("/static/index.html")).text
         items = (await c.get("/api/v1/replays")).json()["items"]
         assert items[0]["replay_id"] == rid and items[0]["state"] == "completed"
     assert ADMIN

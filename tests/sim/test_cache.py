@@ -80,3 +80,26 @@ def test_a_torn_file_is_re_rendered(cache_dir):
 def test_default_cache_dir(monkeypatch):
     monkeypatch.delenv("LFINSPECT_CACHE_DIR", raising=False)
     assert cache.cache_dir().parts[-2:] == (".cache", "renders")
+
+
+def test_shared_cache_on_an_fsspec_url(monkeypatch, tmp_path):
+    import fsspec
+
+    monkeypatch.setenv("LFINSPECT_CACHE_DIR", str(tmp_path / "unused"))
+    monkeypatch.setenv("LFINSPECT_CACHE_URL", "memory://render-cache-test/")
+    mem = fsspec.filesystem("memory")
+    try:
+        a = sim.render_scanner(SCENE)
+        (name,) = [p.rsplit("/", 1)[1] for p in mem.ls("/render-cache-test", detail=False)]
+        assert name.startswith("scanner-cache-check-") and name.endswith(".npz")
+        url = cache.cache_path("scanner", "x", "k")
+        assert url == "memory://render-cache-test/scanner-x-k.npz"
+        mem.pipe_file("/render-cache-test/scanner-x-k.npz", b"torn")
+        assert cache.load(url) is None  # unreadable: re-render, never crash
+        b = sim.render_scanner(SCENE)  # a hit from the shared cache
+        np.testing.assert_array_equal(a.deflection_map, b.deflection_map)
+        assert not (tmp_path / "unused").exists()
+    finally:
+        mem.rm("/render-cache-test", recursive=True)
+    monkeypatch.setenv("LFINSPECT_CACHE_URL", f"file://{tmp_path}/shared")
+    assert cache.cache_path("scanner", "x", "k") == tmp_path / "shared" / "scanner-x-k.npz"
