@@ -348,6 +348,9 @@ def map_units(client: Any, fn: Callable[..., Any], items: Sequence[Any], *args: 
 
     def finish(i: int, res: Any) -> None:
         results[i] = res
+        # Let the cluster forget the result: a kept key would be recomputed after a worker
+        # restart (and holds worker memory until the run ends).
+        futures[i].release()
         if on_done is not None:
             on_done(i, res)
 

@@ -85,11 +85,14 @@ def _boom(x: int) -> int:
 
 
 def test_a_stuck_unit_times_out_and_the_rest_completes(client):
+    # warm-up: both workers import this module (seconds on a loaded machine), so the
+    # clock below times the calls, not the imports
+    assert engine.map_units(client, _sleepy, [0.0] * 4, timeout_s=300) == [0.0] * 4
     t0 = time.perf_counter()
     done = []
-    res = engine.map_units(client, _sleepy, [0.0, 600.0, 0.1, 0.0], timeout_s=3.0,
+    res = engine.map_units(client, _sleepy, [0.0, 600.0, 0.1, 0.0], timeout_s=15.0,
                            on_done=lambda i, r: done.append(i))
-    assert time.perf_counter() - t0 < 90
+    assert time.perf_counter() - t0 < 120
     assert res[0] == 0.0 and res[2] == 0.1 and res[3] == 0.0
     assert isinstance(res[1], engine.UnitFailure) and "timed out" in res[1].why
     assert sorted(done) == [0, 1, 2, 3]
