@@ -176,7 +176,8 @@ class StationProcess:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "station.cli", "serve", "--config", str(config),
              "--port", str(self.port)],
-            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+            start_new_session=True)  # its own group: simulator children go with it
         self.rss: list[tuple[int, float]] = []  # (jobs accepted by this process, MB)
 
     def wait_ready(self, timeout_s: float = 300.0) -> None:
@@ -190,16 +191,36 @@ class StationProcess:
             time.sleep(0.2)
         raise RuntimeError("station not ready in time")
 
+    def _tree(self) -> list[int]:
+        """The station's pid and its descendants (simulator child processes)."""
+        out, todo = [], [self.proc.pid]
+        while todo:
+            pid = todo.pop()
+            out.append(pid)
+            with contextlib.suppress(OSError):
+                for task in Path(f"/proc/{pid}/task").iterdir():
+                    todo += [int(c) for c in (task / "children").read_text().split()]
+        return out
+
     def rss_mb(self) -> float | None:
-        with contextlib.suppress(OSError):
-            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-        return None
+        """RSS of the station and its child processes together."""
+        total = None
+        for pid in self._tree():
+            with contextlib.suppress(OSError):
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmRSS:"):
+                        total = (total or 0.0) + int(line.split()[1]) / 1024
+        return total
+
+    def _reap_group(self) -> None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGKILL)  # leftovers of its group, if any
 
     def kill9(self) -> None:
-        self.proc.send_signal(signal.SIGKILL)
+        self.proc.send_signal(signal.SIGKILL)  # the daemon only, as a crash would
         self.proc.wait(30)
+        time.sleep(0.5)
+        self._reap_group()
         self._log.close()
 
     def terminate(self, timeout_s: float = 60.0) -> float:
@@ -210,8 +231,10 @@ class StationProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(30)
+        took = time.monotonic() - t0
+        self._reap_group()
         self._log.close()
-        return time.monotonic() - t0
+        return took
 
 
 # ------------------------------------------------------------------ the soak
@@ -236,13 +259,16 @@ class Soak:
         (w / "recipes").mkdir()
         for scene in (LENS, BUBBLE):
             (w / "scenes" / f"{scene['name']}.yaml").write_text(yaml.safe_dump(scene))
-        (w / "recipes" / "soak.yaml").write_text(yaml.safe_dump(RECIPE, allow_unicode=True))
+        recipe = {**RECIPE, "acquisition": {**RECIPE["acquisition"],
+                                            "spatial": [self.args.spatial] * 2,
+                                            "angular": [self.args.angular] * 2}}
+        (w / "recipes" / "soak.yaml").write_text(yaml.safe_dump(recipe, allow_unicode=True))
         cfg = {
             "mode": "simulator", "host": "127.0.0.1", "var_dir": str(w / "var"),
             "recipes_dir": str(w / "recipes"), "scenes_dir": str(w / "scenes"),
             "warm_kernels": False,
             "simulator": {"scene": "soak-ok", "seed": self.args.seed,
-                          "devices": ["scanner", "psd"],
+                          "devices": ["scanner", "psd"], "process": self.args.sim_process,
                           "faults": {"rate": self.args.fault_rate,
                                      "kinds": ["error", "drop", "corrupt", "disconnect"],
                                      "seed": self.args.seed}},
@@ -273,35 +299,44 @@ class Soak:
                 i = self._take(limit)
                 if i is None:
                     return
-                while not stop.is_set():
-                    try:
-                        r = c.post("/api/v1/jobs", json={"part_id": f"soak-{i}",
-                                                         "recipe_id": "soak"},
-                                   headers={"Idempotency-Key": f"soak-key-{i}"})
-                    except httpx.HTTPError:
+                try:
+                    self._submit(c, i, stop, alive)
+                finally:
+                    if i not in self.accepted:
                         with self._lock:
-                            self.counts["lost_answers"] += 1
-                        if alive() and not stop.is_set():
-                            time.sleep(0.5)  # a slow answer: the same key again, now
-                            continue
-                        with self._lock:
-                            self.retry.append(i)  # station gone: same key next cycle
-                        return
-                    if r.status_code == 202:
-                        with self._lock:
-                            self.accepted[i] = r.json()["job_id"]
-                            self.counts["replayed" if r.json()["replayed"] else "created"] += 1
-                        break
-                    self.counts[f"http_{r.status_code}"] += 1
-                    if r.status_code == 503:
-                        time.sleep(min(0.5, float(r.headers.get("Retry-After", 1))))
-                    elif r.status_code == 409:  # Error after a device fault: reset
-                        with contextlib.suppress(httpx.HTTPError):
-                            if c.post("/api/v1/system/reset").status_code == 200:
-                                self.counts["resets"] += 1
-                        time.sleep(0.1)
-                    else:
-                        raise RuntimeError(f"unexpected {r.status_code}: {r.text[:300]}")
+                            if i not in self.retry:
+                                self.retry.append(i)  # not accepted yet: same key later
+                if stop.is_set():
+                    return
+
+    def _submit(self, c: httpx.Client, i: int, stop: threading.Event, alive) -> None:
+        while not stop.is_set():
+            try:
+                r = c.post("/api/v1/jobs", json={"part_id": f"soak-{i}",
+                                                 "recipe_id": "soak"},
+                           headers={"Idempotency-Key": f"soak-key-{i}"})
+            except httpx.HTTPError:
+                with self._lock:
+                    self.counts["lost_answers"] += 1
+                if alive() and not stop.is_set():
+                    time.sleep(0.5)  # a slow answer: the same key again, now
+                    continue
+                return  # station gone: the same key in the next cycle
+            if r.status_code == 202:
+                with self._lock:
+                    self.accepted[i] = r.json()["job_id"]
+                    self.counts["replayed" if r.json()["replayed"] else "created"] += 1
+                break
+            self.counts[f"http_{r.status_code}"] += 1
+            if r.status_code == 503:
+                time.sleep(min(0.5, float(r.headers.get("Retry-After", 1))))
+            elif r.status_code == 409:  # Error after a device fault: reset
+                with contextlib.suppress(httpx.HTTPError):
+                    if c.post("/api/v1/system/reset").status_code == 200:
+                        self.counts["resets"] += 1
+                time.sleep(0.1)
+            else:
+                raise RuntimeError(f"unexpected {r.status_code}: {r.text[:300]}")
 
     # -- one cycle
     def cycle(self, k: int, limit: int, last: bool) -> None:
@@ -460,9 +495,12 @@ class Soak:
                 growth.append(round(max(warm) - warm[0], 1))
         rep = {
             "size": {"jobs": a.jobs, "cycles": a.cycles, "fault_rate": a.fault_rate,
-                     "seed": a.seed, "recipe": "cmd 32×32×3×3, k·MAD"},
+                     "sim_process": a.sim_process,
+                     "seed": a.seed,
+                     "recipe": f"cmd {a.spatial}×{a.spatial}×{a.angular}×{a.angular}, k·MAD"},
             "wall_s": round(wall, 1),
             "accepted": len(jobs),
+            "never_accepted": a.jobs - len(self.accepted),
             "result_states": dict(states),
             "lost_results": len(not_final),
             "result_ready_db_not_one": len(db_bad),
@@ -481,11 +519,15 @@ class Soak:
             "graceful_stop_s": [p.get("stop_s") for p in self.processes if "stop_s" in p]
             + [f["stop_s"]],
             "integrity": f["integrity"],
+            "processes": [{k: v for k, v in p.items() if k != "rss"}
+                          | {"rss_samples_jobs_mb": p["rss"][:: max(1, len(p["rss"]) // 40)]}
+                          for p in self.processes],
             "outbox_after_drain": f["outbox"],
             "examples": {"not_final": not_final[:5], "db": db_bad[:5], "sse": sse_bad[:5],
                          "webhook_lost": hook_lost[:5]},
         }
-        rep["ok"] = (not not_final and not db_bad and not sse_bad and not hook_lost
+        rep["ok"] = (rep["never_accepted"] == 0 and not not_final and not db_bad
+                     and not sse_bad and not hook_lost
                      and not hook_dup and rep["integrity"] == "ok"
                      and (rep["rss_growth_mb_max"] or 0) < a.rss_limit_mb)
         return rep
@@ -493,7 +535,9 @@ class Soak:
 
 def _table(r: dict[str, Any]) -> str:
     rows = [
-        ("jobs accepted (202)", r["accepted"]),
+        ("jobs accepted (202) / never accepted", f"{r['accepted']} / {r['never_accepted']}"),
+        ("submissions answered again after a lost answer (same key)",
+         r["client_counts"].get("replayed", 0)),
         ("crash/restart cycles (kill -9)", r["size"]["cycles"] - 1),
         ("result states", ", ".join(f"{k} {v}" for k, v in sorted(r["result_states"].items()))),
         ("lost results (missing / still Processing)", r["lost_results"]),
@@ -522,6 +566,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fault-rate", type=float, default=0.02, help="scanner fault per scan")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--webhook-attempts", type=int, default=8)
+    p.add_argument("--spatial", type=int, default=32, help="beams per side of the recipe "
+                   "(bigger: more memory per job, so a per-job leak shows sooner)")
+    p.add_argument("--angular", type=int, default=3, help="detector bins per side")
+    p.add_argument("--sim-process", action="store_true",
+                   help="simulators in a child process (simulator.process); RSS counts both")
     p.add_argument("--warmup", type=float, default=0.3,
                    help="fraction of a process's jobs before its RSS baseline")
     p.add_argument("--rss-limit-mb", type=float, default=50.0)

@@ -44,7 +44,8 @@ def _evaluation(what: str) -> Callable[[list[str]], int]:
     return run
 
 
-BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"))
+BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"),
+                      limit=_evaluation("limit"))
 
 
 def _progress(text: str) -> None:
@@ -102,6 +103,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         return 2
     _progress(f"rendering {scene.name!r} ({args.setup}) ...")
     t0 = time.perf_counter()
+    out: dict[str, Any]
     if args.setup == "scanner":
         r = sim.render_scanner(scene)
         out = {"scene": scene.name, "setup": "scanner",
@@ -148,6 +150,7 @@ async def inspect_scene(
     from drivers.base import DeviceSet
     from pipeline import metrics
     from sim.bench import SimBench
+    from station.fixtures import SimFixture
     from station.methods import MethodContext, get_method
     from station.runtime import run_inspection, teach_recipe
     from station.settings import REPO_ROOT
@@ -173,7 +176,7 @@ async def inspect_scene(
         drivers = DeviceSet(bench.make_drivers())
         try:
             await drivers.connect_all(timeout_s=10.0)
-            ctx = MethodContext(devices=drivers, bench=bench)
+            ctx = MethodContext(devices=drivers, fixture=SimFixture(bench))
             t0 = time.perf_counter()
             taught: dict[str, Any] = {}
             if m.needs_teach or recipe.threshold.strategy == "sigma":
@@ -207,6 +210,7 @@ async def inspect_scene(
                     for d in decision.defects],
         "truth": truth_out,
         "timings_s": {k: round(v, 6) for k, v in timings.items()},
+        "pose": decision.pose,
     }
 
 
@@ -228,6 +232,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         print(f"{out['verdict']}" + (f": {out['reason']}" if out["reason"] else ""))
+        if out["pose"] is not None:
+            sx, sy = out["pose"]["shift_mm"]
+            print(f"  pose: shifted ({sx:+.2f}, {sy:+.2f}) mm, rotated "
+                  f"{out['pose']['rotation_deg']:+.1f}° from the taught reference")
         for d in out["defects"]:
             print(f"  defect at ({d['center_mm'][0]:.2f}, {d['center_mm'][1]:.2f}) mm, "
                   f"{d['area_mm2']:.3f} mm², grade {d['grade_mm']:.3f} mm, score {d['score']:.3g}")

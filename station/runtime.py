@@ -39,16 +39,16 @@ from drivers.errors import DeviceError, StationError
 from station import archive, artifacts
 from station.auth import Authenticator
 from station.decide import decide
-from station.durable import endpoint_keys
+from station.durable import endpoint_keys, public_url
 from station.errors import (
     ConflictError,
     IdempotencyError,
-    InvalidRequestError,
     NotFoundError,
     QueueFullError,
     TeachError,
 )
 from station.events import EventBus
+from station.fixtures import Fixture, LineFixture, SimFixture
 from station.methods import MethodContext, get_method
 from station.recipes import Recipe, RecipeBook
 from station.settings import Settings
@@ -110,6 +110,13 @@ class Metrics:
         lines += ["# HELP station_queue_depth Jobs waiting for acquisition.",
                   "# TYPE station_queue_depth gauge",
                   f"station_queue_depth {station.queue.qsize()}",
+                  "# HELP station_webhook_deliveries_total Webhook deliveries since start "
+                  "(delivered, or dead: given up; GET /api/v1/webhooks/deliveries).",
+                  "# TYPE station_webhook_deliveries_total counter",
+                  *(f'station_webhook_deliveries_total{{endpoint="{public_url(w.key)}",'
+                    f'result="{r}"}} {n}'
+                    for w in station.webhooks
+                    for r, n in (("delivered", w.delivered), ("dead", w.failed))),
                   "# HELP station_cycle_seconds Per-job stage durations.",
                   "# TYPE station_cycle_seconds histogram"]
         for stage, values in sorted(self.cycle.items()):
@@ -164,31 +171,27 @@ async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str
 
 
 async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, np.ndarray]:
-    """Per-pixel mean and σ of the score over the recipe's defect-free teach parts."""
+    """Per-pixel mean, σ and maximum of the score over the recipe's defect-free teach parts,
+    registered to the first (:class:`station.registration.TeachLot`)."""
+    from station.registration import TeachLot
+
     parts = list(recipe.teach.parts) or [recipe.teach.reference]
     n = recipe.teach.n_parts or len(parts)
     if n < 2:
         raise TeachError(f"threshold 'sigma' needs at least 2 good parts, recipe gives {n}",
                          device="recipes", hint="set teach.n_parts / teach.parts")
-    mean = m2 = None
+    lot = TeachLot(recipe)
     for i in range(n):
         await progress(i, n, f"good part {i + 1} of {n}")
         await ctx.present_part(parts[i % len(parts)], f"good part {i + 1} of {n}")
         acq = await method.acquire(ctx, recipe)
         processed = await asyncio.to_thread(method.process, acq, taught, recipe)
-        x = processed.score.astype(np.float64)
-        if mean is None:
-            mean, m2 = np.zeros_like(x), np.zeros_like(x)
-        elif x.shape != mean.shape:
-            raise TeachError(f"good part {i + 1} gave a {x.shape} image, earlier ones "
-                             f"{mean.shape}", device="recipes")
-        delta = x - mean  # Welford: a numerically stable running variance, one part in memory
-        mean += delta / (i + 1)
-        m2 += delta * (x - mean)
+        try:
+            lot.add(processed)
+        except ValueError as exc:
+            raise TeachError(str(exc), device="recipes") from exc
     await progress(n, n, "statistics done")
-    return {"score_mean": mean.astype(np.float32),
-            "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32),
-            "score_count": np.asarray(n)}
+    return lot.taught()
 
 
 def process_and_decide(method, acq, taught, recipe):
@@ -208,6 +211,10 @@ class Station:
         settings (hardware) or the simulator bench.
     bench : SimBench, optional
         A bench to use instead of creating one in simulator mode.
+    fixture : Fixture, optional
+        The part handling (:mod:`station.fixtures`); by default the simulator bench in
+        simulator mode and the operator/PLC (:class:`~station.fixtures.LineFixture`) on
+        hardware.
     http_transport : httpx transport, optional
         For webhooks (tests inject a mock transport).
     """
@@ -215,24 +222,23 @@ class Station:
     def __init__(
         self, settings: Settings, *, devices: dict[str, Any] | None = None, bench: Any = None,
         http_transport: Any = None, sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        fixture: Fixture | None = None,
     ) -> None:
         self.settings = settings
-        self.events = EventBus()
+        self.events = EventBus(wait_for_store=True)  # ids continue from the results DB
         self.sm = StateMachine(self._state_changed)
         self.store = Store(settings.var_dir)
         self.book = RecipeBook(self.store, settings.recipes_dir)
         self.metrics = Metrics()
         self.devices = DeviceSet(devices or {})
         self._given_devices = devices is not None
-        self.bench = bench
-        self._own_bench = False
+        self.fixture: Fixture = fixture or self._default_fixture(bench)
         self.auth: Authenticator | None = None
         self.queue: asyncio.Queue[Job] = asyncio.Queue(settings.jobs.queue_size)
         self._handover: asyncio.Queue[tuple[Job, Any, float]] = asyncio.Queue(1)
         self._ahead = asyncio.Semaphore(1)
         self._tasks: list[asyncio.Task] = []
         self._teach_task: asyncio.Task | None = None
-        self._teach_continue = asyncio.Event()
         self._acquire_lock = asyncio.Lock()
         self.in_flight: dict[str, str] = {}  # job_id -> stage
         self._submit_lock = asyncio.Lock()
@@ -252,6 +258,52 @@ class Station:
         self._continuous: asyncio.Task | None = None
 
     # ------------------------------------------------------------------ lifecycle
+    def _default_fixture(self, bench: Any) -> Fixture:
+        s = self.settings
+        if bench:
+            return SimFixture(bench, require_parts=True)
+        if s.mode == "simulator" and not self._given_devices:
+            from sim.bench import SimBench
+            from sim.process import ProcessBench
+
+            # process: the wired simulators in a child process (sim/process.py).
+            bench_cls = ProcessBench if s.simulator.process else SimBench
+            return SimFixture(bench_cls(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
+                                        devices=s.simulator.devices,
+                                        scanner_transport=s.simulator.scanner_transport),
+                              own=True, require_parts=True,
+                              on_start=lambda b: _arm_sim_faults(b, s.simulator.faults))
+        return LineFixture(publish=lambda type_, **data: self._publish(type_, **data))
+
+    @property
+    def bench(self) -> Any:
+        """The simulator bench (tests, the evaluation), ``None`` on a line. Production
+        code goes through :attr:`fixture`."""
+        return getattr(self.fixture, "bench", None)
+
+    def publish(self, type_: str, **data: Any) -> None:
+        """Publish an event to the bus and the webhooks (for routes and services)."""
+        self._publish(type_, **data)
+
+    def exclusive(self) -> contextlib.AbstractAsyncContextManager[Any]:
+        """``async with station.exclusive():`` — the devices, with no acquisition or
+        teaching running meanwhile (what a calibration needs)."""
+        return self._acquire_lock
+
+    @property
+    def authenticator(self) -> Authenticator:
+        """The token checker, set by ``start`` (the API serves only after it)."""
+        if self.auth is None:
+            raise StationError("the station has not started yet", device="station",
+                               code="not_ready", hint="retry when /ready answers 200")
+        return self.auth
+
+    def adopt_task(self, task: asyncio.Task) -> None:
+        """Have ``task`` cancelled and awaited when the station stops (a calibration, ...)."""
+        self._tasks[:] = [t for t in self._tasks
+                          if not (t.done() and t.get_name() == task.get_name())]
+        self._tasks.append(task)
+
     def _state_changed(self, old: State, new: State, why: str) -> None:
         self._publish("StateChanged", old=old.value, new=new.value, reason=why)
 
@@ -287,7 +339,7 @@ class Station:
             log.warning("job %s was in flight at the last stop; marked Aborted", job_id)
         # Event ids continue above every id used before (a crash leaves a gap); the
         # ResultReady of the jobs just aborted is in the history and the outbox already.
-        await asyncio.to_thread(self.events.use_store, self.store)
+        self.events.use_store(self.store)  # on the loop: two small queries
         self.auth = Authenticator.from_settings(s, self.store)
         await asyncio.to_thread(self.book.load)
         await asyncio.to_thread(self.store.apply_retention, **self._retention())
@@ -328,24 +380,12 @@ class Station:
     async def _connect_devices(self) -> None:
         s = self.settings
         self.ready_reason = "connecting devices"
-        if self._given_devices:
-            pass
-        elif s.mode == "simulator":
-            if self.bench is None:
-                from sim.bench import SimBench
-
-                self.bench = SimBench(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
-                                      devices=s.simulator.devices,
-                                      scanner_transport=s.simulator.scanner_transport)
-                self._own_bench = True
-            if not self.bench.running:
-                await self.bench.start()
-                _arm_sim_faults(self.bench, s.simulator.faults)
-            self.bench.place_part(s.simulator.scene)
-            await self.bench.prime()
-            self.devices = DeviceSet(self.bench.make_drivers())
-        else:
-            self.devices = DeviceSet(_hardware_drivers(s))
+        if not self._given_devices:
+            # The simulator starts with its part in place (the simulated camera reports
+            # its size from it); a line has its part handling already running.
+            await self.fixture.start(s.simulator.scene if s.mode == "simulator" else None)
+            made = self.fixture.make_devices()
+            self.devices = DeviceSet(_hardware_drivers(s)) if made is None else made
         try:
             await self.devices.connect_all(timeout_s=s.devices.connect_timeout_s)
         except DevicesNotConnectedError as failed:
@@ -387,8 +427,7 @@ class Station:
         # Laser off and displays dark first, whatever else fails afterwards.
         await self.devices.make_safe_all()
         await self.devices.close_all()
-        if self._own_bench and self.bench is not None:
-            await self.bench.stop()
+        await self.fixture.close()
         # Drain the webhook outbox for a bounded time; what is left goes after the next start.
         await asyncio.gather(*self._background, return_exceptions=True)
         drained = await asyncio.gather(*(w.drain(w.config.drain_s) for w in self.webhooks
@@ -400,19 +439,8 @@ class Station:
         await asyncio.to_thread(self.store.close)
 
     def context(self, taught: dict[str, Any] | None = None) -> MethodContext:
-        return MethodContext(devices=self.devices, bench=self.bench, settings=self.settings,
-                             present=self._present, taught=dict(taught or {}))
-
-    async def _present(self, scene: str | None, what: str) -> None:
-        if self.bench is not None:
-            if scene is None:
-                raise TeachError(f"no simulated scene given for the {what}", device="recipes",
-                                 hint="set teach.reference / teach.parts in the recipe")
-            self.bench.place_part(scene)
-            return
-        self._teach_continue.clear()
-        self._publish("TeachPartRequested", what=what)
-        await self._teach_continue.wait()
+        return MethodContext(devices=self.devices, fixture=self.fixture, settings=self.settings,
+                             taught=dict(taught or {}))
 
     # ------------------------------------------------------------------ system actions
     def system(self) -> dict[str, Any]:
@@ -424,7 +452,7 @@ class Station:
             "queue": {"depth": self.queue.qsize(), "size": self.settings.jobs.queue_size},
             "in_flight": dict(self.in_flight),
             "uptime_s": round(time.time() - self.started_at, 3),
-            "simulator": self.bench.describe() if self.bench is not None else None,
+            "simulator": self.fixture.describe(),
         }
 
     async def halt(self, who: str) -> None:
@@ -443,7 +471,8 @@ class Station:
         """Leave Error/Halted: reconnect faulted devices; stay in Error while one still fails."""
         self.sm.require("reset")
         timeout = self.settings.devices.connect_timeout_s
-        faulted = {c.device for c in self.sm.conditions if c.device in self.devices}
+        faulted = {c.device for c in self.sm.conditions
+                   if c.device is not None and c.device in self.devices}
         if self.sm.state is State.HALTED:
             faulted = set(self.devices)
         still: list[tuple[str, BaseException]] = []
@@ -492,7 +521,7 @@ class Station:
         return self._teach_task
 
     async def continue_teach(self) -> None:
-        self._teach_continue.set()
+        self.fixture.confirm_part()
 
     async def _prepare(self, recipe: Recipe, who: str) -> None:
         rid = recipe.id
@@ -559,7 +588,7 @@ class Station:
             raise QueueFullError(self.queue.qsize(), self.settings.jobs.retry_after_s)
         job = Job(job_id=uuid.uuid4().hex, part_id=body["part_id"], recipe=recipe,
                   meas_id=body.get("meas_id"), created_at=time.time(),
-                  scene=self.bench.current_scene if self.bench is not None else None)
+                  scene=self.fixture.current_part())
         # Commit before answering: a job_id a client received always exists.
         await self._insert_job_row(job, {
             "job_id": job.job_id, "part_id": job.part_id, "recipe_id": recipe.id,
@@ -630,8 +659,7 @@ class Station:
         job.timings_s["queued"] = time.time() - job.created_at
         try:
             async with self._acquire_lock:
-                if self.bench is not None and job.scene is not None:
-                    self.bench.place_part(job.scene)
+                await self.fixture.load(job.scene)
                 method = get_method(job.recipe.method)
                 taught = await asyncio.to_thread(self.book.taught, job.recipe)
                 acq = await asyncio.wait_for(
@@ -830,13 +858,7 @@ class Station:
         return r
 
     def place_part(self, scene: Any) -> dict[str, Any]:
-        if self.bench is None:
-            raise NotFoundError("no simulator in hardware mode", device="sim",
-                                hint="PUT /api/v1/sim/part exists only in simulator mode")
-        try:
-            info = self.bench.place_part(scene)
-        except (ValueError, FileNotFoundError, TypeError) as exc:
-            raise InvalidRequestError(f"invalid scene: {exc}", device="sim") from exc
+        info = self.fixture.place(scene)  # NotFoundError on a line, 422 for a bad scene
         self._publish("PartPlaced", scene=info.get("name"))
         return info
 
@@ -859,9 +881,12 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
         from drivers.psd import PsdDevice
 
         if d.psd.host:
-            devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit)
+            devices["psd"] = PsdDevice.tcp(d.psd.host, d.psd.port, unit=d.psd.unit,
+                                           connections=d.psd.connections, window=d.psd.window,
+                                           data_format=d.psd.data_format)
         else:
-            devices["psd"] = PsdDevice.rtu(d.psd.serial_port, d.psd.baudrate, unit=d.psd.unit)
+            devices["psd"] = PsdDevice.rtu(str(d.psd.serial_port), d.psd.baudrate,
+                                           unit=d.psd.unit)
     if d.lfg is not None:
         from drivers.lfg import LfgClient
 
@@ -881,6 +906,9 @@ def _arm_sim_faults(bench: Any, faults: Any) -> None:
 
         arm_random_scanner_faults(scanner_sim, rate=faults.rate, kinds=faults.kinds,
                                   seed=faults.seed)
+    elif faults.rate > 0 and hasattr(bench, "arm_random_scanner_faults"):  # ProcessBench
+        bench.arm_random_scanner_faults(rate=faults.rate, kinds=tuple(faults.kinds),
+                                        seed=faults.seed)
 
 
 def _warm_kernels() -> None:

@@ -26,26 +26,39 @@ field does — is completed geometrically: by default the outline is the convex 
 everything the part disturbs (right for lenses, plates, covers, gobs, vials);
 ``part_completion: fill`` only fills enclosed holes, for concave parts. A recipe may
 instead give the outline outright (``masks.part``: ``field``, a circle or a rect), for
-parts that fill the field. The recipe's ``edge_margin_mm`` then keeps the outline — a
-strong edge in every light-field image — from being judged as a defect.
+parts that fill the field. The deflection-map methods judge only where the whole beam —
+and the beams of the four neighbours the gradient compares it with — lies on the part
+(:func:`pipeline.part.beam_inside`, from ``beam_diameter_mm``; unknown: a point beam),
+and the recipe's ``edge_margin_mm`` is measured from there and keeps the outline — a
+strong edge in every light-field image — from being judged as a defect. Every score
+here is a one-sample central-difference gradient (``Processed.reach_px = 1``): the
+decide step grows the recipe's excluded zones by that reach.
 """
 
 from __future__ import annotations
 
+import asyncio
 import time
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
-from drivers.errors import DeviceConfigError
-from pipeline.part import deflection_part_mask, outline_from_disturbance, part_mask, psd_part_mask
+from drivers.errors import DeviceConfigError, DeviceFaultError
+from pipeline.part import (
+    beam_inside,
+    deflection_part_mask,
+    outline_from_disturbance,
+    part_mask,
+    psd_part_mask,
+)
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
 from station.params import MAX_RAW_BYTES, Angle, Bins, MethodParams, Pitch, Samples
 
 # The part finder lives in :mod:`pipeline.part`; its names stay importable from here.
 __all__ = ["CmdMethod", "EmdMethod", "EuclideanMethod", "PsdMethod", "ScanParams",
-           "deflection_part_mask", "outline_from_disturbance", "part_mask", "psd_part_mask"]
+           "beam_inside", "deflection_part_mask", "outline_from_disturbance", "part_mask",
+           "psd_part_mask"]
 
 
 class ScanParams(MethodParams):
@@ -68,6 +81,9 @@ class ScanParams(MethodParams):
     #: PSD sample is free. When set they replace the data-derived level.
     background_fraction: Annotated[float, Field(ge=0, le=1)] | None = None
     background_tan: Annotated[float, Field(ge=0, le=10)] | None = None
+    #: Where the PSD method reads the PSD's means: "auto" (the scanner's LINE stream
+    #: when its INFO offers it, else Modbus), "stream" (required), "modbus" (always).
+    psd_source: Literal["auto", "stream", "modbus"] = "auto"
 
     @model_validator(mode="after")
     def _fits_in_memory(self) -> ScanParams:
@@ -96,28 +112,74 @@ class ScanParams(MethodParams):
 
 
 async def _prepare_scan(ctx: MethodContext, p: ScanParams, *, psd: bool) -> Any:
-    """Configure the scanner for ``p``; in simulator mode make the bench's optics match."""
+    """Configure the scanner for ``p``; the fixture sets its optics (the simulator's) to match.
+
+    With ``psd`` the scan triggers the PSD and, where the scanner's INFO offers it
+    and ``p.psd_source`` allows, carries the PSD's means in its lines (no counts);
+    otherwise the counts are left out where the scanner can (protocol 2) and the
+    means are read over Modbus.
+    """
     from drivers.scanner import ScanConfig
 
     scanner = ctx.device("scanner")
     m, n = p.spatial
-    if ctx.bench is not None:
-        await ctx.bench.prepare_scanner(m, n, **p.sim_setup())
-        want = tuple(ctx.bench.last_render.angular)
-        if scanner.info is None or tuple(scanner.info.angular) != want or (
-            p.max_angle_deg is not None and scanner.info.max_angle_deg != p.max_angle_deg
-        ):
-            await scanner.connect(timeout_s=5.0)  # the simulated optics changed: re-read INFO
-    elif scanner.info is None:
-        await scanner.connect(timeout_s=5.0)
+    want = await ctx.fixture.prepare_scanner(m, n, **p.sim_setup())
+    info = scanner.info
+    optics_changed = want is not None and info is not None and (
+        tuple(info.angular) != want
+        or (p.max_angle_deg is not None and info.max_angle_deg != p.max_angle_deg))
+    if info is None or optics_changed:
+        await scanner.connect(timeout_s=5.0)  # not connected, or new optics: re-read INFO
     info = scanner.info
     if p.angular is not None and tuple(info.angular) != tuple(p.angular):
         raise DeviceConfigError(
             f"recipe asks for {list(p.angular)} angular bins, the scanner has "
             f"{list(info.angular)}", device="scanner",
             hint="set acquisition.angular to the scanner's bins or leave it out")
-    await scanner.configure(ScanConfig(lines=m, points=n, exposure_us=p.exposure_us, psd=psd))
+    stream, counts = False, True
+    if psd:
+        offered = bool(getattr(info, "psd_stream", False))
+        if p.psd_source == "stream" and not offered:
+            raise DeviceConfigError(
+                f"recipe asks for psd_source 'stream', scanner {info.serial} offers no PSD "
+                "stream (protocol 1, or no PSD on its DAQ)", device="scanner",
+                hint="set acquisition.psd_source to 'auto' or 'modbus'")
+        stream = offered and p.psd_source != "modbus"
+        counts = getattr(info, "protocol", 1) < 2  # the PSD method needs no counts
+    await scanner.configure(ScanConfig(lines=m, points=n, exposure_us=p.exposure_us, psd=psd,
+                                       psd_stream=stream, counts=counts))
     return scanner
+
+
+async def _check_psd_status(psd: Any) -> None:
+    """After a streamed scan: the PSD's own fault bit (read over Modbus) still counts."""
+    status = await psd.status()
+    if status.fault:
+        raise DeviceFaultError(
+            f"PSD reports fault code {status.fault_code} after the scan", device="psd",
+            hint="check the PSD and its trigger cable; re-arm and rescan")
+
+
+async def _scan_and_read_modbus(scanner: Any, psd: Any, m: int, n: int,
+                                timeout_s: float) -> np.ndarray:
+    """Scan and read the PSD over Modbus at once (lines are read as the PSD's counter
+    releases them). The first failure on either side stops both: the scan's laser goes
+    off, the PSD is disarmed, and the error is raised."""
+    scan = asyncio.ensure_future(scanner.scan_lines(timeout_s=timeout_s))
+    read = asyncio.ensure_future(psd.read_means(m, n, timeout_s=timeout_s))
+    try:
+        done, _ = await asyncio.wait({scan, read}, return_when=asyncio.FIRST_EXCEPTION)
+        for task in done:
+            task.result()  # raise the first failure
+        await scan
+        return await read
+    except BaseException:
+        for task in (scan, read):
+            task.cancel()
+        await asyncio.gather(scan, read, return_exceptions=True)
+        await asyncio.gather(scanner.stop(success=False), psd.stop(success=False),
+                             return_exceptions=True)
+        raise
 
 
 def _part(recipe: Any, shape: tuple[int, ...], find: Any) -> tuple[np.ndarray, str | None]:
@@ -134,7 +196,7 @@ class _DeflectionMapMethod:
     """Deflection map → :func:`pipeline.gradient.deflection_gradient` with ``distance``."""
 
     name: ClassVar[str]
-    distance: ClassVar[str]
+    distance: ClassVar[Literal["cmd", "emd", "euclidean"]]
     scale_power: ClassVar[int]
     devices: ClassVar[tuple[str, ...]] = ("scanner",)
     needs_teach: ClassVar[bool] = False
@@ -175,10 +237,15 @@ class _DeflectionMapMethod:
         score = deflection_gradient(counts, distance=self.distance)
         if self.scale_power:
             score *= np.float32(full_scale ** -self.scale_power)
-        mask, reason = _part(recipe, counts.shape[:2], lambda: deflection_part_mask(
-            counts, k=p.part_k, completion=p.part_completion,
-            free_fraction=p.background_fraction, full_scale=full_scale))
-        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
+        # The judged outline is where the whole beam, and those of the four neighbours
+        # the central-difference gradient compares it with, lie on the part: the recipe's
+        # edge margin is measured from there, not from the ring of beams the rim cuts.
+        mask, reason = _part(recipe, counts.shape[:2], lambda: beam_inside(
+            deflection_part_mask(counts, k=p.part_k, completion=p.part_completion,
+                                 free_fraction=p.background_fraction, full_scale=full_scale),
+            acq.x_mm, acq.y_mm, p.beam_diameter_mm, reach_px=1))
+        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
+                         reach_px=1)
 
 
 @register
@@ -220,14 +287,19 @@ class PsdMethod:
         psd = ctx.device("psd")
         t0 = time.perf_counter()
         scanner = await _prepare_scan(ctx, p, psd=True)
-        await psd.arm(m, n)
-        await scanner.scan(timeout_s=p.timeout_s)  # moves the laser; the PSD integrates
+        await psd.arm(m, n)  # Modbus configures and arms the PSD on either path
         t1 = time.perf_counter()
-        means = await psd.read_means(m, n, timeout_s=p.timeout_s)
+        if scanner.config.psd_stream:
+            means = (await scanner.scan_lines(timeout_s=p.timeout_s)).psd
+            await _check_psd_status(psd)
+        else:
+            means = await _scan_and_read_modbus(scanner, psd, m, n, p.timeout_s)
         t2 = time.perf_counter()
         x, y = p.grid_mm()
         return Acquisition(data={"psd": means}, x_mm=x, y_mm=y,
-                           meta={"exposure_us": p.exposure_us},
+                           meta={"exposure_us": p.exposure_us,
+                                 "psd_source": "stream" if scanner.config.psd_stream
+                                 else "modbus"},
                            timings_s={"acquisition": t1 - t0, "transfer": t2 - t1})
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
@@ -238,4 +310,5 @@ class PsdMethod:
         score = jacobian_frobenius(w).astype(np.float32, copy=False)
         mask, reason = _part(recipe, w.shape[:2], lambda: psd_part_mask(
             w, k=p.part_k, completion=p.part_completion, free_tan=p.background_tan))
-        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason)
+        return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
+                         reach_px=1)

@@ -319,3 +319,84 @@ async def test_failed_aborted_and_stopped_jobs_each_emit_one_result_event(mock_s
     assert store.get_result(held)["result_state"] == "Aborted"
     assert store.aborted_at_open == []  # the clean stop closed it, not the restart
     store.close()
+
+
+async def test_webhook_summary_hides_credentials_below_admin(mock_settings):
+    op = "operator-token-0123456789"
+    settings = mock_settings(webhooks=[_hook("https://user:pw@mes.example/hook?key=s3cret")],
+                             auth={"tokens": {op: "operator"}})
+    async with mock_station(settings) as c:
+        seen = (await c.get("/api/v1/webhooks",
+                            headers={"Authorization": f"Bearer {op}"})).json()["items"]
+        assert seen[0]["endpoint"] == "https://mes.example/hook"
+        assert (await c.get("/api/v1/webhooks/deliveries",
+                            headers={"Authorization": f"Bearer {op}"})).status_code == 403
+        admin = (await c.get("/api/v1/webhooks")).json()["items"]
+        assert "s3cret" in admin[0]["endpoint"]
+
+
+def test_events_before_the_store_wait_and_get_ids_above_the_previous_run(tmp_path):
+    from station.events import EventBus
+
+    store = Store(tmp_path).open()
+    _first, last = store.reserve_event_ids(1000)  # a previous run used ids up to `last`
+    bus = EventBus(wait_for_store=True)
+    assert bus.publish("StateChanged", new="Initialized") is None
+    q = bus.subscribe()
+    assert q.empty() and bus.history() == []
+    with pytest.raises(RuntimeError):
+        bus.allocate("ResultReady", job_id="x")
+    bus.use_store(store)
+    e = q.get_nowait()
+    assert e.type == "StateChanged" and e.id > last
+    assert bus.publish("Tick").id == e.id + 1
+    store.close()
+
+
+async def test_metrics_count_deliveries_without_credentials(mock_settings):
+    settings = mock_settings(webhooks=[_hook("https://user:pw@mes.example/hook?key=s3cret")])
+    async with mock_station(settings, http_transport=httpx.MockTransport(
+            lambda r: httpx.Response(204))) as c:
+        await c.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        await _run_job(c, "m1")
+        assert await c.station.webhooks[0].drain(10)
+        text = (await c.get("/metrics")).text
+    assert ('station_webhook_deliveries_total{endpoint="https://mes.example/hook",'
+            'result="delivered"} 1') in text
+    assert "s3cret" not in text and "pw@" not in text
+
+
+async def test_sse_last_event_id_resumes_over_http_after_a_restart(mock_settings):
+    """The real route over a socket (uvicorn, port 0): Last-Event-ID from before the restart
+    replays the ResultReady of the job the crash aborted."""
+    from station.app import create_app
+    from tests.station.conftest import FakeScanner
+    from tests.station.test_integration import _serve
+
+    settings = mock_settings()
+    async with mock_station(settings) as c:
+        await c.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
+        await _run_job(c, "h1")
+        last_id = c.station.events.history()[-1].id
+    _crash_with_job_in_flight(settings.var_dir, "crashed-h", "p-h")
+    server, task, base = await _serve(create_app(settings, devices={"scanner": FakeScanner()}))
+    got: dict = {}
+    try:
+        async with httpx.AsyncClient(base_url=base, timeout=10, headers={
+                "Authorization": f"Bearer {settings.admin_token}"}) as client:
+            async with client.stream("GET", "/api/v1/events",
+                                     params={"types": "ResultReady", "heartbeat_s": 0.5},
+                                     headers={"Last-Event-ID": str(last_id)}) as r:
+                assert r.status_code == 200
+                eid = None
+                async for line in r.aiter_lines():
+                    if line.startswith("id: "):
+                        eid = int(line[4:])
+                    elif line.startswith("data: "):
+                        got = {"id": eid, **json.loads(line[6:])}
+                        break
+    finally:
+        server.should_exit = True
+        await asyncio.wait_for(task, 30)
+    assert got["job_id"] == "crashed-h" and got["result_state"] == "Aborted"
+    assert got["id"] > last_id
