@@ -141,17 +141,22 @@ def open_raw(url: str | Path, storage_options: dict[str, Any] | None = None,
     except (FileNotFoundError, zarr.errors.GroupNotFoundError) as exc:
         raise FileNotFoundError(f"no raw archive at {url} (retired by "
                                 "store.keep_artifacts_days, or store.save_raw was off)") from exc
-    attrs = dict(group.attrs)
+    attrs: dict[str, Any] = dict(group.attrs)
     if attrs.get("format") != FORMAT:
         raise ValueError(f"{url}: not a raw archive of format {FORMAT!r} "
                          f"(format {attrs.get('format')!r})")
     names = attrs.get("arrays")
     if not isinstance(names, list) or not names or "x_mm" not in attrs or "y_mm" not in attrs:
         raise ValueError(f"{url}: raw archive without its array list or grid")
-    try:
-        data = {n: group[n][...] for n in names}
-    except KeyError as exc:
-        raise ValueError(f"{url}: raw archive lacks array {exc}") from None
+    data: dict[str, np.ndarray] = {}
+    for n in names:
+        try:
+            node = group[str(n)]
+        except KeyError:
+            raise ValueError(f"{url}: raw archive lacks array {n!r}") from None
+        if not isinstance(node, zarr.Array):
+            raise ValueError(f"{url}: {n!r} in the raw archive is not an array")
+        data[str(n)] = np.asarray(node[...])
     acq = Acquisition(data=data, x_mm=np.asarray(attrs["x_mm"], np.float64),
                       y_mm=np.asarray(attrs["y_mm"], np.float64),
                       meta=dict(attrs.get("meta") or {}),

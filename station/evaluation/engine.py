@@ -335,9 +335,9 @@ def map_units(client: Any, fn: Callable[..., Any], items: Sequence[Any], *args: 
                          f"got {timeout_s!r}")
     from distributed import wait
 
-    keys = list(keys) if keys is not None else [None] * len(items)
+    key_list: list[str | None] = list(keys) if keys is not None else [None] * len(items)
     futures = [client.submit(fn, item, *args, key=k, pure=False, retries=0)
-               for item, k in zip(items, keys, strict=True)]
+               for item, k in zip(items, key_list, strict=True)]
     index = {f.key: i for i, f in enumerate(futures)}
     results: list[Any] = [None] * len(items)
     pending = set(futures)
