@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.scanner import codec as scanner_codec
-from sim.scene import Scene, SceneError, load_scene
+from sim.scene import Scene, SceneError, load_scene, scene_file
 
 __all__ = ["SimBench"]
 
@@ -55,6 +55,9 @@ class SimBench:
     devices : tuple of str
         Which simulators to start: ``"scanner"``, ``"psd"``, ``"camera"``, ``"lfg"``.
     scanner_transport : {"tcp", "pty"}
+    names_only : bool
+        Scenes given as text are names in ``scenes_dir`` only (never paths nor YAML
+        text); what a server takes from its clients. Dicts and Scenes pass as before.
     """
 
     def __init__(
@@ -65,6 +68,7 @@ class SimBench:
         devices: tuple[str, ...] = ("scanner", "psd"),
         scanner_transport: str = "tcp",
         cache: bool = True,
+        names_only: bool = False,
     ) -> None:
         unknown = set(devices) - {"scanner", "psd", "camera", "lfg"}
         if unknown:
@@ -77,6 +81,7 @@ class SimBench:
         self.kinds = tuple(devices)
         self.scanner_transport = scanner_transport
         self.cache = cache
+        self.names_only = names_only
         self.current_scene: Scene | None = None
         self.scanner_sim: Any = None
         self.psd_sim: Any = None
@@ -232,13 +237,21 @@ class SimBench:
         SceneError
             A ``ValueError`` naming the missing file or the bad key.
         """
+        if self.names_only and not isinstance(scene, dict | Scene | str):
+            raise SceneError(f"a scene is a name or an inline mapping, got "
+                             f"{type(scene).__name__}", key="<scene>")
         if isinstance(scene, str) and "#" in scene and "\n" not in scene:
             # "name#k": part k of the scene's lot (seeded manufacturing variation).
             base, _, k = scene.rpartition("#")
             if not k.isdigit():
                 raise SceneError(f"scene {scene!r}: the part number after '#' must be an "
                                  "integer", key="<name>")
+            if len(k) > 9:
+                raise SceneError(f"scene {scene[:80]!r}: the part number after '#' has more "
+                                 "than 9 digits", key="<name>")
             return self.resolve(base).instance(int(k))
+        if isinstance(scene, str) and self.names_only:
+            return load_scene(scene_file(scene, self.scenes_dir))
         if isinstance(scene, str) and self.scenes_dir is not None and "\n" not in scene:
             path = self.scenes_dir / f"{scene.removesuffix('.yaml')}.yaml"
             if path.is_file():

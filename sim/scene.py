@@ -22,6 +22,7 @@ import hashlib
 import json
 import math
 import re
+import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -57,15 +58,42 @@ __all__ = [
     "Variation",
     "VialObject",
     "load_scene",
+    "scene_file",
 ]
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "config" / "scenes"
 
-Pos = Annotated[float, Field(gt=0)]
-NonNeg = Annotated[float, Field(ge=0)]
+#: Upper bounds of every size in a scene (checked at validation, so a scene from the API
+#: cannot ask the renderer for more memory or time than a station has; see
+#: ``config/scenes/README.md``, "Bounds").
+MAX_LENGTH_MM = 10_000.0  # any length or coordinate
+MAX_SPATIAL = 4096  # scanner lines or points
+MAX_ANGULAR = 64  # detector bins per axis
+MAX_SCAN_RAYS = 1 << 27  # lines × points × rays per beam
+MAX_MAP_VALUES = 1 << 28  # lines × points × J × K (the deflection map, float32)
+MAX_CAMERA_PIXELS = 4096  # camera rows or columns
+MAX_CAMERA_RAYS = 1 << 27  # rows × columns × samples per pixel
+MAX_EMITTER_PIXELS = 4096  # display / generator rows or columns
+MAX_EMITTER_SIZE = 1 << 22  # display pixels in all (transport matrix columns)
+MAX_LENS_GRID = 1024  # microlens rows or columns
+MAX_DEFECTS = 64
+MAX_FEATURES = 64
+MAX_NAME = 200
+MAX_SCENE_FILE_BYTES = 1 << 20  # a scene file larger than this is refused unread
+
+Pos = Annotated[float, Field(gt=0, le=MAX_LENGTH_MM)]
+NonNeg = Annotated[float, Field(ge=0, le=MAX_LENGTH_MM)]
 Ior = Annotated[float, Field(ge=1.0, le=4.0)]
-Vec2 = tuple[float, float]
-Vec3 = tuple[float, float, float]
+Coord = Annotated[float, Field(ge=-MAX_LENGTH_MM, le=MAX_LENGTH_MM)]
+Angle = Annotated[float, Field(ge=-360.0, le=360.0)]
+Vec2 = tuple[Coord, Coord]
+Vec3 = tuple[Coord, Coord, Coord]
+Name = Annotated[str, Field(max_length=MAX_NAME)]
+Radius = Annotated[float, Field(ge=-1e7, le=1e7)]  # catalogue radii (flat-ish allowed)
+Spatial = Annotated[int, Field(ge=1, le=MAX_SPATIAL)]
+Bins = Annotated[int, Field(ge=1, le=MAX_ANGULAR)]
+Pixels = Annotated[int, Field(ge=1, le=MAX_CAMERA_PIXELS)]
+EmPixels = Annotated[int, Field(ge=1, le=MAX_EMITTER_PIXELS)]
 
 
 def _sag(radius: float | None, h: float) -> float:
@@ -84,7 +112,8 @@ class SceneError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # NaN and ±inf are refused everywhere (a NaN defect centre would poison a render).
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 # ----------------------------------------------------------------------------- objects
@@ -100,8 +129,8 @@ class LensObject(_Model):
     kind: Literal["lens"] = "lens"
     diameter_mm: Pos = 25.4
     center_thickness_mm: Pos = 5.24
-    front_radius_mm: float | None = 50.6
-    back_radius_mm: float | None = -50.6
+    front_radius_mm: Radius | None = 50.6
+    back_radius_mm: Radius | None = -50.6
     ior: Ior = 1.51509
     cylindrical: bool = False
     aperture: Literal["round", "square"] = "round"
@@ -147,7 +176,7 @@ class PlateObject(_Model):
     width_mm: Pos = 40.0
     height_mm: Pos = 40.0
     thickness_mm: Pos = 3.0
-    radius_mm: float | None = None
+    radius_mm: Radius | None = None
     cylindrical: bool = False
     ior: Ior = 1.52
 
@@ -167,7 +196,7 @@ class Undulation(_Model):
 
     amplitude_mm: NonNeg = 0.0
     period_mm: Pos = 10.0
-    phase_deg: float = 0.0
+    phase_deg: Angle = 0.0
 
 
 class CylinderObject(_Model):
@@ -211,22 +240,22 @@ class RippleFeature(_Model):
     """Sinusoidal ripple zone: h += amplitude · sin(2π u / period + phase) inside a rectangle."""
 
     kind: Literal["ripple"] = "ripple"
-    region_mm: tuple[float, float, float, float] = (-10, -10, 10, 10)  # x0, y0, x1, y1
+    region_mm: tuple[Coord, Coord, Coord, Coord] = (-10, -10, 10, 10)  # x0, y0, x1, y1
     amplitude_mm: NonNeg = 0.05
     period_mm: Pos = 2.0
-    angle_deg: float = 0.0  # direction u of the ripple wave vector, from +x
-    phase_deg: float = 0.0
+    angle_deg: Angle = 0.0  # direction u of the ripple wave vector, from +x
+    phase_deg: Angle = 0.0
 
 
 class PrismFeature(_Model):
     """Row of prisms: a zero-mean sawtooth of facet slope ``angle_deg`` inside a rectangle."""
 
     kind: Literal["prisms"] = "prisms"
-    region_mm: tuple[float, float, float, float] = (-10, -10, 10, 10)
+    region_mm: tuple[Coord, Coord, Coord, Coord] = (-10, -10, 10, 10)
     pitch_mm: Pos = 2.0
     angle_deg: Annotated[float, Field(gt=-60, lt=60)] = 10.0
-    orientation_deg: float = 0.0
-    phase_deg: float = 0.0
+    orientation_deg: Angle = 0.0
+    phase_deg: Angle = 0.0
 
 
 Feature = Annotated[RippleFeature | PrismFeature, Field(discriminator="kind")]
@@ -243,8 +272,8 @@ class FreeformObject(_Model):
     width_mm: Pos = 40.0
     height_mm: Pos = 40.0
     thickness_mm: Pos = 3.0
-    base_radius_mm: float | None = None
-    features: tuple[Feature, ...] = ()
+    base_radius_mm: Radius | None = None
+    features: Annotated[tuple[Feature, ...], Field(max_length=MAX_FEATURES)] = ()
     ior: Ior = 1.49
 
     @model_validator(mode="after")
@@ -275,7 +304,7 @@ class BubbleDefect(_Model):
     """Enclosed gas bubble: a sphere of index ``ior`` (default 1) inside the part."""
 
     kind: Literal["bubble"] = "bubble"
-    name: str | None = None
+    name: Name | None = None
     center_mm: Vec3 = (0.0, 0.0, 0.0)
     radius_mm: Pos = 0.2
     ior: Ior = 1.0
@@ -285,7 +314,7 @@ class AbsorberDefect(_Model):
     """Absorbing inclusion: opaque sphere, or Beer absorption with ``absorption_per_mm``."""
 
     kind: Literal["absorber"] = "absorber"
-    name: str | None = None
+    name: Name | None = None
     center_mm: Vec3 = (0.0, 0.0, 0.0)
     radius_mm: Pos = 0.2
     absorption_per_mm: Annotated[float, Field(gt=0)] | None = None  # None: opaque
@@ -295,7 +324,7 @@ class SurfaceCutDefect(_Model):
     """Shape defect: the part minus a sphere (CSG difference, Fig. 7.6)."""
 
     kind: Literal["surface_cut"] = "surface_cut"
-    name: str | None = None
+    name: Name | None = None
     center_mm: Vec3 = (0.0, 0.0, -3.0)
     radius_mm: Pos = 1.0
 
@@ -304,7 +333,7 @@ class ScratchDefect(_Model):
     """Scratch: a strip of randomly perturbed surface normals on one surface."""
 
     kind: Literal["scratch"] = "scratch"
-    name: str | None = None
+    name: Name | None = None
     start_mm: Vec2 = (-5.0, 0.0)
     end_mm: Vec2 = (5.0, 0.0)
     width_mm: Pos = 0.1
@@ -317,9 +346,9 @@ class IorShiftDefect(_Model):
     """Refractive index deviation of the whole part: ``relative`` fraction or ``delta``."""
 
     kind: Literal["ior_shift"] = "ior_shift"
-    name: str | None = None
-    relative: float | None = None
-    delta: float | None = None
+    name: Name | None = None
+    relative: Annotated[float, Field(ge=-0.5, le=0.5)] | None = None
+    delta: Annotated[float, Field(ge=-2.0, le=2.0)] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> IorShiftDefect:
@@ -340,7 +369,7 @@ class Pose(_Model):
     """Rigid placement of the part: tilt about x then y (degrees), then shift (mm)."""
 
     shift_mm: Vec3 = (0.0, 0.0, 0.0)
-    tilt_deg: Vec2 = (0.0, 0.0)
+    tilt_deg: tuple[Angle, Angle] = (0.0, 0.0)
 
 
 class Variation(_Model):
@@ -359,14 +388,14 @@ class ScannerSetup(_Model):
     """Laser deflection scanner (4.4) or 4f light-field camera (``sampling: object_plane``)."""
 
     field_mm: Vec2 = (28.0, 28.0)  # width (x), height (y)
-    spatial: tuple[int, int] = (64, 64)  # M lines (y), N points (x)
-    angular: tuple[int, int] = (9, 9)  # J (y-tangent), K (x-tangent)
+    spatial: tuple[Spatial, Spatial] = (64, 64)  # M lines (y), N points (x)
+    angular: tuple[Bins, Bins] = (9, 9)  # J (y-tangent), K (x-tangent)
     max_angle_deg: Annotated[float, Field(gt=0, lt=80)] = 20.0
     beam_diameter_mm: Pos = 0.2
     rays_per_beam: Annotated[int, Field(ge=1, le=4096)] = 16
     fresnel: bool | Literal["reflect"] = False  # true: transmission loss; reflect: split
     sampling: Literal["beam", "object_plane"] = "beam"
-    focus_z_mm: float = 0.0  # object_plane: plane of focus of the 4f camera
+    focus_z_mm: Coord = 0.0  # object_plane: plane of focus of the 4f camera
 
     @model_validator(mode="after")
     def _check(self) -> ScannerSetup:
@@ -375,13 +404,21 @@ class ScannerSetup(_Model):
                 raise ValueError(f"{key}: every entry must be >= 1, got {getattr(self, key)}")
         if self.field_mm[0] <= 0 or self.field_mm[1] <= 0:
             raise ValueError("field_mm: both entries must be > 0")
+        (m, n), (j, k) = self.spatial, self.angular
+        if m * n * self.rays_per_beam > MAX_SCAN_RAYS:
+            raise ValueError(f"spatial: {m}×{n} beams × {self.rays_per_beam} rays per beam = "
+                             f"{m * n * self.rays_per_beam} rays exceeds the bound "
+                             f"{MAX_SCAN_RAYS}; scan fewer points or trace fewer rays per beam")
+        if m * n * j * k > MAX_MAP_VALUES:
+            raise ValueError(f"spatial: {m}×{n}×{j}×{k} deflection-map values exceed the bound "
+                             f"{MAX_MAP_VALUES}; scan fewer points or use fewer angular bins")
         return self
 
 
 class CameraSetup(_Model):
     """Telecentric camera: H×W pixels, pixel pitch on the object, stop acceptance half-angle."""
 
-    shape: tuple[int, int] = (64, 64)  # H, W
+    shape: tuple[Pixels, Pixels] = (64, 64)  # H, W
     pixel_mm: Pos = 0.4
     acceptance_deg: Annotated[float, Field(gt=0, lt=45)] = 1.0
     samples_per_pixel: Annotated[int, Field(ge=1, le=4096)] = 16
@@ -391,7 +428,18 @@ class CameraSetup(_Model):
     def _check(self) -> CameraSetup:
         if min(self.shape) < 1:
             raise ValueError(f"shape: both entries must be >= 1, got {self.shape}")
+        h, w = self.shape
+        if h * w * self.samples_per_pixel > MAX_CAMERA_RAYS:
+            raise ValueError(f"shape: {h}×{w} pixels × {self.samples_per_pixel} samples = "
+                             f"{h * w * self.samples_per_pixel} rays exceeds the bound "
+                             f"{MAX_CAMERA_RAYS}; use fewer pixels or samples per pixel")
         return self
+
+
+def _check_emitter_size(shape: tuple[int, int], key: str) -> None:
+    if shape[0] * shape[1] > MAX_EMITTER_SIZE:
+        raise ValueError(f"{key}: {shape[0]}×{shape[1]} emitter pixels exceed the bound "
+                         f"{MAX_EMITTER_SIZE}; use a smaller display")
 
 
 class AreaEmitter(_Model):
@@ -414,9 +462,14 @@ class DisplayEmitter(_Model):
     """Programmable display at a distance (4.5, 5.2.2.2); pixels emit into ``cone_deg``."""
 
     distance_mm: Pos = 30.0
-    pixels: tuple[int, int] = (100, 100)  # rows (y), cols (x)
+    pixels: tuple[EmPixels, EmPixels] = (100, 100)  # rows (y), cols (x)
     pixel_mm: Pos = 0.3
     cone_deg: Annotated[float, Field(gt=0, le=90)] = 60.0
+
+    @model_validator(mode="after")
+    def _check(self) -> DisplayEmitter:
+        _check_emitter_size(self.pixels, "pixels")
+        return self
 
 
 class SchlierenEmitter(_Model):
@@ -425,24 +478,35 @@ class SchlierenEmitter(_Model):
     distance_mm: Pos = 30.0  # part middle to the collimator lens
     focal_mm: Pos = 100.0
     aperture_mm: Pos = 60.0
-    pixels: tuple[int, int] = (41, 41)
+    pixels: tuple[EmPixels, EmPixels] = (41, 41)
     pixel_mm: Pos = 1.0
+
+    @model_validator(mode="after")
+    def _check(self) -> SchlierenEmitter:
+        _check_emitter_size(self.pixels, "pixels")
+        return self
 
 
 class LfgEmitter(_Model):
     """Light-field generator: microlens array over a display (Ch. 3.1, 5.2.2.3)."""
 
     distance_mm: Pos = 20.0  # part middle to the microlens array (Δ)
-    lens_grid: tuple[int, int] = (60, 60)  # rows, cols
+    lens_grid: tuple[Annotated[int, Field(ge=1, le=MAX_LENS_GRID)],
+                     Annotated[int, Field(ge=1, le=MAX_LENS_GRID)]] = (60, 60)  # rows, cols
     pitch_mm: Pos = 0.65
     lens_diameter_mm: Pos = 0.645
     f_ml_mm: Pos = 3.0
-    display: tuple[int, int] = (600, 600)  # V rows, U cols
+    display: tuple[EmPixels, EmPixels] = (600, 600)  # V rows, U cols
     display_pixel_mm: Pos = 0.0645  # ~10 pixels per lens, not a whole number (3.3)
     display_offset_mm: Vec2 = (0.0, 0.0)  # display centre relative to the array centre
-    rotation_deg: float = 0.0  # in-plane rotation of the array relative to the display
-    tilt_deg: Vec2 = (0.0, 0.0)  # whole generator about x then y
+    rotation_deg: Angle = 0.0  # in-plane rotation of the array relative to the display
+    tilt_deg: tuple[Angle, Angle] = (0.0, 0.0)  # whole generator about x then y
     crosstalk: Annotated[float, Field(ge=0, le=1)] = 0.0  # weight of neighbour-lens paths
+
+    @model_validator(mode="after")
+    def _check(self) -> LfgEmitter:
+        _check_emitter_size(self.display, "display")
+        return self
 
 
 class Emitters(_Model):
@@ -457,13 +521,13 @@ class Emitters(_Model):
 class Scene(_Model):
     """One simulated part with its setups (frozen; see the module docstring)."""
 
-    name: str = "scene"
-    description: str = ""
-    seed: int = 0
-    instance_id: int | None = None  # set by Scene.instance
+    name: Name = "scene"
+    description: Annotated[str, Field(max_length=4000)] = ""
+    seed: Annotated[int, Field(ge=0, lt=1 << 63)] = 0
+    instance_id: Annotated[int, Field(ge=0, lt=1 << 63)] | None = None  # set by Scene.instance
     object: Object = LensObject()
     pose: Pose = Pose()
-    defects: tuple[Defect, ...] = ()
+    defects: Annotated[tuple[Defect, ...], Field(max_length=MAX_DEFECTS)] = ()
     variation: Variation = Variation()
     scanner: ScannerSetup = ScannerSetup()
     camera: CameraSetup = CameraSetup()
@@ -573,6 +637,47 @@ def _validate(data: Any, *, origin: str) -> Scene:
         raise _format_errors(err, origin) from None
 
 
+#: A scene name as the API takes it: a file stem in the scenes folder, no path.
+SCENE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+
+
+def scene_file(name: str, folder: Path | None = None) -> Path:
+    """The file of the scene called ``name`` in ``folder`` (default ``config/scenes``).
+
+    ``name`` is a name, never a path: letters, digits, ``_ . -`` (an optional
+    ``.yaml`` suffix), no ``..``, no separator; the file must be a regular file of at
+    most ``MAX_SCENE_FILE_BYTES``.
+
+    Raises
+    ------
+    SceneError
+        (a ``ValueError``) for a name that is not a plain name or names no scene file.
+    """
+    folder = Path(folder) if folder is not None else SCENES_DIR
+    stem = name.removesuffix(".yaml") if isinstance(name, str) else name
+    if not isinstance(stem, str) or not SCENE_NAME.fullmatch(stem) or ".." in stem:
+        raise SceneError(f"scene name {str(name)[:80]!r} is not a plain name: use letters, "
+                         "digits and '_.-' (a scene file in the scenes folder) or send the "
+                         "scene inline as an object", key="<name>")
+    path = folder / f"{stem}.yaml"
+    if not path.is_file():
+        raise SceneError(f"no scene named {stem!r} in {folder}", key="<file>")
+    _check_file_size(path)
+    return path
+
+
+def _check_file_size(path: Path) -> None:
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise SceneError(f"scene file {str(path)!r} cannot be read: {exc}", key="<file>") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SceneError(f"scene file {str(path)!r} is not a regular file", key="<file>")
+    if st.st_size > MAX_SCENE_FILE_BYTES:
+        raise SceneError(f"scene file {str(path)!r} has {st.st_size} bytes, more than the "
+                         f"bound of {MAX_SCENE_FILE_BYTES}", key="<file>")
+
+
 def load_scene(source: str | Path | dict | Scene) -> Scene:
     """Load and validate a scene.
 
@@ -607,9 +712,13 @@ def load_scene(source: str | Path | dict | Scene) -> Scene:
         if not path.exists():
             raise SceneError(f"scene file {str(source)!r} not found (looked in the working "
                              f"directory and {SCENES_DIR})", key="<file>")
+        _check_file_size(path)
         text = path.read_text()
         origin = path.name
     elif isinstance(source, str):
+        if len(source) > MAX_SCENE_FILE_BYTES:
+            raise SceneError(f"scene text of {len(source)} characters is longer than the "
+                             f"bound of {MAX_SCENE_FILE_BYTES}", key="<yaml>")
         text = source
         origin = "<yaml>"
     else:

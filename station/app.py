@@ -14,7 +14,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from station.api.errors import BodyLimit, install_error_handlers
+from station.api.errors import BodyLimit, FiniteJson, install_error_handlers
 from station.api.routes import routers
 from station.runtime import Station
 from station.settings import Settings, load_settings
@@ -57,5 +57,6 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
     install_error_handlers(app)
     for router in routers():
         app.include_router(router)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(FiniteJson)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost
     return app

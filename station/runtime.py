@@ -305,7 +305,8 @@ class Station:
 
                 self.bench = SimBench(scenes_dir=s.scenes_dir, seed=s.simulator.seed,
                                       devices=s.simulator.devices,
-                                      scanner_transport=s.simulator.scanner_transport)
+                                      scanner_transport=s.simulator.scanner_transport,
+                                      names_only=True)
                 self._own_bench = True
             if not self.bench.running:
                 await self.bench.start()
@@ -773,6 +774,13 @@ class Station:
             raise NotFoundError("no simulator in hardware mode", device="sim",
                                 hint="PUT /api/v1/sim/part exists only in simulator mode")
         try:
+            if isinstance(scene, str):  # a name in scenes_dir, never a path (issue 14)
+                from sim.scene import scene_file
+
+                scene_file(scene.partition("#")[0], self.bench.scenes_dir)
+            elif not isinstance(scene, dict):
+                raise TypeError(f"a scene is a name or an inline mapping, got "
+                                f"{type(scene).__name__}")
             info = self.bench.place_part(scene)
         except (ValueError, FileNotFoundError, TypeError) as exc:
             raise InvalidRequestError(f"invalid scene: {exc}", device="sim") from exc

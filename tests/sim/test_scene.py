@@ -65,7 +65,7 @@ def test_frozen():
         ({"defects": [{"kind": "bubble", "radius_mm": -1}]}, "defects.0.radius_mm",
          "greater than 0"),
         ({"defects": [{"kind": "ior_shift"}]}, "defects.0.relative", "exactly one"),
-        ({"scanner": {"spatial": [0, 4]}}, "scanner.spatial", ">= 1"),
+        ({"scanner": {"spatial": [0, 4]}}, "scanner.spatial", "greater than or equal to 1"),
         ({"pose": {"shift_mm": [1, 2]}}, "pose.shift_mm", ""),
         ({"object": {"kind": "lens", "center_thickness_mm": 0.5}},
          "object.center_thickness_mm", "edge thickness"),

@@ -174,8 +174,9 @@ async def get_calibration_data(station: StationDep, caller: Operator) -> dict:
 @router.get("/lfg/pixel", operation_id="lfg_pixel_for_ray")
 async def pixel_for_ray(
     station: StationDep, caller: Operator,
-    x_mm: float = Query(..., description="ray origin x in the generator plane (camera frame)"),
-    y_mm: float = Query(..., description="ray origin y"),
+    x_mm: float = Query(..., ge=-1e4, le=1e4, allow_inf_nan=False,
+                        description="ray origin x in the generator plane (camera frame)"),
+    y_mm: float = Query(..., ge=-1e4, le=1e4, allow_inf_nan=False, description="ray origin y"),
     theta_deg: float = Query(0.0, gt=-90, lt=90, description="direction: tan θ = dx/dz"),
     phi_deg: float = Query(0.0, gt=-90, lt=90, description="direction: tan φ = dy/dz"),
 ) -> dict:

@@ -21,7 +21,8 @@ async def list_results(
     part_id: str | None = None, recipe_id: str | None = None,
     verdict: Literal["OK", "NOK"] | None = None,
     limit: int = Query(50, ge=1, le=500),
-    before: int | None = Query(None, description="page cursor: 'next' of the previous page"),
+    before: int | None = Query(None, ge=0, le=2**63 - 1,
+                               description="page cursor: 'next' of the previous page"),
 ) -> dict:
     """Newest first; pass ``before=<next>`` for the next page."""
     items = await asyncio.to_thread(station.store.list_results, part_id=part_id,

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 from fastapi import APIRouter
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from station.api.deps import Line, Operator, StationDep
 from station.errors import NotFoundError
@@ -15,7 +15,9 @@ router = APIRouter(prefix="/api/v1/sim", tags=["simulator"])
 
 class PartPlacement(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    scene: str | dict[str, Any]
+    scene: Annotated[str, Field(min_length=1, max_length=120)] | dict[str, Any] = Field(
+        description="a scene name in the scenes folder (`name` or `name#k`, never a path) "
+        "or an inline scene object")
 
 
 @router.put("/part", operation_id="place_part")
