@@ -25,6 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 from pydantic import ValidationError
 
+from pipeline import cancel
 from sim import _tracer
 from sim import cache as _cache
 from sim._compile import Compiled, compile_scene, rot_xy
@@ -297,11 +298,20 @@ def render_scanner(
 _RAYS_PER_BLOCK = 4_000_000  # bounds the per-ray result arrays (~50 bytes a ray)
 
 
-def _chunks(rows: int, progress: Progress | None, rays_per_row: int) -> list[tuple[int, int]]:
-    """Row ranges to render in turn: ~20 for a progress bar, and never so many rays at
-    once that the per-ray results outgrow memory."""
+_CANCEL_RAYS = 500_000  # rays traced between two cancellation checks (~1 s on one core)
+
+
+def _chunks(rows: int, progress: Progress | None, rays_per_row: int,
+            traced_per_row: int | None = None) -> list[tuple[int, int]]:
+    """Row ranges to render in turn: ~20 for a progress bar, never so many rays at once
+    that the per-ray results (``rays_per_row``) outgrow memory, and at most about
+    ``_CANCEL_RAYS`` traced rays (``traced_per_row``) between two checks, so a cancelled
+    render (:mod:`pipeline.cancel`) stops within about a second. The blocks do not change
+    the result (every kernel seeds its rays by absolute row)."""
     step = rows if progress is None else max(1, math.ceil(rows / 20))
     step = max(1, min(step, _RAYS_PER_BLOCK // max(1, rays_per_row)))
+    if traced_per_row is not None:
+        step = max(1, min(step, _CANCEL_RAYS // max(1, traced_per_row)))
     return [(a, min(rows, a + step)) for a in range(0, rows, step)]
 
 
@@ -315,10 +325,12 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
     tmax = math.tan(math.radians(s.max_angle_deg))
     z0 = float(c.bound_center[2] - c.bound_radius - 1.0)
     # beam mode keeps only per-beam sums: chunk for progress only
-    chunks = _chunks(M, progress, 1 if s.sampling == "beam" else N * s.rays_per_beam)
+    chunks = _chunks(M, progress, 1 if s.sampling == "beam" else N * s.rays_per_beam,
+                     N * s.rays_per_beam)
     if s.sampling == "beam":
         parts = []
         for a, b in chunks:
+            cancel.check("render")
             with _KERNEL_LOCK:
                 parts.append(_tracer.scanner_kernel(
                     *_kernel_args(c), xs, ys[a:b], a, z0, s.beam_diameter_mm / 2,
@@ -336,6 +348,7 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
         hits = np.zeros(M * N)
         touched = np.zeros(M * N, np.int64)
         for a, b in chunks:
+            cancel.check("render")
             with _KERNEL_LOCK:
                 cin, cout, bins, pw, tan, hit, ray_bits = _tracer.object_plane_kernel(
                     *_kernel_args(c), float(xs[0] - cw / 2), float(ys[0] - ch / 2), cw, ch,
@@ -499,7 +512,8 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray, eshape: tuple
     P = eshape[0] * eshape[1]
     z_start = float(max(c.bound_center[2] + c.bound_radius + 1.0, 1.0))
     parts = []
-    for a, b in _chunks(H, progress, W * cam.samples_per_pixel):
+    for a, b in _chunks(H, progress, W * cam.samples_per_pixel, W * cam.samples_per_pixel):
+        cancel.check("render")
         with _KERNEL_LOCK:
             parts.append(_tracer.camera_kernel(
                 *_kernel_args(c), H, W, a, b, cam.pixel_mm,

@@ -26,6 +26,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import threading
 import time
 import uuid
 from collections.abc import Awaitable, Callable
@@ -35,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import DeviceError, StationError
-from station import artifacts
+from pipeline import cancel
+from station import artifacts, budget
 from station.auth import Authenticator
 from station.decide import decide
 from station.errors import (
@@ -191,7 +193,9 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
 
 def process_and_decide(method, acq, taught, recipe):
     """``method.process`` then the common decide step (blocking; run it in a thread)."""
+    cancel.check("processing")
     processed = method.process(acq, taught, recipe)
+    cancel.check("processing")
     return processed, decide(processed, recipe, taught)
 
 
@@ -240,6 +244,14 @@ class Station:
                          for w in settings.webhooks]
         self.ready = False
         self.ready_reason = "starting"
+        #: True while the kernels warm up in the background (``/ready``: 503 warming).
+        self.warming = False
+        self._bring_up_task: asyncio.Task | None = None
+        #: Cancellation tokens (:mod:`pipeline.cancel`) of the jobs in flight; set on a
+        #: timeout, a halt or a stop, they end the job's renders and processing threads.
+        self._tokens: dict[str, threading.Event] = {}
+        self._stop_token = threading.Event()  # start-up work (the bench's first render)
+        self._teach_token = threading.Event()  # the running prepare's renders
         #: Set when the station begins to stop: event streams end so the server can drain.
         self.closing = asyncio.Event()
         self.started_at = time.time()
@@ -266,10 +278,39 @@ class Station:
                                 keep_artifacts_days=s.store.keep_artifacts_days)
         for w in self.webhooks:
             w.start()
-        await self._connect_devices()
         if s.warm_kernels:
-            self.ready_reason = "warming kernels"
-            await asyncio.to_thread(_warm_kernels)
+            # Open the port now: devices connect and kernels warm up in the background
+            # (minutes on a first start), while /ready answers 503 {"warming": true}.
+            self.warming = True
+            self.ready_reason = "connecting devices"
+            self._bring_up_task = asyncio.create_task(self._bring_up(warm=True),
+                                                      name="station:bring-up")
+        else:
+            await self._bring_up(warm=False)
+
+    async def _bring_up(self, *, warm: bool) -> None:
+        try:
+            with cancel.bound(self._stop_token):
+                await self._connect_devices()
+                self._start_loops()
+                if warm:
+                    self.ready_reason = "warming kernels"
+                    await _in_daemon_thread(_warm_kernels)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            if not warm:
+                raise
+            log.exception("station start failed")
+            self.warming = False
+            self.ready_reason = f"start failed: {exc}"
+            self.sm.conditions.append(_condition("start_failed", str(exc), None))
+            self.sm.to(State.ERROR, f"start failed: {exc}")
+            return
+        self.warming = False
+        self.ready, self.ready_reason = True, "ready"
+
+    def _start_loops(self) -> None:
         self._tasks = [
             asyncio.create_task(self._acquire_loop(), name="station:acquire"),
             asyncio.create_task(self._process_loop(), name="station:process"),
@@ -280,7 +321,6 @@ class Station:
             self.sm.to(State.ERROR, f"{c.device}: {c.text}")
         else:
             self.sm.initialized(any_prepared=self.book.any_prepared())
-        self.ready, self.ready_reason = True, "ready"
 
     async def _housekeeping(self, every_s: float = 3600.0) -> None:
         """Apply the store's retention once an hour (it also runs at every start)."""
@@ -334,8 +374,15 @@ class Station:
             self._publish("StationStopping")
 
     async def stop(self) -> None:
+        # Work in threads ends at its next check (renders, processing): the process can
+        # exit within seconds even while a large acquisition is being rendered.
+        self._stop_token.set()
+        self._cancel_work()
         self.begin_close()
         self.ready, self.ready_reason = False, "stopping"
+        if self._bring_up_task is not None:
+            self._bring_up_task.cancel()
+            await asyncio.gather(self._bring_up_task, return_exceptions=True)
         if self._continuous is not None:
             self._continuous.cancel()
         if self._teach_task is not None:
@@ -403,6 +450,7 @@ class Station:
         # Halted first: an acquisition the stop below interrupts then ends as Aborted,
         # not as a device fault.
         self.sm.to(State.HALTED, f"halted by {who}")
+        self._cancel_work()  # the acquiring and the processing job stop their threads
         await asyncio.gather(*(d.stop(success=False) for d in self.devices.values()),
                              return_exceptions=True)
         await self._abort_queued("station halted")
@@ -459,6 +507,7 @@ class Station:
         if self.in_flight:
             raise ConflictError(f"{len(self.in_flight)} jobs in flight", device="recipes",
                                 hint="prepare when the job queue is empty")
+        self._check_budget(recipe, "teaching")
         self.book.progress[rid] = {"state": "preparing", "done": 0, "total": 0, "text": ""}
         self._teach_task = asyncio.create_task(self._prepare(recipe, who),
                                                name=f"station:prepare:{rid}")
@@ -477,9 +526,11 @@ class Station:
             self._publish("RecipePrepareProgress", recipe_id=rid, done=done, total=total,
                           text=text)
 
+        self._teach_token = token = threading.Event()
         try:
             async with self._acquire_lock:
-                taught = await teach_recipe(ctx, recipe, progress)
+                with cancel.bound(token):
+                    taught = await teach_recipe(ctx, recipe, progress)
                 await asyncio.to_thread(self.book.save_taught, recipe, taught)
         except asyncio.CancelledError:
             self.book.progress[rid] = {"state": "idle"}
@@ -529,6 +580,7 @@ class Station:
                                 hint=f"POST /api/v1/recipes/{recipe.id}/prepare first")
         if self.queue.full():
             raise QueueFullError(self.queue.qsize(), self.settings.jobs.retry_after_s)
+        self._check_budget(recipe, "a job")
         job = Job(job_id=uuid.uuid4().hex, part_id=body["part_id"], recipe=recipe,
                   meas_id=body.get("meas_id"), created_at=time.time(),
                   scene=self.bench.current_scene if self.bench is not None else None)
@@ -606,12 +658,23 @@ class Station:
                     self.bench.place_part(job.scene)
                 method = get_method(job.recipe.method)
                 taught = await asyncio.to_thread(self.book.taught, job.recipe)
-                acq = await asyncio.wait_for(
-                    method.acquire(self.context(taught), job.recipe),
-                    self.settings.jobs.acquisition_timeout_s)
+                with cancel.bound(self._token(job.job_id)):
+                    acq = await asyncio.wait_for(
+                        method.acquire(self.context(taught), job.recipe),
+                        self.settings.jobs.acquisition_timeout_s)
         except asyncio.CancelledError:
             raise
+        except cancel.Cancelled as exc:
+            await self._finish(job, "Aborted", None,
+                               f"acquisition cancelled ({exc}; station "
+                               f"{self.sm.state.value})", {})
+            return False
         except (StationError, TimeoutError, OSError) as exc:
+            if isinstance(exc, TimeoutError):
+                # Stop the work, not only the wait: renders end at their next check,
+                # the devices stop and the laser goes off.
+                self._cancel_work(job.job_id)
+                await self._make_safe(job.recipe.method)
             if self.sm.state is State.HALTED:
                 await self._finish(job, "Aborted", None,
                                    f"station halted during the acquisition ({exc})", {})
@@ -650,8 +713,9 @@ class Station:
                 taught = self.book.taught(job.recipe)
                 method = get_method(job.recipe.method)
                 t0 = time.perf_counter()
-                processed, decision = await asyncio.to_thread(
-                    process_and_decide, method, acq, taught, job.recipe)
+                with cancel.bound(self._token(job.job_id)):
+                    processed, decision = await asyncio.to_thread(
+                        process_and_decide, method, acq, taught, job.recipe)
                 job.timings_s["processing"] = time.perf_counter() - t0
                 t1 = time.perf_counter()
                 files = await asyncio.to_thread(self._write_artifacts, job, acq, processed,
@@ -668,6 +732,10 @@ class Station:
                 await self._finish(job, "Completed", decision.verdict, decision.reason, content)
             except asyncio.CancelledError:
                 raise
+            except cancel.Cancelled as exc:
+                await self._finish(job, "Aborted", None,
+                                   f"processing cancelled ({exc}; station "
+                                   f"{self.sm.state.value})", {})
             except Exception as exc:
                 log.exception("processing of job %s failed", job.job_id)
                 await self._finish(job, "Failed", None, f"processing failed: {exc}", {})
@@ -704,6 +772,7 @@ class Station:
         if verdict:
             self.metrics.verdicts[verdict] = self.metrics.verdicts.get(verdict, 0) + 1
         self.in_flight.pop(job.job_id, None)
+        self._tokens.pop(job.job_id, None)
         if not self.in_flight:
             self._idle.set()
         self._publish("ResultReady", job_id=job.job_id, part_id=job.part_id,
@@ -716,6 +785,29 @@ class Station:
             job = self.queue.get_nowait()
             if job.job_id in self.in_flight:
                 await self._finish(job, "Aborted", None, reason, {})
+
+    def _token(self, job_id: str) -> threading.Event:
+        return self._tokens.setdefault(job_id, threading.Event())
+
+    def _cancel_work(self, job_id: str | None = None) -> None:
+        """Set the cancellation token of ``job_id`` (default: every job in flight and
+        the running prepare)."""
+        if job_id is None:
+            self._teach_token.set()
+        for jid in ([job_id] if job_id is not None else list(self.in_flight)):
+            self._token(jid).set()
+
+    async def _make_safe(self, method_name: str) -> None:
+        """Stop the devices of ``method_name`` (scan stopped, laser off); never raises."""
+        kinds = set(get_method(method_name).devices)
+        await asyncio.gather(*(d.stop(success=False) for k, d in self.devices.items()
+                               if k in kinds), return_exceptions=True)
+
+    def _check_budget(self, recipe: Recipe, what: str) -> None:
+        """Refuse work whose memory estimate exceeds ``jobs.memory_budget_mb`` (422)."""
+        scene = self.bench.current_scene if self.bench is not None else None
+        budget.check(recipe, self.settings.jobs.memory_budget_mb, what, scene=scene,
+                     devices=self.devices, simulated=self.bench is not None)
 
     async def wait_idle(self, timeout_s: float = 60.0) -> None:
         """Wait until no job is queued or running (tests, benchmarks, shutdown)."""
@@ -818,6 +910,34 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
 
         devices["camera"] = GenICamCamera(cti=d.camera.cti, serial=d.camera.serial)
     return devices
+
+
+async def _in_daemon_thread(fn: Callable[[], Any]) -> Any:
+    """Run ``fn`` in a daemon thread: unlike ``asyncio.to_thread`` (whose threads the
+    interpreter waits for at exit), a stop never waits for it (kernel compilation
+    cannot be interrupted)."""
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future = loop.create_future()
+
+    def settle(result: Any, exc: BaseException | None) -> None:
+        if fut.done():
+            return
+        if exc is not None:
+            fut.set_exception(exc)
+        else:
+            fut.set_result(result)
+
+    def run() -> None:
+        result, error = None, None
+        try:
+            result = fn()
+        except BaseException as exc:  # handed to the awaiting task
+            error = exc
+        with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
+            loop.call_soon_threadsafe(settle, result, error)
+
+    threading.Thread(target=run, name="station:warm-up", daemon=True).start()
+    return await fut
 
 
 def _warm_kernels() -> None:

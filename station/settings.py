@@ -77,6 +77,10 @@ class JobsConfig(_Section):
     queue_size: int = Field(8, ge=1, le=10_000)
     retry_after_s: int = Field(2, ge=1)
     acquisition_timeout_s: float = Field(120.0, gt=0)
+    memory_budget_mb: float = Field(
+        2048.0, gt=0, le=1 << 20,
+        description="per-job memory estimate above which a job (or a prepare) is refused "
+        "with 422 before any work starts (station/budget.py)")
 
 
 class StoreConfig(_Section):

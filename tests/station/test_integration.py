@@ -35,7 +35,11 @@ async def test_uvicorn_lifespan_ready_and_sse(sim_settings):
     server, task, url = await _serve(app)
     try:
         async with httpx.AsyncClient(base_url=url, headers=AUTH, timeout=30) as c:
-            r = await c.get("/ready")
+            # The port opens before the kernels are warm: 503 {"warming": true} until then.
+            async with asyncio.timeout(60):
+                while (r := await c.get("/ready")).status_code == 503:
+                    assert r.json()["warming"] is True, r.text
+                    await asyncio.sleep(0.05)
             assert r.status_code == 200 and r.json() == {"ready": True, "reason": "ready",
                                                           "state": "Initialized"}
             events: list[tuple[str, dict]] = []

@@ -18,9 +18,12 @@ async def health() -> dict:
 
 @router.get("/ready", operation_id="ready")
 async def ready(station: StationDep) -> JSONResponse:
-    """200 once devices are connected and kernels warmed; 503 with the reason before."""
+    """200 once devices are connected and kernels warmed; 503 with the reason before
+    (``"warming": true`` while the start-up connects devices and warms kernels)."""
     body = {"ready": station.ready, "reason": station.ready_reason,
             "state": station.sm.state.value}
+    if station.warming:
+        body["warming"] = True
     return JSONResponse(body, status_code=200 if station.ready else 503)
 
 
