@@ -339,11 +339,11 @@ class PipelinedReader:
                                           device=self.name,
                                           hint="check the network or cable, then reconnect")
             for reply in conn.decoder.feed(data):
-                j = pending.pop(reply.tid, None)
-                if j is None:
+                if reply.tid not in pending:
                     raise ProtocolError(
                         f"{self.description} answered transaction {reply.tid}, which is not "
                         "outstanding", device=self.name, hint="reconnect")
+                j = pending.pop(reply.tid)
                 label = what.pop(reply.tid)
                 if isinstance(reply, ExceptionReply):
                     fault = fault or modbus_fault(self.name, self.description, label,
