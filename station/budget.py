@@ -54,14 +54,18 @@ class Estimate:
         return self.bytes / MIB
 
 
-def _pair(value: Any, default: tuple[int, int] | None) -> tuple[int, int] | None:
+def _maybe_pair(value: Any) -> tuple[int, int] | None:
     if value is None:
-        return default
+        return None
     try:
         a, b = (int(v) for v in value)
     except (TypeError, ValueError):
-        return default
+        return None
     return (max(a, 1), max(b, 1))
+
+
+def _pair(value: Any, default: tuple[int, int]) -> tuple[int, int]:
+    return _maybe_pair(value) or default
 
 
 def _get(obj: Any, key: str) -> Any:
@@ -87,13 +91,13 @@ def _acquisition(recipe: Any) -> dict[str, Any]:
 def _scanner(recipe: Any, scene: Any, devices: dict[str, Any], simulated: bool) -> Estimate:
     acq = _acquisition(recipe)
     spatial = _pair(acq.get("spatial"), (128, 128))
-    angular = _pair(acq.get("angular"), None)
+    angular = _maybe_pair(acq.get("angular"))
     if angular is None:
         info = _info(devices.get("scanner"))
         if info is not None and not simulated:
-            angular = _pair(getattr(info, "angular", None), None)
+            angular = _maybe_pair(getattr(info, "angular", None))
     if angular is None and scene is not None:
-        angular = _pair(scene.scanner.angular, None)
+        angular = _maybe_pair(scene.scanner.angular)
     angular = angular or (9, 9)
     values = spatial[0] * spatial[1] * angular[0] * angular[1]
     copies = 1 + PROCESS_COPIES + (SIM_COPIES if simulated else 0)
