@@ -887,9 +887,10 @@ class Station:
 
     def _check_budget(self, recipe: Recipe, what: str) -> None:
         """Refuse work whose memory estimate exceeds ``jobs.memory_budget_mb`` (422)."""
-        scene = self.bench.current_scene if self.bench is not None else None
-        budget.check(recipe, self.settings.jobs.memory_budget_mb, what, scene=scene,
-                     devices=self.devices, simulated=self.bench is not None)
+        simulated = self.fixture.name == "simulator"
+        budget.check(recipe, self.settings.jobs.memory_budget_mb, what,
+                     scene=self.fixture.current_part() if simulated else None,
+                     devices=self.devices, simulated=simulated)
 
     async def wait_idle(self, timeout_s: float = 60.0) -> None:
         """Wait until no job is queued or running (tests, benchmarks, shutdown)."""
@@ -944,12 +945,13 @@ class Station:
         return r
 
     def place_part(self, scene: Any) -> dict[str, Any]:
-        if self.bench is not None:
+        if self.fixture.name == "simulator":
             try:
                 if isinstance(scene, str):  # a name in scenes_dir, never a path (issue 14)
                     from sim.scene import scene_file
 
-                    scene_file(scene.partition("#")[0], self.bench.scenes_dir)
+                    folder = getattr(self.bench, "scenes_dir", None) or self.settings.scenes_dir
+                    scene_file(scene.partition("#")[0], folder)
                 elif not isinstance(scene, dict):
                     raise TypeError(f"a scene is a name or an inline mapping, got "
                                     f"{type(scene).__name__}")
