@@ -41,7 +41,7 @@ from pipeline import cancel
 from station import artifacts, budget
 from station.auth import Authenticator
 from station.decide import decide
-from station.durable import endpoint_keys
+from station.durable import endpoint_keys, public_url
 from station.errors import (
     ConflictError,
     IdempotencyError,
@@ -113,6 +113,13 @@ class Metrics:
         lines += ["# HELP station_queue_depth Jobs waiting for acquisition.",
                   "# TYPE station_queue_depth gauge",
                   f"station_queue_depth {station.queue.qsize()}",
+                  "# HELP station_webhook_deliveries_total Webhook deliveries since start "
+                  "(delivered, or dead: given up; GET /api/v1/webhooks/deliveries).",
+                  "# TYPE station_webhook_deliveries_total counter",
+                  *(f'station_webhook_deliveries_total{{endpoint="{public_url(w.key)}",'
+                    f'result="{r}"}} {n}'
+                    for w in station.webhooks
+                    for r, n in (("delivered", w.delivered), ("dead", w.failed))),
                   "# HELP station_cycle_seconds Per-job stage durations.",
                   "# TYPE station_cycle_seconds histogram"]
         for stage, values in sorted(self.cycle.items()):
@@ -167,32 +174,27 @@ async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str
 
 
 async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, np.ndarray]:
-    """Per-pixel mean and σ of the score over the recipe's defect-free teach parts."""
+    """Per-pixel mean, σ and maximum of the score over the recipe's defect-free teach parts,
+    registered to the first (:class:`station.registration.TeachLot`)."""
+    from station.registration import TeachLot
+
     parts = list(recipe.teach.parts) or [recipe.teach.reference]
     n = recipe.teach.n_parts or len(parts)
     if n < 2:
         raise TeachError(f"threshold 'sigma' needs at least 2 good parts, recipe gives {n}",
                          device="recipes", hint="set teach.n_parts / teach.parts")
-    mean = m2 = None
+    lot = TeachLot(recipe)
     for i in range(n):
         await progress(i, n, f"good part {i + 1} of {n}")
         await ctx.present_part(parts[i % len(parts)], f"good part {i + 1} of {n}")
         acq = await method.acquire(ctx, recipe)
         processed = await asyncio.to_thread(method.process, acq, taught, recipe)
-        x = processed.score.astype(np.float64)
-        if mean is None:
-            mean, m2 = np.zeros_like(x), np.zeros_like(x)
-        elif x.shape != mean.shape:
-            raise TeachError(f"good part {i + 1} gave a {x.shape} image, earlier ones "
-                             f"{mean.shape}", device="recipes")
-        delta = x - mean  # Welford: a numerically stable running variance, one part in memory
-        mean += delta / (i + 1)
-        m2 += delta * (x - mean)
+        try:
+            lot.add(processed)
+        except ValueError as exc:
+            raise TeachError(str(exc), device="recipes") from exc
     await progress(n, n, "statistics done")
-    assert mean is not None and m2 is not None  # n >= 2 parts were scored
-    return {"score_mean": mean.astype(np.float32),
-            "score_std": np.sqrt(m2 / (n - 1)).astype(np.float32),
-            "score_count": np.asarray(n)}
+    return lot.taught()
 
 
 def process_and_decide(method, acq, taught, recipe):
@@ -228,7 +230,7 @@ class Station:
         fixture: Fixture | None = None,
     ) -> None:
         self.settings = settings
-        self.events = EventBus()
+        self.events = EventBus(wait_for_store=True)  # ids continue from the results DB
         self.sm = StateMachine(self._state_changed)
         self.store = Store(settings.var_dir)
         self.book = RecipeBook(self.store, settings.recipes_dir)
@@ -351,7 +353,7 @@ class Station:
             log.warning("job %s was in flight at the last stop; marked Aborted", job_id)
         # Event ids continue above every id used before (a crash leaves a gap); the
         # ResultReady of the jobs just aborted is in the history and the outbox already.
-        await asyncio.to_thread(self.events.use_store, self.store)
+        self.events.use_store(self.store)  # on the loop: two small queries
         self.auth = Authenticator.from_settings(s, self.store)
         await asyncio.to_thread(self.book.load)
         await asyncio.to_thread(self.store.apply_retention, **self._retention())

@@ -5,27 +5,58 @@ from __future__ import annotations
 
 import asyncio
 from typing import Literal
-from urllib.parse import urlsplit, urlunsplit
 
 from fastapi import APIRouter, Query
+from pydantic import BaseModel, Field
 
 from station.api.deps import Admin, Operator, StationDep
+from station.durable import public_url
 from station.errors import ConflictError
 
 router = APIRouter(prefix="/api/v1/webhooks", tags=["webhooks"])
 
 
+class EndpointSummary(BaseModel):
+    endpoint: str = Field(description="the URL (below admin without credentials or query)")
+    events: list[str]
+    pending: int
+    delivered: int
+    dead: int
+
+
+class Summary(BaseModel):
+    items: list[EndpointSummary]
+
+
+class Delivery(BaseModel):
+    id: int
+    endpoint: str
+    event_id: int
+    event_type: str
+    job_id: str | None
+    state: Literal["pending", "delivered", "dead"]
+    attempts: int
+    next_attempt_at: float
+    last_error: str | None
+    created_at: float
+    finished_at: float | None
+
+
+class Deliveries(BaseModel):
+    items: list[Delivery]
+
+
+class Retried(BaseModel):
+    id: int
+    state: Literal["pending"]
+
+
 def _shown(url: str, role: str) -> str:
     """Below admin, an endpoint is shown without credentials or query (they may hold keys)."""
-    if role == "admin":
-        return url
-    p = urlsplit(url)
-    host = p.hostname or ""
-    netloc = host + (f":{p.port}" if p.port else "")
-    return urlunsplit((p.scheme, netloc, p.path, "", p.fragment))
+    return url if role == "admin" else public_url(url)
 
 
-@router.get("", operation_id="webhook_summary")
+@router.get("", operation_id="webhook_summary", response_model=Summary)
 async def summary(station: StationDep, caller: Operator) -> dict:
     """Each configured endpoint with its count of pending, delivered and dead deliveries
     (never the secret; below admin, the URL without credentials or query)."""
@@ -38,7 +69,7 @@ async def summary(station: StationDep, caller: Operator) -> dict:
     return {"items": items}
 
 
-@router.get("/deliveries", operation_id="list_webhook_deliveries")
+@router.get("/deliveries", operation_id="list_webhook_deliveries", response_model=Deliveries)
 async def deliveries(
     station: StationDep, caller: Admin,
     state: Literal["pending", "delivered", "dead"] | None = Query(
@@ -53,7 +84,9 @@ async def deliveries(
                                              endpoint=endpoint, limit=limit, before=before)}
 
 
-@router.post("/deliveries/{delivery_id}/retry", operation_id="retry_webhook_delivery")
+@router.post("/deliveries/{delivery_id}/retry", operation_id="retry_webhook_delivery",
+             response_model=Retried,
+             responses={409: {"description": "the delivery is not dead (or does not exist)"}})
 async def retry(delivery_id: int, station: StationDep, caller: Admin) -> dict:
     """Put a dead delivery back in line (a fresh round of attempts, in its original order)."""
     if delivery_id < 1 or delivery_id > 2**62 or not await asyncio.to_thread(
