@@ -14,8 +14,9 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from station.api.errors import BodyLimit, install_error_handlers
+from station.api.errors import BodyLimit, FiniteJson, install_error_handlers
 from station.api.routes import routers
+from station.lineio import LineInterfaces
 from station.runtime import Station
 from station.settings import Settings, load_settings
 
@@ -40,10 +41,13 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
         station = Station(settings, **station_kwargs)
         app.state.station = station
         app.state.loop = asyncio.get_running_loop()
+        app.state.line = line = LineInterfaces(station)  # OPC UA + PLC handshake, if enabled
         try:
             await station.start()
+            await line.start()
             yield
         finally:
+            await line.stop()
             await station.stop()
 
     app = FastAPI(
@@ -57,5 +61,6 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
     install_error_handlers(app)
     for router in routers():
         app.include_router(router)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(FiniteJson)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost
     return app
