@@ -23,6 +23,7 @@ ROUTE_MODULES: list[str] = [
     "dashboard",
     "tokens",
     "webhooks",
+    "replays",
 ]
 
 
