@@ -23,6 +23,7 @@ import json
 import math
 import re
 import stat
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -111,9 +112,45 @@ class SceneError(ValueError):
         self.key = key
 
 
+def _takes_bool(annotation: Any) -> bool:
+    if annotation is bool:
+        return True
+    return any(_takes_bool(a) for a in typing.get_args(annotation))
+
+
+def _literals(annotation: Any) -> set[Any]:
+    if typing.get_origin(annotation) is Literal:
+        return set(typing.get_args(annotation))
+    out: set[Any] = set()
+    for a in typing.get_args(annotation):
+        out |= _literals(a)
+    return out
+
+
 class _Model(BaseModel):
     # NaN and ±inf are refused everywhere (a NaN defect centre would poison a render).
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, data: Any) -> Any:
+        # pydantic's lax mode reads true/false as 1/0 for a number: a JSON scene that says
+        # `crosstalk: false` or `center_mm: [true, 0, 0]` is a mistake, not a number.
+        if not isinstance(data, dict):
+            return data
+        # Likewise 0/1 or "yes" are not true/false for a flag.
+        for name, field in cls.model_fields.items():
+            value = data.get(name)
+            if value is None:
+                continue
+            if _takes_bool(field.annotation):
+                if not isinstance(value, bool) and value not in _literals(field.annotation):
+                    raise ValueError(f"{name}: expected true or false, got {value!r}")
+                continue
+            items = value if isinstance(value, list | tuple) else (value,)
+            if any(isinstance(v, bool) for v in items):
+                raise ValueError(f"{name}: expected a number, got {value!r}")
+        return data
 
 
 # ----------------------------------------------------------------------------- objects

@@ -15,6 +15,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from station.api.errors import BodyLimit, FiniteJson, install_error_handlers
+from station.api.openapi import install_openapi
 from station.api.routes import routers
 from station.lineio import LineInterfaces
 from station.runtime import Station
@@ -61,6 +62,7 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
     install_error_handlers(app)
     for router in routers():
         app.include_router(router)
+    install_openapi(app)  # the one error shape and every error status, per operation
     app.add_middleware(FiniteJson)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost
     return app

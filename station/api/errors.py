@@ -48,12 +48,18 @@ def install_error_handlers(app: FastAPI) -> None:
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if status == 404 and message == "Not Found":
             message = f"no such path: {request.url.path}"
-        elif status == 405:
+        headers = dict(exc.headers or {})
+        if status == 405:
             message = f"method {request.method} not allowed on {request.url.path}"
+            # Starlette lists the methods of the first route that matched the path only;
+            # a path served by several routes (POST and DELETE) allows all of theirs.
+            allowed = _allowed_methods(request)
+            if allowed:
+                headers["Allow"] = ", ".join(allowed)
         return JSONResponse(
             _body(HTTP_CODES.get(status, f"http_{status}"), message, device="api",
                   hint=_HINTS.get(status)),
-            status_code=status, headers=dict(exc.headers or {}))
+            status_code=status, headers=headers)
 
     @app.exception_handler(StationError)
     async def station_error(request: Request, exc: StationError) -> JSONResponse:
@@ -88,6 +94,25 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(
             _body("invalid_request", "invalid request: " + "; ".join(parts), detail=detail),
             status_code=422)
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    from starlette.routing import Match
+
+    def leaves(routes):
+        for route in routes:
+            inner = getattr(route, "original_router", None)  # FastAPI's included routers
+            if inner is not None:
+                yield from leaves(inner.routes)
+            else:
+                yield route
+
+    methods: set[str] = set()
+    probe = {**request.scope, "method": "__none__"}
+    for route in leaves(request.app.router.routes):
+        if getattr(route, "methods", None) and route.matches(probe)[0] is not Match.NONE:
+            methods |= set(route.methods)
+    return sorted(methods)
 
 
 class BodyLimit:

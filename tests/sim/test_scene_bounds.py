@@ -51,6 +51,13 @@ NAN, INF = math.nan, math.inf
         ({"variation": {"ior_sigma": INF}}, "variation.ior_sigma", "finite number"),
         ({"emitters": {"lfg": {"rotation_deg": NAN}}}, "emitters.lfg.rotation_deg",
          "finite number"),
+        # true/false are not numbers (pydantic would read them as 1/0)
+        ({"emitters": {"lfg": {"crosstalk": False}}}, "emitters.lfg.crosstalk",
+         "expected a number"),
+        ({"defects": [{"kind": "bubble", "center_mm": [True, 0, 0]}]}, "defects.0.center_mm",
+         "expected a number"),
+        ({"camera": {"fresnel": 0}}, "camera.fresnel", "expected true or false"),
+        ({"scanner": {"fresnel": "yes"}}, "scanner.fresnel", "expected true or false"),
     ],
 )
 def test_sizes_are_bounded_and_non_finite_refused(data, key, reason):
@@ -58,6 +65,13 @@ def test_sizes_are_bounded_and_non_finite_refused(data, key, reason):
         sim.load_scene(data)
     assert info.value.key.startswith(key), info.value
     assert reason in str(info.value), info.value
+
+
+def test_booleans_stay_allowed_where_a_key_is_a_flag():
+    scene = sim.load_scene({"object": {"kind": "lens", "cylindrical": True},
+                            "scanner": {"fresnel": True}, "camera": {"fresnel": "reflect"}})
+    assert scene.object.cylindrical is True and scene.scanner.fresnel is True
+    assert scene.camera.fresnel == "reflect"
 
 
 def test_every_shipped_scene_is_within_the_bounds():

@@ -100,3 +100,47 @@ async def test_a_chunked_body_over_the_limit_is_413(mock_settings):
         r = await c.post("/api/v1/jobs", content=b"x" * 4096,
                          headers={"content-type": "application/json"})
         assert _error(r, 413)["code"] == "body_too_large"
+
+
+def test_openapi_declares_the_bearer_scheme_errors_and_bodies(mock_settings):
+    from station.app import create_app as make
+
+    doc = make(mock_settings()).openapi()
+    assert doc["components"]["securitySchemes"]["bearer"] == {
+        "type": "http", "scheme": "bearer",
+        "description": "a station token: `Authorization: Bearer <token>`"}
+    error_ref = {"$ref": "#/components/schemas/ErrorBody"}
+    assert "HTTPValidationError" not in doc["components"]["schemas"]
+    ops = [(path, method, op) for path, item in doc["paths"].items()
+           for method, op in item.items()]
+    assert len(ops) > 30
+    for path, method, op in ops:
+        codes = set(op["responses"])
+        if path.startswith("/api/"):
+            assert op.get("security") == [{"bearer": []}], (method, path)
+            assert {"401", "403", "404", "409", "429", "503"} <= codes, (method, path)
+        if "requestBody" in op:
+            assert {"400", "413", "422"} <= codes, (method, path)
+        for code, resp in op["responses"].items():
+            if int(code) >= 400 and path != "/ready":
+                assert resp["content"]["application/json"]["schema"] == error_ref, (path, code)
+    typed = {op["operationId"]: op for _, _, op in ops}
+    for oid in ("get_system", "create_job", "list_results", "get_result", "list_recipes",
+                "place_part", "health"):
+        schema = next(iter(typed[oid]["responses"].values()))["content"]["application/json"]
+        assert schema["schema"]["$ref"].startswith("#/components/schemas/"), oid
+    body = typed["place_part"]["requestBody"]["content"]["application/json"]["schema"]
+    scene = doc["components"]["schemas"]["PartPlacement"]["properties"]["scene"]["anyOf"]
+    assert body == {"$ref": "#/components/schemas/PartPlacement"}
+    assert scene[1] == {"$ref": "#/components/schemas/Scene"} and "pattern" in scene[0]
+    assert typed["ready"]["responses"]["503"]["content"]["application/json"]["schema"] == {
+        "$ref": "#/components/schemas/Ready"}
+
+
+async def test_405_allows_every_method_of_the_path(mock_settings):
+    async with mock_station(mock_settings()) as c:
+        r = await c.options("/api/v1/system/continuous")
+        assert _error(r, 405)["code"] == "method_not_allowed"
+        assert r.headers["allow"] == "DELETE, POST"
+        r = await c.patch("/api/v1/recipes/fake")
+        assert _error(r, 405) and r.headers["allow"] == "GET, PUT"

@@ -5,19 +5,25 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
 
 from station.api.deps import Line, Operator, StationDep
 from station.errors import NotFoundError
 
 router = APIRouter(prefix="/api/v1/sim", tags=["simulator"])
 
+#: A scene name as the API takes it: a file stem in ``scenes_dir``, optionally ``#k``.
+SCENE_REF = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}(#[0-9]{1,9})?$"
+
 
 class PartPlacement(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    scene: Annotated[str, Field(min_length=1, max_length=120)] | dict[str, Any] = Field(
-        description="a scene name in the scenes folder (`name` or `name#k`, never a path) "
-        "or an inline scene object")
+    # The name's pattern is documented here and checked by the station (422 saying why).
+    scene: (Annotated[str, Field(max_length=120),
+                      WithJsonSchema({"type": "string", "pattern": SCENE_REF, "maxLength": 120})]
+            | Annotated[dict[str, Any], WithJsonSchema({"$ref": "#/components/schemas/Scene"})]
+            ) = Field(description="a scene name in the scenes folder (`name` or `name#k`, never "
+                                  "a path) or an inline scene object (config/scenes/README.md)")
 
 
 @router.put("/part", operation_id="place_part")
