@@ -5,7 +5,7 @@ The daemon runs in its own process on 127.0.0.1, port 0; schemathesis reads its
 fuzzing phases, deterministic generation, a bounded number of examples) with every check enabled: no
 server error, every status and body as documented, the ``Allow`` header of 405 answers,
 authentication not ignored, invalid data rejected, valid data accepted (see
-``schemathesis.toml`` beside this file for the two operations whose valid-data answers
+``schemathesis.toml`` beside this file for the operations whose valid-data answers
 include 422 and why). The event stream (SSE, never ends) is left out.
 """
 
