@@ -89,24 +89,23 @@ def archive_table(quick: bool) -> str:
 
 def sweep_table(quick: bool) -> str:
     from station.evaluation import engine
-    from station.evaluation.suite import Suite, load_suite
+    from station.evaluation.suite import load_suite
 
     suite = load_suite(SUITE)
-    if quick:
-        doc = suite.model_dump(mode="json")
-        doc["families"][0]["lot_parts"] = 2
-        suite = Suite.model_validate(doc)
-    out = ["| workers (LocalCluster processes) | units | wall s | speed-up |",
-           "|---|---:|---:|---:|"]
-    walls = {}
-    for w in (1, 2):
-        with engine.dask_client(workers=w) as c:
+    if not quick:
+        suite = load_suite("quick")
+    out = ["| LocalCluster | numba threads per worker | units | wall s | speed-up vs row 1 |",
+           "|---|---:|---:|---:|---:|"]
+    walls = []
+    cores = os.cpu_count() or 1
+    for w, nt in ((1, cores), (1, 1), (2, max(1, cores // 2))):
+        with engine.dask_client(workers=w, numba_threads=nt) as c:
             engine.run_accuracy_distributed(suite, client=c, progress=False)  # warm-up
             t0 = time.perf_counter()
             acc = engine.run_accuracy_distributed(suite, client=c, progress=False)
-            walls[w] = time.perf_counter() - t0
-        out.append(f"| {w} | {acc['engine']['units']} | {walls[w]:.1f} | "
-                   f"{walls[1] / walls[w]:.2f} |")
+            walls.append(time.perf_counter() - t0)
+        out.append(f"| {w} worker(s) | {nt} | {acc['engine']['units']} | {walls[-1]:.1f} | "
+                   f"{walls[0] / walls[-1]:.2f} |")
     return "\n".join(out)
 
 

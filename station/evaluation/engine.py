@@ -233,10 +233,11 @@ def assemble_stability(suite: Any, units: Sequence[Unit], results: Sequence[Any]
 @contextmanager
 def dask_client(scheduler: str | None = None, *, workers: int | None = None,
                 threads_per_worker: int = 1, connect_timeout_s: float = 30.0,
-                ) -> Iterator[Any]:
+                numba_threads: int | None = None) -> Iterator[Any]:
     """A :class:`distributed.Client` on ``scheduler`` (or ``STATION_DASK_SCHEDULER``), else
     on a fresh :class:`distributed.LocalCluster` of ``workers`` processes (default: the
-    CPU count), closed on exit.
+    CPU count), closed on exit. Each LocalCluster worker's numba kernels use
+    ``numba_threads`` threads (default: the cores shared out among the workers).
 
     Raises
     ------
@@ -269,7 +270,7 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None,
         raise ValueError(f"--workers must be 1..{MAX_LOCAL_WORKERS}, got {n}")
     # numba's parallel kernels would each start a thread per core in every worker: share
     # the cores out instead of oversubscribing them.
-    numba_threads = max(1, (os.cpu_count() or 1) // n)
+    numba_threads = numba_threads or max(1, (os.cpu_count() or 1) // n)
     cluster = LocalCluster(n_workers=n, threads_per_worker=threads_per_worker,
                            processes=True, dashboard_address="127.0.0.1:0", host="127.0.0.1",
                            env={"NUMBA_NUM_THREADS": str(numba_threads)})
