@@ -11,7 +11,7 @@ simulator:
   scene: lens-biconvex-ok  # part placed at start-up (config/scenes/<name>.yaml; "name#k" = part k)
   seed: 0
   scanner_transport: tcp   # tcp or pty (the scanner's serial protocol either way)
-  devices: [scanner, psd, camera, lfg]
+  devices: [scanner, psd, camera, lfg, light]
 
 jobs:
   queue_size: 8            # a full queue answers 503 with Retry-After

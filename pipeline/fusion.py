@@ -37,6 +37,7 @@ from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
 
 from pipeline import _fusion_kernels as _k
 from pipeline._validate import as_real_array
+from pipeline.robust import mad_sigma
 
 __all__ = [
     "NoiseEstimate",
@@ -53,7 +54,6 @@ __all__ = [
     "snr_weights",
 ]
 
-_MAD_TO_SIGMA = 1.4826  # MAD of a normal distribution -> its sigma
 #: Largest channel count accepted (a series is acquired one source at a time).
 MAX_CHANNELS = 256
 
@@ -149,8 +149,7 @@ def learn_noise(good, *, k: float = 4.0) -> NoiseEstimate:
         raise ValueError(f"k must be a positive number of robust sigmas, got {k}")
     stack = np.ascontiguousarray(stack, dtype=np.float32)
     center = np.median(stack, axis=0).astype(np.float32)
-    dev = np.abs(stack - center)
-    per_pixel = (_MAD_TO_SIGMA * np.median(dev, axis=0)).astype(np.float32)
+    per_pixel = mad_sigma(stack, center=center, axis=0).astype(np.float32)
     # With few parts (the thesis used three) one pixel's MAD is a poor estimate
     # of the spread; the 5 x 5 median of it pools 25 pixels' worth of parts
     # while staying local (a reflection band's spread is not the background's).
@@ -167,13 +166,13 @@ def learn_noise(good, *, k: float = 4.0) -> NoiseEstimate:
     for c in range(stack.shape[1]):
         if pairs:
             d = np.stack([np.abs(stack[i, c] - stack[j, c]) for i, j in pairs])
-            floor[c] = _MAD_TO_SIGMA * np.median(d) / np.sqrt(2.0)
+            floor[c] = mad_sigma(d, center=0.0) / np.sqrt(2.0)
             # Part-to-part variation of a reflection scales with its brightness
             # (a slightly different surface or source gain moves the whole zone):
             # the relative spread over the channel's bright pixels is a second floor.
             bright = np.abs(center[c]) > 10.0 * max(float(floor[c]), tiny)
             if bright.any():
-                rel[c] = _MAD_TO_SIGMA * np.median(d[:, bright] / np.abs(center[c][bright]))
+                rel[c] = mad_sigma(d[:, bright] / np.abs(center[c][bright]), center=0.0)
                 rel[c] /= np.sqrt(2.0)
     # A lot of identical images (a noiseless simulation) has zero spread: keep
     # every sample then, rather than rejecting on float rounding.
@@ -489,9 +488,7 @@ def snr_at_supports(
             raise ValueError(f"{name} must be in (0, 256] pixels, got {r}")
     residual = g - mu
     if noise_floor is None:
-        flat = residual.reshape(g.shape[0], -1)
-        med = np.median(flat, axis=1, keepdims=True)
-        floor = _MAD_TO_SIGMA * np.median(np.abs(flat - med), axis=1)
+        floor = mad_sigma(residual.reshape(g.shape[0], -1), axis=1).astype(np.float64)
         floor = np.maximum(floor, 1e-6 * max(float(np.abs(g).max()), 1e-12))
     else:
         floor = np.asarray(noise_floor, dtype=np.float64)

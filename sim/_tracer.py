@@ -338,7 +338,10 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
     transmission as a power loss; 2 Fresnel reflection: at every refraction the
     ray reflects with probability R, else transmits (power kept, so the energy
     is right on average), drawn from a hash of ``seed`` and the event number so
-    renders stay deterministic.
+    renders stay deterministic; 3 the reflected branch of the first refraction
+    (power R), mode 1 after it — with mode 1 for the transmitted branch, the
+    dark-field kernel splits every ray of sight at the part's first surface
+    deterministically instead of sampling the split.
     """
     pw = 1.0
     hit = False
@@ -416,6 +419,12 @@ def trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
             elif fresnel == 2:
                 u = _unit(_mix(_mix(seed, np.int64(ev)), np.int64(0x5F3759DF)))
                 reflect = u < 1.0 - _fresnel_t(cosi, cost, n1, n2)
+            elif fresnel == 3:
+                # the reflected branch of the first refraction (dark field): reflect it
+                # with power R, then go on as mode 1 (later transmissions lose power)
+                pw *= 1.0 - _fresnel_t(cosi, cost, n1, n2)
+                reflect = True
+                fresnel = 1
             if reflect:
                 dx, dy, dz = dx + 2.0 * cosi * nx, dy + 2.0 * cosi * ny, dz + 2.0 * cosi * nz
             else:
@@ -688,3 +697,113 @@ def inside_points(prims, feats, terms, pts):
         out[i] = _terms_hold(prims, feats, terms, 0, terms.shape[0],
                              pts[i, 0], pts[i, 1], pts[i, 2])
     return out
+
+
+@njit(cache=True, nogil=True)
+def _source_lobe(src, ox, oy, oz, dx, dy, dz):
+    """Weight (0..1) of a small source seen along (dx, dy, dz) from (ox, oy, oz).
+
+    ``src`` = (x, y, z, radius_mm): a diffuse disk facing the part, of angular
+    radius a = atan(radius / distance); full weight inside a, a smooth
+    (smoothstep) edge out to 1.5 a, so that a transport estimated from a finite
+    number of rays of sight is smooth, and nothing beyond.
+    """
+    vx, vy, vz = src[0] - ox, src[1] - oy, src[2] - oz
+    r = math.sqrt(vx * vx + vy * vy + vz * vz)
+    c = (vx * dx + vy * dy + vz * dz) / r
+    if c <= 0.0:
+        return 0.0
+    q = math.acos(min(1.0, c)) / math.atan(src[3] / r)
+    if q <= 1.0:
+        return 1.0
+    if q >= 1.5:
+        return 0.0
+    u = (1.5 - q) / 0.5
+    return u * u * (3.0 - 2.0 * u)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def darkfield_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
+                     H, W, pitch, tan_acc, z_start, spp, sources, albedo, defect_z, g_hg,
+                     scatter_gain):
+    """Dark-field transport (H*W, C): C small sources anywhere around the part.
+
+    Per ray of sight (back-traced from the telecentric camera): the branch
+    reflected at the part's first surface (power R, Fresnel) and the
+    transmitted branch (Fresnel losses) are both traced to where they leave
+    the part, in any direction (camera side included), and weighted by each
+    source's lobe (:func:`_source_lobe`). A ray whose path met a defect also
+    picks up light the defect scatters: ``albedo[d]`` x the source's solid
+    angle (radius / distance)^2 at the scattering point (on the ray of sight at
+    the defect's depth ``defect_z[d]``) x a Henyey-Greenstein phase with
+    asymmetry ``g_hg``, relative to isotropic, between the source's light and
+    the direction to the camera. Returns the dense (H*W, C) float32 matrix,
+    the per-pixel share of rays meeting the part and per-pixel defect bits.
+    """
+    P = H * W
+    C = sources.shape[0]
+    t_out = np.zeros((P, C), np.float32)
+    hits = np.zeros(P, np.float64)
+    touched = np.zeros(P, np.int64)
+    x0 = -W * pitch / 2.0
+    y0 = -H * pitch / 2.0
+    g2 = g_hg * g_hg
+    for p in prange(P):
+        m = p // W
+        n = p - m * W
+        h = _mix(np.int64(p), np.int64(977))
+        r1, r2 = _unit(h), _unit(_mix(h, np.int64(1)))
+        r3, r4 = _unit(_mix(h, np.int64(2))), _unit(_mix(h, np.int64(3)))
+        acc = np.zeros(C, np.float64)
+        nh = 0
+        tb = np.int64(0)
+        for s in range(spp):
+            u1 = (r1 + s * 0.8566748838545029) % 1.0
+            u2 = (r2 + s * 0.7338918566271260) % 1.0
+            u3 = (r3 + s * 0.6287067210378086) % 1.0
+            u4 = (r4 + s * 0.5385972572236101) % 1.0
+            xp = x0 + (n + u1) * pitch
+            yp = y0 + (m + u2) * pitch
+            rr = tan_acc * math.sqrt(u3)
+            a = 2.0 * math.pi * u4
+            tx, ty = rr * math.cos(a), rr * math.sin(a)
+            nd = math.sqrt(tx * tx + ty * ty + 1.0)
+            dx, dy, dz = tx / nd, ty / nd, -1.0 / nd
+            ox, oy, oz = xp - tx * z_start, yp - ty * z_start, z_start
+            seed = np.int64(p * spp + s)
+            bits = np.int64(0)
+            for branch in range(2):
+                mode = 1 if branch == 0 else 3
+                res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
+                            ox, oy, oz, dx, dy, dz, mode, seed)
+                if branch == 0 and res[8]:
+                    nh += 1
+                bits |= res[9]
+                if res[7] != 0 or res[6] <= 0.0:
+                    continue
+                for c in range(C):
+                    wgt = _source_lobe(sources[c], res[0], res[1], res[2], res[3], res[4],
+                                       res[5])
+                    if wgt > 0.0:
+                        acc[c] += wgt * res[6]
+            tb |= bits
+            if bits != 0 and scatter_gain > 0.0:
+                d = 0
+                while (bits >> np.int64(d)) & 1 == 0:
+                    d += 1
+                if albedo[d] > 0.0:
+                    # scattering point on the ray of sight at the defect's depth
+                    tz = (defect_z[d] - oz) / dz
+                    px, py, pz = ox + tz * dx, oy + tz * dy, defect_z[d]
+                    for c in range(C):
+                        vx, vy, vz = px - sources[c, 0], py - sources[c, 1], pz - sources[c, 2]
+                        r = math.sqrt(vx * vx + vy * vy + vz * vz)
+                        mu = vz / r  # light travelling from the source, scattered to +z
+                        hg = (1.0 - g2) / (1.0 + g2 - 2.0 * g_hg * mu) ** 1.5
+                        sa = (sources[c, 3] / r) ** 2
+                        acc[c] += scatter_gain * albedo[d] * sa * hg
+        for c in range(C):
+            t_out[p, c] = np.float32(acc[c] / spp)
+        hits[p] = nh / spp
+        touched[p] = tb
+    return t_out, hits, touched

@@ -66,10 +66,10 @@ class SimBench:
         scanner_transport: str = "tcp",
         cache: bool = True,
     ) -> None:
-        unknown = set(devices) - {"scanner", "psd", "camera", "lfg"}
+        unknown = set(devices) - {"scanner", "psd", "camera", "lfg", "light"}
         if unknown:
             raise ValueError(f"SimBench cannot simulate {sorted(unknown)}; it serves scanner, "
-                             "psd, camera, lfg")
+                             "psd, camera, lfg, light")
         if scanner_transport not in ("tcp", "pty"):
             raise ValueError(f"scanner_transport must be 'tcp' or 'pty', got {scanner_transport!r}")
         self.scenes_dir = Path(scenes_dir) if scenes_dir else None
@@ -85,6 +85,8 @@ class SimBench:
         self.camera_sim: Any = None
         self.lfg_sim: Any = None
         self.lfg_url: str | None = None
+        self.light_sim: Any = None
+        self.light_url: str | None = None
         self.camera_render: Any = None
         self._camera_key: Any = None
         self.running = False
@@ -124,6 +126,13 @@ class SimBench:
                                         lens_pitch_px=em.pitch_mm / em.display_pixel_mm,
                                         f_ml_mm=em.f_ml_mm, seed=self.seed)
             self.lfg_url = await self.lfg_sim.start()
+        if "light" in self.kinds:
+            from sim.devices.light import LightSimulator
+
+            # the scenes' default dark-field set has 20 sources; a scene with another
+            # set re-sizes the controller when its render is prepared (_match_light)
+            self.light_sim = LightSimulator(channels=20, seed=self.seed)
+            self.light_url = await self.light_sim.start()
         if "camera" in self.kinds:
             import numpy as np
 
@@ -133,6 +142,11 @@ class SimBench:
                 # The generator is the light source only behind the "lfg" setup; the
                 # other emitters are one always-on source.
                 render = self.camera_render
+                if render is not None and render.emitter_kind == "darkfield":
+                    # one column per dark-field source: the controller's outputs
+                    if self.light_sim is None:
+                        return np.zeros(render.emitter_shape[1], np.float32)
+                    return self.light_sim.output[: render.emitter_shape[1]]
                 if self.lfg_sim is not None and render is not None \
                         and render.emitter_kind in ("lfg", "display", "schlieren"):
                     return self.lfg_sim.display
@@ -167,8 +181,17 @@ class SimBench:
                     sim.render_camera, self.current_scene, emitter=emitter, cache=self.cache)
                 self._camera_key = key
                 self._match_display(emitter)
+                self._match_light(emitter)
         self.last_render = self.camera_render
         return self.camera_render
+
+    def _match_light(self, emitter: str) -> None:
+        """The light controller has one output per source of the scene's dark-field set."""
+        if self.light_sim is None or emitter != "darkfield":
+            return
+        n = int(self.camera_render.emitter_shape[1])
+        if self.light_sim.channels != n:
+            self.light_sim.set_channels(n)
 
     def _match_display(self, emitter: str) -> None:
         """One display app drives the generator, the plain display (transport matrices)
@@ -186,7 +209,7 @@ class SimBench:
             self.lfg_sim.set_geometry(shape, (1, 1), float(max(shape)), 1.0)
 
     async def stop(self) -> None:
-        for sim in (self.lfg_sim, self.psd_sim, self.scanner_sim):
+        for sim in (self.light_sim, self.lfg_sim, self.psd_sim, self.scanner_sim):
             if sim is not None:
                 await sim.close()
         self.running = False
@@ -215,6 +238,10 @@ class SimBench:
             from drivers.lfg import LfgClient
 
             out["lfg"] = LfgClient.from_url(self.lfg_url, timeout_s=5.0)
+        if self.light_url is not None:
+            from drivers.light import LightController
+
+            out["light"] = LightController.from_url(self.light_url, timeout_s=2.0)
         if self.camera_sim is not None:
             # GenICam has no wire to simulate here: SimCamera implements the Camera
             # protocol itself (design.md, drivers.camera).
@@ -272,6 +299,7 @@ class SimBench:
             "scanner_url": self.scanner_url,
             "psd_address": list(self.psd_address) if self.psd_address else None,
             "lfg_url": self.lfg_url,
+            "light_url": self.light_url,
         }
 
     # ------------------------------------------------------------------ acquisition
@@ -330,7 +358,7 @@ class SimBench:
     def inject_fault(self, device: str, kind: str, **kwargs: Any) -> Any:
         """Arm a fault on a simulator (``scanner``: see ``sim.devices.scanner.FAULT_KINDS``)."""
         target = {"scanner": self.scanner_sim, "psd": self.psd_sim, "camera": self.camera_sim,
-                  "lfg": self.lfg_sim}.get(device)
+                  "lfg": self.lfg_sim, "light": self.light_sim}.get(device)
         if target is None:
             raise ValueError(f"no {device!r} simulator on this bench (running: {self.kinds})")
         return target.faults.add(kind, **kwargs)

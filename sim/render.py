@@ -33,7 +33,7 @@ from sim.scene import CameraSetup, ScannerSetup, Scene, load_scene
 __all__ = ["EMITTERS", "SETUPS", "CameraRender", "DefectTruth", "ScannerRender",
            "render_camera", "render_scanner", "render_setup"]
 
-EMITTERS = ("area", "collimated", "display", "schlieren", "lfg")
+EMITTERS = ("area", "collimated", "display", "schlieren", "lfg", "darkfield")
 #: setup names of :func:`render_setup` (``station render SCENE --setup S``)
 SETUPS = ("scanner", "lf4f", *EMITTERS)
 
@@ -370,8 +370,12 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
 # ----------------------------------------------------------------------------- camera
 def _emitter(scene: Scene, kind: str) -> tuple[np.ndarray, tuple[int, int], dict[str, Any]]:
     """Kernel parameter row, emitter shape and the public geometry dict of an emitter."""
-    e = getattr(scene.emitters, kind)
+    e = scene.emitters.darkfield_setup if kind == "darkfield" else getattr(scene.emitters, kind)
     info: dict[str, Any] = {"kind": kind, **e.model_dump(mode="json")}
+    if kind == "darkfield":
+        src = _darkfield_sources(e)
+        info["positions_mm"] = src[:, :3]  # (C, 3) source centres in the part frame
+        return src, (1, len(e.sources)), info
     if kind in ("area", "collimated"):
         em = np.array([0.0 if kind == "area" else 1.0, -e.distance_mm,
                        math.cos(math.radians(e.cone_deg)), e.size_mm[0] / 2, e.size_mm[1] / 2])
@@ -443,8 +447,10 @@ def render_camera(
     ----------
     scene : Scene, path, YAML text or dict
         The part; its ``camera`` and ``emitters`` blocks give the setup.
-    emitter : {"area", "collimated", "display", "schlieren", "lfg"}
-        The light source behind the part (z < 0).
+    emitter : {"area", "collimated", "display", "schlieren", "lfg", "darkfield"}
+        The light source: behind the part (z < 0), or for ``"darkfield"`` the C small
+        sources of ``emitters.darkfield`` anywhere around it (one column per source;
+        Fresnel surface reflections and defect scattering always on).
     shape, pixel_mm, samples_per_pixel, acceptance_deg, fresnel : optional
         Override the scene's ``camera`` block: (H, W) pixels, pixel pitch on the object,
         rays of sight per pixel, half-angle accepted by the telecentric stop.
@@ -470,8 +476,10 @@ def render_camera(
         cam = CameraSetup.model_validate({**scene.camera.model_dump(), **updates})
     except ValidationError as err:
         raise ValueError(f"render_camera: invalid camera setup {updates}: {_short(err)}") from None
+    e_setup = (scene.emitters.darkfield_setup if emitter == "darkfield"
+               else getattr(scene.emitters, emitter))
     setup_json = {"camera": cam.model_dump(mode="json"), "emitter": emitter,
-                  "emitter_setup": getattr(scene.emitters, emitter).model_dump(mode="json")}
+                  "emitter_setup": e_setup.model_dump(mode="json")}
     # the camera render depends on the scene's part, not on its scanner block
     scene_json = scene.model_dump(mode="json", exclude={"scanner", "camera", "emitters"})
     key = _cache.cache_key("camera", scene_json, setup_json, _tracer.TRACER_VERSION)
@@ -479,7 +487,10 @@ def render_camera(
     em, eshape, info = _emitter(scene, emitter)
     arrays = _cache.load(path) if cache else None
     if arrays is None:
-        arrays = _camera_arrays(scene, cam, em, eshape, progress)
+        if emitter == "darkfield":
+            arrays = _darkfield_arrays(scene, cam, em, progress)
+        else:
+            arrays = _camera_arrays(scene, cam, em, eshape, progress)
         if cache:
             _cache.save(path, arrays)
     H, W = cam.shape
@@ -515,6 +526,58 @@ def _camera_arrays(scene: Scene, cam: CameraSetup, em: np.ndarray, eshape: tuple
                       dtype=np.float32).tocsr()
     T.sum_duplicates()
     T.sort_indices()
+    xs = _centres(W, W * cam.pixel_mm)
+    ys = _centres(H, H * cam.pixel_mm)
+    object_mask = hits.reshape(H, W) >= 0.5
+    truth = _truth(c, xs, ys, cam.pixel_mm / 2, object_mask, touched.reshape(H, W))
+    return {"t_data": T.data.astype(np.float32), "t_indices": T.indices.astype(np.int32),
+            "t_indptr": T.indptr.astype(np.int64), "x_mm": xs, "y_mm": ys,
+            "object_mask": object_mask, **_truth_arrays(truth, (H, W))}
+
+
+#: Share of the light meeting a defect that it scatters diffusely (dark-field renders):
+#: a bubble's boundary scatters strongly, a scratch less, an absorbing inclusion hardly
+#: (it swallows the light, thesis 6.3.4.3), a surface cut like a scratch; a whole-part
+#: index shift does not scatter.
+SCATTER_ALBEDO = {"bubble": 1.0, "scratch": 0.5, "absorber": 0.05, "surface_cut": 0.5,
+                  "ior_shift": 0.0}
+
+
+def _darkfield_sources(e) -> np.ndarray:
+    """(C, 4) rows (x, y, z, radius_mm) of the dark-field sources in the part frame."""
+    rows = []
+    for src in e.sources:
+        th, ph = math.radians(src.polar_deg), math.radians(src.azimuth_deg)
+        rows.append((e.distance_mm * math.sin(th) * math.cos(ph),
+                     e.distance_mm * math.sin(th) * math.sin(ph),
+                     e.distance_mm * math.cos(th), e.source_radius_mm))
+    return np.asarray(rows, np.float64)
+
+
+def _darkfield_arrays(scene: Scene, cam: CameraSetup, sources: np.ndarray,
+                      progress: Progress | None = None) -> dict[str, np.ndarray]:
+    c = compile_scene(scene)
+    e = scene.emitters.darkfield_setup
+    H, W = cam.shape
+    n_def = max(1, len(c.defect_volumes))
+    albedo = np.zeros(n_def)
+    depth = np.zeros(n_def)
+    for i, v in enumerate(c.defect_volumes):
+        albedo[i] = SCATTER_ALBEDO.get(v["kind"], 0.0)
+        # spheres: their centre's depth; scratches: the part's middle plane (their
+        # surface lies within half a thickness of it, a small change of distance)
+        depth[i] = float(np.asarray(v["center"], float)[2])
+    # the camera looks from +z; start the rays of sight above the part
+    z_start = float(max(c.bound_center[2] + c.bound_radius + 1.0, 1.0))
+    with _KERNEL_LOCK:
+        t, hits, touched = _tracer.darkfield_kernel(
+            *_kernel_args(c), H, W, cam.pixel_mm, math.tan(math.radians(cam.acceptance_deg)),
+            z_start, cam.samples_per_pixel, np.ascontiguousarray(sources), albedo, depth,
+            float(e.scatter_g), float(e.scatter_gain))
+    if progress is not None:
+        progress(H, H)
+    T = sp.csr_matrix(t)
+    T.eliminate_zeros()
     xs = _centres(W, W * cam.pixel_mm)
     ys = _centres(H, H * cam.pixel_mm)
     object_mask = hits.reshape(H, W) >= 0.5

@@ -27,7 +27,14 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_serializer,
+    model_validator,
+)
 
 __all__ = [
     "AbsorberDefect",
@@ -36,6 +43,8 @@ __all__ = [
     "CameraSetup",
     "CollimatedEmitter",
     "CylinderObject",
+    "DarkfieldEmitter",
+    "DarkfieldSource",
     "DisplayEmitter",
     "Emitters",
     "EmptyObject",
@@ -445,12 +454,66 @@ class LfgEmitter(_Model):
     crosstalk: Annotated[float, Field(ge=0, le=1)] = 0.0  # weight of neighbour-lens paths
 
 
+class DarkfieldSource(_Model):
+    """One small dark-field source, placed on the sphere of ``distance_mm`` around the part.
+
+    ``polar_deg`` is the angle from the camera's axis (+z): 0 on the camera side,
+    90 beside the part, 180 straight behind it; ``azimuth_deg`` from +x towards +y.
+    """
+
+    polar_deg: Annotated[float, Field(ge=0, le=180)]
+    azimuth_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
+
+
+def _default_darkfield_sources() -> tuple[DarkfieldSource, ...]:
+    # 20 sources as in the thesis's Purity setup (6.3.4): eight on the camera side at
+    # 15° from the axis and six at 30° (they see the part's surface and ripple-zone
+    # reflections), six behind it at 20° from the axis, outside what the telecentric
+    # camera sees through a weakly refracting part (they light the volume for forward
+    # scattering: a true dark field); azimuths interleaved between the rings.
+    rings = ((15.0, 8, 0.0), (30.0, 6, 30.0), (160.0, 6, 0.0))
+    return tuple(DarkfieldSource(polar_deg=polar, azimuth_deg=off + k * 360.0 / count)
+                 for polar, count, off in rings for k in range(count))
+
+
+class DarkfieldEmitter(_Model):
+    """C small dark-field sources around the part, switched one at a time (thesis 6.3).
+
+    Each source is a diffuse disk of ``source_radius_mm`` at ``distance_mm`` from
+    the part's middle, facing it; the transport has one column per source.
+    Defects scatter with the Henyey-Greenstein asymmetry ``scatter_g`` and
+    strength ``scatter_gain`` (per-kind albedos in ``sim.render``).
+    """
+
+    distance_mm: Annotated[float, Field(gt=0, le=10000)] = 60.0
+    source_radius_mm: Annotated[float, Field(gt=0, le=100)] = 4.0
+    sources: Annotated[tuple[DarkfieldSource, ...], Field(min_length=1, max_length=32)] = \
+        Field(default_factory=_default_darkfield_sources)
+    scatter_g: Annotated[float, Field(ge=-0.95, le=0.95)] = 0.6
+    scatter_gain: Annotated[float, Field(ge=0, le=1000)] = 1.0
+
+
 class Emitters(_Model):
+    # None: the default dark-field set. Left out of dumps while unset, so adding the
+    # dark-field emitter changed no existing scene's hash or render cache key.
+    darkfield: DarkfieldEmitter | None = None
     area: AreaEmitter = AreaEmitter()
     collimated: CollimatedEmitter = CollimatedEmitter()
     display: DisplayEmitter = DisplayEmitter()
     schlieren: SchlierenEmitter = SchlierenEmitter()
     lfg: LfgEmitter = LfgEmitter()
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_darkfield(self, handler):
+        data = handler(self)
+        if isinstance(data, dict) and data.get("darkfield", 0) is None:
+            del data["darkfield"]
+        return data
+
+    @property
+    def darkfield_setup(self) -> DarkfieldEmitter:
+        """The dark-field set in use (the default set when the scene names none)."""
+        return self.darkfield if self.darkfield is not None else DarkfieldEmitter()
 
 
 # ----------------------------------------------------------------------------- scene

@@ -108,12 +108,16 @@ class TeachSpec(_Model):
 
     ``reference``: scene of a defect-free reference part (simulator mode) for methods
     that compare against one; ``parts``: scenes of defect-free parts for statistics
-    (simulator mode; on hardware the operator presents ``n_parts`` parts in turn).
+    (simulator mode; on hardware the operator presents ``n_parts`` parts in turn);
+    ``signal_sample``: the part with artificial defects ``fusion-snr`` learns the
+    channels' sensitivity from (simulator mode: a scene; on hardware it is asked for).
     """
 
     reference: str | None = None
     parts: tuple[str, ...] = ()
     n_parts: int = Field(0, ge=0, le=1000)
+    #: fusion-snr: the signal sample (a part with artificial defects on a known grid).
+    signal_sample: str | None = Field(None, max_length=200)
 
 
 class Recipe(_Model):

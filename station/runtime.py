@@ -796,6 +796,10 @@ def _hardware_drivers(s: Settings) -> dict[str, Any]:
         from drivers.lfg import LfgClient
 
         devices["lfg"] = LfgClient(d.lfg.host, d.lfg.port)
+    if d.light is not None:
+        from drivers.light import LightController
+
+        devices["light"] = LightController(d.light.host, d.light.port)
     if d.camera is not None:
         from drivers.camera import GenICamCamera
 

@@ -55,6 +55,11 @@ class LfgConfig(_Section):
     port: int = Field(ge=1, le=65535)
 
 
+class LightConfig(_Section):
+    host: str
+    port: int = Field(ge=1, le=65535)
+
+
 class DevicesConfig(_Section):
     """Hardware devices (ignored in simulator mode, where the bench provides them)."""
 
@@ -62,6 +67,7 @@ class DevicesConfig(_Section):
     psd: PsdConfig | None = None
     camera: CameraConfig | None = None
     lfg: LfgConfig | None = None
+    light: LightConfig | None = None
     connect_timeout_s: float = Field(5.0, gt=0)
 
 
@@ -69,8 +75,8 @@ class SimulatorConfig(_Section):
     scene: str = Field("lens-biconvex-ok", description="part placed at start-up (config/scenes/)")
     seed: int = 0
     scanner_transport: Literal["tcp", "pty"] = "tcp"
-    devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = (
-        "scanner", "psd", "camera", "lfg")
+    devices: tuple[Literal["scanner", "psd", "camera", "lfg", "light"], ...] = (
+        "scanner", "psd", "camera", "lfg", "light")
 
 
 class JobsConfig(_Section):

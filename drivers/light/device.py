@@ -13,9 +13,8 @@
   the controller has already switched every channel off.
 - ``stop(success=False)`` sends ``AO`` (all off) and never raises.
 
-The device contract of ``drivers.base`` (``name``, ``info`` None until
-connected, ``connected``, ``connect``, ``stop(success)``, ``close``) is met by
-the same attribute names.
+It keeps the device contract of :mod:`drivers.base` (``name``, ``info`` None
+while not connected, ``connected``, ``connect``, ``stop(success)``, ``close``).
 """
 
 from __future__ import annotations
@@ -80,14 +79,12 @@ def _fault_from(reply: Reply, device: str, what: str) -> DeviceFaultError:
         name = ErrorCode(reply.code).name
     except ValueError:
         name = f"code {reply.code}"
-    err = DeviceFaultError(
+    return DeviceFaultError(
         f"{what} refused: {name} ({reply.text})",
         device=device,
         hint=_HINTS.get(reply.code, "see drivers/light/PROTOCOL.md for the error codes"),
+        device_code=int(reply.code),
     )
-    # The contracts' DeviceFaultError(device_code=...) carries the device's own code.
-    err.device_code = int(reply.code)
-    return err
 
 
 class LightController:
@@ -188,7 +185,15 @@ class LightController:
         return info
 
     async def close(self) -> None:
-        """Close the socket. Idempotent; the controller switches off on disconnect."""
+        """All channels off (where the link still works), close the socket. Idempotent.
+
+        The controller also switches off when the connection drops (PROTOCOL.md "Safety").
+        """
+        if self.connected:
+            try:
+                await self.all_off(timeout_s=min(self.timeout_s, 0.5))
+            except Exception as exc:  # closing must not fail on a dying link
+                log.debug("%s: all off before close failed: %s", self.name, exc)
         transport, self._transport = self._transport, None
         self._info = None
         if transport is not None:

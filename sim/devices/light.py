@@ -65,6 +65,21 @@ class LightFaults:
         """The LED of ``channel`` is open: the next ``EN``/``TR`` lighting it faults."""
         self.open_channels.add(int(channel))
 
+    def add(self, kind: str, **kwargs) -> None:
+        """Arm a fault by name (``SimBench.inject_fault("light", kind, ...)``): ``disconnect``,
+        ``stall``, ``corrupt`` (``n``) or ``channel_fault`` (``channel``)."""
+        if kind == "disconnect":
+            self.reset_next(int(kwargs.get("n", 1)))
+        elif kind == "stall":
+            self.stall()
+        elif kind == "corrupt":
+            self.corrupt_next(int(kwargs.get("n", 1)))
+        elif kind == "channel_fault":
+            self.channel_fault(int(kwargs["channel"]))
+        else:
+            raise ValueError(f"unknown light fault {kind!r}; known: disconnect, stall, "
+                             "corrupt, channel_fault")
+
     def clear(self) -> None:
         self.reset_requests = 0
         self.stalled = False
@@ -141,6 +156,17 @@ class LightSimulator:
         for ch in self.lit:
             out[ch - 1] = self.intensity_pct[ch - 1] / 100.0 * self.drift[ch - 1]
         return out
+
+    def set_channels(self, channels: int) -> None:
+        """Serve another number of outputs (all dark); clients re-read ``ID`` on connect."""
+        if not 1 <= int(channels) <= codec.MAX_CHANNELS:
+            raise ValueError(f"channels must be 1..{codec.MAX_CHANNELS}, got {channels}")
+        self.channels = int(channels)
+        self.intensity_pct = np.full(self.channels, 100.0, dtype=np.float64)
+        self.pulse_us = np.full((self.channels, 2), (1000, 0), dtype=np.int64)
+        self.drift = np.ones(self.channels, dtype=np.float64)
+        self.latched = frozenset()
+        self.safe()
 
     def on_change(self, callback: Callable[[np.ndarray], None]) -> Callable[[], None]:
         self._callbacks.append(callback)

@@ -42,7 +42,7 @@ __all__ = [
 #: ``progress(done, total, text)`` — awaited by teach steps so a client sees how far it got.
 Progress = Callable[[int, int, str], Awaitable[None]]
 
-DEVICE_KINDS = ("scanner", "psd", "camera", "lfg")
+DEVICE_KINDS = ("scanner", "psd", "camera", "lfg", "light")
 
 
 @dataclass

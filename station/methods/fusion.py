@@ -1,0 +1,349 @@
+"""Dark-field image-fusion methods (thesis 6.3): ``darkfield``, ``fusion-noise``, ``fusion-snr``.
+
+A telecentric camera and C small dark-field sources switched by an LED light
+controller (:class:`drivers.light.LightController`). ``fusion-noise`` and
+``fusion-snr`` acquire a C-channel series — one frame per source, the sources
+switched one at a time through the controller while the camera is triggered
+per channel — as one acquisition; ``darkfield`` takes one frame with every
+source on (the conventional all-channel dark field, the thesis's baseline).
+
+Teaching (``teach.parts`` / ``teach.n_parts`` good parts; for ``fusion-snr`` also
+``teach.signal_sample``, a part with artificial defects on the recipe's
+``signal_grid``) learns the noise component mu_hat with outlier rejection
+(Eq. 6.32), the indicator v (6.33) and, for ``fusion-snr``, the SNR at the
+grid's supports interpolated over the image (6.35-6.38); the normalised
+fusion weights are stored packed (uint16, ``pipeline.fusion.pack_weights``),
+so inspecting a part is one weighted sum (6.34 / 6.39).
+
+Recipe ``acquisition`` keys (all optional): ``exposure_us``, ``pixel_format``,
+``pixel_mm``, ``timeout_s`` (per frame), ``channels`` (controller channels used,
+default all), ``intensity_pct`` (one value or one per channel), ``reflection_threshold``
+(t of Eq. 6.33 as a fraction of the camera's full scale), ``guard_px`` (reflection
+zones grown by this many pixels against misplacement), ``outlier_k`` (rejection width
+of Eq. 6.32 in robust sigmas), ``signal_grid`` (``{center_mm: [x, y], pitch_mm: [px, py],
+shape: [rows, cols]}``: the signal sample's defects), ``signal_radius_px`` /
+``noise_radius_px`` (U_s, U_n of Eq. 6.35-6.36).
+
+Registration: the taught images are (C, H, W) arrays in the camera's frame;
+``pipeline.fusion.shift_channels`` moves them to a part found off its taught
+pose. This module does not estimate the pose yet (the thesis's setup fixes the
+part mechanically and notes the fusion is very sensitive to misalignment); the
+stability sweep measures where it breaks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+
+__all__ = ["DarkfieldMethod", "FusionNoiseMethod", "FusionParams", "FusionSnrMethod"]
+
+_MAX_GRID = 64  # signal-sample supports per side
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """The recipe's ``acquisition`` block of the dark-field methods (see the module doc)."""
+
+    exposure_us: float = 8000.0
+    pixel_format: str = "Mono12"
+    pixel_mm: float = 0.45
+    timeout_s: float = 5.0
+    channels: tuple[int, ...] | None = None
+    intensity_pct: float | tuple[float, ...] = 100.0
+    reflection_threshold: float = 0.01
+    guard_px: int = 1
+    outlier_k: float = 4.0
+    signal_grid: dict[str, Any] | None = None
+    signal_radius_px: float = 1.5
+    noise_radius_px: float = 3.0
+
+    @classmethod
+    def from_recipe(cls, acquisition: dict[str, Any]) -> FusionParams:
+        known = {f.name for f in fields(cls)}
+        unknown = set(acquisition) - known
+        if unknown:
+            raise ValueError(f"unknown dark-field acquisition keys {sorted(unknown)}; "
+                             f"known: {sorted(known)}")
+        data = dict(acquisition)
+        if data.get("channels") is not None:
+            data["channels"] = tuple(int(c) for c in data["channels"])
+        if isinstance(data.get("intensity_pct"), list | tuple):
+            data["intensity_pct"] = tuple(float(v) for v in data["intensity_pct"])
+        p = cls(**data)
+        if not (p.exposure_us > 0 and p.pixel_mm > 0 and 0 < p.timeout_s <= 600):
+            raise ValueError("exposure_us and pixel_mm must be > 0, timeout_s in (0, 600]")
+        if p.channels is not None and not (
+            1 <= len(p.channels) <= 32 and len(set(p.channels)) == len(p.channels)
+            and all(1 <= c <= 32 for c in p.channels)
+        ):
+            raise ValueError(f"channels must be 1..32 distinct numbers in 1..32, got {p.channels}")
+        pcts = p.intensity_pct if isinstance(p.intensity_pct, tuple) else (p.intensity_pct,)
+        if not all(0.0 <= v <= 100.0 for v in pcts) or not 1 <= len(pcts) <= 32:
+            raise ValueError(f"intensity_pct must be 0..100 (one value or one per channel), "
+                             f"got {p.intensity_pct}")
+        if not 0.0 < p.reflection_threshold <= 1.0:
+            raise ValueError("reflection_threshold is a fraction of full scale in (0, 1], "
+                             f"got {p.reflection_threshold}")
+        if not (0 <= p.guard_px <= 16 and 0 < p.outlier_k <= 100):
+            raise ValueError("guard_px must be 0..16 and outlier_k in (0, 100]")
+        if not (0 < p.signal_radius_px <= 64 and 0 < p.noise_radius_px <= 64):
+            raise ValueError("signal_radius_px and noise_radius_px must be in (0, 64]")
+        if p.signal_grid is not None:
+            p.grid_points_mm()  # validates
+        return p
+
+    def grid_mm(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        h, w = shape
+        x = -w * self.pixel_mm / 2 + (np.arange(w) + 0.5) * self.pixel_mm
+        y = -h * self.pixel_mm / 2 + (np.arange(h) + 0.5) * self.pixel_mm
+        return x, y
+
+    def grid_points_mm(self) -> np.ndarray:
+        """(K, 2) [x, y] of the signal sample's defects from ``signal_grid``."""
+        g = self.signal_grid
+        if not isinstance(g, dict) or set(g) - {"center_mm", "pitch_mm", "shape"}:
+            raise ValueError("signal_grid must be {center_mm: [x, y], pitch_mm: [px, py], "
+                             "shape: [rows, cols]}")
+        try:
+            cx, cy = (float(v) for v in g.get("center_mm", (0.0, 0.0)))
+            px, py = (float(v) for v in g["pitch_mm"])
+            rows, cols = (int(v) for v in g["shape"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"signal_grid: {exc!r}; expected center_mm, pitch_mm, shape") from None
+        if not (px > 0 and py > 0 and 1 <= rows <= _MAX_GRID and 1 <= cols <= _MAX_GRID):
+            raise ValueError(f"signal_grid: pitch must be > 0 and shape 1..{_MAX_GRID} per side")
+        xs = cx + (np.arange(cols) - (cols - 1) / 2) * px
+        ys = cy + (np.arange(rows) - (rows - 1) / 2) * py
+        xx, yy = np.meshgrid(xs, ys)
+        return np.column_stack([xx.ravel(), yy.ravel()])
+
+    def intensities(self, n: int) -> tuple[float, ...]:
+        if isinstance(self.intensity_pct, tuple):
+            if len(self.intensity_pct) != n:
+                raise ValueError(f"intensity_pct has {len(self.intensity_pct)} values for "
+                                 f"{n} channels")
+            return self.intensity_pct
+        return (float(self.intensity_pct),) * n
+
+
+async def _devices(ctx: MethodContext, p: FusionParams) -> tuple[Any, Any]:
+    """Camera (configured) and light controller (connected), the dark-field set prepared."""
+    from drivers.errors import NotConnectedError
+
+    if ctx.bench is not None and hasattr(ctx.bench, "prepare_camera"):
+        await ctx.bench.prepare_camera("darkfield")
+    cam = ctx.device("camera")
+    try:
+        await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
+    except NotConnectedError:
+        await cam.connect(timeout_s=p.timeout_s)
+        await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
+    light = ctx.device("light")
+    if not light.connected:
+        await light.connect(timeout_s=p.timeout_s)
+    render = getattr(ctx.bench, "camera_render", None) if ctx.bench is not None else None
+    if render is not None and render.emitter_kind == "darkfield" \
+            and light.info.channels != render.emitter_shape[1]:
+        # the simulated controller was re-sized to the scene's dark-field set: re-read ID
+        await light.connect(timeout_s=p.timeout_s)
+    return cam, light
+
+
+def _channels(p: FusionParams, light: Any) -> tuple[int, ...]:
+    from drivers.errors import DeviceConfigError
+
+    n = light.info.channels
+    chans = p.channels or tuple(range(1, n + 1))
+    if max(chans) > n:
+        raise DeviceConfigError(f"recipe uses channel {max(chans)}, the controller has {n}",
+                                device="light", hint="fix acquisition.channels")
+    return chans
+
+
+def _full_scale(cam: Any, p: FusionParams) -> float:
+    info = getattr(cam, "info", None)
+    bits = getattr(info, "bit_depth", None) or (8 if p.pixel_format == "Mono8" else 12)
+    return float((1 << int(bits)) - 1)
+
+
+async def acquire_series(ctx: MethodContext, p: FusionParams) -> Acquisition:
+    """One C-channel acquisition: per channel, light exactly that source and snap a frame.
+
+    The sources are dark before and after; on any fault the controller is made safe
+    (all channels off) and the error names the device and the channel.
+    """
+    cam, light = await _devices(ctx, p)
+    chans = _channels(p, light)
+    for ch, pct in zip(chans, p.intensities(len(chans)), strict=True):
+        await light.set_intensity(ch, pct)
+    frames = []
+    t0 = time.perf_counter()
+    try:
+        for ch in chans:
+            await light.enable([ch])
+            frames.append(await cam.snap(timeout_s=p.timeout_s))
+        await light.all_off()
+    except BaseException:
+        await light.stop(success=False)
+        raise
+    t1 = time.perf_counter()
+    series = np.stack(frames)
+    x, y = p.grid_mm(series.shape[1:])
+    meta = {"exposure_us": p.exposure_us, "channels": list(chans),
+            "full_scale_dn": _full_scale(cam, p), "light": getattr(light.info, "model", None)}
+    return Acquisition(data={"series": series}, x_mm=x, y_mm=y, meta=meta,
+                       timings_s={"acquisition": t1 - t0, "transfer": 0.0})
+
+
+def _normalised(acq: Acquisition, key: str) -> np.ndarray:
+    full = float(acq.meta.get("full_scale_dn", 4095.0))
+    return np.asarray(acq.data[key], np.float32) / np.float32(full)
+
+
+def _supports_px(p: FusionParams, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
+    """(K, 2) [row, col] of the signal grid on the camera's pixel grid (inside the image)."""
+    from station.errors import TeachError
+
+    if p.signal_grid is None:
+        raise TeachError("fusion-snr needs acquisition.signal_grid (the signal sample's "
+                         "defect grid)", device="recipes",
+                         hint="add signal_grid: {center_mm, pitch_mm, shape} to the recipe")
+    pts = p.grid_points_mm()
+    col = (pts[:, 0] - x_mm[0]) / (x_mm[1] - x_mm[0])
+    row = (pts[:, 1] - y_mm[0]) / (y_mm[1] - y_mm[0])
+    inside = (row >= 0) & (row <= len(y_mm) - 1) & (col >= 0) & (col <= len(x_mm) - 1)
+    if inside.sum() < 3:
+        raise TeachError(f"only {int(inside.sum())} of the signal grid's {len(pts)} supports "
+                         "lie in the camera's field", device="recipes",
+                         hint="check signal_grid against pixel_mm and the camera shape")
+    return np.column_stack([row[inside], col[inside]])
+
+
+class _FusionBase:
+    devices: ClassVar[tuple[str, ...]] = ("camera", "light")
+    needs_teach: ClassVar[bool] = True
+    uses_signal: ClassVar[bool] = False
+
+    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
+        from pipeline import fusion
+        from station.errors import TeachError
+
+        p = FusionParams.from_recipe(recipe.acquisition)
+        parts = list(recipe.teach.parts) or (
+            [recipe.teach.reference] if recipe.teach.reference else [])
+        n = recipe.teach.n_parts or len(parts)
+        if n < 1:
+            raise TeachError(f"{self.name} learns the noise component from good parts; the "
+                             "recipe names none", device="recipes",
+                             hint="set teach.parts (simulator) or teach.n_parts")
+        total = n + int(self.uses_signal)
+        stack = []
+        acq = None
+        t0 = time.perf_counter()
+        for i in range(n):
+            await ctx.present_part(parts[i % len(parts)] if parts else None,
+                                   f"good part {i + 1} of {n}")
+            acq = await acquire_series(ctx, p)
+            stack.append(_normalised(acq, "series"))
+            await progress(i + 1, total, f"good part {i + 1} of {n}: {len(stack[-1])} channels")
+        est = fusion.learn_noise(np.stack(stack), k=p.outlier_k)
+        v = fusion.noise_indicator(est.mean, p.reflection_threshold, guard_px=p.guard_px)
+        out: dict[str, np.ndarray] = {"mu": est.mean, "v": v,
+                                      "rejected_fraction": np.asarray(est.rejected_fraction)}
+        if self.uses_signal:
+            signal = recipe.teach.signal_sample
+            await ctx.present_part(signal, "signal sample (artificial defects on the grid)")
+            sample = await acquire_series(ctx, p)
+            await progress(total, total, "signal sample")
+            assert acq is not None
+            supports = _supports_px(p, acq.x_mm, acq.y_mm)
+            snr = fusion.snr_at_supports(_normalised(sample, "series"), est.mean, supports,
+                                         signal_radius_px=p.signal_radius_px,
+                                         noise_radius_px=p.noise_radius_px)
+            snr_map = fusion.interpolate_supports(snr, supports, est.mean.shape[1:])
+            weights = fusion.snr_weights(snr_map, v)
+            out.update(snr_supports=snr.astype(np.float32), supports_px=supports)
+        else:
+            weights = fusion.selective_weights(v)
+        out["weights"] = fusion.pack_weights(weights)
+        out["usable"] = weights.sum(axis=0) > 0
+        out["teach_s"] = np.asarray(time.perf_counter() - t0)
+        return out
+
+    async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
+        return await acquire_series(ctx, FusionParams.from_recipe(recipe.acquisition))
+
+    def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
+        from pipeline import fusion
+
+        g = _normalised(acq, "series")
+        weights = np.asarray(taught["weights"])
+        if weights.shape != g.shape:
+            raise ValueError(
+                f"the taught weights have shape {weights.shape} (channels, rows, cols), the "
+                f"acquisition {g.shape}: the channels or the camera changed since teaching; "
+                "prepare the recipe again")
+        fused = fusion.fuse(g, weights)
+        usable = np.asarray(taught["usable"], bool)
+        reason = None if usable.any() else "every channel is blind everywhere (no usable pixel)"
+        return Processed(score=fused, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=usable, reason=reason,
+                         images={"fused": fused, "all_channels": g.sum(axis=0)})
+
+
+@register
+class FusionNoiseMethod(_FusionBase):
+    """Noise-based selective channel fusion (Eq. 6.32-6.34)."""
+
+    name: ClassVar[str] = "fusion-noise"
+
+
+@register
+class FusionSnrMethod(_FusionBase):
+    """SNR-based weighted channel fusion (Eq. 6.32-6.39), taught with a signal sample."""
+
+    name: ClassVar[str] = "fusion-snr"
+    uses_signal: ClassVar[bool] = True
+
+
+@register
+class DarkfieldMethod:
+    """Conventional dark field: every source on at once, one frame (the thesis's baseline)."""
+
+    name: ClassVar[str] = "darkfield"
+    devices: ClassVar[tuple[str, ...]] = ("camera", "light")
+    needs_teach: ClassVar[bool] = False
+
+    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
+        return {}
+
+    async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
+        p = FusionParams.from_recipe(recipe.acquisition)
+        cam, light = await _devices(ctx, p)
+        chans = _channels(p, light)
+        for ch, pct in zip(chans, p.intensities(len(chans)), strict=True):
+            await light.set_intensity(ch, pct)
+        t0 = time.perf_counter()
+        try:
+            await light.enable(chans)
+            image = await cam.snap(timeout_s=p.timeout_s)
+            await light.all_off()
+        except BaseException:
+            await light.stop(success=False)
+            raise
+        t1 = time.perf_counter()
+        x, y = p.grid_mm(image.shape)
+        meta = {"exposure_us": p.exposure_us, "channels": list(chans),
+                "full_scale_dn": _full_scale(cam, p)}
+        return Acquisition(data={"image": image}, x_mm=x, y_mm=y, meta=meta,
+                           timings_s={"acquisition": t1 - t0, "transfer": 0.0})
+
+    def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
+        image = _normalised(acq, "image")
+        return Processed(score=image, x_mm=acq.x_mm, y_mm=acq.y_mm,
+                         mask=np.ones(image.shape, bool), images={"image": image})
