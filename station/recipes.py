@@ -18,7 +18,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from station import tolerance as iso
 
@@ -118,6 +125,14 @@ class TeachSpec(_Model):
     n_parts: int = Field(0, ge=0, le=1000)
     #: fusion-snr: the signal sample (a part with artificial defects on a known grid).
     signal_sample: str | None = Field(None, max_length=200)
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_signal_sample(self, handler):
+        # Left out while unset: stored recipe bodies (their versions) stay as they were.
+        data = handler(self)
+        if isinstance(data, dict) and data.get("signal_sample", 0) is None:
+            del data["signal_sample"]
+        return data
 
 
 class Recipe(_Model):

@@ -38,6 +38,7 @@ def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
     report.write_json(out / "accuracy.json", acc)
     md = ("### Accuracy against speed\n\n" + report.accuracy_markdown(acc)
           + "\n### The thesis side by side\n\n" + report.thesis_markdown(acc))
+    md += _fusion_accuracy(out, progress)
     (out / "accuracy.md").write_text(md)
     families = list(dict.fromkeys(r["family"] for r in acc["rows"]))
     for i, fam in enumerate(families):
@@ -57,9 +58,27 @@ def stability(suite_name: str, out: Path, *, acquire: str = "direct",
     stab = run_stability(suite, acquire_mode=acquire, progress=progress)
     report.write_json(out / "stability.json", stab)
     md = "### Stability\n\n" + report.stability_markdown(stab)
+    md += _fusion_stability(out, progress)
     (out / "stability.md").write_text(md)
     charts.stability(stab, out / "stability.png")
     return stab, md
+
+
+def _fusion_accuracy(out: Path, progress) -> str:
+    """The dark-field fusion station against thesis 6.3.4 (its own bench, any suite)."""
+    from station.evaluation import fusion
+
+    res = fusion.run_fusion_accuracy(progress=progress)
+    report.write_json(out / "fusion_accuracy.json", res)
+    return "\n### Image fusion, thesis 6.3.4 side by side\n\n" + fusion.fusion_markdown(res)
+
+
+def _fusion_stability(out: Path, progress) -> str:
+    from station.evaluation import fusion
+
+    res = fusion.run_fusion_stability(progress=progress)
+    report.write_json(out / "fusion_stability.json", res)
+    return "\n### Image fusion: part shift and source drift\n\n" + fusion.stability_markdown(res)
 
 
 def main(argv: list[str] | None = None) -> int:

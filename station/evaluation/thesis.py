@@ -99,7 +99,8 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
         methods={"Bright field": "bright field", "All channel dark field": "",
                  "Noise-based selective fusion": "", "SNR-based weighted fusion": ""},
         family="", defects=("", "", ""), parts=("", "", ""),
-        note="fusion-noise, fusion-snr and darkfield are not in the station yet"),
+        note="the fusion methods have their own bench: see 'Image fusion, thesis 6.3.4 side "
+             "by side' (station/evaluation/fusion.py), all three 6.3.4 tables"),
 )
 
 

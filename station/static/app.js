@@ -343,7 +343,13 @@
     if (ref && !names.includes(ref)) names.unshift(ref);
     refSel.innerHTML = `<option value="">— none —</option>` + names.map((n) => `<option>${esc(n)}</option>`).join("");
     refSel.value = ref;
-    $("teach-n").value = (r.teach && r.teach.n_parts) || 0;
+    $("teach-n").value = (r.teach && r.teach.n_parts) || (ref ? 0 : ((r.teach && r.teach.parts) || []).length);
+    // fusion-snr also learns from a signal sample (a part with artificial defects, 6.3.2.2)
+    const signal = (r.teach && r.teach.signal_sample) || "";
+    document.querySelectorAll(".signal-only").forEach((el) => { el.hidden = r.method !== "fusion-snr"; });
+    const sigNames = signal && !names.includes(signal) ? [signal, ...names] : names;
+    $("teach-signal").innerHTML = `<option value="">— none —</option>` + sigNames.map((n) => `<option>${esc(n)}</option>`).join("");
+    $("teach-signal").value = signal;
     const parts = (r.teach && r.teach.parts) || [];
     $("teach-lot").checked = parts.length === 0 || parts.every((p) => p.startsWith(ref + "#"));
     $("teach-strategy").value = (r.threshold && r.threshold.strategy) || "mad";
@@ -395,8 +401,11 @@
     const n = parseInt($("teach-n").value || "0", 10);
     // In simulation, statistics from N different parts of the lot (not N scans of one part).
     const lot = S.mode === "simulator" && $("teach-lot").checked && ref && n > 0;
+    // a recipe that names its good parts without a reference (the fusion methods) keeps them
+    const named = !ref && body.teach && body.teach.parts && body.teach.parts.length ? body.teach.parts : [];
     body.teach = { ...(body.teach || {}), reference: ref, n_parts: n,
-      parts: lot ? Array.from({ length: n }, (_, i) => `${ref}#${i + 1}`) : [] };
+      parts: lot ? Array.from({ length: n }, (_, i) => `${ref}#${i + 1}`) : named };
+    if (r.method === "fusion-snr") body.teach.signal_sample = $("teach-signal").value || null;
     body.threshold = { ...(body.threshold || {}), strategy: $("teach-strategy").value,
       k: parseFloat($("teach-k").value || "8") };
     if (body.threshold.strategy === "sigma") body.threshold.per_pixel = $("teach-perpixel").checked;
