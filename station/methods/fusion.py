@@ -34,69 +34,52 @@ stability sweep measures where it breaks.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.params import Exposure, MethodParams, Pitch, Timeout
 
-__all__ = ["DarkfieldMethod", "FusionNoiseMethod", "FusionParams", "FusionSnrMethod"]
+__all__ = ["DarkfieldMethod", "FusionNoiseMethod", "FusionParams", "FusionSnrMethod",
+           "SignalGrid"]
 
 _MAX_GRID = 64  # signal-sample supports per side
 
 
-@dataclass(frozen=True)
-class FusionParams:
+class SignalGrid(MethodParams):
+    """The signal sample's defects: a Cartesian grid (thesis 6.3.2.2)."""
+
+    center_mm: tuple[float, float] = (0.0, 0.0)
+    pitch_mm: tuple[Pitch, Pitch]
+    shape: tuple[Annotated[int, Field(ge=1, le=_MAX_GRID)], Annotated[int, Field(ge=1, le=_MAX_GRID)]]
+
+
+class FusionParams(MethodParams):
     """The recipe's ``acquisition`` block of the dark-field methods (see the module doc)."""
 
-    exposure_us: float = 8000.0
-    pixel_format: str = "Mono12"
-    pixel_mm: float = 0.45
-    timeout_s: float = 5.0
-    channels: tuple[int, ...] | None = None
-    intensity_pct: float | tuple[float, ...] = 100.0
-    reflection_threshold: float = 0.01
-    guard_px: int = 1
-    outlier_k: float = 4.0
-    signal_grid: dict[str, Any] | None = None
-    signal_radius_px: float = 1.5
-    noise_radius_px: float = 3.0
+    exposure_us: Exposure = 8000.0
+    pixel_format: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9]{0,31}$")] = "Mono12"
+    pixel_mm: Pitch = 0.45
+    timeout_s: Timeout = 5.0
+    channels: Annotated[tuple[Annotated[int, Field(ge=1, le=32)], ...],
+                        Field(min_length=1, max_length=32)] | None = None
+    intensity_pct: Annotated[float, Field(ge=0, le=100)] | Annotated[
+        tuple[Annotated[float, Field(ge=0, le=100)], ...], Field(min_length=1, max_length=32)
+    ] = 100.0
+    reflection_threshold: Annotated[float, Field(gt=0, le=1)] = 0.01
+    guard_px: Annotated[int, Field(ge=0, le=16)] = 1
+    outlier_k: Annotated[float, Field(gt=0, le=100)] = 4.0
+    signal_grid: SignalGrid | None = None
+    signal_radius_px: Annotated[float, Field(gt=0, le=64)] = 1.5
+    noise_radius_px: Annotated[float, Field(gt=0, le=64)] = 3.0
 
-    @classmethod
-    def from_recipe(cls, acquisition: dict[str, Any]) -> FusionParams:
-        known = {f.name for f in fields(cls)}
-        unknown = set(acquisition) - known
-        if unknown:
-            raise ValueError(f"unknown dark-field acquisition keys {sorted(unknown)}; "
-                             f"known: {sorted(known)}")
-        data = dict(acquisition)
-        if data.get("channels") is not None:
-            data["channels"] = tuple(int(c) for c in data["channels"])
-        if isinstance(data.get("intensity_pct"), list | tuple):
-            data["intensity_pct"] = tuple(float(v) for v in data["intensity_pct"])
-        p = cls(**data)
-        if not (p.exposure_us > 0 and p.pixel_mm > 0 and 0 < p.timeout_s <= 600):
-            raise ValueError("exposure_us and pixel_mm must be > 0, timeout_s in (0, 600]")
-        if p.channels is not None and not (
-            1 <= len(p.channels) <= 32 and len(set(p.channels)) == len(p.channels)
-            and all(1 <= c <= 32 for c in p.channels)
-        ):
-            raise ValueError(f"channels must be 1..32 distinct numbers in 1..32, got {p.channels}")
-        pcts = p.intensity_pct if isinstance(p.intensity_pct, tuple) else (p.intensity_pct,)
-        if not all(0.0 <= v <= 100.0 for v in pcts) or not 1 <= len(pcts) <= 32:
-            raise ValueError(f"intensity_pct must be 0..100 (one value or one per channel), "
-                             f"got {p.intensity_pct}")
-        if not 0.0 < p.reflection_threshold <= 1.0:
-            raise ValueError("reflection_threshold is a fraction of full scale in (0, 1], "
-                             f"got {p.reflection_threshold}")
-        if not (0 <= p.guard_px <= 16 and 0 < p.outlier_k <= 100):
-            raise ValueError("guard_px must be 0..16 and outlier_k in (0, 100]")
-        if not (0 < p.signal_radius_px <= 64 and 0 < p.noise_radius_px <= 64):
-            raise ValueError("signal_radius_px and noise_radius_px must be in (0, 64]")
-        if p.signal_grid is not None:
-            p.grid_points_mm()  # validates
-        return p
+    @model_validator(mode="after")
+    def _distinct_channels(self) -> FusionParams:
+        if self.channels is not None and len(set(self.channels)) != len(self.channels):
+            raise ValueError(f"channels must be distinct, got {list(self.channels)}")
+        return self
 
     def grid_mm(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         h, w = shape
@@ -107,17 +90,8 @@ class FusionParams:
     def grid_points_mm(self) -> np.ndarray:
         """(K, 2) [x, y] of the signal sample's defects from ``signal_grid``."""
         g = self.signal_grid
-        if not isinstance(g, dict) or set(g) - {"center_mm", "pitch_mm", "shape"}:
-            raise ValueError("signal_grid must be {center_mm: [x, y], pitch_mm: [px, py], "
-                             "shape: [rows, cols]}")
-        try:
-            cx, cy = (float(v) for v in g.get("center_mm", (0.0, 0.0)))
-            px, py = (float(v) for v in g["pitch_mm"])
-            rows, cols = (int(v) for v in g["shape"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"signal_grid: {exc!r}; expected center_mm, pitch_mm, shape") from None
-        if not (px > 0 and py > 0 and 1 <= rows <= _MAX_GRID and 1 <= cols <= _MAX_GRID):
-            raise ValueError(f"signal_grid: pitch must be > 0 and shape 1..{_MAX_GRID} per side")
+        assert g is not None
+        (cx, cy), (px, py), (rows, cols) = g.center_mm, g.pitch_mm, g.shape
         xs = cx + (np.arange(cols) - (cols - 1) / 2) * px
         ys = cy + (np.arange(rows) - (rows - 1) / 2) * py
         xx, yy = np.meshgrid(xs, ys)
@@ -226,6 +200,7 @@ def _supports_px(p: FusionParams, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndar
 
 
 class _FusionBase:
+    Params: ClassVar[type[FusionParams]] = FusionParams
     devices: ClassVar[tuple[str, ...]] = ("camera", "light")
     needs_teach: ClassVar[bool] = True
     uses_signal: ClassVar[bool] = False
@@ -234,7 +209,7 @@ class _FusionBase:
         from pipeline import fusion
         from station.errors import TeachError
 
-        p = FusionParams.from_recipe(recipe.acquisition)
+        p = FusionParams.of(recipe)
         parts = list(recipe.teach.parts) or (
             [recipe.teach.reference] if recipe.teach.reference else [])
         n = recipe.teach.n_parts or len(parts)
@@ -277,7 +252,7 @@ class _FusionBase:
         return out
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
-        return await acquire_series(ctx, FusionParams.from_recipe(recipe.acquisition))
+        return await acquire_series(ctx, FusionParams.of(recipe))
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import fusion
@@ -316,6 +291,7 @@ class DarkfieldMethod:
     """Conventional dark field: every source on at once, one frame (the thesis's baseline)."""
 
     name: ClassVar[str] = "darkfield"
+    Params: ClassVar[type[FusionParams]] = FusionParams
     devices: ClassVar[tuple[str, ...]] = ("camera", "light")
     needs_teach: ClassVar[bool] = False
 
@@ -323,7 +299,7 @@ class DarkfieldMethod:
         return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
-        p = FusionParams.from_recipe(recipe.acquisition)
+        p = FusionParams.of(recipe)
         cam, light = await _devices(ctx, p)
         chans = _channels(p, light)
         for ch, pct in zip(chans, p.intensities(len(chans)), strict=True):

@@ -108,7 +108,7 @@ async def test_light_faults_mid_series_give_a_clear_error_and_a_dark_bench(fault
         ({"signal_grid": {"pitch_mm": [0, 4], "shape": [5, 5]}}, "signal_grid"),
         ({"signal_grid": {"pitch_mm": [4, 4], "shape": [500, 5]}}, "signal_grid"),
         ({"signal_grid": {"pitch": 4}}, "signal_grid"),
-        ({"bogus": 1}, "unknown"),
+        ({"bogus": 1}, "bogus"),
     ],
 )
 def test_bad_acquisition_keys_are_refused(acq, match):
