@@ -46,6 +46,7 @@ __all__ = ["DarkfieldMethod", "FusionNoiseMethod", "FusionParams", "FusionSnrMet
            "SignalGrid"]
 
 _MAX_GRID = 64  # signal-sample supports per side
+_GridSide = Annotated[int, Field(ge=1, le=_MAX_GRID)]
 
 
 class SignalGrid(MethodParams):
@@ -53,7 +54,7 @@ class SignalGrid(MethodParams):
 
     center_mm: tuple[float, float] = (0.0, 0.0)
     pitch_mm: tuple[Pitch, Pitch]
-    shape: tuple[Annotated[int, Field(ge=1, le=_MAX_GRID)], Annotated[int, Field(ge=1, le=_MAX_GRID)]]
+    shape: tuple[_GridSide, _GridSide]
 
 
 class FusionParams(MethodParams):
