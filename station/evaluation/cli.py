@@ -6,8 +6,10 @@
     station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
 
 Outputs go to ``bench/out/`` by default: ``accuracy.json``, ``accuracy.md`` (with the
-thesis's tables side by side), ``accuracy_speed.png`` (one per family),
-``roc.png``; ``stability.json``, ``stability.md``, ``stability.png``. Progress goes
+thesis's tables side by side; after the shipped ``quick``/``full`` suites also the
+image-fusion bench of thesis 6.3.4: ``fusion_accuracy.json``, ``fusion_stability.json``),
+``accuracy_speed.png`` (one per family), ``roc.png``; ``stability.json``, ``stability.md``,
+``stability.png``. Progress goes
 to stderr, the Markdown report to stdout.
 """
 
@@ -26,6 +28,8 @@ from station.evaluation.suite import load_suite
 __all__ = ["DEFAULT_OUT", "accuracy", "main", "stability"]
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "bench" / "out"
+#: Suites after which the image-fusion bench (thesis 6.3.4, its own scenes) is appended.
+FUSION_SUITES = ("quick", "full")
 
 
 def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
@@ -38,7 +42,8 @@ def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
     report.write_json(out / "accuracy.json", acc)
     md = ("### Accuracy against speed\n\n" + report.accuracy_markdown(acc)
           + "\n### The thesis side by side\n\n" + report.thesis_markdown(acc))
-    md += _fusion_accuracy(out, progress)
+    if suite_name in FUSION_SUITES:
+        md += _fusion_accuracy(out, progress)
     (out / "accuracy.md").write_text(md)
     families = list(dict.fromkeys(r["family"] for r in acc["rows"]))
     for i, fam in enumerate(families):
@@ -58,14 +63,15 @@ def stability(suite_name: str, out: Path, *, acquire: str = "direct",
     stab = run_stability(suite, acquire_mode=acquire, progress=progress)
     report.write_json(out / "stability.json", stab)
     md = "### Stability\n\n" + report.stability_markdown(stab)
-    md += _fusion_stability(out, progress)
+    if suite_name in FUSION_SUITES:
+        md += _fusion_stability(out, progress)
     (out / "stability.md").write_text(md)
     charts.stability(stab, out / "stability.png")
     return stab, md
 
 
 def _fusion_accuracy(out: Path, progress) -> str:
-    """The dark-field fusion station against thesis 6.3.4 (its own bench, any suite)."""
+    """The dark-field fusion station against thesis 6.3.4 (its own scenes and recipes)."""
     from station.evaluation import fusion
 
     res = fusion.run_fusion_accuracy(progress=progress)

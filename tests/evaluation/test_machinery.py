@@ -122,14 +122,15 @@ scanner: {spatial: [24, 24], angular: [3, 3]}
 families:
   - {name: lens, good: lens-biconvex-ok, teach_parts: 2, lot_parts: 1,
      parts: [{scene: lens-biconvex-shape}]}
-variants: [{label: CMD, method: cmd}, {label: fusion, method: fusion-snr}]
+variants: [{label: CMD, method: cmd}, {label: future, method: no-such-method}]
 sweeps:
   - {parameter: shift_x_mm, family: lens, part: {scene: lens-biconvex-shape},
      values: [0.0, 1.0], lot_parts: 1}
 """)
     assert main(["bench", "accuracy", "--suite", str(suite), "--out", str(tmp_path), "-q"]) == 0
     out = capsys.readouterr().out
-    assert "| CMD |" in out and "fusion (`fusion-snr`): method not registered" in out
+    assert "| CMD |" in out and "future (`no-such-method`): method not registered" in out
+    assert "### Image fusion" not in out  # the fusion bench runs after the shipped suites only
     assert (tmp_path / "accuracy.json").is_file() and (tmp_path / "accuracy_speed.png").is_file()
     assert main(["bench", "stability", "--suite", str(suite), "--out", str(tmp_path),
                  "-q"]) == 0
