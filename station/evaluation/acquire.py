@@ -32,6 +32,7 @@ from drivers.base import DeviceSet
 from sim.devices.scanner import acquire_counts
 from sim.scene import Scene
 from station.evaluation.suite import NoiseModel
+from station.fixtures import SimFixture
 from station.methods.base import Acquisition, MethodContext
 
 __all__ = ["DIRECT_METHODS", "Acquirer", "DeviceSession", "camera_acquisition",
@@ -109,7 +110,7 @@ class Acquirer:
         if method == "psd":
             means = psd_with_noise(r, noise, rng)
             return Acquisition(data={"psd": means}, x_mm=r.x_mm, y_mm=r.y_mm, meta=meta), r
-        counts = acquire_counts(r.deflection_map, rng, **noise.scanner_kwargs())
+        counts = acquire_counts(r.deflection_map, rng, **noise.scanner_kwargs())  # type: ignore[arg-type]
         return Acquisition(data={"deflection_map": counts}, x_mm=r.x_mm, y_mm=r.y_mm,
                            meta=meta), r
 
@@ -167,7 +168,7 @@ class DeviceSession:
                 raise ValueError(f"the simulator bench cannot serve {sorted(missing)} for "
                                  f"method {self.method.name!r}")
             await drivers.connect_all(timeout_s=10.0)
-            self.ctx = MethodContext(devices=drivers, bench=self.bench)
+            self.ctx = MethodContext(devices=drivers, fixture=SimFixture(self.bench))
         except BaseException:
             await self._close(drivers)
             raise
@@ -185,6 +186,7 @@ class DeviceSession:
         async def progress(done: int, total: int, text: str) -> None:
             return None
 
+        assert self.ctx is not None, "use DeviceSession as 'async with'"
         taught = await self.method.teach(self.ctx, recipe, progress)
         # The station hands the prepared recipe's taught data to acquire (inverse-lf
         # shows the taught light field before its snap).
