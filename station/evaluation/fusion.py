@@ -210,8 +210,8 @@ def run_fusion_accuracy(*, lot_parts: int = 3, seed: int = 0, progress=lambda te
             have = {m: v for m, v in ours.items() if v is not None}
             regions.append({"region": region, "defect": defect, "role": t.role[i],
                             "thesis": theirs, "ours": ours, "pairs_agree": agree,
-                            "pairs": total, "best_thesis": max(theirs, key=theirs.get),
-                            "best_ours": max(have, key=have.get) if have else None})
+                            "pairs": total, "best_thesis": max(theirs, key=lambda m: theirs[m]),
+                            "best_ours": max(have, key=lambda m: have[m]) if have else None})
         tables.append({"key": t.key, "scene": t.scene, "regions": regions})
     lot = {}
     for _, method, _ in METHODS:
@@ -253,7 +253,8 @@ def fusion_markdown(res: dict[str, Any]) -> str:
 
 #: The stability sweep: x shift of the part after teaching (mm) and the sources'
 #: intensity drift (relative sigma per channel, seeded).
-SWEEPS = {"shift_x_mm": (0.0, 0.1, 0.25, 0.5, 1.0), "drift_sigma": (0.0, 0.02, 0.05, 0.1, 0.2)}
+SWEEPS: dict[str, tuple[float, ...]] = {"shift_x_mm": (0.0, 0.1, 0.25, 0.5, 1.0),
+                                        "drift_sigma": (0.0, 0.02, 0.05, 0.1, 0.2)}
 
 
 def run_fusion_stability(*, lot_parts: int = 2, seed: int = 0, progress=lambda text: None,
@@ -265,7 +266,8 @@ def run_fusion_stability(*, lot_parts: int = 2, seed: int = 0, progress=lambda t
     The breakdown point of a method is the first value where a good part is rejected or
     fewer of the test objects' scattering defects are found than at the nominal value.
     """
-    sweeps = SWEEPS if sweeps is None else sweeps
+    if sweeps is None:
+        sweeps = SWEEPS
     unknown = set(sweeps) - set(SWEEPS)
     if unknown:
         raise ValueError(f"unknown fusion sweep(s) {sorted(unknown)}; known {sorted(SWEEPS)}")

@@ -111,8 +111,7 @@ async def _devices(ctx: MethodContext, p: FusionParams) -> tuple[Any, Any]:
     """Camera (configured) and light controller (connected), the dark-field set prepared."""
     from drivers.errors import NotConnectedError
 
-    if ctx.bench is not None and hasattr(ctx.bench, "prepare_camera"):
-        await ctx.bench.prepare_camera("darkfield")
+    await ctx.fixture.prepare_camera("darkfield")
     cam = ctx.device("camera")
     try:
         await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
@@ -122,9 +121,8 @@ async def _devices(ctx: MethodContext, p: FusionParams) -> tuple[Any, Any]:
     light = ctx.device("light")
     if not light.connected:
         await light.connect(timeout_s=p.timeout_s)
-    render = getattr(ctx.bench, "camera_render", None) if ctx.bench is not None else None
-    if render is not None and render.emitter_kind == "darkfield" \
-            and light.info.channels != render.emitter_shape[1]:
+    expected = ctx.fixture.expected_display()  # the simulator: (1, C) dark-field sources
+    if expected is not None and expected.shape[0] == 1 and light.info.channels != expected.shape[1]:
         # the simulated controller was re-sized to the scene's dark-field set: re-read ID
         await light.connect(timeout_s=p.timeout_s)
     return cam, light
@@ -201,6 +199,7 @@ def _supports_px(p: FusionParams, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndar
 
 
 class _FusionBase:
+    name: ClassVar[str]
     Params: ClassVar[type[FusionParams]] = FusionParams
     devices: ClassVar[tuple[str, ...]] = ("camera", "light")
     needs_teach: ClassVar[bool] = True
