@@ -43,7 +43,8 @@ def _evaluation(what: str) -> Callable[[list[str]], int]:
     return run
 
 
-BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"))
+BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"),
+                      limit=_evaluation("limit"))
 
 
 def _progress(text: str) -> None:
@@ -208,6 +209,7 @@ async def inspect_scene(
                     for d in decision.defects],
         "truth": truth_out,
         "timings_s": {k: round(v, 6) for k, v in timings.items()},
+        "pose": decision.pose,
     }
 
 
@@ -229,6 +231,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         print(f"{out['verdict']}" + (f": {out['reason']}" if out["reason"] else ""))
+        if out["pose"] is not None:
+            sx, sy = out["pose"]["shift_mm"]
+            print(f"  pose: shifted ({sx:+.2f}, {sy:+.2f}) mm, rotated "
+                  f"{out['pose']['rotation_deg']:+.1f}° from the taught reference")
         for d in out["defects"]:
             print(f"  defect at ({d['center_mm'][0]:.2f}, {d['center_mm'][1]:.2f}) mm, "
                   f"{d['area_mm2']:.3f} mm², grade {d['grade_mm']:.3f} mm, score {d['score']:.3g}")
