@@ -102,6 +102,10 @@ class JobsConfig(_Section):
     queue_size: int = Field(8, ge=1, le=10_000)
     retry_after_s: int = Field(2, ge=1)
     acquisition_timeout_s: float = Field(120.0, gt=0)
+    memory_budget_mb: float = Field(
+        2048.0, gt=0, le=1 << 20,
+        description="per-job memory estimate above which a job (or a prepare) is refused "
+        "with 422 before any work starts (station/budget.py)")
     idempotency_window_s: float = Field(
         86_400.0, gt=0, description="how long an Idempotency-Key maps to its job (then forgotten)")
 
@@ -110,6 +114,12 @@ class StoreConfig(_Section):
     keep_results_days: float = Field(90.0, gt=0)
     keep_artifacts_days: float = Field(14.0, gt=0)
     save_raw: bool = False
+    #: raw acquisitions as a zarr group per result (``raw.zarr``, station/archive.py) or
+    #: the older ``raw.npz``
+    raw_format: Literal["zarr", "npz"] = "zarr"
+    #: the artifact root as Dask workers see it (an fsspec URL, e.g. a shared mount);
+    #: default: this station's artifact folder
+    archive_url: str | None = Field(None, max_length=1024)
     save_images: bool = True
     render_png: Literal["on_demand", "eager"] = "on_demand"
     keep_events_days: float = Field(
