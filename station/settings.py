@@ -61,6 +61,11 @@ class LfgConfig(_Section):
     port: int = Field(ge=1, le=65535)
 
 
+class LightConfig(_Section):
+    host: str
+    port: int = Field(ge=1, le=65535)
+
+
 class DevicesConfig(_Section):
     """Hardware devices (ignored in simulator mode, where the bench provides them)."""
 
@@ -68,6 +73,7 @@ class DevicesConfig(_Section):
     psd: PsdConfig | None = None
     camera: CameraConfig | None = None
     lfg: LfgConfig | None = None
+    light: LightConfig | None = None
     connect_timeout_s: float = Field(5.0, gt=0)
 
 
@@ -84,8 +90,8 @@ class SimulatorConfig(_Section):
     scene: str = Field("lens-biconvex-ok", description="part placed at start-up (config/scenes/)")
     seed: int = 0
     scanner_transport: Literal["tcp", "pty"] = "tcp"
-    devices: tuple[Literal["scanner", "psd", "camera", "lfg"], ...] = (
-        "scanner", "psd", "camera", "lfg")
+    devices: tuple[Literal["scanner", "psd", "camera", "lfg", "light"], ...] = (
+        "scanner", "psd", "camera", "lfg", "light")
     #: Host the scanner and PSD simulators in a child process of the daemon (same wires;
     #: the daemon's event loop then does only the daemon's work). config/station.yaml sets it.
     process: bool = False

@@ -14,9 +14,11 @@ LocalCluster of ``--workers`` processes unless ``--scheduler`` (or
 instead, without timeouts. ``limit`` runs in this process.
 
 Outputs go to ``bench/out/`` by default: ``accuracy.json``, ``accuracy.md`` (with the
-thesis's tables side by side), ``accuracy_speed.png`` (one per family),
-``roc.png``; ``stability.json``, ``stability.md``, ``stability.png``;
-``detection_limit.json``, ``detection_limit.md``, ``detection_limit.png``. Progress goes
+thesis's tables side by side; after the shipped ``quick``/``full`` suites also the
+image-fusion bench of thesis 6.3.4: ``fusion_accuracy.json``, ``fusion_stability.json``),
+``accuracy_speed.png`` (one per family), ``roc.png``; ``stability.json``, ``stability.md``,
+``stability.png``; ``detection_limit.json``, ``detection_limit.md``,
+``detection_limit.png``. Progress goes
 to stderr, the Markdown report to stdout.
 """
 
@@ -35,6 +37,8 @@ from station.evaluation.suite import load_suite
 __all__ = ["DEFAULT_OUT", "accuracy", "detection_limit", "main", "stability"]
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "bench" / "out"
+#: Suites after which the image-fusion bench (thesis 6.3.4, its own scenes) is appended.
+FUSION_SUITES = ("quick", "full")
 
 
 def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
@@ -58,6 +62,8 @@ def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
     report.write_json(out / "accuracy.json", acc)
     md = ("### Accuracy against speed\n\n" + report.accuracy_markdown(acc)
           + "\n### The thesis side by side\n\n" + report.thesis_markdown(acc))
+    if suite_name in FUSION_SUITES:
+        md += _fusion_accuracy(out, progress)
     (out / "accuracy.md").write_text(md)
     families = list(dict.fromkeys(r["family"] for r in acc["rows"]))
     for i, fam in enumerate(families):
@@ -87,9 +93,28 @@ def stability(suite_name: str, out: Path, *, acquire: str = "direct",
         stab = run_stability(suite, acquire_mode=acquire, progress=progress)
     report.write_json(out / "stability.json", stab)
     md = "### Stability\n\n" + report.stability_markdown(stab)
+    if suite_name in FUSION_SUITES:
+        md += _fusion_stability(out, progress)
     (out / "stability.md").write_text(md)
     charts.stability(stab, out / "stability.png")
     return stab, md
+
+
+def _fusion_accuracy(out: Path, progress) -> str:
+    """The dark-field fusion station against thesis 6.3.4 (its own scenes and recipes)."""
+    from station.evaluation import fusion
+
+    res = fusion.run_fusion_accuracy(progress=progress)
+    report.write_json(out / "fusion_accuracy.json", res)
+    return "\n### Image fusion, thesis 6.3.4 side by side\n\n" + fusion.fusion_markdown(res)
+
+
+def _fusion_stability(out: Path, progress) -> str:
+    from station.evaluation import fusion
+
+    res = fusion.run_fusion_stability(progress=progress)
+    report.write_json(out / "fusion_stability.json", res)
+    return "\n### Image fusion: part shift and source drift\n\n" + fusion.stability_markdown(res)
 
 
 def detection_limit(suite_name: str, out: Path, *, acquire: str = "direct",
