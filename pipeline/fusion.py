@@ -28,6 +28,7 @@ Layout: channel-first ``(C, M, N)`` everywhere, a series of parts
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -41,6 +42,7 @@ from pipeline.robust import mad_sigma
 
 __all__ = [
     "NoiseEstimate",
+    "estimate_shift",
     "fuse",
     "fuse_noise_selective",
     "fuse_snr_weighted",
@@ -573,3 +575,88 @@ def shift_channels(a, shift_px, *, order: int = 1, cval: float = 0.0) -> np.ndar
         return out.astype(bool)
     out = ndimage.shift(arr.astype(np.float32), (0.0, dy, dx), order=order, cval=cval)
     return out.astype(arr.dtype, copy=False)
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+    a = a - a.mean()
+    b = b - b.mean()
+    den = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
+    return float((a * b).sum()) / den if den > 0 else 0.0
+
+
+def estimate_shift(reference, image, *, scale: float | None = None,
+                   refine_px: int = 2) -> tuple[float, float, float]:
+    """Lateral shift of ``image`` against ``reference``: windowed phase correlation, then
+    the best whole-sample overlap near it.
+
+    Both are all-channel (bright-sum) images of a part: the reflection and ripple
+    pattern a good part shows is fixed to the part, so the correlation peak gives where
+    the part lies relative to the taught one. The images are contrast-compressed first
+    (``log(1 + I/scale)``) so that a few saturated reflections do not outweigh the
+    pattern, and a Hann window suppresses the field's border. Phase correlation gives the
+    shift anywhere in the field; as part of a dark-field image does not move with the
+    part (reflections of sources at a finite distance), its sub-pixel peak is biased
+    toward zero, so the shift is refined to the whole-sample shift of largest normalised
+    cross-correlation within ``refine_px`` of it (the overlap, border ``refine_px`` + the
+    shift left out), with a parabola through the neighbours for the sub-sample part.
+
+    Parameters
+    ----------
+    reference, image : array_like of shape (M, N), real, finite
+    scale : float, optional
+        Intensity above which the images are compressed (default: the reference's
+        90th percentile of positive values).
+    refine_px : int, optional
+        Half-width of the whole-sample refinement (0: the phase correlation alone).
+
+    Returns
+    -------
+    (d_row, d_col, match) : (float, float, float)
+        The shift of ``image`` relative to ``reference`` (positive: content moved down /
+        right) and the normalised cross-correlation of the compressed images at the
+        whole-sample shift found, in [-1, 1] (near 1 for the same part; near 0 when the
+        two do not match: no part, another part, or a shift beyond the field).
+    """
+    ref = as_real_array(reference, "reference", 2, min_shape=(4, 4)).astype(np.float64)
+    cur = as_real_array(image, "image", 2, min_shape=(4, 4)).astype(np.float64)
+    if ref.shape != cur.shape:
+        raise ValueError(f"reference {ref.shape} and image {cur.shape} must have one shape")
+    if scale is None:
+        pos = ref[ref > 0]
+        scale = float(np.percentile(pos, 90)) if pos.size else 1.0
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be positive and finite, got {scale}")
+    if not 0 <= int(refine_px) <= 16:
+        raise ValueError(f"refine_px must lie in [0, 16], got {refine_px}")
+    a = np.log1p(np.clip(ref, 0, None) / scale)
+    b = np.log1p(np.clip(cur, 0, None) / scale)
+    window = cv2.createHanningWindow((a.shape[1], a.shape[0]), cv2.CV_64F)
+    (dx, dy), _ = cv2.phaseCorrelate(a, b, window)
+    r = int(refine_px)
+    h, w = a.shape
+    c0 = (round(dy), round(dx))
+    scores: dict[tuple[int, int], float] = {}
+    for sy in range(c0[0] - r - 1, c0[0] + r + 2):
+        for sx in range(c0[1] - r - 1, c0[1] + r + 2):
+            m = r + 1 + max(abs(sy), abs(sx))
+            if 2 * m >= min(h, w) - 2:
+                continue  # no overlap left: a shift beyond the field
+            # image(p) ≈ reference(p − s): compare the overlap away from the border
+            scores[(sy, sx)] = _ncc(a[m - sy:h - m - sy, m - sx:w - m - sx],
+                                    b[m:h - m, m:w - m])
+    inner = [k for k in scores if abs(k[0] - c0[0]) <= r and abs(k[1] - c0[1]) <= r]
+    if not inner:
+        return float(dy), float(dx), 0.0
+    if r == 0:
+        return float(dy), float(dx), scores[c0]
+    by, bx = max(inner, key=lambda k: scores[k])
+
+    def vertex(lo: float | None, mid: float, hi: float | None) -> float:
+        if lo is None or hi is None:
+            return 0.0
+        den = lo - 2 * mid + hi
+        return float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+    fy = vertex(scores.get((by - 1, bx)), scores[(by, bx)], scores.get((by + 1, bx)))
+    fx = vertex(scores.get((by, bx - 1)), scores[(by, bx)], scores.get((by, bx + 1)))
+    return by + fy, bx + fx, scores[(by, bx)]

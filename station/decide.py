@@ -195,6 +195,8 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     if not np.all(np.isfinite(score[processed.mask])):
         raise ValueError("score image has NaN or infinite values inside the inspectable mask")
     reg = registration.register(processed, recipe, taught)
+    if reg is None:
+        reg = registration.from_method(processed, recipe, taught)
     if reg is not None:
         taught = reg.taught
     mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks,

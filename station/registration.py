@@ -53,7 +53,7 @@ from pipeline.register import (
     outline_residual,
 )
 
-__all__ = ["MOVED_KEYS", "Registration", "TeachLot", "register"]
+__all__ = ["MOVED_KEYS", "Registration", "TeachLot", "from_method", "register"]
 
 #: Taught images that are moved with the part.
 MOVED_KEYS = ("score_mean", "score_std", "score_max")
@@ -106,8 +106,8 @@ class TeachLot:
         """Accumulate one good part; returns its pose (None when not registered)."""
         score = np.asarray(processed.score, np.float64)
         mask = np.asarray(processed.mask, bool)
-        pose = None
-        if self.register:
+        pose = getattr(processed, "pose", None)  # a method that registers itself
+        if pose is None and self.register:
             if not mask.any() or mask.all():
                 self.register = False
             else:
@@ -256,6 +256,43 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
             if residual > limit:
                 reason = (f"wrong part type: the outline differs from the taught one after "
                           f"registration ({residual:.1%} of it, taught up to {limit:.1%})")
+    moved = dict(taught)
+    if reason is None and not pose.is_identity():
+        for key in MOVED_KEYS:
+            if key in taught:
+                moved[key] = move_image(taught[key], pose)
+    return Registration(pose, pose_dict, reason, moved)
+
+
+def from_method(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registration | None:
+    """The registration of a method that estimates the part's pose itself
+    (:attr:`~station.methods.base.Processed.pose`, e.g. the fusion methods' phase
+    correlation against the taught all-channel image): the capture range of the recipe
+    applies as in :func:`register`, the taught statistics move with the part.
+
+    A method that could not register the part says so in ``processed.reason``
+    (``"misplaced: ..."``); that reason is kept.
+
+    Returns
+    -------
+    Registration, or None when the method reports no pose.
+    """
+    pose = getattr(processed, "pose", None)
+    if pose is None:
+        return None
+    spec = recipe.registration
+    dx, dy = _pitch(processed.x_mm, processed.y_mm)
+    pose_dict = pose.to_dict((dx, dy))
+    sx, sy = pose_dict["shift_mm"]
+    shift = math.hypot(sx, sy)
+    rot = abs(pose_dict["rotation_deg"])
+    reason = processed.reason if (processed.reason or "").startswith("misplaced") else None
+    if reason is None and shift > spec.capture_mm:
+        reason = (f"misplaced: shifted {shift:.2f} mm ({sx:+.2f}, {sy:+.2f}) from the taught "
+                  f"position, capture range {spec.capture_mm:g} mm")
+    elif reason is None and rot > spec.capture_deg:
+        reason = (f"misplaced: rotated {rot:.1f}° from the taught position, capture range "
+                  f"{spec.capture_deg:g}°")
     moved = dict(taught)
     if reason is None and not pose.is_identity():
         for key in MOVED_KEYS:

@@ -253,7 +253,7 @@ def fusion_markdown(res: dict[str, Any]) -> str:
 
 #: The stability sweep: x shift of the part after teaching (mm) and the sources'
 #: intensity drift (relative sigma per channel, seeded).
-SWEEPS: dict[str, tuple[float, ...]] = {"shift_x_mm": (0.0, 0.1, 0.25, 0.5, 1.0),
+SWEEPS: dict[str, tuple[float, ...]] = {"shift_x_mm": (0.0, 0.1, 0.25, 0.5, 1.0, 1.5, 2.0),
                                         "drift_sigma": (0.0, 0.02, 0.05, 0.1, 0.2)}
 
 

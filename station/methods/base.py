@@ -165,6 +165,10 @@ class Processed:
         Samples (4-neighbour steps) a score compares each sample with — 1 for a
         central-difference gradient: the decide step grows excluded zones by it, so a
         sample whose score sees into an excluded feature is not judged either.
+    pose : pipeline.register.Pose or None
+        The part's pose as the method registered it itself (the fusion methods, whose
+        dark-field images show no outline): the decide step moves the taught statistics
+        with it and reports it (:func:`station.registration.from_method`).
     """
 
     score: np.ndarray
@@ -175,6 +179,7 @@ class Processed:
     threshold: np.ndarray | float | None = None
     images: dict[str, np.ndarray] = field(default_factory=dict)
     reach_px: int = 0
+    pose: Any = None
 
     def __post_init__(self) -> None:
         if self.score.ndim != 2:

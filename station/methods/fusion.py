@@ -24,15 +24,22 @@ of Eq. 6.32 in robust sigmas), ``signal_grid`` (``{center_mm: [x, y], pitch_mm: 
 shape: [rows, cols]}``: the signal sample's defects), ``signal_radius_px`` /
 ``noise_radius_px`` (U_s, U_n of Eq. 6.35-6.36).
 
-Registration: the taught images are (C, H, W) arrays in the camera's frame;
-``pipeline.fusion.shift_channels`` moves them to a part found off its taught
-pose. This module does not estimate the pose yet (the thesis's setup fixes the
-part mechanically and notes the fusion is very sensitive to misalignment); the
-stability sweep measures where it breaks.
+Registration (the thesis: the fusion is very sensitive to misalignment): teaching keeps
+the good parts' all-channel image (``ref_image``: the channel sum of mu_hat, for
+``darkfield`` the mean all-sources frame); each inspected part's lateral shift against
+it is estimated by windowed phase correlation (``pipeline.fusion.estimate_shift``) on
+its own all-channel image, and the taught weights and usable mask (and, in the decide
+step, the taught per-pixel statistics) are moved to it by whole-sample (nearest) shifts.
+The result's ``pose`` is ``{"shift_mm": [x, y], "rotation_deg": 0}``: the rotation is
+not estimated (the phase correlation measures translation only; the fixture holds the
+part's rotation). A part whose image does not correlate with the taught one
+(``MIN_MATCH``), or lies beyond the recipe's ``registration.capture_mm``, is NOK
+"misplaced: ...". ``registration.enabled: false`` turns it off (``pose: null``).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Annotated, Any, ClassVar
 
@@ -46,6 +53,14 @@ __all__ = ["DarkfieldMethod", "FusionNoiseMethod", "FusionParams", "FusionSnrMet
            "SignalGrid"]
 
 _MAX_GRID = 64  # signal-sample supports per side
+#: Below this normalised cross-correlation with the taught all-channel image (at the
+#: shift found) the part's image does not match the taught one: good parts of the lot
+#: correlate at 0.8 - 1, unrelated images near 0.
+MIN_MATCH = 0.5
+#: Whole-sample shifts nearer than this to the estimated one are tried (the estimate of a
+#: dark-field image's shift is biased by the reflections that do not move with the part);
+#: a part at its taught place is not moved.
+_AMBIGUOUS_PX = 0.75
 _GridSide = Annotated[int, Field(ge=1, le=_MAX_GRID)]
 
 
@@ -198,6 +213,78 @@ def _supports_px(p: FusionParams, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndar
     return np.column_stack([row[inside], col[inside]])
 
 
+def _reference_pose(image: np.ndarray, reference: Any, scale: float) -> tuple[Any, float]:
+    """The pose of a part's all-channel ``image`` against the taught ``reference``
+    (contrast compressed above ``scale``, the reflection threshold)."""
+    from pipeline import fusion
+    from pipeline.register import Pose
+
+    dy, dx, response = fusion.estimate_shift(np.asarray(reference, np.float32), image,
+                                             scale=scale)
+    h, w = image.shape
+    return Pose((dy, dx), 0.0, ((h - 1) / 2.0, (w - 1) / 2.0)), response
+
+
+def _register(image: np.ndarray, taught: dict, recipe: Any) -> tuple[Any, str | None]:
+    """(pose or None, reason or None) of a part against the taught ``ref_image``."""
+    ref = taught.get("ref_image")
+    spec = getattr(recipe, "registration", None)
+    if ref is None or (spec is not None and not spec.enabled) or \
+            np.shape(ref) != image.shape:
+        return None, None
+    pose, response = _reference_pose(image, ref, FusionParams.of(recipe).reflection_threshold)
+    if not response >= MIN_MATCH:
+        return pose, (f"misplaced: the part's image does not match the taught part's "
+                      f"(correlation {response:.2f}, at least {MIN_MATCH:g}): "
+                      "not in the fixture, or another part")
+    return pose, None
+
+
+def _move(a: np.ndarray, pose: Any) -> np.ndarray:
+    """A taught (C, H, W) (or (H, W)) array moved to the part by a whole-sample shift."""
+    from pipeline import fusion
+
+    if pose is None or pose.is_identity():
+        return a
+    shift = (round(pose.shift_px[0]), round(pose.shift_px[1]))
+    arr = np.asarray(a)
+    if arr.ndim == 2:
+        return fusion.shift_channels(arr[None], shift, order=0)[0]
+    return fusion.shift_channels(arr, shift, order=0)
+
+
+def _best_move(g: np.ndarray, weights: np.ndarray, usable: np.ndarray, pose: Any,
+               ) -> tuple[Any, np.ndarray, np.ndarray]:
+    """The whole-sample move of the taught weights that fuses the part best.
+
+    The estimated shift lies between whole samples; of the (up to 4) whole-sample shifts
+    round it (floor / ceil per axis, those within ``_AMBIGUOUS_PX`` of it) the one whose
+    fused image is darkest where every candidate is usable is taken: a misplaced
+    reflection zone lets a reflection into the fused image, a defect is there for every
+    candidate alike. Returns the pose at that whole-sample shift and the moved weights
+    and usable mask.
+    """
+    from pipeline import fusion
+    from pipeline.register import Pose
+
+    dy, dx = pose.shift_px
+    def near(v: float) -> set[int]:  # whole samples within 3/4 of one of the estimate
+        return {c for c in (math.floor(v), math.ceil(v)) if abs(c - v) < _AMBIGUOUS_PX}
+
+    cands = sorted({(a, b) for a in near(dy) for b in near(dx)})
+    moved = []
+    for a, b in cands:
+        p = Pose((float(a), float(b)), 0.0, pose.centre_px)
+        moved.append((p, _move(weights, p), _move(usable, p)))
+    if len(moved) == 1:
+        return moved[0]
+    common = np.logical_and.reduce([m[2] for m in moved])
+    if not common.any():
+        return min(moved, key=lambda m: (abs(m[0].shift_px[0] - dy) + abs(m[0].shift_px[1] - dx)))
+    energy = [float(fusion.fuse(g, w)[common].mean()) for _, w, _ in moved]
+    return moved[int(np.argmin(energy))]
+
+
 class _FusionBase:
     name: ClassVar[str]
     Params: ClassVar[type[FusionParams]] = FusionParams
@@ -207,6 +294,7 @@ class _FusionBase:
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         from pipeline import fusion
+        from pipeline.register import Pose
         from station.errors import TeachError
 
         p = FusionParams.of(recipe)
@@ -218,18 +306,24 @@ class _FusionBase:
                              "recipe names none", device="recipes",
                              hint="set teach.parts (simulator) or teach.n_parts")
         total = n + int(self.uses_signal)
-        stack = []
+        stack: list[np.ndarray] = []
         acq = None
         t0 = time.perf_counter()
         for i in range(n):
             await ctx.present_part(parts[i % len(parts)] if parts else None,
                                    f"good part {i + 1} of {n}")
             acq = await acquire_series(ctx, p)
-            stack.append(_normalised(acq, "series"))
+            series = _normalised(acq, "series")
+            if stack:  # the lot's own placement scatter: register to the first part
+                pose, _ = _reference_pose(series.sum(axis=0), stack[0].sum(axis=0),
+                                          p.reflection_threshold)
+                series = _move(series, Pose((-pose.shift_px[0], -pose.shift_px[1])))
+            stack.append(series)
             await progress(i + 1, total, f"good part {i + 1} of {n}: {len(stack[-1])} channels")
         est = fusion.learn_noise(np.stack(stack), k=p.outlier_k)
         v = fusion.noise_indicator(est.mean, p.reflection_threshold, guard_px=p.guard_px)
         out: dict[str, np.ndarray] = {"mu": est.mean, "v": v,
+                                      "ref_image": est.mean.sum(axis=0).astype(np.float32),
                                       "rejected_fraction": np.asarray(est.rejected_fraction)}
         if self.uses_signal:
             signal = recipe.teach.signal_sample
@@ -264,11 +358,17 @@ class _FusionBase:
                 f"the taught weights have shape {weights.shape} (channels, rows, cols), the "
                 f"acquisition {g.shape}: the channels or the camera changed since teaching; "
                 "prepare the recipe again")
-        fused = fusion.fuse(g, weights)
+        pose, reason = _register(g.sum(axis=0), taught, recipe)
         usable = np.asarray(taught["usable"], bool)
-        reason = None if usable.any() else "every channel is blind everywhere (no usable pixel)"
+        if reason is None and pose is not None:
+            pose, weights, usable = _best_move(g, weights, usable, pose)
+        elif reason is not None:
+            usable = np.zeros_like(usable)
+        fused = fusion.fuse(g, weights)
+        if reason is None and not usable.any():
+            reason = "every channel is blind everywhere (no usable pixel)"
         return Processed(score=fused, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=usable, reason=reason,
-                         images={"fused": fused, "all_channels": g.sum(axis=0)})
+                         images={"fused": fused, "all_channels": g.sum(axis=0)}, pose=pose)
 
 
 @register
@@ -321,5 +421,10 @@ class DarkfieldMethod:
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         image = _normalised(acq, "image")
+        # The registration reference: the good parts' mean frame (the taught statistics
+        # of a ``sigma`` recipe; the teach parts themselves are taken as they lie).
+        ref = taught.get("score_mean")
+        pose, reason = _register(image, {"ref_image": ref} if ref is not None else {}, recipe)
         return Processed(score=image, x_mm=acq.x_mm, y_mm=acq.y_mm,
-                         mask=np.ones(image.shape, bool), images={"image": image})
+                         mask=np.full(image.shape, reason is None), reason=reason,
+                         images={"image": image}, pose=pose)
