@@ -27,6 +27,30 @@ Design choices:
   changes (checked every 0.2 s), so a ``kill -9`` of the daemon leaves no
   orphan simulator listening on loopback. ``stop`` waits for it, then
   terminates and finally kills it if it does not end.
+* Cancellation reaches the child (issue 14, "cancellation that cancels"). Every
+  request runs in the child under a :mod:`pipeline.cancel` token of its own
+  (bound around the request, so ``asyncio.to_thread`` carries it into the render
+  thread, whose blocks check it about once a second). A ``cancel`` message —
+  ``(0, "cancel", (rid,), {})``, read by the child's pipe reader out of the
+  request order and never answered — sets the token of request ``rid``. The
+  parent sends it when the job's token (the one :func:`pipeline.cancel.bound`
+  put around the acquisition) is set while it waits (halt, stop, a timeout of
+  the job), and whenever a request stops being awaited (``asyncio.wait_for``'s
+  cancellation on an acquisition timeout, the station stopping); the late
+  answer is then dropped. A cancelled request answers ``Cancelled``, raised in
+  the parent as :class:`pipeline.cancel.Cancelled`, so the station ends the job
+  exactly as for an in-process render. The scan itself is stopped over the wire
+  by the drivers' ``stop`` (laser off), as on hardware.
+
+  Why cooperative and not "kill and restart the child": the child's event loop
+  never runs the heavy work itself (renders are in worker threads), so it reads
+  the cancel at once, and the render already has the checks that bound an
+  in-process cancellation to about a second. Killing the child would instead
+  drop the simulators' state (placed part, armed faults, laser history), change
+  their ports and force every driver through a reconnect — a recovery path
+  with more to go wrong than the thing it recovers from. A request the child
+  cannot interrupt still cannot wedge the station: the parent stops waiting at
+  the job's timeout, and ``stop`` ends the child (terminate, then kill).
 """
 
 from __future__ import annotations
@@ -45,6 +69,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+from pipeline import cancel
 from sim.bench import SimBench
 
 __all__ = ["REMOTE_KINDS", "ProcessBench", "SimProcessError"]
@@ -53,6 +78,9 @@ log = logging.getLogger("sim.process")
 
 #: Simulators hosted in the child process (they have a wire the drivers talk over).
 REMOTE_KINDS = ("scanner", "psd")
+
+#: The out-of-band request that sets the cancellation token of a request in flight.
+_CANCEL_OP = "cancel"
 
 
 class SimProcessError(RuntimeError):
@@ -83,11 +111,21 @@ def _render_summary(render: Any) -> dict[str, Any]:
 async def _child_serve(conn: Any, parent_pid: int, kw: dict[str, Any]) -> None:
     loop = asyncio.get_running_loop()
     inbox: asyncio.Queue[Any] = asyncio.Queue()
+    # One cancellation token per request received and not yet answered; a ``cancel``
+    # message (handled here, out of the request order, never answered) sets its target's.
+    tokens: dict[int, threading.Event] = {}
 
     def readable() -> None:
         try:
             while conn.poll():
-                inbox.put_nowait(conn.recv())
+                msg = conn.recv()
+                if msg[1] == _CANCEL_OP:
+                    token = tokens.get(int(msg[2][0]))
+                    if token is not None:
+                        token.set()
+                    continue
+                tokens[msg[0]] = threading.Event()
+                inbox.put_nowait(msg)
         except (EOFError, OSError):  # the parent's end closed: it is gone
             inbox.put_nowait(None)
             loop.remove_reader(conn.fileno())
@@ -110,11 +148,19 @@ async def _child_serve(conn: Any, parent_pid: int, kw: dict[str, Any]) -> None:
             if msg is None:
                 return
             rid, op, args, kwargs = msg
+            token = tokens.get(rid) or threading.Event()
             try:
-                result = await _child_op(bench, op, args, kwargs)
+                if token.is_set():  # cancelled while it waited in the inbox
+                    raise cancel.Cancelled(f"simulator-process {op} cancelled")
+                with cancel.bound(token):  # reaches the render's thread (to_thread copies it)
+                    result = await _child_op(bench, op, args, kwargs)
                 reply = (rid, True, result)
             except Exception as exc:  # answered to the parent, which raises it there
-                reply = (rid, False, (isinstance(exc, ValueError), f"{exc}"))
+                kind = ("cancelled" if isinstance(exc, cancel.Cancelled)
+                        else "value" if isinstance(exc, ValueError) else "error")
+                reply = (rid, False, (kind, f"{exc}"))
+            finally:
+                tokens.pop(rid, None)
             try:
                 conn.send(reply)
             except (OSError, EOFError):
@@ -203,7 +249,7 @@ class ProcessBench(SimBench):
             raise SimProcessError(f"the simulator process is gone: {exc}") from exc
         if rid in self._no_wait:
             self._no_wait.discard(rid)
-            if not ok:
+            if not ok and result[0] != "cancelled":
                 log.warning("simulator process: request %d failed: %s", rid, result[1])
             return
         self._replies[rid] = (ok, result)
@@ -213,13 +259,16 @@ class ProcessBench(SimBench):
         await self._wait_readable(timeout_s)
         return self._conn.recv()
 
-    async def _wait_readable(self, timeout_s: float, rid: int | None = None) -> None:
+    async def _wait_readable(self, timeout_s: float, rid: int | None = None, *,
+                             token: threading.Event | None = None) -> None:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         conn = self._conn
         while not conn.poll():
             if rid is not None and rid in self._replies:
                 return  # a synchronous call read it for us
+            if token is not None and token.is_set():
+                return  # the caller sends the cancellation
             if self._proc is not None and self._proc.poll() is not None:
                 raise SimProcessError(f"the simulator process (pid {self._proc.pid}) "
                                       f"exited with code {self._proc.returncode}")
@@ -230,8 +279,8 @@ class ProcessBench(SimBench):
             fut = loop.create_future()
             loop.add_reader(conn.fileno(), lambda f=fut: f.done() or f.set_result(None))
             try:
-                # Wake at least every second to notice a dead child.
-                await asyncio.wait_for(fut, min(left, 1.0))
+                # Wake often enough to notice a dead child or a set token.
+                await asyncio.wait_for(fut, min(left, 1.0 if token is None else 0.1))
             except TimeoutError:
                 pass
             finally:
@@ -251,8 +300,9 @@ class ProcessBench(SimBench):
     @staticmethod
     def _result(ok: bool, result: Any) -> Any:
         if not ok:
-            is_value, text = result
-            raise (ValueError if is_value else SimProcessError)(text)
+            kind, text = result
+            exc = {"value": ValueError, "cancelled": cancel.Cancelled}.get(kind, SimProcessError)
+            raise exc(text)
         return result
 
     async def _call(self, op: str, *args: Any, timeout_s: float | None = None,
@@ -260,14 +310,43 @@ class ProcessBench(SimBench):
         timeout = self.call_timeout_s if timeout_s is None else timeout_s
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout
+        token = cancel.current()  # the job's, when a job's acquisition awaits this
         async with self._call_lock:
             rid = self._send(op, args, kwargs)
-            while rid not in self._replies:
-                await self._wait_readable(max(0.0, deadline - loop.time()), rid)
+            cancel_sent = False
+            try:
+                while rid not in self._replies:
+                    if token is not None and token.is_set() and not cancel_sent:
+                        # Halted or stopping: the child's work stops at its next check
+                        # and answers Cancelled, which is raised here.
+                        cancel_sent = self._send_cancel(rid)
+                    await self._wait_readable(max(0.0, deadline - loop.time()), rid,
+                                              token=None if cancel_sent else token)
+                    with self._io:
+                        while rid not in self._replies and self._conn.poll():
+                            self._take()
+            except BaseException:
+                # No longer awaited (a timeout's cancellation, the station stopping, the
+                # child not answering): stop its work too, and drop the late answer.
                 with self._io:
-                    while rid not in self._replies and self._conn.poll():
-                        self._take()
+                    if self._replies.pop(rid, None) is None and self._conn is not None:
+                        self._no_wait.add(rid)
+                        if not cancel_sent:
+                            self._send_cancel(rid)
+                raise
             return self._result(*self._replies.pop(rid))
+
+    def _send_cancel(self, rid: int) -> bool:
+        """Tell the child to cancel request ``rid`` (never answered); False if it is gone."""
+        if self._conn is None:
+            return False
+        with self._io:
+            try:
+                self._conn.send((0, _CANCEL_OP, (rid,), {}))
+            except (OSError, EOFError):
+                return False
+        log.info("simulator process: request %d cancelled", rid)
+        return True
 
     def _call_sync(self, op: str, *args: Any, timeout_s: float = 10.0, **kwargs: Any) -> Any:
         """A short request from synchronous code (any thread); blocks until answered."""
