@@ -40,6 +40,8 @@ import httpx
 import numpy as np
 import yaml
 
+from bench._station import wait_ready
+
 SCENE = "headlamp-features"
 TOKEN = "bench-admin-token-0123456789"
 SIZE = (1000, 1397)
@@ -188,6 +190,7 @@ async def _run(quick: bool, process: bool) -> dict:
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
                                      base_url="http://station", timeout=900,
                                      headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            await wait_ready(c)
             for rid in ("hl-psd-stream", "hl-psd-modbus", "hl-cmd"):
                 r = await c.post(f"/api/v1/recipes/{rid}/prepare",
                                  params={"wait": "true", "timeout_s": 3600})

@@ -28,6 +28,8 @@ from typing import ClassVar
 import numpy as np
 import yaml
 
+from bench._station import wait_ready
+
 TOKEN = "bench-admin-token-0123456789"
 CYCLES = 100
 LENS = {"name": "lens-small-ok",
@@ -204,6 +206,7 @@ async def _station(kind: str) -> list[tuple]:
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
                                      base_url="http://station", timeout=600,
                                      headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            await wait_ready(c)
             (await c.post(f"/api/v1/recipes/{rid}/prepare", params={"wait": "true"})
              ).raise_for_status()
 

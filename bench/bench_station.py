@@ -28,6 +28,8 @@ from pathlib import Path
 import httpx
 import yaml
 
+from bench._station import wait_ready
+
 SCENE = "headlamp-features"
 TOKEN = "bench-admin-token-0123456789"
 
@@ -67,6 +69,7 @@ async def _run(quick: bool) -> list[tuple]:
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
                                      base_url="http://station", timeout=900,
                                      headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            await wait_ready(c)
             for rid, label, size in (("hl-cmd", "CMD", "1000×1397×3×3"),
                                      ("hl-psd", "PSD", f"{psd_lines}×1397×2")):
                 r = await c.post(f"/api/v1/recipes/{rid}/prepare", params={"wait": "true",
