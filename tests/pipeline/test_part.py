@@ -15,22 +15,9 @@ import pytest
 from pipeline.part import beam_inside, deflection_part_mask, outline_from_disturbance, part_mask
 from pipeline.robust import MAD_TO_SIGMA, mad_sigma, median_sigma
 from sim.devices.scanner import acquire_counts
-
-J = K = 5
-
-
-def _free_beam() -> np.ndarray:
-    b = np.zeros((J, K))
-    b[J // 2, K // 2] = 0.99
-    for dj, dk in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-        b[J // 2 + dj, K // 2 + dk] = 0.0025
-    return b
-
-
-def _deflected_beam(dk: int) -> np.ndarray:
-    b = np.zeros((J, K))
-    b[J // 2, K // 2 + dk] = 0.99
-    return b
+from tests._beams import J, K
+from tests._beams import deflected_beam as _deflected_beam
+from tests._beams import free_beam as _free_beam
 
 
 @pytest.mark.parametrize("drift", [0.05, 0.1, 0.2])

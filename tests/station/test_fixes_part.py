@@ -18,22 +18,9 @@ from sim.devices.scanner import acquire_counts
 from station.decide import inspectable_mask
 from station.methods import Acquisition, get_method
 from station.recipes import MaskSpec, Recipe
-
-J = K = 5
-
-
-def _free_beam() -> np.ndarray:
-    b = np.zeros((J, K))
-    b[J // 2, K // 2] = 0.99
-    for dj, dk in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-        b[J // 2 + dj, K // 2 + dk] = 0.0025
-    return b
-
-
-def _deflected_beam(dk: int) -> np.ndarray:
-    b = np.zeros((J, K))
-    b[J // 2, K // 2 + dk] = 0.99
-    return b
+from tests._beams import J, K
+from tests._beams import deflected_beam as _deflected_beam
+from tests._beams import free_beam as _free_beam
 
 
 def _process(method: str, data: dict, m: int, n: int, **masks):
