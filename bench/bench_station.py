@@ -1,18 +1,19 @@
 """Station end to end: trigger → result stored, per part, through the daemon's own code.
 
-A :class:`station.runtime.Station` in simulator mode (scanner over TCP, PSD over
-Modbus TCP, real drivers) runs jobs submitted through the REST API (httpx on
+A :class:`station.runtime.Station` in simulator mode (scanner over TCP, PSD means in
+the scanner's line stream where the scanner offers it — ``psd_source: auto`` — else
+over Modbus TCP; real drivers) runs jobs submitted through the REST API (httpx on
 the ASGI app, no sockets for HTTP). Per job the station records the stages
 itself: ``acquisition`` (optics and device set-up), ``transfer`` (the streamed
-scan, or the PSD's Modbus read-out), ``processing`` (method + decide step in a
+scan with its PSD means, or the PSD's Modbus read-out), ``processing`` (method + decide step in a
 worker thread) and ``persistence`` (artifacts + SQLite commit). Sustained
 throughput submits a batch back to back, so acquisition of part k+1 overlaps
 processing of part k, and divides the batch by its wall time.
 
 Sizes: the headlamp cover of thesis 6.1.3.2 / 6.2.1 (1000 × 1397 points, 3 × 3
-bins; ``config/scenes/headlamp-features.yaml``). The PSD read-out of a full map
-takes tens of seconds over Modbus (see "Drivers" in docs/benchmarks.md), so
-quick mode scans 250 lines for PSD; ``--full`` scans all 1000.
+bins; ``config/scenes/headlamp-features.yaml``). Quick mode scans 250 lines for PSD
+(the first release's Modbus read-out of a full map took tens of seconds);
+``--full`` scans all 1000. ``bench_cycle`` compares the stream and Modbus paths.
 The render is made once and cached; teaching uses three acquisitions of the
 nominal part (per-pixel k·σ), enough to time the per-pixel threshold path.
 """
