@@ -1,94 +1,27 @@
-"""TCP transport of the light-field generator: a byte pipe with named errors.
+"""TCP transport of the light-field generator: the shared byte pipe with the
+generator's own hints.
 
 The generator app listens on TCP (thesis 3.3: WLAN or USB tethering to a
-smartphone). This layer only opens the socket with an explicit timeout, reads
-and writes bytes, and turns the OS's errors into the station's tree; framing
-and request matching live in ``codec`` and ``device``.
+smartphone). Framing and request matching live in ``codec`` and ``device``.
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
-import socket
+from drivers.tcp import TcpTransport as _Tcp
 
-from drivers.errors import ConnectionLostError, DeviceTimeoutError, NotConnectedError
-
-__all__ = ["TcpTransport"]
+__all__ = ["READ_CHUNK", "TcpTransport"]
 
 READ_CHUNK = 1 << 16
 
 
-class TcpTransport:
-    """One TCP connection to ``host:port``."""
+class TcpTransport(_Tcp):
+    """One TCP connection to the generator app at ``host:port``."""
+
+    read_chunk = READ_CHUNK
+    peer = "the peer"
+    hint_timeout = "check that the display app is running and the address is right"
+    hint_refused = "start the display app (or the simulator) and check host and port"
+    hint_lost = "the display app closed or reset the connection; reconnect with connect()"
 
     def __init__(self, host: str, port: int, *, name: str = "lfg") -> None:
-        self.host = host
-        self.port = int(port)
-        self.name = name
-        self._reader: asyncio.StreamReader | None = None
-        self._writer: asyncio.StreamWriter | None = None
-
-    @property
-    def is_open(self) -> bool:
-        return self._writer is not None and not self._writer.is_closing()
-
-    async def open(self, timeout_s: float) -> None:
-        """Connect; DeviceTimeoutError or NotConnectedError if the generator is not there."""
-        try:
-            async with asyncio.timeout(timeout_s):
-                self._reader, self._writer = await asyncio.open_connection(self.host, self.port)
-        except TimeoutError as exc:
-            raise DeviceTimeoutError(
-                f"no TCP connection to {self.host}:{self.port} within {timeout_s} s",
-                device=self.name,
-                hint="check that the display app is running and the address is right",
-            ) from exc
-        except OSError as exc:
-            raise NotConnectedError(
-                f"cannot connect to {self.host}:{self.port}: {exc.strerror or exc}",
-                device=self.name,
-                hint="start the display app (or the simulator) and check host and port",
-            ) from exc
-        sock = self._writer.get_extra_info("socket")
-        if sock is not None:
-            # Small request frames must leave at once; Nagle would add up to 40 ms per pattern.
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-
-    def _lost(self, what: str, exc: BaseException | None = None) -> ConnectionLostError:
-        detail = f": {exc}" if exc else ""
-        return ConnectionLostError(
-            f"connection to {self.host}:{self.port} lost while {what}{detail}",
-            device=self.name,
-            hint="the display app closed or reset the connection; reconnect with connect()",
-        )
-
-    async def write(self, data: bytes) -> None:
-        if self._writer is None:
-            raise NotConnectedError("not connected", device=self.name, hint="call connect() first")
-        try:
-            self._writer.write(data)
-            await self._writer.drain()
-        except (ConnectionError, OSError) as exc:
-            raise self._lost("sending", exc) from exc
-
-    async def read(self) -> bytes:
-        """Next chunk of bytes; ConnectionLostError at EOF or reset."""
-        if self._reader is None:
-            raise NotConnectedError("not connected", device=self.name, hint="call connect() first")
-        try:
-            data = await self._reader.read(READ_CHUNK)
-        except (ConnectionError, OSError) as exc:
-            raise self._lost("receiving", exc) from exc
-        if not data:
-            raise self._lost("receiving (the peer closed the connection)")
-        return data
-
-    async def close(self) -> None:
-        writer, self._writer, self._reader = self._writer, None, None
-        if writer is None:
-            return
-        writer.close()
-        with contextlib.suppress(ConnectionError, OSError):
-            await writer.wait_closed()
+        super().__init__(host, port, name=name)
