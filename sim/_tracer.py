@@ -634,6 +634,33 @@ def _emit(em, ox, oy, oz, dx, dy, dz):
     return row * int(em[21]) + col, w
 
 
+@njit(cache=True, nogil=True)
+def _pixel_phases(p):
+    """Per-pixel rotation of the 4-D low-discrepancy sequence of camera pixel ``p``
+    (deterministic): the four phases the pixel's rays of sight start from."""
+    h = _mix(np.int64(p), np.int64(977))
+    return (_unit(h), _unit(_mix(h, np.int64(1))),
+            _unit(_mix(h, np.int64(2))), _unit(_mix(h, np.int64(3))))
+
+
+@njit(cache=True, nogil=True)
+def _sight_ray(r1, r2, r3, r4, s, m, n, x0, y0, pitch, tan_acc, z_start):
+    """Ray of sight ``s`` of camera pixel (m, n): through a point of the pixel at z = 0,
+    inside the telecentric acceptance cone ``tan_acc``, travelling towards the source
+    (-z), started at ``z_start``. Returns (ox, oy, oz, dx, dy, dz)."""
+    u1 = (r1 + s * 0.8566748838545029) % 1.0
+    u2 = (r2 + s * 0.7338918566271260) % 1.0
+    u3 = (r3 + s * 0.6287067210378086) % 1.0
+    u4 = (r4 + s * 0.5385972572236101) % 1.0
+    xp = x0 + (n + u1) * pitch
+    yp = y0 + (m + u2) * pitch
+    rr = tan_acc * math.sqrt(u3)
+    a = 2.0 * math.pi * u4
+    tx, ty = rr * math.cos(a), rr * math.sin(a)
+    nd = math.sqrt(tx * tx + ty * ty + 1.0)
+    return xp - tx * z_start, yp - ty * z_start, z_start, tx / nd, ty / nd, -1.0 / nd
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                   H, W, m0, m1, pitch, tan_acc, z_start, spp, em, fresnel):
@@ -653,26 +680,12 @@ def camera_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_def
         m = m0 + loc // W
         n = loc - (m - m0) * W
         p = m * W + n
-        # per-pixel rotation of a 4-D low-discrepancy sequence (deterministic)
-        h = _mix(np.int64(p), np.int64(977))
-        r1, r2 = _unit(h), _unit(_mix(h, np.int64(1)))
-        r3, r4 = _unit(_mix(h, np.int64(2))), _unit(_mix(h, np.int64(3)))
+        r1, r2, r3, r4 = _pixel_phases(p)
         nh = 0
         tb = np.int64(0)
         for s in range(spp):
-            u1 = (r1 + s * 0.8566748838545029) % 1.0
-            u2 = (r2 + s * 0.7338918566271260) % 1.0
-            u3 = (r3 + s * 0.6287067210378086) % 1.0
-            u4 = (r4 + s * 0.5385972572236101) % 1.0
-            xp = x0 + (n + u1) * pitch
-            yp = y0 + (m + u2) * pitch
-            rr = tan_acc * math.sqrt(u3)
-            a = 2.0 * math.pi * u4
-            tx, ty = rr * math.cos(a), rr * math.sin(a)
-            # ray of sight through (xp, yp, 0) travelling towards the source (-z)
-            nd = math.sqrt(tx * tx + ty * ty + 1.0)
-            dx, dy, dz = tx / nd, ty / nd, -1.0 / nd
-            ox, oy, oz = xp - tx * z_start, yp - ty * z_start, z_start
+            ox, oy, oz, dx, dy, dz = _sight_ray(r1, r2, r3, r4, s, m, n, x0, y0, pitch,
+                                                tan_acc, z_start)
             res = trace(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
                         ox, oy, oz, dx, dy, dz, fresnel, np.int64(p * spp + s))
             if res[8]:
@@ -751,25 +764,13 @@ def darkfield_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_
     for p in prange(P):
         m = p // W
         n = p - m * W
-        h = _mix(np.int64(p), np.int64(977))
-        r1, r2 = _unit(h), _unit(_mix(h, np.int64(1)))
-        r3, r4 = _unit(_mix(h, np.int64(2))), _unit(_mix(h, np.int64(3)))
+        r1, r2, r3, r4 = _pixel_phases(p)
         acc = np.zeros(C, np.float64)
         nh = 0
         tb = np.int64(0)
         for s in range(spp):
-            u1 = (r1 + s * 0.8566748838545029) % 1.0
-            u2 = (r2 + s * 0.7338918566271260) % 1.0
-            u3 = (r3 + s * 0.6287067210378086) % 1.0
-            u4 = (r4 + s * 0.5385972572236101) % 1.0
-            xp = x0 + (n + u1) * pitch
-            yp = y0 + (m + u2) * pitch
-            rr = tan_acc * math.sqrt(u3)
-            a = 2.0 * math.pi * u4
-            tx, ty = rr * math.cos(a), rr * math.sin(a)
-            nd = math.sqrt(tx * tx + ty * ty + 1.0)
-            dx, dy, dz = tx / nd, ty / nd, -1.0 / nd
-            ox, oy, oz = xp - tx * z_start, yp - ty * z_start, z_start
+            ox, oy, oz, dx, dy, dz = _sight_ray(r1, r2, r3, r4, s, m, n, x0, y0, pitch,
+                                                tan_acc, z_start)
             seed = np.int64(p * spp + s)
             bits = np.int64(0)
             for branch in range(2):
