@@ -1,17 +1,35 @@
-"""Dependencies for routes: the running station and the caller's role."""
+"""Dependencies for routes: the station's services and the caller's role.
+
+A route names the service it needs (``jobs: JobsDep``, ``teach: TeachDep``, ...); each
+comes from the :class:`~station.runtime.Station` the app's lifespan created
+(``request.app.state.station``). Routes never reach into the station's internals.
+"""
 
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from station.runtime import Station
+from station.runtime.access import AccessService
+from station.runtime.calibration import CalibrationService
+from station.runtime.control import ControlService
+from station.runtime.jobs import JobService
+from station.runtime.metrics import Metrics
+from station.runtime.notify import Notifier
+from station.runtime.replays import ReplayService
+from station.runtime.results import ResultService
+from station.runtime.rig import Rig
+from station.runtime.teach import TeachService
+from station.settings import Settings
 
-__all__ = ["Admin", "Caller", "Line", "Operator", "StationDep"]
+__all__ = ["AccessDep", "Admin", "CalibrationDep", "Caller", "ControlDep", "JobsDep", "Line",
+           "MetricsDep", "NotifierDep", "Operator", "ReplaysDep", "ResultsDep", "RigDep",
+           "SettingsDep", "StationDep", "TeachDep"]
 
 
 def get_station(request: Request) -> Station:
@@ -19,6 +37,27 @@ def get_station(request: Request) -> Station:
 
 
 StationDep = Annotated[Station, Depends(get_station)]
+
+def _service(name: str) -> Any:
+    """``Depends`` on the station's service ``name`` (a public attribute of Station)."""
+
+    def service(station: StationDep) -> Any:
+        return getattr(station, name)
+
+    return Depends(service)
+
+
+SettingsDep = Annotated[Settings, _service("settings")]
+AccessDep = Annotated[AccessService, _service("access")]
+CalibrationDep = Annotated[CalibrationService, _service("calibration")]
+ControlDep = Annotated[ControlService, _service("control")]
+JobsDep = Annotated[JobService, _service("jobs")]
+MetricsDep = Annotated[Metrics, _service("metrics")]
+NotifierDep = Annotated[Notifier, _service("notifier")]
+ReplaysDep = Annotated[ReplayService, _service("replays")]
+ResultsDep = Annotated[ResultService, _service("results")]
+RigDep = Annotated[Rig, _service("rig")]
+TeachDep = Annotated[TeachService, _service("teach")]
 
 
 @dataclass(frozen=True)
@@ -36,12 +75,12 @@ _bearer = HTTPBearer(auto_error=False, scheme_name="bearer",
 
 
 def _require(needed: str):
-    def dep(request: Request, station: StationDep,
+    def dep(request: Request, access: AccessDep,
             _credentials: Annotated[HTTPAuthorizationCredentials | None,
                                     Security(_bearer)] = None) -> Caller:
         authorization = request.headers.get("authorization")
         client = request.client.host if request.client else "unknown"
-        role, token_id = station.authenticator.require_caller(authorization, needed, client)
+        role, token_id = access.caller(authorization, needed, client)
         tag = token_id or hashlib.sha256((authorization or "").encode()).hexdigest()[:8]
         return Caller(role, f"{role}:{tag}")
 

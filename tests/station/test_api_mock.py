@@ -258,7 +258,7 @@ async def test_restart_recovery(mock_settings):
         flight_id = r.json()["job_id"]
         # Simulate a crash: the job's row stays Processing because the station dies now.
         c.station.in_flight.clear()
-        c.station._idle.set()
+        c.station.jobs._idle.set()
     async with mock_station(settings) as c:
         assert (await c.get(f"/api/v1/results/{done_id}")).json()["result_state"] == "Completed"
         res = (await c.get(f"/api/v1/results/{flight_id}")).json()

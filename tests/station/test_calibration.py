@@ -106,5 +106,5 @@ async def test_calibration_running_at_shutdown_ends_with_the_station(tmp_path):
         again = await c.post("/api/v1/calibration/lfg")
         assert again.status_code == 409
     # Leaving the lifespan stopped the station; the task-leak fixture checks the rest.
-    task = app.state.lfg_calibration["task"]
+    task = app.state.station.calibration.task
     assert task.done()

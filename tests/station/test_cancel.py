@@ -12,7 +12,7 @@ import httpx
 import pytest
 import uvicorn
 
-import station.runtime as runtime
+import station.runtime.rig as runtime
 from pipeline import cancel
 from sim import render as render_mod
 from station import budget

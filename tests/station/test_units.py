@@ -215,7 +215,7 @@ def test_scanner_score_is_in_beam_power_units(method):
 def test_hardware_example_builds_the_real_drivers():
     from drivers.psd import PsdDevice
     from drivers.scanner import ScannerDevice
-    from station.runtime import _hardware_drivers
+    from station.runtime.rig import _hardware_drivers
     from station.settings import REPO_ROOT
 
     s = load_settings(REPO_ROOT / "deploy" / "hardware.yaml")

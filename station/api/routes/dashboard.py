@@ -15,8 +15,6 @@ sim), so the dashboard cannot do what the API would refuse.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
-import math
 import mimetypes
 import time
 from pathlib import Path
@@ -26,7 +24,7 @@ import yaml
 from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, RedirectResponse
 
-from station.api.deps import Operator, StationDep
+from station.api.deps import Operator, ResultsDep, RigDep, SettingsDep
 from station.errors import NotFoundError
 from station.settings import REPO_ROOT
 
@@ -35,9 +33,6 @@ router = APIRouter(tags=["dashboard"])
 STATIC_DIR = Path(__file__).resolve().parent.parent.parent / "static"
 #: Where the evaluation writes its PNG charts (searched in this order, newest wins on a clash).
 CHART_DIRS = (REPO_ROOT / "bench" / "out", REPO_ROOT / "docs")
-#: The device kinds of the station and the names operators know them by.
-DEVICE_KINDS = {"scanner": "Laser scanner", "psd": "PSD", "camera": "Camera",
-                "lfg": "Light-field generator"}
 _NO_CACHE = {"Cache-Control": "no-cache"}
 
 
@@ -76,14 +71,14 @@ def _media_type(path: str) -> str:
 
 # ---------------------------------------------------------------------- who am I
 @router.get("/api/v1/dashboard/whoami", operation_id="dashboard_whoami")
-async def whoami(station: StationDep, caller: Operator) -> dict:
+async def whoami(settings: SettingsDep, caller: Operator) -> dict:
     """The caller's role, so the page can label what it may do (the server still decides)."""
-    return {"role": caller.role, "who": caller.who, "mode": station.settings.mode}
+    return {"role": caller.role, "who": caller.who, "mode": settings.mode}
 
 
 # ---------------------------------------------------------------------- counters
 @router.get("/api/v1/dashboard/stats", operation_id="dashboard_stats")
-async def stats(station: StationDep, caller: Operator,
+async def stats(results: ResultsDep, caller: Operator,
                 window: int = Query(50, ge=1, le=500,
                                     description="recent results for the cycle-time trend"),
                 recipe_id: str | None = None) -> dict:
@@ -100,13 +95,13 @@ async def stats(station: StationDep, caller: Operator,
     Aborted); ``processing`` the unfinished ones; ``yield`` is OK / (OK + NOK), or
     ``null`` before the first verdict.
     """
-    counts = await asyncio.to_thread(station.store.counts)
+    counts = await results.counts()
     ok = sum(n for (state, v), n in counts.items() if state == "Completed" and v == "OK")
     nok = sum(n for (state, v), n in counts.items() if state == "Completed" and v == "NOK")
     failed = sum(n for (state, _), n in counts.items() if state == "Failed")
     aborted = sum(n for (state, _), n in counts.items() if state == "Aborted")
     processing = sum(n for (state, _), n in counts.items() if state == "Processing")
-    rows = await asyncio.to_thread(_completed, station.store, recipe_id, window)
+    rows = await results.completed(recipe_id, window)
     trend = []
     previous = None
     for r in reversed(rows):  # oldest first, as a chart reads
@@ -140,81 +135,25 @@ async def stats(station: StationDep, caller: Operator,
     }
 
 
-def _completed(store, recipe_id: str | None, n: int, *, max_pages: int = 10) -> list[dict]:
-    """The newest ``n`` completed results (newest first), paging past failed and aborted
-    ones; bounded so a long run of failures cannot make the call scan the whole store."""
-    out: list[dict] = []
-    before = None
-    for _ in range(max_pages):
-        page = store.list_results(recipe_id=recipe_id, limit=max(n, 50), before_seq=before)
-        out += [r for r in page if r["result_state"] == "Completed"
-                and r["finished_at"] is not None]
-        if len(out) >= n or len(page) < max(n, 50):
-            break
-        before = page[-1]["seq"]
-    return out[:n]
-
-
 # ---------------------------------------------------------------------- devices
 @router.get("/api/v1/dashboard/devices", operation_id="dashboard_devices")
-async def devices(station: StationDep, caller: Operator) -> dict:
+async def devices(rig: RigDep, caller: Operator) -> dict:
     """Every device kind: ``fault`` (an active condition names it), ``connected`` (the
     driver holds the device's identity from its last connect), ``disconnected``, or
     ``absent`` (not part of this station)."""
-    faults: dict[str, list[dict]] = {}
-    for c in station.sm.conditions:
-        faults.setdefault(c.device or "station", []).append(c.to_dict())
-    items = []
-    for kind in [*DEVICE_KINDS, *sorted(set(station.devices) - set(DEVICE_KINDS))]:
-        dev = station.devices.get(kind)
-        info = _info(getattr(dev, "info", None)) if dev is not None else None
-        if dev is None:
-            status = "absent"
-        elif kind in faults:
-            status = "fault"
-        elif info is not None:
-            status = "connected"
-        else:
-            status = "disconnected"
-        items.append({"kind": kind, "label": DEVICE_KINDS.get(kind, kind), "status": status,
-                      "driver": type(dev).__name__ if dev is not None else None,
-                      "info": info, "conditions": faults.get(kind, [])})
-    return {"items": items, "mode": station.settings.mode,
-            "station_conditions": faults.get("station", [])}
-
-
-def _info(info: Any) -> dict[str, Any] | None:
-    if info is None:
-        return None
-    if dataclasses.is_dataclass(info) and not isinstance(info, type):
-        raw = dataclasses.asdict(info)
-    elif hasattr(info, "_asdict"):
-        raw = info._asdict()
-    else:
-        return {"text": str(info)}
-    return {k: _jsonable(v) for k, v in raw.items()}
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, str | int | bool) or v is None:
-        return v
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    return str(v)
+    return rig.status()
 
 
 # ---------------------------------------------------------------------- simulator scenes
 @router.get("/api/v1/dashboard/scenes", operation_id="dashboard_scenes")
-async def scenes(station: StationDep, caller: Operator) -> dict:
+async def scenes(rig: RigDep, settings: SettingsDep, caller: Operator) -> dict:
     """The simulator's scenes (``config/scenes/*.yaml``) with their content, so the page can
     send one back inline with another pose (``PUT /api/v1/sim/part``). Empty in hardware
     mode."""
-    if station.fixture.describe() is None:  # a line: no simulated scenes to offer
-        return {"items": [], "mode": station.settings.mode}
-    return {"items": await asyncio.to_thread(_read_scenes, Path(station.settings.scenes_dir)),
-            "mode": station.settings.mode}
+    if rig.fixture.describe() is None:  # a line: no simulated scenes to offer
+        return {"items": [], "mode": settings.mode}
+    return {"items": await asyncio.to_thread(_read_scenes, Path(settings.scenes_dir)),
+            "mode": settings.mode}
 
 
 def _read_scenes(folder: Path) -> list[dict[str, Any]]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, PlainTextResponse
 
-from station.api.deps import StationDep
+from station.api.deps import MetricsDep, RigDep
 
 router = APIRouter(tags=["health"])
 
@@ -17,18 +17,15 @@ async def health() -> dict:
 
 
 @router.get("/ready", operation_id="ready")
-async def ready(station: StationDep) -> JSONResponse:
+async def ready(rig: RigDep) -> JSONResponse:
     """200 once devices are connected and kernels warmed; 503 with the reason before
     (``"warming": true`` while the start-up connects devices and warms kernels)."""
-    body = {"ready": station.ready, "reason": station.ready_reason,
-            "state": station.sm.state.value}
-    if station.warming:
-        body["warming"] = True
-    return JSONResponse(body, status_code=200 if station.ready else 503)
+    body = rig.readiness()
+    return JSONResponse(body, status_code=200 if body["ready"] else 503)
 
 
 @router.get("/metrics", operation_id="metrics", response_class=PlainTextResponse)
-async def metrics(station: StationDep) -> PlainTextResponse:
+async def metrics(metrics: MetricsDep) -> PlainTextResponse:
     """Prometheus text exposition: jobs, verdicts, cycle times, device errors, state."""
-    return PlainTextResponse(station.metrics.render(station),
+    return PlainTextResponse(metrics.render(),
                              media_type="text/plain; version=0.0.4")

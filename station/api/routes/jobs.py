@@ -8,7 +8,7 @@ from fastapi import APIRouter, Header
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from station.api.deps import Line, StationDep
+from station.api.deps import JobsDep, Line
 
 router = APIRouter(prefix="/api/v1/jobs", tags=["jobs"])
 
@@ -25,12 +25,12 @@ class JobCreate(BaseModel):
                         409: {"description": "wrong state or recipe not prepared"},
                         422: {"description": "invalid body or Idempotency-Key reused"}})
 async def create_job(
-    body: JobCreate, station: StationDep, caller: Line,
+    body: JobCreate, jobs: JobsDep, caller: Line,
     idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
 ) -> JSONResponse:
     """Queue an inspection of ``part_id`` with ``recipe_id``; the result follows at
     ``GET /api/v1/results/{job_id}`` and as a ``ResultReady`` event."""
-    job_id, created = await station.submit(body.model_dump(exclude_none=True),
-                                           idempotency_key=idempotency_key, who=caller.who)
+    job_id, created = await jobs.submit(body.model_dump(exclude_none=True),
+                                        idempotency_key=idempotency_key, who=caller.who)
     return JSONResponse({"job_id": job_id, "part_id": body.part_id, "replayed": not created},
                         status_code=202, headers={"Location": f"/api/v1/results/{job_id}"})

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
 
-from station.api.deps import Line, Operator, StationDep
+from station.api.deps import Line, Operator, RigDep
 from station.errors import NotFoundError
 
 router = APIRouter(prefix="/api/v1/sim", tags=["simulator"])
@@ -27,17 +27,17 @@ class PartPlacement(BaseModel):
 
 
 @router.put("/part", operation_id="place_part")
-async def place_part(body: PartPlacement, station: StationDep, caller: Line) -> dict:
+async def place_part(body: PartPlacement, rig: RigDep, caller: Line) -> dict:
     """Place the next simulated part: a scene name from ``config/scenes/`` or an inline
     scene (the keys of ``config/scenes/README.md``). Acquisition settings come from the
     recipe of the job. 404 in hardware mode, 422 for an invalid scene."""
-    return station.place_part(body.scene)
+    return rig.place_part(body.scene)
 
 
 @router.get("/part", operation_id="get_part")
-async def get_part(station: StationDep, caller: Operator) -> dict:
+async def get_part(rig: RigDep, caller: Operator) -> dict:
     """The placed part (scene name, ground-truth defects) and the bench's setup."""
-    described = station.fixture.describe()
+    described = rig.fixture.describe()
     if described is None:
         raise NotFoundError("no simulator in hardware mode", device="sim")
     return described

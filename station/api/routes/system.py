@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import asyncio
-import time
+from collections.abc import Awaitable
 from typing import Literal
 
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, ConfigDict, Field
 
-from station.api.deps import Admin, Line, Operator, StationDep
+from station.api.deps import AccessDep, Admin, ControlDep, Line, Operator
+from station.runtime.control import ControlService
 
 router = APIRouter(prefix="/api/v1", tags=["system"])
 
@@ -30,67 +30,56 @@ class TokenCreate(BaseModel):
 
 
 @router.get("/system", operation_id="get_system")
-async def get_system(station: StationDep, caller: Operator) -> dict:
+async def get_system(control: ControlDep, caller: Operator) -> dict:
     """State, active conditions, allowed actions, devices, queue."""
-    return station.system()
+    return control.system()
 
 
 @router.post("/system/halt", operation_id="halt")
-async def halt(station: StationDep, caller: Line) -> dict:
+async def halt(control: ControlDep, caller: Line) -> dict:
     """Stop everything and make the devices safe (laser off); pending jobs are aborted."""
-    await station.halt(caller.who)
-    return station.system()
+    return await _then_system(control, control.halt(caller.who))
 
 
 @router.post("/system/reset", operation_id="reset")
-async def reset(station: StationDep, caller: Line) -> dict:
+async def reset(control: ControlDep, caller: Line) -> dict:
     """Leave Error or Halted once the faulted devices answer again (409 while they do not)."""
-    await station.reset(caller.who)
-    return station.system()
+    return await _then_system(control, control.reset(caller.who))
 
 
 @router.post("/system/continuous", operation_id="start_continuous")
-async def start_continuous(body: ContinuousStart, station: StationDep, caller: Line) -> dict:
+async def start_continuous(body: ContinuousStart, control: ControlDep, caller: Line) -> dict:
     """Enter ContinuousExecution: inspect parts back to back with ``recipe_id``."""
-    await station.start_continuous(body.recipe_id, body.part_prefix, caller.who)
-    return station.system()
+    return await _then_system(control, control.start_continuous(body.recipe_id,
+                                                                body.part_prefix, caller.who))
 
 
 @router.delete("/system/continuous", operation_id="stop_continuous")
-async def stop_continuous(station: StationDep, caller: Line) -> dict:
-    await station.stop_continuous(caller.who)
-    return station.system()
+async def stop_continuous(control: ControlDep, caller: Line) -> dict:
+    return await _then_system(control, control.stop_continuous(caller.who))
+
+
+async def _then_system(control: ControlService, action: Awaitable[None]) -> dict:
+    """Run a system action; answer the system as it is afterwards (like ``GET /system``)."""
+    await action
+    return control.system()
 
 
 @router.get("/conditions", operation_id="list_conditions")
-async def list_conditions(station: StationDep, caller: Operator,
+async def list_conditions(control: ControlDep, caller: Operator,
                           active: bool = False, limit: int = Query(100, ge=1, le=1000)) -> dict:
-    rows = await asyncio.to_thread(station.store.list_conditions, active_only=active,
-                                   limit=limit)
-    return {"items": rows}
+    return {"items": await control.conditions(active=active, limit=limit)}
 
 
 @router.get("/audit", operation_id="list_audit")
-async def list_audit(station: StationDep, caller: Admin, target: str | None = None,
+async def list_audit(control: ControlDep, caller: Admin, target: str | None = None,
                      limit: int = Query(100, ge=1, le=1000)) -> dict:
     """Who changed what, with old and new values (newest first)."""
-    return {"items": await asyncio.to_thread(station.store.list_audit, limit=limit,
-                                             target=target)}
+    return {"items": await control.audit_log(target=target, limit=limit)}
 
 
 @router.post("/tokens", operation_id="create_token", status_code=201)
-async def create_token(body: TokenCreate, station: StationDep, caller: Admin) -> dict:
+async def create_token(body: TokenCreate, access: AccessDep, caller: Admin) -> dict:
     """Issue a bearer token with a role; it is shown only in this answer (the station keeps
     its SHA-256). ``id`` names it for ``GET``/``DELETE /api/v1/tokens``."""
-    auth = station.authenticator
-    token = auth.new_token()
-    ttl = body.expires_in_s
-    if ttl is None and auth.token_ttl_days is not None:
-        ttl = auth.token_ttl_days * 86400
-    expires_at = None if ttl is None else time.time() + ttl
-    rec = await asyncio.to_thread(station.store.add_token, token, body.role, body.label,
-                                  caller.who, expires_at=expires_at)
-    await asyncio.to_thread(station.store.audit, caller.who, "token.create", rec["id"], None,
-                            {"role": body.role, "label": body.label, "expires_at": expires_at})
-    return {"token": token, "role": body.role, "label": body.label, "id": rec["id"],
-            "expires_at": expires_at}
+    return await access.create(body.role, body.label, body.expires_in_s, caller.who)

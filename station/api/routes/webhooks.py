@@ -3,15 +3,12 @@ putting a dead delivery back in line."""
 
 from __future__ import annotations
 
-import asyncio
 from typing import Literal
 
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
-from station.api.deps import Admin, Operator, StationDep
-from station.durable import public_url
-from station.errors import ConflictError
+from station.api.deps import Admin, NotifierDep, Operator
 
 router = APIRouter(prefix="/api/v1/webhooks", tags=["webhooks"])
 
@@ -51,27 +48,16 @@ class Retried(BaseModel):
     state: Literal["pending"]
 
 
-def _shown(url: str, role: str) -> str:
-    """Below admin, an endpoint is shown without credentials or query (they may hold keys)."""
-    return url if role == "admin" else public_url(url)
-
-
 @router.get("", operation_id="webhook_summary", response_model=Summary)
-async def summary(station: StationDep, caller: Operator) -> dict:
+async def summary(notifier: NotifierDep, caller: Operator) -> dict:
     """Each configured endpoint with its count of pending, delivered and dead deliveries
     (never the secret; below admin, the URL without credentials or query)."""
-    counts = await asyncio.to_thread(station.store.outbox_summary)
-    items = []
-    for w in station.webhooks:
-        c = counts.get(w.key, {"pending": 0, "delivered": 0, "dead": 0})
-        items.append({"endpoint": _shown(w.key, caller.role), "events": list(w.config.events),
-                      **c})
-    return {"items": items}
+    return {"items": await notifier.summary(caller.role)}
 
 
 @router.get("/deliveries", operation_id="list_webhook_deliveries", response_model=Deliveries)
 async def deliveries(
-    station: StationDep, caller: Admin,
+    notifier: NotifierDep, caller: Admin,
     state: Literal["pending", "delivered", "dead"] | None = Query(
         None, description="dead: the dead-letter list (given up after the last attempt)"),
     endpoint: str | None = Query(None, max_length=2000),
@@ -80,21 +66,14 @@ async def deliveries(
 ) -> dict:
     """Webhook deliveries, newest first: ``id``, ``endpoint``, ``event_id``, ``event_type``,
     ``job_id``, ``state``, ``attempts``, ``next_attempt_at``, ``last_error``, times."""
-    return {"items": await asyncio.to_thread(station.store.outbox_list, state=state,
-                                             endpoint=endpoint, limit=limit, before=before)}
+    return {"items": await notifier.deliveries(state=state, endpoint=endpoint, limit=limit,
+                                               before=before)}
 
 
 @router.post("/deliveries/{delivery_id}/retry", operation_id="retry_webhook_delivery",
              response_model=Retried,
              responses={409: {"description": "the delivery is not dead (or does not exist)"}})
-async def retry(delivery_id: int, station: StationDep, caller: Admin) -> dict:
+async def retry(delivery_id: int, notifier: NotifierDep, caller: Admin) -> dict:
     """Put a dead delivery back in line (a fresh round of attempts, in its original order)."""
-    if delivery_id < 1 or delivery_id > 2**62 or not await asyncio.to_thread(
-            station.store.outbox_retry, delivery_id):
-        raise ConflictError(f"delivery {delivery_id} is not dead (or does not exist)",
-                            device="webhooks", hint="GET /api/v1/webhooks/deliveries?state=dead")
-    await asyncio.to_thread(station.store.audit, caller.who, "webhook.retry", str(delivery_id),
-                            "dead", "pending")
-    for w in station.webhooks:
-        w.notify()
+    await notifier.retry(delivery_id, caller.who)
     return {"id": delivery_id, "state": "pending"}

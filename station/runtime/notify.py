@@ -1,0 +1,135 @@
+"""Events out of the station: the SSE bus, the webhook senders and their durable outbox.
+
+:class:`Notifier` is the one way a service announces something. An event a webhook
+subscribes to is written to the outbox (in the results database) before it is sent, so
+a crash loses none; a job's final ``ResultReady`` is stored in the same commit as the
+result (:meth:`Notifier.close_result`). The webhook routes read the outbox through it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from station.durable import endpoint_keys, public_url
+from station.errors import ConflictError
+from station.events import EventBus
+from station.settings import Settings
+from station.store import Store
+from station.webhooks import WebhookSender
+
+__all__ = ["Notifier"]
+
+log = logging.getLogger("station")
+
+
+class Notifier:
+    """The event bus and the webhook senders of one station."""
+
+    def __init__(self, settings: Settings, events: EventBus, store: Store, *,
+                 http_transport: Any = None,
+                 sleep: Callable[[float], Awaitable[None]] = asyncio.sleep) -> None:
+        self.events, self.store = events, store
+        keys = endpoint_keys([str(w.url) for w in settings.webhooks])
+        self.webhooks = [WebhookSender(w, store=store, key=k, transport=http_transport,
+                                       sleep=sleep)
+                         for w, k in zip(settings.webhooks, keys, strict=True)]
+        store.result_endpoints = [w.key for w in self.webhooks if w.wants("ResultReady")]
+        self._background: set[asyncio.Task] = set()  # durable events being written
+        #: Set when the station begins to stop: event streams end so the server can drain.
+        self.closing = asyncio.Event()
+
+    def publish(self, type_: str, **data: Any) -> None:
+        """Publish an event; one a webhook subscribes to is persisted to the outbox first."""
+        keys = tuple(w.key for w in self.webhooks if w.wants(type_))
+        if not keys or not self.store.is_open:
+            self.events.publish(type_, **data)
+            return
+        event = self.events.allocate(type_, **data)
+        task = asyncio.get_running_loop().create_task(self._persist_event(event, keys))
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    async def _persist_event(self, event: Any, keys: tuple[str, ...]) -> None:
+        try:
+            await asyncio.to_thread(self.store.persist_event, event, keys)
+        except Exception:
+            log.exception("could not queue event %s for the webhooks", event.id)
+        finally:
+            self.events.commit(event)
+        self._notify(keys)
+
+    def _notify(self, keys: Any = None) -> None:
+        for w in self.webhooks:
+            if keys is None or w.key in keys:
+                w.notify()
+
+    async def close_result(self, job_id: str, part_id: str | None, state: str,
+                           verdict: str | None, reason: str | None,
+                           content: dict[str, Any]) -> bool:
+        """Store the final state with its one ``ResultReady`` (and its webhook deliveries) in
+        one commit, then publish it; False when the job had been closed already."""
+        event = self.events.allocate("ResultReady", job_id=job_id, part_id=part_id,
+                                     result_state=state, verdict=verdict, reason=reason)
+        keys = tuple(self.store.result_endpoints)
+        try:
+            closed = await asyncio.to_thread(self.store.finish_job, job_id, state, verdict,
+                                             reason, content, event=event, endpoints=keys)
+        except BaseException:
+            # Not committed (or cancelled while committing: then it is in the store, and
+            # SSE clients get it from there when they resume).
+            self.events.cancel(event)
+            raise
+        if not closed:
+            self.events.cancel(event)
+            return False
+        self.events.commit(event)
+        self._notify(keys)
+        return True
+
+    def start(self) -> None:
+        for w in self.webhooks:
+            w.start()
+
+    def begin_close(self) -> None:
+        """The server is about to stop: end event streams now (call on the loop)."""
+        if not self.closing.is_set():
+            self.closing.set()
+            self.publish("StationStopping")
+
+    async def close(self) -> None:
+        """Drain the webhook outbox for a bounded time; what is left goes after the next
+        start."""
+        await asyncio.gather(*self._background, return_exceptions=True)
+        drained = await asyncio.gather(*(w.drain(w.config.drain_s) for w in self.webhooks
+                                         if w.running), return_exceptions=True)
+        if any(d is not True for d in drained):
+            log.warning("webhook deliveries still pending at stop; they resume at the next start")
+        for w in self.webhooks:
+            await w.close()
+
+    # ------------------------------------------------------------------ the outbox (routes)
+    async def summary(self, role: str) -> list[dict[str, Any]]:
+        """Each endpoint with its pending/delivered/dead counts; below admin, the URL without
+        credentials or query (they may hold keys)."""
+        counts = await asyncio.to_thread(self.store.outbox_summary)
+        return [{"endpoint": w.key if role == "admin" else public_url(w.key),
+                 "events": list(w.config.events),
+                 **counts.get(w.key, {"pending": 0, "delivered": 0, "dead": 0})}
+                for w in self.webhooks]
+
+    async def deliveries(self, **query: Any) -> list[dict[str, Any]]:
+        return await asyncio.to_thread(self.store.outbox_list, **query)
+
+    async def retry(self, delivery_id: int, who: str) -> None:
+        """Put a dead delivery back in line (409 when it is not dead or does not exist)."""
+        if delivery_id < 1 or delivery_id > 2**62 or not await asyncio.to_thread(
+                self.store.outbox_retry, delivery_id):
+            raise ConflictError(f"delivery {delivery_id} is not dead (or does not exist)",
+                                device="webhooks",
+                                hint="GET /api/v1/webhooks/deliveries?state=dead")
+        await asyncio.to_thread(self.store.audit, who, "webhook.retry", str(delivery_id),
+                                "dead", "pending")
+        self._notify()
