@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -38,26 +38,19 @@ def get_station(request: Request) -> Station:
 
 StationDep = Annotated[Station, Depends(get_station)]
 
-def _service(name: str) -> Any:
-    """``Depends`` on the station's service ``name`` (a public attribute of Station)."""
-
-    def service(station: StationDep) -> Any:
-        return getattr(station, name)
-
-    return Depends(service)
-
-
-SettingsDep = Annotated[Settings, _service("settings")]
-AccessDep = Annotated[AccessService, _service("access")]
-CalibrationDep = Annotated[CalibrationService, _service("calibration")]
-ControlDep = Annotated[ControlService, _service("control")]
-JobsDep = Annotated[JobService, _service("jobs")]
-MetricsDep = Annotated[Metrics, _service("metrics")]
-NotifierDep = Annotated[Notifier, _service("notifier")]
-ReplaysDep = Annotated[ReplayService, _service("replays")]
-ResultsDep = Annotated[ResultService, _service("results")]
-RigDep = Annotated[Rig, _service("rig")]
-TeachDep = Annotated[TeachService, _service("teach")]
+#: Each service of the app's station, for ``Annotated[..., Depends(...)]`` parameters.
+_station = Depends(get_station)
+SettingsDep = Annotated[Settings, Depends(lambda s=_station: s.settings)]
+AccessDep = Annotated[AccessService, Depends(lambda s=_station: s.access)]
+CalibrationDep = Annotated[CalibrationService, Depends(lambda s=_station: s.calibration)]
+ControlDep = Annotated[ControlService, Depends(lambda s=_station: s.control)]
+JobsDep = Annotated[JobService, Depends(lambda s=_station: s.jobs)]
+MetricsDep = Annotated[Metrics, Depends(lambda s=_station: s.metrics)]
+NotifierDep = Annotated[Notifier, Depends(lambda s=_station: s.notifier)]
+ReplaysDep = Annotated[ReplayService, Depends(lambda s=_station: s.replays)]
+ResultsDep = Annotated[ResultService, Depends(lambda s=_station: s.results)]
+RigDep = Annotated[Rig, Depends(lambda s=_station: s.rig)]
+TeachDep = Annotated[TeachService, Depends(lambda s=_station: s.teach)]
 
 
 @dataclass(frozen=True)
