@@ -8,8 +8,9 @@ comes from the :class:`~station.runtime.Station` the app's lifespan created
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -32,25 +33,36 @@ __all__ = ["AccessDep", "Admin", "CalibrationDep", "Caller", "ControlDep", "Jobs
            "SettingsDep", "StationDep", "TeachDep"]
 
 
-def get_station(request: Request) -> Station:
+async def get_station(request: Request) -> Station:
+    # async (like the services below): a plain ``def`` costs each request a hop through
+    # the thread pool
     return request.app.state.station
 
 
 StationDep = Annotated[Station, Depends(get_station)]
+T = TypeVar("T")
 
-#: Each service of the app's station, for ``Annotated[..., Depends(...)]`` parameters.
-_station = Depends(get_station)
-SettingsDep = Annotated[Settings, Depends(lambda s=_station: s.settings)]
-AccessDep = Annotated[AccessService, Depends(lambda s=_station: s.access)]
-CalibrationDep = Annotated[CalibrationService, Depends(lambda s=_station: s.calibration)]
-ControlDep = Annotated[ControlService, Depends(lambda s=_station: s.control)]
-JobsDep = Annotated[JobService, Depends(lambda s=_station: s.jobs)]
-MetricsDep = Annotated[Metrics, Depends(lambda s=_station: s.metrics)]
-NotifierDep = Annotated[Notifier, Depends(lambda s=_station: s.notifier)]
-ReplaysDep = Annotated[ReplayService, Depends(lambda s=_station: s.replays)]
-ResultsDep = Annotated[ResultService, Depends(lambda s=_station: s.results)]
-RigDep = Annotated[Rig, Depends(lambda s=_station: s.rig)]
-TeachDep = Annotated[TeachService, Depends(lambda s=_station: s.teach)]
+
+def _service(pick: Callable[[Station], T]) -> Any:
+    """``Depends`` on the service ``pick`` takes from the app's station."""
+
+    async def service(station: StationDep) -> T:
+        return pick(station)
+
+    return Depends(service)
+
+
+SettingsDep = Annotated[Settings, _service(lambda s: s.settings)]
+AccessDep = Annotated[AccessService, _service(lambda s: s.access)]
+CalibrationDep = Annotated[CalibrationService, _service(lambda s: s.calibration)]
+ControlDep = Annotated[ControlService, _service(lambda s: s.control)]
+JobsDep = Annotated[JobService, _service(lambda s: s.jobs)]
+MetricsDep = Annotated[Metrics, _service(lambda s: s.metrics)]
+NotifierDep = Annotated[Notifier, _service(lambda s: s.notifier)]
+ReplaysDep = Annotated[ReplayService, _service(lambda s: s.replays)]
+ResultsDep = Annotated[ResultService, _service(lambda s: s.results)]
+RigDep = Annotated[Rig, _service(lambda s: s.rig)]
+TeachDep = Annotated[TeachService, _service(lambda s: s.teach)]
 
 
 @dataclass(frozen=True)
@@ -71,6 +83,7 @@ def _require(needed: str):
     def dep(request: Request, access: AccessDep,
             _credentials: Annotated[HTTPAuthorizationCredentials | None,
                                     Security(_bearer)] = None) -> Caller:
+        # In a thread (a plain def): an API token is looked up in the store.
         authorization = request.headers.get("authorization")
         client = request.client.host if request.client else "unknown"
         role, token_id = access.caller(authorization, needed, client)
