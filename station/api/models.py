@@ -1,26 +1,50 @@
-"""Typed success bodies of the REST API, for the OpenAPI document.
+"""Typed success bodies of the REST API: the ``response_model`` of every JSON route.
 
-The routes build their answers as plain dicts (the shapes ARCHITECTURE.md fixes);
+The services build their answers as plain dicts (the shapes ARCHITECTURE.md fixes);
 these models *describe* those shapes for clients and for the schema-driven campaign
-(``tests/station/test_fuzz_api.py`` checks every answer against them). They only
-document — nothing is filtered through them — and they allow further keys, so a
-field added later does not break a client that validates. :data:`RESPONSES` maps an
-``operationId`` to its model; :mod:`station.api.openapi` puts them into the document.
+(``tests/station/test_fuzz_api.py`` checks every answer against them). An answer is
+validated against its route's model (a wrong shape is a server error, not a silent
+change) and then sent exactly as the service built it: :class:`_Doc` adds no defaults,
+reorders no keys and converts no numbers, and the models allow further keys, so a field
+added later does not break a client that validates. :data:`OTHER` and :data:`REQUESTS`
+are what :mod:`station.api.openapi` adds to the document besides.
 """
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    model_serializer,
+    model_validator,
+)
 
-__all__ = ["REQUESTS", "RESPONSES"]
+__all__ = ["OTHER", "REQUESTS"]
 
 ResultState = Literal["Processing", "Completed", "Aborted", "Failed"]
 
 
 class _Doc(BaseModel):
+    """Validates an answer, then serialises it as it was given (see the module docstring)."""
+
     model_config = ConfigDict(extra="allow")
+    _given: Any = PrivateAttr(None)
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _keep(cls, data: Any, handler: Any) -> Any:
+        model = handler(data)
+        if isinstance(data, dict):
+            model._given = data
+        return model
+
+    @model_serializer(mode="wrap")
+    def _as_given(self, handler: Any):  # no return type: the schema stays the model's
+        return self._given if self._given is not None else handler(self)
 
 
 class Health(_Doc):
@@ -127,31 +151,95 @@ class TokenIssued(_Doc):
     label: str | None
 
 
-#: operationId → model of its success body (2xx).
-RESPONSES: dict[str, type[BaseModel]] = {
-    "health": Health,
-    "get_system": System,
-    "halt": System,
-    "reset": System,
-    "start_continuous": System,
-    "stop_continuous": System,
-    "list_conditions": Items,
-    "list_audit": Items,
-    "create_token": TokenIssued,
-    "list_recipes": RecipeList,
-    "get_recipe": Recipe,
-    "put_recipe": Recipe,
-    "list_recipe_versions": Items,
-    "prepare_recipe": RecipeSummary,
-    "continue_prepare": RecipeSummary,
-    "create_job": JobAccepted,
-    "list_results": ResultPage,
-    "get_result": Result,
-    "acknowledge_result": Result,
-    "recent_events": Items,
-    "get_part": SimPart,
-    "place_part": SimPart,
-}
+class CalibrationStatus(_Doc):
+    progress: dict[str, Any] = Field(description="state: idle, running, done or failed")
+    calibration: dict[str, Any] | None = Field(description="summary of the stored record")
+
+
+class CalibrationRecord(_Doc):
+    """Central pixels per lens, usable mask, camera-to-display map, rotation, phase."""
+
+    calibrated_at: float
+
+
+class PixelForRay(_Doc):
+    pixel: list[int] = Field(description="[v, u] on the display")
+    ok: bool
+
+
+class WhoAmI(_Doc):
+    role: str
+    who: str
+    mode: str
+
+
+class DashboardStats(_Doc):
+    parts: int
+    ok: int
+    nok: int
+    errors: int
+    failed: int
+    aborted: int
+    processing: int
+    yield_: float | None = Field(alias="yield", description="OK / (OK + NOK)")
+    cycle_s: dict[str, Any]
+    trend: list[dict[str, Any]]
+    at: float
+
+
+class DeviceStatus(_Doc):
+    kind: str
+    label: str
+    status: Literal["fault", "connected", "disconnected", "absent"]
+    driver: str | None
+    info: dict[str, Any] | None
+    conditions: list[dict[str, Any]]
+
+
+class DeviceStatusList(_Doc):
+    items: list[DeviceStatus]
+    mode: str
+    station_conditions: list[dict[str, Any]]
+
+
+class SceneList(_Doc):
+    items: list[dict[str, Any]]
+    mode: str
+
+
+class Chart(_Doc):
+    name: str
+    title: str
+    bytes: int
+    modified: float
+    url: str
+
+
+class ChartList(_Doc):
+    items: list[Chart]
+
+
+class ReplayStarted(_Doc):
+    replay_id: str
+    state: Literal["running"]
+    parts: int
+
+
+class Replay(_Doc):
+    replay_id: str
+    state: str = Field(description="running, completed or failed")
+    progress: dict[str, Any]
+
+
+class ReplayList(_Doc):
+    items: list[Replay]
+
+
+class ReplayResult(_Doc):
+    replay_id: str
+    job_id: str
+    stored: str = Field(description="the stored result's path")
+
 
 #: operationId → (status, model) of answers that are not 2xx but have a body of their own.
 OTHER: dict[str, tuple[str, type[BaseModel]]] = {

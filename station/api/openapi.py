@@ -105,8 +105,10 @@ def _component(components: dict[str, Any], model: type[BaseModel]) -> dict[str, 
 
 
 def declare_bodies(schema: dict[str, Any]) -> dict[str, Any]:
-    """Type the success bodies (:data:`station.api.models.RESPONSES`) and the free-form
-    request bodies (:data:`~station.api.models.REQUESTS`) of ``schema`` in place."""
+    """Type the answers that are not 2xx but have a body of their own
+    (:data:`station.api.models.OTHER`) and the free-form request bodies
+    (:data:`~station.api.models.REQUESTS`) of ``schema`` in place. Success bodies are the
+    routes' ``response_model``."""
     import importlib
 
     from station.api import models
@@ -122,9 +124,6 @@ def declare_bodies(schema: dict[str, Any]) -> dict[str, Any]:
                 continue
             oid = op["operationId"]
             targets = []
-            if oid in models.RESPONSES:
-                ref = _component(components, models.RESPONSES[oid])
-                targets = [(c, ref) for c in op.get("responses", {}) if c.startswith("2")]
             if oid in models.OTHER:
                 status, model = models.OTHER[oid]
                 ref = _component(components, model)

@@ -21,13 +21,15 @@ from typing import Any
 from fastapi import APIRouter, Body, Query
 from fastapi.responses import JSONResponse
 
+from station.api import models
 from station.api.deps import Admin, CalibrationDep, Operator
 
 router = APIRouter(prefix="/api/v1/calibration", tags=["calibration"])
 
 
-@router.post("/lfg", operation_id="calibrate_lfg",
-             responses={202: {"description": "calibration started"}})
+@router.post("/lfg", operation_id="calibrate_lfg", response_model=models.CalibrationStatus,
+             responses={202: {"description": "calibration started",
+                              "model": models.CalibrationStatus}})
 async def start_calibration(
     calibration: CalibrationDep, caller: Admin,
     body: dict[str, Any] | None = Body(None),
@@ -45,20 +47,21 @@ async def start_calibration(
     return JSONResponse(out, status_code=202)
 
 
-@router.get("/lfg", operation_id="get_lfg_calibration")
+@router.get("/lfg", operation_id="get_lfg_calibration", response_model=models.CalibrationStatus)
 async def get_calibration(calibration: CalibrationDep, caller: Operator) -> dict:
     """State of a running calibration and the summary of the stored one (or ``null``)."""
     return await calibration.status()
 
 
-@router.get("/lfg/data", operation_id="get_lfg_calibration_data")
+@router.get("/lfg/data", operation_id="get_lfg_calibration_data",
+            response_model=models.CalibrationRecord)
 async def get_calibration_data(calibration: CalibrationDep, caller: Operator) -> dict:
     """The stored calibration record: central pixels ``[v, u]`` per lens, usable mask,
     the camera-to-display map, lens rotation and lattice phase."""
     return await calibration.record()
 
 
-@router.get("/lfg/pixel", operation_id="lfg_pixel_for_ray")
+@router.get("/lfg/pixel", operation_id="lfg_pixel_for_ray", response_model=models.PixelForRay)
 async def pixel_for_ray(
     calibration: CalibrationDep, caller: Operator,
     x_mm: float = Query(..., ge=-1e4, le=1e4, allow_inf_nan=False,

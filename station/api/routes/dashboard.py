@@ -24,6 +24,7 @@ import yaml
 from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, RedirectResponse
 
+from station.api import models
 from station.api.deps import Operator, ResultsDep, RigDep, SettingsDep
 from station.errors import NotFoundError
 from station.settings import REPO_ROOT
@@ -70,14 +71,16 @@ def _media_type(path: str) -> str:
 
 
 # ---------------------------------------------------------------------- who am I
-@router.get("/api/v1/dashboard/whoami", operation_id="dashboard_whoami")
+@router.get("/api/v1/dashboard/whoami", operation_id="dashboard_whoami",
+            response_model=models.WhoAmI)
 async def whoami(settings: SettingsDep, caller: Operator) -> dict:
     """The caller's role, so the page can label what it may do (the server still decides)."""
     return {"role": caller.role, "who": caller.who, "mode": settings.mode}
 
 
 # ---------------------------------------------------------------------- counters
-@router.get("/api/v1/dashboard/stats", operation_id="dashboard_stats")
+@router.get("/api/v1/dashboard/stats", operation_id="dashboard_stats",
+            response_model=models.DashboardStats)
 async def stats(results: ResultsDep, caller: Operator,
                 window: int = Query(50, ge=1, le=500,
                                     description="recent results for the cycle-time trend"),
@@ -136,7 +139,8 @@ async def stats(results: ResultsDep, caller: Operator,
 
 
 # ---------------------------------------------------------------------- devices
-@router.get("/api/v1/dashboard/devices", operation_id="dashboard_devices")
+@router.get("/api/v1/dashboard/devices", operation_id="dashboard_devices",
+            response_model=models.DeviceStatusList)
 async def devices(rig: RigDep, caller: Operator) -> dict:
     """Every device kind: ``fault`` (an active condition names it), ``connected`` (the
     driver holds the device's identity from its last connect), ``disconnected``, or
@@ -145,7 +149,8 @@ async def devices(rig: RigDep, caller: Operator) -> dict:
 
 
 # ---------------------------------------------------------------------- simulator scenes
-@router.get("/api/v1/dashboard/scenes", operation_id="dashboard_scenes")
+@router.get("/api/v1/dashboard/scenes", operation_id="dashboard_scenes",
+            response_model=models.SceneList)
 async def scenes(rig: RigDep, settings: SettingsDep, caller: Operator) -> dict:
     """The simulator's scenes (``config/scenes/*.yaml``) with their content, so the page can
     send one back inline with another pose (``PUT /api/v1/sim/part``). Empty in hardware
@@ -173,7 +178,8 @@ def _read_scenes(folder: Path) -> list[dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------- benchmark charts
-@router.get("/api/v1/dashboard/charts", operation_id="dashboard_charts")
+@router.get("/api/v1/dashboard/charts", operation_id="dashboard_charts",
+            response_model=models.ChartList)
 async def charts(caller: Operator) -> dict:
     """PNG charts written by the benchmarks (``bench/out/``, ``docs/``), newest first."""
     found: dict[str, Path] = {}

@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import StreamingResponse
 
+from station.api import models
 from station.api.deps import NotifierDep, Operator
 
 router = APIRouter(prefix="/api/v1", tags=["events"])
@@ -34,7 +35,7 @@ async def events(
                              headers={"Cache-Control": "no-cache"})
 
 
-@router.get("/events/recent", operation_id="recent_events")
+@router.get("/events/recent", operation_id="recent_events", response_model=models.Items)
 async def recent(notifier: NotifierDep, caller: Operator, after: int = 0) -> dict:
     """The bounded event history as JSON (polling clients)."""
     return {"items": [e.to_dict() for e in notifier.events.history(after)]}

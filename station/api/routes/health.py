@@ -5,18 +5,19 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, PlainTextResponse
 
+from station.api import models
 from station.api.deps import MetricsDep, RigDep
 
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", operation_id="health")
+@router.get("/health", operation_id="health", response_model=models.Health)
 async def health() -> dict:
     """The process answers (liveness)."""
     return {"status": "ok"}
 
 
-@router.get("/ready", operation_id="ready")
+@router.get("/ready", operation_id="ready", response_model=models.Ready)
 async def ready(rig: RigDep) -> JSONResponse:
     """200 once devices are connected and kernels warmed; 503 with the reason before
     (``"warming": true`` while the start-up connects devices and warms kernels)."""

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Header
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from station.api import models
 from station.api.deps import JobsDep, Line
 
 router = APIRouter(prefix="/api/v1/jobs", tags=["jobs"])
@@ -20,7 +21,7 @@ class JobCreate(BaseModel):
     meas_id: str | None = Field(None, max_length=200)
 
 
-@router.post("", operation_id="create_job", status_code=202,
+@router.post("", operation_id="create_job", response_model=models.JobAccepted, status_code=202,
              responses={503: {"description": "queue full (Retry-After)"},
                         409: {"description": "wrong state or recipe not prepared"},
                         422: {"description": "invalid body or Idempotency-Key reused"}})

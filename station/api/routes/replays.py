@@ -14,6 +14,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from station.api import models
 from station.api.deps import Admin, ReplaysDep
 
 router = APIRouter(prefix="/api/v1/replays", tags=["replays"])
@@ -29,7 +30,7 @@ class ReplayCreate(BaseModel):
     serial: bool = Field(False, description="replay in the station's process, no Dask")
 
 
-@router.post("", operation_id="create_replay", status_code=202,
+@router.post("", operation_id="create_replay", response_model=models.ReplayStarted, status_code=202,
              responses={422: {"description": "invalid body, recipe, version or date"}})
 async def create_replay(body: ReplayCreate, replays: ReplaysDep, caller: Admin) -> JSONResponse:
     """Start a replay; poll ``GET /api/v1/replays/{replay_id}`` for progress and the report."""
@@ -39,21 +40,22 @@ async def create_replay(body: ReplayCreate, replays: ReplaysDep, caller: Admin) 
                         headers={"Location": f"/api/v1/replays/{out['replay_id']}"})
 
 
-@router.get("", operation_id="list_replays")
+@router.get("", operation_id="list_replays", response_model=models.ReplayList)
 async def list_replays(replays: ReplaysDep, caller: Admin,
                        limit: int = Query(50, ge=1, le=500)) -> dict:
     """Newest first: state, progress and confusion table of each replay."""
     return {"items": await replays.list(limit)}
 
 
-@router.get("/{replay_id}", operation_id="get_replay")
+@router.get("/{replay_id}", operation_id="get_replay", response_model=models.Replay)
 async def get_replay(replay_id: str, replays: ReplaysDep, caller: Admin) -> dict:
     """State (running, completed, failed), ``progress`` and, when completed, the report
     (``confusion[old][new]``, ``changed`` with links, ``failed``, ``parts_per_s``)."""
     return await replays.get(replay_id)
 
 
-@router.get("/{replay_id}/results/{job_id}", operation_id="get_replay_result")
+@router.get("/{replay_id}/results/{job_id}", operation_id="get_replay_result",
+            response_model=models.ReplayResult)
 async def get_replay_result(replay_id: str, job_id: str, replays: ReplaysDep,
                             caller: Admin) -> dict:
     """The replayed result of one part (verdict, reason, defects) beside the stored one."""

@@ -7,12 +7,13 @@ from typing import Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse
 
+from station.api import models
 from station.api.deps import Operator, ResultsDep
 
 router = APIRouter(prefix="/api/v1/results", tags=["results"])
 
 
-@router.get("", operation_id="list_results")
+@router.get("", operation_id="list_results", response_model=models.ResultPage)
 async def list_results(
     results: ResultsDep, caller: Operator,
     part_id: str | None = None, recipe_id: str | None = None,
@@ -26,7 +27,7 @@ async def list_results(
                               limit=limit, before_seq=before)
 
 
-@router.get("/{job_id}", operation_id="get_result")
+@router.get("/{job_id}", operation_id="get_result", response_model=models.Result)
 async def get_result(job_id: str, results: ResultsDep, caller: Operator) -> dict:
     """``result_state`` (Processing, Completed, Aborted, Failed) and ``content``."""
     return await results.get(job_id)
@@ -41,7 +42,8 @@ async def get_artifact(job_id: str, name: str, results: ResultsDep,
     return FileResponse(path, media_type=media_type)
 
 
-@router.post("/{job_id}/acknowledge", operation_id="acknowledge_result")
+@router.post("/{job_id}/acknowledge", operation_id="acknowledge_result",
+             response_model=models.Result)
 async def acknowledge(job_id: str, results: ResultsDep, caller: Operator) -> dict:
     """An operator saw this result (recorded with who and when, audited)."""
     return await results.acknowledge(job_id, caller.who)

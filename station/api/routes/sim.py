@@ -7,6 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
 
+from station.api import models
 from station.api.deps import Line, Operator, RigDep
 from station.errors import NotFoundError
 
@@ -26,7 +27,7 @@ class PartPlacement(BaseModel):
                                   "a path) or an inline scene object (config/scenes/README.md)")
 
 
-@router.put("/part", operation_id="place_part")
+@router.put("/part", operation_id="place_part", response_model=models.SimPart)
 async def place_part(body: PartPlacement, rig: RigDep, caller: Line) -> dict:
     """Place the next simulated part: a scene name from ``config/scenes/`` or an inline
     scene (the keys of ``config/scenes/README.md``). Acquisition settings come from the
@@ -34,7 +35,7 @@ async def place_part(body: PartPlacement, rig: RigDep, caller: Line) -> dict:
     return rig.place_part(body.scene)
 
 
-@router.get("/part", operation_id="get_part")
+@router.get("/part", operation_id="get_part", response_model=models.SimPart)
 async def get_part(rig: RigDep, caller: Operator) -> dict:
     """The placed part (scene name, ground-truth defects) and the bench's setup."""
     described = rig.fixture.describe()

@@ -8,6 +8,7 @@ from typing import Literal
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, ConfigDict, Field
 
+from station.api import models
 from station.api.deps import AccessDep, Admin, ControlDep, Line, Operator
 from station.runtime.control import ControlService
 
@@ -29,32 +30,32 @@ class TokenCreate(BaseModel):
         description="lifetime in seconds (default: auth.token_ttl_days; at most 10 years)")
 
 
-@router.get("/system", operation_id="get_system")
+@router.get("/system", operation_id="get_system", response_model=models.System)
 async def get_system(control: ControlDep, caller: Operator) -> dict:
     """State, active conditions, allowed actions, devices, queue."""
     return control.system()
 
 
-@router.post("/system/halt", operation_id="halt")
+@router.post("/system/halt", operation_id="halt", response_model=models.System)
 async def halt(control: ControlDep, caller: Line) -> dict:
     """Stop everything and make the devices safe (laser off); pending jobs are aborted."""
     return await _then_system(control, control.halt(caller.who))
 
 
-@router.post("/system/reset", operation_id="reset")
+@router.post("/system/reset", operation_id="reset", response_model=models.System)
 async def reset(control: ControlDep, caller: Line) -> dict:
     """Leave Error or Halted once the faulted devices answer again (409 while they do not)."""
     return await _then_system(control, control.reset(caller.who))
 
 
-@router.post("/system/continuous", operation_id="start_continuous")
+@router.post("/system/continuous", operation_id="start_continuous", response_model=models.System)
 async def start_continuous(body: ContinuousStart, control: ControlDep, caller: Line) -> dict:
     """Enter ContinuousExecution: inspect parts back to back with ``recipe_id``."""
     return await _then_system(control, control.start_continuous(body.recipe_id,
                                                                 body.part_prefix, caller.who))
 
 
-@router.delete("/system/continuous", operation_id="stop_continuous")
+@router.delete("/system/continuous", operation_id="stop_continuous", response_model=models.System)
 async def stop_continuous(control: ControlDep, caller: Line) -> dict:
     return await _then_system(control, control.stop_continuous(caller.who))
 
@@ -65,20 +66,21 @@ async def _then_system(control: ControlService, action: Awaitable[None]) -> dict
     return control.system()
 
 
-@router.get("/conditions", operation_id="list_conditions")
+@router.get("/conditions", operation_id="list_conditions", response_model=models.Items)
 async def list_conditions(control: ControlDep, caller: Operator,
                           active: bool = False, limit: int = Query(100, ge=1, le=1000)) -> dict:
     return {"items": await control.conditions(active=active, limit=limit)}
 
 
-@router.get("/audit", operation_id="list_audit")
+@router.get("/audit", operation_id="list_audit", response_model=models.Items)
 async def list_audit(control: ControlDep, caller: Admin, target: str | None = None,
                      limit: int = Query(100, ge=1, le=1000)) -> dict:
     """Who changed what, with old and new values (newest first)."""
     return {"items": await control.audit_log(target=target, limit=limit)}
 
 
-@router.post("/tokens", operation_id="create_token", status_code=201)
+@router.post("/tokens", operation_id="create_token",
+             response_model=models.TokenIssued, status_code=201)
 async def create_token(body: TokenCreate, access: AccessDep, caller: Admin) -> dict:
     """Issue a bearer token with a role; it is shown only in this answer (the station keeps
     its SHA-256). ``id`` names it for ``GET``/``DELETE /api/v1/tokens``."""
