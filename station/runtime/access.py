@@ -24,18 +24,19 @@ class AccessService:
 
     def __init__(self, settings: Settings, store: Store) -> None:
         self.settings, self.store = settings, store
-        self._auth: Authenticator | None = None
+        #: The token checker; None until :meth:`start` (OPC UA checks its users with it).
+        self.auth: Authenticator | None = None
 
     def start(self) -> None:
-        self._auth = Authenticator.from_settings(self.settings, self.store)
+        self.auth = Authenticator.from_settings(self.settings, self.store)
 
     @property
     def authenticator(self) -> Authenticator:
         """The token checker, set by ``start`` (the API serves only after it)."""
-        if self._auth is None:
+        if self.auth is None:
             raise StationError("the station has not started yet", device="station",
                                code="not_ready", hint="retry when /ready answers 200")
-        return self._auth
+        return self.auth
 
     def caller(self, authorization: str | None, needed: str, client: str) -> tuple[str, Any]:
         """``(role, token_id)`` of the caller; 401/403/429 in the station's error shape."""

@@ -123,6 +123,8 @@ class Station:
     ready_reason = property(lambda self: self.rig.ready_reason)
     warming = property(lambda self: self.rig.warming)
     authenticator = property(lambda self: self.access.authenticator)
+    auth = property(lambda self: self.access.auth)  # None before start
+    started_at = property(lambda self: self.control.started_at)
 
     def _state_changed(self, old: State, new: State, why: str) -> None:
         self.notifier.publish("StateChanged", old=old.value, new=new.value, reason=why)
