@@ -42,6 +42,10 @@ def _code(text: str) -> str:
     return re.sub(r"^\s*//.*$", "", text, flags=re.M)
 
 
+def _modules_on_disk() -> set[str]:
+    return {p.relative_to(STATIC_DIR).as_posix() for p in Path(STATIC_DIR).rglob("*.js")}
+
+
 def _exports(code: str) -> set[str]:
     names = set(_EXPORT_DECL.findall(code))
     for group in _EXPORT_LIST.findall(code):
@@ -127,8 +131,7 @@ async def test_every_module_is_served_as_javascript_and_every_import_resolves(an
     assert {"app.js", "state.js", "api.js", "stream.js", "verdict.js", "viewer.js",
             "filmstrip.js", "teach.js", "sim.js", "chart.js", "replays.js"} <= names, names
     # No module on disk is left out of the graph (a dead copy would drift unnoticed).
-    on_disk = {p.relative_to(STATIC_DIR).as_posix() for p in Path(STATIC_DIR).rglob("*.js")}
-    assert {p.removeprefix("/static/") for p in modules} == on_disk
+    assert {p.removeprefix("/static/") for p in modules} == _modules_on_disk()
 
 
 async def test_modules_fetch_nothing_from_outside_and_define_no_globals(anon):
