@@ -198,7 +198,8 @@ async def test_replay_api(archive_var, mock_settings, tmp_path):
         assert (await c.get("/api/v1/replays/../x")).status_code == 404
         js = await c.get("/static/replays.js")  # the dashboard's replay panel
         assert js.status_code == 200 and "/api/v1/replays" in js.text
-        assert "/static/replays.js" in (await c.get("/static/index.html")).text
+        # loaded by the page's entry module (the dashboard is ES modules)
+        assert 'from "./replays.js"' in (await c.get("/static/app.js")).text
         items = (await c.get("/api/v1/replays")).json()["items"]
         assert items[0]["replay_id"] == rid and items[0]["state"] == "completed"
     assert ADMIN
