@@ -33,14 +33,16 @@ from the hardware drivers.
 
 from __future__ import annotations
 
+import abc
 import asyncio
 import logging
 from collections.abc import Iterable, Mapping
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, Self, runtime_checkable
 
 from drivers.errors import DeviceError, DeviceFaultError, NotConnectedError
 
 __all__ = [
+    "ConnectOnEnter",
     "Device",
     "DeviceFaultError",
     "DeviceSet",
@@ -69,6 +71,25 @@ class Device(Protocol):
     async def stop(self, success: bool = True) -> None: ...
 
     async def close(self) -> None: ...
+
+
+class ConnectOnEnter(abc.ABC):
+    """``async with device:`` connects on entry (default timeout) and closes on exit."""
+
+    @abc.abstractmethod
+    async def connect(self) -> Any:
+        """Open the link (see :class:`Device`)."""
+
+    @abc.abstractmethod
+    async def close(self) -> None:
+        """Release the link (see :class:`Device`)."""
+
+    async def __aenter__(self) -> Self:
+        await self.connect()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
 
 
 class DevicesNotConnectedError(NotConnectedError):

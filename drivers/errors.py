@@ -10,6 +10,8 @@ numpy-style libraries do; the station wraps those when a job fails.
 
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = [
     "AcquisitionError",
     "ConnectionLostError",
@@ -96,9 +98,17 @@ class ConnectionLostError(DeviceError):
 
 
 class ProtocolError(DeviceError):
-    """Bytes on the wire did not form a valid message (bad CRC, length, type)."""
+    """Bytes on the wire did not form a valid message (bad CRC, length, type).
+
+    A stream decoder (:class:`drivers.link.FrameCodec`) raising it from ``feed`` puts
+    the good frames it decoded before the bad bytes in ``frames``.
+    """
 
     default_code = "protocol_error"
+
+    def __init__(self, message: str, **where: str | None) -> None:
+        self.frames: list[Any] = []
+        super().__init__(message, **where)
 
 
 class DeviceFaultError(DeviceError):
@@ -107,7 +117,7 @@ class DeviceFaultError(DeviceError):
     Parameters
     ----------
     message, device, hint, code
-        As for :class:`StationError`.
+        As for :class:`StationError` (``device``, ``hint`` and ``code`` by keyword).
     device_code : int, optional
         The device's own fault number: the scanner's ERROR code, the Modbus exception
         code of the PSD, the generator's ERR code. ``None`` when the device sent none.
@@ -115,17 +125,10 @@ class DeviceFaultError(DeviceError):
 
     default_code = "device_fault"
 
-    def __init__(
-        self,
-        message: str,
-        *,
-        device: str | None = None,
-        hint: str | None = None,
-        code: str | None = None,
-        device_code: int | None = None,
-    ) -> None:
+    def __init__(self, message: str, *, device_code: int | None = None,
+                 **where: str | None) -> None:
         self.device_code = device_code
-        super().__init__(message, device=device, hint=hint, code=code)
+        super().__init__(message, **where)
 
     # The names the drivers used before the one ``device_code`` (read-only aliases).
     @property

@@ -12,10 +12,20 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
+from urllib.parse import urlsplit
 
 from drivers.errors import ConnectionLostError, DeviceTimeoutError, NotConnectedError
 
-__all__ = ["TcpTransport"]
+__all__ = ["TcpTransport", "tcp_address"]
+
+
+def tcp_address(url: str, what: str) -> tuple[str, int]:
+    """``"tcp://host:port"`` (or ``"host:port"``) -> ``(host, port)``; ``what`` names the
+    device in the ``ValueError`` for anything else."""
+    parts = urlsplit(url if "://" in url else f"tcp://{url}")
+    if parts.scheme != "tcp" or not parts.hostname or parts.port is None:
+        raise ValueError(f"{what} url must look like tcp://host:port, got {url!r}")
+    return parts.hostname, parts.port
 
 
 class TcpTransport:

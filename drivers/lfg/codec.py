@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.errors import ProtocolError
+from drivers.link import collect
 
 from .patterns import AXES, KINDS
 
@@ -186,14 +187,14 @@ def _crc16(data: bytes) -> int:
 
 
 class FrameDecoder:
-    """Stream decoder: feed bytes, take frames.
+    """Stream decoder (a :class:`drivers.link.FrameCodec`): ``feed(bytes)`` returns
+    the complete, valid frames found so far.
 
-    ``next_frame()`` returns the next complete, valid frame or ``None`` when
-    more bytes are needed. When it meets bytes that cannot be a frame (no
-    magic, unknown version or type, oversize length, CRC mismatch) it drops
-    them up to the next candidate magic and raises :class:`ProtocolError`;
-    calling it again continues with the rest of the stream. Memory stays
-    bounded: at most one maximal frame is buffered.
+    When it meets bytes that cannot be a frame (no magic, unknown version or
+    type, oversize length, CRC mismatch) it drops them up to the next candidate
+    magic and raises :class:`ProtocolError` (the good frames before them in
+    its ``frames``); ``feed(b"")`` continues with the rest of the stream.
+    Memory stays bounded: at most one maximal frame is buffered.
     """
 
     def __init__(self, *, max_payload: int = MAX_PAYLOAD) -> None:
@@ -202,9 +203,10 @@ class FrameDecoder:
         self.discarded_bytes = 0
         self.bad_frames = 0
 
-    def feed(self, data: bytes) -> None:
-        """Append received bytes."""
+    def feed(self, data: bytes) -> list[Frame]:
+        """Append received bytes; return every frame they complete, in order."""
         self._buf += data
+        return collect(self._next_frame)
 
     @property
     def buffered(self) -> int:
@@ -230,7 +232,7 @@ class FrameDecoder:
             return len(self._buf) - 1
         return len(self._buf)
 
-    def next_frame(self) -> Frame | None:
+    def _next_frame(self) -> Frame | None:
         """Next valid frame, ``None`` if incomplete; ProtocolError after dropping bad bytes."""
         buf = self._buf
         if not buf:

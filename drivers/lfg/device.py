@@ -3,9 +3,10 @@
 ``LfgClient`` speaks the protocol of ``PROTOCOL.md`` through ``codec`` and
 ``transport``. Design choices:
 
-- Requests carry ids and may overlap; one reader task matches replies to
-  waiting futures by id, so a late reply after a timeout is dropped instead of
-  being taken for the answer to the next request.
+- Requests carry ids and may overlap; the link engine of :mod:`drivers.link`
+  (one reader task) matches replies to waiting futures by id, so a late reply
+  after a timeout is dropped instead of being taken for the answer to the next
+  request.
 - Every request has an explicit timeout. A heartbeat task probes the app every
   ``heartbeat_s``; if a probe goes unanswered the connection is declared dead,
   every waiting request fails with :class:`~drivers.errors.ConnectionLostError`
@@ -26,10 +27,10 @@ import itertools
 import logging
 from dataclasses import dataclass
 from typing import Literal
-from urllib.parse import urlsplit
 
 import numpy as np
 
+from drivers.base import ConnectOnEnter
 from drivers.errors import (
     ConnectionLostError,
     DeviceConfigError,
@@ -37,8 +38,9 @@ from drivers.errors import (
     DeviceTimeoutError,
     NotConnectedError,
     ProtocolError,
-    StationError,
 )
+from drivers.link import LinkTrace, RequestLink
+from drivers.tcp import tcp_address
 
 from . import codec
 from .codec import Ack, Encoding, Err, InfoReply, Message
@@ -83,7 +85,7 @@ class LfgInfo:
         return {"u": n_bits(self.display[1]), "v": n_bits(self.display[0])}
 
 
-class LfgClient:
+class LfgClient(ConnectOnEnter):
     """Client of one light-field generator.
 
     Parameters
@@ -96,6 +98,8 @@ class LfgClient:
         Default reply timeout of each request.
     heartbeat_s : float
         Period of the liveness probe; 0 disables it.
+    trace : LinkTrace, optional
+        Hooks on every request and reply (none by default).
     """
 
     def __init__(
@@ -106,6 +110,7 @@ class LfgClient:
         name: str = "lfg",
         timeout_s: float = 2.0,
         heartbeat_s: float = 1.0,
+        trace: LinkTrace | None = None,
     ) -> None:
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
@@ -117,32 +122,25 @@ class LfgClient:
         self.timeout_s = float(timeout_s)
         self.heartbeat_s = float(heartbeat_s)
         self._transport: TcpTransport | None = None
-        self._decoder = codec.FrameDecoder()
-        self._pending: dict[int, tuple[asyncio.Future[Message], str]] = {}
+        self._link: RequestLink[codec.Frame] = RequestLink(
+            name, key=lambda frame: frame.request_id, notice=self._notice, trace=trace
+        )
         self._ids = itertools.count(1)
-        self._reader_task: asyncio.Task[None] | None = None
         self._heartbeat_task: asyncio.Task[None] | None = None
-        self._failure: StationError | None = None
         self._info: LfgInfo | None = None
         self.display_seq = 0
-        self.unmatched_replies = 0
         self.bad_frames_reported = 0  # ERR BAD_FRAME notices (request id 0) from the app
         self._bad_frame_text = ""
 
     @classmethod
     def from_url(cls, url: str, **kwargs) -> LfgClient:
         """``LfgClient.from_url("tcp://127.0.0.1:5000", timeout_s=...)`` (or ``"host:port"``)."""
-        parts = urlsplit(url if "://" in url else f"tcp://{url}")
-        if parts.scheme != "tcp" or not parts.hostname or parts.port is None:
-            raise ValueError(f"LFG url must look like tcp://host:port, got {url!r}")
-        return cls(parts.hostname, parts.port, **kwargs)
+        return cls(*tcp_address(url, "LFG"), **kwargs)
 
-    async def __aenter__(self) -> LfgClient:
-        await self.connect()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
+    @property
+    def unmatched_replies(self) -> int:
+        """Replies that answered no waiting request (late or duplicated), dropped."""
+        return self._link.unmatched
 
     # -- state ---------------------------------------------------------------
 
@@ -161,19 +159,17 @@ class LfgClient:
 
     @property
     def connected(self) -> bool:
-        return self._transport is not None and self._transport.is_open and self._failure is None
+        return self._link.connected
 
     # -- connection ------------------------------------------------------------
 
     async def connect(self, timeout_s: float = 5.0) -> LfgInfo:
         """Open the connection (closing an old one), read INFO, start the heartbeat."""
         await self.close()
-        self._failure = None
-        self._decoder = codec.FrameDecoder()
         transport = TcpTransport(self.host, self.port, name=self.name)
         await transport.open(timeout_s)
         self._transport = transport
-        self._reader_task = asyncio.create_task(self._read_loop(), name=f"{self.name}-reader")
+        self._link.start(transport, codec.FrameDecoder())
         try:
             reply = await self._request(codec.InfoRequest(), timeout_s=timeout_s)
         except BaseException:
@@ -202,21 +198,13 @@ class LfgClient:
 
     async def close(self) -> None:
         """Stop the heartbeat and reader, close the socket, fail waiting requests. Idempotent."""
-        tasks = [t for t in (self._heartbeat_task, self._reader_task) if t is not None]
-        self._heartbeat_task = self._reader_task = None
-        current = asyncio.current_task()
-        others = [t for t in tasks if t is not current]
-        for task in others:
+        task, self._heartbeat_task = self._heartbeat_task, None
+        if task is not None and task is not asyncio.current_task():
             task.cancel()
-        if others:
-            # wait() neither raises the tasks' errors nor swallows our own cancellation.
-            await asyncio.wait(others)
-        transport, self._transport = self._transport, None
-        if transport is not None:
-            await transport.close()
-        self._fail_pending(
-            NotConnectedError("connection closed", device=self.name, hint="call connect() again")
-        )
+            # wait() neither raises the task's error nor swallows our own cancellation.
+            await asyncio.wait([task])
+        self._transport = None
+        await self._link.close()
 
     async def stop(self, success: bool = True) -> None:
         """``success=False``: make safe, i.e. darken the display. Never raises."""
@@ -356,48 +344,33 @@ class LfgClient:
         self.display_seq = reply.display_seq
         return reply.display_seq
 
-    def _check_usable(self) -> None:
-        if self._failure is not None:
-            f = self._failure
-            raise type(f)(f.message, device=f.device, hint=f.hint)
-        if self._transport is None or not self._transport.is_open:
-            raise NotConnectedError("not connected", device=self.name, hint="call connect() first")
-
     async def _request(
         self, msg: Message, *, timeout_s: float | None = None, big: bool = False
     ) -> Message:
-        self._check_usable()
+        self._link.check()
         timeout = self.timeout_s if timeout_s is None else float(timeout_s)
         rid = (next(self._ids) - 1) % 0xFFFFFFFF + 1  # 1..2**32-1; 0 is "no request"
         what = codec.message_type(msg).name
         if big:
-            frame = await asyncio.to_thread(codec.encode_message, msg, rid)
-            self._check_usable()
+            data = await asyncio.to_thread(codec.encode_message, msg, rid)
         else:
-            frame = codec.encode_message(msg, rid)
-        fut: asyncio.Future[Message] = asyncio.get_running_loop().create_future()
-        self._pending[rid] = (fut, what)
+            data = codec.encode_message(msg, rid)
         bad_before = self.bad_frames_reported
         try:
-            assert self._transport is not None
-            async with asyncio.timeout(timeout):
-                await self._transport.write(frame)
-                reply = await fut
-        except TimeoutError as exc:
+            frame = await self._link.request(
+                data, rid, what=f"{what} (request {rid})", timeout_s=timeout,
+                hint="the display app is stalled or the link is down; check it, then reconnect",
+            )
+        except DeviceTimeoutError as exc:
             if self.bad_frames_reported > bad_before:
                 raise DeviceTimeoutError(
-                    f"no reply to {what} (request {rid}) within {timeout} s; meanwhile the app "
+                    f"{exc.message}; meanwhile the app "
                     f"reported a corrupted request: {self._bad_frame_text}",
                     device=self.name,
                     hint="the link corrupts data; check cable / WLAN, then retry",
                 ) from exc
-            raise DeviceTimeoutError(
-                f"no reply to {what} (request {rid}) within {timeout} s",
-                device=self.name,
-                hint="the display app is stalled or the link is down; check it, then reconnect",
-            ) from exc
-        finally:
-            self._pending.pop(rid, None)
+            raise
+        reply = codec.decode_message(frame)  # ProtocolError for a garbled payload
         if isinstance(reply, Err):
             raise self._fault(what, reply)
         return reply
@@ -418,68 +391,17 @@ class LfgClient:
             device_code=err.code,
         )
 
-    def _fail_pending(self, exc: StationError) -> None:
-        for fut, _ in list(self._pending.values()):
-            if not fut.done():
-                fut.set_exception(type(exc)(exc.message, device=exc.device, hint=exc.hint))
-        # Futures stay registered until their waiter pops them.
-
-    def _dead(self, exc: StationError) -> None:
-        if self._failure is None:
-            self._failure = exc
-            log.warning("%s", exc)
-        self._fail_pending(exc)
-
-    async def _read_loop(self) -> None:
-        assert self._transport is not None
-        transport = self._transport
-        try:
-            while True:
-                data = await transport.read()
-                self._decoder.feed(data)
-                while True:
-                    try:
-                        frame = self._decoder.next_frame()
-                    except ProtocolError as exc:
-                        log.warning("%s", exc)
-                        self._fail_pending(exc)
-                        continue
-                    if frame is None:
-                        break
-                    self._dispatch(frame)
-        except ConnectionLostError as exc:
-            self._dead(exc)
-        except Exception as exc:  # a reader that dies silently would turn every call into a timeout
-            log.exception("%s: reader failed", self.name)
-            self._dead(
-                ConnectionLostError(
-                    f"reply reader failed: {exc!r}",
-                    device=self.name,
-                    hint="this is a driver bug; reconnect and report it",
-                )
-            )
-
-    def _dispatch(self, frame: codec.Frame) -> None:
-        if frame.request_id == 0 and frame.type == codec.MsgType.ERR:
-            # The app could not read one of our frames; that request gets no reply.
-            with contextlib.suppress(ProtocolError):
-                err = codec.decode_message(frame)
-                self._bad_frame_text = getattr(err, "message", "")
-            self.bad_frames_reported += 1
-            log.warning(
-                "%s: the app received a corrupted frame: %s", self.name, self._bad_frame_text
-            )
-            return
-        entry = self._pending.get(frame.request_id)
-        if entry is None or entry[0].done():
-            self.unmatched_replies += 1
-            log.debug("%s: dropped reply to unknown request %d", self.name, frame.request_id)
-            return
-        fut, _ = entry
-        try:
-            fut.set_result(codec.decode_message(frame))
-        except ProtocolError as exc:
-            fut.set_exception(exc)
+    def _notice(self, frame: codec.Frame) -> bool:
+        """Take the app's notices of corrupted requests (ERR with request id 0)."""
+        if frame.request_id != 0 or frame.type != codec.MsgType.ERR:
+            return False
+        # The app could not read one of our frames; that request gets no reply.
+        with contextlib.suppress(ProtocolError):
+            err = codec.decode_message(frame)
+            self._bad_frame_text = getattr(err, "message", "")
+        self.bad_frames_reported += 1
+        log.warning("%s: the app received a corrupted frame: %s", self.name, self._bad_frame_text)
+        return True
 
     async def _heartbeat_loop(self) -> None:
         while True:
@@ -487,15 +409,13 @@ class LfgClient:
             try:
                 await self._request(codec.Heartbeat())
             except DeviceTimeoutError:
-                self._dead(
+                await self._link.abort(
                     ConnectionLostError(
                         f"no heartbeat reply within {self.timeout_s} s",
                         device=self.name,
                         hint="the display app is stalled or gone; restart it, then reconnect",
                     )
                 )
-                if self._transport is not None:
-                    await self._transport.close()
                 return
             except (ConnectionLostError, NotConnectedError):
                 return

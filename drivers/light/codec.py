@@ -10,10 +10,13 @@ never desynchronises the stream.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Generic, TypeVar
 
 from drivers.errors import ProtocolError
+from drivers.link import collect
 
 __all__ = [
     "COMMANDS",
@@ -168,22 +171,36 @@ def decode_reply(line: bytes) -> Reply:
     raise ProtocolError(f"reply kind {kind[:8]!r} is neither OK nor ER", device="light")
 
 
-class LineDecoder:
-    """Split a byte stream into CRLF lines (LF alone accepted), bounded in length.
+T = TypeVar("T")
 
-    ``feed`` bytes, then call ``next_line`` until it returns None. A line that
+
+class LineDecoder(Generic[T]):
+    """Split a byte stream into CRLF lines (LF alone accepted), bounded in length,
+    and parse each: a :class:`drivers.link.FrameCodec`.
+
+    ``feed(bytes)`` returns ``parse(line)`` for every line completed so far
+    (``LineDecoder(decode_reply)`` in the client, ``LineDecoder(decode_request)``
+    in the controller, ``LineDecoder(bytes)`` for the raw lines). A line that
     grows past ``MAX_LINE`` without a terminator is dropped up to the next
-    terminator and reported once as ProtocolError.
+    terminator and reported once as ProtocolError, as is a line ``parse``
+    refuses; the good lines before it are in the error's ``frames`` and
+    ``feed(b"")`` carries on with the rest.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, parse: Callable[[bytes], T]) -> None:
+        self._parse = parse
         self._buf = bytearray()
         self._discarding = False
 
-    def feed(self, data: bytes) -> None:
+    def feed(self, data: bytes) -> list[T]:
         self._buf += data
+        return collect(self._next)
 
-    def next_line(self) -> bytes | None:
+    def _next(self) -> T | None:
+        line = self._next_line()
+        return None if line is None else self._parse(line)
+
+    def _next_line(self) -> bytes | None:
         while True:
             nl = self._buf.find(b"\n")
             if nl < 0:

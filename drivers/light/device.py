@@ -3,9 +3,10 @@
 ``LightController`` switches the dark-field sources of the fusion station
 (thesis Sec. 6.3): one channel lit per camera frame. Design choices:
 
-- One request in flight (a lock); each waits for the reply with its own
-  sequence number under an explicit timeout, and replies to requests given up
-  on are dropped by number rather than taken for the next answer.
+- One request in flight (a lock; PROTOCOL.md); the link engine of
+  :mod:`drivers.link` (one reader task) hands each reply to the request with
+  its sequence number, under an explicit timeout, and replies to requests
+  given up on are dropped by number rather than taken for the next answer.
 - A corrupted reply raises :class:`~drivers.errors.ProtocolError`; the line
   decoder resumes at the next line, so the connection stays usable.
 - ``ER`` replies become :class:`~drivers.errors.DeviceFaultError` carrying the
@@ -24,17 +25,17 @@ import itertools
 import logging
 from collections.abc import Iterable
 from dataclasses import dataclass
-from urllib.parse import urlsplit
 
+from drivers.base import ConnectOnEnter
 from drivers.errors import (
     ConnectionLostError,
     DeviceConfigError,
     DeviceFaultError,
-    DeviceTimeoutError,
     NotConnectedError,
     ProtocolError,
-    StationError,
 )
+from drivers.link import LinkTrace, RequestLink
+from drivers.tcp import tcp_address
 
 from . import codec
 from .codec import ErrorCode, Reply
@@ -89,7 +90,7 @@ def _fault_from(reply: Reply, device: str, what: str) -> DeviceFaultError:
     )
 
 
-class LightController:
+class LightController(ConnectOnEnter):
     """Client of one LED light controller.
 
     Parameters
@@ -100,10 +101,13 @@ class LightController:
         Device name in errors and logs.
     timeout_s : float
         Default reply timeout of each request, > 0.
+    trace : LinkTrace, optional
+        Hooks on every request and reply (none by default).
     """
 
     def __init__(
-        self, host: str, port: int, *, name: str = "light", timeout_s: float = 1.0
+        self, host: str, port: int, *, name: str = "light", timeout_s: float = 1.0,
+        trace: LinkTrace | None = None,
     ) -> None:
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
@@ -111,28 +115,22 @@ class LightController:
         self.port = int(port)
         self.name = name
         self.timeout_s = float(timeout_s)
-        self._transport: TcpTransport | None = None
-        self._decoder = codec.LineDecoder()
+        self._link: RequestLink[Reply] = RequestLink(
+            name, key=lambda reply: reply.seq, notice=self._notice, trace=trace
+        )
         self._lock = asyncio.Lock()
         self._seq = itertools.count(1)
-        self._failure: StationError | None = None
         self._info: LightInfo | None = None
-        self.dropped_replies = 0
 
     @classmethod
     def from_url(cls, url: str, **kwargs) -> LightController:
         """``LightController.from_url("tcp://127.0.0.1:5000")`` (or ``"host:port"``)."""
-        parts = urlsplit(url if "://" in url else f"tcp://{url}")
-        if parts.scheme != "tcp" or not parts.hostname or parts.port is None:
-            raise ValueError(f"light controller url must look like tcp://host:port, got {url!r}")
-        return cls(parts.hostname, parts.port, **kwargs)
+        return cls(*tcp_address(url, "light controller"), **kwargs)
 
-    async def __aenter__(self) -> LightController:
-        await self.connect()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
+    @property
+    def dropped_replies(self) -> int:
+        """Late replies to requests given up on, dropped by sequence number."""
+        return self._link.unmatched
 
     # -- state ---------------------------------------------------------------
 
@@ -143,12 +141,11 @@ class LightController:
 
     @property
     def connected(self) -> bool:
-        return self._transport is not None and self._transport.is_open and self._failure is None
+        return self._link.connected
 
     def _need_info(self) -> LightInfo:
-        if self._failure is not None:
-            raise self._failure
-        if self._info is None or not self.connected:
+        self._link.check()
+        if self._info is None:
             raise NotConnectedError("not connected", device=self.name, hint="call connect() first")
         return self._info
 
@@ -157,11 +154,9 @@ class LightController:
     async def connect(self, timeout_s: float = 5.0) -> LightInfo:
         """Open the connection (closing an old one) and read ``ID``."""
         await self.close()
-        self._failure = None
-        self._decoder = codec.LineDecoder()
         transport = TcpTransport(self.host, self.port, name=self.name)
         await transport.open(timeout_s)
-        self._transport = transport
+        self._link.start(transport, codec.LineDecoder(codec.decode_reply))
         try:
             fields = await self._request("ID", timeout_s=timeout_s)
             if len(fields) != 4:
@@ -196,17 +191,15 @@ class LightController:
                 await self.all_off(timeout_s=min(self.timeout_s, 0.5))
             except Exception as exc:  # closing must not fail on a dying link
                 log.debug("%s: all off before close failed: %s", self.name, exc)
-        transport, self._transport = self._transport, None
         self._info = None
-        if transport is not None:
-            await transport.close()
+        await self._link.close()
 
     async def stop(self, success: bool = True) -> None:
         """``success=False``: make safe, i.e. all channels off. Never raises."""
         if success:
             return
         try:
-            if self._failure is not None or not self.connected:
+            if not self.connected:
                 # A dropped link already made the controller safe (PROTOCOL.md "Safety");
                 # try once more on a fresh connection in case only our side failed.
                 await self.connect(timeout_s=min(self.timeout_s, 1.0))
@@ -307,47 +300,31 @@ class LightController:
         return got
 
     async def _request(self, command: str, *args: object, timeout_s: float | None = None):
-        if self._failure is not None:
-            raise self._failure
-        transport = self._transport
-        if transport is None or not transport.is_open:
-            raise NotConnectedError("not connected", device=self.name, hint="call connect() first")
+        self._link.check()
         timeout = self.timeout_s if timeout_s is None else float(timeout_s)
         async with self._lock:
             seq = next(self._seq) % (codec.MAX_SEQ + 1)
             line = codec.encode_request(seq, command, *args)
             try:
-                async with asyncio.timeout(timeout):
-                    await transport.write(line)
-                    reply = await self._read_reply(transport, seq)
-            except TimeoutError as exc:
-                raise DeviceTimeoutError(
-                    f"no reply to {command} within {timeout} s",
-                    device=self.name,
+                reply = await self._link.request(
+                    line, seq, what=command, timeout_s=timeout,
                     hint="the controller is busy or hung; check it and reconnect",
-                ) from exc
+                )
             except ConnectionLostError as exc:
-                self._failure = exc
+                self._link.fail(exc)
                 await self.close()
                 raise
         if not reply.ok:
             raise _fault_from(reply, self.name, command)
         return reply.fields
 
-    async def _read_reply(self, transport: TcpTransport, seq: int) -> Reply:
-        while True:
-            while True:
-                line = self._decoder.next_line()  # ProtocolError on an over-long line
-                if line is None:
-                    break
-                reply = codec.decode_reply(line)  # ProtocolError on a damaged line
-                if reply.seq == seq:
-                    return reply
-                if reply.seq == 0 and not reply.ok and reply.code == ErrorCode.BAD_FRAME:
-                    raise ProtocolError(
-                        f"the controller could not read our request: {reply.text}",
-                        device=self.name,
-                        hint="the request was damaged on the wire; retry",
-                    )
-                self.dropped_replies += 1  # a late reply to a request we gave up on
-            self._decoder.feed(await transport.read())
+    def _notice(self, reply: Reply) -> bool:
+        """Take the controller's "bad frame" notice (seq 0): it fails the request in flight."""
+        if reply.seq == 0 and not reply.ok and reply.code == ErrorCode.BAD_FRAME:
+            self._link.fail_pending(ProtocolError(
+                f"the controller could not read our request: {reply.text}",
+                device=self.name,
+                hint="the request was damaged on the wire; retry",
+            ))
+            return True
+        return False

@@ -21,10 +21,7 @@ replies with a chosen code.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
-import socket
-import struct
 from collections import Counter
 from collections.abc import Callable
 
@@ -34,6 +31,7 @@ from drivers.errors import ProtocolError
 from drivers.lfg import codec
 from drivers.lfg.codec import ErrorCode, MsgType
 from drivers.lfg.patterns import n_bits, stripe_pattern
+from sim.devices._server import FramedServer
 
 __all__ = ["LfgFaults", "LfgSimulator"]
 
@@ -118,7 +116,7 @@ class LfgFaults:
         return reply
 
 
-class LfgSimulator:
+class LfgSimulator(FramedServer):
     """Light-field generator display app on 127.0.0.1.
 
     Parameters
@@ -157,6 +155,7 @@ class LfgSimulator:
             raise ValueError(
                 f"lens_pitch_px and f_ml_mm must be > 0, got {lens_pitch_px}, {f_ml_mm}"
             )
+        super().__init__()
         self.shape = (v_len, u_len)
         self.lens_grid = (int(lens_grid[0]), int(lens_grid[1]))
         self.lens_pitch_px = float(lens_pitch_px)
@@ -166,14 +165,8 @@ class LfgSimulator:
         self.faults = LfgFaults(seed)
         self.display_seq = 0
         self.requests: Counter[str] = Counter()
-        self.connections = 0
         self._display = self._freeze(np.zeros(self.shape, dtype=np.float32))
         self._callbacks: list[ChangeCallback] = []
-        self._server: asyncio.Server | None = None
-        self._handlers: set[asyncio.Task] = set()
-        self._writers: set[asyncio.StreamWriter] = set()
-        self.host = "127.0.0.1"
-        self.port = 0
 
     # -- state -----------------------------------------------------------------
 
@@ -182,9 +175,6 @@ class LfgSimulator:
         """Current pattern, float32 (V, U) in 0..1, read-only."""
         return self._display
 
-    @property
-    def url(self) -> str:
-        return f"tcp://{self.host}:{self.port}"
 
     def on_change(self, callback: ChangeCallback) -> Callable[[], None]:
         """Call ``callback(display, display_seq)`` after every change; returns an unsubscribe."""
@@ -227,85 +217,11 @@ class LfgSimulator:
 
     # -- server ----------------------------------------------------------------
 
-    async def start(self) -> str:
-        """Listen on 127.0.0.1, a free port; returns ``tcp://127.0.0.1:PORT``."""
-        if self._server is not None:
-            return self.url
-        self._server = await asyncio.start_server(self._handle, self.host, 0)
-        self.port = self._server.sockets[0].getsockname()[1]
-        return self.url
+    def _decoder(self) -> codec.FrameDecoder:
+        return codec.FrameDecoder()
 
-    async def close(self) -> None:
-        """Stop listening, drop every connection, end every handler task."""
-        server, self._server = self._server, None
-        if server is not None:
-            server.close()
-        for writer in list(self._writers):
-            writer.transport.abort()
-        # Aborted sockets end the handlers' reads; cancel only what still lingers.
-        handlers = list(self._handlers)
-        if handlers:
-            _, lingering = await asyncio.wait(handlers, timeout=1.0)
-            for task in lingering:
-                task.cancel()
-            await asyncio.gather(*lingering, return_exceptions=True)
-        if server is not None:
-            await server.wait_closed()
-
-    async def __aenter__(self) -> LfgSimulator:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
-
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._handlers.add(task)
-        self._writers.add(writer)
-        self.connections += 1
-        decoder = codec.FrameDecoder()
-        try:
-            while True:
-                data = await reader.read(1 << 16)
-                if not data:
-                    return
-                decoder.feed(data)
-                while True:
-                    try:
-                        frame = decoder.next_frame()
-                    except ProtocolError as exc:
-                        if not self.faults.stalled:
-                            err = codec.Err(ErrorCode.BAD_FRAME, exc.message)
-                            await self._send(writer, codec.encode_message(err, 0))
-                        continue
-                    if frame is None:
-                        break
-                    if not await self._serve(frame, writer):
-                        return
-        except (ConnectionError, OSError):
-            return
-        except asyncio.CancelledError:
-            # asyncio.streams (3.11) reports a cancelled handler task as an error;
-            # ending normally is the clean way out for a server-side handler.
-            return
-        finally:
-            self._handlers.discard(task)
-            self._writers.discard(writer)
-            writer.transport.abort()
-
-    async def _send(self, writer: asyncio.StreamWriter, data: bytes) -> None:
-        writer.write(self.faults._mangle(data))
-        await writer.drain()
-
-    def _reset(self, writer: asyncio.StreamWriter) -> None:
-        sock = writer.get_extra_info("socket")
-        if sock is not None:
-            # Linger 0 makes close() send RST, which the client sees as ECONNRESET.
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-        writer.transport.abort()
+    def _bad_frame(self, exc: ProtocolError) -> bytes:
+        return codec.encode_message(codec.Err(ErrorCode.BAD_FRAME, exc.message), 0)
 
     async def _serve(self, frame: codec.Frame, writer: asyncio.StreamWriter) -> bool:
         """Execute one request and answer it; False when the connection is to end."""

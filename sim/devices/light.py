@@ -18,10 +18,7 @@ everything off (PROTOCOL.md "Safety").
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
-import socket
-import struct
 from collections import Counter
 from collections.abc import Callable
 
@@ -30,6 +27,7 @@ import numpy as np
 from drivers.errors import ProtocolError
 from drivers.light import codec
 from drivers.light.codec import ErrorCode, Reply, Request
+from sim.devices._server import FramedServer
 
 __all__ = ["LightFaults", "LightSimulator"]
 
@@ -97,7 +95,7 @@ class LightFaults:
         return bytes(buf)
 
 
-class LightSimulator:
+class LightSimulator(FramedServer):
     """LED light controller with ``channels`` outputs.
 
     Parameters
@@ -115,6 +113,7 @@ class LightSimulator:
             raise ValueError(f"channels must be 1..{codec.MAX_CHANNELS}, got {channels}")
         if " " in model:
             raise ValueError("model must not contain spaces")
+        super().__init__()
         self.channels = int(channels)
         self.model = model
         self.firmware = "1.0.0"
@@ -129,20 +128,11 @@ class LightSimulator:
         self.latched: frozenset[int] = frozenset()
         self.last_fault = 0
         self.requests: Counter[str] = Counter()
-        self.connections = 0
         self.switches = 0
         self._callbacks: list[Callable[[np.ndarray], None]] = []
-        self._server: asyncio.Server | None = None
-        self._handlers: set[asyncio.Task] = set()
-        self._writers: set[asyncio.StreamWriter] = set()
-        self.host = "127.0.0.1"
-        self.port = 0
 
     # -- state -----------------------------------------------------------------
 
-    @property
-    def url(self) -> str:
-        return f"tcp://{self.host}:{self.port}"
 
     @property
     def lit(self) -> frozenset[int]:
@@ -185,82 +175,17 @@ class LightSimulator:
 
     # -- server ----------------------------------------------------------------
 
-    async def start(self) -> str:
-        if self._server is not None:
-            return self.url
-        self._server = await asyncio.start_server(self._handle, self.host, 0)
-        self.port = self._server.sockets[0].getsockname()[1]
-        return self.url
+    read_chunk = 4096
 
-    async def close(self) -> None:
-        server, self._server = self._server, None
-        if server is not None:
-            server.close()
-        for writer in list(self._writers):
-            writer.transport.abort()
-        handlers = list(self._handlers)
-        if handlers:
-            _, lingering = await asyncio.wait(handlers, timeout=1.0)
-            for task in lingering:
-                task.cancel()
-            await asyncio.gather(*lingering, return_exceptions=True)
-        if server is not None:
-            await server.wait_closed()
+    def _decoder(self) -> codec.LineDecoder[Request]:
+        return codec.LineDecoder(codec.decode_request)
 
-    async def __aenter__(self) -> LightSimulator:
-        await self.start()
-        return self
+    def _bad_frame(self, exc: ProtocolError) -> bytes:
+        return codec.encode_reply(Reply(0, False, code=ErrorCode.BAD_FRAME, text=exc.message))
 
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
-
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._handlers.add(task)
-        self._writers.add(writer)
-        self.connections += 1
-        decoder = codec.LineDecoder()
-        try:
-            while True:
-                data = await reader.read(4096)
-                if not data:
-                    return
-                decoder.feed(data)
-                while True:
-                    try:
-                        line = decoder.next_line()
-                        if line is None:
-                            break
-                        req = codec.decode_request(line)
-                    except ProtocolError as exc:
-                        if not self.faults.stalled:
-                            err = Reply(0, False, code=ErrorCode.BAD_FRAME, text=exc.message)
-                            await self._send(writer, codec.encode_reply(err))
-                        continue
-                    if not await self._serve(req, writer):
-                        return
-        except (ConnectionError, OSError):
-            return
-        except asyncio.CancelledError:
-            return
-        finally:
-            self._handlers.discard(task)
-            self._writers.discard(writer)
-            writer.transport.abort()
-            # A client that vanishes must not leave lamps on.
-            self.safe()
-
-    async def _send(self, writer: asyncio.StreamWriter, data: bytes) -> None:
-        writer.write(self.faults._mangle(data))
-        await writer.drain()
-
-    def _reset(self, writer: asyncio.StreamWriter) -> None:
-        sock = writer.get_extra_info("socket")
-        if sock is not None:
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-        writer.transport.abort()
+    def _disconnected(self) -> None:
+        # A client that vanishes must not leave lamps on.
+        self.safe()
 
     async def _serve(self, req: Request, writer: asyncio.StreamWriter) -> bool:
         self.requests[req.command] += 1

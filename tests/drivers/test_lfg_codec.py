@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import binascii
+import itertools
 import struct
 import zlib
 
@@ -30,6 +31,7 @@ from drivers.lfg.codec import (
     encode_frame,
     encode_message,
 )
+from drivers.link import feed_all
 
 FUZZ = settings(
     derandomize=True,
@@ -65,11 +67,19 @@ def _mask_2x8() -> np.ndarray:
 
 def _one(data: bytes) -> Frame:
     d = FrameDecoder()
-    d.feed(data)
-    frame = d.next_frame()
-    assert frame is not None
-    assert d.next_frame() is None and d.buffered == 0
+    (frame,) = d.feed(data)
+    assert d.buffered == 0
     return frame
+
+
+def _decode_all(d: FrameDecoder, data: bytes) -> tuple[list[Frame], int]:
+    """Feed ``data`` through every ProtocolError: the frames, and how many errors."""
+    # Every error drops at least one byte, so this many items is the most there can be.
+    most = d.buffered + len(data) + 2
+    items = list(itertools.islice(feed_all(d, data), most + 1))
+    assert len(items) <= most, "decoder made no progress"
+    frames = [f for f in items if not isinstance(f, ProtocolError)]
+    return frames, len(items) - len(frames)
 
 
 @pytest.mark.parametrize(
@@ -158,10 +168,11 @@ def test_varint_known_bytes():
 
 def test_decoder_resynchronises_after_garbage():
     d = FrameDecoder()
-    d.feed(b"\x00garbage" + FILL_128)
-    with pytest.raises(ProtocolError, match="dropped 8 byte"):
-        d.next_frame()
-    assert decode_message(d.next_frame()) == Fill(128)
+    with pytest.raises(ProtocolError, match="dropped 8 byte") as info:
+        d.feed(HEARTBEAT_1 + b"\x00garbage" + FILL_128)
+    assert [decode_message(f) for f in info.value.frames] == [Heartbeat()]
+    (frame,) = d.feed(b"")
+    assert decode_message(frame) == Fill(128)
     assert d.discarded_bytes == 8
 
 
@@ -169,13 +180,9 @@ def test_decoder_byte_by_byte_and_lone_trailing_magic_byte():
     d = FrameDecoder()
     frames = []
     for b in FILL_128 + HEARTBEAT_1:
-        d.feed(bytes([b]))
-        f = d.next_frame()
-        if f is not None:
-            frames.append(decode_message(f))
+        frames += [decode_message(f) for f in d.feed(bytes([b]))]
     assert frames == [Fill(128), Heartbeat()]
-    d.feed(b"L")
-    assert d.next_frame() is None and d.buffered == 1
+    assert d.feed(b"L") == [] and d.buffered == 1
 
 
 def _flip(data: bytes, index: int) -> bytes:
@@ -197,10 +204,10 @@ def _flip(data: bytes, index: int) -> bytes:
 )
 def test_corrupted_frame_is_rejected_and_next_frame_survives(index, why):
     d = FrameDecoder()
-    d.feed(_flip(FILL_128, index) + HEARTBEAT_1)
     with pytest.raises(ProtocolError, match=why):
-        d.next_frame()
-    assert decode_message(d.next_frame()) == Heartbeat()
+        d.feed(_flip(FILL_128, index) + HEARTBEAT_1)
+    (frame,) = d.feed(b"")
+    assert decode_message(frame) == Heartbeat()
 
 
 def _raw_frame(version=1, msg_type=0x05, rid=1, length=1, payload=b"\x00") -> bytes:
@@ -219,9 +226,8 @@ def _raw_frame(version=1, msg_type=0x05, rid=1, length=1, payload=b"\x00") -> by
 )
 def test_header_checks_reject_at_once(wire, why):
     d = FrameDecoder()
-    d.feed(wire)
     with pytest.raises(ProtocolError, match=why):
-        d.next_frame()
+        d.feed(wire)
 
 
 @pytest.mark.parametrize(
@@ -303,21 +309,11 @@ def test_all_pixel_encodings_give_the_same_mask(shape, density, seed):
 def test_arbitrary_bytes_never_hang_and_raise_only_protocol_error(chunks):
     d = FrameDecoder()
     for chunk in chunks:
-        d.feed(chunk)
-        # Every raise drops at least one byte, so this loop ends.
-        for _ in range(d.buffered + 2):
-            try:
-                frame = d.next_frame()
-            except ProtocolError:
-                continue
-            if frame is None:
-                break
+        for frame in _decode_all(d, chunk)[0]:
             try:
                 decode_message(frame)
             except ProtocolError:
                 pass
-        else:
-            pytest.fail("decoder made no progress")
 
 
 @FUZZ
@@ -338,18 +334,8 @@ def test_valid_frames_survive_interleaved_garbage(garbage, values):
     stream = b""
     for i, v in enumerate(values):
         stream += (garbage[i] if i < len(garbage) else b"") + encode_message(Fill(v), i + 1)
-    d = FrameDecoder()
-    d.feed(stream)
-    got = []
-    for _ in range(2 * len(values) + 2):
-        try:
-            frame = d.next_frame()
-        except ProtocolError:
-            continue
-        if frame is None:
-            break
-        got.append(decode_message(frame).value)
-    assert got == values
+    frames, _ = _decode_all(FrameDecoder(), stream)
+    assert [decode_message(f).value for f in frames] == values
 
 
 def test_large_images_probe_before_compressing():

@@ -277,8 +277,7 @@ def _hostile_reply_round(reply: bytes, then_close: bool) -> None:
                     data = await reader.read(65536)
                     if not data:
                         return
-                    dec.feed(data)
-                    while (frame := dec.next_frame()) is not None:
+                    for frame in dec.feed(data):
                         if frame.type == codec.MsgType.INFO:
                             info = codec.InfoReply((4, 4), (1, 1), 4.0, 3.0, "hostile")
                             writer.write(codec.encode_message(info, frame.request_id))

@@ -65,17 +65,25 @@ def test_masks():
 
 
 def test_line_decoder_splits_resyncs_and_bounds():
-    d = codec.LineDecoder()
-    d.feed(b"1 OK*")
-    assert d.next_line() is None
-    d.feed(b"00\r\n2 OK*01\n")
-    assert d.next_line() == b"1 OK*00"
-    assert d.next_line() == b"2 OK*01"
-    d.feed(b"y" * (codec.MAX_LINE + 10))
-    with pytest.raises(ProtocolError, match="longer"):
-        d.next_line()
-    d.feed(b"yyyy\r\n3 OK*02\r\n")  # rest of the over-long line is skipped silently
-    assert d.next_line() == b"3 OK*02"
+    d = codec.LineDecoder(bytes)
+    assert d.feed(b"1 OK*") == []
+    assert d.feed(b"00\r\n2 OK*01\n") == [b"1 OK*00", b"2 OK*01"]
+    with pytest.raises(ProtocolError, match="longer") as info:
+        d.feed(b"4 OK*03\n" + b"y" * (codec.MAX_LINE + 10))
+    assert info.value.frames == [b"4 OK*03"]  # the good line before it is kept
+    # rest of the over-long line is skipped silently
+    assert d.feed(b"yyyy\r\n3 OK*02\r\n") == [b"3 OK*02"]
+
+
+def test_reply_decoder_reports_a_damaged_line_and_carries_on():
+    d = codec.LineDecoder(codec.decode_reply)
+    good = codec.encode_reply(Reply(5, True, ("1",)))
+    bad = bytearray(codec.encode_reply(Reply(6, True, ("2",))))
+    bad[0] ^= 0x01
+    with pytest.raises(ProtocolError, match="checksum") as info:
+        d.feed(good + bytes(bad) + codec.encode_reply(Reply(7, True)))
+    assert info.value.frames == [Reply(5, True, ("1",))]
+    assert d.feed(b"") == [Reply(7, True)]
 
 
 _tokens = st.text(alphabet=st.characters(min_codepoint=0x21, max_codepoint=0x7E,
@@ -97,15 +105,18 @@ def test_error_reply_round_trip_keeps_code(seq, code, text):
 @settings(max_examples=300)
 @given(data=st.binary(max_size=400))
 def test_fuzzed_bytes_only_ever_raise_protocol_error(data):
-    d = codec.LineDecoder()
-    d.feed(data)
+    d = codec.LineDecoder(bytes)
+    lines: list[bytes] = []
+    chunk = data
     for _ in range(500):
         try:
-            line = d.next_line()
-        except ProtocolError:
+            lines += d.feed(chunk)
+        except ProtocolError as exc:
+            lines += exc.frames
+            chunk = b""
             continue
-        if line is None:
-            break
+        break
+    for line in lines:
         for decode in (codec.decode_reply, codec.decode_request):
             try:
                 decode(line)

@@ -20,6 +20,7 @@ class Raw:
     def __init__(self, reader, writer):
         self.reader, self.writer = reader, writer
         self.decoder = FrameDecoder()
+        self.frames: list = []
 
     async def send(self, data: bytes) -> None:
         self.writer.write(data)
@@ -27,14 +28,13 @@ class Raw:
 
     async def reply(self, timeout_s: float = 2.0):
         async with asyncio.timeout(timeout_s):
-            while True:
-                frame = self.decoder.next_frame()
-                if frame is not None:
-                    return frame, codec.decode_message(frame)
+            while not self.frames:
                 data = await self.reader.read(65536)
                 if not data:
                     raise ConnectionError("closed")
-                self.decoder.feed(data)
+                self.frames += self.decoder.feed(data)
+            frame = self.frames.pop(0)
+            return frame, codec.decode_message(frame)
 
     async def close(self) -> None:
         self.writer.close()
@@ -119,10 +119,8 @@ async def test_corruption_is_seeded(sim):
                 outs.append(await r.reader.read(65536))
             await r.close()
     assert outs[0] == outs[1] and outs[0] != codec.encode_message(Ack(5, 1), 1)
-    d = FrameDecoder()
-    d.feed(outs[0])
     with pytest.raises(ProtocolError):
-        d.next_frame()
+        FrameDecoder().feed(outs[0])
 
 
 async def test_reset_and_close_end_connections(sim, raw):
