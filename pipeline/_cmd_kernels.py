@@ -184,6 +184,28 @@ def fastcmd_gradient(a, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True, parallel=True, fastmath=_FM)
+def lower_transform_rows(x, wp, y):  # pragma: no cover - compiled
+    # y[r] = x[r] @ W for a lower-triangular W (n, n): y[j] = sum_{i >= j} x[i] W[i, j].
+    # wp is W with its columns zero-padded to a multiple of 16, so the triangle's
+    # inner loop runs whole SIMD blocks. One row per iteration and a fixed
+    # summation order, so every y element is the same for any thread count (BLAS's
+    # sgemm splits rows by its thread count and changes the last bits of y). x may
+    # be integer counts: they are converted here, in y's dtype.
+    R, n = x.shape
+    P = wp.shape[1]
+    one = np.ones(1, y.dtype)[0]
+    for r in prange(R):
+        acc = np.zeros(P, y.dtype)
+        for i in range(n):
+            xi = x[r, i] * one
+            top = min(P, ((i + 16) // 16) * 16)
+            for j in range(top):
+                acc[j] += xi * wp[i, j]
+        for j in range(n):
+            y[r, j] = acc[j]
+
+
+@njit(cache=True, nogil=True, parallel=True, fastmath=_FM)
 def quadratic_gradient_rows(y, out, row0):  # pragma: no cover - compiled
     # y: (R + 2, N, n) transformed rows y = vec(a) @ W for map rows
     # row0 - 1 .. row0 + R; writes out[row0 + i, 1:N-1] for i in 0..R-1.

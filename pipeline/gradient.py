@@ -25,6 +25,7 @@ input (e.g. uint16 counts) in float32. The result is always float32.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -140,32 +141,43 @@ def _check_result(arr: np.ndarray, out: np.ndarray) -> None:
     )
 
 
+@lru_cache(maxsize=32)
+def _padded_factor(J: int, K: int, dtype: str) -> np.ndarray:
+    """CMD factor W (n, n) with its columns zero-padded to a multiple of 16 (the kernel's
+    SIMD blocks); read-only, cached per grid and dtype."""
+    w = cmd_factor(J, K, np.dtype(dtype))
+    n = w.shape[0]
+    wp = np.zeros((n, -(-n // 16) * 16), dtype=w.dtype)
+    wp[:, :n] = w
+    wp.setflags(write=False)
+    return wp
+
+
 def _cmd_quadratic(arr: np.ndarray, out: np.ndarray) -> None:
     M, N, J, K = arr.shape
     n = J * K
     work = np.float64 if arr.dtype == np.float64 else np.float32
-    w = cmd_factor(J, K, work)
+    wp = _padded_factor(J, K, np.dtype(work).str)
     convert = arr.dtype != work
-    # Buffers per row: y, plus the converted input for integer maps. Keep
-    # them (halo rows included) within half the input's size and _CHUNK_BYTES,
-    # so that with the (M, N) result the extra memory stays below the input's.
-    row_bytes = N * n * np.dtype(work).itemsize * (2 if convert else 1)
+    # Buffer per chunk: y (halo rows included), within half the input's size and
+    # _CHUNK_BYTES, so that with the (M, N) result the extra memory stays below
+    # the input's. Integer counts are converted inside the transform kernel.
+    row_bytes = N * n * np.dtype(work).itemsize
     budget = min(_CHUNK_BYTES, arr.nbytes // 2)
     rows = int(max(1, min(M - 2, budget // row_bytes - 2)))
     y = np.empty((rows + 2, N, n), dtype=work)
-    x_buf = np.empty((rows + 2, N, n), dtype=work) if convert else None
     flat = arr.reshape(M, N, n)
+    if convert and flat.dtype.kind == "f":
+        flat = flat.astype(work)  # e.g. float16: the kernel takes counts or work floats
     for r0 in range(1, M - 1, rows):
         r1 = min(M - 1, r0 + rows)  # output rows r0..r1-1 need input rows r0-1..r1
         span = r1 - r0 + 2
-        x = flat[r0 - 1 : r1 + 1]
-        if x_buf is not None:
-            np.copyto(x_buf[:span], x, casting="unsafe")
-            x = x_buf[:span]
+        x = np.ascontiguousarray(flat[r0 - 1 : r1 + 1]).reshape(span * N, n)
         yv = y[:span]
-        # Overflow and NaN are detected on the result (_check_result).
-        with np.errstate(over="ignore", invalid="ignore"):
-            np.matmul(x.reshape(span * N, n), w, out=yv.reshape(span * N, n))
+        # y = x @ W by our own kernel, not BLAS: sgemm's result depends on its thread
+        # count, and a verdict must not depend on the machine's cores. Overflow and
+        # NaN are detected on the result (_check_result).
+        _cmd_kernels.lower_transform_rows(x, wp, yv.reshape(span * N, n))
         _cmd_kernels.quadratic_gradient_rows(yv, out, r0)
 
 
