@@ -30,6 +30,8 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
+from station.store_sql import newest_first
+
 __all__ = [
     "DURABLE_SCHEMA",
     "OUTBOX_STATES",
@@ -139,22 +141,12 @@ def outbox_count(db: sqlite3.Connection, endpoint: str | None = None,
 
 def outbox_list(db: sqlite3.Connection, *, state: str | None, endpoint: str | None,
                 limit: int, before: int | None) -> list[dict[str, Any]]:
-    where: list[str] = []
-    args: list[Any] = []
-    for col, val in (("o.state", state), ("o.endpoint", endpoint)):
-        if val is not None:
-            where.append(f"{col}=?")
-            args.append(val)
-    if before is not None:
-        where.append("o.id<?")
-        args.append(before)
-    sql = ("SELECT o.id, o.endpoint, o.event_id, o.state, o.attempts, o.next_attempt_at,"
-           " o.last_error, o.created_at, o.finished_at, e.type, e.data"
-           " FROM webhook_outbox o JOIN events e ON e.id = o.event_id")
-    if where:
-        sql += " WHERE " + " AND ".join(where)
-    sql += " ORDER BY o.id DESC LIMIT ?"
-    args.append(limit)
+    sql, args = newest_first(
+        "SELECT o.id, o.endpoint, o.event_id, o.state, o.attempts, o.next_attempt_at,"
+        " o.last_error, o.created_at, o.finished_at, e.type, e.data"
+        " FROM webhook_outbox o JOIN events e ON e.id = o.event_id",
+        (("o.state", state), ("o.endpoint", endpoint)), key="o.id", before=before,
+        limit=limit)
     out = []
     for r in db.execute(sql, args).fetchall():
         data = json.loads(r[10])

@@ -1,12 +1,10 @@
 """The results store: SQLite in WAL mode plus artifact files, under ``var/``.
 
-Tables: ``results`` (one row per job: ResultState, verdict, content, timings),
-``defects`` (one row per defect, for queries), ``conditions`` (device faults,
-raised and cleared), ``audit`` (who changed what: old and new value),
-``recipe_versions`` (every recipe version ever used), ``tokens`` (SHA-256 of API
-tokens with roles, ids, expiry and revocation: :mod:`station.tokens`), and the durable
-events with the webhook outbox (``meta``, ``events``, ``webhook_outbox``:
-:mod:`station.durable`).
+:class:`Store` is the one door to the database: the tables and their migrations are in
+:mod:`station.store_schema`, the results' queries in :mod:`station.store_results`, the
+tokens' in :mod:`station.tokens`, the durable events' and the webhook outbox's in
+:mod:`station.durable`; conditions, audit and recipe versions (a statement each) and the
+retention of results, events and artifact folders are here.
 
 Durability: every write commits before it returns (``synchronous=FULL`` in WAL
 mode), and the API answers only after the write returned, so a result a client
@@ -23,7 +21,6 @@ writer keeps the daemon's latency predictable.
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import json
 import shutil
 import sqlite3
@@ -33,66 +30,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from station import durable, tokens
-from station.durable import DURABLE_SCHEMA
+from station import durable, store_results, tokens
+from station.store_results import RESULT_STATES
+from station.store_schema import connect
+from station.store_sql import immediate
 
 __all__ = ["RESULT_STATES", "Store"]
 
-RESULT_STATES = ("Processing", "Completed", "Aborted", "Failed")
 T = TypeVar("T")
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS results (
-    job_id TEXT PRIMARY KEY,
-    seq INTEGER NOT NULL,
-    part_id TEXT NOT NULL,
-    recipe_id TEXT NOT NULL,
-    recipe_version INTEGER NOT NULL,
-    meas_id TEXT,
-    result_state TEXT NOT NULL,
-    verdict TEXT,
-    reason TEXT,
-    content TEXT,
-    created_at REAL NOT NULL,
-    finished_at REAL,
-    idempotency_key TEXT UNIQUE,
-    request_hash TEXT,
-    submitted_by TEXT,
-    acknowledged_at REAL,
-    acknowledged_by TEXT
-);
-CREATE INDEX IF NOT EXISTS results_part ON results(part_id);
-CREATE INDEX IF NOT EXISTS results_seq ON results(seq);
-CREATE TABLE IF NOT EXISTS defects (
-    job_id TEXT NOT NULL REFERENCES results(job_id) ON DELETE CASCADE,
-    idx INTEGER NOT NULL,
-    x_mm REAL, y_mm REAL, area_mm2 REAL, grade_mm REAL, score REAL,
-    PRIMARY KEY (job_id, idx)
-);
-CREATE TABLE IF NOT EXISTS conditions (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    code TEXT NOT NULL, text TEXT NOT NULL, device TEXT,
-    raised_at REAL NOT NULL, cleared_at REAL, job_id TEXT
-);
-CREATE TABLE IF NOT EXISTS audit (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    ts REAL NOT NULL, who TEXT NOT NULL, action TEXT NOT NULL, target TEXT,
-    old TEXT, new TEXT
-);
-CREATE TABLE IF NOT EXISTS recipe_versions (
-    recipe_id TEXT NOT NULL, version INTEGER NOT NULL, body TEXT NOT NULL,
-    created_at REAL NOT NULL, created_by TEXT NOT NULL,
-    PRIMARY KEY (recipe_id, version)
-);
-CREATE TABLE IF NOT EXISTS tokens (
-    token_hash TEXT PRIMARY KEY, role TEXT NOT NULL, label TEXT,
-    created_at REAL NOT NULL, created_by TEXT
-);
-""" + DURABLE_SCHEMA
-
-
-def token_hash(token: str) -> str:
-    return hashlib.sha256(token.encode()).hexdigest()
 
 
 class Store:
@@ -116,41 +61,9 @@ class Store:
         self.var_dir.mkdir(parents=True, exist_ok=True)
         self.artifacts_dir.mkdir(exist_ok=True)
         self.taught_dir.mkdir(exist_ok=True)
-        db = sqlite3.connect(self.var_dir / "station.db", check_same_thread=False,
-                             isolation_level=None)
-        db.row_factory = sqlite3.Row
-        db.execute("PRAGMA journal_mode=WAL")
-        db.execute("PRAGMA synchronous=FULL")
-        db.execute("PRAGMA foreign_keys=ON")
-        db.executescript(_SCHEMA)
-        tokens.migrate(db)
-        self._db = db
-        # Jobs in flight at a crash (or an unclean stop) can never finish now: close them
-        # Aborted, each with its one ResultReady (and webhook deliveries), in one commit.
-        reason = "station restarted while the job was in flight"
-        db.execute("BEGIN IMMEDIATE")
-        try:
-            rows = db.execute("SELECT job_id, part_id FROM results"
-                              " WHERE result_state='Processing' ORDER BY seq").fetchall()
-            self.aborted_at_open = [r["job_id"] for r in rows]
-            self.aborted_events = []
-            if rows:
-                now = time.time()
-                first, _ = durable.reserve_event_ids(db, len(rows))
-                for i, r in enumerate(rows):
-                    data = {"job_id": r["job_id"], "part_id": r["part_id"],
-                            "result_state": "Aborted", "verdict": None, "reason": reason}
-                    db.execute(
-                        "UPDATE results SET result_state='Aborted', finished_at=?, reason=?"
-                        " WHERE job_id=?", (now, reason, r["job_id"]))
-                    durable.insert_event(db, first + i, "ResultReady", now, data,
-                                         self.result_endpoints, job_id=r["job_id"])
-                    self.aborted_events.append({"id": first + i, "type": "ResultReady",
-                                                "ts": now, "data": data})
-            db.execute("COMMIT")
-        except BaseException:
-            db.execute("ROLLBACK")
-            raise
+        self._db = connect(self.var_dir / "station.db")
+        self.aborted_at_open, self.aborted_events = self._run(
+            lambda db: store_results.abort_in_flight(db, self.result_endpoints))
         return self
 
     @property
@@ -175,18 +88,7 @@ class Store:
 
     # --- results --------------------------------------------------------------------------
     def insert_job(self, row: dict[str, Any]) -> None:
-        def fn(db: sqlite3.Connection) -> None:
-            seq = db.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM results").fetchone()[0]
-            db.execute(
-                "INSERT INTO results (job_id, seq, part_id, recipe_id, recipe_version, meas_id,"
-                " result_state, created_at, idempotency_key, request_hash, submitted_by)"
-                " VALUES (?, ?, ?, ?, ?, ?, 'Processing', ?, ?, ?, ?)",
-                (row["job_id"], seq, row["part_id"], row["recipe_id"], row["recipe_version"],
-                 row.get("meas_id"), row["created_at"], row.get("idempotency_key"),
-                 row.get("request_hash"), row.get("submitted_by")),
-            )
-
-        self._run(fn)
+        self._run(lambda db: store_results.insert_job(db, row))
 
     def finish_job(
         self, job_id: str, state: str, verdict: str | None, reason: str | None,
@@ -197,90 +99,32 @@ class Store:
         ``event`` (an :class:`station.events.Event`, its ``ResultReady``) is persisted and
         queued for ``endpoints`` in the same transaction as the final state.
         """
-        if state not in RESULT_STATES:
-            raise ValueError(f"result state {state!r} not in {RESULT_STATES}")
-
-        def fn(db: sqlite3.Connection) -> bool:
-            db.execute("BEGIN IMMEDIATE")
-            try:
-                cur = db.execute(
-                    "UPDATE results SET result_state=?, verdict=?, reason=?, content=?,"
-                    " finished_at=? WHERE job_id=? AND result_state='Processing'",
-                    (state, verdict, reason, json.dumps(content), time.time(), job_id),
-                )
-                if cur.rowcount == 0:
-                    db.execute("ROLLBACK")
-                    return False
-                if event is not None:
-                    durable.insert_event(db, event.id, event.type, event.ts, event.data,
-                                         endpoints, job_id=job_id)
-                db.executemany(
-                    "INSERT OR REPLACE INTO defects VALUES (?, ?, ?, ?, ?, ?, ?)",
-                    [
-                        (job_id, i, d["center_mm"][0], d["center_mm"][1], d["area_mm2"],
-                         d["grade_mm"], d["score"])
-                        for i, d in enumerate(content.get("defects", []))
-                    ],
-                )
-                db.execute("COMMIT")
-            except BaseException:
-                if db.in_transaction:
-                    db.execute("ROLLBACK")
-                raise
-            return True
-
-        return self._run(fn)
+        return self._run(lambda db: store_results.finish_job(
+            db, job_id, state, verdict, reason, content, event=event, endpoints=endpoints))
 
     def by_idempotency_key(self, key: str, *, window_s: float | None = None
                            ) -> dict[str, Any] | None:
         """The job a key was used for, within ``window_s`` of its creation (None: forever).
         A key found older than the window is forgotten here, so it can be used again."""
-        row = self._run(lambda db: db.execute(
-            "SELECT job_id, request_hash, created_at FROM results WHERE idempotency_key=?",
-            (key,)).fetchone())
-        if row is None:
-            return None
-        if window_s is not None and row["created_at"] < time.time() - window_s:
-            self._run(lambda db: db.execute(
-                "UPDATE results SET idempotency_key=NULL WHERE job_id=?", (row["job_id"],)))
-            return None
-        return {"job_id": row["job_id"], "request_hash": row["request_hash"]}
+        return self._run(lambda db: store_results.by_idempotency_key(db, key,
+                                                                     window_s=window_s))
 
     def get_result(self, job_id: str) -> dict[str, Any] | None:
-        row = self._run(lambda db: db.execute(
-            "SELECT * FROM results WHERE job_id=?", (job_id,)).fetchone())
-        return _public(row) if row else None
+        return self._run(lambda db: store_results.get(db, job_id))
 
     def list_results(
         self, *, part_id: str | None = None, recipe_id: str | None = None,
         verdict: str | None = None, limit: int = 50, before_seq: int | None = None,
     ) -> list[dict[str, Any]]:
-        where: list[str] = []
-        args: list[Any] = []
-        for col, val in (("part_id", part_id), ("recipe_id", recipe_id), ("verdict", verdict)):
-            if val is not None:
-                where.append(f"{col}=?")
-                args.append(val)
-        if before_seq is not None:
-            where.append("seq<?")
-            args.append(before_seq)
-        sql = "SELECT * FROM results"
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY seq DESC LIMIT ?"
-        args.append(limit)
-        rows = self._run(lambda db: db.execute(sql, args).fetchall())
-        return [_public(r) for r in rows]
+        return self._run(lambda db: store_results.listing(
+            db, part_id=part_id, recipe_id=recipe_id, verdict=verdict, limit=limit,
+            before_seq=before_seq))
 
     def acknowledge(self, job_id: str, who: str) -> None:
-        self._run(lambda db: db.execute(
-            "UPDATE results SET acknowledged_at=?, acknowledged_by=? WHERE job_id=?",
-            (time.time(), who, job_id)))
+        self._run(lambda db: store_results.acknowledge(db, job_id, who))
 
     def counts(self) -> dict[tuple[str, str | None], int]:
-        rows = self._run(lambda db: db.execute(
-            "SELECT result_state, verdict, COUNT(*) AS n FROM results GROUP BY 1, 2").fetchall())
-        return {(r["result_state"], r["verdict"]): r["n"] for r in rows}
+        return self._run(store_results.counts)
 
     # --- conditions, audit, recipes, tokens ---------------------------------------------
     def raise_condition(self, code: str, text: str, device: str | None,
@@ -371,14 +215,9 @@ class Store:
 
     def persist_event(self, event: Any, endpoints: tuple[str, ...]) -> None:
         def fn(db: sqlite3.Connection) -> None:
-            db.execute("BEGIN IMMEDIATE")
-            try:
+            with immediate(db):
                 durable.insert_event(db, event.id, event.type, event.ts, event.data, endpoints,
                                      job_id=event.data.get("job_id"))
-                db.execute("COMMIT")
-            except BaseException:
-                db.execute("ROLLBACK")
-                raise
 
         self._run(fn)
 
@@ -427,9 +266,7 @@ class Store:
                 shutil.rmtree(d, ignore_errors=True)
                 removed += 1
         cutoff_res = now - keep_results_days * 86400
-        self._run(lambda db: db.execute(
-            "DELETE FROM results WHERE finished_at IS NOT NULL AND finished_at < ?",
-            (cutoff_res,)))
+        self._run(lambda db: store_results.delete_finished_before(db, cutoff_res))
         self._run(lambda db: durable.prune(db, before_ts=now - keep_events_days * 86400))
         if idempotency_window_s is not None:
             self.forget_idempotency_keys(now - idempotency_window_s)
@@ -438,29 +275,4 @@ class Store:
     def forget_idempotency_keys(self, before_ts: float) -> None:
         """Idempotency keys of jobs created before ``before_ts`` are forgotten (the key may
         then be used again, for a new job)."""
-        self._run(lambda db: db.execute(
-            "UPDATE results SET idempotency_key=NULL WHERE idempotency_key IS NOT NULL"
-            " AND created_at < ?", (before_ts,)))
-
-
-def _public(row: sqlite3.Row) -> dict[str, Any]:
-    d = dict(row)
-    content = json.loads(d.pop("content")) if d.get("content") else None
-    if content is None and d["result_state"] != "Processing":
-        # Aborted at a restart: no content was ever written, the reason is in the row.
-        content = {"verdict": d["verdict"], "reason": d["reason"], "defects": []}
-    d.pop("request_hash", None)
-    return {
-        "job_id": d["job_id"],
-        "seq": d["seq"],
-        "part_id": d["part_id"],
-        "meas_id": d["meas_id"],
-        "recipe_id": d["recipe_id"],
-        "recipe_version": d["recipe_version"],
-        "result_state": d["result_state"],
-        "created_at": d["created_at"],
-        "finished_at": d["finished_at"],
-        "acknowledged_at": d["acknowledged_at"],
-        "acknowledged_by": d["acknowledged_by"],
-        "content": content,
-    }
+        self._run(lambda db: store_results.forget_idempotency_keys(db, before_ts))
