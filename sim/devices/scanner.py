@@ -15,6 +15,10 @@ Design choices:
   read noise, a slow laser-power drift and ADC quantisation from a generator
   seeded by ``(seed, scan_index)``. ``expected_counts`` recomputes exactly what
   scan ``scan_index`` sent, so tests can compare a driver's map bit for bit.
+  Because scan ``i``'s noise depends only on ``(seed, i)``, the render and the
+  settings, each START also starts drawing scan ``i + 1``'s noise in a thread
+  (``draw_ahead``): a repeat scan of the same part then starts at once instead of
+  after seconds of noise drawing, which is simulator cost, not device time.
 * A scan is a generator of wire actions (bytes, stalls, disconnects) that the
   link pulls from, so a 25 MB map is never held as bytes, STOP takes effect
   between lines, and faults are inserted where a real link would make them.
@@ -188,7 +192,7 @@ def acquire_counts(
     -------
     ndarray of shape (M, N, J, K), uint16
     """
-    a = np.asarray(deflection_map, dtype=np.float64)
+    a = np.asarray(deflection_map)
     if a.ndim != 4:
         raise ValueError(f"deflection_map must have shape (M, N, J, K), got {a.shape}")
     if not 1 <= bit_depth <= 16:
@@ -197,15 +201,22 @@ def acquire_counts(
     full_scale = (1 << bit_depth) - 1
     phase = rng.uniform(0.0, 2.0 * np.pi)
     gain = 1.0 + laser_drift * np.sin(2.0 * np.pi * np.arange(m_lines) / max(m_lines, 1) + phase)
-    electrons_mean = (
-        np.clip(a, 0.0, None)
-        * gain[:, None, None, None]
-        * (full_well_e * exposure_us / reference_exposure_us)
-    )
-    electrons = rng.poisson(electrons_mean)
-    counts = electrons * (full_scale / full_well_e)
-    counts += rng.normal(0.0, read_noise_counts, size=counts.shape)
-    return np.clip(np.rint(counts), 0, full_scale).astype(np.uint16)
+    # One float64 work buffer, updated in place (a headlamp-size map is 12.6 M values:
+    # every temporary is 100 MB of fresh pages). The operations, their order and the
+    # generator's draws are those of the plain expression
+    #   clip(rint(poisson(clip(a, 0) * gain * s) * fs / well + normal(0, σ)), 0, fs)
+    # so the counts are bit for bit the same (tests/sim/test_scanner_sim.py keeps it).
+    work = np.maximum(a, 0.0, dtype=np.float64)
+    work *= gain[:, None, None, None]
+    work *= full_well_e * exposure_us / reference_exposure_us
+    electrons = rng.poisson(work)
+    np.multiply(electrons, full_scale / full_well_e, out=work)
+    del electrons
+    work += rng.normal(0.0, read_noise_counts, size=work.shape)
+    np.rint(work, out=work)
+    np.maximum(work, 0, out=work)
+    np.minimum(work, full_scale, out=work)
+    return work.astype(np.uint16)
 
 
 @dataclass(slots=True)
@@ -221,6 +232,45 @@ class ScanRecord:
     #: ``time.perf_counter()`` when the first LINE frame was handed to the link
     #: (benchmarks time the link and the driver from here).
     stream_started: float | None = None
+
+
+class _DrawAhead:
+    """The noise of scan ``index``, drawn by :func:`acquire_counts` in a daemon thread.
+
+    The simulator's START cost is its noise (seconds for 12.6 M counts on a busy
+    machine), which a real scanner does not have: drawing it ahead, while the host
+    reads and processes the scan before, keeps it off the next trigger → stored path.
+    numpy's generator and ufunc loops release the GIL, so the thread does not stall an
+    event loop in the same process.
+    """
+
+    def __init__(self, index: int, seed: int, deflection_map: np.ndarray,
+                 noise: dict[str, Any]) -> None:
+        self.index = index
+        self.deflection_map = deflection_map
+        self.noise = dict(noise)
+        self._counts: np.ndarray | None = None
+        self._seed = seed
+        self.thread = threading.Thread(target=self._draw, name=f"scanner-sim draw {index}",
+                                       daemon=True)
+        self.thread.start()
+
+    def _draw(self) -> None:
+        try:
+            self._counts = acquire_counts(self.deflection_map,
+                                          np.random.default_rng([self._seed, self.index]),
+                                          **self.noise)
+        except Exception:  # noqa: BLE001 - the START that wanted it draws its own and raises
+            self._counts = None
+
+    def fits(self, index: int, deflection_map: np.ndarray, noise: dict[str, Any]) -> bool:
+        """Drawn for this scan: its index, the very same map object and the same settings."""
+        return (index == self.index and deflection_map is self.deflection_map
+                and noise == self.noise)
+
+    def result(self) -> np.ndarray | None:
+        self.thread.join()
+        return self._counts
 
 
 # ------------------------------------------------------------------ wire actions
@@ -446,6 +496,12 @@ class ScannerSimulator:
         How many recent :class:`ScanRecord` (each with its counts) ``scans`` keeps; older
         ones are dropped so a long-running simulator does not grow by one acquisition per
         job. ``scan_count`` counts all scans.
+    draw_ahead : bool
+        After each START, draw the *next* scan's noise in a background thread (for the
+        same render and settings), so the next START does not wait for it. The counts
+        are the same either way (the noise of scan ``i`` depends only on ``(seed, i)``);
+        a draw that does not fit the next START (another part, other settings) is
+        discarded and that scan draws its own.
     """
 
     def __init__(
@@ -463,6 +519,7 @@ class ScannerSimulator:
         protocol: int = codec.VERSION,
         psd_source: PsdSource | None = None,
         keep_scans: int = 4,
+        draw_ahead: bool = True,
     ) -> None:
         if not 1 <= bit_depth <= 16:
             raise ValueError(f"bit_depth must be in 1..16, got {bit_depth}")
@@ -501,6 +558,11 @@ class ScannerSimulator:
         self._servers: list[asyncio.AbstractServer] = []
         self._fds: list[int] = []
         self._usb: Any = None
+        self.draw_ahead = draw_ahead
+        self._ahead: _DrawAhead | None = None
+        #: Scans whose counts came from a draw made ahead / drawn at their own START.
+        self.draws_ahead_used = 0
+        self.draws_at_start = 0
 
     def set_optics(self, *, angular: tuple[int, int], max_angle_deg: float) -> None:
         """Change the detector bins and range (what INFO reports from the next connect)."""
@@ -566,13 +628,17 @@ class ScannerSimulator:
             for callback in self._scan_start_callbacks:
                 callback(render, config)
             if config.counts:
-                counts = acquire_counts(
-                    render.deflection_map,
-                    np.random.default_rng([self.seed, index]),
-                    bit_depth=self.bit_depth,
-                    exposure_us=config.exposure_us,
-                    **self.noise,
-                )
+                noise = {"bit_depth": self.bit_depth, "exposure_us": config.exposure_us,
+                         **self.noise}
+                counts = self._take_ahead(index, render.deflection_map, noise)
+                if counts is None:
+                    counts = acquire_counts(render.deflection_map,
+                                            np.random.default_rng([self.seed, index]), **noise)
+                    self.draws_at_start += 1
+                else:
+                    self.draws_ahead_used += 1
+                if self.draw_ahead:
+                    self._ahead = _DrawAhead(index + 1, self.seed, render.deflection_map, noise)
             else:  # the detector array is not read out: no counts, no noise to draw
                 counts = np.empty((config.lines, config.points, 0), np.uint16)
             psd = None
@@ -586,6 +652,14 @@ class ScannerSimulator:
             self.scans.append(record)
         self._laser(True, f"START via {link}")
         return record
+
+    def _take_ahead(self, index: int, deflection_map: np.ndarray,
+                    noise: dict[str, Any]) -> np.ndarray | None:
+        """The counts drawn ahead for scan ``index``, if they fit (waits for the draw)."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None or not ahead.fits(index, deflection_map, noise):
+            return None  # a draw that does not fit finishes in its thread, unused
+        return ahead.result()
 
     def _laser(self, on: bool, reason: str) -> None:
         with self._lock:
@@ -755,6 +829,9 @@ class ScannerSimulator:
         self._fds.clear()
         if self._usb is not None:
             self._usb.unplug()
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None:
+            await asyncio.to_thread(ahead.thread.join, 30.0)
         self._laser(False, "simulator closed")
 
     async def __aenter__(self) -> ScannerSimulator:

@@ -52,6 +52,57 @@ def test_laser_drift_modulates_lines_and_adc_clips():
     assert dark.min() == 0 and dark.mean() < 3.0
 
 
+def _plain_counts(a, rng, *, bit_depth=12, exposure_us=10.0, reference_exposure_us=10.0,
+                 full_well_e=20_000.0, read_noise_counts=1.5, laser_drift=0.01):
+    """The noise model as one plain expression (the implementation works in place)."""
+    a = np.asarray(a, dtype=np.float64)
+    full_scale = (1 << bit_depth) - 1
+    phase = rng.uniform(0.0, 2.0 * np.pi)
+    gain = 1.0 + laser_drift * np.sin(2.0 * np.pi * np.arange(a.shape[0]) / a.shape[0] + phase)
+    mean = np.clip(a, 0.0, None) * gain[:, None, None, None] * (
+        full_well_e * exposure_us / reference_exposure_us)
+    counts = rng.poisson(mean) * (full_scale / full_well_e)
+    counts += rng.normal(0.0, read_noise_counts, size=counts.shape)
+    return np.clip(np.rint(counts), 0, full_scale).astype(np.uint16)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("kw", [{}, {"bit_depth": 8, "exposure_us": 30.0},
+                                {"read_noise_counts": 0.0, "laser_drift": 0.05}])
+def test_acquire_counts_is_bit_for_bit_the_plain_noise_model(dtype, kw):
+    a = np.random.default_rng(5).random((6, 9, 3, 3)).astype(dtype)
+    a[0, 0, 0, 0], a[1, 1] = -0.1, 1.5  # below zero (clipped) and saturating
+    kept = a.copy()
+    got = acquire_counts(a, np.random.default_rng([3, 1]), **kw)
+    np.testing.assert_array_equal(got, _plain_counts(a, np.random.default_rng([3, 1]), **kw))
+    np.testing.assert_array_equal(a, kept)  # the input map is not written to
+
+
+async def test_draw_ahead_gives_the_same_counts_and_follows_changes():
+    """Scan i+1's noise is drawn during scan i; what a scan sends does not change, and a
+    draw made for other settings (here the exposure) is not used."""
+    shape = (6, 8, 3, 3)
+    m = np.random.default_rng(2).random(shape).astype(np.float32)
+    s = ScannerSimulator(lambda lines, points: SimpleNamespace(deflection_map=m), seed=9)
+    plain = ScannerSimulator(lambda lines, points: SimpleNamespace(deflection_map=m), seed=9,
+                             draw_ahead=False)
+    dev = ScannerDevice.from_url(await s.serve_tcp())
+    try:
+        await dev.connect(2.0)
+        await dev.configure(ScanConfig(6, 8))
+        got = [await dev.scan(timeout_s=10.0) for _ in range(3)]
+        await dev.configure(ScanConfig(6, 8, exposure_us=20.0))
+        got.append(await dev.scan(timeout_s=10.0))
+    finally:
+        await dev.close()
+        await s.close()
+    assert (s.draws_at_start, s.draws_ahead_used) == (2, 2)  # first scan, new exposure
+    for i, counts in enumerate(got):
+        exposure = 20.0 if i == 3 else 10.0
+        np.testing.assert_array_equal(
+            counts, plain.expected_counts(6, 8, scan_index=i, exposure_us=exposure))
+
+
 def test_acquire_counts_validates():
     with pytest.raises(ValueError, match=r"shape \(M, N, J, K\)"):
         acquire_counts(np.zeros((3, 3)), np.random.default_rng(0))
