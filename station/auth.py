@@ -139,19 +139,10 @@ class Authenticator:
         Raises :class:`AuthError` (401), or :class:`TooManyFailuresError` (429) while
         ``client`` is over the failed-authentication limit.
         """
-        if not self.enabled:
-            return "admin", None
-        if not authorization or not authorization.lower().startswith("bearer "):
-            raise AuthError("missing bearer token", device="auth",
-                            hint="send 'Authorization: Bearer <token>'")
-        self.limiter.check(client)
-        token = authorization[7:].strip()
-        digest = _digest(token)
-        if hmac.compare_digest(digest, self._admin):
-            return "admin", None
-        for known, role in self._static:
-            if hmac.compare_digest(digest, known):
-                return role, None
+        local = self.identify_local(authorization, client)
+        if local is not None:
+            return local
+        token = (authorization or "")[7:].strip()
         found = self._store.token_lookup(token) if token else None
         if found is None:
             self.limiter.failed(client)
@@ -159,6 +150,28 @@ class Authenticator:
                             hint="ask an admin for a token (POST /api/v1/tokens)")
         token_id, role = found
         return role, token_id
+
+    def identify_local(self, authorization: str | None, client: str = "unknown"
+                       ) -> tuple[str, str | None] | None:
+        """:meth:`identify` for the tokens known without the store (auth disabled, the
+        admin token, static tokens); ``None`` when only the store can tell (an API token).
+
+        Never touches the database, so an async route can call it on the event loop and
+        leave only store lookups to a thread. Raises as :meth:`identify` does.
+        """
+        if not self.enabled:
+            return "admin", None
+        if not authorization or not authorization.lower().startswith("bearer "):
+            raise AuthError("missing bearer token", device="auth",
+                            hint="send 'Authorization: Bearer <token>'")
+        self.limiter.check(client)
+        digest = _digest(authorization[7:].strip())
+        if hmac.compare_digest(digest, self._admin):
+            return "admin", None
+        for known, role in self._static:
+            if hmac.compare_digest(digest, known):
+                return role, None
+        return None
 
     def role_of(self, authorization: str | None, client: str = "unknown") -> str:
         """The role of an ``Authorization: Bearer <token>`` header; raises :class:`AuthError`."""
@@ -169,7 +182,12 @@ class Authenticator:
 
     def require_caller(self, authorization: str | None, needed: str, client: str = "unknown"
                        ) -> tuple[str, str | None]:
-        role, token_id = self.identify(authorization, client)
+        return self.check_role(self.identify(authorization, client), needed)
+
+    @staticmethod
+    def check_role(identity: tuple[str, str | None], needed: str) -> tuple[str, str | None]:
+        """``identity`` (role, token id) if its role may do what ``needed`` allows."""
+        role, token_id = identity
         if not role_at_least(role, needed):
             raise ForbiddenError(f"role {role!r} may not do this; it needs {needed!r}",
                                  device="auth")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 from dataclasses import dataclass
 from typing import Annotated
@@ -14,7 +15,8 @@ from station.runtime import Station
 __all__ = ["Admin", "Caller", "Line", "Operator", "StationDep"]
 
 
-def get_station(request: Request) -> Station:
+async def get_station(request: Request) -> Station:
+    # async: a plain ``def`` dependency costs every request a hop through the thread pool
     return request.app.state.station
 
 
@@ -36,12 +38,20 @@ _bearer = HTTPBearer(auto_error=False, scheme_name="bearer",
 
 
 def _require(needed: str):
-    def dep(request: Request, station: StationDep,
-            _credentials: Annotated[HTTPAuthorizationCredentials | None,
-                                    Security(_bearer)] = None) -> Caller:
+    async def dep(request: Request, station: StationDep,
+                  _credentials: Annotated[HTTPAuthorizationCredentials | None,
+                                          Security(_bearer)] = None) -> Caller:
+        # On the event loop for the tokens known without the store (admin, static): no
+        # thread-pool hop per request, which under load cost polled routes such as
+        # ``GET /system`` most of their latency; an API token's store lookup (SQLite)
+        # still runs in a thread.
         authorization = request.headers.get("authorization")
         client = request.client.host if request.client else "unknown"
-        role, token_id = station.authenticator.require_caller(authorization, needed, client)
+        auth = station.authenticator
+        identity = auth.identify_local(authorization, client)
+        if identity is None:
+            identity = await asyncio.to_thread(auth.identify, authorization, client)
+        role, token_id = auth.check_role(identity, needed)
         tag = token_id or hashlib.sha256((authorization or "").encode()).hexdigest()[:8]
         return Caller(role, f"{role}:{tag}")
 
