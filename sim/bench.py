@@ -100,6 +100,7 @@ class SimBench:
         self._prepared: tuple[Any, Any] | None = None  # (key, render)
         self._render_lock = asyncio.Lock()
         self.parts_placed = 0
+        self._described: tuple[Scene, str] | None = None  # (scene, its hash)
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -302,9 +303,12 @@ class SimBench:
 
     def describe(self) -> dict[str, Any]:
         s = self.current_scene
+        if s is not None and (self._described is None or self._described[0] is not s):
+            # Scenes are frozen: hash each once (``GET /system`` is polled while jobs run).
+            self._described = (s, s.hash())
         return {
             "name": s.name if s else None,
-            "hash": s.hash() if s else None,
+            "hash": self._described[1] if s is not None and self._described else None,
             "defects": [
                 {"name": n, "kind": d.kind, "center_mm": list(d.center_mm)[:2]}
                 if hasattr(d, "center_mm") else {"name": n, "kind": d.kind}
