@@ -260,7 +260,7 @@ class _DrawAhead:
             self._counts = acquire_counts(self.deflection_map,
                                           np.random.default_rng([self._seed, self.index]),
                                           **self.noise)
-        except Exception:  # noqa: BLE001 - the START that wanted it draws its own and raises
+        except Exception:  # the START that wanted it draws its own, and raises there
             self._counts = None
 
     def fits(self, index: int, deflection_map: np.ndarray, noise: dict[str, Any]) -> bool:
