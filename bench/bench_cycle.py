@@ -25,6 +25,9 @@ Rows:
 
 Medians of the timed jobs after one warm-up job per row (render cache, first-use
 costs). Quick mode: 2 timed jobs per row and a 3-part batch; ``--full``: 5 and 6.
+The first table gathers the issue's rows, process mode beside in-process, each with
+the 1-minute load average when it was measured (the machine is shared: a wall time
+is only as good as its load).
 """
 
 from __future__ import annotations
@@ -116,14 +119,16 @@ def _cpu_s(pid: int | None) -> float:
 _CHILD: list[int | None] = [None]  # pid of the simulator process, when there is one
 
 
-async def _one(c: httpx.AsyncClient, rid: str, part: str) -> tuple[float, dict, float, float]:
-    """Trigger → stored wall time, stage timings, daemon and simulator-process CPU s."""
+async def _one(c: httpx.AsyncClient, rid: str, part: str
+               ) -> tuple[float, dict, float, float, float]:
+    """Trigger → stored wall time, stage timings, daemon and simulator-process CPU s, and
+    the 1-minute load average when the part was stored."""
     cpu0, child0 = time.process_time(), _cpu_s(_CHILD[0])
     t0 = time.perf_counter()
     body = await _stored(c, await _trigger(c, rid, part))
     wall = time.perf_counter() - t0
     return (wall, body["content"]["timings_s"], time.process_time() - cpu0,
-            _cpu_s(_CHILD[0]) - child0)
+            _cpu_s(_CHILD[0]) - child0, os.getloadavg()[0])
 
 
 async def _batch(c: httpx.AsyncClient, rid: str, n: int) -> float:
@@ -186,11 +191,12 @@ async def _run(quick: bool, process: bool) -> dict:
     res: dict = {"rows": {}, "load": os.getloadavg()}
     async with app.router.lifespan_context(app):
         station = app.state.station
-        _CHILD[0] = getattr(station.bench, "child_pid", None)
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
                                      base_url="http://station", timeout=900,
                                      headers={"Authorization": f"Bearer {TOKEN}"}) as c:
             await wait_ready(c)
+            # The simulator process starts with the devices, once the daemon is up.
+            _CHILD[0] = getattr(station.bench, "child_pid", None)
             for rid in ("hl-psd-stream", "hl-psd-modbus", "hl-cmd"):
                 r = await c.post(f"/api/v1/recipes/{rid}/prepare",
                                  params={"wait": "true", "timeout_s": 3600})
@@ -212,7 +218,7 @@ async def _run(quick: bool, process: bool) -> dict:
                 poller.latencies.clear()
                 res["rows"]["CMD"] = [await _one(c, "hl-cmd", f"cmd-{i}")
                                       for i in range(timed)]
-                res["cmd_batch"] = (batch, await _batch(c, "hl-cmd", batch))
+                res["cmd_batch"] = (batch, await _batch(c, "hl-cmd", batch), os.getloadavg()[0])
                 res["system_latencies"] = list(poller.latencies)
     if process:
         res["modbus_lines"] = 100 if quick else 1000
@@ -225,10 +231,47 @@ def run(quick: bool) -> str:
     new = asyncio.run(_run(quick, process=True))
     old = asyncio.run(_run(quick, process=False))
     return "\n".join([
+        "### issue 17 rows (headlamp 1000 × 1397, quick mode)", "", _summary(new, old), "",
         "### simulators in their own process (`simulator.process: true`)", "",
         _table(new), "",
         "### simulators in the daemon's process (as before), CMD and latency only", "",
         _table(old)])
+
+
+def _p99(res: dict, key: str) -> str:
+    lat = np.asarray(res.get(key) or [np.nan]) * 1000
+    return f"{np.percentile(lat, 99):.1f}"
+
+
+def _summary(new: dict, old: dict) -> str:
+    """The rows the issue asks for, process mode beside in-process, with the load."""
+
+    def med(res: dict, label: str) -> tuple[float, float]:
+        runs = res["rows"][label]
+        return (statistics.median(r[0] for r in runs), statistics.median(r[4] for r in runs))
+
+    def rates(res: dict) -> tuple[float, float, float]:
+        n, wall, load = res["cmd_batch"]
+        return 3600.0 / med(res, "CMD")[0], n * 3600.0 / wall, load
+
+    out = ["| row | simulators in their own process | in the daemon's process | target "
+           "| thesis |", "|---|---:|---:|---|---|"]
+    psd, psd_load = med(new, "PSD, LINE stream")
+    out.append(f"| PSD trigger → stored (LINE stream) | {psd:.3f} s (load {psd_load:.1f}) | — "
+               f"| ≤ 0.5 s | {THESIS_PSD} |")
+    (cn, ln), (co, lo) = med(new, "CMD"), med(old, "CMD")
+    out.append(f"| CMD trigger → stored | {cn:.3f} s (load {ln:.1f}) | {co:.3f} s (load "
+               f"{lo:.1f}) | process ≤ in-process | 2.6 s CMD processing alone (6.1.3.2) |")
+    (sn, on, bn), (so, oo, bo) = rates(new), rates(old)
+    out.append(f"| CMD serial parts/h | {sn:.0f} | {so:.0f} | — | — |")
+    out.append(f"| CMD overlapped parts/h | {on:.0f} (load {bn:.1f}) | {oo:.0f} (load {bo:.1f}) "
+               "| — | — |")
+    out.append(f"| overlapped / serial | {on / sn:.2f}× | {oo / so:.2f}× | ≥ 1.3× | — |")
+    out.append(f"| `GET /api/v1/system` p99 during CMD jobs | {_p99(new, 'system_latencies')} ms "
+               f"| {_p99(old, 'system_latencies')} ms | ≤ 50 ms | — |")
+    out.append(f"| `GET /api/v1/system` p99 during PSD jobs | {_p99(new, 'psd_latencies')} ms "
+               "| — | ≤ 50 ms | — |")
+    return "\n".join(out)
 
 
 def _table(res: dict) -> str:
@@ -236,9 +279,9 @@ def _table(res: dict) -> str:
     out = [f"load average before {res['load'][0]:.1f} / after {res['load_after'][0]:.1f} "
            f"(1 min) on {os.cpu_count()} cores", "",
            "| row | trigger → stored s (median) | acquisition s | transfer s | processing s | "
-           "persistence s | daemon CPU s / part | simulator-process CPU s / part | target | "
-           "thesis |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+           "persistence s | daemon CPU s / part | simulator-process CPU s / part | load | "
+           "target | thesis |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     targets = {"PSD, LINE stream": "≤ 0.5 s", "PSD, Modbus float32": "≤ 3 s",
                "PSD, Modbus 16-bit": "≤ 3 s", "CMD": "—"}
     thesis = {"CMD": "2.6 s CMD processing (6.1.3.2)"}
@@ -250,10 +293,12 @@ def _table(res: dict) -> str:
               for k in ("acquisition", "transfer", "processing", "persistence")}
         cpu = statistics.median(r[2] for r in runs)
         child = statistics.median(r[3] for r in runs)
+        load = statistics.median(r[4] for r in runs)
         out.append(f"| {label} | {wall:.3f} | {st['acquisition']:.3f} | {st['transfer']:.3f} | "
                    f"{st['processing']:.3f} | {st['persistence']:.3f} | {cpu:.2f} | "
-                   f"{child:.2f} | {targets[label]} | {thesis.get(label, THESIS_PSD)} |")
-    n, wall = res["cmd_batch"]
+                   f"{child:.2f} | {load:.1f} | {targets[label]} | "
+                   f"{thesis.get(label, THESIS_PSD)} |")
+    n, wall, _load = res["cmd_batch"]
     serial = 3600.0 / medians["CMD"]
     overlapped = n * 3600.0 / wall
     out += ["", "| throughput / latency | value | target |", "|---|---:|---|",
