@@ -35,6 +35,7 @@ answers (``None``: nobody's), ``notice`` sees every frame first and may take it
 from __future__ import annotations
 
 import asyncio
+import copy
 import logging
 from collections.abc import Callable, Hashable, Iterator
 from typing import Generic, Protocol, TypeVar
@@ -135,8 +136,8 @@ _NO_TRACE = LinkTrace()
 
 
 def _copy(exc: StationError) -> StationError:
-    """A fresh exception of the same kind (each waiter gets its own traceback)."""
-    return type(exc)(exc.message, device=exc.device, hint=exc.hint)
+    """A fresh exception of the same kind and fields (each waiter gets its own traceback)."""
+    return copy.copy(exc)
 
 
 class RequestLink(Generic[F]):
@@ -150,6 +151,10 @@ class RequestLink(Generic[F]):
         ``key(frame)``: the key of the request the frame answers, or ``None``.
     notice : callable, optional
         ``notice(frame) -> bool`` sees every frame first; True means it took it.
+    on_failure : callable, optional
+        ``on_failure(exc)`` whenever the requests in flight fail (a corrupt stream, a
+        lost link, :meth:`fail_pending`): for a device that also waits on frames
+        its ``notice`` takes (a scan's line stream).
     trace : LinkTrace, optional
         Hooks (none by default).
     """
@@ -160,11 +165,13 @@ class RequestLink(Generic[F]):
         *,
         key: Callable[[F], Hashable | None],
         notice: Callable[[F], bool] | None = None,
+        on_failure: Callable[[StationError], None] | None = None,
         trace: LinkTrace | None = None,
     ) -> None:
         self.name = name
         self._key = key
         self._notice = notice
+        self._on_failure = on_failure
         self.trace = trace or _NO_TRACE
         self._pipe: Pipe | None = None
         self._reader: asyncio.Task[None] | None = None
@@ -228,6 +235,8 @@ class RequestLink(Generic[F]):
         """Fail every request in flight with (a copy of) ``exc``."""
         if self._pending:
             self.trace.failed(self.name, exc)
+        if self._on_failure is not None:
+            self._on_failure(exc)
         for fut in list(self._pending.values()):
             if not fut.done():
                 fut.set_exception(_copy(exc))
@@ -235,15 +244,23 @@ class RequestLink(Generic[F]):
 
     # -- requests ------------------------------------------------------------
 
+    async def send(self, data: bytes) -> None:
+        """Send ``data`` and wait for nothing (a reply is dropped as unmatched)."""
+        self.check()
+        assert self._pipe is not None
+        await self._pipe.write(data)
+        self.trace.sent(self.name, None, data)
+
     async def request(
-        self, data: bytes, key: Hashable, *, what: str, timeout_s: float, hint: str
+        self, data: bytes, key: Hashable, *, what: str, timeout_s: float, hint: str,
+        late: str | None = None,
     ) -> F:
         """Send ``data`` and return the frame of ``key`` that answers it.
 
         Raises
         ------
         DeviceTimeoutError
-            ``"no reply to {what} within {timeout_s} s"`` with ``hint``.
+            ``late`` (default ``"no reply to {what} within {timeout_s} s"``) with ``hint``.
         ConnectionLostError, NotConnectedError, ProtocolError
             The link failed, was never opened, or the stream was corrupted meanwhile.
         """
@@ -260,7 +277,7 @@ class RequestLink(Generic[F]):
         except TimeoutError as exc:
             self.trace.timeout(self.name, key, what)
             raise DeviceTimeoutError(
-                f"no reply to {what} within {timeout_s} s", device=self.name, hint=hint
+                late or f"no reply to {what} within {timeout_s} s", device=self.name, hint=hint
             ) from exc
         finally:
             if self._pending.get(key) is fut:

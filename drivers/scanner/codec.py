@@ -588,7 +588,7 @@ class FrameDecoder:
                 out.append(Frame(seq, message, version))
                 self.frames_decoded += 1
         except ProtocolError as exc:
-            exc.frames = out  # type: ignore[attr-defined]
+            exc.frames = out
             raise
         finally:
             del buf[:pos]

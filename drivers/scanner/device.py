@@ -1,9 +1,12 @@
 """Laser deflection scanner: async device logic on top of the codec and a transport.
 
 The device turns commands into frames, waits for their ACK (or ERROR) with an
-explicit timeout, and assembles a scan's LINE frames into a deflection map
-``(M, N, J, K)`` uint16 (thesis 4.4.1: one J×K detector image per laser
-position). Its one rule: a map is returned only when every line arrived exactly
+explicit timeout through the link engine of :mod:`drivers.link` (one reader
+task: ACKs meet their request by sequence number, the INFO reply its GET_INFO;
+LINE, DONE and ERROR frames go to the scan's stream), and assembles a scan's
+LINE frames into a deflection map ``(M, N, J, K)`` uint16 (thesis 4.4.1: one
+J×K detector image per laser position). Its one rule: a map is returned only
+when every line arrived exactly
 once, and anything else — a missing line, a conflicting duplicate, a CRC error,
 a stall longer than ``line_timeout_s``, a lost link, an ERROR frame — stops the
 laser and raises. Duplicates with identical data are dropped: a retransmitted
@@ -22,8 +25,7 @@ import asyncio
 import contextlib
 import inspect
 import logging
-from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,7 +39,9 @@ from drivers.errors import (
     DeviceTimeoutError,
     NotConnectedError,
     ProtocolError,
+    StationError,
 )
+from drivers.link import LinkTrace, RequestLink
 from drivers.scanner import codec
 from drivers.scanner.transport import SerialTransport, Transport, UsbTransport
 
@@ -89,6 +93,40 @@ class ScanResult:
     psd: np.ndarray | None
 
 
+class _Pipe:
+    """The scanner's transport as the engine's pipe: reads wait for bytes, writes
+    use the timeout of the request being sent; counts the bytes received."""
+
+    def __init__(self, transport: Transport, stats: Callable[[], ScanStats]) -> None:
+        self.transport = transport
+        self._stats = stats
+        self.write_timeout_s = 1.0
+
+    @property
+    def is_open(self) -> bool:
+        return self.transport.is_open
+
+    async def write(self, data: bytes) -> None:
+        await self.transport.write(data, self.write_timeout_s)
+
+    async def read(self) -> bytes:
+        while not (data := await self.transport.read(1.0)):
+            pass
+        self._stats().bytes_received += len(data)
+        return data
+
+    async def close(self) -> None:
+        await self.transport.close()
+
+
+def _reply_key(frame: codec.Frame) -> Hashable | None:
+    """What a frame answers: an ACK the request of its sequence number, INFO the GET_INFO."""
+    m = frame.message
+    if isinstance(m, codec.Ack):
+        return ("ack", m.of_seq)
+    return "info" if isinstance(m, codec.Info) else None
+
+
 @dataclass(slots=True)
 class ScanStats:
     """Counters from the last scan, for logs and benchmarks."""
@@ -110,10 +148,13 @@ class ScannerDevice:
         Device name in errors and logs.
     line_timeout_s : float
         Longest wait for the next frame during a scan before it is declared stalled.
+    trace : LinkTrace, optional
+        Hooks on every request and frame (none by default).
     """
 
     def __init__(
-        self, transport: Transport, *, name: str = "scanner", line_timeout_s: float = 2.0
+        self, transport: Transport, *, name: str = "scanner", line_timeout_s: float = 2.0,
+        trace: LinkTrace | None = None,
     ) -> None:
         if line_timeout_s <= 0:
             raise ValueError(f"line_timeout_s must be > 0, got {line_timeout_s}")
@@ -124,7 +165,16 @@ class ScannerDevice:
         self.config: ScanConfig | None = None
         self.stats = ScanStats()
         self._decoder = codec.FrameDecoder()
-        self._pending: deque[codec.Frame] = deque()
+        self._pipe = _Pipe(transport, lambda: self.stats)
+        self._link: RequestLink[codec.Frame] = RequestLink(
+            name, key=_reply_key, notice=self._notice, on_failure=self._stream_failed,
+            trace=trace,
+        )
+        # Frames beside the replies, in arrival order: LINE, DONE, ERROR, and every ACK
+        # (a scan wakes on the STOP's ACK of an abort); a failure of the link as its error.
+        self._stream: asyncio.Queue[codec.Frame | StationError] = asyncio.Queue()
+        self._skip_errors = False
+        self._in_flight = ""  # the request waiting for its reply, for ERROR messages
         self._seq = 0
         self._version = 1  # frames go out in version 1 until INFO says more is spoken
         self._lock = asyncio.Lock()
@@ -162,35 +212,60 @@ class ScannerDevice:
         self._seq = (self._seq + 1) & 0xFFFF
         return self._seq
 
-    async def _send(self, msg: codec.Message, timeout_s: float) -> int:
+    def _encode(self, msg: codec.Message, timeout_s: float) -> tuple[bytes, int]:
         if not self.transport.is_open:
             raise self._err(NotConnectedError, "not connected", "call connect() first")
         seq = self._next_seq()
-        await self.transport.write(codec.encode(msg, seq, self._version), timeout_s)
+        self._pipe.write_timeout_s = timeout_s
+        return codec.encode(msg, seq, self._version), seq
+
+    async def _send(self, msg: codec.Message, timeout_s: float) -> int:
+        data, seq = self._encode(msg, timeout_s)
+        await self._link.send(data)
         return seq
 
+    def _notice(self, frame: codec.Frame) -> bool:
+        """The reader's first look: LINE, DONE and ERROR go to the stream (an ERROR also
+        fails the request in flight), ACKs to the stream and on to their request."""
+        m = frame.message
+        if isinstance(m, codec.Ack):
+            self._stream.put_nowait(frame)
+            return False
+        if isinstance(m, codec.Error):
+            if self._skip_errors:
+                _log.debug("%s: ignoring %s left over from before the reconnect", self.name, m)
+                return True
+            self._link.fail_pending(self._fault(m, self._in_flight))
+            self._stream.put_nowait(frame)
+            return True
+        if isinstance(m, codec.Line | codec.Done):
+            self._stream.put_nowait(frame)
+            return True
+        return False
+
+    def _stream_failed(self, exc: StationError) -> None:
+        if not isinstance(exc, DeviceFaultError):  # an ERROR frame is in the stream already
+            self._stream.put_nowait(exc)
+
+    def _drop_stream(self, until: codec.Frame | None = None) -> None:
+        """Forget the stream's frames (up to and including ``until``)."""
+        while not self._stream.empty():
+            if self._stream.get_nowait() is until is not None:
+                return
+
     async def _next_frame(self, timeout_s: float, waiting_for: str) -> codec.Frame:
-        """Next decoded frame, reading the link as needed; ``DeviceTimeoutError`` on silence."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while not self._pending:
-            left = deadline - loop.time()
-            if left <= 0:
-                raise self._err(
-                    DeviceTimeoutError,
-                    f"no {waiting_for} within {timeout_s:g} s",
-                    "check the link and that the scanner is running; reconnect and retry",
-                )
-            data = await self.transport.read(left)
-            if data:
-                self.stats.bytes_received += len(data)
-                try:
-                    self._pending.extend(self._decoder.feed(data))
-                except ProtocolError as exc:
-                    # Keep the good frames for the record, then let the caller abort.
-                    self._pending.extend(getattr(exc, "frames", ()))
-                    raise
-        return self._pending.popleft()
+        """Next frame of the stream; ``DeviceTimeoutError`` on silence."""
+        try:
+            item = await asyncio.wait_for(self._stream.get(), timeout_s)
+        except TimeoutError as exc:
+            raise self._err(
+                DeviceTimeoutError,
+                f"no {waiting_for} within {timeout_s:g} s",
+                "check the link and that the scanner is running; reconnect and retry",
+            ) from exc
+        if isinstance(item, StationError):
+            raise item
+        return item
 
     def _fault(self, err: codec.Error, during: str) -> DeviceFaultError:
         name = codec.ErrorCode.name_of(err.code)
@@ -209,33 +284,34 @@ class ScannerDevice:
         where an ERROR can only be left over from before the reconnect).
         """
         what = msg.type.name
-        seq = await self._send(msg, timeout_s)
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while True:
-            frame = await self._next_frame(max(0.0, deadline - loop.time()), f"reply to {what}")
-            m = frame.message
-            if isinstance(m, codec.Error) and not skip_errors:
-                raise self._fault(m, what)
-            if reply is codec.Ack and isinstance(m, codec.Ack) and m.of_seq == seq:
-                if m.of_type != msg.type:
-                    raise self._err(
-                        ProtocolError,
-                        f"ACK for seq {seq} names type 0x{m.of_type:02X}, sent {what}",
-                        "driver and firmware disagree on the protocol; reconnect",
-                    )
-                return m
-            if reply is not codec.Ack and isinstance(m, reply):
-                return m
-            # Anything else is left over from an earlier, aborted exchange.
-            _log.debug("%s: ignoring stale %s while waiting for %s", self.name, m, what)
+        data, seq = self._encode(msg, timeout_s)
+        self._drop_stream()  # what is still there is left over from an earlier exchange
+        self._skip_errors, self._in_flight = skip_errors, what
+        try:
+            frame = await self._link.request(
+                data, ("ack", seq) if reply is codec.Ack else "info",
+                what=what, timeout_s=timeout_s, late=f"no reply to {what} within {timeout_s:g} s",
+                hint="check the link and that the scanner is running; reconnect and retry",
+            )
+        finally:
+            self._skip_errors = False
+        self._drop_stream(until=frame)
+        m = frame.message
+        if isinstance(m, codec.Ack) and m.of_type != msg.type:
+            raise self._err(
+                ProtocolError,
+                f"ACK for seq {seq} names type 0x{m.of_type:02X}, sent {what}",
+                "driver and firmware disagree on the protocol; reconnect",
+            )
+        return m
 
     async def _reopen(self, timeout_s: float) -> None:
-        await self.transport.close()
-        self._decoder.reset()
-        self._pending.clear()
+        await self._link.close()  # closes the transport
+        self._drop_stream()
+        self._decoder = codec.FrameDecoder()
         self._version = 1
         await self.transport.open(timeout_s)
+        self._link.start(self._pipe, self._decoder)
 
     # ------------------------------------------------------------------ public API
 
@@ -247,7 +323,7 @@ class ScannerDevice:
                 await self._request(codec.Stop(), timeout_s, codec.Ack, skip_errors=True)
                 info = await self._request(codec.GetInfo(), timeout_s, codec.Info)
             except DeviceTimeoutError as exc:
-                await self.transport.close()
+                await self._link.close()
                 raise self._err(
                     NotConnectedError,
                     f"{self.transport.description} opened but the scanner did not answer "
@@ -255,7 +331,7 @@ class ScannerDevice:
                     "check that the scanner is powered and the URL names it",
                 ) from exc
             except BaseException:
-                await self.transport.close()
+                await self._link.close()
                 raise
             protocol = min(codec.VERSION, info.protocol)
             self._version = protocol
@@ -536,9 +612,8 @@ class ScannerDevice:
         except (Exception, asyncio.CancelledError) as exc:  # the link may be what failed
             _log.warning("%s: could not send STOP: %s", self.name, exc)
         if reset:
-            # Bytes of the aborted scan may still be in flight: start clean next time.
-            self._decoder.reset()
-            self._pending.clear()
+            # Frames of the aborted scan may still be in flight: start clean next time.
+            self._drop_stream()
 
     async def stop(self, success: bool = True) -> None:
         """Stop any scan and turn the laser off. Never raises.
@@ -550,8 +625,8 @@ class ScannerDevice:
             return
         if not success:
             if self._scanning:
-                # The running scan() owns the reader; it sees the flag at its next
-                # frame (the STOP's ACK at the latest), raises and cleans up.
+                # The running scan() sees the flag at its next frame (the STOP's
+                # ACK at the latest), raises and cleans up.
                 self._abort_requested = True
                 await self._make_safe(reset=False)
             else:
@@ -569,6 +644,7 @@ class ScannerDevice:
         with contextlib.suppress(Exception):
             if self.transport.is_open:
                 await self._make_safe()
-        await self.transport.close()
+        await self._link.close()
+        await self.transport.close()  # also when the link was never started
         self._info = None
         self.config = None

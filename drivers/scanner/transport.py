@@ -77,6 +77,21 @@ class _Threaded:
             )
         return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
 
+    async def _open_in_pool(self, fn: Any, timeout_s: float, *, hint: str) -> Any:
+        """Run the blocking ``fn`` that opens the link; NotConnectedError after ``timeout_s``."""
+        self._start_pool()
+        try:
+            return await asyncio.wait_for(self._call(fn), timeout_s)
+        except BaseException as exc:
+            await self._drain_pool()
+            if isinstance(exc, TimeoutError):
+                raise NotConnectedError(
+                    f"opening {self.description} took longer than {timeout_s} s",
+                    device=self.name,
+                    hint=hint,
+                ) from exc
+            raise
+
     async def _drain_pool(self) -> None:
         pool, self._pool = self._pool, None
         if pool is not None:
@@ -146,7 +161,6 @@ class SerialTransport(_Threaded):
 
         if self.is_open:
             return
-        self._start_pool()
 
         def _open() -> Any:
             port = serial.serial_for_url(
@@ -162,15 +176,10 @@ class SerialTransport(_Threaded):
             return port
 
         try:
-            self._serial = await asyncio.wait_for(self._call(_open), timeout_s)
-        except (TimeoutError, OSError, ValueError, serial.SerialException) as exc:
-            await self._drain_pool()
-            if isinstance(exc, TimeoutError):
-                raise NotConnectedError(
-                    f"opening {self.description} took longer than {timeout_s} s",
-                    device=self.name,
-                    hint="check the address and that the scanner is powered",
-                ) from exc
+            self._serial = await self._open_in_pool(
+                _open, timeout_s, hint="check the address and that the scanner is powered"
+            )
+        except (OSError, ValueError, serial.SerialException) as exc:
             raise NotConnectedError(
                 f"cannot open {self.description}: {exc}",
                 device=self.name,
@@ -362,20 +371,8 @@ class UsbTransport(_Threaded):
         self.read_size = int(ep_in.wMaxPacketSize) * self.packets_per_read
 
     async def open(self, timeout_s: float) -> None:
-        if self.is_open:
-            return
-        self._start_pool()
-        try:
-            await asyncio.wait_for(self._call(self._open_blocking), timeout_s)
-        except BaseException as exc:
-            await self._drain_pool()
-            if isinstance(exc, TimeoutError):
-                raise NotConnectedError(
-                    f"opening {self.description} took longer than {timeout_s} s",
-                    device=self.name,
-                    hint="replug the scanner",
-                ) from exc
-            raise
+        if not self.is_open:
+            await self._open_in_pool(self._open_blocking, timeout_s, hint="replug the scanner")
 
     def _read_blocking(self, timeout_s: float) -> bytes:
         import usb.core

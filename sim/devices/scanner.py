@@ -47,6 +47,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from drivers.errors import ProtocolError
+from drivers.link import feed_all
 from drivers.scanner import codec
 
 __all__ = [
@@ -263,18 +264,11 @@ class _Session:
         self._send(codec.Error(code, text))
 
     def receive(self, data: bytes) -> None:
-        while True:
-            try:
-                frames = self.decoder.feed(data)
-            except ProtocolError as exc:  # the firmware answers a bad host frame with BAD_FRAME
-                for frame in exc.frames:  # type: ignore[attr-defined]
-                    self._handle(frame)
-                self._error(codec.ErrorCode.BAD_FRAME, exc.message[:200])
-                data = b""  # carry on with what is still buffered
-                continue
-            for frame in frames:
-                self._handle(frame)
-            return
+        for item in feed_all(self.decoder, data):
+            if isinstance(item, ProtocolError):  # the firmware answers a bad frame with BAD_FRAME
+                self._error(codec.ErrorCode.BAD_FRAME, item.message[:200])
+            else:
+                self._handle(item)
 
     def _handle(self, frame: codec.Frame) -> None:
         sim, msg = self.sim, frame.message
