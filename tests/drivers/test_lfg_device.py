@@ -8,14 +8,7 @@ import socket
 import numpy as np
 import pytest
 
-from drivers.errors import (
-    ConnectionLostError,
-    DeviceConfigError,
-    DeviceFaultError,
-    DeviceTimeoutError,
-    NotConnectedError,
-    ProtocolError,
-)
+from drivers import errors
 from drivers.lfg import LfgClient, LfgInfo, n_bits, stripe_pattern
 from drivers.lfg.codec import Encoding, ErrorCode
 from drivers.lfg.patterns import decode_bits
@@ -101,7 +94,7 @@ async def test_patterns_and_complements_encode_every_pixel(client, sim, kind):
 
 async def test_pattern_bit_limit_is_checked_before_sending(client, sim):
     before = sim.requests["SET_PATTERN"]
-    with pytest.raises(DeviceConfigError, match=r"bit 6 outside 0..5 for axis u"):
+    with pytest.raises(errors.DeviceConfigError, match=r"bit 6 outside 0..5 for axis u"):
         await client.set_pattern("gray", "u", n_bits(DISPLAY[1]))
     assert sim.requests["SET_PATTERN"] == before
 
@@ -127,7 +120,7 @@ async def test_image_fill_clear_and_frame_counter(client, sim):
 async def test_input_validation(client):
     with pytest.raises(ValueError, match="display's shape"):
         await client.set_pixels(np.zeros((3, 3), dtype=bool))
-    with pytest.raises(DeviceConfigError, match="outside the 37x50 display"):
+    with pytest.raises(errors.DeviceConfigError, match="outside the 37x50 display"):
         await client.set_pixels(np.array([[0, 50]]))
     with pytest.raises(ValueError, match=r"int \(P, 2\)"):
         await client.set_pixels(np.zeros(DISPLAY, dtype=np.float32))
@@ -143,7 +136,7 @@ async def test_concurrent_requests_are_matched_by_id(client, sim):
 async def test_err_reply_becomes_device_fault_with_meaning(client, sim):
     before = sim.display
     sim.faults.error_next(ErrorCode.DISPLAY_FAULT, message="screen off")
-    with pytest.raises(DeviceFaultError, match=r"DISPLAY_FAULT.*screen off") as info:
+    with pytest.raises(errors.DeviceFaultError, match=r"DISPLAY_FAULT.*screen off") as info:
         await client.fill(200)
     assert info.value.error_code == ErrorCode.DISPLAY_FAULT
     assert "check the display device" in info.value.hint and info.value.device == "lfg"
@@ -153,10 +146,10 @@ async def test_err_reply_becomes_device_fault_with_meaning(client, sim):
 
 async def test_tcp_reset_is_a_clear_error_and_reconnect_recovers(client, sim):
     sim.faults.reset_next()
-    with pytest.raises(ConnectionLostError, match="lost while receiving"):
+    with pytest.raises(errors.ConnectionLostError, match="lost while receiving"):
         await client.fill(9)
     assert not client.connected
-    with pytest.raises(ConnectionLostError, match="reconnect"):
+    with pytest.raises(errors.ConnectionLostError, match="reconnect"):
         await client.clear()  # fails fast, no hanging
     await client.connect(timeout_s=2.0)
     await client.fill(9)
@@ -166,13 +159,13 @@ async def test_tcp_reset_is_a_clear_error_and_reconnect_recovers(client, sim):
 
 async def test_stall_times_out_then_heartbeat_declares_the_app_dead(client, sim):
     sim.faults.stall()
-    with pytest.raises(DeviceTimeoutError, match=r"no reply to FILL .* within 0.5 s"):
+    with pytest.raises(errors.DeviceTimeoutError, match=r"no reply to FILL .* within 0.5 s"):
         await client.fill(1)
     for _ in range(40):
         if not client.connected:
             break
         await asyncio.sleep(0.05)
-    with pytest.raises(ConnectionLostError, match="no heartbeat reply"):
+    with pytest.raises(errors.ConnectionLostError, match="no heartbeat reply"):
         await client.fill(1)
     sim.faults.unstall()
     await client.connect(timeout_s=2.0)
@@ -181,12 +174,12 @@ async def test_stall_times_out_then_heartbeat_declares_the_app_dead(client, sim)
 
 async def test_corrupted_reply_is_rejected_and_the_link_resynchronises(client, sim):
     sim.faults.corrupt_next(nbytes=2)
-    with pytest.raises(ProtocolError, match="dropped"):
+    with pytest.raises(errors.ProtocolError, match="dropped"):
         await client.fill(3)
     assert client.connected
     assert np.all(sim.display == level(3))  # the app did execute it
     sim.faults.garbage_next(20)
-    with pytest.raises(ProtocolError, match="dropped"):
+    with pytest.raises(errors.ProtocolError, match="dropped"):
         await client.fill(4)
     await client.fill(5)
     assert np.all(sim.display == level(5))
@@ -201,7 +194,8 @@ async def test_corrupted_request_is_reported_by_the_app(client, sim):
         await original(data[:-1] + bytes([data[-1] ^ 0xFF]))  # break the payload CRC
 
     transport.write = corrupt_once
-    with pytest.raises(DeviceTimeoutError, match=r"reported a corrupted request.*CRC mismatch"):
+    with pytest.raises(errors.DeviceTimeoutError,
+                       match=r"reported a corrupted request.*CRC mismatch"):
         await client.fill(6)
     assert client.bad_frames_reported == 1 and not sim.display.any()  # not executed
     await client.fill(6)
@@ -210,7 +204,7 @@ async def test_corrupted_request_is_reported_by_the_app(client, sim):
 
 async def test_lost_and_duplicated_replies(client, sim):
     sim.faults.drop_next()
-    with pytest.raises(DeviceTimeoutError, match="no reply to FILL"):
+    with pytest.raises(errors.DeviceTimeoutError, match="no reply to FILL"):
         await client.fill(7)
     assert np.all(sim.display == level(7))  # executed, only the reply was lost
     sim.faults.duplicate_next()
@@ -225,7 +219,7 @@ async def test_late_reply_after_timeout_is_not_taken_for_the_next(sim):
     c = LfgClient("127.0.0.1", sim.port, timeout_s=0.1, heartbeat_s=0)
     await c.connect(timeout_s=2.0)
     try:
-        with pytest.raises(DeviceTimeoutError):
+        with pytest.raises(errors.DeviceTimeoutError):
             await c.fill(1)
         sim.ack_delay_s = 0.0
         seq = await c.fill(2, timeout_s=2.0)
@@ -239,9 +233,9 @@ async def test_connect_to_nothing_is_not_connected_error():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     c = LfgClient("127.0.0.1", port)
-    with pytest.raises(NotConnectedError, match="cannot connect"):
+    with pytest.raises(errors.NotConnectedError, match="cannot connect"):
         await c.connect(timeout_s=1.0)
-    with pytest.raises(NotConnectedError, match="connect"):
+    with pytest.raises(errors.NotConnectedError, match="connect"):
         await c.fill(1)
     await c.stop(success=False)  # never raises, even unconnected
     await c.close()
@@ -298,7 +292,8 @@ def _hostile_reply_round(reply: bytes, then_close: bool) -> None:
             await c.connect(timeout_s=2.0)
             try:
                 await c.fill(1)
-            except (ProtocolError, DeviceTimeoutError, ConnectionLostError, DeviceFaultError):
+            except (errors.ProtocolError, errors.DeviceTimeoutError, errors.ConnectionLostError,
+                    errors.DeviceFaultError):
                 pass
         finally:
             await c.close()

@@ -5,14 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.errors import (
-    ConnectionLostError,
-    DeviceConfigError,
-    DeviceFaultError,
-    DeviceTimeoutError,
-    NotConnectedError,
-    ProtocolError,
-)
+from drivers import errors
 from drivers.light import LightController
 from sim.devices.light import LightSimulator
 
@@ -37,7 +30,7 @@ async def test_contract_attributes_and_identify(rig):
     assert (info.channels, info.max_pct, info.model) == (20, 100.0, "LFI-LED32")
     await dev.close()
     assert dev.info is None and not dev.connected
-    with pytest.raises(NotConnectedError, match="connect"):
+    with pytest.raises(errors.NotConnectedError, match="connect"):
         await dev.enable([1])
 
 
@@ -65,11 +58,11 @@ async def test_out_of_range_is_refused_before_the_wire(rig):
     sim, dev = rig
     await dev.connect()
     before = sum(sim.requests.values())
-    with pytest.raises(DeviceConfigError, match=r"channel 21 outside 1\.\.20"):
+    with pytest.raises(errors.DeviceConfigError, match=r"channel 21 outside 1\.\.20"):
         await dev.enable([21])
-    with pytest.raises(DeviceConfigError, match="intensity"):
+    with pytest.raises(errors.DeviceConfigError, match="intensity"):
         await dev.set_intensity(1, 120.0)
-    with pytest.raises(DeviceConfigError, match="pulse"):
+    with pytest.raises(errors.DeviceConfigError, match="pulse"):
         await dev.set_pulse(1, 0)
     assert sum(sim.requests.values()) == before
 
@@ -79,13 +72,13 @@ async def test_channel_fault_gives_clear_error_and_all_off(rig):
     await dev.connect()
     await dev.enable([2, 3])
     sim.faults.channel_fault(5)
-    with pytest.raises(DeviceFaultError, match=r"CHANNEL_FAULT.*channel 5") as err:
+    with pytest.raises(errors.DeviceFaultError, match=r"CHANNEL_FAULT.*channel 5") as err:
         await dev.enable([5])
     assert err.value.device_code == 20 and "clear_faults" in err.value.hint
     assert not sim.output.any()
     st = await dev.status()
     assert st.faults == {5} and st.on == frozenset()
-    with pytest.raises(DeviceFaultError, match="FAULT_LATCHED"):
+    with pytest.raises(errors.DeviceFaultError, match="FAULT_LATCHED"):
         await dev.enable([1])
     sim.faults.clear()
     await dev.clear_faults()
@@ -98,7 +91,7 @@ async def test_disconnect_mid_series_is_connection_lost_and_dark(rig):
     await dev.enable([4])
     assert sim.output.any()
     sim.faults.reset_next()
-    with pytest.raises(ConnectionLostError, match="lost"):
+    with pytest.raises(errors.ConnectionLostError, match="lost"):
         await dev.enable([5])
     assert not dev.connected
     assert not sim.output.any()  # the controller switches off when the link drops
@@ -110,7 +103,7 @@ async def test_corrupt_reply_is_protocol_error_then_stop_makes_safe(rig):
     sim, dev = rig
     await dev.connect()
     sim.faults.corrupt_next()
-    with pytest.raises(ProtocolError):
+    with pytest.raises(errors.ProtocolError):
         await dev.enable([6])
     assert sim.output.any()  # the command itself was executed; the answer was damaged
     await dev.stop(success=False)
@@ -122,7 +115,7 @@ async def test_stalled_controller_times_out_and_late_reply_is_dropped(rig):
     sim, dev = rig
     await dev.connect()
     sim.faults.stall()
-    with pytest.raises(DeviceTimeoutError, match=r"no reply to EN within 0\.2 s"):
+    with pytest.raises(errors.DeviceTimeoutError, match=r"no reply to EN within 0\.2 s"):
         await dev.enable([1], timeout_s=0.2)
     sim.faults.unstall()
     assert await dev.enable([2]) == {2}

@@ -11,14 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.errors import (
-    AcquisitionError,
-    ConnectionLostError,
-    DeviceConfigError,
-    DeviceFaultError,
-    DeviceTimeoutError,
-    NotConnectedError,
-)
+from drivers import errors
 from drivers.psd import PsdDevice, codec
 from sim.devices.psd import PsdSimulator
 
@@ -142,12 +135,12 @@ async def test_lines_are_read_as_the_counter_releases_them():
 async def test_read_means_times_out_without_data_and_returns_nothing(dev):
     await dev.connect()
     await dev.arm(M, N)
-    with pytest.raises(DeviceTimeoutError, match=f"acquired 0 of {M} lines") as err:
+    with pytest.raises(errors.DeviceTimeoutError, match=f"acquired 0 of {M} lines") as err:
         await dev.read_means(M, N, timeout_s=0.2)
     assert "psd=True" in err.value.hint
-    with pytest.raises(AcquisitionError, match=r"armed for 4×150, asked to read 5×150"):
+    with pytest.raises(errors.AcquisitionError, match=r"armed for 4×150, asked to read 5×150"):
         await dev.read_means(5, N, timeout_s=0.2)
-    with pytest.raises(DeviceConfigError, match="points=5000 outside"):
+    with pytest.raises(errors.DeviceConfigError, match="points=5000 outside"):
         await dev.arm(1, 5000)
 
 
@@ -156,7 +149,8 @@ async def test_modbus_exception_reply_is_a_clear_fault_and_the_device_carries_on
     await dev.arm(M, N)
     psd_sim.load(means())
     psd_sim.faults.add("exception", after=3, code=4)
-    with pytest.raises(DeviceFaultError, match=r"exception 4 \(SERVER_DEVICE_FAILURE\)") as err:
+    with pytest.raises(errors.DeviceFaultError,
+                       match=r"exception 4 \(SERVER_DEVICE_FAILURE\)") as err:
         await dev.read_means(M, N, timeout_s=2.0)
     assert err.value.device == "psd" and "power-cycle" in err.value.hint
     assert err.value.modbus_exception == 4
@@ -167,7 +161,7 @@ async def test_sim_refuses_bad_arm_with_illegal_value(dev):
     info = await dev.connect()
     # Bypass the driver's own check to see the device's answer.
     dev._info = type(info)(info.map_version, 100_000, info.max_points)
-    with pytest.raises(DeviceFaultError, match="ILLEGAL_DATA_VALUE"):
+    with pytest.raises(errors.DeviceFaultError, match="ILLEGAL_DATA_VALUE"):
         await dev.arm(5000, 10)
 
 
@@ -177,7 +171,8 @@ async def test_stall_times_out_then_recovers(psd_sim):
     try:
         await dev.connect()
         psd_sim.faults.add("stall", seconds=0.5)
-        with pytest.raises(DeviceTimeoutError, match=r"no answer to read input registers 2\.\.6"):
+        with pytest.raises(errors.DeviceTimeoutError,
+                           match=r"no answer to read input registers 2\.\.6"):
             await dev.status()
         await asyncio.sleep(0.4)  # the late reply arrives and is discarded
         await dev.connect()
@@ -191,9 +186,9 @@ async def test_disconnect_is_connection_lost_then_reconnect(dev, psd_sim):
     await dev.arm(M, N)
     psd_sim.load(means())
     psd_sim.faults.add("disconnect", after=2)
-    with pytest.raises(ConnectionLostError, match="lost"):
+    with pytest.raises(errors.ConnectionLostError, match="lost"):
         await dev.read_means(M, N, timeout_s=2.0)
-    with pytest.raises(ConnectionLostError, match="connect"):
+    with pytest.raises(errors.ConnectionLostError, match="connect"):
         await dev.status()
     await dev.connect()
     np.testing.assert_array_equal(await dev.read_means(M, N, timeout_s=2.0), means())
@@ -213,9 +208,9 @@ async def test_connect_failures_are_not_connected_errors():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    with pytest.raises(NotConnectedError, match="cannot connect"):
+    with pytest.raises(errors.NotConnectedError, match="cannot connect"):
         await PsdDevice.tcp("127.0.0.1", port, timeout_s=0.5).connect()
-    with pytest.raises(NotConnectedError, match="connect"):
+    with pytest.raises(errors.NotConnectedError, match="connect"):
         await PsdDevice.tcp("127.0.0.1", port).status()
     with pytest.raises(ValueError, match="unit"):
         PsdDevice.tcp("127.0.0.1", port, unit=300)
@@ -232,7 +227,7 @@ async def test_read_means_over_rtu_on_a_pty_pair():
             sim.load(means(2, 40))
             got = await dev.read_means(2, 40, timeout_s=5.0)
             sim.faults.add("exception", code=2)
-            with pytest.raises(DeviceFaultError, match="ILLEGAL_DATA_ADDRESS"):
+            with pytest.raises(errors.DeviceFaultError, match="ILLEGAL_DATA_ADDRESS"):
                 await dev.status()
         finally:
             await dev.close()
@@ -246,7 +241,7 @@ async def test_device_fault_bit_stops_the_read_and_rearm_clears_it(dev, psd_sim)
     await dev.arm(M, N)
     psd_sim.load(means())
     psd_sim.faults.add("device_fault", code=0x21)
-    with pytest.raises(DeviceFaultError, match="fault code 33 after 4 of 4 lines") as err:
+    with pytest.raises(errors.DeviceFaultError, match="fault code 33 after 4 of 4 lines") as err:
         await dev.read_means(M, N, timeout_s=2.0)
     assert "trigger" in err.value.hint
     st = await dev.status()

@@ -7,13 +7,12 @@ agree bit for bit; faults on either path must give a clear error with the laser 
 
 from __future__ import annotations
 
-import asyncio
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from drivers.errors import DeviceConfigError, DeviceFaultError, ProtocolError
+from drivers import errors
 from drivers.psd import PsdDevice
 from drivers.scanner import ScanConfig, ScannerDevice, codec
 from sim.devices.psd import PsdSimulator
@@ -21,13 +20,6 @@ from sim.devices.scanner import ScannerSimulator
 
 M, N = 7, 150
 
-
-async def eventually(condition, timeout_s: float = 3.0) -> bool:
-    for _ in range(int(timeout_s / 0.01)):
-        if condition():
-            return True
-        await asyncio.sleep(0.01)
-    return condition()
 
   # 150 points: three Modbus reads per block, so a read can fail mid-line
 
@@ -87,7 +79,7 @@ async def test_stream_with_counts_carries_both(bench):
 
 async def test_counts_off_scan_draws_no_counts_and_scan_refuses_it(bench):
     await bench.scanner.configure(ScanConfig(M, N, psd=True, counts=False))
-    with pytest.raises(DeviceConfigError, match="without counts"):
+    with pytest.raises(errors.DeviceConfigError, match="without counts"):
         await bench.scanner.scan(timeout_s=5.0)
     result = await bench.scanner.scan_lines(timeout_s=5.0)
     assert result.counts is None and result.psd is None
@@ -98,12 +90,14 @@ async def test_counts_off_scan_draws_no_counts_and_scan_refuses_it(bench):
     ("psd_nan", "PSD mean at point .* is not a finite number"),
     ("psd_corrupt", "CRC mismatch in LINE"),
 ])
-async def test_corrupt_psd_field_is_a_clear_error_with_the_laser_off(bench, kind, match):
+async def test_corrupt_psd_field_is_a_clear_error_with_the_laser_off(
+    bench, kind, match, eventually
+):
     bench.scan_sim.faults.add(kind, line=3)
     bench.scan_sim.faults.add("stall", line=4, seconds=1.0)  # the laser is still on then
     await bench.psd.arm(M, N)
     await bench.scanner.configure(ScanConfig(M, N, psd=True, psd_stream=True, counts=False))
-    with pytest.raises(ProtocolError, match=match) as err:
+    with pytest.raises(errors.ProtocolError, match=match) as err:
         await bench.scanner.scan_lines(timeout_s=5.0)
     assert err.value.device == "scanner" and err.value.hint
     assert await eventually(lambda: not bench.scan_sim.laser_on)
@@ -119,7 +113,7 @@ async def test_modbus_exception_mid_read_is_a_clear_fault(bench):
     await bench.scanner.configure(ScanConfig(M, N, psd=True, counts=False))
     await bench.scanner.scan_lines(timeout_s=5.0)
     bench.psd_sim.faults.add("exception", after=12, code=4)  # in the middle of line 1 or 2
-    with pytest.raises(DeviceFaultError, match="Modbus exception 4") as err:
+    with pytest.raises(errors.DeviceFaultError, match="Modbus exception 4") as err:
         await bench.psd.read_means(M, N, timeout_s=5.0)
     assert err.value.hint and not bench.scan_sim.laser_on
 
@@ -128,7 +122,7 @@ async def test_stream_needs_a_psd_on_the_daq(bench):
     bench.scan_sim.psd_source = None
     await bench.scanner.connect(timeout_s=2.0)
     assert not bench.scanner.info.psd_stream
-    with pytest.raises(DeviceConfigError, match="no PSD on its DAQ"):
+    with pytest.raises(errors.DeviceConfigError, match="no PSD on its DAQ"):
         await bench.scanner.configure(ScanConfig(M, N, psd=True, psd_stream=True))
 
 
@@ -138,7 +132,7 @@ async def test_version_2_driver_talks_version_1_to_a_version_1_scanner():
     try:
         info = await dev.connect(timeout_s=2.0)
         assert info.protocol == 1 and not info.psd_stream  # v1 INFO: byte 3 is 0
-        with pytest.raises(DeviceConfigError, match="protocol 2"):
+        with pytest.raises(errors.DeviceConfigError, match="protocol 2"):
             await dev.configure(ScanConfig(M, N, psd=True, counts=False))
         await dev.configure(ScanConfig(M, N, psd=True))
         counts = await dev.scan(timeout_s=5.0)

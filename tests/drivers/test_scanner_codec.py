@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.errors import ProtocolError, StationError
+from drivers.link import feed_all
 from drivers.scanner import ScanConfig, ScannerDevice, codec
 
 START_SEQ1 = bytes.fromhex("a55c 0103 0100 0000 00000000 e11dc1f3 00000000")
@@ -175,13 +176,8 @@ def test_fuzz_arbitrary_bytes_never_hang_or_raise_foreign_errors(chunks):
 def test_fuzz_one_flipped_byte_never_yields_a_wrong_line(prefix, pos, flip):
     bad = bytearray(LINE1_SEQ5)
     bad[pos] ^= flip
-    dec = codec.FrameDecoder()
-    frames = []
-    try:
-        frames += dec.feed(prefix + bytes(bad) + START_SEQ1)
-    except ProtocolError as exc:
-        frames += exc.frames
-        frames += dec.feed(b"")
+    items = feed_all(codec.FrameDecoder(), prefix + bytes(bad) + START_SEQ1)
+    frames = [f for f in items if not isinstance(f, ProtocolError)]
     lines = [f.message for f in frames if isinstance(f.message, codec.Line)]
     assert lines == []  # a damaged LINE never decodes (CRC), whatever byte was hit
     assert codec.Start() in [f.message for f in frames]

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from drivers.errors import ProtocolError
+from drivers.link import feed_all
 from drivers.scanner import codec
 
 # LINE 1, seq 5, version 2: counts [1, 2], PSD means [(0.5, -1.0)].
@@ -116,13 +117,8 @@ def test_fuzz_one_flipped_byte_never_yields_a_wrong_v2_line(prefix, pos, flip):
     bad = bytearray(LINE1_V2_SEQ5)
     bad[pos] ^= flip
     start = codec.encode(codec.Start(), 1)
-    dec = codec.FrameDecoder()
-    frames = []
-    try:
-        frames += dec.feed(prefix + bytes(bad) + start)
-    except ProtocolError as exc:
-        frames += exc.frames
-        frames += dec.feed(b"")
+    items = feed_all(codec.FrameDecoder(), prefix + bytes(bad) + start)
+    frames = [f for f in items if not isinstance(f, ProtocolError)]
     assert [f for f in frames if isinstance(f.message, codec.Line)] == []
     assert codec.Start() in [f.message for f in frames]
 

@@ -18,15 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from drivers.errors import (
-    AcquisitionError,
-    ConnectionLostError,
-    DeviceConfigError,
-    DeviceFaultError,
-    DeviceTimeoutError,
-    NotConnectedError,
-    ProtocolError,
-)
+from drivers import errors
 from drivers.scanner import ScanConfig, ScannerDevice
 from sim.devices.scanner import ScannerSimulator
 
@@ -61,14 +53,6 @@ async def make_device(sim: ScannerSimulator, link: str, **kw) -> ScannerDevice:
 
 LINKS = ["pty", "tcp", "usb"]
 
-
-async def eventually(condition, timeout_s: float = 3.0) -> bool:
-    """Wait until ``condition()`` holds (the simulator runs on the same loop)."""
-    for _ in range(int(timeout_s / 0.01)):
-        if condition():
-            return True
-        await asyncio.sleep(0.01)
-    return condition()
 
 
 @pytest.mark.parametrize("link", LINKS)
@@ -111,13 +95,13 @@ async def test_configure_validates_against_info(sim):
     dev = await make_device(sim, "tcp")
     try:
         await dev.connect(2.0)
-        with pytest.raises(DeviceConfigError, match=r"lines=5000 outside 1\.\.4096"):
+        with pytest.raises(errors.DeviceConfigError, match=r"lines=5000 outside 1\.\.4096"):
             await dev.configure(ScanConfig(5000, 10))
-        with pytest.raises(DeviceConfigError, match="exposure_us"):
+        with pytest.raises(errors.DeviceConfigError, match="exposure_us"):
             await dev.configure(ScanConfig(10, 10, exposure_us=0.0))
         # Pretend the driver believed a larger limit: the scanner itself refuses.
         dev._info = dataclasses.replace(dev.info, max_lines=100_000)
-        with pytest.raises(DeviceFaultError, match="CONFIG_RANGE") as err:
+        with pytest.raises(errors.DeviceFaultError, match="CONFIG_RANGE") as err:
             await dev.configure(ScanConfig(5000, 10))
         assert err.value.device == "scanner" and "at most" in err.value.hint
     finally:
@@ -126,10 +110,10 @@ async def test_configure_validates_against_info(sim):
 
 async def test_scan_before_configure_and_unreachable_device(sim):
     dev = await make_device(sim, "tcp")
-    with pytest.raises(NotConnectedError, match="connect"):
+    with pytest.raises(errors.NotConnectedError, match="connect"):
         await dev.configure(ScanConfig(2, 2))
     await dev.connect(2.0)
-    with pytest.raises(NotConnectedError, match="configure"):
+    with pytest.raises(errors.NotConnectedError, match="configure"):
         await dev.scan(timeout_s=1.0)
     await dev.close()
 
@@ -137,13 +121,13 @@ async def test_scan_before_configure_and_unreachable_device(sim):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     nobody = ScannerDevice.from_url(f"socket://127.0.0.1:{port}")
-    with pytest.raises(NotConnectedError, match="cannot open"):
+    with pytest.raises(errors.NotConnectedError, match="cannot open"):
         await nobody.connect(1.0)
-    with pytest.raises(NotConnectedError, match="no USB device 1209:9999"):
+    with pytest.raises(errors.NotConnectedError, match="no USB device 1209:9999"):
         await ScannerDevice.from_url(
             "usb://1209:9999", usb_backend=sim.usb_backend()
         ).connect(1.0)
-    with pytest.raises(DeviceConfigError, match="VID:PID"):
+    with pytest.raises(errors.DeviceConfigError, match="VID:PID"):
         ScannerDevice.from_url("usb://bogus")
 
 
@@ -163,17 +147,19 @@ async def _clean_rescan(sim, dev):
 
 
 FAILING_FAULTS = [
-    ("corrupt", {}, ProtocolError, "CRC mismatch in LINE"),
-    ("drop", {}, AcquisitionError, r"1 of 6 lines missing \(3\)"),
-    ("conflict", {}, AcquisitionError, "line 3 arrived twice with different data"),
-    ("error", {}, DeviceFaultError, "LASER_FAULT during scan"),
-    ("stall", {"seconds": 1.0}, DeviceTimeoutError, "no line 3 of 6 within 0.5 s"),
+    ("corrupt", {}, errors.ProtocolError, "CRC mismatch in LINE"),
+    ("drop", {}, errors.AcquisitionError, r"1 of 6 lines missing \(3\)"),
+    ("conflict", {}, errors.AcquisitionError, "line 3 arrived twice with different data"),
+    ("error", {}, errors.DeviceFaultError, "LASER_FAULT during scan"),
+    ("stall", {"seconds": 1.0}, errors.DeviceTimeoutError, "no line 3 of 6 within 0.5 s"),
 ]
 
 
 @pytest.mark.parametrize("link", ["tcp", "usb"])
 @pytest.mark.parametrize(("kind", "fault", "exc", "match"), FAILING_FAULTS)
-async def test_fault_gives_clear_error_laser_off_and_recovery(sim, link, kind, fault, exc, match):
+async def test_fault_gives_clear_error_laser_off_and_recovery(
+    sim, link, kind, fault, exc, match, eventually
+):
     dev = await make_device(sim, link, line_timeout_s=0.5)
     try:
         with pytest.raises(exc, match=match) as err:
@@ -191,12 +177,12 @@ async def test_fault_gives_clear_error_laser_off_and_recovery(sim, link, kind, f
 @pytest.mark.parametrize(
     ("link", "exc", "match"),
     [
-        ("tcp", ConnectionLostError, "socket disconnected"),
-        ("usb", ConnectionLostError, "No such device"),
-        ("pty", DeviceTimeoutError, "no line 3 of 6"),  # a serial line just goes quiet
+        ("tcp", errors.ConnectionLostError, "socket disconnected"),
+        ("usb", errors.ConnectionLostError, "No such device"),
+        ("pty", errors.DeviceTimeoutError, "no line 3 of 6"),  # a serial line just goes quiet
     ],
 )
-async def test_disconnect_mid_scan_then_reconnect(sim, link, exc, match):
+async def test_disconnect_mid_scan_then_reconnect(sim, link, exc, match, eventually):
     dev = await make_device(sim, link, line_timeout_s=0.5)
     try:
         with pytest.raises(exc, match=match):
@@ -226,7 +212,7 @@ async def test_harmless_faults_are_absorbed(sim, link):
 
 
 @pytest.mark.parametrize("link", ["tcp", "usb"])
-async def test_stop_false_mid_scan_turns_laser_off(sim, link):
+async def test_stop_false_mid_scan_turns_laser_off(sim, link, eventually):
     dev = await make_device(sim, link, line_timeout_s=3.0)
     try:
         await dev.connect(2.0)
@@ -237,7 +223,7 @@ async def test_stop_false_mid_scan_turns_laser_off(sim, link):
         await asyncio.wait_for(started.wait(), 5.0)
         assert sim.laser_on
         await dev.stop(success=False)
-        with pytest.raises(AcquisitionError, match="aborted by stop"):
+        with pytest.raises(errors.AcquisitionError, match="aborted by stop"):
             await scan
         assert await eventually(lambda: not sim.laser_on)
         assert sim.laser_events[-1] == (False, "STOP")
@@ -269,7 +255,7 @@ async def test_close_leaves_no_threads_or_fds():
     assert set(os.listdir("/proc/self/fd")) - before_fds == set()
 
 
-async def test_cancelled_scan_turns_laser_off(sim):
+async def test_cancelled_scan_turns_laser_off(sim, eventually):
     dev = await make_device(sim, "tcp", line_timeout_s=3.0)
     try:
         await dev.connect(2.0)
@@ -295,7 +281,8 @@ async def test_cancelled_scan_turns_laser_off(sim):
 
 async def test_bad_serial_path_is_not_connected():
     dev = ScannerDevice.from_url("/dev/tty-no-such-scanner")
-    with pytest.raises(NotConnectedError, match="cannot open serial /dev/tty-no-such") as err:
+    with pytest.raises(errors.NotConnectedError,
+                       match="cannot open serial /dev/tty-no-such") as err:
         await dev.connect(1.0)
     assert "permissions" in err.value.hint and err.value.device == "scanner"
     assert not dev.transport.is_open
