@@ -80,13 +80,16 @@ _bearer = HTTPBearer(auto_error=False, scheme_name="bearer",
 
 
 def _require(needed: str):
-    def dep(request: Request, access: AccessDep,
-            _credentials: Annotated[HTTPAuthorizationCredentials | None,
-                                    Security(_bearer)] = None) -> Caller:
-        # In a thread (a plain def): an API token is looked up in the store.
+    async def dep(request: Request, access: AccessDep,
+                  _credentials: Annotated[HTTPAuthorizationCredentials | None,
+                                          Security(_bearer)] = None) -> Caller:
+        # On the event loop for the tokens known without the store (admin, static): no
+        # thread-pool hop per request, which under load cost polled routes such as
+        # ``GET /system`` most of their latency; an API token's store lookup (SQLite)
+        # still runs in a thread (AccessService.caller).
         authorization = request.headers.get("authorization")
         client = request.client.host if request.client else "unknown"
-        role, token_id = access.caller(authorization, needed, client)
+        role, token_id = await access.caller(authorization, needed, client)
         tag = token_id or hashlib.sha256((authorization or "").encode()).hexdigest()[:8]
         return Caller(role, f"{role}:{tag}")
 

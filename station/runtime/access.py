@@ -38,9 +38,16 @@ class AccessService:
                                code="not_ready", hint="retry when /ready answers 200")
         return self.auth
 
-    def caller(self, authorization: str | None, needed: str, client: str) -> tuple[str, Any]:
-        """``(role, token_id)`` of the caller; 401/403/429 in the station's error shape."""
-        return self.authenticator.require_caller(authorization, needed, client)
+    async def caller(self, authorization: str | None, needed: str,
+                     client: str) -> tuple[str, str | None]:
+        """``(role, token_id)`` of the caller; 401/403/429 in the station's error shape.
+        Admin and static tokens are checked on the loop, an API token in a thread (its
+        store lookup)."""
+        auth = self.authenticator
+        identity = auth.identify_local(authorization, client)
+        if identity is None:
+            identity = await asyncio.to_thread(auth.identify, authorization, client)
+        return auth.check_role(identity, needed)
 
     async def create(self, role: str, label: str | None, expires_in_s: float | None,
                      who: str) -> dict[str, Any]:
