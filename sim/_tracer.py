@@ -446,12 +446,39 @@ def _sunflower(i, n):
     return r * math.cos(a), r * math.sin(a)
 
 
+@njit(cache=True, nogil=True)
+def _spot_share(lo, hi, c, spot):
+    """Share of a Gaussian spot (centre ``c``, σ ``spot``, in bins) between ``lo`` and ``hi``."""
+    s = 1.0 / (spot * math.sqrt(2.0))
+    return 0.5 * (math.erf((hi - c) * s) - math.erf((lo - c) * s))
+
+
+@njit(cache=True, nogil=True)
+def _spot_add(dm, m, n, p, fx, fy, spot, J, K):
+    """Add power ``p`` of a ray landing at continuous bin coordinates (``fy``, ``fx``) as a
+    separable Gaussian spot; bins beyond 5 σ get nothing (share < 3e-7)."""
+    reach = 5.0 * spot
+    # int() truncates towards zero: one bin more on each side covers negative coordinates
+    j0 = max(0, int(fy - reach) - 1)
+    j1 = min(J, int(fy + reach) + 2)
+    k0 = max(0, int(fx - reach) - 1)
+    k1 = min(K, int(fx + reach) + 2)
+    for j in range(j0, j1):
+        wy = _spot_share(j, j + 1.0, fy, spot)
+        for k in range(k0, k1):
+            dm[m, n, j, k] += p * wy * _spot_share(k, k + 1.0, fx, spot)
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_defect,
-                   xs, ys, m0, z0, beam_r, rays, tmax, J, K, fresnel):
+                   xs, ys, m0, z0, beam_r, rays, tmax, J, K, fresnel, spot):
     """Deflection map of parallel beams along +z; see :func:`sim.render.render_scanner`.
 
     ``ys`` holds lines ``m0 ...`` of the field (the offset keeps ray seeds global).
+    ``spot`` > 0: each ray's power lands as a Gaussian spot of σ = ``spot`` bins, split
+    over the bins by the spot's share in each (:func:`_spot_share`; power beyond the
+    outer bins is lost); 0: the ray's own bin. Intensity and PSD means are those of the
+    rays inside the detector's range either way (the PSD is its own sensor).
     """
     M = ys.shape[0]
     N = xs.shape[0]
@@ -481,6 +508,9 @@ def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_de
                 continue
             tx = res[3] / res[5]
             ty = res[4] / res[5]
+            if spot > 0.0:
+                _spot_add(dm, m, n, res[6] * w, (tx + tmax) / (2.0 * tmax) * K,
+                          (ty + tmax) / (2.0 * tmax) * J, spot, J, K)
             if abs(tx) > tmax or abs(ty) > tmax:
                 continue
             k = int((tx + tmax) / (2.0 * tmax) * K)
@@ -488,7 +518,8 @@ def scanner_kernel(prims, feats, media, terms, scratches, frame, bc, br, prim_de
             k = min(max(k, 0), K - 1)
             j = min(max(j, 0), J - 1)
             p = res[6] * w
-            dm[m, n, j, k] += p
+            if spot <= 0.0:
+                dm[m, n, j, k] += p
             acc_i += p
             acc_x += p * tx
             acc_y += p * ty

@@ -228,6 +228,7 @@ def render_scanner(
     beam_diameter_mm: float | None = None,
     sampling: str | None = None,
     fresnel: bool | str | None = None,
+    detector_spot_bins: float | None = None,
     cache: bool = True,
     progress: Progress | None = None,
 ) -> ScannerRender:
@@ -256,6 +257,11 @@ def render_scanner(
     fresnel : bool or "reflect", optional
         ``True``: Fresnel transmission losses at every refraction; ``"reflect"``: Fresnel
         reflection (each refraction reflects with probability R, deterministic per ray).
+    detector_spot_bins : float, optional
+        Detector spot (soft binning, ``sampling="beam"`` only): each ray's power spreads
+        over the bins as a Gaussian of this σ in bins — a real spot on a real detector
+        array — instead of landing in one bin (0). Part of the setup, so of the render's
+        cache key (left out of it while 0). Default from the scene's ``scanner`` block.
     cache : bool
         Read and write the on-disk cache.
     progress : callable, optional
@@ -273,7 +279,7 @@ def render_scanner(
     updates = {k: v for k, v in dict(
         spatial=spatial, angular=angular, field_mm=field_mm, max_angle_deg=max_angle_deg,
         rays_per_beam=rays_per_beam, beam_diameter_mm=beam_diameter_mm, sampling=sampling,
-        fresnel=fresnel).items() if v is not None}
+        fresnel=fresnel, detector_spot_bins=detector_spot_bins).items() if v is not None}
     try:
         setup = ScannerSetup.model_validate({**scene.scanner.model_dump(), **updates})
     except ValidationError as err:
@@ -334,7 +340,8 @@ def _scanner_arrays(scene: Scene, s: ScannerSetup,
             with _KERNEL_LOCK:
                 parts.append(_tracer.scanner_kernel(
                     *_kernel_args(c), xs, ys[a:b], a, z0, s.beam_diameter_mm / 2,
-                    s.rays_per_beam, tmax, J, K, _fresnel_mode(s.fresnel)))
+                    s.rays_per_beam, tmax, J, K, _fresnel_mode(s.fresnel),
+                    float(s.detector_spot_bins)))
             if progress is not None:
                 progress(b, M)
         dm, wsum, inten, hits, touched = (np.concatenate([p[i] for p in parts])

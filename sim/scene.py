@@ -442,9 +442,22 @@ class ScannerSetup(_Model):
     fresnel: bool | Literal["reflect"] = False  # true: transmission loss; reflect: split
     sampling: Literal["beam", "object_plane"] = "beam"
     focus_z_mm: Coord = 0.0  # object_plane: plane of focus of the 4f camera
+    #: Detector spot (soft binning): each ray's power spread over the bins as a Gaussian of
+    #: σ in bins; 0 = hard binning. Left out of the dump while 0 (render keys stay).
+    detector_spot_bins: Annotated[float, Field(ge=0, le=4)] = 0.0
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_spot(self, handler):
+        data = handler(self)
+        if isinstance(data, dict) and data.get("detector_spot_bins", 1) == 0:
+            del data["detector_spot_bins"]
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> ScannerSetup:
+        if self.detector_spot_bins > 0 and self.sampling != "beam":
+            raise ValueError("detector_spot_bins: the detector spot applies to the scanner "
+                             "(sampling: beam) only")
         for key in ("spatial", "angular"):
             if min(getattr(self, key)) < 1:
                 raise ValueError(f"{key}: every entry must be >= 1, got {getattr(self, key)}")
