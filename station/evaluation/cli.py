@@ -5,20 +5,21 @@
     station bench accuracy  [--suite quick|full|PATH] [--out DIR] [--acquire direct|devices] [-q]
     station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
     station bench limit     [--full] [--out DIR] [-q]
-        accuracy, stability: [--scheduler tcp://HOST:8786 | --workers N | --serial]
+        accuracy, stability, limit: [--scheduler tcp://HOST:8786 | --workers N | --serial]
         [--unit-timeout-s S]
 
-The accuracy and stability work units run on Dask (:mod:`station.evaluation.engine`): a
-LocalCluster of ``--workers`` processes unless ``--scheduler`` (or
-``STATION_DASK_SCHEDULER``) names a cluster; ``--serial`` runs them in this process
-instead, without timeouts. ``limit`` runs in this process.
+The accuracy, stability and detection-limit work units run on Dask
+(:mod:`station.evaluation.engine`): a LocalCluster of ``--workers`` processes unless
+``--scheduler`` (or ``STATION_DASK_SCHEDULER``) names a cluster; ``--serial`` runs them in
+this process instead, without timeouts (``make bench`` runs the quick detection-limit
+sweep serially).
 
 Outputs go to ``bench/out/`` by default: ``accuracy.json``, ``accuracy.md`` (with the
 thesis's tables side by side; after the shipped ``quick``/``full`` suites also the
 image-fusion bench of thesis 6.3.4: ``fusion_accuracy.json``, ``fusion_stability.json``),
 ``accuracy_speed.png`` (one per family), ``roc.png``; ``stability.json``, ``stability.md``,
 ``stability.png``; ``detection_limit.json``, ``detection_limit.md``,
-``detection_limit.png``. Progress goes
+``detection_limit_scanner.png``, ``detection_limit_camera.png``. Progress goes
 to stderr, the Markdown report to stdout.
 """
 
@@ -118,21 +119,25 @@ def _fusion_stability(out: Path, progress) -> str:
 
 
 def detection_limit(suite_name: str, out: Path, *, acquire: str = "direct",
-                    quiet: bool = False) -> tuple[dict[str, Any], str]:
-    """The detection-limit sweep (reduced; ``full`` suite: the full plan); write its files
-    under ``out``; return (result, markdown)."""
+                    quiet: bool = False, engine: dict[str, Any] | None = None,
+                    ) -> tuple[dict[str, Any], str]:
+    """The detection-limit sweep (quick; ``full`` suite: the full plan), serial or on the
+    engine; write its files under ``out`` (one chart per method family); return (result,
+    markdown)."""
     from station.evaluation import detection_limit as dl
 
     if acquire != "direct":
-        raise ValueError("the detection-limit sweep runs direct acquisitions only")
+        raise ValueError("the detection-limit sweep acquires the scanner methods directly "
+                         "and the camera methods through the devices (no --acquire)")
     out.mkdir(parents=True, exist_ok=True)
     progress = (lambda text: None) if quiet else stderr_progress("limit")
     full = suite_name == "full"
-    res = dl.run_detection_limit("full" if full else suite_name, full=full, progress=progress)
+    res = dl.run_detection_limit("full" if full else suite_name, full=full, progress=progress,
+                                 engine=engine)
     report.write_json(out / "detection_limit.json", res)
     md = "### Detection limit against cycle time\n\n" + dl.markdown(res)
     (out / "detection_limit.md").write_text(md)
-    dl.chart(res, out / "detection_limit.png")
+    dl.charts(res, out)
     return res, md
 
 
@@ -153,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         engine = engine_options(args)
         if args.what == "limit":
-            _, md = detection_limit(suite, args.out, acquire=args.acquire, quiet=args.quiet)
+            _, md = detection_limit(suite, args.out, acquire=args.acquire, quiet=args.quiet,
+                                    engine=engine)
         else:
             run = accuracy if args.what == "accuracy" else stability
             _, md = run(suite, args.out, acquire=args.acquire, quiet=args.quiet,

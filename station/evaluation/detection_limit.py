@@ -1,22 +1,34 @@
 """Detection limit against cycle time: the smallest defect each recipe finds, and what the
-recipe costs.
+recipe costs — for the scanner family (CMD 9×9, CMD 3×3, EMD, PSD) and the camera family
+(bright field, inverse light field, ScatterCount).
 
-For each method variant and each setting of the knob (the scanner's spatial sampling),
-one *work unit* teaches the variant on the family's good parts, runs a lot of defect-free
-parts (false rejects) and then one part per defect kind and radius (a single defect of
-that kind at a fixed place). The **detection limit** of a kind is the smallest radius
-from which on every larger radius is found, provided the lot has no false reject (a
-recipe that rejects good parts has no detection limit: it is not usable). The **cycle
-time** of the recipe is its acquisition time plus the measured processing time (CPU
-time of ``process``, best of three: least disturbed by other load); the scanner's
-acquisition is modelled as one exposure per sample (``lines × points × exposure_us``;
-the line flyback is left out), the processing is measured on this machine.
+For each method variant and each setting of the knob, one *work unit* teaches the variant
+on the family's good parts, runs a lot of defect-free parts (false rejects) and then one
+part per defect kind and radius (a single defect of that kind at a fixed place). The knob
+is the sampling: the scanner's spatial sampling (lines × points), the camera's pixel pitch
+on the object (the field stays 28.8 mm); the detector's bins are part of the variant
+(CMD 9×9 / 3×3) and ScatterCount's source blocks of its own. The **detection limit** of a
+kind is the smallest radius from which on every larger radius is found, provided the lot
+has no false reject (a recipe that rejects good parts has no detection limit: it is not
+usable). The **cycle time** of the recipe is its modelled acquisition plus the measured
+processing time (CPU time of ``process``, best of three: least disturbed by other load):
+
+* scanner: one exposure per sample (``lines × points × exposure_us``; the line flyback is
+  left out);
+* camera: one frame per image at :data:`CAMERA_FPS` (the 30 frames per second the thesis
+  assumes, 4.5 and 7.3), or the exposure where that is longer — bright field and inverse
+  light field take one image per part (the inverse field is taught once per recipe, not
+  per part), ScatterCount a dark frame plus its Hadamard series.
+
+The scanner methods are acquired directly from the renders with the simulated devices'
+noise (:mod:`station.evaluation.acquire`), the camera methods through the simulated
+camera and light-field generator (their acquisition is a sequence of patterns).
 
 Design choice: a work unit is a plain function of JSON-ready arguments returning a
-JSON-ready dict (:func:`run_unit`), so the sweep can be spread over a cluster (the
-scale-out engine) unchanged; :func:`run_detection_limit` runs the units one after the
-other here. :func:`plan` gives the reduced sweep for a shared 2-core machine or the full
-one (more radii and knob values, 24 lot parts).
+JSON-ready dict (:func:`run_unit`), so the sweep spreads over the scale-out engine
+(:mod:`station.evaluation.engine`) unchanged: :func:`run_detection_limit` runs the units
+one after the other here, or on a Dask cluster with ``engine=``. :func:`plan` gives the
+quick sweep (``make bench``: a few minutes on two cores) or the full one (24 lot parts).
 """
 
 from __future__ import annotations
@@ -29,54 +41,135 @@ from typing import Any
 
 import numpy as np
 
-from station.evaluation.acquire import DIRECT_METHODS, Acquirer
+from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
 from station.evaluation.runner import Progress, VariantRunner, _quiet
-from station.evaluation.suite import Suite, load_suite
+from station.evaluation.suite import Suite, ThresholdChoice, load_suite
+from station.methods.base import get_method
 
-__all__ = ["chart", "markdown", "plan", "run_detection_limit", "run_unit", "summarise"]
+__all__ = ["CAMERA_FPS", "CAMERA_VARIANTS", "SCANNER_VARIANTS", "best_per_method", "chart",
+           "charts", "markdown",
+           "plan", "run_detection_limit", "run_unit", "summarise"]
 
 #: The defect's place on the lens (mm, x y z): off the axis, away from the rim.
 _CENTER_MM = (-3.0, 2.5, 0.0)
+#: Frames per second of the camera in the cycle-time model (thesis 4.5: "a camera frame
+#: rate of 30 frames per second"; 7.3: "a state-of-the-art camera with an acquisition
+#: rate of 30 Hz").
+CAMERA_FPS = 30.0
+#: The camera's field on the object (mm): the lens scenes' 96 pixels of 0.3 mm.
+_CAMERA_FIELD_MM = 28.8
+#: The method families of the chart and the variants (suite labels) each one sweeps.
+SCANNER_VARIANTS = ("CMD", "CMD 3×3", "EMD", "PSD")
+CAMERA_VARIANTS = ("bright field", "inverse LF", "ScatterCount")
+#: Where the station's shipped recipe judges differently from the suite's default (taught
+#: maximum): ScatterCount as ``config/recipes/lens-ltm-count.yaml`` — the taught per-pixel
+#: count + k·σ (the lens's steep rim spreads clean lines of sight too) and the part found
+#: against the free field through the display's pitch.
+_CAMERA_RECIPES: dict[str, dict[str, Any]] = {
+    "ltm-count": {"acquisition": {"display_pixel_mm": 0.3},
+                  "threshold": {"strategy": "sigma", "k": 6.0, "per_pixel": True,
+                                "dilate_px": 1}},
+}
+_GROUPS = {"scanner": "scanner family (laser deflection scanner)",
+           "camera": "camera family (telecentric camera)"}
+
+
+def _camera_knob(pixel_mm: float) -> dict[str, Any]:
+    n = round(_CAMERA_FIELD_MM / pixel_mm)
+    return {"shape": [n, n], "pixel_mm": pixel_mm}
 
 
 def plan(suite: Suite, *, full: bool = False, family: str = "lens",
-         variants: tuple[str, ...] = ("CMD", "CMD k·σ per pixel", "CMD 3×3", "EMD",
-                                      "EMD k·σ per pixel", "PSD")) -> list[dict[str, Any]]:
+         variants: tuple[str, ...] | None = None,
+         camera_variants: tuple[str, ...] | None = None) -> list[dict[str, Any]]:
     """The work units of the sweep (JSON-ready dicts), one per variant and knob value.
 
-    The suite's thresholds (taught maximum, and the registered variation model of the
-    k·σ variants). Reduced (default): spatial sampling 48² and 64², radii 0.4–0.05 mm,
-    bubble and opaque absorber, 8 lot parts. Full: sampling 48², 64², 96², radii 0.5–0.05 mm in
-    six steps, 24 lot parts.
+    The suite's thresholds (taught maximum; ScatterCount: the shipped recipe's taught
+    per-pixel k·σ). Quick (default): scanner at 48² and 64² samples, camera at 0.4 and
+    0.3 mm pixels, radii 0.4–0.05 mm in four steps, bubble and opaque absorber, 4 lot
+    parts. Full: scanner 48², 64², 96²; camera 0.4, 0.3, 0.2 mm; ScatterCount also on
+    7×7 source blocks (63 images instead of 255); radii 0.5–0.05 mm in six steps; 24 lot
+    parts. ``variants`` / ``camera_variants`` (suite labels) default to
+    :data:`SCANNER_VARIANTS` / :data:`CAMERA_VARIANTS`; ``()`` leaves a family out.
     """
-    labels = {v.label for v in suite.variants}
-    unknown = [v for v in variants if v not in labels]
+    variants = SCANNER_VARIANTS if variants is None else variants
+    camera_variants = CAMERA_VARIANTS if camera_variants is None else camera_variants
+    by_label = {v.label: v for v in suite.variants}
+    unknown = [v for v in (*variants, *camera_variants) if v not in by_label]
     if unknown:
         raise ValueError(f"variants {unknown} are not in suite {suite.name!r}")
+    wrong = [v for v in variants if by_label[v].method not in DIRECT_METHODS]
+    wrong += [v for v in camera_variants if by_label[v].method in DIRECT_METHODS]
+    if wrong:
+        raise ValueError(f"variants {wrong} are in the other method family")
     if family not in {f.name for f in suite.families}:
         raise ValueError(f"family {family!r} is not in suite {suite.name!r}")
     spatial = (48, 64, 96) if full else (48, 64)
+    pitches = (0.4, 0.3, 0.2) if full else (0.4, 0.3)
     radii = (0.5, 0.4, 0.3, 0.2, 0.1, 0.05) if full else (0.4, 0.2, 0.1, 0.05)
-    lot = 24 if full else 8
-    return [{"suite": suite.name, "family": family, "variant": v, "spatial": [n, n],
-             "kinds": ["bubble", "absorber"], "radii_mm": list(radii), "lot_parts": lot,
-             "center_mm": list(_CENTER_MM)}
-            for v in variants for n in spatial]
+    common = {"suite": suite.name, "family": family, "kinds": ["bubble", "absorber"],
+              "radii_mm": list(radii), "lot_parts": 24 if full else 4,
+              "center_mm": list(_CENTER_MM)}
+    units = [{**common, "group": "scanner", "variant": v, "knob": f"{n}²", "spatial": [n, n],
+              "acquisition": {"spatial": [n, n]}, "scene_camera": None}
+             for v in variants for n in spatial]
+    for v in camera_variants:
+        for p in pitches:
+            knobs: list[tuple[dict[str, Any], str]] = [({}, f"{p:g} mm px")]
+            if full and by_label[v].method == "ltm-count":
+                knobs.append(({"blocks": [7, 7]}, f"{p:g} mm px, 7×7 blocks"))
+            extra = _CAMERA_RECIPES.get(by_label[v].method, {})
+            units += [{**common, "group": "camera", "variant": v, "knob": label,
+                       "acquisition": {**extra.get("acquisition", {}), **acq},
+                       "threshold": extra.get("threshold"), "scene_camera": _camera_knob(p)}
+                      for acq, label in knobs]
+    return units
 
 
 async def _run_unit_async(suite: Suite, unit: dict[str, Any], progress: Progress,
                           ) -> dict[str, Any]:
     family = next(f for f in suite.families if f.name == unit["family"])
     base = next(v for v in suite.variants if v.label == unit["variant"])
-    if base.method not in DIRECT_METHODS:
-        raise ValueError(f"variant {base.label!r} ({base.method}) is acquired through the "
-                         "devices; the detection-limit sweep runs direct acquisitions only")
-    variant = base.model_copy(update={
-        "acquisition": {**base.acquisition, "spatial": list(unit["spatial"])}})
-    runner = VariantRunner(suite, family, variant, Acquirer(suite.noise))
-    tag = f"{variant.label} {unit['spatial'][0]}²"
-    await runner.teach(lambda text: progress(f"{tag} · {text}"))
+    if unit.get("scene_camera"):
+        # The camera's sampling is the scene's (the simulated camera renders it): every
+        # part of the unit — lot and defective parts are derived from the good scene —
+        # is seen at the unit's pixel pitch.
+        family = family.model_copy(update={"good_changes": {
+            **family.good_changes, "camera": dict(unit["scene_camera"])}})
+    acquisition = {**base.acquisition, **unit.get("acquisition", {})}
+    update: dict[str, Any] = {"acquisition": acquisition}
+    if unit.get("threshold"):
+        update["threshold"] = ThresholdChoice(**unit["threshold"])
+    variant = base.model_copy(update=update)
+    direct = variant.method in DIRECT_METHODS
     good = family.good_scene()
+    session = None if direct else DeviceSession(get_method(variant.method), suite.noise,
+                                                good, seed=suite.seed)
+    if session is not None:
+        await session.__aenter__()
+        assert session.ctx is not None
+
+        async def present(scene: str | None, what: str) -> None:
+            # The reference of a method that teaches on one (inverse LF) is the good part
+            # at the unit's sampling, not the scene file of that name.
+            session.bench.place_part(good)
+
+        session.ctx.present = present
+    try:
+        return await _measure(suite, family, variant, unit, session, progress)
+    finally:
+        if session is not None:
+            await session.__aexit__(None, None, None)
+
+
+async def _measure(suite: Suite, family: Any, variant: Any, unit: dict[str, Any],
+                   session: DeviceSession | None, progress: Progress) -> dict[str, Any]:
+    runner = VariantRunner(suite, family, variant, Acquirer(suite.noise),
+                           acquire_mode="direct" if session is None else "devices",
+                           session=session)
+    tag = f"{variant.label} {unit['knob']}"
+    await runner.teach(lambda text: progress(f"{tag} · {text}"))
+    good = runner.good
     lot = []
     for i in range(int(unit["lot_parts"])):
         progress(f"{tag} · lot part {i + 1}/{unit['lot_parts']}")
@@ -97,9 +190,6 @@ async def _run_unit_async(suite: Suite, unit: dict[str, Any], progress: Progress
             d = out.defects[0] if out.defects else {"found": False, "cnr": None}
             found[kind][f"{r:g}"] = bool(d["found"])
             cnr[kind][f"{r:g}"] = d["cnr"]
-    m, n = unit["spatial"]
-    exposure_us = float(runner.recipe.acquisition.get("exposure_us", 10.0))
-    acquisition_s = m * n * exposure_us * 1e-6
     # Processing: the CPU time of the method's ``process`` on one good part (best of
     # three; all threads of this process), which other load on a shared machine inflates
     # far less than wall time. The lot's best wall time is kept beside it.
@@ -112,9 +202,17 @@ async def _run_unit_async(suite: Suite, unit: dict[str, Any], progress: Progress
         cpu.append(time.process_time() - c0)
     processing_s = float(min(cpu))
     wall_s = float(np.min([p.process_s for p in lot])) if lot else math.nan
+    exposure_us = float(runner.recipe.acquisition.get("exposure_us", 10.0))
+    if unit["group"] == "scanner":
+        m, n = unit["spatial"]
+        images = m * n
+        acquisition_s = images * exposure_us * 1e-6
+    else:
+        images = int(acq.meta.get("images", 1))
+        acquisition_s = images * max(1.0 / CAMERA_FPS, exposure_us * 1e-6)
     return {**unit, "method": variant.method, "false_reject_rate": false_rejects,
             "lot_reasons": sorted({p.reason for p in lot if p.reason})[:3],
-            "found": found, "cnr": cnr, "acquisition_s": acquisition_s,
+            "found": found, "cnr": cnr, "images": images, "acquisition_s": acquisition_s,
             "processing_s": processing_s, "processing_wall_s": wall_s,
             "cycle_s": acquisition_s + processing_s,
             "limit_mm": {k: _limit(found[k], unit["radii_mm"], false_rejects)
@@ -141,90 +239,183 @@ def run_unit(unit: dict[str, Any], progress: Progress = _quiet) -> dict[str, Any
 
 
 def run_detection_limit(suite_name: str = "quick", *, full: bool = False,
-                        progress: Progress = _quiet) -> dict[str, Any]:
-    """Every unit of :func:`plan`, one after the other; see :func:`summarise`."""
+                        progress: Progress = _quiet, engine: dict[str, Any] | None = None,
+                        units: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Every unit of :func:`plan` (or ``units``); see :func:`summarise`.
+
+    ``engine`` ``None``: one after the other in this process. Otherwise the keyword
+    arguments of the scale-out engine (``scheduler``, ``workers``, ``unit_timeout_s``):
+    the units run on a Dask cluster (a LocalCluster of ``workers`` processes when no
+    scheduler is given, each with the cores shared out among the workers as numba
+    threads); a unit that raises or times out is listed under ``failed``.
+    """
     suite = load_suite(suite_name)
+    todo = plan(suite, full=full) if units is None else units
     t0 = time.perf_counter()
-    results = [run_unit(u, progress) for u in plan(suite, full=full)]
-    return summarise(results, wall_s=time.perf_counter() - t0)
+    failed: list[dict[str, Any]] = []
+    if engine is None:
+        results = [run_unit(u, progress) for u in todo]
+    else:
+        from station.evaluation import engine as eng
+
+        opts = dict(engine)
+        timeout_s = float(opts.pop("unit_timeout_s", eng.DEFAULT_UNIT_TIMEOUT_S))
+        keys = [f"limit-{i:03d}-" + "".join(c if c.isalnum() else "_" for c in
+                                            f"{u['variant']}-{u['knob']}")
+                for i, u in enumerate(todo)]
+
+        def done(i: int, res: Any) -> None:
+            bad = isinstance(res, eng.UnitFailure)
+            progress(f"unit {i + 1}/{len(todo)} {todo[i]['variant']} {todo[i]['knob']}"
+                     + (f" FAILED: {res.why}" if bad else ""))
+
+        with eng.dask_client(opts.get("scheduler"), workers=opts.get("workers")) as client:
+            out = eng.map_units(client, run_unit, todo, keys=keys, timeout_s=timeout_s,
+                                on_done=done)
+        results = []
+        for u, r in zip(todo, out, strict=True):
+            if isinstance(r, eng.UnitFailure):
+                failed.append({"variant": u["variant"], "knob": u["knob"], "why": r.why})
+            else:
+                results.append(r)
+    res = summarise(results, wall_s=time.perf_counter() - t0)
+    res["failed"] = failed
+    res["engine"] = "serial" if engine is None else "dask"
+    return res
 
 
 def summarise(results: list[dict[str, Any]], *, wall_s: float | None = None) -> dict[str, Any]:
-    """The units' results with the noise of the run; the input of :func:`markdown`."""
+    """The units' results with the rule of the run; the input of :func:`markdown`."""
     return {"units": results, "wall_s": wall_s,
             "rule": "detection limit = smallest radius from which every larger radius is "
-                    "found, with no false reject on the lot; cycle = modelled scan "
-                    "(one exposure per sample) + measured processing (CPU time, best of 3)"}
+                    "found, with no false reject on the lot; cycle = modelled acquisition "
+                    f"(scanner: one exposure per sample; camera: one frame per image at "
+                    f"{CAMERA_FPS:g} fps) + measured processing (CPU time, best of 3)"}
 
 
 def _mm(v: float | None) -> str:
     return "–" if v is None else f"{v:g}"
 
 
+def _group(u: dict[str, Any]) -> str:
+    # Results written before the camera family joined have no group: scanner units.
+    return str(u.get("group", "scanner"))
+
+
+def _knob(u: dict[str, Any]) -> str:
+    return str(u.get("knob") or f"{u['spatial'][0]}²")
+
+
+def best_per_method(res: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per family and method the recipe with the smallest limits (bubble, then absorber;
+    a tie goes to the shorter cycle): the summary table's rows."""
+    rows: dict[tuple[str, str], dict[str, Any]] = {}
+    inf = float("inf")
+    for u in res["units"]:
+        key = (_group(u), u["variant"])
+        rank = (*(u["limit_mm"].get(k) or inf for k in u["kinds"]), u["cycle_s"])
+        if key not in rows or rank < rows[key]["_rank"]:
+            rows[key] = {**u, "_rank": rank}
+    order = {g: i for i, g in enumerate(_GROUPS)}
+    return sorted((dict(r) for r in rows.values()),
+                  key=lambda r: (order.get(_group(r), 9), r["_rank"]))
+
+
 def markdown(res: dict[str, Any]) -> str:
-    """The table: one row per variant and sampling."""
+    """The tables: the best recipe per method, then one row per variant and knob value
+    (per family), then what was found at each radius."""
     units = res["units"]
     kinds = list(dict.fromkeys(k for u in units for k in u["kinds"]))
+    lim = " | ".join(f"limit {k} [mm]" for k in kinds)
     lines = [f"Rule: {res['rule']}. – : no radius found, or the lot had false rejects.", "",
-             "| method | sampling | lot parts | false rejects | "
-             + " | ".join(f"limit {k} [mm]" for k in kinds)
-             + " | scan [s] | processing CPU [ms] | processing wall, best [ms] | cycle [s] |",
-             "|---|---:|---:|---:|" + "---:|" * len(kinds) + "---:|---:|---:|---:|"]
-    for u in units:
-        lines.append(
-            f"| {u['variant']} | {u['spatial'][0]}×{u['spatial'][1]} | {u['lot_parts']} | "
-            f"{u['false_reject_rate']:.0%} | "
-            + " | ".join(_mm(u["limit_mm"].get(k)) for k in kinds)
-            + f" | {u['acquisition_s']:.3f} | {1e3 * u['processing_s']:.1f} | "
-              f"{1e3 * u.get('processing_wall_s', math.nan):.1f} | {u['cycle_s']:.3f} |")
-    lines += ["", "Found per radius (✓ found, · missed):", "",
-              "| method | sampling | " + " | ".join(
-                  f"{k} {r:g}" for k in kinds for r in units[0]["radii_mm"]) + " |",
-              "|---|---:|" + "---:|" * (len(kinds) * len(units[0]["radii_mm"]))] if units else []
-    for u in units:
-        cells = ["✓" if u["found"][k][f"{r:g}"] else "·" for k in kinds for r in u["radii_mm"]]
-        lines.append(f"| {u['variant']} | {u['spatial'][0]}² | " + " | ".join(cells) + " |")
+             "**Best recipe per method** (smallest limits; ties: the shorter cycle):", "",
+             f"| family | method | recipe | lot parts | false rejects | {lim} | cycle [s] |",
+             "|---|---|---|---:|---:|" + "---:|" * len(kinds) + "---:|"]
+    for u in best_per_method(res):
+        lines.append(f"| {_group(u)} | {u['variant']} | {_knob(u)} | {u['lot_parts']} | "
+                     f"{u['false_reject_rate']:.0%} | "
+                     + " | ".join(_mm(u["limit_mm"].get(k)) for k in kinds)
+                     + f" | {u['cycle_s']:.3f} |")
+    for group in _GROUPS:
+        rows = [u for u in units if _group(u) == group]
+        if not rows:
+            continue
+        lines += ["", f"**{_GROUPS[group].capitalize()}**, every recipe:", "",
+                  f"| method | recipe | lot parts | false rejects | {lim} | images | "
+                  "acquisition [s] | processing CPU [ms] | processing wall, best [ms] | "
+                  "cycle [s] |",
+                  "|---|---|---:|---:|" + "---:|" * len(kinds) + "---:|---:|---:|---:|---:|"]
+        for u in rows:
+            images = u.get("images", u.get("spatial", [1, 1])[0] * u.get("spatial", [1, 1])[1])
+            lines.append(
+                f"| {u['variant']} | {_knob(u)} | {u['lot_parts']} | "
+                f"{u['false_reject_rate']:.0%} | "
+                + " | ".join(_mm(u["limit_mm"].get(k)) for k in kinds)
+                + f" | {images} | {u['acquisition_s']:.3f} | {1e3 * u['processing_s']:.1f} | "
+                  f"{1e3 * u.get('processing_wall_s', math.nan):.1f} | {u['cycle_s']:.3f} |")
+    if units:
+        radii = units[0]["radii_mm"]
+        lines += ["", "Found per radius (✓ found, · missed):", "",
+                  "| method | recipe | " + " | ".join(f"{k} {r:g}" for k in kinds for r in radii)
+                  + " |", "|---|---|" + "---:|" * (len(kinds) * len(radii))]
+        for u in units:
+            cells = ["✓" if u["found"][k][f"{r:g}"] else "·" for k in kinds for r in radii]
+            lines.append(f"| {u['variant']} | {_knob(u)} | " + " | ".join(cells) + " |")
+    for f in res.get("failed", []):
+        lines.append(f"\nFailed unit {f['variant']} {f['knob']}: {f['why']}")
     return "\n".join(lines) + "\n"
 
 
-def chart(res: dict[str, Any], path: Path, *, dpi: int = 100) -> Path:
-    """Detection limit against cycle time, one panel per defect kind, one line per method
-    (its points: the knob's values)."""
+def charts(res: dict[str, Any], folder: Path, *, stem: str = "detection_limit",
+           dpi: int = 100) -> list[Path]:
+    """One chart per method family present in ``res``: ``{stem}_{family}.png``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    return [chart(res, folder / f"{stem}_{g}.png", group=g, dpi=dpi)
+            for g in _GROUPS if any(_group(u) == g for u in res["units"])]
+
+
+def chart(res: dict[str, Any], path: Path, *, group: str | None = None,
+          dpi: int = 100) -> Path:
+    """Detection limit against cycle time for one method family (default: every unit),
+    one panel per defect kind, one line per method (its points: the knob's values)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    units = res["units"]
+    units = [u for u in res["units"] if group is None or _group(u) == group]
     kinds = list(dict.fromkeys(k for u in units for k in u["kinds"]))
+    radii = sorted({r for u in units for r in u["radii_mm"]})
     fig, axes = plt.subplots(1, max(len(kinds), 1), figsize=(6.2 * max(len(kinds), 1), 4.2),
                              squeeze=False)
     for ax, kind in zip(axes[0], kinds, strict=False):
         for i, label in enumerate(dict.fromkeys(u["variant"] for u in units)):
-            pts = sorted((u["cycle_s"], u["limit_mm"][kind], u["spatial"][0])
+            pts = sorted((u["cycle_s"], u["limit_mm"][kind], _knob(u))
                          for u in units if u["variant"] == label)
             xs = [p[0] for p in pts if p[1] is not None]
             ys = [p[1] for p in pts if p[1] is not None]
-            ax.plot(xs, ys, marker="osD^v"[i % 5], label=label, color=f"C{i}")
+            ax.plot(xs, ys, marker="osD^v<>"[i % 7], label=label, color=f"C{i}")
             for p in pts:
                 if p[1] is not None:
-                    ax.annotate(f"{p[2]}²", (p[0], p[1]), fontsize=7, xytext=(3, 3),
+                    ax.annotate(p[2], (p[0], p[1]), fontsize=7, xytext=(3, 3),
                                 textcoords="offset points")
                 else:  # no limit: mark at the top, as "not reached"
-                    ax.plot([p[0]], [max(units[0]["radii_mm"]) * 1.15], marker="x",
-                            color=f"C{i}", linestyle="none")
+                    ax.plot([p[0]], [max(radii) * 1.15], marker="x", color=f"C{i}",
+                            linestyle="none")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        radii = sorted({r for u in units for r in u["radii_mm"]})
         ax.set_yticks(radii)
         ax.set_yticklabels([f"{r:g}" for r in radii])
         ax.minorticks_off()
-        ax.set_xlabel("cycle time: modelled scan + processing [s] (log)")
+        ax.set_xlabel("cycle time: modelled acquisition + processing [s] (log)")
         ax.set_ylabel("smallest radius found [mm]")
-        ax.set_title(f"{kind}: 100 % recall, 0 false rejects")
+        ax.set_title(f"{kind}: 100 % recall, 0 false rejects", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Detection limit against cycle time (labels: sampling; ×: no limit)",
+    lots = sorted({u["lot_parts"] for u in units})
+    what = _GROUPS.get(group or "", "every method")
+    fig.suptitle(f"Detection limit against cycle time — {what}; lot of "
+                 f"{'/'.join(map(str, lots))} good parts (labels: recipe; ×: no limit)",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
