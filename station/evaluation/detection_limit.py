@@ -36,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -240,8 +241,11 @@ def run_unit(unit: dict[str, Any], progress: Progress = _quiet) -> dict[str, Any
 
 def run_detection_limit(suite_name: str = "quick", *, full: bool = False,
                         progress: Progress = _quiet, engine: dict[str, Any] | None = None,
-                        units: list[dict[str, Any]] | None = None) -> dict[str, Any]:
-    """Every unit of :func:`plan` (or ``units``); see :func:`summarise`.
+                        units: list[dict[str, Any]] | None = None,
+                        on_result: Callable[[dict[str, Any]], None] | None = None,
+                        ) -> dict[str, Any]:
+    """Every unit of :func:`plan` (or ``units``); see :func:`summarise`. ``on_result(r)``
+    gets each unit's result as it ends (a long sweep keeps what it did if stopped).
 
     ``engine`` ``None``: one after the other in this process. Otherwise the keyword
     arguments of the scale-out engine (``scheduler``, ``workers``, ``unit_timeout_s``):
@@ -254,7 +258,11 @@ def run_detection_limit(suite_name: str = "quick", *, full: bool = False,
     t0 = time.perf_counter()
     failed: list[dict[str, Any]] = []
     if engine is None:
-        results = [run_unit(u, progress) for u in todo]
+        results = []
+        for u in todo:
+            results.append(run_unit(u, progress))
+            if on_result is not None:
+                on_result(results[-1])
     else:
         from station.evaluation import engine as eng
 
@@ -266,6 +274,8 @@ def run_detection_limit(suite_name: str = "quick", *, full: bool = False,
 
         def done(i: int, res: Any) -> None:
             bad = isinstance(res, eng.UnitFailure)
+            if not bad and on_result is not None:
+                on_result(res)
             progress(f"unit {i + 1}/{len(todo)} {todo[i]['variant']} {todo[i]['knob']}"
                      + (f" FAILED: {res.why}" if bad else ""))
 

@@ -122,6 +122,18 @@ def _f(v: float | None, fmt: str) -> str:
     return "–" if v is None else format(v, fmt)
 
 
+_NAMES = {"recall": "recall", "false_reject_rate": "false rejects",
+          "false_detections_per_part": "false detections"}
+
+
+def _said(changes: list[str], n_defects: int) -> str:
+    words = [_NAMES[c] for c in changes if c in _NAMES]
+    cnrs = sum(c.startswith("cnr ") for c in changes)
+    if cnrs:
+        words.append(f"CNR of {cnrs}/{n_defects} defects")
+    return ", ".join(words) or "no"
+
+
 def markdown(res: dict[str, Any]) -> str:
     """One row per family and variant: hard binning → spot."""
     lines = [f"Detector spot σ = {res['spot_bins']:g} bins against hard binning "
@@ -136,5 +148,5 @@ def markdown(res: dict[str, Any]) -> str:
             f"{_f(s['false_reject_rate'], '.0%')} | "
             f"{_f(h['false_detections_per_part'], '.2f')} → "
             f"{_f(s['false_detections_per_part'], '.2f')} | {_f(h['cnr_median'], '.1f')} → "
-            f"{_f(s['cnr_median'], '.1f')} | {', '.join(r['changed']) or 'no'} |")
+            f"{_f(s['cnr_median'], '.1f')} | {_said(r['changed'], len(h['cnr']))} |")
     return "\n".join(lines) + "\n"
