@@ -36,6 +36,8 @@ def with_spot(suite: Suite, spot_bins: float, *, families: tuple[str, ...] | Non
               variants: tuple[str, ...] | None = None) -> Suite:
     """``suite`` with every scene of ``families`` given the detector spot, and only
     ``variants`` (labels; default: all) — ``spot_bins`` 0 keeps the scenes as they are."""
+    if not spot_bins >= 0:
+        raise ValueError(f"detector spot σ must be >= 0 bins, got {spot_bins!r}")
     doc = suite.model_dump(mode="json")
     spot = {"detector_spot_bins": float(spot_bins)}
     fams = []
