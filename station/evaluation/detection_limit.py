@@ -62,6 +62,9 @@ _CAMERA_FIELD_MM = 28.8
 #: The method families of the chart and the variants (suite labels) each one sweeps.
 SCANNER_VARIANTS = ("CMD", "CMD 3×3", "EMD", "PSD")
 CAMERA_VARIANTS = ("bright field", "inverse LF", "ScatterCount")
+#: Every camera unit: a frame may take long to render on a loaded machine (the simulated
+#: camera renders each pattern's image); the wait changes no result.
+_CAMERA_ACQUISITION: dict[str, Any] = {"timeout_s": 60.0}
 #: Where the station's shipped recipe judges differently from the suite's default (taught
 #: maximum): ScatterCount as ``config/recipes/lens-ltm-count.yaml`` — the taught per-pixel
 #: count + k·σ (the lens's steep rim spreads clean lines of sight too) and the part found
@@ -121,7 +124,8 @@ def plan(suite: Suite, *, full: bool = False, family: str = "lens",
                 knobs.append(({"blocks": [7, 7]}, f"{p:g} mm px, 7×7 blocks"))
             extra = _CAMERA_RECIPES.get(by_label[v].method, {})
             units += [{**common, "group": "camera", "variant": v, "knob": label,
-                       "acquisition": {**extra.get("acquisition", {}), **acq},
+                       "acquisition": {**_CAMERA_ACQUISITION, **extra.get("acquisition", {}),
+                                       **acq},
                        "threshold": extra.get("threshold"), "scene_camera": _camera_knob(p)}
                       for acq, label in knobs]
     return units
