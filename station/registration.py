@@ -194,6 +194,31 @@ def _spread(values: np.ndarray, k: float, floor: float) -> tuple[float, float]:
     return mean, max(k * sd, floor)
 
 
+def _misplaced(pose_dict: dict[str, Any], spec: Any) -> str | None:
+    """Why a part at ``pose_dict`` lies outside the recipe's capture range, or None."""
+    sx, sy = pose_dict["shift_mm"]
+    shift = math.hypot(sx, sy)
+    rot = abs(pose_dict["rotation_deg"])
+    if shift > spec.capture_mm:
+        return (f"misplaced: shifted {shift:.2f} mm ({sx:+.2f}, {sy:+.2f}) from the taught "
+                f"position, capture range {spec.capture_mm:g} mm")
+    if rot > spec.capture_deg:
+        return (f"misplaced: rotated {rot:.1f}° from the taught position, capture range "
+                f"{spec.capture_deg:g}°")
+    return None
+
+
+def _outcome(pose: Pose, pose_dict: dict[str, Any], reason: str | None,
+             taught: dict[str, Any]) -> Registration:
+    """The registration with the taught images moved to a part that can be judged."""
+    moved = dict(taught)
+    if reason is None and not pose.is_identity():
+        for key in MOVED_KEYS:
+            if key in taught:
+                moved[key] = move_image(taught[key], pose)
+    return Registration(pose, pose_dict, reason, moved)
+
+
 def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registration | None:
     """Register ``processed`` (its part mask) against the taught reference.
 
@@ -223,17 +248,8 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
             or int(moved_ref.sum()) < int(ref_mask.sum())
     dx, dy = _pitch(processed.x_mm, processed.y_mm)
     pose_dict = pose.to_dict((dx, dy))
-    sx, sy = pose_dict["shift_mm"]
-    shift = math.hypot(sx, sy)
-    rot = abs(pose_dict["rotation_deg"])
     pitch = math.sqrt(dx * dy)
-    reason = None
-    if shift > spec.capture_mm:
-        reason = (f"misplaced: shifted {shift:.2f} mm ({sx:+.2f}, {sy:+.2f}) from the taught "
-                  f"position, capture range {spec.capture_mm:g} mm")
-    elif rot > spec.capture_deg:
-        reason = (f"misplaced: rotated {rot:.1f}° from the taught position, capture range "
-                  f"{spec.capture_deg:g}°")
+    reason = _misplaced(pose_dict, spec)
     lot = np.asarray(taught.get("reg_lot", np.zeros((0, 3))), np.float64).reshape(-1, 3)
     if reason is None and lot.shape[0]:
         d_mean, d_tol = _spread(lot[:, 0], spec.spread_k, _SAMPLES_TOLERANCE)
@@ -256,12 +272,7 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
             if residual > limit:
                 reason = (f"wrong part type: the outline differs from the taught one after "
                           f"registration ({residual:.1%} of it, taught up to {limit:.1%})")
-    moved = dict(taught)
-    if reason is None and not pose.is_identity():
-        for key in MOVED_KEYS:
-            if key in taught:
-                moved[key] = move_image(taught[key], pose)
-    return Registration(pose, pose_dict, reason, moved)
+    return _outcome(pose, pose_dict, reason, taught)
 
 
 def from_method(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registration | None:
@@ -283,19 +294,7 @@ def from_method(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registra
     spec = recipe.registration
     dx, dy = _pitch(processed.x_mm, processed.y_mm)
     pose_dict = pose.to_dict((dx, dy))
-    sx, sy = pose_dict["shift_mm"]
-    shift = math.hypot(sx, sy)
-    rot = abs(pose_dict["rotation_deg"])
     reason = processed.reason if (processed.reason or "").startswith("misplaced") else None
-    if reason is None and shift > spec.capture_mm:
-        reason = (f"misplaced: shifted {shift:.2f} mm ({sx:+.2f}, {sy:+.2f}) from the taught "
-                  f"position, capture range {spec.capture_mm:g} mm")
-    elif reason is None and rot > spec.capture_deg:
-        reason = (f"misplaced: rotated {rot:.1f}° from the taught position, capture range "
-                  f"{spec.capture_deg:g}°")
-    moved = dict(taught)
-    if reason is None and not pose.is_identity():
-        for key in MOVED_KEYS:
-            if key in taught:
-                moved[key] = move_image(taught[key], pose)
-    return Registration(pose, pose_dict, reason, moved)
+    if reason is None:
+        reason = _misplaced(pose_dict, spec)
+    return _outcome(pose, pose_dict, reason, taught)

@@ -94,23 +94,14 @@ def accuracy_units(suite: Any, acquire_mode: str = "direct") -> list[Unit]:
 
 def stability_units(suite: Any, acquire_mode: str = "direct") -> list[Unit]:
     """The stability run's units in the serial run's order (variant, family, sweep)."""
-    from station.evaluation.acquire import DIRECT_METHODS
-    from station.evaluation.stability import _SCANNER_NOISE
+    from station.evaluation.stability import is_direct, sweeps_for
 
     labels = set(suite.stability_variants) or {v.label for v in suite.variants}
     out: list[Unit] = []
-    for variant in suite.variants:
-        if variant.label not in labels:
-            continue
-        direct = acquire_mode == "direct" and variant.method in DIRECT_METHODS
+    for variant in (v for v in suite.variants if v.label in labels):
         for family in suite.families:
-            for i, sw in enumerate(suite.sweeps):
-                if sw.family != family.name:
-                    continue
-                if variant.families and family.name not in variant.families:
-                    continue
-                if not direct and sw.parameter in _SCANNER_NOISE:
-                    continue
+            for i, _ in sweeps_for(suite, variant, family,
+                                   direct=is_direct(variant, acquire_mode)):
                 out.append(Unit("stability", len(out), family.name, variant.label, i,
                                 acquire_mode))
     return out
@@ -125,10 +116,10 @@ def run_unit(unit: Unit, suite_doc: dict[str, Any]) -> dict[str, Any]:
 
 
 async def _run_unit(suite: Any, unit: Unit) -> dict[str, Any]:
-    from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
-    from station.evaluation.runner import VariantRunner, run_variant
-    from station.evaluation.stability import _sweep_variant
-    from station.methods import get_method, method_names
+    from station.evaluation.acquire import Acquirer
+    from station.evaluation.runner import _quiet, run_variant
+    from station.evaluation.stability import _sweep_variant, taught_runner
+    from station.methods import method_names
 
     family = next(f for f in suite.families if f.name == unit.family)
     variant = next(v for v in suite.variants if v.label == unit.variant)
@@ -145,22 +136,12 @@ async def _run_unit(suite: Any, unit: Unit) -> dict[str, Any]:
         except (ValueError, NotImplementedError, StationError) as exc:
             return {"missing": {**base, "family": family.name, "why": str(exc)}}
         return {"row": row}
-    method = get_method(variant.method)
-    direct = unit.acquire_mode == "direct" and variant.method in DIRECT_METHODS
-    session = None if direct else DeviceSession(method, suite.noise, family.good_scene(),
-                                                seed=suite.seed)
     try:
-        if session is not None:
-            await session.__aenter__()
-        runner = VariantRunner(suite, family, variant, acquirer,
-                               acquire_mode=unit.acquire_mode, session=session)
-        await runner.teach()
-        curve = await _sweep_variant(runner, suite.sweeps[unit.sweep], lambda text: None)
+        async with taught_runner(suite, family, variant, acquirer,
+                                 acquire_mode=unit.acquire_mode) as runner:
+            curve = await _sweep_variant(runner, suite.sweeps[unit.sweep], _quiet)
     except (ValueError, NotImplementedError, StationError) as exc:
         return {"missing": {**base, "why": str(exc)}}
-    finally:
-        if session is not None and session.ctx is not None:
-            await session.__aexit__(None, None, None)
     return {"curve": curve}
 
 
@@ -192,25 +173,14 @@ def _method_of(suite: Any, label: str) -> str:
 def assemble_stability(suite: Any, units: Sequence[Unit], results: Sequence[Any],
                        *, wall_s: float) -> dict[str, Any]:
     """The stability result of :func:`station.evaluation.stability.run_stability` from units."""
-    from pipeline.metrics import ROSE_CNR
-    from station.evaluation.stability import BREAKDOWN_FRR, _dedupe
-    from station.methods import method_names
+    from station.evaluation.stability import selected_variants, stability_result
 
-    labels = set(suite.stability_variants) or {v.label for v in suite.variants}
-    known = set(method_names())
-    # The serial run lists unregistered methods once, before it tries any family.
     missing: list[dict[str, str]] = []
     curves: dict[int, list[dict[str, Any]]] = {i: [] for i in range(len(suite.sweeps))}
     by_variant: dict[str, list[tuple[Unit, Any]]] = {}
     for unit, res in zip(units, results, strict=True):
         by_variant.setdefault(unit.variant, []).append((unit, res))
-    for variant in suite.variants:
-        if variant.label not in labels:
-            continue
-        if variant.method not in known:
-            missing.append({"variant": variant.label, "method": variant.method,
-                            "why": "method not registered in station.methods"})
-            continue
+    for variant in selected_variants(suite, missing):
         for unit, res in by_variant.get(variant.label, []):
             if isinstance(res, UnitFailure):
                 missing.append({"variant": variant.label, "method": variant.method,
@@ -219,14 +189,7 @@ def assemble_stability(suite: Any, units: Sequence[Unit], results: Sequence[Any]
                 curves[unit.sweep].append(res["curve"])
             else:
                 missing.append(res["missing"])
-    sweeps_out = [{"parameter": sw.parameter, "family": sw.family, "part": sw.part.label,
-                   "values": list(sw.values), "curves": curves[i]}
-                  for i, sw in enumerate(suite.sweeps)]
-    return {"suite": suite.name, "noise_model": suite.noise.describe(),
-            "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, or a defect revealed "
-                              f"at the nominal value (found, CNR ≥ {ROSE_CNR:g}) missed or "
-                              f"below the Rose criterion",
-            "sweeps": sweeps_out, "missing": _dedupe(missing), "wall_s": wall_s}
+    return stability_result(suite, curves, missing, wall_s)
 
 
 # ---------------------------------------------------------------------------- cluster

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager
 from typing import Any
 
 import numpy as np
@@ -30,7 +32,7 @@ from pipeline.metrics import ROSE_CNR
 from sim.scene import Scene
 from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
 from station.evaluation.runner import Progress, VariantRunner, _quiet
-from station.evaluation.suite import NoiseModel, Suite, Sweep
+from station.evaluation.suite import Family, NoiseModel, Suite, Sweep, Variant
 from station.methods import get_method, method_names
 
 __all__ = ["BREAKDOWN_FRR", "perturb_noise", "perturb_scene", "run_stability"]
@@ -152,6 +154,72 @@ async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress
 _SCANNER_NOISE = ("noise_scale", "laser_drift")
 
 
+def selected_variants(suite: Suite, missing: list[dict[str, str]]) -> Iterator[Variant]:
+    """The suite's stability variants, in its order, whose method is registered.
+
+    An unregistered one is added to ``missing`` as the iteration reaches it, before any
+    later variant is yielded: the serial and the distributed run list ``missing`` alike.
+    """
+    labels = set(suite.stability_variants) or {v.label for v in suite.variants}
+    known = set(method_names())
+    for variant in suite.variants:
+        if variant.label not in labels:
+            continue
+        if variant.method not in known:
+            missing.append({"variant": variant.label, "method": variant.method,
+                            "why": "method not registered in station.methods"})
+            continue
+        yield variant
+
+
+def is_direct(variant: Variant, acquire_mode: str) -> bool:
+    """Whether ``variant`` is acquired by direct rendering (else through the devices)."""
+    return acquire_mode == "direct" and variant.method in DIRECT_METHODS
+
+
+def sweeps_for(suite: Suite, variant: Variant, family: Family, *,
+               direct: bool) -> list[tuple[int, Sweep]]:
+    """The sweeps (index into ``suite.sweeps``, sweep) run for ``variant`` on ``family``:
+    the scanner's noise sweeps do not apply to a method acquired through the devices."""
+    if variant.families and family.name not in variant.families:
+        return []
+    return [(i, sw) for i, sw in enumerate(suite.sweeps) if sw.family == family.name
+            and (direct or sw.parameter not in _SCANNER_NOISE)]
+
+
+@asynccontextmanager
+async def taught_runner(suite: Suite, family: Family, variant: Variant, acquirer: Acquirer,
+                        *, acquire_mode: str, progress: Progress = _quiet,
+                        ) -> AsyncIterator[VariantRunner]:
+    """A :class:`VariantRunner` taught on the nominal lot, with the devices' session (for
+    a method not rendered directly) open until the block ends."""
+    session = None if is_direct(variant, acquire_mode) else DeviceSession(
+        get_method(variant.method), suite.noise, family.good_scene(), seed=suite.seed)
+    try:
+        if session is not None:
+            await session.__aenter__()
+        runner = VariantRunner(suite, family, variant, acquirer,
+                               acquire_mode=acquire_mode, session=session)
+        await runner.teach(progress)
+        yield runner
+    finally:
+        if session is not None and session.ctx is not None:
+            await session.__aexit__(None, None, None)
+
+
+def stability_result(suite: Suite, curves: dict[int, list[dict[str, Any]]],
+                     missing: list[dict[str, str]], wall_s: float) -> dict[str, Any]:
+    """The JSON-ready stability result from the curves of each sweep (by its index)."""
+    sweeps_out = [{"parameter": sw.parameter, "family": sw.family, "part": sw.part.label,
+                   "values": list(sw.values), "curves": curves[i]}
+                  for i, sw in enumerate(suite.sweeps)]
+    return {"suite": suite.name, "noise_model": suite.noise.describe(),
+            "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, or a defect revealed "
+                              f"at the nominal value (found, CNR ≥ {ROSE_CNR:g}) missed or "
+                              f"below the Rose criterion",
+            "sweeps": sweeps_out, "missing": _dedupe(missing), "wall_s": wall_s}
+
+
 async def run_stability_async(suite: Suite, *, progress: Progress = _quiet,
                               acquire_mode: str = "direct") -> dict[str, Any]:
     """All sweeps of ``suite`` for its stability variants, as one JSON-ready dict.
@@ -161,53 +229,25 @@ async def run_stability_async(suite: Suite, *, progress: Progress = _quiet,
     for all their sweeps. The scanner's noise sweeps do not apply to camera methods.
     """
     acquirer = Acquirer(suite.noise)
-    labels = set(suite.stability_variants) or {v.label for v in suite.variants}
-    known = set(method_names())
     missing: list[dict[str, str]] = []
     curves: dict[int, list[dict[str, Any]]] = {i: [] for i in range(len(suite.sweeps))}
     t0 = time.perf_counter()
-    for variant in suite.variants:
-        if variant.label not in labels:
-            continue
-        if variant.method not in known:
-            missing.append({"variant": variant.label, "method": variant.method,
-                            "why": "method not registered in station.methods"})
-            continue
-        method = get_method(variant.method)
-        direct = acquire_mode == "direct" and variant.method in DIRECT_METHODS
+    for variant in selected_variants(suite, missing):
+        direct = is_direct(variant, acquire_mode)
         for family in suite.families:
-            todo = [(i, sw) for i, sw in enumerate(suite.sweeps) if sw.family == family.name
-                    and (not variant.families or family.name in variant.families)]
-            if not direct:
-                todo = [(i, sw) for i, sw in todo if sw.parameter not in _SCANNER_NOISE]
+            todo = sweeps_for(suite, variant, family, direct=direct)
             if not todo:
                 continue
-            session = None if direct else DeviceSession(method, suite.noise,
-                                                        family.good_scene(), seed=suite.seed)
             try:
-                if session is not None:
-                    await session.__aenter__()
-                runner = VariantRunner(suite, family, variant, acquirer,
-                                       acquire_mode=acquire_mode, session=session)
-                await runner.teach(progress)
-                for i, sweep in todo:
-                    curves[i].append(await _sweep_variant(runner, sweep, progress))
+                async with taught_runner(suite, family, variant, acquirer,
+                                         acquire_mode=acquire_mode, progress=progress) as runner:
+                    for i, sweep in todo:
+                        curves[i].append(await _sweep_variant(runner, sweep, progress))
             except (ValueError, NotImplementedError, StationError) as exc:
                 missing.append({"variant": variant.label, "method": variant.method,
                                 "why": str(exc)})
                 progress(f"{variant.label} · unavailable: {exc}")
-            finally:
-                if session is not None and session.ctx is not None:
-                    await session.__aexit__(None, None, None)
-    sweeps_out = [{"parameter": sw.parameter, "family": sw.family, "part": sw.part.label,
-                   "values": list(sw.values), "curves": curves[i]}
-                  for i, sw in enumerate(suite.sweeps)]
-    return {"suite": suite.name, "noise_model": suite.noise.describe(),
-            "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, or a defect revealed "
-                              f"at the nominal value (found, CNR ≥ {ROSE_CNR:g}) missed or "
-                              f"below the Rose criterion",
-            "sweeps": sweeps_out, "missing": _dedupe(missing),
-            "wall_s": time.perf_counter() - t0}
+    return stability_result(suite, curves, missing, time.perf_counter() - t0)
 
 
 def _dedupe(missing: list[dict[str, str]]) -> list[dict[str, str]]:
