@@ -36,6 +36,21 @@ def as_real_array(x, name: str, ndim: int, *, min_shape: tuple[int, ...] | None 
     return arr
 
 
+def as_bool_mask(x, name: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """Return ``x`` as a bool mask (integers: non-zero is True) of ``shape``, or of any
+    2-D shape when ``shape`` is None."""
+    arr = np.asarray(x)
+    if shape is None and arr.ndim != 2:
+        raise ValueError(f"{name}: expected a 2-D mask (H, W), got shape {arr.shape}")
+    if arr.dtype != bool:
+        if arr.dtype.kind not in "iu":
+            raise ValueError(f"{name}: expected a bool mask, got dtype {arr.dtype}")
+        arr = arr != 0
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name}: shape {arr.shape} differs from the image's {shape}")
+    return arr
+
+
 def check_histogram_pair(f, h) -> tuple[np.ndarray, np.ndarray]:
     """Validate two angular histograms of one shape (J, K); return them as float64."""
     f = as_real_array(f, "f", 2, min_shape=(1, 1))

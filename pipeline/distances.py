@@ -61,40 +61,29 @@ def cmd(f, h) -> float:
     >>> cmd(f, h)
     41.0
     """
-    f, h = check_histogram_pair(f, h)
-    return float(_cmd_kernels.sat_cmd(f, h))
+    return _on_pair(_cmd_kernels.sat_cmd, f, h)
 
 
 def cmd_reference(f, h) -> float:
     """Naive Eq. 6.13: every LCD summed box by box, O(n^2.5). For tests and benchmarks.
 
-    Parameters
-    ----------
-    f, h : array_like of shape (J, K)
-
-    Returns
-    -------
-    float
-        The same value as :func:`cmd` up to float rounding.
+    Takes ``f, h`` as :func:`cmd` does and returns its value up to float rounding.
     """
-    f, h = check_histogram_pair(f, h)
-    return float(_cmd_kernels.naive_cmd(f, h))
+    return _on_pair(_cmd_kernels.naive_cmd, f, h)
 
 
 def fastcmd(f, h) -> float:
     """Algorithm 6.1/6.2 (fastCMD) as printed in the thesis: two SATs, fastLCD per (x, b).
 
-    Parameters
-    ----------
-    f, h : array_like of shape (J, K)
-
-    Returns
-    -------
-    float
-        The same value as :func:`cmd` up to float rounding.
+    Takes ``f, h`` as :func:`cmd` does and returns its value up to float rounding.
     """
+    return _on_pair(_cmd_kernels.fastcmd, f, h)
+
+
+def _on_pair(kernel, f, h) -> float:
+    """``kernel(f, h)`` as a float, on a checked float64 pair."""
     f, h = check_histogram_pair(f, h)
-    return float(_cmd_kernels.fastcmd(f, h))
+    return float(kernel(f, h))
 
 
 def emd(f, h) -> float:

@@ -150,18 +150,8 @@ def scatter_count(
     *,
     image_shape: tuple[int, int] | None = None,
 ) -> np.ndarray:
-    """ScatterCount ``sc(m, n) = |{i : c_i(m, n) >= t}|`` (Eq. 6.42).
-
-    Parameters
-    ----------
-    transport : scipy.sparse matrix, shape (S, P)
-    threshold : float
-    image_shape : (H, W), optional
-
-    Returns
-    -------
-    ndarray of float32, shape (S,) or (H, W)
-    """
+    """ScatterCount ``sc(m, n) = |{i : c_i(m, n) >= t}|`` (Eq. 6.42): the first result of
+    :func:`scatter_features`, with its arguments."""
     return scatter_features(transport, threshold, image_shape=image_shape)[0]
 
 
@@ -173,21 +163,8 @@ def scatter_width(
     emitter_shape: tuple[int, int] | None = None,
     width: Width = "index",
 ) -> np.ndarray:
-    """ScatterWidth ``sw(m, n) = E - A`` (Eq. 6.43-6.45), 0 where nothing reaches ``t``.
-
-    Parameters
-    ----------
-    transport : scipy.sparse matrix, shape (S, P)
-    threshold : float
-    image_shape : (H, W), optional
-    emitter_shape : (V, U), optional
-    width : {"index", "chebyshev"}
-        See :func:`scatter_features`.
-
-    Returns
-    -------
-    ndarray of float32, shape (S,) or (H, W)
-    """
+    """ScatterWidth ``sw(m, n) = E - A`` (Eq. 6.43-6.45), 0 where nothing reaches ``t``: the
+    second result of :func:`scatter_features`, with its arguments."""
     return scatter_features(
         transport, threshold, image_shape=image_shape, emitter_shape=emitter_shape, width=width
     )[1]

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from pipeline._validate import as_real_array
+from pipeline._validate import as_bool_mask, as_real_array
 
 __all__ = [
     "ROSE_CNR",
@@ -37,17 +37,6 @@ __all__ = [
 
 #: Rose criterion: the CNR a defect needs for reliable detection.
 ROSE_CNR = 5.0
-
-
-def _bool_mask(mask, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(mask)
-    if arr.dtype != bool:
-        if arr.dtype.kind not in "iu":
-            raise ValueError(f"{name}: expected a bool mask, got dtype {arr.dtype}")
-        arr = arr != 0
-    if arr.shape != shape:
-        raise ValueError(f"{name}: shape {arr.shape} differs from the image's {shape}")
-    return arr
 
 
 def cnr(image, defect_mask, background_mask) -> float:
@@ -81,8 +70,8 @@ def cnr(image, defect_mask, background_mask) -> float:
     img = np.asarray(image)
     if img.ndim != 2 or img.dtype.kind not in "fiu":
         raise ValueError(f"image: expected a real 2-D array (H, W), got {img.dtype} {img.shape}")
-    d = _bool_mask(defect_mask, "defect_mask", img.shape)
-    b = _bool_mask(background_mask, "background_mask", img.shape)
+    d = as_bool_mask(defect_mask, "defect_mask", img.shape)
+    b = as_bool_mask(background_mask, "background_mask", img.shape)
     if not d.any():
         raise ValueError("defect_mask: is empty; the CNR needs at least one defect pixel")
     if np.count_nonzero(b) < 2:
@@ -163,7 +152,7 @@ def background_ring(
     d = np.asarray(defect_mask)
     if d.ndim != 2:
         raise ValueError(f"defect_mask: expected (H, W), got shape {d.shape}")
-    d = _bool_mask(d, "defect_mask", d.shape)
+    d = as_bool_mask(d, "defect_mask", d.shape)
     if not d.any():
         raise ValueError("defect_mask: is empty; no ring can be built around it")
     if gap_px < 0 or width_px < 1 or min_pixels < 2 or max_width_px < width_px:
@@ -175,10 +164,10 @@ def background_ring(
     usable = (
         np.ones(d.shape, bool)
         if valid_mask is None
-        else _bool_mask(valid_mask, "valid_mask", d.shape)
+        else as_bool_mask(valid_mask, "valid_mask", d.shape)
     )
     if exclude_mask is not None:
-        usable = usable & ~_dilate(_bool_mask(exclude_mask, "exclude_mask", d.shape), gap_px)
+        usable = usable & ~_dilate(as_bool_mask(exclude_mask, "exclude_mask", d.shape), gap_px)
     inner = _dilate(d, gap_px)
     width = width_px
     while True:
@@ -223,14 +212,14 @@ def cnr_of_defects(
         inside ``valid_mask`` (it cannot be seen there).
     """
     img = as_real_array(image, "image", 2)
-    masks = [_bool_mask(m, "defect_masks[i]", img.shape) for m in defect_masks]
+    masks = [as_bool_mask(m, "defect_masks[i]", img.shape) for m in defect_masks]
     union = np.zeros(img.shape, bool)
     for m in masks:
         union |= m
     valid = (
         np.ones(img.shape, bool)
         if valid_mask is None
-        else _bool_mask(valid_mask, "valid_mask", img.shape)
+        else as_bool_mask(valid_mask, "valid_mask", img.shape)
     )
     out: list[float] = []
     for m in masks:
@@ -329,7 +318,7 @@ def match_detections(
         raise ValueError(f"tolerance_px must be >= 0, got {tolerance_px}")
     present = np.unique(labels)
     present = present[present > 0]
-    masks = [_bool_mask(m, "truth_masks[i]", det.shape) for m in truth_masks]
+    masks = [as_bool_mask(m, "truth_masks[i]", det.shape) for m in truth_masks]
     touched: set[int] = set()
     matched: list[tuple[int, ...]] = []
     for m in masks:

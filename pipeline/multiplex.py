@@ -87,35 +87,28 @@ def gray_encode(values: np.ndarray) -> np.ndarray:
     -------
     ndarray of the same shape and integer dtype
     """
-    b = np.asarray(values)
-    if not np.issubdtype(b.dtype, np.integer):
-        raise ValueError(f"gray_encode needs integers, got dtype {b.dtype}")
+    b = _integers(values, "gray_encode")
     if b.size and b.min() < 0:
         raise ValueError("gray_encode needs non-negative integers")
     return b ^ (b >> 1)
 
 
 def gray_decode(codes: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`gray_encode` (prefix XOR of the bits).
-
-    Parameters
-    ----------
-    codes : ndarray of int, any shape
-
-    Returns
-    -------
-    ndarray of the same shape and integer dtype
-    """
-    g = np.asarray(codes)
-    if not np.issubdtype(g.dtype, np.integer):
-        raise ValueError(f"gray_decode needs integers, got dtype {g.dtype}")
-    b = g.copy()
+    """Inverse of :func:`gray_encode` (prefix XOR of the bits), same shape and dtype."""
+    b = _integers(codes, "gray_decode").copy()
     shift = 1
     bits = 8 * b.dtype.itemsize
     while shift < bits:
         b ^= b >> shift
         shift <<= 1
     return b
+
+
+def _integers(x: np.ndarray, who: str) -> np.ndarray:
+    a = np.asarray(x)
+    if not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"{who} needs integers, got dtype {a.dtype}")
+    return a
 
 
 def coded_bit_planes(size: int, *, code: Code = "gray") -> np.ndarray:
@@ -436,9 +429,7 @@ def transport_from_scan(
     entry_sigma : float or ndarray of float32, shape (H*W,)
         Noise of one entry of ``transport`` (per row for ``noise="pixel"``).
     """
-    g = _check_stack(images, "images")
-    if dark is not None:
-        g = g - _check_dark(dark, g.shape[1:])
+    g = _dark_subtracted(images, dark)
     p = g.shape[0]
     cols = g.reshape(p, -1)
     if noise_sigma is not None:
@@ -492,13 +483,10 @@ def transport_from_multiplexed(
 
     Returns
     -------
-    transport : scipy.sparse.csr_matrix of float32, shape (H*W, P)
-    entry_sigma : float or ndarray of float32, shape (H*W,)
-        Noise of one entry of ``transport`` (per row for ``noise="pixel"``).
+    transport, entry_sigma
+        As :func:`transport_from_scan`.
     """
-    g = _check_stack(images, "images")
-    if dark is not None:
-        g = g - _check_dark(dark, g.shape[1:])
+    g = _dark_subtracted(images, dark)
     n = s_matrix_order(n_sources)
     if g.shape[0] != n:
         raise ValueError(f"{n_sources} sources need {n} multiplexed images, got {g.shape[0]}")
@@ -532,20 +520,19 @@ def transport_from_multiplexed(
     return transport, sigma
 
 
-def _check_stack(images: np.ndarray, name: str) -> np.ndarray:
+def _dark_subtracted(images: np.ndarray, dark: np.ndarray | None) -> np.ndarray:
+    """The image stack (n, H, W) as float32, checked, less the dark image if given."""
     g = np.asarray(images, dtype=np.float32)
     if g.ndim != 3 or g.shape[0] < 1:
-        raise ValueError(f"{name} must have shape (n, H, W), got {g.shape}")
+        raise ValueError(f"images must have shape (n, H, W), got {g.shape}")
     if not np.all(np.isfinite(g)):
-        raise ValueError(f"{name} contain NaN or infinite values")
-    return g
-
-
-def _check_dark(dark: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+        raise ValueError("images contain NaN or infinite values")
+    if dark is None:
+        return g
     d = np.asarray(dark, dtype=np.float32)
-    if d.shape != shape:
-        raise ValueError(f"dark must have shape {shape}, got {d.shape}")
-    return d
+    if d.shape != g.shape[1:]:
+        raise ValueError(f"dark must have shape {g.shape[1:]}, got {d.shape}")
+    return g - d
 
 
 def _robust_sigma(values: np.ndarray) -> float:

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline._validate import as_bool_mask
+
 __all__ = ["Outline", "Pose", "border_band", "describe_outline", "estimate_pose",
            "match_outline", "move_image", "move_mask", "outline_residual",
            "reference_coordinates"]
@@ -107,17 +109,6 @@ class Pose:
                 and self.rotation_rad == 0.0)
 
 
-def _bool_mask(mask, name: str) -> np.ndarray:
-    m = np.asarray(mask)
-    if m.ndim != 2:
-        raise ValueError(f"{name}: expected a 2-D mask (H, W), got shape {m.shape}")
-    if m.dtype != bool:
-        if m.dtype.kind not in "iu":
-            raise ValueError(f"{name}: expected a bool mask, got dtype {m.dtype}")
-        m = m != 0
-    return m
-
-
 def describe_outline(mask) -> Outline:
     """Centre, area, principal axis and border contact of a part mask.
 
@@ -134,7 +125,7 @@ def describe_outline(mask) -> Outline:
     ValueError
         An empty mask (no part).
     """
-    m = _bool_mask(mask, "mask")
+    m = as_bool_mask(mask, "mask")
     ys, xs = np.nonzero(m)
     if ys.size == 0:
         raise ValueError("mask: is empty; no outline to describe")
@@ -193,8 +184,8 @@ def match_outline(reference_mask, mask, pose: Pose, *, max_steps: int = 64) -> P
     -------
     Pose
     """
-    ref = _bool_mask(reference_mask, "reference_mask")
-    cur = _bool_mask(mask, "mask")
+    ref = as_bool_mask(reference_mask, "reference_mask")
+    cur = as_bool_mask(mask, "mask")
     if ref.shape != cur.shape:
         raise ValueError(f"reference_mask {ref.shape} and mask {cur.shape} differ")
 
@@ -277,7 +268,7 @@ def move_mask(mask, pose: Pose) -> np.ndarray:
     -------
     ndarray of bool, shape (H, W)
     """
-    m = _bool_mask(mask, "mask")
+    m = as_bool_mask(mask, "mask")
     if pose.rotation_rad == 0.0:
         return _shift(m, round(pose.shift_px[0]), round(pose.shift_px[1]), False, fill=False)
     h, w = m.shape
@@ -353,11 +344,11 @@ def outline_residual(reference_mask, part_mask, pose: Pose, *, ignore=None) -> f
     float
     """
     ref = move_mask(reference_mask, pose)
-    cur = _bool_mask(part_mask, "part_mask")
+    cur = as_bool_mask(part_mask, "part_mask")
     if ref.shape != cur.shape:
         raise ValueError(f"reference_mask {ref.shape} and part_mask {cur.shape} differ")
     if ignore is not None:
-        keep = ~_bool_mask(ignore, "ignore")
+        keep = ~as_bool_mask(ignore, "ignore")
         ref, cur = ref & keep, cur & keep
     union = int((ref | cur).sum())
     return 1.0 - int((ref & cur).sum()) / union if union else 0.0

@@ -21,12 +21,15 @@ Bins follow ``docs/design.md``: uniform in tan α over ``[-tan α_max, +tan α_m
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from pipeline._validate import as_float32_like
 from pipeline.multiplex import Order, demultiplex
 
 __all__ = [
+    "Collimator",
     "angle_bin_tangents",
     "deflection_map",
     "deflection_map_multiplexed",
@@ -58,24 +61,15 @@ def angle_bin_tangents(n_bins: int, max_angle_deg: float) -> np.ndarray:
     return 0.5 * (edges[:-1] + edges[1:])
 
 
-def illumination_pixels(
-    angular: tuple[int, int],
-    max_angle_deg: float,
-    *,
-    focal_length_mm: float,
-    pixel_mm: float,
-    axis_px: tuple[float, float],
-    display_shape: tuple[int, int],
-) -> np.ndarray:
-    """Display pixel of each illumination tangent ``(t_j, t_k)`` of the angular grid.
+@dataclass(frozen=True)
+class Collimator:
+    """A display in the focal plane of a collimating lens.
 
-    A pixel at offset ``δ`` from the axis pixel sends the collimated beam through
-    the lens centre, so tangent ``t`` needs ``δ = -f_L · t``.
+    A pixel at offset ``δ`` from the axis pixel sends the collimated beam through the
+    lens centre, with direction tangent ``-δ · pixel_mm / f_L``.
 
-    Parameters
+    Attributes
     ----------
-    angular : (J, K)
-    max_angle_deg : float
     focal_length_mm : float
         Focal length ``f_L`` of the collimating lens.
     pixel_mm : float
@@ -83,6 +77,38 @@ def illumination_pixels(
     axis_px : (u, v)
         Display coordinates where the optical axis meets the display.
     display_shape : (V, U)
+    """
+
+    focal_length_mm: float
+    pixel_mm: float
+    axis_px: tuple[float, float]
+    display_shape: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        if self.focal_length_mm <= 0 or self.pixel_mm <= 0:
+            raise ValueError(
+                f"focal_length_mm and pixel_mm must be positive, got {self.focal_length_mm}, "
+                f"{self.pixel_mm}"
+            )
+
+    @classmethod
+    def centred(cls, focal_length_mm: float, pixel_mm: float,
+                display_shape: tuple[int, int]) -> Collimator:
+        """The optical axis through the display's centre."""
+        n_v, n_u = display_shape
+        return cls(focal_length_mm, pixel_mm, ((n_u - 1) / 2.0, (n_v - 1) / 2.0),
+                   (n_v, n_u))
+
+
+def illumination_pixels(angular: tuple[int, int], max_angle_deg: float,
+                        optics: Collimator) -> np.ndarray:
+    """Display pixel of each illumination tangent ``(t_j, t_k)`` of the angular grid.
+
+    Parameters
+    ----------
+    angular : (J, K)
+    max_angle_deg : float
+    optics : Collimator
 
     Returns
     -------
@@ -90,16 +116,13 @@ def illumination_pixels(
         ``[v, u]`` of the pixel that illuminates with tangent ``(t_j, t_k)``
         (``j`` along y, ``k`` along x).
     """
-    if focal_length_mm <= 0 or pixel_mm <= 0:
-        raise ValueError(
-            f"focal_length_mm and pixel_mm must be positive, got {focal_length_mm}, {pixel_mm}"
-        )
+    focal_length_mm, pixel_mm, axis_px = optics.focal_length_mm, optics.pixel_mm, optics.axis_px
     n_j, n_k = angular
     tj = angle_bin_tangents(n_j, max_angle_deg)
     tk = angle_bin_tangents(n_k, max_angle_deg)
     pu = np.rint(axis_px[0] - focal_length_mm * tk / pixel_mm).astype(np.int64)
     pv = np.rint(axis_px[1] - focal_length_mm * tj / pixel_mm).astype(np.int64)
-    n_v, n_u = display_shape
+    n_v, n_u = optics.display_shape
     if pu.min() < 0 or pu.max() >= n_u or pv.min() < 0 or pv.max() >= n_v:
         raise ValueError(
             f"max_angle_deg={max_angle_deg} needs display pixels u {pu.min()}..{pu.max()}, "
@@ -116,32 +139,15 @@ def illumination_pixels(
     return out
 
 
-def illumination_bins(
-    angular: tuple[int, int],
-    max_angle_deg: float,
-    *,
-    focal_length_mm: float,
-    pixel_mm: float,
-    axis_px: tuple[float, float],
-    display_shape: tuple[int, int],
-) -> np.ndarray:
+def illumination_bins(angular: tuple[int, int], max_angle_deg: float,
+                      optics: Collimator) -> np.ndarray:
     """Angle bin of every display pixel: light all pixels of a bin to illuminate it whole.
 
     A single display pixel per bin samples the illumination tangents sparsely when
     a bin is wider than a pixel (``2 tan α_max / K > pixel_mm / f_L``): deflections
     between the lit pixels would be missed. Lighting every pixel whose tangent
     ``-δ / f_L`` falls into the bin integrates the bin like the scanner's detector
-    element does.
-
-    Parameters
-    ----------
-    angular : (J, K)
-    max_angle_deg : float
-    focal_length_mm, pixel_mm : float
-        Collimator focal length and display pixel pitch.
-    axis_px : (u, v)
-        Display coordinates where the optical axis meets the display.
-    display_shape : (V, U)
+    element does. The arguments are those of :func:`illumination_pixels`.
 
     Returns
     -------
@@ -149,17 +155,14 @@ def illumination_bins(
         ``j · K + k`` of the illumination tangent bin ``(t_j, t_k)`` each pixel
         serves, ``-1`` for pixels beyond ``±tan α_max``.
     """
-    if focal_length_mm <= 0 or pixel_mm <= 0:
-        raise ValueError(
-            f"focal_length_mm and pixel_mm must be positive, got {focal_length_mm}, {pixel_mm}"
-        )
+    focal_length_mm, pixel_mm, axis_px = optics.focal_length_mm, optics.pixel_mm, optics.axis_px
     n_j, n_k = angular
     if n_j < 1 or n_k < 1:
         raise ValueError(f"angular must be >= 1 bins per axis, got {angular}")
     if not 0 < max_angle_deg < 90:
         raise ValueError(f"max_angle_deg must lie in (0, 90), got {max_angle_deg}")
     t_max = np.tan(np.radians(max_angle_deg))
-    n_v, n_u = display_shape
+    n_v, n_u = optics.display_shape
     tu = -(np.arange(n_u) - axis_px[0]) * pixel_mm / focal_length_mm
     tv = -(np.arange(n_v) - axis_px[1]) * pixel_mm / focal_length_mm
     k = np.floor((tu + t_max) / (2 * t_max) * n_k).astype(np.int64)

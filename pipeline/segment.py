@@ -33,7 +33,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from pipeline._validate import as_real_array
+from pipeline._validate import as_bool_mask, as_real_array
 from pipeline.robust import median_sigma
 
 __all__ = [
@@ -58,15 +58,9 @@ def _image(x, name: str) -> np.ndarray:
     return as_real_array(x, name, 2, min_shape=(1, 1))
 
 
-def _mask(x, name: str, shape: tuple[int, int]) -> np.ndarray:
-    arr = np.asarray(x)
-    if arr.dtype != bool:
-        if arr.dtype.kind not in "iu":
-            raise ValueError(f"{name}: expected a bool mask, got dtype {arr.dtype}")
-        arr = arr != 0
-    if arr.shape != shape:
-        raise ValueError(f"{name}: shape {arr.shape} differs from the image's {shape}")
-    return arr
+def _selection(mask, shape: tuple[int, ...]) -> np.ndarray:
+    """The pixels ``mask`` selects (all when it is None)."""
+    return np.ones(shape, bool) if mask is None else as_bool_mask(mask, "mask", shape)
 
 
 def _disk(radius: int) -> np.ndarray:
@@ -174,7 +168,7 @@ def threshold_sigma(
     std = np.maximum(stats.std, np.float32(sigma_floor))
     if per_pixel:
         return np.maximum(stats.mean + np.float32(k) * std, np.float32(floor))
-    sel = np.ones(stats.mean.shape, bool) if mask is None else _mask(mask, "mask", stats.mean.shape)
+    sel = _selection(mask, stats.mean.shape)
     if not sel.any():
         raise ValueError("mask: is empty; no pixels to take global statistics over")
     mean = float(stats.mean[sel].astype(np.float64).mean())
@@ -190,7 +184,7 @@ def robust_sigma(stats: ReferenceStatistics, *, mask=None) -> float:
     and to the many that happened to be still; the σ floor of :func:`threshold_sigma`
     is a multiple of it. 0 for an empty mask.
     """
-    sel = np.ones(stats.std.shape, bool) if mask is None else _mask(mask, "mask", stats.std.shape)
+    sel = _selection(mask, stats.std.shape)
     return float(np.median(stats.std[sel])) if sel.any() else 0.0
 
 
@@ -220,7 +214,7 @@ def threshold_mad(score, k: float, *, mask=None, floor: float = 0.0) -> float:
     img = _image(score, "score")
     if not np.isfinite(k) or k < 0:
         raise ValueError(f"k must be a finite number >= 0, got {k!r}")
-    sel = np.ones(img.shape, bool) if mask is None else _mask(mask, "mask", img.shape)
+    sel = _selection(mask, img.shape)
     values = img[sel].astype(np.float64)
     if values.size == 0:
         return float("inf")
@@ -403,7 +397,7 @@ def align_to_part(mask, reference: PartOutline, part: PartOutline) -> np.ndarray
         ``mask`` translated by the shift between the parts' centroids (nearest
         pixel; rotations are not modelled), cut to the current part.
     """
-    m = _mask(mask, "mask", reference.mask.shape)
+    m = as_bool_mask(mask, "mask", reference.mask.shape)
     if part.mask.shape != m.shape:
         raise ValueError(f"part: shape {part.mask.shape} differs from the mask's {m.shape}")
     dy = round(part.centroid_px[0] - reference.centroid_px[0])
@@ -471,7 +465,7 @@ def design_feature_mask(
         stack = stack[None]
     stack = as_real_array(stack, "reference_scores", 3, min_shape=(1, 1, 1))
     peak = stack.max(0)
-    sel = np.ones(peak.shape, bool) if mask is None else _mask(mask, "mask", peak.shape)
+    sel = _selection(mask, peak.shape)
     thr = threshold_mad(peak, k, mask=sel)
     out = (peak > thr) & sel
     if dilate_px > 0 and out.any():
@@ -500,7 +494,7 @@ def inspection_mask(part_mask, *, edge_margin_px: int = 0, exclude=None) -> np.n
     if exclude is not None:
         masks = [exclude] if np.asarray(exclude).ndim == 2 else list(exclude)
         for m in masks:
-            out &= ~_mask(m, "exclude", part.shape)
+            out &= ~as_bool_mask(m, "exclude", part.shape)
     return out
 
 
@@ -659,7 +653,7 @@ def find_defects(
             f"score: expected a real 2-D array (H, W), got dtype {img.dtype}, shape {img.shape}"
         )
     H, W = img.shape
-    sel = np.ones((H, W), bool) if mask is None else _mask(mask, "mask", (H, W))
+    sel = _selection(mask, (H, W))
     if img.dtype.kind == "f" and not np.isfinite(img[sel]).all():
         raise ValueError("score: has NaN or infinite values inside the mask")
     thr = threshold

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from station.evaluation import charts, report
-from station.evaluation.runner import run_accuracy, stderr_progress
+from station.evaluation.runner import Progress, run_accuracy, stderr_progress
 from station.evaluation.stability import run_stability
 from station.evaluation.suite import load_suite
 
@@ -49,17 +49,8 @@ def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
     ``engine``: keyword arguments of :func:`station.evaluation.engine.run_accuracy_distributed`
     (``scheduler``, ``workers``, ``unit_timeout_s``); None runs serially in this process.
     """
-    suite = load_suite(suite_name)
-    out.mkdir(parents=True, exist_ok=True)
-    progress = (lambda text: None) if quiet else stderr_progress("accuracy")
-    if engine is not None:
-        from station.evaluation.engine import run_accuracy_distributed
-
-        acc = run_accuracy_distributed(suite, acquire_mode=acquire, progress=not quiet,
-                                       **engine)
-    else:
-        acc = run_accuracy(suite, acquire_mode=acquire, progress=progress)
-    report.write_json(out / "accuracy.json", acc)
+    acc, progress = _run("accuracy", suite_name, out, acquire=acquire, quiet=quiet,
+                         engine=engine)
     md = ("### Accuracy against speed\n\n" + report.accuracy_markdown(acc)
           + "\n### The thesis side by side\n\n" + report.thesis_markdown(acc))
     if suite_name in FUSION_SUITES:
@@ -81,23 +72,33 @@ def stability(suite_name: str, out: Path, *, acquire: str = "direct",
 
     ``engine`` as for :func:`accuracy`.
     """
-    suite = load_suite(suite_name)
-    out.mkdir(parents=True, exist_ok=True)
-    progress = (lambda text: None) if quiet else stderr_progress("stability")
-    if engine is not None:
-        from station.evaluation.engine import run_stability_distributed
-
-        stab = run_stability_distributed(suite, acquire_mode=acquire, progress=not quiet,
-                                         **engine)
-    else:
-        stab = run_stability(suite, acquire_mode=acquire, progress=progress)
-    report.write_json(out / "stability.json", stab)
+    stab, progress = _run("stability", suite_name, out, acquire=acquire, quiet=quiet,
+                          engine=engine)
     md = "### Stability\n\n" + report.stability_markdown(stab)
     if suite_name in FUSION_SUITES:
         md += _fusion_stability(out, progress)
     (out / "stability.md").write_text(md)
     charts.stability(stab, out / "stability.png")
     return stab, md
+
+
+def _run(kind: str, suite_name: str, out: Path, *, acquire: str, quiet: bool,
+         engine: dict[str, Any] | None) -> tuple[dict[str, Any], Progress]:
+    """Run the ``kind`` bench (accuracy or stability) on ``suite_name``, on the engine or
+    serially, and write ``out/<kind>.json``; returns the result and the progress sink."""
+    suite = load_suite(suite_name)
+    out.mkdir(parents=True, exist_ok=True)
+    progress: Progress = (lambda text: None) if quiet else stderr_progress(kind)
+    if engine is not None:
+        from station.evaluation.engine import run_accuracy_distributed, run_stability_distributed
+
+        distributed = run_accuracy_distributed if kind == "accuracy" else run_stability_distributed
+        res = distributed(suite, acquire_mode=acquire, progress=not quiet, **engine)
+    else:
+        serial = run_accuracy if kind == "accuracy" else run_stability
+        res = serial(suite, acquire_mode=acquire, progress=progress)
+    report.write_json(out / f"{kind}.json", res)
+    return res, progress
 
 
 def _fusion_accuracy(out: Path, progress) -> str:

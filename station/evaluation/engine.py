@@ -364,9 +364,13 @@ def map_units(client: Any, fn: Callable[..., Any], items: Sequence[Any], *args: 
 
 
 # ---------------------------------------------------------------------------- runs
-def _run(kind: str, suite: Any, *, acquire_mode: str, scheduler: str | None,
-         workers: int | None, unit_timeout_s: float, progress: bool,
-         stream: IO[str] | None, client: Any) -> tuple[list[Unit], list[Any], float]:
+def _run(kind: str, suite: Any, *, acquire_mode: str = "direct", scheduler: str | None = None,
+         workers: int | None = None, unit_timeout_s: float = DEFAULT_UNIT_TIMEOUT_S,
+         progress: bool = True, stream: IO[str] | None = None, client: Any = None,
+         ) -> dict[str, Any]:
+    """The ``kind`` run's units on ``client`` (else on :func:`dask_client` of ``scheduler``
+    / ``workers``), a progress bar on ``stream`` unless ``progress`` is False, assembled
+    as the serial run's result with an ``engine`` entry."""
     units = (accuracy_units if kind == "accuracy" else stability_units)(suite, acquire_mode)
     doc = suite.model_dump(mode="json")
     bar = ProgressBar(len(units), title=f"{kind} units", stream=stream) if progress else None
@@ -383,37 +387,24 @@ def _run(kind: str, suite: Any, *, acquire_mode: str, scheduler: str | None,
         with dask_client(scheduler, workers=workers) as c:
             results = map_units(c, run_unit, units, doc, keys=[u.key for u in units],
                                 timeout_s=unit_timeout_s, on_done=on_done)
-    return units, results, time.perf_counter() - t0
-
-
-def run_accuracy_distributed(suite: Any, *, acquire_mode: str = "direct",
-                             scheduler: str | None = None, workers: int | None = None,
-                             unit_timeout_s: float = DEFAULT_UNIT_TIMEOUT_S,
-                             progress: bool = True, stream: IO[str] | None = None,
-                             client: Any = None) -> dict[str, Any]:
-    """:func:`~station.evaluation.runner.run_accuracy` with its units on Dask."""
-    units, results, wall = _run("accuracy", suite, acquire_mode=acquire_mode,
-                                scheduler=scheduler, workers=workers,
-                                unit_timeout_s=unit_timeout_s, progress=progress,
-                                stream=stream, client=client)
-    out = assemble_accuracy(suite, units, results, acquire_mode=acquire_mode, wall_s=wall)
+    wall = time.perf_counter() - t0
+    out = (assemble_accuracy(suite, units, results, acquire_mode=acquire_mode, wall_s=wall)
+           if kind == "accuracy" else assemble_stability(suite, units, results, wall_s=wall))
     out["engine"] = _engine_info(units, results)
     return out
 
 
-def run_stability_distributed(suite: Any, *, acquire_mode: str = "direct",
-                              scheduler: str | None = None, workers: int | None = None,
-                              unit_timeout_s: float = DEFAULT_UNIT_TIMEOUT_S,
-                              progress: bool = True, stream: IO[str] | None = None,
-                              client: Any = None) -> dict[str, Any]:
-    """:func:`~station.evaluation.stability.run_stability` with its units on Dask."""
-    units, results, wall = _run("stability", suite, acquire_mode=acquire_mode,
-                                scheduler=scheduler, workers=workers,
-                                unit_timeout_s=unit_timeout_s, progress=progress,
-                                stream=stream, client=client)
-    out = assemble_stability(suite, units, results, wall_s=wall)
-    out["engine"] = _engine_info(units, results)
-    return out
+def run_accuracy_distributed(suite: Any, **options: Any) -> dict[str, Any]:
+    """:func:`~station.evaluation.runner.run_accuracy` with its units on Dask; ``options``
+    (``acquire_mode``, ``scheduler``, ``workers``, ``unit_timeout_s``, ``progress``,
+    ``stream``, ``client``) as for the engine's ``_run``."""
+    return _run("accuracy", suite, **options)
+
+
+def run_stability_distributed(suite: Any, **options: Any) -> dict[str, Any]:
+    """:func:`~station.evaluation.stability.run_stability` with its units on Dask;
+    ``options`` as for :func:`run_accuracy_distributed`."""
+    return _run("stability", suite, **options)
 
 
 def _engine_info(units: Sequence[Unit], results: Sequence[Any]) -> dict[str, Any]:

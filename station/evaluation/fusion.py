@@ -32,13 +32,16 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass
-from itertools import combinations
 from typing import Any
 
 import numpy as np
 
-__all__ = ["FUSION_TABLES", "REGIONS", "fusion_markdown", "run_fusion_accuracy",
+from station.evaluation.thesis import order_agreement
+
+__all__ = ["FUSION_TABLES", "REGIONS", "fusion_bench", "fusion_markdown", "run_fusion_accuracy",
            "run_fusion_stability", "stability_markdown"]
 
 #: (thesis method, our method, recipe id); the bright-field recipe is built here
@@ -104,75 +107,73 @@ def _recipes(recipes_dir=None) -> dict[str, Any]:
     return out
 
 
-async def _session(recipes: dict[str, Any], jobs, *, progress, seed: int = 0,
-                   scenes_dir=None, drift_sigma: float = 0.0, shift_mm: float = 0.0):
-    """Teach every method once, then inspect ``jobs`` = [(label, scene)]; yields rows."""
+@asynccontextmanager
+async def fusion_bench(*, seed: int = 0, scenes_dir: Any = None) -> AsyncIterator[Any]:
+    """The simulated camera and light controller over their wires, the good lens placed
+    and the camera primed: yields ``(bench, ctx)`` with the drivers connected, made safe
+    and closed on exit."""
     from drivers.base import DeviceSet
-    from pipeline import metrics
     from sim.bench import SimBench
     from station.methods import MethodContext
-    from station.runtime import run_inspection, teach_recipe
 
-    rows: list[dict[str, Any]] = []
     async with SimBench(scenes_dir=scenes_dir, seed=seed, devices=("camera", "light")) as bench:
         bench.place_part("fusion-lens-ok")
         await bench.prime()
         drivers = DeviceSet(bench.make_drivers())
         try:
             await drivers.connect_all(timeout_s=10.0)
-            ctx = MethodContext(devices=drivers, bench=bench)
-            for method, recipe in recipes.items():
-                async def prog(done: int, total: int, text: str, m: str = method) -> None:
-                    progress(f"{m}: teach {done}/{total} {text}")
-
-                bench.light_sim.drift[:] = 1.0
-                t0 = time.perf_counter()
-                taught = await teach_recipe(ctx, recipe, prog)
-                teach_s = time.perf_counter() - t0
-                rng = np.random.default_rng([seed, 977])
-                for label, scene in jobs:
-                    part = bench.resolve(scene)
-                    if shift_mm:
-                        sx, sy, sz = part.pose.shift_mm
-                        part = part.with_updates(pose={"shift_mm": [sx + shift_mm, sy, sz]})
-                    bench.place_part(part)
-                    drift = 1.0 + drift_sigma * rng.standard_normal(bench.light_sim.channels)
-                    bench.light_sim.drift[:] = np.clip(drift, 0.0, None)
-                    _, processed, decision, t = await run_inspection(ctx, recipe, taught)
-                    render = bench.last_render
-                    truths = list(render.truth)
-                    masks = [tr.mask for tr in truths]
-                    cnrs = metrics.cnr_of_defects(processed.score, masks,
-                                                  valid_mask=processed.mask) if masks else []
-                    match = metrics.match_detections(decision.labels, masks) if masks else None
-                    rows.append({
-                        "method": method, "part": label, "verdict": decision.verdict,
-                        "reason": decision.reason, "n_defects": len(decision.defects),
-                        "teach_s": round(teach_s, 3),
-                        "processing_s": round(t["processing"], 4),
-                        "acquisition_s": round(t["acquisition"], 4),
-                        "defects": [
-                            {"name": tr.name, "kind": tr.kind,
-                             "cnr": None if not math.isfinite(c) else round(float(c), 3),
-                             "detected": bool(match.detected[i]) if match else False}
-                            for i, (tr, c) in enumerate(zip(truths, cnrs, strict=True))],
-                    })
-                    progress(f"{method}: {label} {decision.verdict}")
+            yield bench, MethodContext(devices=drivers, bench=bench)
         finally:
             await drivers.make_safe_all()
             await drivers.close_all()
+
+
+async def _session(recipes: dict[str, Any], jobs, *, progress, seed: int = 0,
+                   scenes_dir=None, drift_sigma: float = 0.0, shift_mm: float = 0.0):
+    """Teach every method once, then inspect ``jobs`` = [(label, scene)]; yields rows."""
+    from pipeline import metrics
+    from station.runtime import run_inspection, teach_recipe
+
+    rows: list[dict[str, Any]] = []
+    async with fusion_bench(seed=seed, scenes_dir=scenes_dir) as (bench, ctx):
+        for method, recipe in recipes.items():
+            async def prog(done: int, total: int, text: str, m: str = method) -> None:
+                progress(f"{m}: teach {done}/{total} {text}")
+
+            bench.light_sim.drift[:] = 1.0
+            t0 = time.perf_counter()
+            taught = await teach_recipe(ctx, recipe, prog)
+            teach_s = time.perf_counter() - t0
+            rng = np.random.default_rng([seed, 977])
+            for label, scene in jobs:
+                part = bench.resolve(scene)
+                if shift_mm:
+                    sx, sy, sz = part.pose.shift_mm
+                    part = part.with_updates(pose={"shift_mm": [sx + shift_mm, sy, sz]})
+                bench.place_part(part)
+                drift = 1.0 + drift_sigma * rng.standard_normal(bench.light_sim.channels)
+                bench.light_sim.drift[:] = np.clip(drift, 0.0, None)
+                _, processed, decision, t = await run_inspection(ctx, recipe, taught)
+                render = bench.last_render
+                truths = list(render.truth)
+                masks = [tr.mask for tr in truths]
+                cnrs = metrics.cnr_of_defects(processed.score, masks,
+                                              valid_mask=processed.mask) if masks else []
+                match = metrics.match_detections(decision.labels, masks) if masks else None
+                rows.append({
+                    "method": method, "part": label, "verdict": decision.verdict,
+                    "reason": decision.reason, "n_defects": len(decision.defects),
+                    "teach_s": round(teach_s, 3),
+                    "processing_s": round(t["processing"], 4),
+                    "acquisition_s": round(t["acquisition"], 4),
+                    "defects": [
+                        {"name": tr.name, "kind": tr.kind,
+                         "cnr": None if not math.isfinite(c) else round(float(c), 3),
+                         "detected": bool(match.detected[i]) if match else False}
+                        for i, (tr, c) in enumerate(zip(truths, cnrs, strict=True))],
+                })
+                progress(f"{method}: {label} {decision.verdict}")
     return rows
-
-
-def _orderings(ours: dict[str, float | None], theirs: dict[str, float]) -> tuple[int, int]:
-    agree = total = 0
-    names = [m for m in theirs if ours.get(m) is not None]
-    for a, b in combinations(names, 2):
-        if theirs[a] == theirs[b]:
-            continue
-        total += 1
-        agree += (theirs[a] > theirs[b]) == (ours[a] > ours[b])  # type: ignore[operator]
-    return agree, total
 
 
 def run_fusion_accuracy(*, lot_parts: int = 3, seed: int = 0, progress=lambda text: None,
@@ -204,7 +205,7 @@ def run_fusion_accuracy(*, lot_parts: int = 3, seed: int = 0, progress=lambda te
                 row = by.get((method, t.scene))
                 d = next((d for d in row["defects"] if d["name"] == defect), None) if row else None
                 ours[thesis_name] = d["cnr"] if d else None
-            agree, total = _orderings(ours, theirs)
+            agree, total = order_agreement(ours, theirs)
             agree_all += agree
             pairs_all += total
             have = {m: v for m, v in ours.items() if v is not None}

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from itertools import combinations
 from typing import Any
 
-__all__ = ["THESIS_TABLES", "ThesisTable", "compare"]
+__all__ = ["THESIS_TABLES", "ThesisTable", "compare", "order_agreement"]
 
 #: Eq. 6.19 takes the *maximum* over the defect's region: on a raw bright-field image a
 #: dark defect (absorber, bubble) has its maximum at background level, so the thesis's
@@ -46,6 +46,23 @@ class ThesisTable:
     noncomparable: dict[str, tuple[tuple[int, ...] | None, str]] = field(default_factory=dict)
 
 
+#: The headlamp cover of Sec. 6.1.3.2 and 6.2.1 (one table of Sec. 6.1.3.2 repeated in 6.2.1
+#: beside the PSD) and the defects of our scene that play its regions.
+_HEADLAMP: dict[str, Any] = {
+    "part": "headlamp cover", "regions": ("1 (scattering)", "2 (absorbing)", "3 (absorbing)"),
+    "family": "headlamp", "defects": ("impurity-1", "particle", "impurity-2"),
+    "parts": ("headlamp-features",) * 3}
+_HEADLAMP_CMD = (23.04, 31.11, 40.91)
+_HEADLAMP_BRIGHT_FIELD = (4.29, 22.86, 4.29)
+
+
+def _headlamp_noncomparable(*methods: str) -> dict[str, tuple[tuple[int, ...] | None, str]]:
+    """Our headlamp scene has one absorber: the thesis's region 3 (an absorber) is played
+    by a second bubble, so ``methods``' CNRs there measure another defect."""
+    return {"Conventional bright field": _BRIGHT_FIELD,
+            **{m: ((2,), "thesis region 3 is an absorber; ours a bubble") for m in methods}}
+
+
 THESIS_TABLES: tuple[ThesisTable, ...] = (
     ThesisTable(
         key="6.1.3.1", where="Sec. 6.1.3.1, simulated 4f light-field camera 555×555, 9×9",
@@ -69,15 +86,10 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
         note="ours: scanner deflection maps of the gob (the schlieren method is listed apart)"),
     ThesisTable(
         key="6.1.3.2-headlamp", where="Sec. 6.1.3.2, laser deflection scanner 1397 px, 3×3",
-        part="headlamp cover", regions=("1 (scattering)", "2 (absorbing)", "3 (absorbing)"),
-        cnr={"EMD": (12.29, 30.73, 30.22), "CMD": (23.04, 31.11, 40.91),
-             "Conventional bright field": (4.29, 22.86, 4.29)},
+        cnr={"EMD": (12.29, 30.73, 30.22), "CMD": _HEADLAMP_CMD,
+             "Conventional bright field": _HEADLAMP_BRIGHT_FIELD},
         methods={"EMD": "EMD", "CMD": "CMD", "Conventional bright field": "bright field"},
-        noncomparable={"Conventional bright field": _BRIGHT_FIELD,
-                       **{m: ((2,), "thesis region 3 is an absorber; ours a bubble")
-                          for m in ("EMD", "CMD")}},
-        family="headlamp", defects=("impurity-1", "particle", "impurity-2"),
-        parts=("headlamp-features",) * 3,
+        noncomparable=_headlamp_noncomparable("EMD", "CMD"), **_HEADLAMP,
         note="our scene has one absorber: region 3 is played by a second bubble"),
     ThesisTable(
         key="6.1.3.2-door", where="Sec. 6.1.3.2, laser deflection scanner, 3×3",
@@ -90,15 +102,10 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
         parts=("doorglass-scratch",) * 3),
     ThesisTable(
         key="6.2.1", where="Sec. 6.2.1, laser deflection scanner with PSD",
-        part="headlamp cover", regions=("1 (scattering)", "2 (absorbing)", "3 (absorbing)"),
-        cnr={"CMD": (23.04, 31.11, 40.91), "PSD": (17.92, 24.95, 10.19),
-             "Conventional bright field": (4.29, 22.86, 4.29)},
+        cnr={"CMD": _HEADLAMP_CMD, "PSD": (17.92, 24.95, 10.19),
+             "Conventional bright field": _HEADLAMP_BRIGHT_FIELD},
         methods={"CMD": "CMD", "PSD": "PSD", "Conventional bright field": "bright field"},
-        noncomparable={"Conventional bright field": _BRIGHT_FIELD,
-                       **{m: ((2,), "thesis region 3 is an absorber; ours a bubble")
-                          for m in ("CMD", "PSD")}},
-        family="headlamp", defects=("impurity-1", "particle", "impurity-2"),
-        parts=("headlamp-features",) * 3),
+        noncomparable=_headlamp_noncomparable("CMD", "PSD"), **_HEADLAMP),
     ThesisTable(
         key="6.4.2", where="Sec. 6.4.2, simulated light transport, camera 100×100, display 500×500",
         part="biconvex lens, sub-pixel bubbles", regions=("r = 0.5", "r = 1.0", "r = 1.5"),
@@ -124,7 +131,7 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
 )
 
 
-def _order_agreement(ours: dict[str, float | None], theirs: dict[str, float],
+def order_agreement(ours: dict[str, float | None], theirs: dict[str, float],
                      skip: frozenset[str] = frozenset()) -> tuple[int, int]:
     """(agreeing, compared) method pairs: same sign of the CNR difference; pairs with a
     method in ``skip`` (non-comparable cells) are not counted."""
@@ -163,8 +170,8 @@ def compare(accuracy: dict[str, Any]) -> list[dict[str, Any]]:
                 ours[m] = _cnr_of(row, t.parts[i], t.defects[i]) if row else None
             nc = {m: why for m, (where, why) in t.noncomparable.items()
                   if where is None or i in where}
-            agree, total = _order_agreement(ours, theirs, frozenset(nc))
-            agree_all, total_all = _order_agreement(ours, theirs)
+            agree, total = order_agreement(ours, theirs, frozenset(nc))
+            agree_all, total_all = order_agreement(ours, theirs)
             best_theirs = max(theirs, key=lambda m: theirs[m])
             have = {m: v for m, v in ours.items() if v is not None}
             best_ours = max(have, key=lambda m: have[m]) if have else None

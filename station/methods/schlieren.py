@@ -90,11 +90,8 @@ class SchlierenCmdMethod:
         lfg = await _lfg(ctx)
         display = tuple(lfg.info.display)
         # Every display pixel of an angle bin is lit, so the bin is illuminated whole.
-        labels = sch.illumination_bins(
-            sp.angular, sp.max_angle_deg, focal_length_mm=sp.collimator_focal_mm,
-            pixel_mm=sp.display_pixel_mm,
-            axis_px=((display[1] - 1) / 2.0, (display[0] - 1) / 2.0), display_shape=display,
-        )
+        labels = sch.illumination_bins(sp.angular, sp.max_angle_deg, sch.Collimator.centred(
+            sp.collimator_focal_mm, sp.display_pixel_mm, display))
         n_src = sp.angular[0] * sp.angular[1]
         patterns = mx.multiplex_patterns(n_src) if sp.multiplex else np.eye(n_src, dtype=bool)
         t0 = time.perf_counter()

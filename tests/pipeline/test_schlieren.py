@@ -25,18 +25,21 @@ def test_tangent_bins_are_uniform_and_centred():
     assert np.allclose(t, [-0.8, -0.4, 0.0, 0.4, 0.8])
 
 
+def _optics(focal_length_mm: float) -> sch.Collimator:
+    return sch.Collimator(focal_length_mm, 0.5, (50.0, 40.0), (100, 100))
+
+
 def test_illumination_pixels_follow_minus_f_tan():
-    px = sch.illumination_pixels((3, 5), 10.0, focal_length_mm=100.0, pixel_mm=0.5,
-                                 axis_px=(50.0, 40.0), display_shape=(100, 100))
+    px = sch.illumination_pixels((3, 5), 10.0, _optics(100.0))
     t = sch.angle_bin_tangents(5, 10.0)
     assert np.array_equal(px[1, :, 1], np.rint(50 - 100 * t / 0.5).astype(int))
     assert np.all(px[1, 2] == [40, 50])
     with pytest.raises(ValueError, match="lower max_angle_deg"):
-        sch.illumination_pixels((3, 3), 40.0, focal_length_mm=100.0, pixel_mm=0.5,
-                                axis_px=(50.0, 40.0), display_shape=(100, 100))
+        sch.illumination_pixels((3, 3), 40.0, _optics(100.0))
     with pytest.raises(ValueError, match="fewer bins"):
-        sch.illumination_pixels((3, 41), 1.0, focal_length_mm=10.0, pixel_mm=0.5,
-                                axis_px=(50.0, 40.0), display_shape=(100, 100))
+        sch.illumination_pixels((3, 41), 1.0, _optics(10.0))
+    with pytest.raises(ValueError, match="must be positive"):
+        _optics(0.0)
 
 
 def test_map_is_mirrored_back_to_the_scanner_convention():
@@ -81,8 +84,7 @@ def test_validation():
 
 
 def test_illumination_bins_cover_each_bin_whole():
-    labels = sch.illumination_bins((3, 5), 10.0, focal_length_mm=100.0, pixel_mm=0.5,
-                                   axis_px=(50.0, 40.0), display_shape=(100, 100))
+    labels = sch.illumination_bins((3, 5), 10.0, _optics(100.0))
     assert labels.shape == (100, 100)
     # Every bin has a block of pixels; the centre bin holds the axis pixel.
     counts = np.bincount(labels[labels >= 0], minlength=15)
@@ -95,5 +97,4 @@ def test_illumination_bins_cover_each_bin_whole():
     k = labels[v, u] % 5
     assert np.all((tu >= edges[k]) & (tu < edges[k + 1]))
     with pytest.raises(ValueError, match="lower max_angle_deg"):
-        sch.illumination_bins((3, 3), 40.0, focal_length_mm=100.0, pixel_mm=0.5,
-                              axis_px=(50.0, 40.0), display_shape=(100, 100))
+        sch.illumination_bins((3, 3), 40.0, _optics(100.0))

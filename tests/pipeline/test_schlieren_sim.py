@@ -31,10 +31,8 @@ def renders():
 def _bins(render):
     em = render.emitter
     rows, cols = render.emitter_shape
-    return sch.illumination_bins((J, K), MAX_DEG, focal_length_mm=em["focal_mm"],
-                                 pixel_mm=em["pixel_mm"],
-                                 axis_px=((cols - 1) / 2, (rows - 1) / 2),
-                                 display_shape=(rows, cols))
+    return sch.illumination_bins((J, K), MAX_DEG, sch.Collimator.centred(
+        em["focal_mm"], em["pixel_mm"], (rows, cols)))
 
 
 def _mean_tangents(a):

@@ -9,11 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.base import DeviceSet
 from pipeline import fusion
-from sim.bench import SimBench
 from station.cli import default_recipe
-from station.methods import MethodContext
+from station.evaluation.fusion import fusion_bench
 from station.runtime import run_inspection, teach_recipe
 from station.settings import REPO_ROOT
 
@@ -29,27 +27,17 @@ async def _inspect_shifted(method: str, jobs, *, capture_mm: float | None = None
         recipe = recipe.model_copy(update={"registration": recipe.registration.model_copy(
             update={"capture_mm": capture_mm})})
     out = []
-    async with SimBench(devices=("camera", "light")) as bench:
-        bench.place_part("fusion-lens-ok")
-        await bench.prime()
-        drivers = DeviceSet(bench.make_drivers())
-        try:
-            await drivers.connect_all(timeout_s=10.0)
-            ctx = MethodContext(devices=drivers, bench=bench)
+    async with fusion_bench() as (bench, ctx):
+        async def progress(done, total, text):
+            pass
 
-            async def progress(done, total, text):
-                pass
-
-            taught = await teach_recipe(ctx, recipe, progress)
-            for scene, dx, dy in jobs:
-                part = bench.resolve(scene)
-                sx, sy, sz = part.pose.shift_mm
-                bench.place_part(part.with_updates(pose={"shift_mm": [sx + dx, sy + dy, sz]}))
-                _, _, decision, _ = await run_inspection(ctx, recipe, taught)
-                out.append((decision, bench.last_render))
-        finally:
-            await drivers.make_safe_all()
-            await drivers.close_all()
+        taught = await teach_recipe(ctx, recipe, progress)
+        for scene, dx, dy in jobs:
+            part = bench.resolve(scene)
+            sx, sy, sz = part.pose.shift_mm
+            bench.place_part(part.with_updates(pose={"shift_mm": [sx + dx, sy + dy, sz]}))
+            _, _, decision, _ = await run_inspection(ctx, recipe, taught)
+            out.append((decision, bench.last_render))
     return out
 
 
