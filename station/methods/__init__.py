@@ -9,30 +9,11 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from station.methods.base import (
-    Acquisition,
-    Method,
-    MethodContext,
-    Processed,
-    Progress,
-    get_method,
-    method_names,
-    method_params,
-    register,
-)
+from station.methods import base
+from station.methods.base import *  # noqa: F403  # the package's names are its base module's
 
-__all__ = [
-    "Acquisition",
-    "Method",
-    "MethodContext",
-    "Processed",
-    "Progress",
-    "get_method",
-    "method_names",
-    "method_params",
-    "register",
-]
+__all__ = base.__all__
 
-for _info in pkgutil.iter_modules(__path__):
+for _info in pkgutil.iter_modules(__path__):  # noqa: F405  # the package's own path
     if _info.name != "base" and not _info.name.startswith("_"):
         importlib.import_module(f"{__name__}.{_info.name}")

@@ -36,6 +36,7 @@ __all__ = [
     "MethodContext",
     "Processed",
     "Progress",
+    "Untaught",
     "get_method",
     "method_names",
     "method_params",
@@ -216,6 +217,15 @@ class Method(Protocol):
     ) -> Processed: ...
 
 
+class Untaught:
+    """Base of a method that teaches nothing: its score needs no reference."""
+
+    needs_teach: ClassVar[bool] = False
+
+    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
+        return {}
+
+
 _REGISTRY: dict[str, type] = {}
 
 
@@ -241,6 +251,14 @@ def register(cls: Any) -> Any:
     return cls
 
 
+def _registered(name: str) -> type:
+    _load_all()
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"unknown method {name!r}; known methods: {method_names()}") from None
+
+
 def get_method(name: str) -> Method:
     """A fresh instance of the method registered as ``name``.
 
@@ -249,11 +267,7 @@ def get_method(name: str) -> Method:
     KeyError
         With the known names, when ``name`` is not registered.
     """
-    _load_all()
-    try:
-        return _REGISTRY[name]()
-    except KeyError:
-        raise KeyError(f"unknown method {name!r}; known methods: {method_names()}") from None
+    return _registered(name)()
 
 
 def method_params(name: str) -> type[MethodParams]:
@@ -264,11 +278,7 @@ def method_params(name: str) -> type[MethodParams]:
     KeyError
         With the known names, when ``name`` is not registered.
     """
-    _load_all()
-    try:
-        cls = _REGISTRY[name]
-    except KeyError:
-        raise KeyError(f"unknown method {name!r}; known methods: {method_names()}") from None
+    cls = _registered(name)
     params = getattr(cls, "Params", NoParams)
     if not (isinstance(params, type) and issubclass(params, MethodParams)):
         raise TypeError(f"method {name!r}: Params must be a station.params.MethodParams "

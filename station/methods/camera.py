@@ -36,20 +36,33 @@ from typing import Annotated, Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
-from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.methods.base import Acquisition, MethodContext, Processed, Progress, Untaught, register
 from station.params import Exposure, MethodParams, Pitch, Timeout
 
 __all__ = ["BrightfieldMethod", "CameraParams", "CollimatedMethod", "InverseLfMethod"]
 
 
-class CameraParams(MethodParams):
-    """Acquisition keys of the camera methods (``inverse-lf``, ``brightfield``, ``collimated``;
-    the LTM and schlieren parameters extend them)."""
+class CameraSettings(MethodParams):
+    """The camera's acquisition keys, common to every method that snaps with it (the
+    dark-field fusion methods' parameters extend them too)."""
 
     exposure_us: Exposure = 1000.0
     pixel_format: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9]{0,31}$")] = "Mono12"
     pixel_mm: Pitch = 0.4
     timeout_s: Timeout = 5.0
+
+    def grid_mm(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel centres (mm) of an image of ``shape``, centred on the optical axis."""
+        h, w = shape
+        x = -w * self.pixel_mm / 2 + (np.arange(w) + 0.5) * self.pixel_mm
+        y = -h * self.pixel_mm / 2 + (np.arange(h) + 0.5) * self.pixel_mm
+        return x, y
+
+
+class CameraParams(CameraSettings):
+    """Acquisition keys of the camera methods (``inverse-lf``, ``brightfield``, ``collimated``;
+    the LTM and schlieren parameters extend them)."""
+
     read_noise_dn: Annotated[float, Field(ge=0, le=1e4)] = 4.1
     gain_dn_per_e: Annotated[float, Field(gt=0, le=1e3)] = 0.41
     code: Literal["gray", "binary"] = "gray"
@@ -62,14 +75,8 @@ class CameraParams(MethodParams):
         signal = np.maximum(np.asarray(image, np.float32) - dark, 0.0)
         return np.sqrt(self.read_noise_dn**2 + self.gain_dn_per_e * signal).astype(np.float32)
 
-    def grid_mm(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        h, w = shape
-        x = -w * self.pixel_mm / 2 + (np.arange(w) + 0.5) * self.pixel_mm
-        y = -h * self.pixel_mm / 2 + (np.arange(h) + 0.5) * self.pixel_mm
-        return x, y
 
-
-async def _camera(ctx: MethodContext, p: CameraParams, emitter: str) -> Any:
+async def _camera(ctx: MethodContext, p: CameraSettings, emitter: str) -> Any:
     await ctx.fixture.prepare_camera(emitter)
     from drivers.errors import NotConnectedError
 
@@ -101,13 +108,17 @@ async def _snap(cam: Any, p: CameraParams) -> np.ndarray:
     return (await cam.snap(timeout_s=p.timeout_s)).astype(np.float32)
 
 
-async def _pattern_series(
-    cam: Any, lfg: Any, p: CameraParams, masks: Iterable[np.ndarray]
-) -> tuple[np.ndarray, list[np.ndarray]]:
-    """A dark frame, then one frame per display mask; the display is dark before and after.
+async def _pattern_acquisition(
+    cam: Any, lfg: Any, p: CameraParams, masks: Iterable[np.ndarray], meta: dict[str, Any]
+) -> Acquisition:
+    """A dark frame, then one frame per display mask (the display dark before and after),
+    wrapped with the camera's grid; ``meta`` gains ``"images"``, the frames taken (in its
+    place where ``meta`` holds the key already).
 
-    ``masks`` is iterated lazily, one (V, U) bool mask shown per frame.
+    ``masks`` is iterated lazily, one (V, U) bool mask shown per frame; the acquisition
+    time covers the whole series.
     """
+    t0 = time.perf_counter()
     try:
         await lfg.clear()
         dark = await _snap(cam, p)
@@ -117,21 +128,33 @@ async def _pattern_series(
             frames.append(await _snap(cam, p))
     finally:
         await lfg.clear()
-    return dark, frames
+    t1 = time.perf_counter()
+    images = np.stack(frames)
+    x, y = p.grid_mm(images.shape[1:])
+    return Acquisition(data={"images": images, "dark": dark}, x_mm=x, y_mm=y,
+                       meta={**meta, "images": len(frames) + 1},
+                       timings_s={"acquisition": t1 - t0, "transfer": 0.0})
 
 
 async def _coded_series(
-    cam: Any, lfg: Any, p: CameraParams, dark: np.ndarray, progress: Progress,
-    done: int, total: int,
-) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
-    """Show and decode the coded series of both display axes (pattern/complement pairs).
+    cam: Any, lfg: Any, p: CameraParams, progress: Progress, total: int, *,
+    dark_text: str | None = None,
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, int]:
+    """A dark frame, then show and decode the coded series of both display axes
+    (pattern/complement pairs).
 
-    Returns the decoded display coordinates per camera pixel (``"u"``, ``"v"``), where
-    both axes decoded above the noise, and ``done`` advanced by the frames taken;
-    ``progress`` is awaited after every bit. The caller clears the display afterwards.
+    Returns the dark frame, the decoded display coordinates per camera pixel (``"u"``,
+    ``"v"``), where both axes decoded above the noise, and the frames taken; ``progress``
+    is awaited after every bit (and after the dark frame with ``dark_text``). The caller
+    clears the display afterwards.
     """
     from pipeline import multiplex as mx
 
+    await lfg.clear()
+    dark = await _snap(cam, p)
+    done = 1
+    if dark_text is not None:
+        await progress(done, total, dark_text)
     v_n, u_n = lfg.info.display
     coords: dict[str, np.ndarray] = {}
     valid: np.ndarray | None = None
@@ -150,7 +173,7 @@ async def _coded_series(
                                                   noise_sigma=noise, code=p.code)
         valid = ok if valid is None else valid & ok
     assert valid is not None
-    return coords, valid, done
+    return dark, coords, valid, done
 
 
 async def _lfg(ctx: MethodContext) -> Any:
@@ -196,13 +219,9 @@ class InverseLfMethod:
         lfg = await _lfg(ctx)
         v_n, u_n = lfg.info.display
         total = ilf.teach_image_count((v_n, u_n))
-        done = 0
         t0 = time.perf_counter()
         try:
-            await lfg.clear()
-            dark = await _snap(cam, p)
-            done += 1
-            coords, valid, done = await _coded_series(cam, lfg, p, dark, progress, done, total)
+            dark, coords, valid, done = await _coded_series(cam, lfg, p, progress, total)
             field = ilf.inverse_light_field(coords["u"], coords["v"], valid,
                                             display_shape=(v_n, u_n))
             await lfg.set_pixels(field)
@@ -246,17 +265,13 @@ class InverseLfMethod:
                          images={"image": acq.data["image"]})
 
 
-class _BrightfieldBase:
+class _BrightfieldBase(Untaught):
     """One telecentric image under a fixed light; dark spots against the local background."""
 
     devices: ClassVar[tuple[str, ...]] = ("camera",)
-    needs_teach: ClassVar[bool] = False
     Params: ClassVar[type[CameraParams]] = CameraParams
     emitter: ClassVar[str] = "area"
     default_window: ClassVar[int] = 15
-
-    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
-        return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         p = CameraParams.of(recipe)
@@ -353,14 +368,10 @@ async def calibrate_lfg(
     info = lfg.info
     v_n, u_n = info.display
     total = 1 + 2 * (mx.code_bit_count(u_n) + mx.code_bit_count(v_n))
-    done = 0
     t0 = time.perf_counter()
     try:
-        await lfg.clear()
-        dark = await _snap(cam, p)
-        done += 1
-        await progress(done, total, "dark frame")
-        coords, valid, done = await _coded_series(cam, lfg, p, dark, progress, done, total)
+        _, coords, valid, done = await _coded_series(cam, lfg, p, progress, total,
+                                                     dark_text="dark frame")
     finally:
         await lfg.clear()
     x, y = p.grid_mm(valid.shape)

@@ -46,8 +46,9 @@ from typing import Annotated, Any, ClassVar
 import numpy as np
 from pydantic import Field, model_validator
 
-from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
-from station.params import Exposure, MethodParams, Pitch, Timeout
+from station.methods.base import Acquisition, MethodContext, Processed, Progress, Untaught, register
+from station.methods.camera import CameraSettings, _camera
+from station.params import Exposure, MethodParams, Pitch
 
 __all__ = ["DarkfieldMethod", "FusionNoiseMethod", "FusionParams", "FusionSnrMethod",
            "SignalGrid"]
@@ -72,13 +73,11 @@ class SignalGrid(MethodParams):
     shape: tuple[_GridSide, _GridSide]
 
 
-class FusionParams(MethodParams):
+class FusionParams(CameraSettings):
     """The recipe's ``acquisition`` block of the dark-field methods (see the module doc)."""
 
     exposure_us: Exposure = 8000.0
-    pixel_format: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9]{0,31}$")] = "Mono12"
     pixel_mm: Pitch = 0.45
-    timeout_s: Timeout = 5.0
     channels: Annotated[tuple[Annotated[int, Field(ge=1, le=32)], ...],
                         Field(min_length=1, max_length=32)] | None = None
     intensity_pct: Annotated[float, Field(ge=0, le=100)] | Annotated[
@@ -96,12 +95,6 @@ class FusionParams(MethodParams):
         if self.channels is not None and len(set(self.channels)) != len(self.channels):
             raise ValueError(f"channels must be distinct, got {list(self.channels)}")
         return self
-
-    def grid_mm(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        h, w = shape
-        x = -w * self.pixel_mm / 2 + (np.arange(w) + 0.5) * self.pixel_mm
-        y = -h * self.pixel_mm / 2 + (np.arange(h) + 0.5) * self.pixel_mm
-        return x, y
 
     def grid_points_mm(self) -> np.ndarray:
         """(K, 2) [x, y] of the signal sample's defects from ``signal_grid``."""
@@ -124,15 +117,7 @@ class FusionParams(MethodParams):
 
 async def _devices(ctx: MethodContext, p: FusionParams) -> tuple[Any, Any]:
     """Camera (configured) and light controller (connected), the dark-field set prepared."""
-    from drivers.errors import NotConnectedError
-
-    await ctx.fixture.prepare_camera("darkfield")
-    cam = ctx.device("camera")
-    try:
-        await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
-    except NotConnectedError:
-        await cam.connect(timeout_s=p.timeout_s)
-        await cam.configure(exposure_us=p.exposure_us, pixel_format=p.pixel_format)
+    cam = await _camera(ctx, p, "darkfield")
     light = ctx.device("light")
     if not light.connected:
         await light.connect(timeout_s=p.timeout_s)
@@ -387,16 +372,12 @@ class FusionSnrMethod(_FusionBase):
 
 
 @register
-class DarkfieldMethod:
+class DarkfieldMethod(Untaught):
     """Conventional dark field: every source on at once, one frame (the thesis's baseline)."""
 
     name: ClassVar[str] = "darkfield"
     Params: ClassVar[type[FusionParams]] = FusionParams
     devices: ClassVar[tuple[str, ...]] = ("camera", "light")
-    needs_teach: ClassVar[bool] = False
-
-    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
-        return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         p = FusionParams.of(recipe)

@@ -29,14 +29,13 @@ finer source grid is visible (``n = 2^k - 1 >= rows · cols``).
 
 from __future__ import annotations
 
-import time
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
-from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
-from station.methods.camera import CameraParams, _camera, _lfg, _pattern_series
+from station.methods.base import Acquisition, MethodContext, Processed, Untaught, register
+from station.methods.camera import CameraParams, _camera, _lfg, _pattern_acquisition
 from station.params import Bins, Pitch
 
 __all__ = ["LtmCountMethod", "LtmParams", "LtmWidthMethod", "block_mask"]
@@ -88,14 +87,10 @@ def block_mask(on: np.ndarray, blocks: tuple[int, int], display: tuple[int, int]
     return grid[r_of[:, None], c_of[None, :]]
 
 
-class _LtmMethod:
+class _LtmMethod(Untaught):
     devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
-    needs_teach: ClassVar[bool] = False
     Params: ClassVar[type[LtmParams]] = LtmParams
     feature: ClassVar[str] = "count"
-
-    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
-        return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         from pipeline import multiplex as mx
@@ -107,18 +102,10 @@ class _LtmMethod:
         n_src = lp.blocks[0] * lp.blocks[1]
         patterns = (mx.multiplex_patterns(n_src) if lp.mode == "hadamard"
                     else np.eye(n_src, dtype=bool))
-        t0 = time.perf_counter()
-        dark, frames = await _pattern_series(
-            cam, lfg, cp, (block_mask(row, lp.blocks, display) for row in patterns))
-        t1 = time.perf_counter()
-        images = np.stack(frames)
-        x, y = cp.grid_mm(images.shape[1:])
-        return Acquisition(
-            data={"images": images, "dark": dark}, x_mm=x, y_mm=y,
-            meta={"mode": lp.mode, "blocks": list(lp.blocks), "images": len(frames) + 1,
-                  "exposure_us": cp.exposure_us, "display": list(display)},
-            timings_s={"acquisition": t1 - t0, "transfer": 0.0},
-        )
+        return await _pattern_acquisition(
+            cam, lfg, cp, (block_mask(row, lp.blocks, display) for row in patterns),
+            {"mode": lp.mode, "blocks": list(lp.blocks), "images": None,
+             "exposure_us": cp.exposure_us, "display": list(display)})
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import ltm

@@ -52,7 +52,7 @@ from pipeline.part import (
     part_mask,
     psd_part_mask,
 )
-from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
+from station.methods.base import Acquisition, MethodContext, Processed, Untaught, register
 from station.params import MAX_RAW_BYTES, Angle, Bins, MethodParams, Pitch, Samples
 
 # The part finder lives in :mod:`pipeline.part`; its names stay importable from here.
@@ -192,18 +192,14 @@ def _part(recipe: Any, shape: tuple[int, ...], find: Any) -> tuple[np.ndarray, s
     return mask, (None if mask.any() else "no part found in the field")
 
 
-class _DeflectionMapMethod:
+class _DeflectionMapMethod(Untaught):
     """Deflection map → :func:`pipeline.gradient.deflection_gradient` with ``distance``."""
 
     name: ClassVar[str]
     distance: ClassVar[Literal["cmd", "emd", "euclidean"]]
     scale_power: ClassVar[int]
     devices: ClassVar[tuple[str, ...]] = ("scanner",)
-    needs_teach: ClassVar[bool] = False
     Params: ClassVar[type[ScanParams]] = ScanParams
-
-    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
-        return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         p = ScanParams.of(recipe)
@@ -270,16 +266,12 @@ class EuclideanMethod(_DeflectionMapMethod):
 
 
 @register
-class PsdMethod:
+class PsdMethod(Untaught):
     """PSD means → :func:`pipeline.psd.jacobian_frobenius` (Eq. 6.21–6.25)."""
 
     name: ClassVar[str] = "psd"
     devices: ClassVar[tuple[str, ...]] = ("scanner", "psd")
-    needs_teach: ClassVar[bool] = False
     Params: ClassVar[type[ScanParams]] = ScanParams
-
-    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
-        return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         p = ScanParams.of(recipe)

@@ -25,14 +25,13 @@ same recipe thresholds mean the same.
 
 from __future__ import annotations
 
-import time
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
-from station.methods.base import Acquisition, MethodContext, Processed, Progress, register
-from station.methods.camera import CameraParams, _camera, _lfg, _pattern_series
+from station.methods.base import Acquisition, MethodContext, Processed, Untaught, register
+from station.methods.camera import CameraParams, _camera, _lfg, _pattern_acquisition
 from station.params import Angle, Bins, Pitch
 
 __all__ = ["SchlierenCmdMethod", "SchlierenParams"]
@@ -72,14 +71,10 @@ class SchlierenParams(CameraParams):
 
 
 @register
-class SchlierenCmdMethod:
+class SchlierenCmdMethod(Untaught):
     name: ClassVar[str] = "schlieren-cmd"
     devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
-    needs_teach: ClassVar[bool] = False
     Params: ClassVar[type[SchlierenParams]] = SchlierenParams
-
-    async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
-        return {}
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         from pipeline import multiplex as mx
@@ -94,18 +89,10 @@ class SchlierenCmdMethod:
             sp.collimator_focal_mm, sp.display_pixel_mm, display))
         n_src = sp.angular[0] * sp.angular[1]
         patterns = mx.multiplex_patterns(n_src) if sp.multiplex else np.eye(n_src, dtype=bool)
-        t0 = time.perf_counter()
-        dark, frames = await _pattern_series(
-            cam, lfg, cp, (np.isin(labels, np.flatnonzero(row)) for row in patterns))
-        t1 = time.perf_counter()
-        images = np.stack(frames)
-        x, y = cp.grid_mm(images.shape[1:])
-        return Acquisition(
-            data={"images": images, "dark": dark}, x_mm=x, y_mm=y,
-            meta={"angular": list(sp.angular), "max_angle_deg": sp.max_angle_deg,
-                  "multiplex": sp.multiplex, "images": len(frames) + 1},
-            timings_s={"acquisition": t1 - t0, "transfer": 0.0},
-        )
+        return await _pattern_acquisition(
+            cam, lfg, cp, (np.isin(labels, np.flatnonzero(row)) for row in patterns),
+            {"angular": list(sp.angular), "max_angle_deg": sp.max_angle_deg,
+             "multiplex": sp.multiplex})
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import schlieren as sch
