@@ -65,7 +65,6 @@ import subprocess
 import sys
 import threading
 from multiprocessing.connection import Connection
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -213,19 +212,9 @@ class ProcessBench(SimBench):
     (the longest request, a headlamp-size render included).
     """
 
-    def __init__(
-        self,
-        *,
-        scenes_dir: Path | None = None,
-        seed: int = 0,
-        devices: tuple[str, ...] = ("scanner", "psd"),
-        scanner_transport: str = "tcp",
-        cache: bool = True,
-        start_timeout_s: float = 120.0,
-        call_timeout_s: float = 900.0,
-    ) -> None:
-        super().__init__(scenes_dir=scenes_dir, seed=seed, devices=devices,
-                         scanner_transport=scanner_transport, cache=cache)
+    def __init__(self, *, start_timeout_s: float = 120.0, call_timeout_s: float = 900.0,
+                 **bench: Any) -> None:
+        super().__init__(**bench)
         if not start_timeout_s > 0 or not call_timeout_s > 0:
             raise ValueError("start_timeout_s and call_timeout_s must be > 0")
         self.remote_kinds = tuple(k for k in self.kinds if k in REMOTE_KINDS)

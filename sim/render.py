@@ -19,7 +19,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -216,6 +216,30 @@ def _truth_from(arrays: dict[str, np.ndarray]) -> list[DefectTruth]:
             for i, m in enumerate(meta)]
 
 
+_Setup = TypeVar("_Setup", ScannerSetup, CameraSetup)
+
+
+def _overridden(setup: _Setup, what: str, overrides: dict[str, Any]) -> _Setup:
+    """The scene's ``setup`` block with the caller's overrides (those not None), validated;
+    a bad value is a ValueError starting with ``what``."""
+    updates = {k: v for k, v in overrides.items() if v is not None}
+    try:
+        return type(setup).model_validate({**setup.model_dump(), **updates})
+    except ValidationError as err:
+        raise ValueError(f"{what} {updates}: {_short(err)}") from None
+
+
+def _cached(path: Any, cache: bool, render: Callable[[], dict[str, np.ndarray]],
+            ) -> dict[str, np.ndarray]:
+    """The arrays stored at ``path`` (when ``cache``), else ``render()``'s, then stored."""
+    arrays = _cache.load(path) if cache else None
+    if arrays is None:
+        arrays = render()
+        if cache:
+            _cache.save(path, arrays)
+    return arrays
+
+
 # ----------------------------------------------------------------------------- scanner
 def render_scanner(
     scene: Scene | str | dict,
@@ -270,23 +294,15 @@ def render_scanner(
         bool (M, N), ``truth`` (list of :class:`DefectTruth`).
     """
     scene = load_scene(scene)
-    updates = {k: v for k, v in dict(
+    setup = _overridden(scene.scanner, "render_scanner: invalid setup", dict(
         spatial=spatial, angular=angular, field_mm=field_mm, max_angle_deg=max_angle_deg,
         rays_per_beam=rays_per_beam, beam_diameter_mm=beam_diameter_mm, sampling=sampling,
-        fresnel=fresnel).items() if v is not None}
-    try:
-        setup = ScannerSetup.model_validate({**scene.scanner.model_dump(), **updates})
-    except ValidationError as err:
-        raise ValueError(f"render_scanner: invalid setup {updates}: {_short(err)}") from None
+        fresnel=fresnel))
     setup_json = setup.model_dump(mode="json")
     scene_json = scene.model_dump(mode="json")
     key = _cache.cache_key("scanner", scene_json, setup_json, _tracer.TRACER_VERSION)
     path = _cache.cache_path("scanner", scene.name, key)
-    arrays = _cache.load(path) if cache else None
-    if arrays is None:
-        arrays = _scanner_arrays(scene, setup, progress)
-        if cache:
-            _cache.save(path, arrays)
+    arrays = _cached(path, cache, lambda: _scanner_arrays(scene, setup, progress))
     return ScannerRender(
         deflection_map=arrays["deflection_map"], psd=arrays["psd"],
         intensity=arrays["intensity"], x_mm=arrays["x_mm"], y_mm=arrays["y_mm"],
@@ -481,14 +497,9 @@ def render_camera(
     scene = load_scene(scene)
     if emitter not in EMITTERS:
         raise ValueError(f"render_camera: emitter {emitter!r} is not one of {EMITTERS}")
-    updates = {k: v for k, v in dict(shape=shape, pixel_mm=pixel_mm,
-                                     samples_per_pixel=samples_per_pixel,
-                                     acceptance_deg=acceptance_deg, fresnel=fresnel).items()
-               if v is not None}
-    try:
-        cam = CameraSetup.model_validate({**scene.camera.model_dump(), **updates})
-    except ValidationError as err:
-        raise ValueError(f"render_camera: invalid camera setup {updates}: {_short(err)}") from None
+    cam = _overridden(scene.camera, "render_camera: invalid camera setup", dict(
+        shape=shape, pixel_mm=pixel_mm, samples_per_pixel=samples_per_pixel,
+        acceptance_deg=acceptance_deg, fresnel=fresnel))
     e_setup = (scene.emitters.darkfield_setup if emitter == "darkfield"
                else getattr(scene.emitters, emitter))
     setup_json = {"camera": cam.model_dump(mode="json"), "emitter": emitter,
@@ -498,14 +509,9 @@ def render_camera(
     key = _cache.cache_key("camera", scene_json, setup_json, _tracer.TRACER_VERSION)
     path = _cache.cache_path(f"camera-{emitter}", scene.name, key)
     em, eshape, info = _emitter(scene, emitter)
-    arrays = _cache.load(path) if cache else None
-    if arrays is None:
-        if emitter == "darkfield":
-            arrays = _darkfield_arrays(scene, cam, em, progress)
-        else:
-            arrays = _camera_arrays(scene, cam, em, eshape, progress)
-        if cache:
-            _cache.save(path, arrays)
+    arrays = _cached(path, cache, lambda: _darkfield_arrays(scene, cam, em, progress)
+                     if emitter == "darkfield"
+                     else _camera_arrays(scene, cam, em, eshape, progress))
     H, W = cam.shape
     P = eshape[0] * eshape[1]
     T = sp.csr_matrix((arrays["t_data"], arrays["t_indices"], arrays["t_indptr"]),

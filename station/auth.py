@@ -31,6 +31,7 @@ from pathlib import Path
 
 from drivers.errors import StationError
 from station import tokens
+from station.errors import RetryLaterError
 
 __all__ = ["ADMIN_TOKEN_MIN_LENGTH", "ROLES", "AuthError", "Authenticator", "FailureLimiter",
            "ForbiddenError", "TooManyFailuresError", "role_at_least"]
@@ -55,14 +56,13 @@ class ForbiddenError(StationError):
     default_code = "forbidden"
 
 
-class TooManyFailuresError(AuthError):
+class TooManyFailuresError(AuthError, RetryLaterError):
     status_code = 429
     default_code = "too_many_auth_failures"
 
     def __init__(self, failures: int, retry_after_s: int) -> None:
-        self.retry_after_s = retry_after_s
-        super().__init__(f"{failures} failed authentications from this address",
-                         device="auth", hint=f"retry after {retry_after_s} s with a valid token")
+        super().__init__(f"{failures} failed authentications from this address", retry_after_s,
+                         device="auth", then=" with a valid token")
 
 
 class FailureLimiter:

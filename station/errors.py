@@ -15,6 +15,7 @@ __all__ = [
     "InvalidRequestError",
     "NotFoundError",
     "QueueFullError",
+    "RetryLaterError",
     "StateError",
     "TeachError",
 ]
@@ -55,17 +56,22 @@ class IdempotencyError(InvalidRequestError):
     default_code = "idempotency_key_reused"
 
 
-class QueueFullError(StationRequestError):
+class RetryLaterError(StationError):
+    """A refusal for now: the client may retry after ``retry_after_s`` seconds (the API's
+    ``Retry-After`` header); ``then`` ends the hint (what to retry with)."""
+
+    def __init__(self, message: str, retry_after_s: int, *, device: str, then: str = "") -> None:
+        self.retry_after_s = retry_after_s
+        super().__init__(message, device=device, hint=f"retry after {retry_after_s} s{then}")
+
+
+class QueueFullError(StationRequestError, RetryLaterError):
     status_code = 503
     default_code = "queue_full"
 
     def __init__(self, size: int, retry_after_s: int) -> None:
-        self.retry_after_s = retry_after_s
-        super().__init__(
-            f"job queue is full ({size} jobs waiting)",
-            device="station",
-            hint=f"retry after {retry_after_s} s",
-        )
+        super().__init__(f"job queue is full ({size} jobs waiting)", retry_after_s,
+                         device="station")
 
 
 class TeachError(StationError):
