@@ -60,23 +60,19 @@ def _synthetic_view(rotation_deg: float, rng, *, drop=()):
     return u.astype(np.int32), v.astype(np.int32), ok, x_mm, y_mm, weight, truth
 
 
+def _calibrated(view_rotation_deg: float, *, drop=(), **options):
+    """The calibration of the synthetic view (seeded) and the view's true central pixels."""
+    u, v, valid, x, y, weight, truth = _synthetic_view(view_rotation_deg,
+                                                       np.random.default_rng(0), drop=drop)
+    cal = assign_central_pixels(u, v, valid, x, y, lens_grid=GRID, lens_pitch_px=PITCH_PX,
+                                f_ml_mm=3.0, display_shape=DISPLAY, weight=weight, **options)
+    return cal, truth
+
+
 @pytest.mark.parametrize("rotation_deg", [0.0, 1.5, -3.0])
 def test_recovers_central_pixels_with_rotation(rotation_deg):
-    rng = np.random.default_rng(0)
     drop = {(0, 3), (4, 4), (8, 10)}
-    u, v, valid, x, y, weight, truth = _synthetic_view(rotation_deg, rng, drop=drop)
-    cal = assign_central_pixels(
-        u,
-        v,
-        valid,
-        x,
-        y,
-        lens_grid=GRID,
-        lens_pitch_px=PITCH_PX,
-        f_ml_mm=3.0,
-        display_shape=DISPLAY,
-        weight=weight,
-    )
+    cal, truth = _calibrated(rotation_deg, drop=drop)
     have = truth[..., 0] >= 0
     hit = np.all(cal.central_pixels == truth, axis=-1) & have
     assert hit.sum() >= 0.99 * have.sum()
@@ -89,21 +85,7 @@ def test_recovers_central_pixels_with_rotation(rotation_deg):
 
 
 def test_given_lens_origin_and_serialisation():
-    rng = np.random.default_rng(0)
-    u, v, valid, x, y, weight, truth = _synthetic_view(0.0, rng)
-    cal = assign_central_pixels(
-        u,
-        v,
-        valid,
-        x,
-        y,
-        lens_grid=GRID,
-        lens_pitch_px=PITCH_PX,
-        f_ml_mm=3.0,
-        display_shape=DISPLAY,
-        weight=weight,
-        rotation_deg=0.0,
-    )
+    cal, truth = _calibrated(0.0, rotation_deg=0.0)
     assert np.array_equal(cal.central_pixels, truth)
     back = LfgCalibration.from_dict(cal.to_dict())
     assert np.array_equal(back.central_pixels, cal.central_pixels)
@@ -113,20 +95,7 @@ def test_given_lens_origin_and_serialisation():
 
 
 def test_f_lf_central_pixel_plus_angle_offset():
-    rng = np.random.default_rng(0)
-    u, v, valid, x, y, weight, truth = _synthetic_view(0.0, rng, drop={(2, 2)})
-    cal = assign_central_pixels(
-        u,
-        v,
-        valid,
-        x,
-        y,
-        lens_grid=GRID,
-        lens_pitch_px=PITCH_PX,
-        f_ml_mm=3.0,
-        display_shape=DISPLAY,
-        weight=weight,
-    )
+    cal, truth = _calibrated(0.0, drop={(2, 2)})
     xc, yc = _world(*_lens_centre(3, 5, 0.0))
     px, ok = f_lf(cal, xc, yc, 0.0, 0.0)
     assert ok and np.array_equal(px, truth[3, 5])

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import httpx
 import numpy as np
 import pytest
+import uvicorn
 import yaml
 
 from drivers.errors import DeviceFaultError
@@ -157,6 +158,21 @@ async def mock_station(settings, scanner: FakeScanner | None = None, **kw):
         client.station = app.state.station
         client.scanner = scanner
         yield client
+
+
+async def serve(app):
+    """The app under uvicorn on a free port: ``(server, task, url)`` once it listens; the
+    caller sets ``server.should_exit`` and awaits ``task``."""
+    config = uvicorn.Config(app, host="127.0.0.1", port=0, lifespan="on", log_level="warning")
+    server = uvicorn.Server(config)
+    task = asyncio.create_task(server.serve(), name="uvicorn")
+    async with asyncio.timeout(30):
+        while not server.started:
+            if task.done():
+                task.result()
+            await asyncio.sleep(0.02)
+    port = server.servers[0].sockets[0].getsockname()[1]
+    return server, task, f"http://127.0.0.1:{port}"
 
 
 async def wait_result(client, job_id: str, timeout_s: float = 30.0) -> dict:

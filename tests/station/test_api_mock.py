@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from contextlib import asynccontextmanager
 
 import pytest
 
@@ -13,6 +14,23 @@ async def prepare(client, rid="fake"):
     r = await client.post(f"/api/v1/recipes/{rid}/prepare", params={"wait": "true"})
     assert r.status_code == 200, r.text
     return r.json()
+
+
+@asynccontextmanager
+async def gated_station(settings):
+    """A prepared station whose scans wait for ``c.scanner.gate``."""
+    scanner = FakeScanner()
+    scanner.gate = asyncio.Event()
+    async with mock_station(settings, scanner) as c:
+        await prepare(c)
+        yield c
+
+
+async def submit(client, part_id: str) -> str:
+    """Submit a job of the ``fake`` recipe; its id."""
+    r = await client.post("/api/v1/jobs", json={"part_id": part_id, "recipe_id": "fake"})
+    assert r.status_code == 202, r.text
+    return r.json()["job_id"]
 
 
 async def test_cycle_state_machine_and_result(mock_settings):
@@ -81,11 +99,7 @@ async def test_idempotency(mock_settings):
 
 
 async def test_queue_bound_answers_503_with_retry_after(mock_settings):
-    scanner = FakeScanner()
-    scanner.gate = asyncio.Event()
-    async with mock_station(mock_settings(jobs={"queue_size": 2, "retry_after_s": 3}),
-                            scanner) as c:
-        await prepare(c)
+    async with gated_station(mock_settings(jobs={"queue_size": 2, "retry_after_s": 3})) as c:
         ids = []
         # One job is held in acquisition, one waits in the hand-over... fill until refused.
         for i in range(10):
@@ -99,7 +113,7 @@ async def test_queue_bound_answers_503_with_retry_after(mock_settings):
         assert r.json()["error"]["code"] == "queue_full"
         assert len(ids) == 3  # one acquiring + two queued
         assert (await c.get("/api/v1/system")).json()["state"] == "SingleExecution"
-        scanner.gate.set()
+        c.scanner.gate.set()
         for job_id in ids:
             assert (await wait_result(c, job_id))["result_state"] == "Completed"
         # The refused request left nothing behind.
@@ -245,17 +259,12 @@ async def test_recipe_versioned_and_audited(mock_settings):
 
 async def test_restart_recovery(mock_settings):
     settings = mock_settings()
-    scanner = FakeScanner()
-    scanner.gate = asyncio.Event()
-    async with mock_station(settings, scanner) as c:
-        await prepare(c)
-        r = await c.post("/api/v1/jobs", json={"part_id": "done", "recipe_id": "fake"})
-        scanner.gate.set()
-        done_id = r.json()["job_id"]
+    async with gated_station(settings) as c:
+        done_id = await submit(c, "done")
+        c.scanner.gate.set()
         await wait_result(c, done_id)
-        scanner.gate.clear()
-        r = await c.post("/api/v1/jobs", json={"part_id": "in-flight", "recipe_id": "fake"})
-        flight_id = r.json()["job_id"]
+        c.scanner.gate.clear()
+        flight_id = await submit(c, "in-flight")
         # Simulate a crash: the job's row stays Processing because the station dies now.
         c.station.in_flight.clear()
         c.station._idle.set()
@@ -300,10 +309,7 @@ async def test_device_missing_at_start_is_error_until_reset(mock_settings):
 
 
 async def test_concurrent_submits_never_overfill_or_duplicate(mock_settings):
-    scanner = FakeScanner()
-    scanner.gate = asyncio.Event()
-    async with mock_station(mock_settings(jobs={"queue_size": 2}), scanner) as c:
-        await prepare(c)
+    async with gated_station(mock_settings(jobs={"queue_size": 2})) as c:
         body = {"part_id": "same", "recipe_id": "fake"}
         same = await asyncio.gather(*(c.post("/api/v1/jobs", json=body,
                                              headers={"Idempotency-Key": "race"})
@@ -315,7 +321,7 @@ async def test_concurrent_submits_never_overfill_or_duplicate(mock_settings):
                                       for i in range(8)))
         codes = sorted(r.status_code for r in many)
         assert set(codes) <= {202, 503} and codes.count(202) <= 2
-        scanner.gate.set()
+        c.scanner.gate.set()
         await c.station.wait_idle()
         items = (await c.get("/api/v1/results")).json()["items"]
         assert len(items) == 1 + codes.count(202)
@@ -354,12 +360,8 @@ async def test_hardware_teach_asks_the_operator_for_each_good_part(mock_settings
 
 async def test_clean_stop_aborts_jobs_in_flight(mock_settings):
     settings = mock_settings()
-    scanner = FakeScanner()
-    scanner.gate = asyncio.Event()
-    async with mock_station(settings, scanner) as c:
-        await prepare(c)
-        r = await c.post("/api/v1/jobs", json={"part_id": "cut", "recipe_id": "fake"})
-        job_id = r.json()["job_id"]
+    async with gated_station(settings) as c:
+        job_id = await submit(c, "cut")
     async with mock_station(settings) as c:
         res = (await c.get(f"/api/v1/results/{job_id}")).json()
         assert res["result_state"] == "Aborted"
@@ -394,18 +396,14 @@ async def test_next_acquisition_overlaps_current_processing(mock_settings):
 
 
 async def test_halt_during_acquisition_aborts_the_job_not_error(mock_settings):
-    scanner = FakeScanner()
-    scanner.gate = asyncio.Event()
-    async with mock_station(mock_settings(), scanner) as c:
-        await prepare(c)
-        r = await c.post("/api/v1/jobs", json={"part_id": "h", "recipe_id": "fake"})
-        job_id = r.json()["job_id"]
+    async with gated_station(mock_settings()) as c:
+        job_id = await submit(c, "h")
         await asyncio.sleep(0.05)
         assert (await c.get("/api/v1/system")).json()["in_flight"][job_id] == "acquiring"
-        scanner.fault = "scan stopped"  # what a device does when told to stop mid-scan
+        c.scanner.fault = "scan stopped"  # what a device does when told to stop mid-scan
         halt = await c.post("/api/v1/system/halt")
         assert halt.status_code == 200
-        scanner.gate.set()
+        c.scanner.gate.set()
         res = await wait_result(c, job_id)
         assert res["result_state"] == "Aborted" and "halted" in res["content"]["reason"]
         system = (await c.get("/api/v1/system")).json()

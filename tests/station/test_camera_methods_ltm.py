@@ -26,6 +26,15 @@ async def _rig(render):
     return MethodContext(devices={"lfg": lfg, "camera": cam}, bench=None), lfg_sim
 
 
+def _display_render(name: str, side: int, *, pixel_mm: float, samples_per_pixel: int):
+    """``name`` seen by a square camera of ``side`` pixels in front of a 60×60 display."""
+    return sim.render_camera(scene(
+        name, camera={"shape": [side, side], "pixel_mm": pixel_mm, "acceptance_deg": 1.0,
+                      "samples_per_pixel": samples_per_pixel},
+        emitters={"display": {"distance_mm": 30.0, "pixels": [60, 60], "pixel_mm": 1.0,
+                              "cone_deg": 60.0}}), "display")
+
+
 async def _close(ctx, lfg_sim):
     await ctx.devices["lfg"].close()
     await ctx.devices["camera"].close()
@@ -34,12 +43,7 @@ async def _close(ctx, lfg_sim):
 
 @pytest.mark.parametrize("mode", ["hadamard", "scan"])
 async def test_ltm_count_finds_scattering_bubbles(mode):
-    render = sim.render_camera(scene(
-        "bubbles-subpixel",
-        camera={"shape": [48, 48], "pixel_mm": 0.3, "acceptance_deg": 1.0,
-                "samples_per_pixel": 32},
-        emitters={"display": {"distance_mm": 30.0, "pixels": [60, 60], "pixel_mm": 1.0,
-                              "cone_deg": 60.0}}), "display")
+    render = _display_render("bubbles-subpixel", 48, pixel_mm=0.3, samples_per_pixel=32)
     ctx, lfg_sim = await _rig(render)
     try:
         recipe = Recipe.model_validate({
@@ -113,12 +117,7 @@ def test_ltm_part_mask_from_the_free_field():
 
     from station.methods.ltm import _part
 
-    render = sim.render_camera(scene(
-        "lens-biconvex-bubble",
-        camera={"shape": [64, 64], "pixel_mm": 0.45, "acceptance_deg": 1.0,
-                "samples_per_pixel": 16},
-        emitters={"display": {"distance_mm": 30.0, "pixels": [60, 60], "pixel_mm": 1.0,
-                              "cone_deg": 60.0}}), "display")
+    render = _display_render("lens-biconvex-bubble", 64, pixel_mm=0.45, samples_per_pixel=16)
     mask = _part(render.transport, render.x_mm, render.y_mm, (60, 60), (60, 60), 1.0)
     obj = render.object_mask
     assert not (mask & ~ndimage.binary_dilation(obj, iterations=2)).any()

@@ -10,7 +10,6 @@ import time
 
 import httpx
 import pytest
-import uvicorn
 
 import station.runtime as runtime
 from pipeline import cancel
@@ -19,7 +18,7 @@ from station import budget
 from station.app import create_app
 from station.recipes import Recipe
 from station.store import Store
-from tests.station.conftest import AUTH, LENS, client_for, wait_result, write_recipes
+from tests.station.conftest import AUTH, LENS, client_for, serve, wait_result, write_recipes
 
 #: 1024×1024 beams × 128 rays = the scene bound (2**27 rays): minutes of tracing on two
 #: cores, a few seconds per block of 64 lines.
@@ -176,19 +175,10 @@ async def test_ready_answers_warming_while_the_kernels_warm_up(sim_settings, mon
     release = threading.Event()
     monkeypatch.setattr(runtime, "_warm_kernels", lambda: release.wait(60))
     app = create_app(sim_settings(warm_kernels=True))
-    config = uvicorn.Config(app, host="127.0.0.1", port=0, lifespan="on", log_level="warning")
-    server = uvicorn.Server(config)
     t0 = time.monotonic()
-    task = asyncio.create_task(server.serve())
+    server, task, url = await serve(app)
     try:
-        async with asyncio.timeout(30):
-            while not server.started:
-                if task.done():
-                    task.result()
-                await asyncio.sleep(0.02)
-        port = server.servers[0].sockets[0].getsockname()[1]
-        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", headers=AUTH,
-                                     timeout=10) as c:
+        async with httpx.AsyncClient(base_url=url, headers=AUTH, timeout=10) as c:
             r = await c.get("/ready")
             opened_s = time.monotonic() - t0
             assert r.status_code == 503 and r.json()["warming"] is True, r.text

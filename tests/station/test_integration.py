@@ -10,29 +10,15 @@ import json
 import math
 
 import httpx
-import uvicorn
 
 from station.app import create_app
 from station.cli import main
-from tests.station.conftest import AUTH, BUBBLE, client_for, mock_station, wait_result
-
-
-async def _serve(app):
-    config = uvicorn.Config(app, host="127.0.0.1", port=0, lifespan="on", log_level="warning")
-    server = uvicorn.Server(config)
-    task = asyncio.create_task(server.serve(), name="uvicorn")
-    async with asyncio.timeout(30):
-        while not server.started:
-            if task.done():
-                task.result()
-            await asyncio.sleep(0.02)
-    port = server.servers[0].sockets[0].getsockname()[1]
-    return server, task, f"http://127.0.0.1:{port}"
+from tests.station.conftest import AUTH, BUBBLE, client_for, mock_station, serve, wait_result
 
 
 async def test_uvicorn_lifespan_ready_and_sse(sim_settings):
     app = create_app(sim_settings(warm_kernels=True))
-    server, task, url = await _serve(app)
+    server, task, url = await serve(app)
     try:
         async with httpx.AsyncClient(base_url=url, headers=AUTH, timeout=30) as c:
             # The port opens before the kernels are warm: 503 {"warming": true} until then.
