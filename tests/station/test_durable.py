@@ -370,8 +370,7 @@ async def test_sse_last_event_id_resumes_over_http_after_a_restart(mock_settings
     """The real route over a socket (uvicorn, port 0): Last-Event-ID from before the restart
     replays the ResultReady of the job the crash aborted."""
     from station.app import create_app
-    from tests.station.conftest import FakeScanner
-    from tests.station.test_integration import _serve
+    from tests.station.conftest import FakeScanner, serve
 
     settings = mock_settings()
     async with mock_station(settings) as c:
@@ -379,7 +378,7 @@ async def test_sse_last_event_id_resumes_over_http_after_a_restart(mock_settings
         await _run_job(c, "h1")
         last_id = c.station.events.history()[-1].id
     _crash_with_job_in_flight(settings.var_dir, "crashed-h", "p-h")
-    server, task, base = await _serve(create_app(settings, devices={"scanner": FakeScanner()}))
+    server, task, base = await serve(create_app(settings, devices={"scanner": FakeScanner()}))
     got: dict = {}
     try:
         async with httpx.AsyncClient(base_url=base, timeout=10, headers={
