@@ -187,22 +187,51 @@ def fastcmd_gradient(a, out):  # pragma: no cover - compiled
 def lower_transform_rows(x, wp, y):  # pragma: no cover - compiled
     # y[r] = x[r] @ W for a lower-triangular W (n, n): y[j] = sum_{i >= j} x[i] W[i, j].
     # wp is W with its columns zero-padded to a multiple of 16, so the triangle's
-    # inner loop runs whole SIMD blocks. One row per iteration and a fixed
-    # summation order, so every y element is the same for any thread count (BLAS's
-    # sgemm splits rows by its thread count and changes the last bits of y). x may
-    # be integer counts: they are converted here, in y's dtype.
+    # inner loop runs whole SIMD blocks; four rows share each load of wp. Every y
+    # element is summed in the same order (i ascending) whatever the thread count
+    # (BLAS's sgemm splits rows by its thread count and changes the last bits of y).
+    # x may be integer counts: they are converted here, to y's dtype.
     R, n = x.shape
     P = wp.shape[1]
-    one = np.ones(1, y.dtype)[0]
-    for r in prange(R):
-        acc = np.zeros(P, y.dtype)
-        for i in range(n):
-            xi = x[r, i] * one
-            top = min(P, ((i + 16) // 16) * 16)
-            for j in range(top):
-                acc[j] += xi * wp[i, j]
-        for j in range(n):
-            y[r, j] = acc[j]
+    G = 64  # rows per parallel task (16 groups of four): buffers once per task
+    for t in prange((R + G - 1) // G):
+        a0 = np.empty(P, y.dtype)
+        a1 = np.empty(P, y.dtype)
+        a2 = np.empty(P, y.dtype)
+        a3 = np.empty(P, y.dtype)
+        xr = np.zeros((4, n), y.dtype)
+        for r0 in range(t * G, min(R, t * G + G), 4):
+            nr = min(4, R - r0)
+            a0[:] = 0
+            a1[:] = 0
+            a2[:] = 0
+            a3[:] = 0
+            for q in range(nr):
+                for i in range(n):
+                    xr[q, i] = x[r0 + q, i]
+            for i in range(n):
+                x0 = xr[0, i]
+                x1 = xr[1, i]
+                x2 = xr[2, i]
+                x3 = xr[3, i]
+                top = min(P, ((i + 16) // 16) * 16)
+                for j in range(top):
+                    wv = wp[i, j]
+                    a0[j] += x0 * wv
+                    a1[j] += x1 * wv
+                    a2[j] += x2 * wv
+                    a3[j] += x3 * wv
+            for j in range(n):
+                y[r0, j] = a0[j]
+            if nr > 1:
+                for j in range(n):
+                    y[r0 + 1, j] = a1[j]
+            if nr > 2:
+                for j in range(n):
+                    y[r0 + 2, j] = a2[j]
+            if nr > 3:
+                for j in range(n):
+                    y[r0 + 3, j] = a3[j]
 
 
 @njit(cache=True, nogil=True, parallel=True, fastmath=_FM)
