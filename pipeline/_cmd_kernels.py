@@ -195,17 +195,11 @@ def lower_transform_rows(x, wp, y):  # pragma: no cover - compiled
     P = wp.shape[1]
     G = 64  # rows per parallel task (16 groups of four): buffers once per task
     for t in prange((R + G - 1) // G):
-        a0 = np.empty(P, y.dtype)
-        a1 = np.empty(P, y.dtype)
-        a2 = np.empty(P, y.dtype)
-        a3 = np.empty(P, y.dtype)
+        acc = np.empty((4, P), y.dtype)
         xr = np.zeros((4, n), y.dtype)
         for r0 in range(t * G, min(R, t * G + G), 4):
             nr = min(4, R - r0)
-            a0[:] = 0
-            a1[:] = 0
-            a2[:] = 0
-            a3[:] = 0
+            acc[:] = 0
             for q in range(nr):
                 for i in range(n):
                     xr[q, i] = x[r0 + q, i]
@@ -217,21 +211,13 @@ def lower_transform_rows(x, wp, y):  # pragma: no cover - compiled
                 top = min(P, ((i + 16) // 16) * 16)
                 for j in range(top):
                     wv = wp[i, j]
-                    a0[j] += x0 * wv
-                    a1[j] += x1 * wv
-                    a2[j] += x2 * wv
-                    a3[j] += x3 * wv
-            for j in range(n):
-                y[r0, j] = a0[j]
-            if nr > 1:
+                    acc[0, j] += x0 * wv
+                    acc[1, j] += x1 * wv
+                    acc[2, j] += x2 * wv
+                    acc[3, j] += x3 * wv
+            for q in range(nr):
                 for j in range(n):
-                    y[r0 + 1, j] = a1[j]
-            if nr > 2:
-                for j in range(n):
-                    y[r0 + 2, j] = a2[j]
-            if nr > 3:
-                for j in range(n):
-                    y[r0 + 3, j] = a3[j]
+                    y[r0 + q, j] = acc[q, j]
 
 
 @njit(cache=True, nogil=True, parallel=True, fastmath=_FM)

@@ -158,21 +158,20 @@ def _cmd_quadratic(arr: np.ndarray, out: np.ndarray) -> None:
     n = J * K
     work = np.float64 if arr.dtype == np.float64 else np.float32
     wp = _padded_factor(J, K, np.dtype(work).str)
-    convert = arr.dtype != work
-    # Buffer per chunk: y (halo rows included), within half the input's size and
-    # _CHUNK_BYTES, so that with the (M, N) result the extra memory stays below
-    # the input's. Integer counts are converted inside the transform kernel.
-    row_bytes = N * n * np.dtype(work).itemsize
+    # The kernel converts integer counts itself; other floats (e.g. float16) are
+    # converted chunk by chunk. Buffers per chunk: y, plus that converted input
+    # (halo rows included), within half the input's size and _CHUNK_BYTES, so that
+    # with the (M, N) result the extra memory stays below the input's.
+    x_dtype = work if arr.dtype.kind == "f" else arr.dtype
+    row_bytes = N * n * np.dtype(work).itemsize * (2 if x_dtype != arr.dtype else 1)
     budget = min(_CHUNK_BYTES, arr.nbytes // 2)
     rows = int(max(1, min(M - 2, budget // row_bytes - 2)))
     y = np.empty((rows + 2, N, n), dtype=work)
     flat = arr.reshape(M, N, n)
-    if convert and flat.dtype.kind == "f":
-        flat = flat.astype(work)  # e.g. float16: the kernel takes counts or work floats
     for r0 in range(1, M - 1, rows):
         r1 = min(M - 1, r0 + rows)  # output rows r0..r1-1 need input rows r0-1..r1
         span = r1 - r0 + 2
-        x = np.ascontiguousarray(flat[r0 - 1 : r1 + 1]).reshape(span * N, n)
+        x = np.ascontiguousarray(flat[r0 - 1 : r1 + 1], dtype=x_dtype).reshape(span * N, n)
         yv = y[:span]
         # y = x @ W by our own kernel, not BLAS: sgemm's result depends on its thread
         # count, and a verdict must not depend on the machine's cores. Overflow and
