@@ -69,6 +69,7 @@ __all__ = [
     "VialObject",
     "load_scene",
     "scene_file",
+    "wrap_phase_deg",
 ]
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "config" / "scenes"
@@ -111,6 +112,21 @@ def _sag(radius: float | None, h: float) -> float:
     if radius is None:
         return 0.0
     return h * h / (radius * (1.0 + math.sqrt(max(0.0, 1.0 - (h / radius) ** 2))))
+
+
+def wrap_phase_deg(phase_deg: float) -> float:
+    """``phase_deg`` in (−180, 180] (a value already there is returned unchanged, bit for bit).
+
+    A phase enters only through a sine, so the wrap changes no surface; it keeps a lot
+    drawn with a large ``phase_sigma_deg`` inside the scene's validated angle range.
+
+    >>> wrap_phase_deg(190.0), wrap_phase_deg(-180.0), wrap_phase_deg(12.5)
+    (-170.0, 180.0, 12.5)
+    """
+    p = float(phase_deg)
+    if -180.0 < p <= 180.0:
+        return p
+    return 180.0 - (180.0 - p) % 360.0
 
 
 class SceneError(ValueError):
@@ -699,9 +715,12 @@ class Scene(_Model):
         if obj["kind"] != "none":
             obj["ior"] = obj["ior"] + v.ior_sigma * rng.standard_normal()
         if "undulation" in obj:
-            obj["undulation"]["phase_deg"] += v.phase_sigma_deg * rng.standard_normal()
+            u = obj["undulation"]
+            u["phase_deg"] = wrap_phase_deg(u["phase_deg"] + v.phase_sigma_deg
+                                            * rng.standard_normal())
         for feat in obj.get("features", ()):
-            feat["phase_deg"] += v.phase_sigma_deg * rng.standard_normal()
+            feat["phase_deg"] = wrap_phase_deg(feat["phase_deg"] + v.phase_sigma_deg
+                                               * rng.standard_normal())
         sx, sy, sz = self.pose.shift_mm
         tx, ty = self.pose.tilt_deg
         pose = {

@@ -106,3 +106,16 @@ sweeps:
   - {parameter: noise_scale, family: lens, part: {scene: lens-biconvex-bubble}, values: [1.0, 2.0, 4.0, 8.0], lot_parts: 3}
   - {parameter: laser_drift, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.01, 0.05, 0.1, 0.2], lot_parts: 3}
   - {parameter: defect_radius_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.4, 0.2, 0.1, 0.05], lot_parts: 3}
+  # The registered variation model (issue 11) on the lens, gob and headlamp: lot variation
+  # with the recipe prepared on each lot's own good parts (a plant teaches on the lot it
+  # produces; `variation_scale` above keeps the nominal teaching: drift since teaching),
+  # and placement and tilt on the gob and the headlamp.
+  - {parameter: variation_scale, reteach: true, family: lens, part: {scene: lens-biconvex-bubble}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: shift_x_mm, family: gob, part: {scene: gob-particles}, values: [0.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: tilt_deg, family: gob, part: {scene: gob-particles}, values: [0.0, 2.0, 5.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: variation_scale, family: gob, part: {scene: gob-particles}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: variation_scale, reteach: true, family: gob, part: {scene: gob-particles}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: shift_x_mm, family: headlamp, part: {scene: headlamp-features}, values: [0.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: tilt_deg, family: headlamp, part: {scene: headlamp-features}, values: [0.0, 2.0, 5.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: variation_scale, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: variation_scale, reteach: true, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}

@@ -127,7 +127,8 @@ def stability(stab: dict[str, Any], path: Path, *, dpi: int = 90) -> Path:
         label = "reject rate [%]" if sw["parameter"] == "ior_rel" else "false rejects [%]"
         ax.set_ylabel(label + " (solid)", fontsize=8)
         ax.set_xlabel(sw["parameter"])
-        ax.set_title(f"{sw['parameter']} ({sw['part']})", fontsize=9)
+        retaught = ", re-taught" if sw.get("reteach") else ""
+        ax.set_title(f"{sw['parameter']}{retaught} ({sw['part']})", fontsize=9)
         ax.grid(True, alpha=0.3)
     for ax in list(axes.flat)[len(sweeps):]:
         ax.axis("off")

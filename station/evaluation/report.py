@@ -164,6 +164,10 @@ def thesis_markdown(acc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _swept(sweep: dict[str, Any]) -> str:
+    return sweep["parameter"] + (", re-taught" if sweep.get("reteach") else "")
+
+
 def stability_markdown(stab: dict[str, Any]) -> str:
     """One table per sweep: false-reject rate and median CNR per value, and the breakdown."""
     lines = [f"Suite `{stab['suite']}`; noise model: {stab['noise_model']}. Breakdown: "
@@ -177,8 +181,9 @@ def stability_markdown(stab: dict[str, Any]) -> str:
                   "range — a method that reveals nothing at nominal cannot lose it, so read "
                   "this with the accuracy table; for `ior_rel` the value from which it "
                   "rejects)", "",
-                  "| method | " + " | ".join(f"{sw['parameter']} ({_range(sw['values'])})"
-                                            for sw in sweeps) + " |",
+                  "| method | " + " | ".join(
+                      (f"{sw['family']} · " if len({w['family'] for w in sweeps}) > 1 else "")
+                      + f"{_swept(sw)} ({_range(sw['values'])})" for sw in sweeps) + " |",
                   "|---|" + "---:|" * len(sweeps)]
         for v in variants:
             cells = []
@@ -198,7 +203,9 @@ def stability_markdown(stab: dict[str, Any]) -> str:
         if not sw["curves"]:
             continue
         vals = sw["values"]
-        lines += [f"**{sw['parameter']}** (family `{sw['family']}`, part `{sw['part']}`)", "",
+        lines += [f"**{_swept(sw)}** (family `{sw['family']}`, part `{sw['part']}`"
+                  + ("; the recipe prepared again on each value's good parts" if
+                     sw.get("reteach") else "") + ")", "",
                   "| method | " + " | ".join(f"{v:g}" for v in vals) + " | breakdown at |",
                   "|---|" + "---:|" * len(vals) + "---|"]
         for c in sw["curves"]:

@@ -31,7 +31,7 @@ import asyncio
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -186,18 +186,28 @@ class VariantRunner:
         return processed, max(elapsed - t_method, 0.0) + t64
 
     # ------------------------------------------------------------------ teach
-    async def teach(self, progress: Progress = _quiet) -> None:
-        """The method's own teaching, then the threshold from the teach lot."""
+    async def teach(self, progress: Progress = _quiet, *, scenes: Sequence[Scene] | None = None,
+                    noise: NoiseModel | None = None) -> None:
+        """The method's own teaching, then the threshold from the teach lot.
+
+        ``scenes`` (default: the family's good parts ``0 .. teach_parts - 1``) and ``noise``
+        (default: the suite's) give another teach lot, e.g. a perturbed one.
+        """
+        if scenes is None:
+            scenes = [self.good.instance(k) for k in range(self.family.teach_parts)]
         if self.method.needs_teach:
             if self.session is None:
                 raise ValueError(f"method {self.variant.method!r} teaches through the devices")
             self.taught = dict(await self.session.teach(self.recipe))
+        else:
+            self.taught = {}
+        self.recipe = self._recipe(ThresholdSpec())
         scores, masks = [], []
         lot = TeachLot(self.recipe)
-        for k in range(self.family.teach_parts):
+        for k, good in enumerate(scenes):
             progress(f"{self.family.name} · {self.variant.label} · teach part {k + 1}/"
-                     f"{self.family.teach_parts}")
-            acq, _ = await self.acquire(self.good.instance(k), "teach", k)
+                     f"{len(scenes)}")
+            acq, _ = await self.acquire(good, "teach", k, noise)
             processed, _ = self.process(acq)
             pose = lot.add(processed)
             scores.append(processed.score.astype(np.float32))

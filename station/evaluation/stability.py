@@ -12,6 +12,11 @@ from nominal outwards), where the method stops doing what it did at the nominal
 value: more than ``BREAKDOWN_FRR`` of the defect-free parts rejected, or a defect it
 revealed at nominal (found, CNR ≥ 5) missed or below the Rose criterion.
 
+A sweep with ``reteach`` prepares the recipe again on each value's own good parts (a
+plant teaches on the lot it produces): it tells whether the method works on such a lot,
+where the default tells whether a recipe survives the lot drifting away from the one it
+was taught on.
+
 Design choice: the perturbation is applied to the scene (pose, object, variation,
 defects) or to the noise model, never to the images, so what breaks is the physics
 the method relies on, exactly as on the bench.
@@ -20,6 +25,7 @@ the method relies on, exactly as on the bench.
 from __future__ import annotations
 
 import asyncio
+import copy
 import time
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager
@@ -111,23 +117,47 @@ def _breakdown(sweep: Sweep, points: list[dict[str, Any]]) -> dict[str, Any] | N
     return None
 
 
+def _good_parts(good: Scene, parameter: str, value: float, ks: range) -> list[Scene]:
+    """Good parts number ``ks`` of the lot perturbed by ``parameter`` = ``value``."""
+    if parameter == "variation_scale":
+        base = perturb_scene(good, parameter, value)
+        return [base.instance(k) for k in ks]
+    return [perturb_scene(good.instance(k), parameter, value) for k in ks]
+
+
+async def _retaught(runner: VariantRunner, sweep: Sweep, value: float, noise: NoiseModel,
+                    progress: Progress) -> VariantRunner:
+    """A copy of ``runner`` with its recipe prepared on the perturbed lot's teach parts."""
+    if runner.method.needs_teach:
+        raise ValueError(f"sweep {sweep.parameter!r} re-teaches the recipe, and method "
+                         f"{runner.variant.method!r} teaches through the devices: not "
+                         "supported by the stability bench")
+    out = copy.copy(runner)
+    teach = _good_parts(runner.family.good_scene(), sweep.parameter, value,
+                        range(runner.family.teach_parts))
+    progress(f"{sweep.parameter} = {value:g} · {runner.variant.label} · re-teaching")
+    await out.teach(progress, scenes=teach, noise=noise)
+    return out
+
+
 async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress,
                          ) -> dict[str, Any]:
     suite, family = runner.suite, runner.family
     good_nominal = family.good_scene()
     part_nominal = sweep.part.load()
+    taught_on_nominal = runner
     points = []
     for value in sweep.values:
         progress(f"{sweep.parameter} = {value:g} · {runner.variant.label}")
         noise = perturb_noise(suite.noise, sweep.parameter, value)
-        if sweep.parameter == "variation_scale":
-            base = perturb_scene(good_nominal, sweep.parameter, value)
-            lot_scenes = [base.instance(family.teach_parts + i) for i in range(sweep.lot_parts)]
-        elif sweep.parameter == "defect_radius_mm":
+        if sweep.reteach:
+            runner = await _retaught(taught_on_nominal, sweep, value, noise, progress)
+        if sweep.parameter == "defect_radius_mm":
             lot_scenes = []  # the lot is unchanged by the defect's size
         else:
-            lot_scenes = [perturb_scene(good_nominal.instance(family.teach_parts + i),
-                                        sweep.parameter, value) for i in range(sweep.lot_parts)]
+            lot_scenes = _good_parts(good_nominal, sweep.parameter, value,
+                                     range(family.teach_parts,
+                                           family.teach_parts + sweep.lot_parts))
         lot = [await runner.run_part(s, f"sweep-lot-{sweep.parameter}", family.teach_parts + i,
                                      noise=noise) for i, s in enumerate(lot_scenes)]
         part_scene = perturb_scene(part_nominal, sweep.parameter, value)
@@ -180,10 +210,12 @@ def is_direct(variant: Variant, acquire_mode: str) -> bool:
 def sweeps_for(suite: Suite, variant: Variant, family: Family, *,
                direct: bool) -> list[tuple[int, Sweep]]:
     """The sweeps (index into ``suite.sweeps``, sweep) run for ``variant`` on ``family``:
-    the scanner's noise sweeps do not apply to a method acquired through the devices."""
+    the scanner's noise sweeps do not apply to a method acquired through the devices, and
+    a sweep that lists its variants runs only those."""
     if variant.families and family.name not in variant.families:
         return []
     return [(i, sw) for i, sw in enumerate(suite.sweeps) if sw.family == family.name
+            and (not sw.variants or variant.label in sw.variants)
             and (direct or sw.parameter not in _SCANNER_NOISE)]
 
 
@@ -211,7 +243,7 @@ def stability_result(suite: Suite, curves: dict[int, list[dict[str, Any]]],
                      missing: list[dict[str, str]], wall_s: float) -> dict[str, Any]:
     """The JSON-ready stability result from the curves of each sweep (by its index)."""
     sweeps_out = [{"parameter": sw.parameter, "family": sw.family, "part": sw.part.label,
-                   "values": list(sw.values), "curves": curves[i]}
+                   "values": list(sw.values), "reteach": sw.reteach, "curves": curves[i]}
                   for i, sw in enumerate(suite.sweeps)]
     return {"suite": suite.name, "noise_model": suite.noise.describe(),
             "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, or a defect revealed "

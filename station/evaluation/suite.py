@@ -169,6 +169,12 @@ class Sweep(_Model):
     (manufacturing variation × value), ``noise_scale`` (photon budget ÷ value², so noise
     × value), ``laser_drift`` (relative amplitude), ``defect_radius_mm`` (size of the
     ``part``'s defects).
+
+    ``reteach``: false (default) — the recipe stays taught on the nominal lot, so the sweep
+    measures drift *since teaching*; true — for each value the recipe is prepared again on
+    that value's good parts (a plant teaches on its own lot: a lot ×30 as varied as the
+    example is another production, not a drift of this one), so the sweep measures whether
+    the method still works on such a lot.
     """
 
     parameter: Literal["shift_x_mm", "shift_z_mm", "tilt_deg", "ior_rel", "variation_scale",
@@ -177,6 +183,9 @@ class Sweep(_Model):
     part: PartSpec
     values: tuple[float, ...]
     lot_parts: int = Field(4, ge=1, le=200)
+    #: stability variants (labels) swept; empty: every stability variant of the family
+    variants: tuple[str, ...] = ()
+    reteach: bool = False
 
 
 class Suite(_Model):
@@ -214,6 +223,12 @@ class Suite(_Model):
         unknown = set(self.stability_variants) - set(labels)
         if unknown:
             raise ValueError(f"stability_variants names unknown variants {sorted(unknown)}")
+        swept = set(self.stability_variants or labels)
+        for s in self.sweeps:
+            unknown = set(s.variants) - swept
+            if unknown:
+                raise ValueError(f"sweep {s.parameter!r} on {s.family!r} names variants that "
+                                 f"are not stability variants: {sorted(unknown)}")
         return self
 
     def family(self, name: str) -> Family:

@@ -38,6 +38,38 @@ def test_suite_errors_name_the_problem(small_suite):
         load_suite("missing")
 
 
+def test_a_sweep_that_lists_variants_runs_only_those(small_suite):
+    from station.evaluation.stability import sweeps_for
+
+    data = small_suite.model_dump()
+    part = {"scene": "lens-biconvex-bubble"}
+    data["sweeps"] = [{"parameter": "shift_x_mm", "family": "lens", "part": part,
+                       "values": [0.0]},
+                      {"parameter": "tilt_deg", "family": "lens", "part": part,
+                       "values": [0.0], "variants": ["EMD"]}]
+    suite = Suite.model_validate(data)
+    fam = suite.families[0]
+    by_label = {v.label: v for v in suite.variants}
+    assert [sw.parameter for _, sw in sweeps_for(suite, by_label["CMD"], fam, direct=True)] \
+        == ["shift_x_mm"]
+    assert [sw.parameter for _, sw in sweeps_for(suite, by_label["EMD"], fam, direct=True)] \
+        == ["shift_x_mm", "tilt_deg"]
+    data["stability_variants"] = ["CMD"]
+    with pytest.raises(ValueError, match=r"not stability variants: \['EMD'\]"):
+        Suite.model_validate(data)
+
+
+def test_quick_suite_sweeps_the_variation_model_on_gob_and_headlamp():
+    # Issue 11: the registered variation model over shift, tilt and lot variation on every
+    # family it is judged on, not only the lens.
+    suite = load_suite("quick")
+    for family in ("lens", "gob", "headlamp"):
+        swept = {sw.parameter for sw in suite.sweeps if sw.family == family
+                 and (not sw.variants or "CMD k·σ per pixel" in sw.variants)
+                 and (not sw.variants or "EMD k·σ per pixel" in sw.variants)}
+        assert {"shift_x_mm", "tilt_deg", "variation_scale"} <= swept, family
+
+
 async def test_direct_acquisition_equals_the_simulated_scanner():
     # "Direct" is only honest if it is the data the devices deliver: one scan over TCP
     # through the real driver, bit for bit equal to the render plus the same noise draw.
@@ -149,3 +181,41 @@ def test_runs_are_deterministic_except_timings(small_suite, small_accuracy):
 
     again = run_accuracy(small_suite.model_copy(update={"variants": small_suite.variants[:1]}))
     assert strip(again) == strip(small_accuracy)[:1]
+
+
+async def test_a_reteach_sweep_prepares_the_recipe_on_each_values_lot(monkeypatch):
+    # reteach: for each value the recipe is taught again on that value's good parts (a
+    # plant teaches on its own lot); without it the recipe stays taught on the nominal lot.
+    from station.evaluation import stability
+    from station.evaluation.runner import VariantRunner
+
+    suite = Suite.model_validate({
+        "name": "tiny-reteach", "scanner": {"spatial": [16, 16], "angular": [3, 3]},
+        "families": [{"name": "lens", "good": "lens-biconvex-ok", "teach_parts": 2,
+                      "lot_parts": 1, "parts": [{"scene": "lens-biconvex-bubble"}]}],
+        "variants": [{"label": "k", "method": "cmd",
+                      "threshold": {"strategy": "sigma", "k": 8, "per_pixel": True}}],
+        "sweeps": [{"parameter": "variation_scale", "family": "lens", "values": [1.0, 30.0],
+                    "part": {"scene": "lens-biconvex-bubble"}, "lot_parts": 1,
+                    "reteach": reteach} for reteach in (False, True)]})
+    taught_on: list[list[float]] = []
+    teach = VariantRunner.teach
+
+    async def spy(self, progress=None, *, scenes=None, noise=None):
+        await teach(self, scenes=scenes, noise=noise)
+        taught_on.append([s.object.front_radius_mm for s in
+                          (scenes or [self.good.instance(k) for k in range(2)])])
+
+    monkeypatch.setattr(VariantRunner, "teach", spy)
+    result = await stability.run_stability_async(suite)
+    good = suite.families[0].good_scene()
+    nominal = [good.instance(k).object.front_radius_mm for k in range(2)]
+    wide = stability.perturb_scene(good, "variation_scale", 30.0)
+    widened = [wide.instance(k).object.front_radius_mm for k in range(2)]
+    # taught once on the nominal lot for the drift sweep; the re-taught sweep teaches
+    # per value (x1: the nominal lot again, x30: the x30 lot's own teach parts)
+    assert taught_on == [nominal, nominal, widened]
+    assert [sw["reteach"] for sw in result["sweeps"]] == [False, True]
+    drift, own = (sw["curves"][0]["points"] for sw in result["sweeps"])
+    assert drift[0]["reject_rate"] == own[0]["reject_rate"]
+    assert "re-taught" in report.stability_markdown(result)

@@ -120,3 +120,37 @@ def test_instances_vary_feature_and_undulation_phases():
     phases = {f.phase_deg for k in range(3) for f in lamp.instance(k).object.features}
     assert len(phases) == 3 * len(lamp.object.features)
     assert lamp.instance(2).defects == lamp.defects  # defects stay where they were
+
+
+def test_large_phase_variation_stays_a_valid_scene_with_the_same_surface():
+    # A 30x lot (the stability sweep's variation_scale) draws phases of several hundred
+    # degrees: wrapped into (-180, 180] every instance is a valid scene, and the phase
+    # is the raw draw modulo 360 (same sine, same surface).
+    import math
+
+    import numpy as np
+
+    from sim.scene import wrap_phase_deg
+
+    for name, sigma_key in (("gob-particles", "phase_sigma_deg"),
+                            ("headlamp-features", "phase_sigma_deg")):
+        scene = sim.load_scene(name)
+        big = scene.with_updates(variation={sigma_key: 30 * getattr(scene.variation, sigma_key)})
+        phases = []
+        for k in range(12):
+            part = big.instance(k)  # raised SceneError (phase_deg > 360) before the wrap
+            obj = part.object
+            phases += [obj.undulation.phase_deg] if getattr(obj, "undulation", None) else []
+            phases += [f.phase_deg for f in getattr(obj, "features", ())]
+        assert all(-180.0 < p <= 180.0 for p in phases)
+        assert max(abs(p) for p in phases) > 90.0  # the draws did spread out
+    for raw in (190.0, -190.0, 540.0, -540.0, 900.0, 359.9, -360.0, 180.0, -180.0):
+        w = wrap_phase_deg(raw)
+        assert -180.0 < w <= 180.0
+        assert math.isclose(math.sin(math.radians(w)), math.sin(math.radians(raw)),
+                            abs_tol=1e-12)
+        assert math.isclose(math.cos(math.radians(w)), math.cos(math.radians(raw)),
+                            abs_tol=1e-12)
+    # a phase inside the range is returned bit for bit: the x1 lots keep their render keys
+    for p in np.random.default_rng(0).uniform(-179.9, 180.0, 50):
+        assert wrap_phase_deg(float(p)) == float(p)
