@@ -29,7 +29,7 @@ import numpy as np
 from pipeline._validate import as_bool_mask
 
 __all__ = ["Outline", "Pose", "border_band", "describe_outline", "estimate_pose",
-           "match_outline", "move_image", "move_mask", "outline_residual",
+           "match_outline", "move_image", "move_mask", "outline_perimeter", "outline_residual",
            "reference_coordinates"]
 
 #: Below this anisotropy ((λ₁ − λ₂)/(λ₁ + λ₂) of the outline's second moments) the
@@ -325,6 +325,31 @@ def reference_coordinates(x_mm: np.ndarray, y_mm: np.ndarray, pose: Pose,
     dx = float(np.mean(np.diff(x))) if x.size > 1 else 1.0
     dy = float(np.mean(np.diff(y))) if y.size > 1 else 1.0
     return x[0] + rc * dx, y[0] + rr * dy
+
+
+def outline_perimeter(mask) -> float:
+    """Length of a part mask's outer outline in samples (its contours' polygon length).
+
+    The area a band of width ``w`` samples all round the outline adds or removes is
+    ≈ ``perimeter · w``: for a disc of diameter d, π·d; for an elongated part more than
+    for a disc of the same area.
+
+    Parameters
+    ----------
+    mask : array_like of bool, shape (H, W)
+
+    Returns
+    -------
+    float
+        0 for an empty mask.
+
+    >>> m = np.zeros((40, 40), bool); m[10:30, 5:35] = True
+    >>> round(outline_perimeter(m))
+    96
+    """
+    m = as_bool_mask(mask, "mask").astype(np.uint8)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    return float(sum(cv2.arcLength(c, True) for c in contours))
 
 
 def outline_residual(reference_mask, part_mask, pose: Pose, *, ignore=None) -> float:

@@ -5,14 +5,15 @@ module turns it into a decision the same way for all of them, so the daemon and
 ``station inspect`` cannot disagree:
 
 0. registration (:mod:`station.registration`, recipes taught on good parts): the part's
-   pose relative to the taught reference; the taught images and excluded design
-   features move with it; a part that cannot be registered is NOK "misplaced" or
-   "wrong part type";
+   pose relative to the taught reference; the taught images, excluded design features and
+   the taught support (where every good part was judged) move with it; a part that
+   cannot be registered is NOK "misplaced" or "wrong part type";
 1. the inspectable mask = the method's mask (the part) — or the outline the recipe
    gives (``masks.part``: ``field``, a circle, a rect) — shrunk by the recipe's
    edge margin (the outline is an intense edge in every light-field image, not
    a defect) minus the recipe's excluded design features, grown by the score's
-   reach (a gradient at a sample next to a zone sees into it);
+   reach (a gradient at a sample next to a zone sees into it) and, for a registered
+   part, cut to the taught support;
 2. the threshold by the recipe's strategy (fixed, taught k·σ — each pixel's σ floored
    at ``sigma_floor_factor`` × the median taught σ of the judged pixels — or the
    part's own robust k·MAD over the judged pixels) — or the method's own threshold
@@ -31,7 +32,7 @@ import cv2
 import numpy as np
 
 from pipeline import segment
-from pipeline.register import Pose, reference_coordinates
+from pipeline.register import Pose, move_mask, reference_coordinates
 from station import registration
 from station import tolerance as iso
 from station.methods.base import Processed
@@ -202,6 +203,12 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks,
                             pose=reg.pose if reg is not None else None,
                             reach_px=processed.reach_px)
+    support = taught.get("reg_support") if reg is not None else None
+    if reg is not None and support is not None and np.shape(support) == mask.shape:
+        # A variation model speaks only where it was taught: a sample that no good part
+        # had judged (beyond a taught outline — a part grown by a tilt, a wider one of the
+        # lot) has no taught mean or spread to compare with.
+        mask &= move_mask(np.asarray(support).astype(bool), reg.pose)
     pose = reg.pose_dict if reg is not None else None
     placement = reg.pose if reg is not None else None
     if reg is not None and reg.reason:

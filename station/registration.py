@@ -50,6 +50,7 @@ from pipeline.register import (
     match_outline,
     move_image,
     move_mask,
+    outline_perimeter,
     outline_residual,
 )
 
@@ -57,8 +58,13 @@ __all__ = ["MOVED_KEYS", "Registration", "TeachLot", "from_method", "register"]
 
 #: Taught images that are moved with the part.
 MOVED_KEYS = ("score_mean", "score_std", "score_max")
-#: An outline may differ from the taught ones by this many samples of its diameter
-#: (the outline of a sampled part jitters by about one sample with its sub-sample place).
+#: A good part's outline may lie this many samples further out or in, all round, than
+#: the taught ones: its sub-sample place (up to half a sample on each side) plus what
+#: registration in the plane cannot undo — a tilt out of the plane or the form of the part
+#: (a gob tilted 2° shows its end faces: its outline grows by 0.8 mm, 2.4 samples of
+#: equivalent diameter). As an area that band is perimeter × width, so an elongated part
+#: gets more of it than a disc of the same area (the diameter and area below are of the
+#: disc of the outline's area).
 _SAMPLES_TOLERANCE = 1.5
 #: A part whose outline comes this close to the field's border (samples) may be cut by
 #: it: where the field's edge cuts a part, the judged outline recedes from the edge (a
@@ -91,7 +97,9 @@ class TeachLot:
     """
 
     def __init__(self, recipe: Any) -> None:
+        self.recipe = recipe
         self.register = _registrable(recipe)
+        self.support: np.ndarray | None = None
         self.reference: Outline | None = None
         self.reference_mask: np.ndarray | None = None
         self.poses: list[Pose] = []
@@ -125,6 +133,8 @@ class TeachLot:
                     self.poses.append(pose)
         if pose is not None:
             score = move_image(score, pose, to_reference=True).astype(np.float64)
+        if self.register and pose is not None and hasattr(processed, "x_mm"):
+            self._add_support(processed, mask, pose)
         if self._mean is None or self._m2 is None or self._max is None:
             self._mean, self._m2 = np.zeros_like(score), np.zeros_like(score)
             self._max = np.full_like(score, -np.inf)
@@ -138,6 +148,15 @@ class TeachLot:
         m2 += delta * (score - mean)
         np.maximum(self._max, score, out=self._max)
         return pose
+
+    def _add_support(self, processed: Any, mask: np.ndarray, pose: Pose) -> None:
+        """Narrow the taught support to where this good part was judged (reference frame)."""
+        from station.decide import inspectable_mask  # decide imports this module
+
+        judged = inspectable_mask(mask, processed.x_mm, processed.y_mm, self.recipe.masks,
+                                  pose=pose, reach_px=int(getattr(processed, "reach_px", 0)))
+        judged = move_image(judged.astype(np.float32), pose, to_reference=True) > 0.5
+        self.support = judged if self.support is None else self.support & judged
 
     def taught(self) -> dict[str, np.ndarray]:
         """``score_mean``, ``score_std``, ``score_max``, ``score_count`` and, when the lot
@@ -159,6 +178,8 @@ class TeachLot:
                                   for o, r in zip(self.outlines, residuals, strict=True)],
                                  np.float64),
             )
+            if self.support is not None:
+                out["reg_support"] = self.support.astype(np.uint8)
         return out
 
 
@@ -252,9 +273,12 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
     reason = _misplaced(pose_dict, spec)
     lot = np.asarray(taught.get("reg_lot", np.zeros((0, 3))), np.float64).reshape(-1, 3)
     if reason is None and lot.shape[0]:
-        d_mean, d_tol = _spread(lot[:, 0], spec.spread_k, _SAMPLES_TOLERANCE)
-        a_mean, a_tol = _spread(lot[:, 1], spec.spread_k,
-                                math.pi * d_mean * _SAMPLES_TOLERANCE / 2)
+        perimeter = outline_perimeter(ref_mask)
+        a_mean, a_tol = _spread(lot[:, 1], spec.spread_k, perimeter * _SAMPLES_TOLERANCE)
+        d_mean = float(np.mean(lot[:, 0]))
+        # the same band as a change of the equivalent diameter: dA = π·d·dd/2
+        _, d_tol = _spread(lot[:, 0], spec.spread_k,
+                           2.0 * perimeter * _SAMPLES_TOLERANCE / (math.pi * max(d_mean, 1.0)))
         # A part the field's border may cut is seen smaller: only the outline's overlap
         # with the reference away from the border can tell its type.
         whole = not near_edge
@@ -267,8 +291,9 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
         else:
             residual = outline_residual(ref_mask, mask, pose,
                                         ignore=_band_grown(band) if near_edge else None)
-            # A ring one sample wide round an outline of diameter d is ≈ 4/d of its area.
-            limit = max(2.0 * float(lot[:, 2].max()), 4.0 / max(d_mean, 1.0))
+            # A band one sample wide round the outline is perimeter/area of it (≈ 4/d for
+            # a disc of diameter d): a shape test tighter than the size tests above.
+            limit = max(2.0 * float(lot[:, 2].max()), perimeter / max(a_mean, 1.0))
             if residual > limit:
                 reason = (f"wrong part type: the outline differs from the taught one after "
                           f"registration ({residual:.1%} of it, taught up to {limit:.1%})")
