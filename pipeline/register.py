@@ -21,7 +21,7 @@ rotation (counter-clockwise in the (x = column, y = row) plane).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -52,6 +52,9 @@ class Outline:
         (λ₁ − λ₂)/(λ₁ + λ₂) of the second central moments: 0 for a disc or a square.
     touches_border : bool
         The outline reaches the field's border: part of the part may lie outside.
+    spread_px : (float, float)
+        Standard deviations of the outline's samples along its principal axis and across
+        it (√λ₁, √λ₂); NaN when not known (an outline stored before they were).
     """
 
     centre_px: tuple[float, float]
@@ -59,6 +62,7 @@ class Outline:
     orientation_rad: float
     anisotropy: float
     touches_border: bool
+    spread_px: tuple[float, float] = (math.nan, math.nan)
 
     @property
     def diameter_px(self) -> float:
@@ -66,17 +70,21 @@ class Outline:
         return 2.0 * math.sqrt(self.area_px / math.pi)
 
     def to_array(self) -> np.ndarray:
-        """(6,) float64: row, column, area, orientation, anisotropy, touches_border."""
+        """(8,) float64: row, column, area, orientation, anisotropy, touches_border and
+        the two spreads."""
         return np.array([*self.centre_px, self.area_px, self.orientation_rad,
-                         self.anisotropy, float(self.touches_border)], np.float64)
+                         self.anisotropy, float(self.touches_border), *self.spread_px],
+                        np.float64)
 
     @classmethod
     def from_array(cls, a: np.ndarray) -> Outline:
+        """The outline of :meth:`to_array` (6 values, as stored before the spreads: NaN)."""
         v = np.asarray(a, np.float64).ravel()
-        if v.shape != (6,):
-            raise ValueError(f"outline descriptor: expected 6 values, got shape {v.shape}")
+        if v.shape not in ((6,), (8,)):
+            raise ValueError(f"outline descriptor: expected 6 or 8 values, got shape {v.shape}")
+        spread = (float(v[6]), float(v[7])) if v.size == 8 else (math.nan, math.nan)
         return cls((float(v[0]), float(v[1])), int(v[2]), float(v[3]), float(v[4]),
-                   bool(v[5]))
+                   bool(v[5]), spread)
 
 
 @dataclass(frozen=True)
@@ -91,11 +99,22 @@ class Pose:
         In-plane rotation about the reference centre.
     centre_px : (float, float)
         The reference outline's centre (the rotation's centre).
+    scale : (float, float)
+        Size of the part against the reference along the reference's principal axis and
+        across it (1: the same size), about the reference centre, before the rotation.
+    axis_rad : float
+        The reference's principal axis against the column axis (the scale's axes).
     """
 
     shift_px: tuple[float, float] = (0.0, 0.0)
     rotation_rad: float = 0.0
     centre_px: tuple[float, float] = (0.0, 0.0)
+    scale: tuple[float, float] = (1.0, 1.0)
+    axis_rad: float = 0.0
+
+    @property
+    def scaled(self) -> bool:
+        return self.scale != (1.0, 1.0)
 
     def to_dict(self, pitch_mm: tuple[float, float]) -> dict:
         """``{"shift_mm": [x, y], "rotation_deg": r}`` for sample pitch (dx, dy) in mm."""
@@ -106,7 +125,7 @@ class Pose:
     def is_identity(self) -> bool:
         """True when a nearest-sample move by this pose changes nothing."""
         return (round(self.shift_px[0]) == 0 and round(self.shift_px[1]) == 0
-                and self.rotation_rad == 0.0)
+                and self.rotation_rad == 0.0 and not self.scaled)
 
 
 def describe_outline(mask) -> Outline:
@@ -136,11 +155,15 @@ def describe_outline(mask) -> Outline:
     spread = mu20 + mu02
     aniso = math.hypot(mu20 - mu02, 2.0 * mu11) / spread if spread > 0 else 0.0
     border = bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())
-    return Outline((cy, cx), int(ys.size), orientation, aniso, border)
+    half = math.hypot(mu20 - mu02, 2.0 * mu11) / 2.0
+    lam1, lam2 = spread / 2.0 + half, max(spread / 2.0 - half, 0.0)
+    return Outline((cy, cx), int(ys.size), orientation, aniso, border,
+                   (math.sqrt(lam1), math.sqrt(lam2)))
 
 
 def estimate_pose(reference: Outline, part: Outline, *,
-                  min_anisotropy: float = MIN_ANISOTROPY) -> Pose:
+                  min_anisotropy: float = MIN_ANISOTROPY, scale: bool = False,
+                  min_scale_px: float = 1.0) -> Pose:
     """The pose of ``part`` relative to ``reference`` (shift of the centres, rotation of
     the principal axes where both outlines have one; else 0).
 
@@ -149,6 +172,16 @@ def estimate_pose(reference: Outline, part: Outline, *,
     reference, part : Outline
     min_anisotropy : float, optional
         Outlines rounder than this have no measurable rotation.
+    scale : bool, optional
+        Also estimate the part's size against the reference along the reference's
+        principal axes (the ratio of the outlines' spreads; one ratio for a round
+        outline). The structure of a part's score scales with the part (the deflection of
+        a cylinder or lens at x depends on x/R), so a lot whose size varies needs it.
+    min_scale_px : float, optional
+        A scale that moves the outline's end (√3 spreads from the centre: the end of a
+        bar of that spread) by less than this many samples is left at 1: the sampled
+        outline jitters by about that much, and the nearest-sample moves and the
+        threshold's dilation absorb it.
 
     Returns
     -------
@@ -157,11 +190,23 @@ def estimate_pose(reference: Outline, part: Outline, *,
     shift = (part.centre_px[0] - reference.centre_px[0],
              part.centre_px[1] - reference.centre_px[1])
     rotation = 0.0
-    if min(reference.anisotropy, part.anisotropy) >= min_anisotropy:
+    anisotropic = min(reference.anisotropy, part.anisotropy) >= min_anisotropy
+    if anisotropic:
         d = part.orientation_rad - reference.orientation_rad
         # An axis has no sign: the difference is defined modulo π.
         rotation = (d + math.pi / 2) % math.pi - math.pi / 2
-    return Pose(shift, rotation, reference.centre_px)
+    factors = (1.0, 1.0)
+    ref_s, cur_s = reference.spread_px, part.spread_px
+    if scale and all(math.isfinite(v) and v > 0 for v in (*ref_s, *cur_s)):
+        if anisotropic:
+            raw = (cur_s[0] / ref_s[0], cur_s[1] / ref_s[1])
+        else:
+            one = math.hypot(*cur_s) / math.hypot(*ref_s)
+            raw = (one, one)
+        factors = tuple(f if abs(f - 1.0) * math.sqrt(3.0) * r >= min_scale_px else 1.0
+                        for f, r in zip(raw, ref_s, strict=True))  # type: ignore[assignment]
+    return Pose(shift, rotation, reference.centre_px, factors,
+                reference.orientation_rad if anisotropic else 0.0)
 
 
 def match_outline(reference_mask, mask, pose: Pose, *, max_steps: int = 64) -> Pose:
@@ -190,7 +235,7 @@ def match_outline(reference_mask, mask, pose: Pose, *, max_steps: int = 64) -> P
         raise ValueError(f"reference_mask {ref.shape} and mask {cur.shape} differ")
 
     def iou(dy: int, dx: int) -> float:
-        moved = move_mask(ref, Pose((float(dy), float(dx)), pose.rotation_rad, pose.centre_px))
+        moved = move_mask(ref, replace(pose, shift_px=(float(dy), float(dx))))
         union = int((moved | cur).sum())
         return int((moved & cur).sum()) / union if union else 0.0
 
@@ -205,7 +250,7 @@ def match_outline(reference_mask, mask, pose: Pose, *, max_steps: int = 64) -> P
         if seen[nxt] <= seen[best]:
             break
         best = nxt
-    return Pose((float(best[0]), float(best[1])), pose.rotation_rad, pose.centre_px)
+    return replace(pose, shift_px=(float(best[0]), float(best[1])))
 
 
 def border_band(shape: tuple[int, int], width_px: int) -> np.ndarray:
@@ -223,10 +268,15 @@ def _inverse_map(pose: Pose) -> np.ndarray:
     c, s = math.cos(pose.rotation_rad), math.sin(pose.rotation_rad)
     cy, cx = pose.centre_px
     ty, tx = pose.shift_px
-    # p_ref = R(−θ)(p_cur − c − t) + c
+    # p_ref = S⁻¹ R(−θ)(p_cur − c − t) + c, S the scale along the reference's axes
+    lin = np.array([[c, s], [-s, c]], np.float64)
+    if pose.scaled:
+        ca, sa = math.cos(pose.axis_rad), math.sin(pose.axis_rad)
+        axes = np.array([[ca, -sa], [sa, ca]], np.float64)
+        lin = axes @ np.diag([1.0 / pose.scale[0], 1.0 / pose.scale[1]]) @ axes.T @ lin
     ox, oy = cx + tx, cy + ty
-    return np.array([[c, s, cx - (c * ox + s * oy)],
-                     [-s, c, cy - (-s * ox + c * oy)]], np.float64)
+    off = np.array([cx, cy]) - lin @ np.array([ox, oy])
+    return np.hstack([lin, off[:, None]])
 
 
 def move_image(image, pose: Pose, *, to_reference: bool = False) -> np.ndarray:
@@ -249,7 +299,7 @@ def move_image(image, pose: Pose, *, to_reference: bool = False) -> np.ndarray:
     img = np.asarray(image, dtype=np.float32)
     if img.ndim != 2:
         raise ValueError(f"image: expected (H, W), got shape {img.shape}")
-    if pose.rotation_rad == 0.0:
+    if pose.rotation_rad == 0.0 and not pose.scaled:
         return _shift(img, round(pose.shift_px[0]), round(pose.shift_px[1]), to_reference,
                       fill=None)
     m = _inverse_map(pose)  # current → reference: a move to the current part samples it
@@ -269,7 +319,7 @@ def move_mask(mask, pose: Pose) -> np.ndarray:
     ndarray of bool, shape (H, W)
     """
     m = as_bool_mask(mask, "mask")
-    if pose.rotation_rad == 0.0:
+    if pose.rotation_rad == 0.0 and not pose.scaled:
         return _shift(m, round(pose.shift_px[0]), round(pose.shift_px[1]), False, fill=False)
     h, w = m.shape
     out = cv2.warpAffine(m.astype(np.uint8), _inverse_map(pose), (w, h),

@@ -142,10 +142,15 @@ class RegistrationSpec(_Model):
     part's pose is estimated from its outline and the taught images and design features
     move with it. A part shifted more than ``capture_mm`` or rotated more than
     ``capture_deg`` from the taught position is NOK "misplaced"; one whose outline lies
-    outside ``spread_k`` standard deviations of the taught lot's (at least 1.5 samples)
-    is NOK "wrong part type"."""
+    outside ``spread_k`` standard deviations of the taught lot's (at least a band 1.5
+    samples wide all round it) is NOK "wrong part type". ``scale``: the part's size is
+    registered too (along its principal axes)."""
 
     enabled: bool = True
+    scale: bool = Field(
+        True, description="also register the part's size along its principal axes (a lot "
+        "whose parts differ in size: the score's structure scales with the part); a size "
+        "change that moves the outline's ends by less than a sample is left alone")
     capture_mm: float = Field(5.0, gt=0, le=1000)
     capture_deg: float = Field(10.0, ge=0, le=180)
     spread_k: float = Field(4.0, gt=0, le=100)

@@ -3,10 +3,15 @@ every inspected part before it is judged against them.
 
 Teaching (:class:`TeachLot`): the first good part's outline (the method's own part mask)
 is the reference; every good part's pose relative to it is estimated
-(:func:`pipeline.register.estimate_pose`) and its score image moved back into the
-reference frame before it enters the per-pixel mean, σ and maximum, so the lot's own
-placement scatter does not blur the model. The lot's outline descriptors (diameter,
-area, the outline's residual after registration) give the taught spread.
+(:func:`pipeline.register.estimate_pose`: shift, rotation and — where it moves the
+outline's ends by a sample or more — size along the principal axes, since the structure
+of a score scales with the part) and its score image moved back into the reference frame
+before it enters the per-pixel mean, σ and maximum, so the lot's own placement and size
+scatter does not blur the model. The lot's outline descriptors (diameter, area, the
+outline's residual after registration, the size) give the taught spread, and the samples
+every good part was judged on (moved into the reference frame) the taught *support*: a
+part is judged only there (:func:`station.decide.decide`), since beyond it the model has
+no taught mean or spread.
 
 Inspection (:func:`register`): the part's pose relative to the reference is estimated
 from its outline; the taught images (``score_mean``, ``score_std``, ``score_max``) are
@@ -17,9 +22,10 @@ cannot be registered is NOK with a reason in words instead of a list of defects:
 * ``misplaced`` — the shift or rotation exceeds the recipe's capture range
   (``registration.capture_mm`` / ``capture_deg``);
 * ``wrong part type`` — the outline's diameter or area lies outside the taught spread
-  (mean ± max(``spread_k``·σ, 1.5 samples)), or after registration the outline still
-  differs from the taught one by more than twice the lot's largest residual (and more
-  than a ring one sample wide).
+  (mean ± max(``spread_k``·σ, a band 1.5 samples wide all round the outline)), or after
+  registration the outline still differs from the taught one by more than twice the lot's
+  largest residual (and more than a band one sample wide), or — for a part the field may
+  cut — its registered size lies outside the taught lot's.
 
 A part near the field's border, which may cut it, is registered by the overlap of its
 outline with the reference outline moved and cut alike
@@ -36,7 +42,7 @@ results carry no pose.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -72,6 +78,37 @@ _SAMPLES_TOLERANCE = 1.5
 #: pipeline.part.beam_inside: one pitch, a beam and one sample), so such a part is told by
 #: the overlap of its outline away from the border, not by its diameter or area.
 _EDGE_PX = 3
+
+
+def _scale_spec(recipe: Any) -> bool:
+    spec = getattr(recipe, "registration", None)
+    return True if spec is None else bool(spec.scale)
+
+
+def _uncut_scale(pose: Pose, *masks: np.ndarray) -> Pose:
+    """``pose`` with the scale the field's border may bias left at 1.
+
+    A cut outline's spread is not the part's: where any of ``masks`` comes near the
+    border, only an elongated part's width is kept — when the cut falls across its
+    length (a bar cut at its ends keeps its width; a disc cut at its side does not).
+    """
+    if not pose.scaled:
+        return pose
+    shape = masks[0].shape
+    rows = np.zeros(shape, bool)
+    rows[:_EDGE_PX], rows[-_EDGE_PX:] = True, True
+    cols = np.zeros(shape, bool)
+    cols[:, :_EDGE_PX], cols[:, -_EDGE_PX:] = True, True
+    cut_rows = any(bool((m & rows).any()) for m in masks)  # top or bottom
+    cut_cols = any(bool((m & cols).any()) for m in masks)  # left or right
+    if not (cut_rows or cut_cols):
+        return pose
+    major_down_rows = abs(math.sin(pose.axis_rad)) >= abs(math.cos(pose.axis_rad))
+    round_outline = pose.scale[0] == pose.scale[1]
+    width_kept = not round_outline and (
+        (cut_rows and not cut_cols and major_down_rows)
+        or (cut_cols and not cut_rows and not major_down_rows))
+    return replace(pose, scale=(1.0, pose.scale[1] if width_kept else 1.0))
 
 
 def _pitch(x_mm: np.ndarray, y_mm: np.ndarray) -> tuple[float, float]:
@@ -127,7 +164,12 @@ class TeachLot:
                 else:
                     if self.reference is None:
                         self.reference, self.reference_mask = outline, mask.copy()
-                    pose = estimate_pose(self.reference, outline)
+                    assert self.reference_mask is not None
+                    placed = move_mask(self.reference_mask,
+                                       estimate_pose(self.reference, outline))
+                    pose = _uncut_scale(estimate_pose(self.reference, outline,
+                                                      scale=_scale_spec(self.recipe)),
+                                        self.reference_mask, mask, placed)
                     self.outlines.append(outline)
                     self.masks.append(mask.copy())
                     self.poses.append(pose)
@@ -174,9 +216,9 @@ class TeachLot:
             out.update(
                 reg_outline=self.reference.to_array(),
                 reg_mask=self.reference_mask.astype(np.uint8),
-                reg_lot=np.array([[o.diameter_px, o.area_px, r]
-                                  for o, r in zip(self.outlines, residuals, strict=True)],
-                                 np.float64),
+                reg_lot=np.array([[o.diameter_px, o.area_px, r, *p.scale]
+                                  for o, r, p in zip(self.outlines, residuals, self.poses,
+                                                     strict=True)], np.float64),
             )
             if self.support is not None:
                 out["reg_support"] = self.support.astype(np.uint8)
@@ -213,6 +255,20 @@ def _spread(values: np.ndarray, k: float, floor: float) -> tuple[float, float]:
     mean = float(np.mean(values))
     sd = float(np.std(values, ddof=1)) if values.size > 1 else 0.0
     return mean, max(k * sd, floor)
+
+
+def _scale_outside(pose: Pose, lot: np.ndarray, reference: Outline, k: float) -> str | None:
+    """Why the part's registered size lies outside the taught lot's, or None (a part the
+    field may cut is told by it where its diameter and area cannot tell)."""
+    for i, name in enumerate(("length", "width")):
+        ext = math.sqrt(3.0) * reference.spread_px[i]  # the reference's half-extent
+        if pose.scale[i] == 1.0 or not math.isfinite(ext) or ext <= 0:
+            continue  # not measured (the border may cut it) or below a sample
+        mean, tol = _spread(lot[:, 3 + i], k, _SAMPLES_TOLERANCE / ext)
+        if abs(pose.scale[i] - mean) > tol:
+            return (f"{name} {pose.scale[i]:.1%} of the taught reference's, taught "
+                    f"{mean:.1%} ± {tol:.1%}")
+    return None
 
 
 def _misplaced(pose_dict: dict[str, Any], spec: Any) -> str | None:
@@ -259,7 +315,9 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
     part = describe_outline(mask)
     ref_mask = np.asarray(taught["reg_mask"]).astype(bool)
     band = border_band(mask.shape, _EDGE_PX)
-    pose = estimate_pose(reference, part)
+    placed = move_mask(ref_mask, estimate_pose(reference, part))
+    pose = _uncut_scale(estimate_pose(reference, part, scale=_scale_spec(recipe)),
+                        ref_mask, mask, placed)
     near_edge = bool((mask & band).any())
     if near_edge or bool((move_mask(ref_mask, pose) & band).any()):
         # The centre of what is seen is biased by the cut: match like with like.
@@ -271,7 +329,10 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
     pose_dict = pose.to_dict((dx, dy))
     pitch = math.sqrt(dx * dy)
     reason = _misplaced(pose_dict, spec)
-    lot = np.asarray(taught.get("reg_lot", np.zeros((0, 3))), np.float64).reshape(-1, 3)
+    lot = np.asarray(taught.get("reg_lot", np.zeros((0, 3))), np.float64)
+    lot = lot.reshape(-1, lot.shape[-1] if lot.ndim == 2 else 3)
+    if lot.shape[1] == 3:  # taught before the scale was registered: the taught lot had none
+        lot = np.hstack([lot, np.ones((lot.shape[0], 2))])
     if reason is None and lot.shape[0]:
         perimeter = outline_perimeter(ref_mask)
         a_mean, a_tol = _spread(lot[:, 1], spec.spread_k, perimeter * _SAMPLES_TOLERANCE)
@@ -288,6 +349,8 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
         elif whole and abs(part.area_px - a_mean) > a_tol:
             reason = (f"wrong part type: outline area {part.area_px * dx * dy:.1f} mm², "
                       f"taught {a_mean * dx * dy:.1f} ± {a_tol * dx * dy:.1f} mm²")
+        elif not whole and (why := _scale_outside(pose, lot, reference, spec.spread_k)):
+            reason = f"wrong part type: {why}"
         else:
             residual = outline_residual(ref_mask, mask, pose,
                                         ignore=_band_grown(band) if near_edge else None)

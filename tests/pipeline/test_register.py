@@ -89,3 +89,24 @@ def test_a_part_cut_by_the_field_is_matched_by_overlap():
     assert outline_residual(ref_mask, cur_mask, pose) == 0.0
     assert outline_residual(ref_mask, _ellipse(64, 64, 31.5, 31.5, 20, 20), Pose(
         centre_px=ref.centre_px)) > 0.3
+
+
+def test_the_size_of_a_part_is_registered_along_its_axes():
+    from pipeline.register import Outline, describe_outline, estimate_pose, move_mask
+
+    ref = np.zeros((96, 72), bool)
+    ref[5:91, 8:64] = True                 # a gob seen from the side, 56 samples wide
+    wide = np.zeros((96, 72), bool)
+    wide[5:91, 4:68] = True                # the same length, 64 samples wide
+    r, w = describe_outline(ref), describe_outline(wide)
+    pose = estimate_pose(r, w, scale=True)
+    assert pose.scale[0] == 1.0 and pose.scale[1] == pytest.approx(64 / 56, rel=0.01)
+    assert not (move_mask(ref, pose) ^ wide).any()  # the moved reference is the part
+    assert estimate_pose(r, w).scale == (1.0, 1.0)  # only when asked
+    # below a sample at the outline's ends: left at 1 (the sampled outline jitters so)
+    near = np.zeros((96, 72), bool)
+    near[5:91, 8:65] = True
+    assert not estimate_pose(r, describe_outline(near), scale=True).scaled
+    # an outline stored before the spreads were (6 values) still loads, and never scales
+    old = Outline.from_array(r.to_array()[:6])
+    assert not estimate_pose(old, w, scale=True).scaled

@@ -17,10 +17,10 @@ PITCH = 1 / 3
 AXIS = (np.arange(N) - (N - 1) / 2) * PITCH
 
 
-def _recipe() -> Recipe:
+def _recipe(**registration) -> Recipe:
     return Recipe(id="r", method="cmd", masks={"edge_margin_mm": 0.6},
                   threshold={"strategy": "sigma", "k": 8, "per_pixel": True, "dilate_px": 1},
-                  tolerance="1/1×0.3")
+                  tolerance="1/1×0.3", registration=registration)
 
 
 def _bar(rows=(8, 56), cols=(18, 46), seed=0, glare=0.0, spot=None) -> Processed:
@@ -67,7 +67,7 @@ def test_an_elongated_outline_may_grow_by_a_band_all_round():
 
 
 def test_a_part_is_judged_only_where_the_good_parts_were():
-    recipe = _recipe()
+    recipe = _recipe(scale=False)  # the growth at the ends is not taken for a size change
     taught = _teach(recipe, [_bar(seed=k) for k in range(3)])
     assert {"reg_support"} <= set(taught)
     # Grown by 2 samples at each end (a gob tilted 5° shows its end faces), with the end
@@ -85,3 +85,37 @@ def test_a_part_is_judged_only_where_the_good_parts_were():
     d = decide(flawed, recipe, taught)
     assert d.verdict == "NOK" and len(d.defects) == 1, d.defects
     assert d.pose["shift_mm"][0] > 1.0 and not d.mask[8:10].any()
+
+
+def _cylinder(width: int, seed: int, spot=None, shift: int = 0) -> Processed:
+    """A gob seen from the side, ``width`` samples wide: its CMD score has bright lines
+    where the deflection crosses a bin, at fixed fractions of the radius (x/R = ±0.4),
+    so they move with the part's size."""
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((N, N), bool)
+    c = (N - 1) / 2 + shift
+    lo, hi = round(c - width / 2), round(c + width / 2)
+    mask[8:56, lo:hi] = True
+    score = 0.1 + rng.normal(0, 0.005, (N, N))
+    for frac in (-0.4, 0.4):
+        score[8:56, round(c + frac * width / 2)] += 3.0
+    if spot is not None:
+        score[spot[0]:spot[0] + 2, spot[1]:spot[1] + 2] += 1.0
+    return Processed(score.astype(np.float32), AXIS.copy(), AXIS.copy(), mask)
+
+
+def test_a_lot_that_varies_in_size_is_registered_in_size():
+    recipe = _recipe()
+    taught = _teach(recipe, [_cylinder(w, seed=k) for k, w in enumerate((28, 31, 34))])
+    wide = _cylinder(42, seed=9, shift=2)  # wider than every taught part: its lines lie
+    d = decide(wide, recipe, taught)       # where no taught part had one
+    assert d.verdict == "OK", d.defects
+    unscaled = _teach(_recipe(scale=False), [_cylinder(w, seed=k)
+                                             for k, w in enumerate((28, 31, 34))])
+    assert decide(wide, _recipe(scale=False), unscaled).verdict == "NOK"
+    flawed = _cylinder(42, seed=9, shift=2, spot=(30, 30))
+    d = decide(flawed, recipe, taught)
+    assert d.verdict == "NOK" and len(d.defects) == 1, d.defects
+    # A part of another type (half as wide): no size the lot knows.
+    other = decide(_cylinder(14, seed=4), recipe, taught)
+    assert other.verdict == "NOK" and other.reason.startswith("wrong part type"), other.reason
