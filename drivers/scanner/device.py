@@ -256,7 +256,12 @@ class ScannerDevice:
     async def _next_frame(self, timeout_s: float, waiting_for: str) -> codec.Frame:
         """Next frame of the stream; ``DeviceTimeoutError`` on silence."""
         try:
-            item = await asyncio.wait_for(self._stream.get(), timeout_s)
+            # Not asyncio.wait_for: on Python 3.11 it returns the item instead of raising
+            # when the task is cancelled just as a frame arrives, so a scan cancelled
+            # mid-stream (the PSD read failed beside it) carried on with the laser on to
+            # its last line. asyncio.timeout delivers the cancellation.
+            async with asyncio.timeout(timeout_s):
+                item = await self._stream.get()
         except TimeoutError as exc:
             raise self._err(
                 DeviceTimeoutError,

@@ -312,3 +312,32 @@ async def test_usb_reads_whole_packets_and_writes_in_parts(sim):
         assert await transport.read(0.05) == b""  # nothing to say: a clean timeout
     finally:
         await transport.close()
+
+
+async def test_scan_cancelled_as_a_frame_arrives_stops_at_once_with_the_laser_off(
+        sim, eventually):
+    """A scan task cancelled in the very step its next frame arrives (the PSD read beside
+    it failed) must end then: Python 3.11's ``asyncio.wait_for`` returned the frame and
+    dropped the cancellation, so the scan ran on to its last line with the laser on."""
+    from drivers.scanner import codec
+
+    sim.faults.add("stall", line=3, seconds=30.0)  # the laser stays on while it waits
+    dev = await make_device(sim, "tcp")
+    await dev.connect(timeout_s=2.0)
+    try:
+        await dev.configure(ScanConfig(M, N))
+        lines: list[int] = []
+        task = asyncio.ensure_future(dev.scan_lines(
+            timeout_s=60.0, progress=lambda done, total: lines.append(done)))
+        assert await eventually(lambda: len(lines) == 3)  # waiting in the stall now
+        await asyncio.sleep(0.05)
+        assert sim.laser_on
+        # The frame the scan waits for and the cancellation land in the same step.
+        dev._stream.put_nowait(codec.Frame(99, codec.Ack(codec.MsgType.START, 99), 2))
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await asyncio.wait_for(task, 5.0)
+        assert await eventually(lambda: not sim.laser_on)
+        assert sim.laser_events[-1] == (False, "STOP")  # the driver's STOP, not the stall's end
+    finally:
+        await dev.close()
