@@ -147,14 +147,18 @@ async def _modbus_side_by_side(lines: int) -> list[tuple[str, float, int]]:
     n = SIZE[1]
     w = np.random.default_rng(0).normal(0, 0.01, (lines, n, 2)).astype(np.float32)
     out = []
-    for label, server, kw in (
-        ("old: pymodbus client + server, one request at a time", "pymodbus",
+    for label, server, version, kw in (
+        ("old: pymodbus client + server, one request at a time", "pymodbus", 2,
          {"connections": 0}),
-        ("new: pipelined, 1 connection × 8 outstanding, float32", "fast", {}),
-        ("new: pipelined, 1 connection × 8 outstanding, 16-bit map", "fast",
-         {"data_format": "fixed16"}),
+        ("map v2: select, then the line's reads, 1 connection × 8 outstanding, float32",
+         "fast", 2, {}),
+        ("map v3: FC 23 reads pipelined across lines, 8 outstanding, float32", "fast", 3, {}),
+        ("map v3: FC 23, 32 outstanding (the simulator bench's), float32", "fast", 3,
+         {"window": 32}),
+        ("map v3: FC 23, 32 outstanding, 16-bit map", "fast", 3,
+         {"window": 32, "data_format": "fixed16"}),
     ):
-        sim = PsdSimulator(seed=0)
+        sim = PsdSimulator(seed=0, map_version=version)
         dev = PsdDevice.tcp(*await sim.serve_tcp(server=server), timeout_s=5.0, **kw)
         try:
             await dev.connect()

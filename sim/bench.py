@@ -242,7 +242,11 @@ class SimBench:
         if self.psd_address is not None:
             from drivers.psd import PsdDevice
 
-            out["psd"] = PsdDevice.tcp(*self.psd_address)
+            # The simulated PSD answers pipelined requests in order with no limit on how
+            # many are outstanding; 32 in flight (a PSD firmware's transaction queue; the
+            # driver's default for unknown hardware is 8) halves the CPU per request of 8
+            # (docs/benchmarks.md, "Cycle time (issue 17)").
+            out["psd"] = PsdDevice.tcp(*self.psd_address, window=32)
         if self.lfg_url is not None:
             from drivers.lfg import LfgClient
 

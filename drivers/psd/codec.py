@@ -12,6 +12,11 @@ the host writes ``LINE_SELECT`` and then reads that line's X and Y float32
 blocks. Each page starts with an echo of the selected line, read in the same
 request as the first X chunk, so a page that does not match the request is
 detected without an extra round trip.
+
+Map version 3 mirrors that page in the holding registers at the same addresses,
+so one FC 23 (read/write multiple registers) transaction selects a line *and*
+reads part of its page: every read then carries its own selection, and a whole
+map can be pipelined across lines with no ordering assumption about the server.
 """
 
 from __future__ import annotations
@@ -44,9 +49,14 @@ WordOrder = Literal["big", "little"]
 #: Modbus limit for FC 3/4 reads (253-byte PDU).
 MAX_REGS_PER_READ = 125
 DEVICE_ID = 0x5053  # "PS"
-#: Register map version 2 adds the FORMAT holding register and FIXED_SHIFT (16-bit means).
-MAP_VERSION = 2
-MAP_VERSIONS = (1, 2)
+#: Register map version 2 adds the FORMAT holding register and FIXED_SHIFT (16-bit means);
+#: version 3 mirrors the data page in the holding registers for FC 23 page reads.
+MAP_VERSION = 3
+MAP_VERSIONS = (1, 2, 3)
+#: Map version from which ``read_write_page`` (FC 23) reads a page.
+FC23_MAP_VERSION = 3
+#: Modbus function 23, read/write multiple registers: the write happens before the read.
+FC_READ_WRITE = 23
 #: Data formats (``HR.FORMAT``): float32 pairs, or one int16 fixed-point register per value.
 FORMAT_FLOAT32 = 0
 FORMAT_FIXED16 = 1
@@ -62,7 +72,9 @@ class HR:
     CONTROL = 2  # 0 = idle (disarm), 1 = arm
     LINE_SELECT = 3  # line whose X/Y blocks the input-register page shows
     FORMAT = 4  # map version 2: 0 float32 (two registers a value), 1 int16 fixed point
-    COUNT = 5
+    COUNT = 5  # writable registers (map version 2 and later)
+    #: map version 3: holding registers PAGE_LINE … mirror the input-register page (read-only)
+    PAGE = 16
 
 
 class IR:

@@ -15,7 +15,9 @@ read it) atomic per device. Modbus exception replies become
 
 Over Modbus TCP the data pages are read through ``mbtcp.PipelinedReader``
 (``connections`` sockets, ``window`` outstanding transactions each): a line's
-reads go out together instead of one round trip at a time. With
+reads go out together instead of one round trip at a time, and with register
+map version 3 every read is an FC 23 that selects its own line, so the reads of
+many lines are pipelined together with no select round trip in between. With
 ``data_format="fixed16"`` (register map version 2) the means come as int16
 fixed point, ``raw / 2**FIXED_SHIFT``, half the registers. Both are documented
 in ``REGISTERS.md``; ``connections=0`` keeps the old one-request-at-a-time path.
@@ -122,6 +124,10 @@ class PsdDevice:
         self.data_format = data_format
         self._bulk_factory = bulk_factory
         self._bulk: mbtcp.PipelinedReader | None = None
+        #: Lines per pipelined batch of FC 23 reads (map version 3 over TCP): a batch
+        #: never passes the line counter, which is read again when the next line is not
+        #: yet released (with the PSD's fault bit), as on the line-by-line path.
+        self.lines_per_batch = 32
         self._client: Any = None
         self._lock = asyncio.Lock()
 
@@ -453,6 +459,22 @@ class PsdDevice:
             y_regs += await self._read_input(chunk.address, chunk.count)
         return self._page_values(line, x_regs, y_regs, points)
 
+    async def _read_pages(self, first: int, end: int, points: int, info: PsdInfo,
+                          out: np.ndarray) -> None:
+        """Lines ``first`` … ``end − 1`` into ``out``, every read an FC 23 that selects its
+        line and reads part of the page mirrored in the holding registers (map v3)."""
+        assert self._bulk is not None
+        x_chunks, y_chunks = self._page_reads(points, info)
+        nx, per_line = len(x_chunks), len(x_chunks) + len(y_chunks)
+        reads = [mbtcp.Read(codec.FC_READ_WRITE, c.address, c.count, HR.LINE_SELECT, (line,))
+                 for line in range(first, end) for c in (*x_chunks, *y_chunks)]
+        blocks = await self._bulk.read_raw(reads)
+        self.requests += len(reads)
+        for k, line in enumerate(range(first, end)):
+            b = blocks[k * per_line : (k + 1) * per_line]
+            out[line] = self._page_values(line, np.frombuffer(b"".join(b[:nx]), ">u2"),
+                                          np.frombuffer(b"".join(b[nx:]), ">u2"), points)
+
     async def read_means(self, lines: int, points: int, *, timeout_s: float) -> np.ndarray:
         """Wait for the acquisition and read every line's mean deflection.
 
@@ -496,8 +518,11 @@ class PsdDevice:
                     f"{lines}×{points}",
                     "call arm() with the scan's lines and points before scanning",
                 )
-            available = 0
-            for m in range(lines):
+            # Map version 3 over TCP: each read selects its own line (FC 23), so the reads
+            # of many lines are pipelined together; otherwise select, read, line by line.
+            fc23 = self._bulk is not None and info.map_version >= codec.FC23_MAP_VERSION
+            available = m = 0
+            while m < lines:
                 # Read lines as the counter releases them, so reading overlaps the scan.
                 while available <= m:
                     st = await self._status()
@@ -531,7 +556,13 @@ class PsdDevice:
                         f"({m} read)",
                         "raise timeout_s: Modbus moves at most 62 floats per request",
                     )
-                out[m] = await self._read_page(m, points, info)
+                if fc23:
+                    end = min(available, m + self.lines_per_batch, lines)
+                    await self._read_pages(m, end, points, info, out)
+                    m = end
+                else:
+                    out[m] = await self._read_page(m, points, info)
+                    m += 1
         return out
 
     async def stop(self, success: bool = True) -> None:

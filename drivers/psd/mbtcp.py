@@ -22,7 +22,7 @@ import asyncio
 import contextlib
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,6 +42,7 @@ __all__ = [
     "Reply",
     "ResponseDecoder",
     "encode_read",
+    "encode_read_write",
     "encode_write",
     "modbus_fault",
 ]
@@ -50,9 +51,13 @@ __all__ = [
 MBAP = struct.Struct(">HHHB")
 _REQ = struct.Struct(">BHH")  # function, address, count
 _WRITE = struct.Struct(">BHHB")  # FC 16: function, address, count, byte count
+#: FC 23: function, read address, read count, write address, write count, byte count
+_READ_WRITE = struct.Struct(">BHHHHB")
 #: Largest PDU Modbus allows (253 bytes): 125 registers in a read response.
 MAX_PDU = 253
 READ_FUNCTIONS = (3, 4)
+#: Read/write multiple registers: the write is done before the read, in one transaction.
+READ_WRITE = 23
 
 EXCEPTION_NAMES = {
     1: "ILLEGAL_FUNCTION",
@@ -95,6 +100,21 @@ def encode_read(tid: int, unit: int, function: int, address: int, count: int) ->
     return MBAP.pack(tid & 0xFFFF, 0, 1 + _REQ.size, unit) + _REQ.pack(function, address, count)
 
 
+def encode_read_write(tid: int, unit: int, address: int, count: int, write_address: int,
+                      values: Sequence[int]) -> bytes:
+    """An FC 23 request: write ``values`` (1..121 registers) at ``write_address``, then
+    read ``count`` (1..125) holding registers at ``address``, in one transaction."""
+    if not 1 <= count <= 125 or not 0 <= address <= 0xFFFF - count + 1:
+        raise ValueError(f"register range {address}+{count} is not a valid Modbus read")
+    if not 1 <= len(values) <= 121 or not 0 <= write_address <= 0xFFFF - len(values) + 1:
+        raise ValueError(f"FC 23 writes 1..121 registers inside the map, got {len(values)} at "
+                         f"{write_address}")
+    body = struct.pack(f">{len(values)}H", *values)
+    pdu = _READ_WRITE.pack(READ_WRITE, address, count, write_address, len(values),
+                           len(body)) + body
+    return MBAP.pack(tid & 0xFFFF, 0, 1 + len(pdu), unit) + pdu
+
+
 def encode_write(tid: int, unit: int, address: int, values: Sequence[int]) -> bytes:
     """An FC 16 request writing ``values`` (1..123 registers) from ``address``."""
     if not 1 <= len(values) <= 123:
@@ -104,27 +124,32 @@ def encode_write(tid: int, unit: int, address: int, values: Sequence[int]) -> by
     return MBAP.pack(tid & 0xFFFF, 0, 1 + len(pdu), unit) + pdu
 
 
-@dataclass(frozen=True, slots=True)
-class Reply:
-    """A normal response: ``tid``, ``unit``, ``function`` and the PDU's data after it."""
+class Reply(NamedTuple):
+    """A normal response: ``tid``, ``unit``, ``function`` and the PDU's data after it.
+
+    (A named tuple, not a dataclass: one is made per response, 47 000 per map.)"""
 
     tid: int
     unit: int
     function: int
     data: bytes
 
-    def registers(self) -> np.ndarray:
-        """Registers of a read response as uint16 (checks the byte count)."""
-        if not self.data or self.data[0] != len(self.data) - 1 or self.data[0] % 2:
+    def payload(self) -> bytes:
+        """The register bytes of a read response, big-endian (checks the byte count)."""
+        data = self.data
+        if not data or data[0] != len(data) - 1 or data[0] % 2:
             raise ProtocolError(
                 f"read response (tid {self.tid}) byte count does not match its "
-                f"{len(self.data) - 1} data bytes", device="psd",
+                f"{len(data) - 1} data bytes", device="psd",
                 hint="the PSD's Modbus framing is broken; reconnect")
-        return np.frombuffer(self.data, dtype=">u2", offset=1).astype(np.uint16)
+        return data[1:]
+
+    def registers(self) -> np.ndarray:
+        """Registers of a read response as uint16 (checks the byte count)."""
+        return np.frombuffer(self.payload(), dtype=">u2").astype(np.uint16)
 
 
-@dataclass(frozen=True, slots=True)
-class ExceptionReply:
+class ExceptionReply(NamedTuple):
     """An exception response (function | 0x80) with its exception ``code``."""
 
     tid: int
@@ -175,13 +200,32 @@ class ResponseDecoder:
         return out
 
 
-@dataclass(frozen=True, slots=True)
-class Read:
-    """One register read of a batch: ``function`` 3 or 4, ``address``, ``count``."""
+class Read(NamedTuple):
+    """One register read of a batch: ``function`` 3 or 4, ``address``, ``count``; or
+    ``function`` 23 (``READ_WRITE``), which first writes ``values`` at ``write_address``
+    and then reads ``count`` holding registers at ``address``, in one transaction."""
 
     function: int
     address: int
     count: int
+    write_address: int = 0
+    values: tuple[int, ...] = ()
+
+    def encode(self, tid: int, unit: int) -> bytes:
+        if self.function == READ_WRITE:
+            return encode_read_write(tid, unit, self.address, self.count, self.write_address,
+                                     self.values)
+        return encode_read(tid, unit, self.function, self.address, self.count)
+
+    def describe(self) -> str:
+        """What the request does, for error messages."""
+        last = self.address + self.count - 1
+        if self.function == READ_WRITE:
+            return (f"write holding registers {self.write_address}.."
+                    f"{self.write_address + len(self.values) - 1} = {list(self.values)} and read "
+                    f"holding registers {self.address}..{last} (FC 23)")
+        kind = "input" if self.function == 4 else "holding"
+        return f"read {kind} registers {self.address}..{last}"
 
 
 class _Conn:
@@ -274,13 +318,19 @@ class PipelinedReader:
 
     async def read(self, reads: Sequence[Read]) -> list[np.ndarray]:
         """Run ``reads`` spread over the connections; registers in the order asked."""
+        return [np.frombuffer(b, dtype=">u2").astype(np.uint16)
+                for b in await self.read_raw(reads)]
+
+    async def read_raw(self, reads: Sequence[Read]) -> list[bytes]:
+        """As :meth:`read`, each read's registers as their big-endian bytes (2 a register):
+        a caller that joins the reads of a page decodes it with one ``numpy`` call."""
         return await self._batch(self._conns, [(None, r) for r in reads])
 
-    async def _batch(self, conns: list[_Conn], jobs: list) -> list[np.ndarray]:
+    async def _batch(self, conns: list[_Conn], jobs: list) -> list[bytes]:
         if not conns:
             raise NotConnectedError(f"{self.description} bulk link not connected",
                                     device=self.name, hint="call connect() first")
-        results: list[np.ndarray] = [np.empty(0, np.uint16)] * len(jobs)
+        results: list[bytes] = [b""] * len(jobs)
         share = [list(range(i, len(jobs), len(conns))) for i in range(len(conns))]
         try:
             faults = await asyncio.gather(*(self._run(c, idx, jobs, results)
@@ -297,38 +347,41 @@ class PipelinedReader:
     async def _run(self, conn: _Conn, idx: list[int], jobs: list,
                    results: list) -> DeviceFaultError | None:
         """Run this connection's share; a Modbus exception reply stops new requests and is
-        returned once the outstanding ones are answered (other failures raise)."""
+        returned once the outstanding ones are answered (other failures raise).
+
+        Per request this costs one encode, one dict entry and one decode: the text that
+        names a request is made only when an error needs it (a map is 47 000 requests)."""
         pending: dict[int, int] = {}  # tid -> job index
-        what: dict[int, str] = {}
         fault: DeviceFaultError | None = None
+        unit, window = self.unit, self.window
+        # Refill once half the window is answered: each send then carries several
+        # requests, so both ends make fewer system calls and wake-ups per request.
+        refill = window // 2
         nxt = 0
         while (nxt < len(idx) and fault is None) or pending:
             out = []
-            while nxt < len(idx) and len(pending) < self.window and fault is None:
+            while (nxt < len(idx) and len(pending) < window and fault is None
+                   and (out or len(pending) <= refill)):
                 j = idx[nxt]
                 nxt += 1
                 tid = conn.next_tid()
                 kind, *args = jobs[j]
                 if kind is None:
-                    r: Read = args[0]
-                    out.append(encode_read(tid, self.unit, r.function, r.address, r.count))
-                    what[tid] = (f"read {'input' if r.function == 4 else 'holding'} "
-                                 f"registers {r.address}..{r.address + r.count - 1}")
-                    pending[tid] = j
+                    out.append(args[0].encode(tid, unit))
                 else:
                     address, values = args
-                    out.append(encode_write(tid, self.unit, address, values))
-                    what[tid] = f"write holding registers {address}..{address + len(values) - 1}"
-                    pending[tid] = j
+                    out.append(encode_write(tid, unit, address, values))
+                pending[tid] = j
             if out:
                 conn.writer.write(b"".join(out))
                 self.requests += len(out)
             try:
-                data = await asyncio.wait_for(conn.reader.read(65536), self.timeout_s)
+                async with asyncio.timeout(self.timeout_s):  # no Task per read (wait_for)
+                    data = await conn.reader.read(65536)
             except TimeoutError as exc:
                 raise DeviceTimeoutError(
-                    f"no answer to {what[next(iter(pending))]} within {self.timeout_s:g} s "
-                    f"from {self.description}", device=self.name,
+                    f"no answer to {_describe(jobs[pending[next(iter(pending))]])} within "
+                    f"{self.timeout_s:g} s from {self.description}", device=self.name,
                     hint="check that the PSD is powered; if it answers one request at a "
                          "time, set the PSD's window to 1") from exc
             except OSError as exc:
@@ -339,25 +392,32 @@ class PipelinedReader:
                                           device=self.name,
                                           hint="check the network or cable, then reconnect")
             for reply in conn.decoder.feed(data):
-                if reply.tid not in pending:
+                j = pending.pop(reply.tid, -1)
+                if j < 0:
                     raise ProtocolError(
                         f"{self.description} answered transaction {reply.tid}, which is not "
                         "outstanding", device=self.name, hint="reconnect")
-                j = pending.pop(reply.tid)
-                label = what.pop(reply.tid)
                 if isinstance(reply, ExceptionReply):
-                    fault = fault or modbus_fault(self.name, self.description, label,
-                                                  reply.code)
+                    fault = fault or modbus_fault(self.name, self.description,
+                                                  _describe(jobs[j]), reply.code)
                     continue
-                if reply.unit != self.unit:
-                    raise ProtocolError(f"{label}: answer from unit {reply.unit}, asked "
-                                        f"{self.unit}", device=self.name, hint="check unit ids")
+                if reply.unit != unit:
+                    raise ProtocolError(f"{_describe(jobs[j])}: answer from unit {reply.unit}, "
+                                        f"asked {unit}", device=self.name, hint="check unit ids")
                 if jobs[j][0] is None:
-                    regs = reply.registers()
-                    if regs.size != jobs[j][1].count:
+                    regs = reply.payload()
+                    if len(regs) != 2 * jobs[j][1].count:
                         raise ProtocolError(
-                            f"{label}: got {regs.size} registers from {self.description}",
-                            device=self.name, hint="reconnect and retry")
+                            f"{_describe(jobs[j])}: got {len(regs) // 2} registers from "
+                            f"{self.description}", device=self.name, hint="reconnect and retry")
                     results[j] = regs
         return fault
 
+
+def _describe(job: tuple) -> str:
+    """Name a batch job (a ``Read``, or an FC 16 write) for an error message."""
+    kind, *args = job
+    if kind is None:
+        return args[0].describe()
+    address, values = args
+    return f"write holding registers {address}..{address + len(values) - 1}"

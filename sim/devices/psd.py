@@ -22,7 +22,9 @@ outstanding transaction ids on a connection — in order, as Modbus TCP allows
 and a PSD's firmware would, at a few tens of µs per request. The driver's
 pymodbus client talks to both (a cross-check of each against the other).
 Map version 2: ``HR.FORMAT`` selects float32 means or int16 fixed point
-(``raw / 2**fixed_shift``), half the registers.
+(``raw / 2**fixed_shift``), half the registers. Map version 3 (the default)
+mirrors the page in the holding registers, so FC 23 selects a line and reads
+its page in one transaction (both servers answer it).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import struct
 import tty
 from collections import deque
 from dataclasses import dataclass
@@ -96,6 +99,8 @@ class PsdFaults:
         """Count one request and return the faults that fire on it."""
         n = self.requests
         self.requests += 1
+        if not self._armed:
+            return []
         hit = [f for at, f in self._armed if at == n]
         self._armed = [(at, f) for at, f in self._armed if at != n]
         self.fired.extend(hit)
@@ -298,10 +303,13 @@ class PsdSimulator:
                 lo = max(address, IR.PAGE_LINE)
                 registers[lo - start : off + count] = self._page[lo : address + count].tolist()
             return None
-        if fc == 3:
-            registers[off : off + count] = self.hr[address : address + count].tolist()
+        if fc in (3, codec.FC_READ_WRITE) and values is None:  # FC 23: its read half
+            block = self._hr_block(address, count)
+            if not isinstance(block, np.ndarray):
+                return block
+            registers[off : off + count] = block.tolist()
             return None
-        if fc in (6, 16) and values is not None:
+        if fc in (6, 16, codec.FC_READ_WRITE) and values is not None:
             n_hr = HR.COUNT if self.map_version >= 2 else HR.FORMAT
             if address + len(values) > n_hr:
                 return ExcCodes.ILLEGAL_ADDRESS
@@ -324,12 +332,45 @@ class PsdSimulator:
                 self._page_line = -1
             elif control == 0 and self.hr[HR.CONTROL] == 1:
                 self.armed_events.append((False, lines, points))
-            if new[HR.LINE_SELECT] != self.hr[HR.LINE_SELECT] or address <= HR.LINE_SELECT \
+            # The page is refilled when it shows another line or format (arming and
+            # load() drop it too); selecting the line it shows again keeps it, so FC 23
+            # reads of one line (each selecting it) convert the line once.
+            if new[HR.LINE_SELECT] != self.hr[HR.LINE_SELECT] \
                     or new[HR.FORMAT] != self.hr[HR.FORMAT]:
                 self._page_line = -1
             self.hr[:] = new
             return None
         return ExcCodes.ILLEGAL_FUNCTION
+
+    def _hr_size(self) -> int:
+        """Holding registers served: the configuration, and from map version 3 the page
+        mirrored at the input registers' addresses (read-only)."""
+        if self.map_version >= codec.FC23_MAP_VERSION:
+            return IR.DATA + 4 * self.max_points
+        return HR.COUNT
+
+    def _hr_block(self, address: int, count: int) -> np.ndarray | ExcCodes:
+        """Holding registers ``address`` … ``address + count − 1`` (FC 3, FC 23's read)."""
+        if address + count > self._hr_size():
+            return ExcCodes.ILLEGAL_ADDRESS
+        if address + count <= HR.COUNT:
+            return self.hr[address : address + count].astype(np.uint16)
+        if address >= HR.PAGE:  # all in the mirrored page: a view, no copy
+            line = int(self.hr[HR.LINE_SELECT])
+            if self._page_line != line:
+                self._fill_page(line)
+            return self._page[address : address + count]
+        block = np.zeros(count, np.uint16)
+        hi = min(HR.COUNT, address + count)
+        if address < hi:
+            block[: hi - address] = self.hr[address:hi]
+        lo = max(address, HR.PAGE)
+        if lo < address + count:
+            line = int(self.hr[HR.LINE_SELECT])
+            if self._page_line != line:
+                self._fill_page(line)
+            block[lo - address :] = self._page[lo : address + count]
+        return block
 
     def _device(self) -> SimDevice:
         n_input = IR.DATA + 4 * self.max_points
@@ -338,7 +379,7 @@ class PsdSimulator:
             simdata=(
                 [SimData(0, count=16, values=False, datatype=DataType.BITS)],
                 [SimData(0, count=16, values=False, datatype=DataType.BITS)],
-                [SimData(0, count=HR.COUNT, values=0, datatype=DataType.REGISTERS)],
+                [SimData(0, count=self._hr_size(), values=0, datatype=DataType.REGISTERS)],
                 [SimData(0, count=n_input, values=0, datatype=DataType.REGISTERS)],
             ),
             action=self._action,
@@ -366,9 +407,7 @@ class PsdSimulator:
     # ------------------------------------------------------------------ fast server
     def _read_block(self, fc: int, address: int, count: int) -> np.ndarray | ExcCodes:
         if fc == 3:
-            if address + count > HR.COUNT:
-                return ExcCodes.ILLEGAL_ADDRESS
-            return self.hr[address : address + count].astype(np.uint16)
+            return self._hr_block(address, count)
         if address + count > self._page.size:
             return ExcCodes.ILLEGAL_ADDRESS
         if address + count > IR.PAGE_LINE:
@@ -417,6 +456,29 @@ class PsdSimulator:
             if not isinstance(block, np.ndarray):
                 return exception(block)
             return reply(bytes([fc, 2 * count]) + block.astype(">u2").tobytes())
+        if fc == codec.FC_READ_WRITE and self.map_version >= codec.FC23_MAP_VERSION:
+            # Read/write multiple registers: the write first, then the read (Modbus spec).
+            if len(pdu) < 10 or len(pdu) != 10 + pdu[9] or pdu[9] % 2:
+                return exception(ExcCodes.ILLEGAL_VALUE)
+            address, count, w_address, w_count = struct.unpack_from(">HHHH", pdu, 1)
+            if not 1 <= count <= 125 or not 1 <= w_count <= 121 or 2 * w_count != pdu[9]:
+                return exception(ExcCodes.ILLEGAL_VALUE)
+            if w_address == HR.LINE_SELECT and w_count == 1:
+                # The page read's own selection (what the driver sends): any line may be
+                # selected (a line not acquired shows PAGE_LINE 0xFFFF), so no checks.
+                line = int.from_bytes(pdu[10:12], "big")
+                if line != self.hr[HR.LINE_SELECT]:
+                    self.hr[HR.LINE_SELECT] = line
+                    self._page_line = -1
+            else:
+                values = np.frombuffer(pdu, ">u2", offset=10).astype(int).tolist()
+                code = self._serve(16, w_address, w_address, w_count, [0] * w_count, values)
+                if code is not None:
+                    return exception(code)
+            block = self._hr_block(address, count)
+            if not isinstance(block, np.ndarray):
+                return exception(block)
+            return reply(bytes([fc, 2 * count]) + block.astype(">u2").tobytes())
         if fc in (6, 16):
             if fc == 6 and len(pdu) == 5:
                 address, values = int.from_bytes(pdu[1:3], "big"), [
@@ -446,25 +508,28 @@ class PsdSimulator:
                     return
                 buf += data
                 out = []
-                while len(buf) >= mbtcp.MBAP.size + 1:
-                    _tid, proto, length, _unit = mbtcp.MBAP.unpack_from(buf)
-                    if proto != 0 or not 2 <= length <= 254:
-                        return  # not Modbus: drop the connection
-                    end = 6 + length
-                    if len(buf) < end:
-                        break
-                    frame = bytes(buf[:end])
-                    del buf[:end]
-                    self._inflight += 1
-                    self._idle.clear()
-                    try:
+                pos = 0
+                # The requests that arrived together are answered in order, in one write.
+                self._inflight += 1
+                self._idle.clear()
+                try:
+                    while len(buf) - pos >= mbtcp.MBAP.size + 1:
+                        _tid, proto, length, _unit = mbtcp.MBAP.unpack_from(buf, pos)
+                        if proto != 0 or not 2 <= length <= 254:
+                            return  # not Modbus: drop the connection
+                        end = pos + 6 + length
+                        if len(buf) < end:
+                            break
+                        frame = bytes(buf[pos:end])
+                        pos = end
                         out.append(await self._fast_request(frame))
-                    finally:
-                        self._inflight -= 1
-                        if not self._inflight:
-                            self._idle.set()
-                    if writer.is_closing():
-                        return
+                        if writer.is_closing():
+                            return
+                finally:
+                    del buf[:pos]
+                    self._inflight -= 1
+                    if not self._inflight:
+                        self._idle.set()
                 if out:
                     writer.write(b"".join(out))
                     await writer.drain()

@@ -85,7 +85,7 @@ async def test_read_means_over_tcp_exact(word_order):
         dev = PsdDevice.tcp(host, port, word_order=word_order, timeout_s=1.0)
         try:
             info = await dev.connect()
-            assert (info.max_lines, info.max_points, info.map_version) == (4096, 4096, 2)
+            assert (info.max_lines, info.max_points, info.map_version) == (4096, 4096, 3)
             await dev.arm(M, N)
             st = await dev.status()
             assert st.armed and not st.complete and st.lines_done == 0
@@ -99,8 +99,9 @@ async def test_read_means_over_tcp_exact(word_order):
     assert got.dtype == np.float32 and got.shape == (M, N, 2)
     np.testing.assert_array_equal(got, w)
     # connect, arm, 2 × status, then read_means: config + one status (all lines ready) and
-    # per line 1 select write + ceil((16+300)/124) = 3 X reads + ceil(300/124) = 3 Y reads.
-    assert dev.requests == 1 + 1 + 2 + 1 + 1 + M * (1 + 3 + 3)
+    # per line ceil((16+300)/124) = 3 X reads + ceil(300/124) = 3 Y reads, each an FC 23
+    # that selects its line (map version 3: no separate select write).
+    assert dev.requests == 1 + 1 + 2 + 1 + 1 + M * (3 + 3)
 
 
 async def test_word_order_mismatch_gives_wrong_numbers_not_silence(psd_sim):

@@ -10,7 +10,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.errors import AcquisitionError, DeviceConfigError, ProtocolError, StationError
+from drivers.errors import (
+    AcquisitionError,
+    DeviceConfigError,
+    DeviceFaultError,
+    ProtocolError,
+    StationError,
+)
 from drivers.psd import PsdDevice, codec, mbtcp
 from sim.devices.psd import PsdSimulator
 
@@ -33,8 +39,19 @@ def test_literal_requests_and_responses():
     assert got[0] == mbtcp.Reply(7, 1, 4, bytes.fromhex("04 1234 abcd"))
     assert got[0].registers().tolist() == [0x1234, 0xABCD]
     assert got[1] == mbtcp.ExceptionReply(9, 1, 4, 2)
+    # FC 23: read 124 holding registers at 16 after writing 5 at 3, one transaction.
+    assert mbtcp.encode_read_write(7, 1, 16, 124, 3, [5]) == bytes.fromhex(
+        "0007 0000 000d 01 17 0010 007c 0003 0001 02 0005")
+    assert mbtcp.Read(23, 16, 124, 3, (5,)).encode(7, 1) == mbtcp.encode_read_write(
+        7, 1, 16, 124, 3, [5])
+    (rw,) = mbtcp.ResponseDecoder().feed(bytes.fromhex("0007 0000 0007 01 17 04 1234 abcd"))
+    assert rw.function == 23 and rw.registers().tolist() == [0x1234, 0xABCD]
     with pytest.raises(ValueError, match="not a valid Modbus read"):
         mbtcp.encode_read(1, 1, 4, 0, 126)
+    with pytest.raises(ValueError, match="not a valid Modbus read"):
+        mbtcp.encode_read_write(1, 1, 16, 126, 3, [0])
+    with pytest.raises(ValueError, match="FC 23 writes 1..121"):
+        mbtcp.encode_read_write(1, 1, 16, 10, 3, [])
     with pytest.raises(ProtocolError, match="not a Modbus TCP header"):
         mbtcp.ResponseDecoder().feed(bytes.fromhex("0001 0005 0003 01 04 00"))
 
@@ -84,8 +101,9 @@ async def test_every_read_path_gives_the_same_exact_map(psd_sim, server, connect
         psd_sim.load(w)
         got = await dev.read_means(M, N, timeout_s=20.0)
         assert got.tobytes() == w.tobytes()
-        # A line of 300 points is 1 select + 5 + 5 reads in float32.
-        assert dev.requests >= M * 11
+        # A line of 300 points is 5 + 5 reads in float32: FC 23 reads that select their
+        # line (map version 3, bulk reader), or 1 select + FC 4 reads (pymodbus client).
+        assert dev.requests >= M * (10 if connections else 11)
     finally:
         await dev.close()
 
@@ -96,7 +114,7 @@ async def test_fixed16_halves_the_requests_and_is_exact_to_its_lsb(psd_sim):
     for fmt in ("float32", "fixed16"):
         dev = PsdDevice.tcp(host, port, data_format=fmt)
         info = await dev.connect()
-        assert info.map_version == 2 and info.fixed_shift == 15
+        assert info.map_version == 3 and info.fixed_shift == 15
         await dev.arm(M, N)
         psd_sim.load(means())
         before = dev.requests
@@ -156,3 +174,48 @@ def test_reader_validates_its_numbers():
         mbtcp.PipelinedReader("127.0.0.1", 1, connections=17)
     with pytest.raises(ValueError, match="window"):
         PsdDevice.tcp("127.0.0.1", 1, window=0)
+
+
+async def test_map_version_3_reads_each_page_with_fc23_and_equals_version_2_bit_for_bit():
+    """Map v3 (FC 23: each read selects its line, pipelined across lines) and map v2
+    (select, then read, line by line) give the same map; v3 sends no select writes."""
+    w = means(40, N)
+    got, requests = {}, {}
+    for version in (2, 3):
+        sim = PsdSimulator(seed=0, max_points=512, map_version=version)
+        dev = PsdDevice.tcp(*await sim.serve_tcp(), window=16)
+        try:
+            assert (await dev.connect()).map_version == version
+            dev.lines_per_batch = 7  # batches that end mid-map
+            await dev.arm(40, N)
+            sim.load(w)
+            before = dev.requests
+            got[version] = await dev.read_means(40, N, timeout_s=20.0)
+            requests[version] = dev.requests - before
+        finally:
+            await dev.close()
+            await sim.close()
+    assert got[2].tobytes() == got[3].tobytes() == w.tobytes()
+    # v2: config + status (all 40 lines ready) + 40 × (select + 10 reads); v3: the same
+    # without the selects, in 6 batches.
+    assert requests[2] == 1 + 1 + 40 * 11
+    assert requests[3] == 1 + 1 + 40 * 10
+
+
+async def test_modbus_exception_mid_pipelined_read_is_a_clear_fault_then_reads_again(psd_sim):
+    host, port = await psd_sim.serve_tcp()
+    dev = PsdDevice.tcp(host, port, window=16)
+    await dev.connect()
+    try:
+        await dev.arm(M, N)
+        psd_sim.load(means())
+        # Request 25 of the map is a read of line 2 (config, status, then 10 a line).
+        psd_sim.faults.add("exception", after=25, code=4)
+        with pytest.raises(DeviceFaultError, match=r"Modbus exception 4 \(SERVER_DEVICE_FAILURE"
+                           r"\)") as err:
+            await dev.read_means(M, N, timeout_s=10.0)
+        assert "(FC 23)" in str(err.value) and "= [2]" in str(err.value) and err.value.hint
+        # The answers still in flight were drained: the link is in step and reads again.
+        assert (await dev.read_means(M, N, timeout_s=10.0)).tobytes() == means().tobytes()
+    finally:
+        await dev.close()

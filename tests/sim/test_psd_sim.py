@@ -36,7 +36,7 @@ async def test_register_map_seen_by_a_plain_pymodbus_client(server):
         try:
             assert await client.connect()
             head = await client.read_input_registers(0, count=IR.HEADER_COUNT, device_id=3)
-            assert head.registers == [DEVICE_ID, 2, 0, 0, 4096, 8, 0, 15]
+            assert head.registers == [DEVICE_ID, 3, 0, 0, 4096, 8, 0, 15]
             await client.write_registers(HR.LINES, [2, 3, 1], device_id=3)
             s.load(np.array([[[1.0, -2.5]] * 3, [[0.5, 0.25]] * 3], dtype=np.float32))
             head = await client.read_input_registers(0, count=IR.HEADER_COUNT, device_id=3)
@@ -56,5 +56,17 @@ async def test_register_map_seen_by_a_plain_pymodbus_client(server):
             assert bad.isError() and bad.exception_code == 3
             outside = await client.read_input_registers(IR.DATA + 4 * 8, count=2, device_id=3)
             assert outside.isError() and outside.exception_code == 2
+            # Map version 3: FC 23 selects line 1 and reads its page, mirrored in the holding
+            # registers at the input registers' addresses; the mirror is read-only.
+            rw = await client.readwrite_registers(read_address=HR.PAGE, read_count=16 + 2,
+                                                  write_address=HR.LINE_SELECT, values=[1],
+                                                  device_id=3)
+            assert rw.registers[:2] == [1, 3] and rw.registers[16:] == [0x3F00, 0]  # 0.5f
+            assert (await client.read_holding_registers(HR.LINE_SELECT, count=1,
+                                                        device_id=3)).registers == [1]
+            mirror = await client.read_holding_registers(IR.DATA, count=2, device_id=3)
+            assert mirror.registers == [0x3F00, 0]
+            ro = await client.write_register(IR.DATA, 1, device_id=3)
+            assert ro.isError() and ro.exception_code == 2
         finally:
             client.close()
