@@ -22,6 +22,7 @@ import asyncio
 import contextlib
 import struct
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -200,7 +201,8 @@ class ResponseDecoder:
         return out
 
 
-class Read(NamedTuple):
+@dataclass(slots=True)  # not frozen: a frozen dataclass is slow to make (46 000 a map)
+class Read:
     """One register read of a batch: ``function`` 3 or 4, ``address``, ``count``; or
     ``function`` 23 (``READ_WRITE``), which first writes ``values`` at ``write_address``
     and then reads ``count`` holding registers at ``address``, in one transaction."""
@@ -359,7 +361,7 @@ class PipelinedReader:
         refill = window // 2
         nxt = 0
         while (nxt < len(idx) and fault is None) or pending:
-            out = []
+            out: list[bytes] = []
             while (nxt < len(idx) and len(pending) < window and fault is None
                    and (out or len(pending) <= refill)):
                 j = idx[nxt]

@@ -50,7 +50,7 @@ def test_literal_requests_and_responses():
         mbtcp.encode_read(1, 1, 4, 0, 126)
     with pytest.raises(ValueError, match="not a valid Modbus read"):
         mbtcp.encode_read_write(1, 1, 16, 126, 3, [0])
-    with pytest.raises(ValueError, match="FC 23 writes 1..121"):
+    with pytest.raises(ValueError, match=r"FC 23 writes 1\.\.121"):
         mbtcp.encode_read_write(1, 1, 16, 10, 3, [])
     with pytest.raises(ProtocolError, match="not a Modbus TCP header"):
         mbtcp.ResponseDecoder().feed(bytes.fromhex("0001 0005 0003 01 04 00"))
