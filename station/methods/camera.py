@@ -25,10 +25,39 @@ Design choice: ``inverse-lf`` teaches with pattern/complement pairs of the
 Gray-coded series (no global threshold), and its score is the relative loss of
 light against the taught reference image, so the common decide step can use a
 fixed threshold (``dark_fraction``) that means the same on every part.
+
+Registration (``registration.enabled``, default on): the inverse light field is made for
+the reference part where it lay; a lens 0.5 mm off it already loses most of its light
+(measured, ``lens-biconvex-bubble``, 0.3 mm camera pixels: CNR 16.8 → 2.5 at 0.5 mm,
+100 % false rejects from 1 mm). The image under the taught field cannot tell where the
+part went (it goes dark wherever the part is off; a shift beyond the clear band around
+the lens leaves no trace of its size), and moving the taught reference image alone does
+not bring the light back. So the inspection is a closed loop of two images:
+
+1. the *pose image* with every display pixel on (the generator as an extended source:
+   the part shows as it is and moves with it); its shift against the teach's pose image
+   (``pose_reference``) by phase correlation is the part's pose
+   (:func:`pipeline.inverse_lf.estimate_part_shift`);
+2. the taught field moved by the whole number of microlens pitches nearest that shift
+   (the same directions from lenses moved with the part, :func:`~pipeline.inverse_lf.lens_move`;
+   display pixels per object mm from the teach's decoded pixels seen through air,
+   :func:`~pipeline.inverse_lf.display_px_per_mm`, or ``lfg_px_per_mm`` from the LFG
+   calibration); a move of a fraction of a display pixel lights both neighbouring pixels,
+   and along an axis the part is off by more than ``SPREAD_PITCH`` of a pitch the
+   neighbouring directions too (the rest of the shift, up to half a pitch, turns into a
+   direction error through the part's own focusing). The taught reference image and
+   inspectable mask move with the part by whole camera pixels.
+
+Every part costs one image more than without registration (one frame and one pattern
+upload); the result reports ``pose`` (rotation 0: the phase correlation measures
+translation). A part beyond ``registration.capture_mm`` is NOK "misplaced", as is one whose
+pose image does not correlate with the taught one (``MIN_POSE_MATCH``). Measured on the
+stability sweep (``docs/benchmarks.md``): 0 % false rejects over 0–4 mm lateral shift.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterable
 from typing import Annotated, Any, ClassVar, Literal
@@ -39,7 +68,8 @@ from pydantic import Field
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, Untaught, register
 from station.params import Exposure, MethodParams, Pitch, Timeout
 
-__all__ = ["BrightfieldMethod", "CameraParams", "CollimatedMethod", "InverseLfMethod"]
+__all__ = ["BrightfieldMethod", "CameraParams", "CollimatedMethod", "InverseLfMethod",
+           "InverseLfParams"]
 
 
 class CameraSettings(MethodParams):
@@ -74,6 +104,23 @@ class CameraParams(CameraSettings):
         """Frame noise (DN) of a frame with mean ``image``: read noise and shot noise."""
         signal = np.maximum(np.asarray(image, np.float32) - dark, 0.0)
         return np.sqrt(self.read_noise_dn**2 + self.gain_dn_per_e * signal).astype(np.float32)
+
+
+#: Along an axis on which the part lies more than this share of a microlens pitch off the
+#: taught place, the moved field also lights the neighbouring directions (measured on the
+#: lens shift sweep: bubble CNR 3.4 / 2.0 / 4.2 / 8.6 at 0.5 / 1 / 2 / 4 mm without,
+#: 6.8 / 9.1 / 10.8 / 14.3 with; nominal 16.6).
+SPREAD_PITCH = 0.15
+
+
+class InverseLfParams(CameraParams):
+    """``inverse-lf``'s keys: the camera's, plus ``lfg_px_per_mm`` (display pixels per
+    object mm, ``[du/dx, du/dy, dv/dx, dv/dy]``: the LFG calibration's
+    ``world_to_display[:, :2]``), which moves the taught light field with the part; by
+    default it is fitted at teach time on the decoded pixels that see the generator through
+    air (:func:`pipeline.inverse_lf.display_px_per_mm`)."""
+
+    lfg_px_per_mm: tuple[float, float, float, float] | None = None
 
 
 async def _camera(ctx: MethodContext, p: CameraSettings, emitter: str) -> Any:
@@ -208,12 +255,12 @@ class InverseLfMethod:
     name: ClassVar[str] = "inverse-lf"
     devices: ClassVar[tuple[str, ...]] = ("camera", "lfg")
     needs_teach: ClassVar[bool] = True
-    Params: ClassVar[type[CameraParams]] = CameraParams
+    Params: ClassVar[type[CameraParams]] = InverseLfParams
 
     async def teach(self, ctx: MethodContext, recipe: Any, progress: Progress) -> dict:
         from pipeline import inverse_lf as ilf
 
-        p = CameraParams.of(recipe)
+        p = InverseLfParams.of(recipe)
         await ctx.present_part(recipe.teach.reference, "reference part")
         cam = await _camera(ctx, p, "lfg")
         lfg = await _lfg(ctx)
@@ -228,17 +275,38 @@ class InverseLfMethod:
             reference = await _snap(cam, p)
             done += 1
             await progress(done, total, "reference image under the inverse light field")
+            await lfg.set_pixels(np.ones((v_n, u_n), bool))
+            pose_reference = await _snap(cam, p)
+            done += 1
+            await progress(done, total, "pose image (every display pixel on)")
         finally:
             await lfg.clear()
         mask = ilf.inspectable_mask(reference, dark=dark, noise_sigma=p.sigma(reference, dark),
                                     valid=valid)
-        return {"field": field, "reference": reference, "dark": dark, "mask": mask,
-                "teach_images": np.array(done), "teach_s": np.array(time.perf_counter() - t0)}
+        out = {"field": field, "reference": reference, "dark": dark, "mask": mask,
+               "pose_reference": pose_reference,
+               "lens_pitch_px": np.array(float(lfg.info.lens_pitch_px)),
+               "teach_images": np.array(done), "teach_s": np.array(time.perf_counter() - t0)}
+        if p.lfg_px_per_mm is not None:
+            out["lfg_px_per_mm"] = np.array(p.lfg_px_per_mm, np.float64).reshape(2, 2)
+        else:
+            x, y = p.grid_mm(valid.shape)
+            a = ilf.display_px_per_mm(coords["u"], coords["v"], valid, x, y,
+                                      lens_pitch_px=float(lfg.info.lens_pitch_px))
+            if a is not None:
+                out["lfg_px_per_mm"] = a
+        return out
+
+    @staticmethod
+    def _registers(recipe: Any, taught: dict) -> bool:
+        spec = getattr(recipe, "registration", None)
+        return (spec is None or spec.enabled) and "pose_reference" in taught
 
     async def acquire(self, ctx: MethodContext, recipe: Any) -> Acquisition:
         from drivers.errors import DeviceConfigError
+        from pipeline import inverse_lf as ilf
 
-        p = CameraParams.of(recipe)
+        p = InverseLfParams.of(recipe)
         taught = getattr(ctx, "taught", None)
         if not taught or "field" not in taught:
             raise DeviceConfigError(
@@ -248,21 +316,68 @@ class InverseLfMethod:
             )
         cam = await _camera(ctx, p, "lfg")
         lfg = await _lfg(ctx)
-        return await _snap_acquisition(
-            cam, p, {"exposure_us": p.exposure_us, "pixel_format": p.pixel_format},
-            show=lfg.set_pixels(np.asarray(taught["field"], bool)))
+        field = np.asarray(taught["field"], bool)
+        meta: dict[str, Any] = {"exposure_us": p.exposure_us, "pixel_format": p.pixel_format}
+        if not self._registers(recipe, taught):
+            return await _snap_acquisition(cam, p, meta, show=lfg.set_pixels(field))
+        # The closed loop: the pose image, then the taught field moved to the part.
+        t0 = time.perf_counter()
+        await lfg.set_pixels(np.ones(field.shape, bool))
+        pose_image = await _snap(cam, p)
+        dy, dx, match = ilf.estimate_part_shift(taught["pose_reference"], pose_image,
+                                                dark=taught["dark"])
+        move, spread = (0.0, 0.0), (0, 0)
+        if match >= ilf.MIN_POSE_MATCH and "lfg_px_per_mm" in taught:
+            shift = (dx * p.pixel_mm, dy * p.pixel_mm)
+            px_per_mm = np.asarray(taught["lfg_px_per_mm"], np.float64).reshape(2, 2)
+            pitch_px = float(taught["lens_pitch_px"])
+            move, _ = ilf.lens_move(shift, px_per_mm, pitch_px)
+            # Off the taught rays by more than a fraction of a pitch: light the
+            # neighbouring directions too (ilf.move_field).
+            pitch_mm = pitch_px / math.sqrt(abs(float(np.linalg.det(px_per_mm))))
+            if math.hypot(*shift) > SPREAD_PITCH * pitch_mm:
+                spread = (1, 1)
+        acq = await _snap_acquisition(
+            cam, p, {**meta, "images": 2, "display_move_px": [round(v, 3) for v in move],
+                     "display_spread_px": list(spread)},
+            show=lfg.set_pixels(ilf.move_field(field, move, spread_px=spread)))
+        acq.data["pose_image"] = pose_image
+        acq.data["pose_px"] = np.array([dy, dx, match], np.float64)
+        acq.timings_s["acquisition"] = time.perf_counter() - t0
+        return acq
 
     def process(self, acq: Acquisition, taught: dict, recipe: Any) -> Processed:
         from pipeline import inverse_lf as ilf
+        from pipeline.register import Pose, move_image, move_mask
 
-        p = CameraParams.of(recipe)
-        res = ilf.inspect_inverse_lf(acq.data["image"], taught["reference"], taught["mask"],
-                                     dark=taught["dark"], dark_fraction=p.dark_fraction,
+        p = InverseLfParams.of(recipe)
+        image = np.asarray(acq.data["image"], np.float32)
+        reference = np.asarray(taught["reference"], np.float32)
+        mask = np.asarray(taught["mask"], bool)
+        pose, reason = None, None
+        found = acq.data.get("pose_px")
+        if found is not None and self._registers(recipe, taught):
+            dy, dx, match = (float(v) for v in np.asarray(found, np.float64).ravel()[:3])
+            h, w = image.shape
+            pose = Pose((dy, dx), 0.0, ((h - 1) / 2.0, (w - 1) / 2.0))
+            if not match >= ilf.MIN_POSE_MATCH:
+                reason = (f"misplaced: the part's pose image does not match the taught part's "
+                          f"(correlation {match:.2f}, at least {ilf.MIN_POSE_MATCH:g}): not in "
+                          "the fixture, or another part")
+            elif not pose.is_identity():
+                # The part and the light field moved by it: so do the expectation and the
+                # inspectable pixels (nearest camera pixel; the dark frame is the sensor's).
+                reference = move_image(reference, pose)
+                mask = move_mask(mask, pose)
+        res = ilf.inspect_inverse_lf(image, reference, mask, dark=taught["dark"],
+                                     dark_fraction=p.dark_fraction,
                                      global_limit=p.global_limit)
-        return Processed(score=res.score, x_mm=acq.x_mm, y_mm=acq.y_mm,
-                         mask=np.asarray(taught["mask"], bool), reason=res.reason,
-                         threshold=float(p.dark_fraction) - 1e-6,
-                         images={"image": acq.data["image"]})
+        images = {"image": image}
+        if "pose_image" in acq.data:
+            images["pose_image"] = np.asarray(acq.data["pose_image"], np.float32)
+        return Processed(score=res.score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask,
+                         reason=reason or res.reason, threshold=float(p.dark_fraction) - 1e-6,
+                         images=images, pose=pose)
 
 
 class _BrightfieldBase(Untaught):

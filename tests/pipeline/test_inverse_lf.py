@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from scipy import ndimage
 
 from pipeline import inverse_lf as ilf
 from pipeline import multiplex as mx
@@ -71,14 +72,15 @@ def _teach(t, rng):
     field = ilf.inverse_light_field(coords["u"], coords["v"], valid, display_shape=(V, U))
     dark = _snap(t, np.zeros((V, U), bool), rng)
     reference = _snap(t, field, rng)
+    _snap(t, np.ones((V, U), bool), rng)  # the pose image (every display pixel on)
     mask = ilf.inspectable_mask(reference, dark=dark, noise_sigma=SIGMA, valid=valid)
-    n_images = 2 * (len(mx.coded_bit_planes(U)) + len(mx.coded_bit_planes(V))) + 2
+    n_images = 2 * (len(mx.coded_bit_planes(U)) + len(mx.coded_bit_planes(V))) + 3
     return field, reference, dark, mask, n_images
 
 
 def test_teach_image_count():
-    assert ilf.teach_image_count((V, U)) == 2 * (7 + 7) + 2
-    assert ilf.teach_image_count((2160, 3840)) == 2 * (12 + 12) + 2
+    assert ilf.teach_image_count((V, U)) == 2 * (7 + 7) + 3
+    assert ilf.teach_image_count((2160, 3840)) == 2 * (12 + 12) + 3
 
 
 def test_defects_found_at_their_positions_and_clean_part_passes():
@@ -134,3 +136,53 @@ def test_validation():
                                 display_shape=(4, 4))
     res = ilf.inspect_inverse_lf(img, img, np.zeros((4, 4), bool))
     assert res.reason is not None
+
+
+def test_estimate_part_shift_finds_a_shift_and_prefers_the_smallest_along_a_flat_axis():
+    rng = np.random.default_rng(3)
+    ref = ndimage.gaussian_filter(rng.random((64, 64)), 2.0) * 1000.0 + 100.0
+    cur = ndimage.shift(ref, (2.0, -3.5), order=1, mode="nearest")
+    dy, dx, match = ilf.estimate_part_shift(ref, cur, dark=100.0)
+    assert abs(dy - 2.0) < 0.2 and abs(dx + 3.5) < 0.2 and match > 0.9
+    # A pattern that is the same along the rows (a vial along its axis): its row shift is
+    # not seen, the smallest one that fits is taken.
+    stripes = np.tile(ref[32], (64, 1))
+    moved = np.tile(ndimage.shift(ref[32], 4, order=1, mode="nearest"), (64, 1))
+    dy, dx, match = ilf.estimate_part_shift(stripes, moved)
+    assert dy == 0.0 and abs(dx - 4.0) < 0.2 and match > 0.9
+    # Something else in the field does not match.
+    _, _, match = ilf.estimate_part_shift(ref, rng.random((64, 64)))
+    assert match < ilf.MIN_POSE_MATCH
+
+
+def test_lens_move_is_whole_lens_pitches_and_move_field_splits_fractions():
+    px_per_mm = np.array([[15.5, 0.0], [0.0, 15.5]])
+    (d_row, d_col), realised = ilf.lens_move((2.0, -0.1), px_per_mm, 10.0775)
+    assert d_col == pytest.approx(3 * 10.0775) and d_row == 0.0
+    assert realised[0] == pytest.approx(3 * 10.0775 / 15.5) and realised[1] == 0.0
+    field = np.zeros((20, 30), bool)
+    field[5, 5] = True
+    assert np.argwhere(ilf.move_field(field, (0.0, 3.1))).tolist() == [[5, 8]]
+    # 3.45 pixels: both neighbouring whole-pixel moves are lit
+    assert np.argwhere(ilf.move_field(field, (0.0, 3.45))).tolist() == [[5, 8], [5, 9]]
+    spread = ilf.move_field(field, (1.0, 0.0), spread_px=(1, 1))
+    assert spread.sum() == 9 and spread[5:8, 4:7].all()
+    # nothing comes in from outside the display
+    assert not ilf.move_field(field, (0.0, 40.0)).any()
+
+
+def test_display_px_per_mm_fits_the_pixels_seen_through_air():
+    x = np.linspace(-10, 10, 50)
+    y = np.linspace(-8, 8, 40)
+    xx, yy = np.meshgrid(x, y)
+    u = np.floor(300 + 15.5 * xx).astype(int)
+    v = np.floor(300 + 15.5 * yy).astype(int)
+    lens = np.hypot(xx, yy) < 5  # a part: its pixels follow its own deflection
+    u[lens] = (300 + 8.0 * xx[lens]).astype(int)
+    a = ilf.display_px_per_mm(u, v, np.ones(u.shape, bool), x, y, lens_pitch_px=10.0)
+    assert a is not None and np.allclose(a, [[15.5, 0], [0, 15.5]], atol=0.1)
+    # a part that fills the field: no map (take it from the LFG calibration)
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 600, u.shape)
+    assert ilf.display_px_per_mm(noise, noise[::-1], np.ones(u.shape, bool), x, y,
+                                 lens_pitch_px=10.0) is None

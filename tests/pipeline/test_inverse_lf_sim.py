@@ -40,7 +40,7 @@ def test_teach_uses_the_coded_series_image_count(lens_taught):
     render = _render("lens-biconvex-ok")
     xx, yy = np.meshgrid(render.x_mm, render.y_mm)
     rim = render.object_mask & (np.hypot(xx, yy) > 10.0)
-    assert n_images == ilf.teach_image_count((600, 600)) == 2 * (10 + 10) + 2
+    assert n_images == ilf.teach_image_count((600, 600)) == 2 * (10 + 10) + 3
     assert field.any()
     # The generator's ±6° cannot serve the steep rim of an f = 50 mm lens (7.2.2.2):
     # the centre is inspectable, the rim is not.

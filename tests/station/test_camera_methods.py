@@ -71,7 +71,7 @@ async def test_inverse_lf_teach_and_inspect_through_the_drivers(rig):
         steps.append((done, total))
 
     taught = await method.teach(ctx, recipe, progress)
-    assert int(taught["teach_images"]) == 42 == steps[-1][1] == steps[-1][0]
+    assert int(taught["teach_images"]) == 43 == steps[-1][1] == steps[-1][0]
     assert taught["mask"].mean() > 0.2
     ctx.taught = taught
     for name, expect_defect, expect_reason in (

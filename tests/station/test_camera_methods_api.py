@@ -20,14 +20,20 @@ def _settings(tmp_path):
         data = yaml.safe_load((REPO_ROOT / "config" / "scenes" / f"{name}.yaml").read_text())
         data["camera"] = CAMERA  # small renders
         (scenes / f"{name}.yaml").write_text(yaml.safe_dump(data))
+        if name.startswith("lens"):  # the same part placed 2 mm off (feeder scatter)
+            data["name"] = f"{name}-shift2"
+            data["pose"] = {"shift_mm": [2.0, 0.0, 0.0]}
+            (scenes / f"{name}-shift2.yaml").write_text(yaml.safe_dump(data))
     recipes = tmp_path / "recipes"
     recipes.mkdir()
-    for rid, ref in (("lens-ilf", "lens-biconvex-ok"), ("vial-ilf", "vial-ok")):
+    for rid, ref, capture in (("lens-ilf", "lens-biconvex-ok", 5.0),
+                              ("vial-ilf", "vial-ok", 5.0),
+                              ("vial-ilf-tight", "vial-ok", 1.0)):
         (recipes / f"{rid}.yaml").write_text(yaml.safe_dump({
             "id": rid, "method": "inverse-lf",
             "acquisition": {"exposure_us": 8000.0, "pixel_mm": 0.4},
             "masks": {"edge_margin_mm": 0.4}, "tolerance": "1/2×0.25", "min_area_px": 1,
-            "teach": {"reference": ref}}))
+            "teach": {"reference": ref}, "registration": {"capture_mm": capture}}))
     return load_settings(
         tmp_path / "none.yaml", mode="simulator", var_dir=tmp_path / "var",
         recipes_dir=recipes, scenes_dir=scenes, warm_kernels=False, admin_token=ADMIN,
@@ -56,6 +62,34 @@ async def test_inverse_lf_recipe_through_the_api(tmp_path):
         assert any(math.dist(d["center_mm"], (0.0, 0.0)) < 0.6 for d in content["defects"])
         good_vial = await _job(c, "vial-ilf", "vial-ok", "vial-1")
         assert good_vial["content"]["verdict"] == "OK", good_vial["content"]
+        # Registered (station.methods.camera): the vial 2 mm off is found there and the
+        # light field moved with it.
         shifted = await _job(c, "vial-ilf", "vial-shift2mm", "vial-2")
-        assert shifted["content"]["verdict"] == "NOK"
-        assert shifted["content"]["reason"].startswith("misaligned or wrong part type")
+        assert shifted["content"]["verdict"] == "OK", shifted["content"]
+        assert abs(shifted["content"]["pose"]["shift_mm"][0] - 2.0) < 0.2
+
+
+async def test_inverse_lf_registers_a_part_placed_off_the_taught_pose(tmp_path):
+    """A lens 2 mm off the taught place (before registration: 100 % false rejects from
+    1 mm): the good part stays OK, the bubble is found where it lies, the pose is
+    reported; beyond the recipe's capture range the part is NOK "misplaced", without a
+    list of defects."""
+    app = create_app(_settings(tmp_path))
+    async with client_for(app) as c:
+        for rid in ("lens-ilf", "vial-ilf-tight"):
+            r = await c.post(f"/api/v1/recipes/{rid}/prepare", params={"wait": "true"})
+            assert r.status_code == 200 and r.json()["is_prepared"], r.text
+        ok = (await _job(c, "lens-ilf", "lens-biconvex-ok-shift2", "lens-3"))["content"]
+        assert ok["verdict"] == "OK", ok
+        assert abs(ok["pose"]["shift_mm"][0] - 2.0) < 0.2 and abs(ok["pose"]["shift_mm"][1]) < 0.2
+        assert ok["pose"]["rotation_deg"] == 0.0
+        bad = (await _job(c, "lens-ilf", "lens-biconvex-bubble-shift2", "lens-4"))["content"]
+        assert bad["verdict"] == "NOK" and not bad["reason"].startswith(("misaligned", "misplaced"))
+        assert any(math.dist(d["center_mm"], (2.0, 0.0)) < 0.6 for d in bad["defects"]), bad
+        assert abs(bad["pose"]["shift_mm"][0] - 2.0) < 0.2
+        far = (await _job(c, "vial-ilf-tight", "vial-shift2mm", "vial-3"))["content"]
+        assert far["verdict"] == "NOK" and far["reason"].startswith("misplaced"), far
+        assert "capture range 1 mm" in far["reason"] and far["defects"] == []
+        assert abs(far["pose"]["shift_mm"][0] - 2.0) < 0.2
+        near = (await _job(c, "vial-ilf-tight", "vial-ok", "vial-4"))["content"]
+        assert near["verdict"] == "OK" and max(map(abs, near["pose"]["shift_mm"])) < 0.1
