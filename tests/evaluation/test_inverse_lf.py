@@ -1,6 +1,8 @@
 """Inverse light-field illumination (thesis 7.2, 7.3) through the simulated camera and LFG:
-it catches a global index change that the gradient cannot see, and rejects a part shifted
-by 2 mm as misaligned ("very sensitive to small variations of the position")."""
+it catches a global index change that the gradient cannot see; a part shifted by 2 mm is
+registered (pose image, the light field moved with it) and passes, while without
+registration it is rejected as misaligned ("very sensitive to small variations of the
+position")."""
 
 from __future__ import annotations
 
@@ -11,12 +13,13 @@ from station.evaluation.runner import VariantRunner
 from station.evaluation.stability import perturb_scene
 from station.evaluation.suite import Variant
 from station.methods import method_names
+from station.recipes import RegistrationSpec
 
 pytestmark = pytest.mark.skipif("inverse-lf" not in method_names(),
                                 reason="inverse-lf method not registered")
 
 
-async def test_inverse_lf_catches_ior_and_fails_on_2mm_shift(small_suite):
+async def test_inverse_lf_catches_ior_and_registers_a_2mm_shift(small_suite):
     family = small_suite.family("lens")
     variant = Variant(label="inverse LF", method="inverse-lf")
     from station.methods import get_method
@@ -31,7 +34,11 @@ async def test_inverse_lf_catches_ior_and_fails_on_2mm_shift(small_suite):
         assert nominal.verdict == "OK", nominal.reason
         ior = await runner.run_part(perturb_scene(good.instance(6), "ior_rel", 0.10), "ior", 6)
         assert ior.verdict == "NOK"
-        shifted = await runner.run_part(perturb_scene(good.instance(7), "shift_x_mm", 2.0),
-                                        "shift", 7)
-        assert shifted.verdict == "NOK"
-        assert "misaligned" in (shifted.reason or "")
+        part = perturb_scene(good.instance(7), "shift_x_mm", 2.0)
+        shifted = await runner.run_part(part, "shift", 7)
+        assert shifted.verdict == "OK", shifted.reason
+        runner.recipe = runner.recipe.model_copy(
+            update={"registration": RegistrationSpec(enabled=False)})
+        unregistered = await runner.run_part(part, "shift", 7)
+        assert unregistered.verdict == "NOK"
+        assert "misaligned" in (unregistered.reason or "")
