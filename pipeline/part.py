@@ -93,7 +93,7 @@ def outline_from_disturbance(
     areas = stats[1:, cv2.CC_STAT_AREA]
     keep = np.zeros(n, bool)
     keep[1:] = areas >= min_fraction * areas.max()
-    kept = keep[labels]
+    kept = keep[np.asarray(labels)]
     if completion == "fill":
         return part_mask(~kept)
     ys, xs = np.nonzero(kept)

@@ -15,16 +15,17 @@ __all__ = ["MAD_TO_SIGMA", "mad_sigma", "median_sigma"]
 MAD_TO_SIGMA = 1.4826
 
 
-def mad_sigma(values, *, center: float | None = None, axis: int | None = None):
+def mad_sigma(values, *, center: float | np.ndarray | None = None, axis: int | None = None):
     """σ estimated as 1.4826 · median(|values − center|).
 
     Parameters
     ----------
     values : array_like of any shape
-    center : float, optional
-        The location the deviations are taken from; default the median of ``values``
-        (along ``axis``). Give ``0.0`` for data known to be centred (differences,
-        demultiplexed entries).
+    center : float or ndarray, optional
+        The location the deviations are taken from (a scalar, or an array that
+        broadcasts against ``values``, e.g. the median along ``axis`` kept per pixel);
+        default the median of ``values`` (along ``axis``). Give ``0.0`` for data known
+        to be centred (differences, demultiplexed entries).
     axis : int, optional
         Reduce along this axis only; default over all values.
 
@@ -40,8 +41,10 @@ def mad_sigma(values, *, center: float | None = None, axis: int | None = None):
         v = v.ravel()
         c = float(np.median(v)) if center is None else float(center)
         return MAD_TO_SIGMA * float(np.median(np.abs(v - c)))
-    c = np.median(v, axis=axis, keepdims=True) if center is None else center
-    return MAD_TO_SIGMA * np.median(np.abs(v - c), axis=axis)
+    # A scalar centre stays a Python float (a 0-d float64 array would promote float32 data).
+    ca: float | np.ndarray = (np.median(v, axis=axis, keepdims=True) if center is None
+                              else center if isinstance(center, np.ndarray) else float(center))
+    return MAD_TO_SIGMA * np.median(np.abs(v - ca), axis=axis)
 
 
 def median_sigma(values) -> tuple[float, float]:

@@ -277,7 +277,7 @@ def run_fusion_stability(*, lot_parts: int = 2, seed: int = 0, progress=lambda t
     jobs = [(g, g) for g in good] + [(t.scene, t.scene) for t in FUSION_TABLES]
     out: dict[str, Any] = {"sweeps": []}
     for param, values in sweeps.items():
-        points = []
+        points: list[dict[str, Any]] = []
         for value in values:
             kw = {"shift_mm": value} if param == "shift_x_mm" else {"drift_sigma": value}
             rows = asyncio.run(_session(recipes, jobs, progress=progress, seed=seed,
