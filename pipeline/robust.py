@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MAD_TO_SIGMA", "mad_sigma", "median_sigma"]
+__all__ = ["MAD_TO_SIGMA", "highpass_sigma", "mad_sigma", "median_sigma"]
 
 #: Scale of the median absolute deviation to σ for normal data (1 / Φ⁻¹(3/4)).
 MAD_TO_SIGMA = 1.4826
@@ -52,3 +52,50 @@ def median_sigma(values) -> tuple[float, float]:
     v = np.asarray(values, dtype=np.float64).ravel()
     med = float(np.median(v))
     return med, MAD_TO_SIGMA * float(np.median(np.abs(v - med)))
+
+
+def highpass_sigma(image, mask=None, *, min_pairs: int = 16) -> float:
+    """σ of an image's sample-to-sample (high-pass) fluctuation, robust to local outliers.
+
+    The second differences along rows and columns (``v[i-1] - 2·v[i] + v[i+1]``, all
+    three samples inside ``mask``) cancel whatever varies slowly across the image —
+    structure, a gradual drift, a smooth deviation of the part's shape, locally a plane —
+    and keep what changes from one sample to the next: the acquisition noise. Their
+    :func:`mad_sigma` (centred on 0) over √6 is the σ of uncorrelated noise of that
+    level; for noise correlated between neighbours it is lower, so compare it only with
+    the same statistic of the same kind of image (e.g. a residual at teach time against
+    one at inspection).
+
+    Parameters
+    ----------
+    image : array_like of shape (H, W)
+    mask : array_like of bool, shape (H, W), optional
+        Samples to use; default all.
+    min_pairs : int
+        Fewer second differences inside ``mask`` than this give NaN.
+
+    Returns
+    -------
+    float
+        The σ, NaN when there are too few pairs.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> ramp = np.add.outer(np.arange(64.0), np.arange(64.0))  # slow: cancelled
+    >>> round(highpass_sigma(ramp + rng.normal(0, 0.5, (64, 64))), 1)
+    0.5
+    """
+    v = np.asarray(image, dtype=np.float64)
+    if v.ndim != 2:
+        raise ValueError(f"image must be 2-D, got shape {v.shape}")
+    m = np.ones(v.shape, bool) if mask is None else np.asarray(mask, bool)
+    if m.shape != v.shape:
+        raise ValueError(f"mask {m.shape} and image {v.shape} differ in shape")
+    dx = (v[:, :-2] - 2.0 * v[:, 1:-1] + v[:, 2:])[m[:, :-2] & m[:, 1:-1] & m[:, 2:]]
+    dy = (v[:-2, :] - 2.0 * v[1:-1, :] + v[2:, :])[m[:-2, :] & m[1:-1, :] & m[2:, :]]
+    d = np.concatenate([dx, dy])
+    d = d[np.isfinite(d)]
+    if d.size < min_pairs:
+        return float("nan")
+    return mad_sigma(d, center=0.0) / float(np.sqrt(6.0))

@@ -33,12 +33,48 @@ import numpy as np
 
 from pipeline import segment
 from pipeline.register import Pose, move_mask, reference_coordinates
+from pipeline.robust import highpass_sigma, median_sigma
 from station import registration
 from station import tolerance as iso
 from station.methods.base import Processed
 from station.recipes import MaskSpec, Recipe, Region, ThresholdSpec
 
-__all__ = ["Decision", "decide", "inspectable_mask", "pixel_pitch_mm", "threshold_image"]
+__all__ = ["AcquisitionNoise", "Decision", "acquisition_noise", "decide", "inspectable_mask",
+           "pixel_pitch_mm", "threshold_image"]
+
+
+@dataclass(frozen=True)
+class AcquisitionNoise:
+    """How noisy this part's acquisition is against the teach's (:func:`acquisition_noise`).
+
+    Attributes
+    ----------
+    level : float
+        The high-pass σ of the part's residual from the taught mean over the taught one
+        (≈ 1 for an acquisition as noisy as at teach time).
+    widened : bool
+        Whether ``level`` exceeds the recipe's ``noise_tolerance``, so the variation model
+        is widened by ``offset`` and ``extra_sigma``.
+    offset : float
+        Robust location (median) of the residual over the judged samples, ≥ 0: a noisier
+        acquisition raises a distance score everywhere (score units).
+    extra_sigma : float
+        Δσ: √(spread² − expected²), spread the residual's robust σ, expected the taught
+        median σ scaled for a new part (√(1 + 1/n)); ≥ 0 (score units).
+    """
+
+    level: float
+    widened: bool
+    offset: float = 0.0
+    extra_sigma: float = 0.0
+
+    def content(self) -> dict[str, Any]:
+        warning = (f"acquisition noise {self.level:.1f}× the taught level: the variation "
+                   "model was widened (lower sensitivity); check the light source and "
+                   "detector, or prepare the recipe again" if self.widened else None)
+        return {"level": round(self.level, 3), "widened": self.widened,
+                "offset": round(self.offset, 6), "extra_sigma": round(self.extra_sigma, 6),
+                "warning": warning}
 
 
 @dataclass
@@ -55,6 +91,8 @@ class Decision:
     pose: dict[str, Any] | None = None
     #: The registration's pose itself (sample units), for callers that move masks with it.
     placement: Pose | None = None
+    #: The acquisition's noise against the teach's; None without a taught noise level.
+    noise: AcquisitionNoise | None = None
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -65,6 +103,7 @@ class Decision:
             "tolerance": self.tolerance,
             "threshold": self.threshold,
             "pose": self.pose,
+            "acquisition_noise": self.noise.content() if self.noise is not None else None,
         }
 
 
@@ -117,13 +156,70 @@ def _region(region: Region, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
     return inside & (yy >= min(y0, y1)) & (yy <= max(y0, y1))
 
 
+def acquisition_noise(
+    score: np.ndarray, mask: np.ndarray, spec: ThresholdSpec, taught: dict[str, np.ndarray],
+) -> AcquisitionNoise | None:
+    """This part's acquisition noise against the teach's, and how to widen the model.
+
+    The part's residual from the taught mean, ``score − score_mean``, holds its own
+    manufacturing variation, any defect and the acquisition noise. Its high-pass σ
+    (:func:`pipeline.robust.highpass_sigma`, second differences) over the judged samples
+    cancels what varies slowly and, by its median, ignores local defects; against the
+    taught level (``score_noise``, the same statistic of the teach lot, scaled for a new
+    part by √(1 + 1/n)) it says whether the acquisition is noisier than at teach time —
+    a laser ageing, a detector degrading — rather than whether the part differs. Beyond
+    ``spec.noise_tolerance`` the residual's own robust offset and spread widen the model
+    (``σ² = σ_taught² + Δσ²``, the mean raised by the offset): every good part's score
+    rises and scatters with the noise, and a per-pixel σ taught on a few parts at the
+    nominal noise would call all of it defects.
+
+    Parameters
+    ----------
+    score : ndarray of shape (H, W)
+    mask : ndarray of bool, shape (H, W)
+        The judged samples.
+    spec : ThresholdSpec
+    taught : dict
+        ``score_mean``, ``score_std``, ``score_count``, ``score_noise`` (the taught images
+        already moved to the part).
+
+    Returns
+    -------
+    AcquisitionNoise or None
+        None for a strategy other than ``sigma``, without a taught noise level, or where
+        it cannot be measured (too few judged samples).
+    """
+    level0 = taught.get("score_noise")
+    mean, std = taught.get("score_mean"), taught.get("score_std")
+    if spec.strategy != "sigma" or level0 is None or mean is None or std is None \
+            or np.shape(mean) != np.shape(score) or not mask.any():
+        return None
+    n = max(int(np.asarray(taught.get("score_count", 2))), 2)
+    expected = float(level0) * float(np.sqrt(1.0 + 1.0 / n))
+    residual = np.asarray(score, np.float64) - np.asarray(mean, np.float64)
+    measured = highpass_sigma(residual, mask)
+    if not (np.isfinite(measured) and expected > 0):
+        return None
+    level = measured / expected
+    if spec.noise_tolerance <= 0 or level <= spec.noise_tolerance:
+        return AcquisitionNoise(level, False)
+    offset, spread = median_sigma(residual[mask])
+    typical = float(np.median(np.asarray(std, np.float64)[mask])) * float(np.sqrt(1.0 + 1.0 / n))
+    extra = float(np.sqrt(max(spread * spread - typical * typical, 0.0)))
+    return AcquisitionNoise(level, True, max(offset, 0.0), extra)
+
+
 def threshold_image(
     score: np.ndarray,
     mask: np.ndarray,
     spec: ThresholdSpec,
     taught: dict[str, np.ndarray],
+    noise: AcquisitionNoise | None = None,
 ) -> np.ndarray | float:
     """The threshold of ``spec`` for ``score``: a float or a per-pixel (H, W) array.
+
+    ``noise`` (:func:`acquisition_noise`), when ``widened``: the taught mean is raised by
+    its offset and each taught σ widened to √(σ² + Δσ²) before the threshold is drawn.
 
     Raises
     ------
@@ -142,6 +238,10 @@ def threshold_image(
                 f"{score.shape}; the acquisition changed since teaching — prepare the recipe again"
             )
         count = int(np.asarray(taught.get("score_count", 2)))
+        if noise is not None and noise.widened:
+            mean = np.asarray(mean, np.float32) + np.float32(noise.offset)
+            std = np.sqrt(np.square(np.asarray(std, np.float32))
+                          + np.float32(noise.extra_sigma) ** 2)
         reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
     if spec.strategy == "mad" and not mask.any():
         return float("inf")
@@ -215,10 +315,12 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         # Not the taught part, or not where it can be judged: no list of defects.
         return Decision("NOK", reg.reason, [], [], None, mask, np.zeros(score.shape, np.int32),
                         pose, reg.pose)
+    noise = None
     if processed.threshold is not None:
         thr: np.ndarray | float = processed.threshold
     else:
-        thr = threshold_image(score, mask, recipe.threshold, taught)
+        noise = acquisition_noise(score, mask, recipe.threshold, taught)
+        thr = threshold_image(score, mask, recipe.threshold, taught, noise)
     defects, labels = _defects(score, thr, mask, processed.x_mm, processed.y_mm,
                                recipe.min_area_px)
     if np.ndim(thr) == 0:
@@ -229,9 +331,9 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         d["score_ratio"] = round(d["score"] / thr_value, 4) if thr_value else None
     if processed.reason:
         return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels, pose,
-                        placement)
+                        placement, noise)
     ok, reason, results = iso.evaluate(recipe.iso_tolerance, defects)
     return Decision(
         "OK" if ok else "NOK", reason, defects, [r.to_dict() for r in results], thr_value, mask,
-        labels, pose, placement,
+        labels, pose, placement, noise,
     )

@@ -73,6 +73,13 @@ class ThresholdSpec(_Model):
         description="sigma per pixel: take the largest taught threshold within this many "
         "pixels, so a part placed a fraction of a pixel off does not light up its edges",
     )
+    noise_tolerance: float = Field(
+        1.5, ge=0,
+        description="sigma: when the part's acquisition noise (the high-pass σ of its "
+        "residual from the taught mean) exceeds this multiple of the taught level, the "
+        "variation model is widened by the part's own residual offset and spread "
+        "(σ² = σ_taught² + Δσ²) and the result carries a warning; 0 turns it off",
+    )
 
     @model_validator(mode="after")
     def _value_for_fixed(self) -> ThresholdSpec:

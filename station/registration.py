@@ -59,6 +59,7 @@ from pipeline.register import (
     outline_perimeter,
     outline_residual,
 )
+from pipeline.robust import highpass_sigma
 
 __all__ = ["MOVED_KEYS", "Registration", "TeachLot", "from_method", "register"]
 
@@ -146,6 +147,9 @@ class TeachLot:
         self._mean: np.ndarray | None = None
         self._m2: np.ndarray | None = None
         self._max: np.ndarray | None = None
+        # Each good part's score and judged samples (reference frame), for the taught
+        # noise level (the residual's high-pass spread, see ``taught``).
+        self._residual_parts: list[tuple[np.ndarray, np.ndarray]] = []
 
     def add(self, processed: Any) -> Pose | None:
         """Accumulate one good part; returns its pose (None when not registered)."""
@@ -173,10 +177,12 @@ class TeachLot:
                     self.outlines.append(outline)
                     self.masks.append(mask.copy())
                     self.poses.append(pose)
+        judged = mask
         if pose is not None:
             score = move_image(score, pose, to_reference=True).astype(np.float64)
+            judged = move_image(mask.astype(np.float32), pose, to_reference=True) > 0.5
         if self.register and pose is not None and hasattr(processed, "x_mm"):
-            self._add_support(processed, mask, pose)
+            judged = self._add_support(processed, mask, pose)
         if self._mean is None or self._m2 is None or self._max is None:
             self._mean, self._m2 = np.zeros_like(score), np.zeros_like(score)
             self._max = np.full_like(score, -np.inf)
@@ -189,9 +195,10 @@ class TeachLot:
         mean += delta / self.n
         m2 += delta * (score - mean)
         np.maximum(self._max, score, out=self._max)
+        self._residual_parts.append((score.astype(np.float32), judged))
         return pose
 
-    def _add_support(self, processed: Any, mask: np.ndarray, pose: Pose) -> None:
+    def _add_support(self, processed: Any, mask: np.ndarray, pose: Pose) -> np.ndarray:
         """Narrow the taught support to where this good part was judged (reference frame)."""
         from station.decide import inspectable_mask  # decide imports this module
 
@@ -199,6 +206,7 @@ class TeachLot:
                                   pose=pose, reach_px=int(getattr(processed, "reach_px", 0)))
         judged = move_image(judged.astype(np.float32), pose, to_reference=True) > 0.5
         self.support = judged if self.support is None else self.support & judged
+        return judged
 
     def taught(self) -> dict[str, np.ndarray]:
         """``score_mean``, ``score_std``, ``score_max``, ``score_count`` and, when the lot
@@ -209,6 +217,9 @@ class TeachLot:
                "score_std": np.sqrt(self._m2 / (self.n - 1)).astype(np.float32),
                "score_max": self._max.astype(np.float32),
                "score_count": np.asarray(self.n)}
+        noise = self._noise_level()
+        if math.isfinite(noise) and noise > 0:
+            out["score_noise"] = np.asarray(noise, np.float64)
         if (self.register and self.reference is not None and self.reference_mask is not None
                 and len(self.outlines) == self.n):
             residuals = [outline_residual(self.reference_mask, m, p)
@@ -223,6 +234,19 @@ class TeachLot:
             if self.support is not None:
                 out["reg_support"] = self.support.astype(np.uint8)
         return out
+
+    def _noise_level(self) -> float:
+        """The taught acquisition noise in the score: the high-pass σ of each good part's
+        residual from the lot mean (:func:`pipeline.robust.highpass_sigma`, over the
+        samples it was judged on), median over the lot, scaled by √(n/(n−1)) since the
+        mean holds the part itself. NaN when it cannot be measured."""
+        assert self._mean is not None
+        levels = [highpass_sigma(score - self._mean, judged)
+                  for score, judged in self._residual_parts]
+        levels = [v for v in levels if math.isfinite(v)]
+        if len(levels) < 2:
+            return float("nan")
+        return float(np.median(levels)) * math.sqrt(self.n / (self.n - 1))
 
 
 @dataclass

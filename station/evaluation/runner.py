@@ -226,7 +226,8 @@ class VariantRunner:
             spec = ThresholdSpec(strategy="fixed", value=c.margin * peak)
         elif c.strategy == "sigma":
             self.taught.update({k: registered[k] for k in
-                                ("score_mean", "score_std", "score_max", "score_count")})
+                                ("score_mean", "score_std", "score_max", "score_count",
+                                 "score_noise") if k in registered})
             spec = ThresholdSpec(strategy="sigma", k=c.k, per_pixel=c.per_pixel,
                                  dilate_px=c.dilate_px)
         elif c.strategy == "mad":

@@ -144,6 +144,10 @@ class Stages:
             processed, decision = await asyncio.to_thread(
                 process_and_decide, method, acq, taught, job.recipe)
         job.timings_s["processing"] = time.perf_counter() - t0
+        if decision.noise is not None and decision.noise.widened:
+            # Station health, not the part: the light source or the detector has changed.
+            log.warning("job %s (recipe %s): %s", job.job_id, job.recipe.id,
+                        decision.noise.content()["warning"])
         t1 = time.perf_counter()
         files = await asyncio.to_thread(self.results.write_artifacts, job, acq, processed,
                                         decision)
