@@ -54,7 +54,7 @@ def median_sigma(values) -> tuple[float, float]:
     return med, MAD_TO_SIGMA * float(np.median(np.abs(v - med)))
 
 
-def highpass_sigma(image, mask=None, *, min_pairs: int = 16) -> float:
+def highpass_sigma(image, mask=None, *, lag: int = 1, min_pairs: int = 16) -> float:
     """σ of an image's sample-to-sample (high-pass) fluctuation, robust to local outliers.
 
     The second differences along rows and columns (``v[i-1] - 2·v[i] + v[i+1]``, all
@@ -71,6 +71,10 @@ def highpass_sigma(image, mask=None, *, min_pairs: int = 16) -> float:
     image : array_like of shape (H, W)
     mask : array_like of bool, shape (H, W), optional
         Samples to use; default all.
+    lag : int
+        Distance of the three samples of a second difference (``v[i-lag] - 2·v[i] +
+        v[i+lag]``); white noise gives the same σ at every lag, structure a larger one
+        at a larger lag.
     min_pairs : int
         Fewer second differences inside ``mask`` than this give NaN.
 
@@ -92,8 +96,12 @@ def highpass_sigma(image, mask=None, *, min_pairs: int = 16) -> float:
     m = np.ones(v.shape, bool) if mask is None else np.asarray(mask, bool)
     if m.shape != v.shape:
         raise ValueError(f"mask {m.shape} and image {v.shape} differ in shape")
-    dx = (v[:, :-2] - 2.0 * v[:, 1:-1] + v[:, 2:])[m[:, :-2] & m[:, 1:-1] & m[:, 2:]]
-    dy = (v[:-2, :] - 2.0 * v[1:-1, :] + v[2:, :])[m[:-2, :] & m[1:-1, :] & m[2:, :]]
+    if lag < 1:
+        raise ValueError(f"lag must be >= 1, got {lag}")
+    a, b = slice(None, -2 * lag), slice(lag, -lag)
+    c = slice(2 * lag, None)
+    dx = (v[:, a] - 2.0 * v[:, b] + v[:, c])[m[:, a] & m[:, b] & m[:, c]]
+    dy = (v[a, :] - 2.0 * v[b, :] + v[c, :])[m[a, :] & m[b, :] & m[c, :]]
     d = np.concatenate([dx, dy])
     d = d[np.isfinite(d)]
     if d.size < min_pairs:

@@ -39,8 +39,13 @@ from station import tolerance as iso
 from station.methods.base import Processed
 from station.recipes import MaskSpec, Recipe, Region, ThresholdSpec
 
-__all__ = ["AcquisitionNoise", "Decision", "acquisition_noise", "decide", "inspectable_mask",
-           "pixel_pitch_mm", "threshold_image"]
+__all__ = ["WHITE_NOISE_RATIO", "AcquisitionNoise", "Decision", "acquisition_noise", "decide",
+           "inspectable_mask", "pixel_pitch_mm", "threshold_image"]
+
+
+#: A residual whose high-pass σ at lag 2 exceeds this multiple of that at lag 1 is
+#: spatially structured — the part changed, not its acquisition noise (white noise: 1).
+WHITE_NOISE_RATIO = 1.4
 
 
 @dataclass(frozen=True)
@@ -61,20 +66,30 @@ class AcquisitionNoise:
     extra_sigma : float
         Δσ: √(spread² − expected²), spread the residual's robust σ, expected the taught
         median σ scaled for a new part (√(1 + 1/n)); ≥ 0 (score units).
+    scale : float
+        spread / expected, ≥ 1: where a sample's taught σ is above the typical one its
+        score is more sensitive to the noise (a structured zone, few counts), so its σ
+        is widened at least by this factor.
     """
 
     level: float
     widened: bool
+    #: The residual's high-pass σ at lag 2 over that at lag 1: ≈ 1 for white noise; a
+    #: structured residual (a part that changed as a whole: another index, a shifted ring
+    #: pattern) is larger, and is not taken for noise.
+    whiteness: float = 1.0
     offset: float = 0.0
     extra_sigma: float = 0.0
+    scale: float = 1.0
 
     def content(self) -> dict[str, Any]:
         warning = (f"acquisition noise {self.level:.1f}× the taught level: the variation "
                    "model was widened (lower sensitivity); check the light source and "
                    "detector, or prepare the recipe again" if self.widened else None)
         return {"level": round(self.level, 3), "widened": self.widened,
+                "whiteness": round(self.whiteness, 3),
                 "offset": round(self.offset, 6), "extra_sigma": round(self.extra_sigma, 6),
-                "warning": warning}
+                "scale": round(self.scale, 3), "warning": warning}
 
 
 @dataclass
@@ -167,10 +182,15 @@ def acquisition_noise(
     cancels what varies slowly and, by its median, ignores local defects; against the
     taught level (``score_noise``, the same statistic of the teach lot, scaled for a new
     part by √(1 + 1/n)) it says whether the acquisition is noisier than at teach time —
-    a laser ageing, a detector degrading — rather than whether the part differs. Beyond
+    a laser ageing, a detector degrading — rather than whether the part differs. Noise is
+    white: the same statistic at lag 2 is as large as at lag 1, where a part that changed
+    as a whole (another refractive index moves every ring of its score) leaves a
+    spatially structured residual, larger at lag 2 (beyond :data:`WHITE_NOISE_RATIO`: not
+    noise, no widening — the part is judged as taught). Beyond
     ``spec.noise_tolerance`` the residual's own robust offset and spread widen the model
-    (``σ² = σ_taught² + Δσ²``, the mean raised by the offset): every good part's score
-    rises and scatters with the noise, and a per-pixel σ taught on a few parts at the
+    (``σ = max(√(σ_taught² + Δσ²), s·σ_taught)`` with ``s`` = spread / expected, the mean
+    raised by the offset): every good part's score rises and scatters with the noise —
+    most where its taught σ is largest — and a per-pixel σ taught on a few parts at the
     nominal noise would call all of it defects.
 
     Parameters
@@ -201,12 +221,16 @@ def acquisition_noise(
     if not (np.isfinite(measured) and expected > 0):
         return None
     level = measured / expected
-    if spec.noise_tolerance <= 0 or level <= spec.noise_tolerance:
-        return AcquisitionNoise(level, False)
+    wide = highpass_sigma(residual, mask, lag=2)
+    whiteness = wide / measured if measured > 0 and np.isfinite(wide) else float("inf")
+    if spec.noise_tolerance <= 0 or level <= spec.noise_tolerance \
+            or not whiteness <= WHITE_NOISE_RATIO:
+        return AcquisitionNoise(level, False, whiteness)
     offset, spread = median_sigma(residual[mask])
     typical = float(np.median(np.asarray(std, np.float64)[mask])) * float(np.sqrt(1.0 + 1.0 / n))
     extra = float(np.sqrt(max(spread * spread - typical * typical, 0.0)))
-    return AcquisitionNoise(level, True, max(offset, 0.0), extra)
+    scale = max(spread / typical, 1.0) if typical > 0 else 1.0
+    return AcquisitionNoise(level, True, whiteness, max(offset, 0.0), extra, scale)
 
 
 def threshold_image(
@@ -219,7 +243,8 @@ def threshold_image(
     """The threshold of ``spec`` for ``score``: a float or a per-pixel (H, W) array.
 
     ``noise`` (:func:`acquisition_noise`), when ``widened``: the taught mean is raised by
-    its offset and each taught σ widened to √(σ² + Δσ²) before the threshold is drawn.
+    its offset and each taught σ widened to max(√(σ² + Δσ²), scale·σ) before the
+    threshold is drawn.
 
     Raises
     ------
@@ -240,8 +265,9 @@ def threshold_image(
         count = int(np.asarray(taught.get("score_count", 2)))
         if noise is not None and noise.widened:
             mean = np.asarray(mean, np.float32) + np.float32(noise.offset)
-            std = np.sqrt(np.square(np.asarray(std, np.float32))
-                          + np.float32(noise.extra_sigma) ** 2)
+            std = np.asarray(std, np.float32)
+            std = np.maximum(np.sqrt(np.square(std) + np.float32(noise.extra_sigma) ** 2),
+                             std * np.float32(noise.scale))
         reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
     if spec.strategy == "mad" and not mask.any():
         return float("inf")

@@ -31,15 +31,17 @@ def _recipe(**threshold) -> Recipe:
                   tolerance="1/1×0.3")
 
 
-def _part(seed: int, noise: float = 1.0, spot: float = 0.0, bulge: float = 0.0) -> Processed:
+def _part(seed: int, noise: float = 1.0, spot: float = 0.0, bulge: float = 0.0,
+          rings: float = 1.3, amplitude: float = 0.4) -> Processed:
     """A lens-like part: the score's structure (rings and a bright outline), the lot's own
     variation (a ring's amplitude), and acquisition noise ``noise`` × the nominal — a
     distance score's noise both scatters and raises it (its mean grows with σ²).
     ``spot``: a 2×2 local defect of that height; ``bulge``: a smooth, wide deviation of
-    the part (a shape defect) of that height."""
+    the part (a shape defect) of that height; ``rings``: the ring pattern's spatial
+    frequency (another refractive index moves every ring), ``amplitude`` their height."""
     rng = np.random.default_rng(seed)
     lot = 1.0 + 0.02 * rng.normal()
-    score = 1.0 + 0.4 * lot * np.cos(R * 1.3) ** 2
+    score = 1.0 + amplitude * lot * np.cos(R * rings) ** 2
     edge = DISC & (R > 11.2)
     score[edge] += 3.0
     s = SIGMA_NOISE * noise
@@ -52,10 +54,10 @@ def _part(seed: int, noise: float = 1.0, spot: float = 0.0, bulge: float = 0.0) 
     return Processed(score.astype(np.float32), AXIS.copy(), AXIS.copy(), DISC.copy())
 
 
-def _teach(recipe: Recipe, n: int = 4) -> dict[str, np.ndarray]:
+def _teach(recipe: Recipe, n: int = 4, **part) -> dict[str, np.ndarray]:
     lot = TeachLot(recipe)
     for k in range(n):
-        lot.add(_part(100 + k))
+        lot.add(_part(100 + k, **part))
     return lot.taught()
 
 
@@ -115,6 +117,20 @@ def test_a_smooth_deviation_of_the_part_is_not_taken_for_noise():
     d = decide(_part(8, bulge=1.5), recipe, taught)
     assert d.noise is not None and not d.noise.widened and d.noise.level < 1.3
     assert d.verdict == "NOK" and d.defects
+
+
+def test_a_part_changed_as_a_whole_is_not_taken_for_noise():
+    # Another refractive index moves every ring: the residual is large everywhere, its
+    # high-pass σ far above the taught noise — but spatially structured, not white.
+    recipe = _recipe()
+    taught = _teach(recipe, amplitude=2.0)
+    d = decide(_part(9, rings=1.5, amplitude=2.0), recipe, taught)
+    assert d.noise is not None and d.noise.level > 3
+    assert not d.noise.widened and d.noise.whiteness > 1.4
+    assert d.verdict == "NOK" and d.defects
+    # the same part with white noise of that level is widened
+    noisy = decide(_part(9, noise=4.0, amplitude=2.0), recipe, taught).noise
+    assert noisy.widened and noisy.whiteness < 1.2
 
 
 def test_no_noise_estimate_without_a_taught_level_or_for_other_strategies():
