@@ -20,6 +20,16 @@ cannot be registered is NOK with a reason in words instead of a list of defects:
   (mean ± max(``spread_k``·σ, 1.5 samples)), or after registration the outline still
   differs from the taught one by more than twice the lot's largest residual (and more
   than a ring one sample wide).
+* ``wrong part type`` — a part of the taught outline whose score image does not have
+  the taught structure (another curvature, another type of the same diameter): the
+  normalised cross-correlation of its registered score, clipped at the taught maximum
+  envelope so that a defect weighs no more than its area, with the taught mean over the
+  judged area (:func:`structure_match`) lies below ``STRUCTURE_MATCH`` (half the taught
+  structure) and below the lot's by more than max(``spread_k``·σ,
+  ``STRUCTURE_LOT_FACTOR``·(1 − the lot's lowest)). The lot's values are each teach part's match
+  against the parts taught before it (the first part has none), so a lot of n parts gives
+  n − 1 of them, slightly lower than an unseen good part's against the whole lot.
+  Needs the taught per-pixel statistics (``threshold.strategy: sigma``).
 
 A part near the field's border, which may cut it, is registered by the overlap of its
 outline with the reference outline moved and cut alike
@@ -53,7 +63,8 @@ from pipeline.register import (
     outline_residual,
 )
 
-__all__ = ["MOVED_KEYS", "Registration", "TeachLot", "from_method", "register"]
+__all__ = ["MOVED_KEYS", "STRUCTURE_LOT_FACTOR", "STRUCTURE_MATCH", "Registration",
+           "TeachLot", "from_method", "register", "structure_match"]
 
 #: Taught images that are moved with the part.
 MOVED_KEYS = ("score_mean", "score_std", "score_max")
@@ -66,6 +77,50 @@ _SAMPLES_TOLERANCE = 1.5
 #: pipeline.part.beam_inside: one pitch, a beam and one sample), so such a part is told by
 #: the overlap of its outline away from the border, not by its diameter or area.
 _EDGE_PX = 3
+#: A part whose score-structure match lies below this (and below the lot, see
+#: ``STRUCTURE_LOT_FACTOR``) is of another type: its score has less than half the taught
+#: structure. Measured: 12 mm lens, CMD 5×5 at 1/3 mm (tests): good parts 0.90 – 0.99 (the
+#: lowest 0.6 mm off the taught place), a bubble or an absorber 0.985, lenses of the same
+#: diameter with other radii or plano-convex of another focal length 0.26 – 0.46; not
+#: caught: a meniscus 0.76, a plano-convex of the same focal length 0.935 (to a deflection
+#: score it is the same lens). Quick suite, CMD/EMD k·σ: lens good parts ≥ 0.83 over every
+#: sweep, IOR +3 – 10 % 0.56 – 0.70 (a list of defects, as before); gob good parts down to
+#: 0.72 (4 mm off, part of it out of the field), its particle part 0.875; headlamp lot
+#: −0.11 – 0.62 (too little structure: no check in effect). A margin of 0.1 below the lot
+#: called the gob's particle part another part; 0.25 a gob 4 mm off.
+STRUCTURE_MATCH = 0.5
+#: ... and below the lot's lowest by more than this many times the lot's own disagreement
+#: (1 − its lowest match): at 30× lot variation the headlamp's re-taught lot matched
+#: itself 0.61 – 0.71 and a good part −0.02.
+STRUCTURE_LOT_FACTOR = 3.0
+
+
+def structure_match(score: np.ndarray, mean: np.ndarray, envelope: np.ndarray,
+                    mask: np.ndarray) -> float | None:
+    """How well a part's score image has the taught structure: the normalised
+    cross-correlation of ``min(score, envelope)`` with ``mean`` over ``mask``.
+
+    Parameters
+    ----------
+    score, mean, envelope : ndarray, shape (H, W)
+        The part's score, the taught mean and maximum envelope, in one frame.
+    mask : ndarray of bool, shape (H, W)
+        The judged area.
+
+    Returns
+    -------
+    float in [-1, 1], or None where the mask has fewer than 16 samples or either image
+    is flat over it.
+    """
+    m = np.asarray(mask, bool)
+    if int(m.sum()) < 16:
+        return None
+    s = np.minimum(np.asarray(score, np.float64), np.asarray(envelope, np.float64))[m]
+    t = np.asarray(mean, np.float64)[m]
+    s = s - s.mean()
+    t = t - t.mean()
+    den = math.sqrt(float((s * s).sum()) * float((t * t).sum()))
+    return float((s * t).sum()) / den if den > 0 else None
 
 
 def _pitch(x_mm: np.ndarray, y_mm: np.ndarray) -> tuple[float, float]:
@@ -97,6 +152,8 @@ class TeachLot:
         self.poses: list[Pose] = []
         self.outlines: list[Outline] = []
         self.masks: list[np.ndarray] = []
+        self.structure: list[float] = []
+        self._recipe = recipe
         self.n = 0
         self._mean: np.ndarray | None = None
         self._m2: np.ndarray | None = None
@@ -123,6 +180,9 @@ class TeachLot:
                     self.outlines.append(outline)
                     self.masks.append(mask.copy())
                     self.poses.append(pose)
+        if pose is not None and self._mean is not None and self._max is not None \
+                and self.register and score.shape == self._mean.shape:
+            self._add_structure(processed, pose)
         if pose is not None:
             score = move_image(score, pose, to_reference=True).astype(np.float64)
         if self._mean is None or self._m2 is None or self._max is None:
@@ -138,6 +198,22 @@ class TeachLot:
         m2 += delta * (score - mean)
         np.maximum(self._max, score, out=self._max)
         return pose
+
+    def _add_structure(self, processed: Any, pose: Pose) -> None:
+        """This part's match against the parts taught before it (in its own frame)."""
+        from station.decide import inspectable_mask
+
+        assert self._mean is not None and self._max is not None
+        masks = getattr(self._recipe, "masks", None)
+        if masks is None:
+            return
+        judged = inspectable_mask(np.asarray(processed.mask, bool), processed.x_mm,
+                                  processed.y_mm, masks, pose=pose,
+                                  reach_px=getattr(processed, "reach_px", 0))
+        value = structure_match(processed.score, move_image(self._mean, pose),
+                                move_image(self._max, pose), judged)
+        if value is not None:
+            self.structure.append(value)
 
     def taught(self) -> dict[str, np.ndarray]:
         """``score_mean``, ``score_std``, ``score_max``, ``score_count`` and, when the lot
@@ -159,6 +235,8 @@ class TeachLot:
                                   for o, r in zip(self.outlines, residuals, strict=True)],
                                  np.float64),
             )
+            if self.structure:
+                out["reg_structure"] = np.array(self.structure, np.float64)
         return out
 
 
@@ -272,7 +350,39 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
             if residual > limit:
                 reason = (f"wrong part type: the outline differs from the taught one after "
                           f"registration ({residual:.1%} of it, taught up to {limit:.1%})")
-    return _outcome(pose, pose_dict, reason, taught)
+    out = _outcome(pose, pose_dict, reason, taught)
+    if reason is None:
+        out.reason = _structure_reason(processed, recipe, out)
+    return out
+
+
+def _structure_reason(processed: Any, recipe: Any, reg: Registration) -> str | None:
+    """"wrong part type: ..." when the part's score lacks the taught structure, or None."""
+    from station.decide import inspectable_mask
+
+    lot = np.asarray(reg.taught.get("reg_structure", []), np.float64).ravel()
+    moved = reg.taught
+    if lot.size == 0 or "score_mean" not in moved or "score_max" not in moved \
+            or np.shape(moved["score_mean"]) != np.shape(processed.score):
+        return None
+    judged = inspectable_mask(np.asarray(processed.mask, bool), processed.x_mm, processed.y_mm,
+                              recipe.masks, pose=reg.pose,
+                              reach_px=getattr(processed, "reach_px", 0))
+    value = structure_match(processed.score, moved["score_mean"], moved["score_max"], judged)
+    if value is None:
+        return None
+    sd = float(np.std(lot, ddof=1)) if lot.size > 1 else 0.0
+    low = float(lot.min())
+    # below half the taught structure, and below the lot by more than its spread and three
+    # times its own disagreement (a lot whose parts match each other poorly — strong
+    # variation, little structure — says little about what another part may look like)
+    limit = min(STRUCTURE_MATCH, low - max(recipe.registration.spread_k * sd,
+                                           STRUCTURE_LOT_FACTOR * (1.0 - low)))
+    if value >= limit:
+        return None
+    return (f"wrong part type: the score image lacks the taught structure (match "
+            f"{value:.2f} with the taught mean, good parts {lot.min():.2f}–{lot.max():.2f}, "
+            f"limit {limit:.2f}): same outline, other optics (curvature, thickness or type)")
 
 
 def from_method(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registration | None:

@@ -117,6 +117,30 @@ def test_a_part_the_field_cuts_is_registered_and_judged_where_seen():
     assert d.reason.startswith(("wrong part type", "misplaced")), d.reason
 
 
+def test_a_part_of_the_taught_outline_but_other_structure_is_the_wrong_type():
+    recipe = _recipe()
+    # placed on whole samples (the sub-sample scatter of _teach leaves the one-sample rings
+    # half a sample off their nearest move: a lot that matches itself poorly checks little)
+    taught = _teach(recipe, shifts=((0, 0), (0, 1), (1, 0), (-1, 1)))
+    assert taught["reg_structure"].shape == (3,) and taught["reg_structure"].min() > 0.9
+    other = _part(seed=8)  # same outline, its rings elsewhere (another curvature)
+    yy, xx = np.mgrid[:N, :N].astype(np.float64)
+    r = np.hypot(yy - 23.5, xx - 23.5)
+    other.score = (0.1 + np.random.default_rng(8).normal(0, 0.01, (N, N))).astype(np.float32)
+    for ring in (4.0, 8.5, 13.0, 17.0):
+        other.score[np.abs(r - ring) < 0.5] += 2.0
+    d = decide(other, recipe, taught)
+    assert d.verdict == "NOK" and d.defects == []
+    assert d.reason.startswith("wrong part type: the score image lacks the taught structure")
+    # a defect on a good part is a defect, not another part type
+    d = decide(_part((4, -6), seed=9, spot=(27, 26)), recipe, taught)
+    assert d.verdict == "NOK" and d.defects and "wrong" not in (d.reason or "")
+    # a recipe taught before (no lot structure): a list of defects, as before
+    old = {k: v for k, v in taught.items() if k != "reg_structure"}
+    d = decide(other, recipe, old)
+    assert d.verdict == "NOK" and d.defects and not d.reason.startswith("wrong part type")
+
+
 def test_registration_recipe_keys_are_bounded():
     with pytest.raises(ValueError, match="capture_mm"):
         _recipe(registration={"capture_mm": -1})
@@ -130,6 +154,9 @@ def test_registration_recipe_keys_are_bounded():
 OTHER = {**LENS, "name": "lens-other-type",
          "object": {"kind": "lens", "diameter_mm": 9.0, "center_thickness_mm": 2.5,
                     "front_radius_mm": 20.0, "back_radius_mm": -20.0, "ior": 1.5}}
+#: The harder case: the same diameter (the outline cannot tell), another curvature.
+SAME_SIZE = {**LENS, "name": "lens-same-size-other-radius",
+             "object": {**LENS["object"], "front_radius_mm": 20.0, "back_radius_mm": -20.0}}
 FAR = {**LENS, "name": "lens-small-far", "pose": {"shift_mm": [1.6, 0.0, 0.0]}}
 NEAR = {**LENS, "name": "lens-small-near", "pose": {"shift_mm": [0.5, 0.0, 0.0]}}
 
@@ -148,7 +175,7 @@ async def test_rest_results_carry_the_pose_and_name_unregistrable_parts(reg_sett
         r = await c.post("/api/v1/recipes/cmd-reg/prepare", params={"wait": "true"})
         assert r.status_code == 200, r.text
         out = {}
-        for scene in (NEAR, OTHER, FAR):
+        for scene in (NEAR, OTHER, SAME_SIZE, FAR):
             assert (await c.put("/api/v1/sim/part", json={"scene": scene})).status_code == 200
             r = await c.post("/api/v1/jobs", json={"part_id": scene["name"],
                                                     "recipe_id": "cmd-reg"})
@@ -159,11 +186,17 @@ async def test_rest_results_carry_the_pose_and_name_unregistrable_parts(reg_sett
     other = out["lens-other-type"]
     assert other["verdict"] == "NOK" and other["reason"].startswith("wrong part type"), other
     assert other["defects"] == []
+    same = out["lens-same-size-other-radius"]
+    assert same["verdict"] == "NOK" and same["defects"] == [], same
+    assert same["reason"].startswith("wrong part type: the score image lacks the taught "
+                                     "structure"), same
     far = out["lens-small-far"]
     assert far["verdict"] == "NOK" and far["reason"].startswith("misplaced"), far
 
 
-@pytest.mark.parametrize("scene, reason", [(OTHER, "wrong part type"), (FAR, "misplaced")])
+@pytest.mark.parametrize("scene, reason", [(OTHER, "wrong part type"),
+                                           (SAME_SIZE, "wrong part type: the score image"),
+                                           (FAR, "misplaced")])
 def test_station_inspect_names_unregistrable_parts(reg_settings, capsys, scene, reason):
     settings = reg_settings()
     scenes = settings.scenes_dir
