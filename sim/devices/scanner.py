@@ -159,6 +159,10 @@ class ScannerFaults:
             return hit
 
 
+#: Lines per step of a cancellable noise draw (a headlamp map: 16 steps of ~6 M values).
+_DRAW_STEP_LINES = 64
+
+
 def acquire_counts(
     deflection_map: np.ndarray,
     rng: np.random.Generator,
@@ -193,6 +197,29 @@ def acquire_counts(
     -------
     ndarray of shape (M, N, J, K), uint16
     """
+    counts = _acquire_counts(deflection_map, rng, None, bit_depth=bit_depth,
+                             exposure_us=exposure_us,
+                             reference_exposure_us=reference_exposure_us,
+                             full_well_e=full_well_e, read_noise_counts=read_noise_counts,
+                             laser_drift=laser_drift)
+    assert counts is not None  # only a cancelled draw returns None
+    return counts
+
+
+def _acquire_counts(
+    deflection_map: np.ndarray,
+    rng: np.random.Generator,
+    cancelled: Callable[[], bool] | None,
+    *,
+    bit_depth: int,
+    exposure_us: float,
+    reference_exposure_us: float,
+    full_well_e: float,
+    read_noise_counts: float,
+    laser_drift: float,
+) -> np.ndarray | None:
+    """:func:`acquire_counts`; with ``cancelled``, drawn in steps of lines and ``None`` as
+    soon as ``cancelled()`` holds (the same numbers when it never does)."""
     a = np.asarray(deflection_map)
     if a.ndim != 4:
         raise ValueError(f"deflection_map must have shape (M, N, J, K), got {a.shape}")
@@ -210,10 +237,22 @@ def acquire_counts(
     work = np.maximum(a, 0.0, dtype=np.float64)
     work *= gain[:, None, None, None]
     work *= full_well_e * exposure_us / reference_exposure_us
-    electrons = rng.poisson(work)
-    np.multiply(electrons, full_scale / full_well_e, out=work)
-    del electrons
-    work += rng.normal(0.0, read_noise_counts, size=work.shape)
+    # The draws go in steps of ``step`` lines (all at once unless a caller may cancel):
+    # the generator fills arrays element by element in C order, so steps over the first
+    # axis, all Poisson steps before all normal ones, draw exactly the same numbers.
+    step = m_lines if cancelled is None else max(1, min(m_lines, _DRAW_STEP_LINES))
+    for lo in range(0, m_lines, step):
+        if cancelled is not None and cancelled():
+            return None
+        part = work[lo : lo + step]
+        electrons = rng.poisson(part)
+        np.multiply(electrons, full_scale / full_well_e, out=part)
+        del electrons
+    for lo in range(0, m_lines, step):
+        if cancelled is not None and cancelled():
+            return None
+        part = work[lo : lo + step]
+        part += rng.normal(0.0, read_noise_counts, size=part.shape)
     np.rint(work, out=work)
     np.maximum(work, 0, out=work)
     np.minimum(work, full_scale, out=work)
@@ -252,17 +291,23 @@ class _DrawAhead:
         self.noise = dict(noise)
         self._counts: np.ndarray | None = None
         self._seed = seed
+        self._cancel = threading.Event()
         self.thread = threading.Thread(target=self._draw, name=f"scanner-sim draw {index}",
                                        daemon=True)
         self.thread.start()
 
     def _draw(self) -> None:
         try:
-            self._counts = acquire_counts(self.deflection_map,
-                                          np.random.default_rng([self._seed, self.index]),
-                                          **self.noise)
+            self._counts = _acquire_counts(self.deflection_map,
+                                           np.random.default_rng([self._seed, self.index]),
+                                           self._cancel.is_set, **_noise_kw(self.noise))
         except Exception:  # the START that wanted it draws its own, and raises there
             self._counts = None
+
+    def cancel(self) -> None:
+        """Stop the draw at its next step of lines: no scan will use it (another part or
+        setting, or a scan without counts took its index). The thread ends by itself."""
+        self._cancel.set()
 
     def fits(self, index: int, deflection_map: np.ndarray, noise: dict[str, Any]) -> bool:
         """Drawn for this scan: its index, the very same map object and the same settings."""
@@ -272,6 +317,15 @@ class _DrawAhead:
     def result(self) -> np.ndarray | None:
         self.thread.join()
         return self._counts
+
+
+def _noise_kw(noise: dict[str, Any]) -> dict[str, Any]:
+    """``noise`` with :func:`acquire_counts`' defaults filled in (for ``_acquire_counts``)."""
+    import inspect
+
+    defaults = {k: p.default for k, p in inspect.signature(acquire_counts).parameters.items()
+                if p.kind is inspect.Parameter.KEYWORD_ONLY}
+    return {**defaults, **noise}
 
 
 # ------------------------------------------------------------------ wire actions
@@ -635,6 +689,12 @@ class ScannerSimulator:
                     self._ahead = _DrawAhead(index + 1, self.seed, render.deflection_map, noise)
             else:  # the detector array is not read out: no counts, no noise to draw
                 counts = np.empty((config.lines, config.points, 0), np.uint16)
+                ahead = self._ahead
+                if ahead is not None and ahead.index <= index:
+                    # The noise drawn ahead was for this scan's index, which a scan without
+                    # counts now takes: stop it rather than let it compete with this scan.
+                    ahead.cancel()
+                    self._ahead = None
             psd = None
             if config.psd_stream:
                 assert self._psd_source is not None  # CONFIGURE checked it
@@ -651,8 +711,11 @@ class ScannerSimulator:
                     noise: dict[str, Any]) -> np.ndarray | None:
         """The counts drawn ahead for scan ``index``, if they fit (waits for the draw)."""
         ahead, self._ahead = self._ahead, None
-        if ahead is None or not ahead.fits(index, deflection_map, noise):
-            return None  # a draw that does not fit finishes in its thread, unused
+        if ahead is None:
+            return None
+        if not ahead.fits(index, deflection_map, noise):
+            ahead.cancel()  # drawn for another part or setting: stopped, unused
+            return None
         return ahead.result()
 
     def _laser(self, on: bool, reason: str) -> None:
@@ -825,6 +888,7 @@ class ScannerSimulator:
             self._usb.unplug()
         ahead, self._ahead = self._ahead, None
         if ahead is not None:
+            ahead.cancel()
             await asyncio.to_thread(ahead.thread.join, 30.0)
         self._laser(False, "simulator closed")
 

@@ -78,6 +78,49 @@ def test_acquire_counts_is_bit_for_bit_the_plain_noise_model(dtype, kw):
     np.testing.assert_array_equal(a, kept)  # the input map is not written to
 
 
+@pytest.mark.parametrize("step", [1, 4, 100])
+def test_noise_drawn_in_steps_of_lines_is_bit_for_bit_and_can_be_cancelled(monkeypatch, step):
+    """The draw ahead goes in steps of lines so it can stop: the same numbers as one draw."""
+    from sim.devices import scanner as sc
+
+    a = np.random.default_rng(6).random((11, 5, 3, 3)).astype(np.float32)
+    monkeypatch.setattr(sc, "_DRAW_STEP_LINES", step)
+    kw = sc._noise_kw({"exposure_us": 20.0})
+    got = sc._acquire_counts(a, np.random.default_rng([4, 2]), lambda: False, **kw)
+    np.testing.assert_array_equal(
+        got, acquire_counts(a, np.random.default_rng([4, 2]), exposure_us=20.0))
+    calls = []
+    assert sc._acquire_counts(a, np.random.default_rng(0),
+                              lambda: calls.append(1) or len(calls) > 1, **kw) is None
+
+
+async def test_a_scan_without_counts_stops_the_noise_drawn_ahead_for_its_index():
+    """A PSD scan (no counts) after a CMD scan takes the index the next noise was drawn
+    for: that draw is stopped, not left to compete with the PSD scan; counts stay exact."""
+    shape = (6, 8, 3, 3)
+    m = np.random.default_rng(2).random(shape).astype(np.float32)
+    s = ScannerSimulator(lambda lines, points: SimpleNamespace(deflection_map=m), seed=9)
+    dev = ScannerDevice.from_url(await s.serve_tcp())
+    try:
+        await dev.connect(2.0)
+        await dev.configure(ScanConfig(6, 8))
+        first = await dev.scan(timeout_s=10.0)
+        ahead = s._ahead
+        assert ahead is not None and ahead.index == 1
+        await dev.configure(ScanConfig(6, 8, counts=False))
+        await dev.scan_lines(timeout_s=10.0)
+        assert s._ahead is None and ahead._cancel.is_set()
+        ahead.thread.join(10.0)
+        await dev.configure(ScanConfig(6, 8))
+        third = await dev.scan(timeout_s=10.0)
+    finally:
+        await dev.close()
+        await s.close()
+    np.testing.assert_array_equal(first, s.expected_counts(6, 8, scan_index=0))
+    np.testing.assert_array_equal(third, s.expected_counts(6, 8, scan_index=2))
+    assert (s.draws_at_start, s.draws_ahead_used) == (2, 0)
+
+
 async def test_draw_ahead_gives_the_same_counts_and_follows_changes():
     """Scan i+1's noise is drawn during scan i; what a scan sends does not change, and a
     draw made for other settings (here the exposure) is not used."""
