@@ -153,10 +153,11 @@ async def _modbus_side_by_side(lines: int) -> list[tuple[str, float, int]]:
         ("map v2: select, then the line's reads, 1 connection × 8 outstanding, float32",
          "fast", 2, {}),
         ("map v3: FC 23 reads pipelined across lines, 8 outstanding, float32", "fast", 3, {}),
-        ("map v3: FC 23, 32 outstanding (the simulator bench's), float32", "fast", 3,
-         {"window": 32}),
-        ("map v3: FC 23, 32 outstanding, 16-bit map", "fast", 3,
-         {"window": 32, "data_format": "fixed16"}),
+        ("map v3: FC 23, 32 outstanding, float32", "fast", 3, {"window": 32}),
+        ("map v3: FC 23, 64 outstanding (the simulator bench's), float32", "fast", 3,
+         {"window": 64}),
+        ("map v3: FC 23, 64 outstanding, 16-bit map", "fast", 3,
+         {"window": 64, "data_format": "fixed16"}),
     ):
         sim = PsdSimulator(seed=0, map_version=version)
         dev = PsdDevice.tcp(*await sim.serve_tcp(server=server), timeout_s=5.0, **kw)

@@ -243,10 +243,10 @@ class SimBench:
             from drivers.psd import PsdDevice
 
             # The simulated PSD answers pipelined requests in order with no limit on how
-            # many are outstanding; 32 in flight (a PSD firmware's transaction queue; the
-            # driver's default for unknown hardware is 8) halves the CPU per request of 8
-            # (docs/benchmarks.md, "Cycle time (issue 17)").
-            out["psd"] = PsdDevice.tcp(*self.psd_address, window=32)
+            # many are outstanding: the driver's most, 64 in flight (the default for an
+            # unknown PSD is 8), reads a headlamp map with about a third of the CPU of 8
+            # (docs/benchmarks.md, "Cycle time (issue 17)", fourth round).
+            out["psd"] = PsdDevice.tcp(*self.psd_address, window=64)
         if self.lfg_url is not None:
             from drivers.lfg import LfgClient
 

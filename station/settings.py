@@ -39,8 +39,8 @@ class PsdConfig(_Section):
     unit: int = Field(1, ge=0, le=247)
     #: Modbus TCP data-page reads (drivers/psd/REGISTERS.md): parallel connections (0: one
     #: request at a time over pymodbus), outstanding transactions per connection (1 for a
-    #: PSD that answers one at a time; as many as its firmware queues: 32 reads a headlamp
-    #: map with half the CPU of 8), float32 or 16-bit fixed-point means (map v2).
+    #: PSD that answers one at a time; as many as its firmware queues: 64 reads a headlamp
+    #: map with about a third of the CPU of 8), float32 or 16-bit fixed-point means (map v2).
     connections: int = Field(1, ge=0, le=16)
     window: int = Field(8, ge=1, le=64)
     data_format: Literal["float32", "fixed16"] = "float32"
