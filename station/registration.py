@@ -25,7 +25,9 @@ cannot be registered is NOK with a reason in words instead of a list of defects:
   (mean ± max(``spread_k``·σ, a band 1.5 samples wide all round the outline)), or after
   registration the outline still differs from the taught one by more than twice the lot's
   largest residual (and more than a band one sample wide), or — for a part the field may
-  cut — its registered size lies outside the taught lot's.
+  cut — its registered size lies outside the taught lot's. For a part that reaches the
+  field's border the reason adds that the field may cut it (the placement or the
+  recipe's field, rather than the part, may be at fault).
 
 A part near the field's border, which may cut it, is registered by the overlap of its
 outline with the reference outline moved and cut alike
@@ -360,6 +362,11 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
             if residual > limit:
                 reason = (f"wrong part type: the outline differs from the taught one after "
                           f"registration ({residual:.1%} of it, taught up to {limit:.1%})")
+    if reason is not None and near_edge and reason.startswith("wrong part type"):
+        # What is seen of a part the field cuts is not the whole part: say so, so that the
+        # operator checks the placement and the field before doubting the part's type.
+        reason += ("; the part reaches the scan field's border, so the field may cut it: "
+                   "check its placement and that the recipe's field contains the whole part")
     return _outcome(pose, pose_dict, reason, taught)
 
 

@@ -119,3 +119,17 @@ def test_a_lot_that_varies_in_size_is_registered_in_size():
     # A part of another type (half as wide): no size the lot knows.
     other = decide(_cylinder(14, seed=4), recipe, taught)
     assert other.verdict == "NOK" and other.reason.startswith("wrong part type"), other.reason
+
+
+def test_a_part_cut_by_the_field_is_told_so_with_its_wrong_type():
+    recipe = _recipe()
+    taught = _teach(recipe, [_bar(seed=k) for k in range(3)])
+    # Twice as wide as every taught part and running off the field's top edge: what is
+    # seen cannot be the taught part, and the operator is told the field cuts it.
+    cut = decide(_bar(rows=(0, 52), cols=(12, 52), seed=3), recipe, taught)
+    assert cut.verdict == "NOK" and cut.reason.startswith("wrong part type"), cut.reason
+    assert "field's border" in cut.reason and cut.defects == []
+    # The same wrong part wholly inside the field: no word of the border.
+    whole = decide(_bar(rows=(6, 58), cols=(12, 52), seed=3), recipe, taught)
+    assert whole.verdict == "NOK" and whole.reason.startswith("wrong part type"), whole.reason
+    assert "border" not in whole.reason
