@@ -16,9 +16,11 @@ processing time (CPU time of ``process``, best of three: least disturbed by othe
 * scanner: one exposure per sample (``lines × points × exposure_us``; the line flyback is
   left out);
 * camera: one frame per image at :data:`CAMERA_FPS` (the 30 frames per second the thesis
-  assumes, 4.5 and 7.3), or the exposure where that is longer — bright field and inverse
-  light field take one image per part (the inverse field is taught once per recipe, not
-  per part), ScatterCount a dark frame plus its Hadamard series.
+  assumes, 4.5 and 7.3), or the exposure where that is longer, times the images the
+  acquisition reports — bright field one per part, inverse light field two when it
+  registers the part (the pose image, then the taught field moved to the part; one with
+  ``registration.enabled: false``; the field itself is taught once per recipe),
+  ScatterCount a dark frame plus its Hadamard series.
 
 The scanner methods are acquired directly from the renders with the simulated devices'
 noise (:mod:`station.evaluation.acquire`), the camera methods through the simulated
