@@ -124,13 +124,15 @@ def test_a_part_changed_as_a_whole_is_not_taken_for_noise():
     # high-pass σ far above the taught noise — but spatially structured, not white.
     recipe = _recipe()
     taught = _teach(recipe, amplitude=2.0)
-    d = decide(_part(9, rings=1.5, amplitude=2.0), recipe, taught)
-    assert d.noise is not None and d.noise.level > 3
-    assert not d.noise.widened and d.noise.whiteness > 1.4
-    assert d.verdict == "NOK" and d.defects
+    part = _part(9, rings=1.5, amplitude=2.0)
+    d = decide(part, recipe, taught)
+    assert d.verdict == "NOK"  # defects, or "wrong part type" by its structure
+    noise = acquisition_noise(part.score, d.mask, recipe.threshold, taught)
+    assert noise is not None and noise.level > 3
+    assert not noise.widened and noise.whiteness > 1.4
     # the same part with white noise of that level is widened
-    noisy = decide(_part(9, noise=4.0, amplitude=2.0), recipe, taught).noise
-    assert noisy.widened and noisy.whiteness < 1.2
+    noisy = decide(_part(9, noise=4.0, amplitude=2.0), recipe, taught)
+    assert noisy.verdict == "OK" and noisy.noise.widened and noisy.noise.whiteness < 1.2
 
 
 def test_no_noise_estimate_without_a_taught_level_or_for_other_strategies():
