@@ -60,14 +60,14 @@ def test_a_sweep_that_lists_variants_runs_only_those(small_suite):
 
 
 def test_quick_suite_sweeps_the_variation_model_on_gob_and_headlamp():
-    # Issue 11: the registered variation model over shift, tilt and lot variation on every
-    # family it is judged on, not only the lens.
+    # Issue 11: the registered variation model over shift, tilt, lot variation and a
+    # noisier acquisition on every family it is judged on, not only the lens.
     suite = load_suite("quick")
     for family in ("lens", "gob", "headlamp"):
         swept = {sw.parameter for sw in suite.sweeps if sw.family == family
                  and (not sw.variants or "CMD k·σ per pixel" in sw.variants)
                  and (not sw.variants or "EMD k·σ per pixel" in sw.variants)}
-        assert {"shift_x_mm", "tilt_deg", "variation_scale"} <= swept, family
+        assert {"shift_x_mm", "tilt_deg", "variation_scale", "noise_scale"} <= swept, family
 
 
 async def test_direct_acquisition_equals_the_simulated_scanner():
