@@ -49,6 +49,12 @@ export async function showResult(r) {
   const pose = c.pose;
   $("verdict-pose").textContent = pose && pose.shift_mm ?
     `pose: shift (${num(pose.shift_mm[0], 2)}, ${num(pose.shift_mm[1], 2)}) mm · rotation ${num(pose.rotation_deg, 1)}°` : "";
+  // Station health: an acquisition noisier than at teach time widened the variation model.
+  const noise = c.acquisition_noise;
+  if (noise && noise.warning) {
+    const line = $("verdict-pose").textContent;
+    $("verdict-pose").textContent = (line ? line + " · " : "") + `⚠ ${noise.warning}`;
+  }
   if ($("cur-part").textContent === "—") $("cur-part").textContent = r.part_id;
   $("ack").hidden = !(verdict === "NOK" || r.result_state === "Failed") || !!r.acknowledged_at;
   $("ack-info").textContent = r.acknowledged_at ? `acknowledged ${fmtTime(r.acknowledged_at)} by ${r.acknowledged_by}` : "";
