@@ -87,7 +87,7 @@ class AcquisitionNoise:
                    "model was widened (lower sensitivity); check the light source and "
                    "detector, or prepare the recipe again" if self.widened else None)
         return {"level": round(self.level, 3), "widened": self.widened,
-                "whiteness": round(self.whiteness, 3),
+                "whiteness": round(self.whiteness, 3) if np.isfinite(self.whiteness) else None,
                 "offset": round(self.offset, 6), "extra_sigma": round(self.extra_sigma, 6),
                 "scale": round(self.scale, 3), "warning": warning}
 

@@ -356,6 +356,13 @@ async def test_hardware_teach_asks_the_operator_for_each_good_part(mock_settings
         assert c.scanner.scans == 3
         taught = c.station.book.taught(c.station.book.get("taught"))
         assert taught["score_mean"].shape == (16, 16) and int(taught["score_count"]) == 3
+        assert float(taught["score_noise"]) > 0  # the taught acquisition noise (issue 11)
+        job_id = (await c.post("/api/v1/jobs", json={"part_id": "p", "recipe_id": "taught"}
+                               )).json()["job_id"]
+        res = await wait_result(c, job_id)
+        assert res["result_state"] == "Completed", res
+        noise = res["content"]["acquisition_noise"]  # as noisy as at teach time: no warning
+        assert noise["widened"] is False and noise["warning"] is None and noise["level"] < 1.5
 
 
 async def test_clean_stop_aborts_jobs_in_flight(mock_settings):
