@@ -74,11 +74,15 @@ class ThresholdSpec(_Model):
         "pixels, so a part placed a fraction of a pixel off does not light up its edges",
     )
     noise_tolerance: float = Field(
-        1.5, ge=0,
+        0.0, ge=0,
         description="sigma: when the part's acquisition noise (the high-pass σ of its "
         "residual from the taught mean) exceeds this multiple of the taught level, the "
         "variation model is widened by the part's own residual offset and spread "
-        "(σ² = σ_taught² + Δσ²) and the result carries a warning; 0 turns it off",
+        "(σ² = σ_taught² + Δσ²) and the result carries a warning. 0 (the default) keeps "
+        "the model as taught and only reports the level: the estimate also reads a "
+        "registration residual as noise (a gob 4 mm off the taught place measured 7.6×, "
+        "and widened 15× its defects went unfound), so widening is an opt-in (1.5 is "
+        "the value measured against 2-8× noise) for a station whose parts register well",
     )
 
     @model_validator(mode="after")

@@ -120,6 +120,7 @@ sweeps:
   - {parameter: variation_scale, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: variation_scale, reteach: true, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   # A noisier acquisition than at teach time (a laser ageing, a detector degrading) on the
-  # gob and the headlamp: the noise-aware variation model (station.decide.acquisition_noise).
+  # gob and the headlamp: the variation model as shipped (the noise-aware widening,
+  # station.decide.acquisition_noise, is an opt-in: threshold.noise_tolerance).
   - {parameter: noise_scale, family: gob, part: {scene: gob-particles}, values: [1.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: noise_scale, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}

@@ -25,6 +25,8 @@ SIGMA_NOISE = 0.05
 
 
 def _recipe(**threshold) -> Recipe:
+    """A sigma recipe with the noise-aware widening on (an opt-in, see the last test)."""
+    threshold = {"noise_tolerance": 1.5, **threshold}
     return Recipe(id="r", method="cmd", masks={"edge_margin_mm": 0.6},
                   threshold={"strategy": "sigma", "k": 8, "per_pixel": True, "dilate_px": 1,
                              **threshold},
@@ -144,3 +146,19 @@ def test_no_noise_estimate_without_a_taught_level_or_for_other_strategies():
     assert d.noise is None and d.content()["acquisition_noise"] is None
     mad = Recipe(id="r", method="cmd", threshold={"strategy": "mad", "k": 8}, tolerance="1/1×0.3")
     assert acquisition_noise(part.score, part.mask, mad.threshold, taught) is None
+
+
+def test_the_widening_is_an_opt_in_the_level_is_always_reported():
+    # The shipped default keeps the model as taught: the noise estimate also reads a
+    # registration residual as noise (measured: a gob 4 mm off, level 7.6, widened 15x,
+    # its defects unfound), and an unfound defect is worse than a rejected good part.
+    default = Recipe(id="r", method="cmd", masks={"edge_margin_mm": 0.6},
+                     threshold={"strategy": "sigma", "k": 8, "per_pixel": True},
+                     tolerance="1/1×0.3")
+    assert default.threshold.noise_tolerance == 0
+    taught = _teach(default)
+    d = decide(_part(1, noise=4.0), default, taught)
+    assert d.verdict == "NOK"  # noisier than taught: rejected, as the model was taught
+    noise = d.content()["acquisition_noise"]
+    assert noise["widened"] is False and noise["warning"] is None
+    assert noise["level"] == pytest.approx(4.0, rel=0.25)  # but the level is in the result
