@@ -326,15 +326,18 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         reg = registration.from_method(processed, recipe, taught)
     if reg is not None:
         taught = reg.taught
-    mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks,
-                            pose=reg.pose if reg is not None else None,
-                            reach_px=processed.reach_px)
+    if reg is not None and reg.judged is not None:
+        mask = reg.judged  # drawn by the registration at the part's pose
+    else:
+        mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks,
+                                pose=reg.pose if reg is not None else None,
+                                reach_px=processed.reach_px)
     support = taught.get("reg_support") if reg is not None else None
     if reg is not None and support is not None and np.shape(support) == mask.shape:
         # A variation model speaks only where it was taught: a sample that no good part
         # had judged (beyond a taught outline — a part grown by a tilt, a wider one of the
         # lot) has no taught mean or spread to compare with.
-        mask &= move_mask(np.asarray(support).astype(bool), reg.pose)
+        mask = mask & move_mask(np.asarray(support).astype(bool), reg.pose)
     pose = reg.pose_dict if reg is not None else None
     placement = reg.pose if reg is not None else None
     if reg is not None and reg.reason:

@@ -138,6 +138,16 @@ def structure_match(score: np.ndarray, mean: np.ndarray, envelope: np.ndarray,
     return float((s * t).sum()) / den if den > 0 else None
 
 
+def _judged(processed: Any, recipe: Any, pose: Pose) -> np.ndarray:
+    """The samples of ``processed`` judged at ``pose``: its part mask with the recipe's
+    masks drawn where the part lies (:func:`station.decide.inspectable_mask`); bool (H, W)."""
+    from station.decide import inspectable_mask  # decide imports this module
+
+    return inspectable_mask(np.asarray(processed.mask, bool), processed.x_mm, processed.y_mm,
+                            recipe.masks, pose=pose,
+                            reach_px=int(getattr(processed, "reach_px", 0)))
+
+
 def _scale_spec(recipe: Any) -> bool:
     spec = getattr(recipe, "registration", None)
     return True if spec is None else bool(spec.scale)
@@ -235,15 +245,18 @@ class TeachLot:
                     self.outlines.append(outline)
                     self.masks.append(mask.copy())
                     self.poses.append(pose)
-        if pose is not None and self._mean is not None and self._max is not None \
-                and self.register and score.shape == self._mean.shape:
-            self._add_structure(processed, pose)
-        judged = mask
+        judged = mask  # where this part is judged, in the reference frame
+        if self.register and pose is not None and hasattr(processed, "x_mm"):
+            # in its own frame, drawn once: the structure match and the support need it
+            here = _judged(processed, self.recipe, pose)
+            if self._mean is not None and self._max is not None \
+                    and score.shape == self._mean.shape:
+                self._add_structure(processed, pose, here)
+            judged = self._add_support(here, pose)
+        elif pose is not None:
+            judged = move_image(mask.astype(np.float32), pose, to_reference=True) > 0.5
         if pose is not None:
             score = move_image(score, pose, to_reference=True).astype(np.float64)
-            judged = move_image(mask.astype(np.float32), pose, to_reference=True) > 0.5
-        if self.register and pose is not None and hasattr(processed, "x_mm"):
-            judged = self._add_support(processed, mask, pose)
         if self._mean is None or self._m2 is None or self._max is None:
             self._mean, self._m2 = np.zeros_like(score), np.zeros_like(score)
             self._max = np.full_like(score, -np.inf)
@@ -259,28 +272,18 @@ class TeachLot:
         self._residual_parts.append((score.astype(np.float32), judged))
         return pose
 
-    def _add_structure(self, processed: Any, pose: Pose) -> None:
-        """This part's match against the parts taught before it (in its own frame)."""
-        from station.decide import inspectable_mask
-
+    def _add_structure(self, processed: Any, pose: Pose, judged: np.ndarray) -> None:
+        """This part's match against the parts taught before it (in its own frame, over
+        ``judged``, where it is judged)."""
         assert self._mean is not None and self._max is not None
-        masks = getattr(self.recipe, "masks", None)
-        if masks is None:
-            return
-        judged = inspectable_mask(np.asarray(processed.mask, bool), processed.x_mm,
-                                  processed.y_mm, masks, pose=pose,
-                                  reach_px=getattr(processed, "reach_px", 0))
         value = structure_match(processed.score, move_image(self._mean, pose),
                                 move_image(self._max, pose), judged)
         if value is not None:
             self.structure.append(value)
 
-    def _add_support(self, processed: Any, mask: np.ndarray, pose: Pose) -> np.ndarray:
-        """Narrow the taught support to where this good part was judged (reference frame)."""
-        from station.decide import inspectable_mask  # decide imports this module
-
-        judged = inspectable_mask(mask, processed.x_mm, processed.y_mm, self.recipe.masks,
-                                  pose=pose, reach_px=int(getattr(processed, "reach_px", 0)))
+    def _add_support(self, judged: np.ndarray, pose: Pose) -> np.ndarray:
+        """Narrow the taught support to where this good part was judged (``judged``, its
+        own frame); returns those samples in the reference frame."""
         judged = move_image(judged.astype(np.float32), pose, to_reference=True) > 0.5
         self.support = judged if self.support is None else self.support & judged
         return judged
@@ -341,12 +344,17 @@ class Registration:
         Why the part cannot be judged ("misplaced: ...", "wrong part type: ..."), or None.
     taught : dict
         The taught images moved to the part (other entries as taught).
+    judged : ndarray of bool, shape (H, W), or None
+        The part's judged samples, the recipe's masks drawn at ``pose``
+        (:func:`station.decide.inspectable_mask`), where :func:`register` drew them
+        (a part it can judge); None otherwise.
     """
 
     pose: Pose
     pose_dict: dict[str, Any]
     reason: str | None
     taught: dict[str, Any]
+    judged: np.ndarray | None = None
 
 
 def _band_grown(band: np.ndarray) -> np.ndarray:
@@ -470,23 +478,22 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
                    "check its placement and that the recipe's field contains the whole part")
     out = _outcome(pose, pose_dict, reason, taught)
     if reason is None:
+        out.judged = _judged(processed, recipe, pose)
         out.reason = _structure_reason(processed, recipe, out)
     return out
 
 
 def _structure_reason(processed: Any, recipe: Any, reg: Registration) -> str | None:
-    """"wrong part type: ..." when the part's score lacks the taught structure, or None."""
-    from station.decide import inspectable_mask
-
+    """"wrong part type: ..." when the part's score lacks the taught structure (over
+    ``reg.judged``), or None."""
     lot = np.asarray(reg.taught.get("reg_structure", []), np.float64).ravel()
     moved = reg.taught
-    if lot.size == 0 or "score_mean" not in moved or "score_max" not in moved \
+    if lot.size == 0 or reg.judged is None or "score_mean" not in moved \
+            or "score_max" not in moved \
             or np.shape(moved["score_mean"]) != np.shape(processed.score):
         return None
-    judged = inspectable_mask(np.asarray(processed.mask, bool), processed.x_mm, processed.y_mm,
-                              recipe.masks, pose=reg.pose,
-                              reach_px=getattr(processed, "reach_px", 0))
-    value = structure_match(processed.score, moved["score_mean"], moved["score_max"], judged)
+    value = structure_match(processed.score, moved["score_mean"], moved["score_max"],
+                            reg.judged)
     if value is None:
         return None
     sd = float(np.std(lot, ddof=1)) if lot.size > 1 else 0.0
