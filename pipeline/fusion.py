@@ -38,6 +38,7 @@ from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
 
 from pipeline import _fusion_kernels as _k
 from pipeline._validate import as_real_array
+from pipeline.register import normalised_correlation
 from pipeline.robust import mad_sigma
 
 __all__ = [
@@ -578,10 +579,8 @@ def shift_channels(a, shift_px, *, order: int = 1, cval: float = 0.0) -> np.ndar
 
 
 def _ncc(a: np.ndarray, b: np.ndarray) -> float:
-    a = a - a.mean()
-    b = b - b.mean()
-    den = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
-    return float((a * b).sum()) / den if den > 0 else 0.0
+    value = normalised_correlation(a, b)
+    return 0.0 if value is None else value  # a flat overlap matches nothing
 
 
 def estimate_shift(reference, image, *, scale: float | None = None,

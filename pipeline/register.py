@@ -29,8 +29,8 @@ import numpy as np
 from pipeline._validate import as_bool_mask
 
 __all__ = ["Outline", "Pose", "border_band", "describe_outline", "estimate_pose",
-           "match_outline", "move_image", "move_mask", "outline_perimeter", "outline_residual",
-           "reference_coordinates"]
+           "match_outline", "move_image", "move_mask", "normalised_correlation",
+           "outline_perimeter", "outline_residual", "reference_coordinates"]
 
 #: Below this anisotropy ((λ₁ − λ₂)/(λ₁ + λ₂) of the outline's second moments) the
 #: principal axis is not defined well enough to measure a rotation: a disc's is noise.
@@ -375,6 +375,29 @@ def reference_coordinates(x_mm: np.ndarray, y_mm: np.ndarray, pose: Pose,
     dx = float(np.mean(np.diff(x))) if x.size > 1 else 1.0
     dy = float(np.mean(np.diff(y))) if y.size > 1 else 1.0
     return x[0] + rc * dx, y[0] + rr * dy
+
+
+def normalised_correlation(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Normalised cross-correlation of two images of one shape, at zero shift.
+
+    Computed in the arrays' own dtype (give float64 for a sum over many samples).
+
+    Parameters
+    ----------
+    a, b : ndarray, same shape (any)
+
+    Returns
+    -------
+    float in [-1, 1], or None where either is flat (no variance to correlate).
+
+    >>> x = np.arange(12.0).reshape(3, 4)
+    >>> normalised_correlation(x, 2 * x + 1), normalised_correlation(x, -x)
+    (1.0, -1.0)
+    """
+    a = a - a.mean()
+    b = b - b.mean()
+    den = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
+    return float((a * b).sum()) / den if den > 0 else None
 
 
 def outline_perimeter(mask) -> float:

@@ -68,6 +68,7 @@ from pipeline.register import (
     match_outline,
     move_image,
     move_mask,
+    normalised_correlation,
     outline_perimeter,
     outline_residual,
 )
@@ -131,11 +132,7 @@ def structure_match(score: np.ndarray, mean: np.ndarray, envelope: np.ndarray,
     if int(m.sum()) < 16:
         return None
     s = np.minimum(np.asarray(score, np.float64), np.asarray(envelope, np.float64))[m]
-    t = np.asarray(mean, np.float64)[m]
-    s = s - s.mean()
-    t = t - t.mean()
-    den = math.sqrt(float((s * s).sum()) * float((t * t).sum()))
-    return float((s * t).sum()) / den if den > 0 else None
+    return normalised_correlation(s, np.asarray(mean, np.float64)[m])
 
 
 def _judged(processed: Any, recipe: Any, pose: Pose) -> np.ndarray:
