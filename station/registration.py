@@ -150,6 +150,19 @@ def _scale_spec(recipe: Any) -> bool:
     return True if spec is None else bool(spec.scale)
 
 
+def _outline_pose(reference: Outline, reference_mask: np.ndarray, outline: Outline,
+                  mask: np.ndarray, recipe: Any) -> Pose:
+    """The pose of a part's outline (``outline`` of ``mask``) against the reference: shift,
+    rotation and, where the recipe registers it, size — left at 1 along an axis the field's
+    border may bias (:func:`_uncut_scale`, judged on the reference, the part and the
+    reference placed on the part without its scale)."""
+    pose = estimate_pose(reference, outline, scale=_scale_spec(recipe))
+    if not pose.scaled:
+        return pose
+    placed = move_mask(reference_mask, replace(pose, scale=(1.0, 1.0)))
+    return _uncut_scale(pose, reference_mask, mask, placed)
+
+
 def _uncut_scale(pose: Pose, *masks: np.ndarray) -> Pose:
     """``pose`` with the scale the field's border may bias left at 1.
 
@@ -234,11 +247,8 @@ class TeachLot:
                     if self.reference is None:
                         self.reference, self.reference_mask = outline, mask.copy()
                     assert self.reference_mask is not None
-                    placed = move_mask(self.reference_mask,
-                                       estimate_pose(self.reference, outline))
-                    pose = _uncut_scale(estimate_pose(self.reference, outline,
-                                                      scale=_scale_spec(self.recipe)),
-                                        self.reference_mask, mask, placed)
+                    pose = _outline_pose(self.reference, self.reference_mask, outline,
+                                         mask, self.recipe)
                     self.outlines.append(outline)
                     self.masks.append(mask.copy())
                     self.poses.append(pose)
@@ -423,9 +433,7 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
     part = describe_outline(mask)
     ref_mask = np.asarray(taught["reg_mask"]).astype(bool)
     band = border_band(mask.shape, _EDGE_PX)
-    placed = move_mask(ref_mask, estimate_pose(reference, part))
-    pose = _uncut_scale(estimate_pose(reference, part, scale=_scale_spec(recipe)),
-                        ref_mask, mask, placed)
+    pose = _outline_pose(reference, ref_mask, part, mask, recipe)
     near_edge = bool((mask & band).any())
     if near_edge or bool((move_mask(ref_mask, pose) & band).any()):
         # The centre of what is seen is biased by the cut: match like with like.
