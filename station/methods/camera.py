@@ -63,7 +63,7 @@ from collections.abc import Iterable
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from station.methods.base import Acquisition, MethodContext, Processed, Progress, Untaught, register
 from station.params import Exposure, MethodParams, Pitch, Timeout
@@ -113,6 +113,10 @@ class CameraParams(CameraSettings):
 SPREAD_PITCH = 0.15
 
 
+#: One entry of the display-pixels-per-object-mm map: finite, within ±10⁴ px/mm.
+_PxPerMm = Annotated[float, Field(ge=-1e4, le=1e4, allow_inf_nan=False)]
+
+
 class InverseLfParams(CameraParams):
     """``inverse-lf``'s keys: the camera's, plus ``lfg_px_per_mm`` (display pixels per
     object mm, ``[du/dx, du/dy, dv/dx, dv/dy]``: the LFG calibration's
@@ -120,7 +124,17 @@ class InverseLfParams(CameraParams):
     default it is fitted at teach time on the decoded pixels that see the generator through
     air (:func:`pipeline.inverse_lf.display_px_per_mm`)."""
 
-    lfg_px_per_mm: tuple[float, float, float, float] | None = None
+    lfg_px_per_mm: tuple[_PxPerMm, _PxPerMm, _PxPerMm, _PxPerMm] | None = None
+
+    @model_validator(mode="after")
+    def _invertible(self) -> InverseLfParams:
+        if self.lfg_px_per_mm is not None:
+            a, b, c, d = self.lfg_px_per_mm
+            if abs(a * d - b * c) < 1e-9:
+                raise ValueError("lfg_px_per_mm: the display-pixels-per-mm map must be "
+                                 "invertible (its determinant is 0); give the LFG "
+                                 "calibration's world_to_display[:, :2]")
+        return self
 
 
 async def _camera(ctx: MethodContext, p: CameraSettings, emitter: str) -> Any:

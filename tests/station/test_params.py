@@ -9,7 +9,7 @@ import yaml
 from pydantic import ValidationError
 
 from station.methods import method_names, method_params
-from station.methods.camera import CameraParams
+from station.methods.camera import CameraParams, InverseLfParams
 from station.methods.ltm import LtmParams
 from station.methods.scanner import ScanParams
 from station.methods.schlieren import SchlierenParams
@@ -70,6 +70,9 @@ def test_the_spatail_misspelling_is_refused_naming_the_key_path():
     ("inverse-lf", {"exposure_us": 1e9}, ("acquisition", "exposure_us")),
     ("brightfield", {"background_window": 0}, ("acquisition", "background_window")),
     ("inverse-lf", {"code": "morse"}, ("acquisition", "code")),
+    ("inverse-lf", {"lfg_px_per_mm": [1e9, 0, 0, 1]}, ("acquisition", "lfg_px_per_mm", 0)),
+    ("inverse-lf", {"lfg_px_per_mm": [2, 0, 0, "nan"]}, ("acquisition", "lfg_px_per_mm", 3)),
+    ("inverse-lf", {"lfg_px_per_mm": [2, 0, 0]}, ("acquisition", "lfg_px_per_mm", 3)),
     ("ltm-count", {"blocks": [65, 1]}, ("acquisition", "blocks", 0)),
     ("ltm-width", {"mode": "raster"}, ("acquisition", "mode")),
     ("schlieren-cmd", {"distance": "cosine"}, ("acquisition", "distance")),
@@ -88,6 +91,15 @@ def test_out_of_range_keys_are_refused_naming_the_key_path(method, acquisition, 
 def test_memory_bounds_refuse_a_job_a_station_cannot_hold(method, acquisition, text):
     errors = _bad(method, acquisition)
     assert errors[0]["loc"] == ("acquisition",) and text in errors[0]["msg"]
+
+
+def test_a_singular_display_map_is_refused():
+    # [[2, 4], [1, 2]] maps the object plane onto a line: no display move would realise a
+    # part's shift (the inspection would fail on a singular solve mid-job).
+    errors = _bad("inverse-lf", {"lfg_px_per_mm": [2, 4, 1, 2]})
+    assert errors[0]["loc"] == ("acquisition",) and "invertible" in errors[0]["msg"]
+    assert InverseLfParams.from_recipe({"lfg_px_per_mm": [2, 0.1, 0, 2]}).lfg_px_per_mm \
+        == (2, 0.1, 0, 2)
 
 
 def test_subclass_params_keep_the_camera_keys_and_the_old_pairs():
