@@ -36,7 +36,7 @@ not bring the light back. So the inspection is a closed loop of two images:
 
 1. the *pose image* with every display pixel on (the generator as an extended source:
    the part shows as it is and moves with it); its shift against the teach's pose image
-   (``pose_reference``) by phase correlation is the part's pose
+   (``pose_reference``) by normalised cross-correlation is the part's pose
    (:func:`pipeline.inverse_lf.estimate_part_shift`);
 2. the taught field moved by the whole number of microlens pitches nearest that shift
    (the same directions from lenses moved with the part, :func:`~pipeline.inverse_lf.lens_move`;
@@ -49,7 +49,7 @@ not bring the light back. So the inspection is a closed loop of two images:
    inspectable mask move with the part by whole camera pixels.
 
 Every part costs one image more than without registration (one frame and one pattern
-upload); the result reports ``pose`` (rotation 0: the phase correlation measures
+upload); the result reports ``pose`` (rotation 0: the correlation measures
 translation). A part beyond ``registration.capture_mm`` is NOK "misplaced", as is one whose
 pose image does not correlate with the taught one (``MIN_POSE_MATCH``). Measured on the
 stability sweep (``docs/benchmarks.md``): 0 % false rejects over 0–4 mm lateral shift.
