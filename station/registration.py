@@ -221,6 +221,7 @@ class TeachLot:
         self.outlines: list[Outline] = []
         self.masks: list[np.ndarray] = []
         self.structure: list[float] = []
+        self._cut: list[bool] = []  # each part's contact with the field's border
         self.n = 0
         self._mean: np.ndarray | None = None
         self._m2: np.ndarray | None = None
@@ -234,11 +235,13 @@ class TeachLot:
         score = np.asarray(processed.score, np.float64)
         mask = np.asarray(processed.mask, bool)
         pose = getattr(processed, "pose", None)  # a method that registers itself
+        outline = describe_outline(mask) if mask.any() and not mask.all() else None
+        if pose is None and _registrable(self.recipe) and mask.any():
+            self._check_lot(outline is None or outline.touches_border)
         if pose is None and self.register:
-            if not mask.any() or mask.all():
+            if outline is None:
                 self.register = False
             else:
-                outline = describe_outline(mask)
                 if outline.touches_border:
                     # The taught parts must lie wholly in the field: the reference outline
                     # and the lot's spread are measured on whole outlines.
@@ -278,6 +281,33 @@ class TeachLot:
         np.maximum(self._max, score, out=self._max)
         self._residual_parts.append((score.astype(np.float32), judged))
         return pose
+
+    def _check_lot(self, cut: bool) -> None:
+        """A lot some of whose parts the field cuts and some not cannot be taught: record
+        this part's contact with the field's border (``cut``), raise on a mix.
+
+        A part larger than the field is cut in every teach part (no registration: its
+        outline is the field's). A lot whose parts are whole but one is cut was placed
+        badly or has parts the field does not hold: its model would silently lose the
+        registration (the reference must be whole), so the teach stops and says which.
+
+        Raises
+        ------
+        ValueError
+            This part's contact differs from the parts taught before it.
+        """
+        self._cut.append(cut)
+        if all(self._cut) or not any(self._cut):
+            return
+        cut_parts = [i + 1 for i, c in enumerate(self._cut) if c]
+        whole = [i + 1 for i, c in enumerate(self._cut) if not c]
+        raise ValueError(
+            f"good part {len(self._cut)} reaches the scan field's border: part(s) "
+            f"{', '.join(map(str, cut_parts))} reach it, part(s) "
+            f"{', '.join(map(str, whole))} lie wholly inside the field; the registered "
+            "variation model is taught on parts that all lie wholly inside the field — "
+            "place the good part again, or enlarge the recipe's field (acquisition "
+            "field_mm) to hold the lot's placement and size scatter")
 
     def _add_structure(self, processed: Any, pose: Pose, judged: np.ndarray) -> None:
         """This part's match against the parts taught before it (in its own frame, over

@@ -117,6 +117,34 @@ def test_a_part_the_field_cuts_is_registered_and_judged_where_seen():
     assert d.reason.startswith(("wrong part type", "misplaced")), d.reason
 
 
+def test_a_teach_lot_the_field_cuts_in_part_is_refused_with_the_part_named():
+    # Two whole good parts, then one placed so far off that the field cuts it: the model
+    # would silently lose its registration (its reference must be whole) — the teach
+    # stops and says which part, and what to do.
+    lot = TeachLot(_recipe())
+    lot.add(_part((0, 0), seed=0))
+    lot.add(_part((0, 0.4), seed=1))
+    with pytest.raises(ValueError, match=r"good part 3 reaches the scan field's border.*"
+                                         r"part\(s\) 3 reach it.*1, 2 lie wholly inside.*"
+                                         r"enlarge the recipe's field"):
+        lot.add(_part((0, 8), seed=2))
+    # The same when the first (the reference) is the one cut.
+    lot = TeachLot(_recipe())
+    lot.add(_part((8, 0), seed=0))
+    with pytest.raises(ValueError, match=r"good part 2 reaches.*part\(s\) 1 reach it"):
+        lot.add(_part((0, 0), seed=1))
+
+
+def test_a_part_larger_than_the_field_is_taught_unregistered():
+    # Cut in every teach part (a pane larger than the field): no registration model, and
+    # no error — its outline is the field's, not the part's.
+    lot = TeachLot(_recipe())
+    for k in range(3):
+        lot.add(_part((0, 0.3 * k), radius=40.0, seed=k))
+    taught = lot.taught()
+    assert "score_mean" in taught and "reg_outline" not in taught
+
+
 def test_a_part_of_the_taught_outline_but_other_structure_is_the_wrong_type():
     recipe = _recipe()
     # placed on whole samples (the sub-sample scatter of _teach leaves the one-sample rings
