@@ -115,6 +115,10 @@ sweeps:
   - {parameter: tilt_deg, family: gob, part: {scene: gob-particles}, values: [0.0, 2.0, 5.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: variation_scale, family: gob, part: {scene: gob-particles}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: variation_scale, reteach: true, family: gob, part: {scene: gob-particles}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  # The same lots with a recipe whose field holds them: the ×30 lot's placement (σ 1.5 mm)
+  # and radius (σ 9 %) scatter carries its parts past the 24 × 32 mm field of the gob's
+  # recipe (1 mm to spare at each end, 2 mm at each side); 30 × 40 mm at the same 1/3 mm pitch.
+  - {parameter: variation_scale, reteach: true, family: gob, part: {scene: gob-particles}, values: [1.0, 10.0, 30.0], lot_parts: 3, scanner: {field_mm: [30, 40], spatial: [120, 90]}, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: shift_x_mm, family: headlamp, part: {scene: headlamp-features}, values: [0.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: tilt_deg, family: headlamp, part: {scene: headlamp-features}, values: [0.0, 2.0, 5.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: variation_scale, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}

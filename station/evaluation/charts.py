@@ -22,6 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from pipeline.metrics import ROSE_CNR
+from station.evaluation.suite import scanner_label
 
 __all__ = ["accuracy_speed", "roc", "stability"]
 
@@ -128,6 +129,8 @@ def stability(stab: dict[str, Any], path: Path, *, dpi: int = 90) -> Path:
         ax.set_ylabel(label + " (solid)", fontsize=8)
         ax.set_xlabel(sw["parameter"])
         retaught = ", re-taught" if sw.get("reteach") else ""
+        if sw.get("scanner"):
+            retaught += f", {scanner_label(sw['scanner'])}"
         ax.set_title(f"{sw['parameter']}{retaught} ({sw['part']})", fontsize=9)
         ax.grid(True, alpha=0.3)
     for ax in list(axes.flat)[len(sweeps):]:

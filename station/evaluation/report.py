@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.metrics import ROSE_CNR
+from station.evaluation.suite import scanner_label
 from station.evaluation.thesis import compare
 
 __all__ = ["accuracy_markdown", "stability_markdown", "thesis_markdown", "write_json"]
@@ -165,7 +166,8 @@ def thesis_markdown(acc: dict[str, Any]) -> str:
 
 
 def _swept(sweep: dict[str, Any]) -> str:
-    return sweep["parameter"] + (", re-taught" if sweep.get("reteach") else "")
+    return (sweep["parameter"] + (", re-taught" if sweep.get("reteach") else "")
+            + (f", {scanner_label(sweep['scanner'])}" if sweep.get("scanner") else ""))
 
 
 def stability_markdown(stab: dict[str, Any]) -> str:

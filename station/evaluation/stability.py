@@ -38,7 +38,7 @@ from pipeline.metrics import ROSE_CNR
 from sim.scene import Scene
 from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
 from station.evaluation.runner import Progress, VariantRunner, _quiet
-from station.evaluation.suite import Family, NoiseModel, Suite, Sweep, Variant
+from station.evaluation.suite import Family, NoiseModel, Suite, Sweep, Variant, scanner_label
 from station.methods import get_method, method_names
 
 __all__ = ["BREAKDOWN_FRR", "perturb_noise", "perturb_scene", "run_stability"]
@@ -145,6 +145,18 @@ async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress
     suite, family = runner.suite, runner.family
     good_nominal = family.good_scene()
     part_nominal = sweep.part.load()
+    part_scanner = sweep.part.scanner
+    if sweep.scanner and "scanner" in runner.method.devices:
+        # The sweep's own acquisition (a field that holds its lot): taught again with it,
+        # on the nominal lot (or on each value's lot, re-teaching), so every value meets a
+        # recipe of that acquisition.
+        runner = copy.copy(runner)
+        runner.acquisition = runner._acquisition(runner.good, sweep.scanner)
+        if not sweep.reteach:
+            progress(f"{sweep.parameter} · {runner.variant.label} · teaching with "
+                     f"{scanner_label(sweep.scanner)}")
+            await runner.teach(progress)
+        part_scanner = {**sweep.scanner, **sweep.part.scanner}
     taught_on_nominal = runner
     points = []
     for value in sweep.values:
@@ -162,7 +174,7 @@ async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress
                                      noise=noise) for i, s in enumerate(lot_scenes)]
         part_scene = perturb_scene(part_nominal, sweep.parameter, value)
         part = await runner.run_part(part_scene, f"sweep-part-{sweep.parameter}", 0, noise=noise,
-                                     part_scanner=sweep.part.scanner)
+                                     part_scanner=part_scanner)
         cnrs = [d["cnr"] for d in part.defects if d["cnr"] is not None]
         points.append({
             "cnr_all": [d["cnr"] for d in part.defects],
@@ -243,7 +255,9 @@ def stability_result(suite: Suite, curves: dict[int, list[dict[str, Any]]],
                      missing: list[dict[str, str]], wall_s: float) -> dict[str, Any]:
     """The JSON-ready stability result from the curves of each sweep (by its index)."""
     sweeps_out = [{"parameter": sw.parameter, "family": sw.family, "part": sw.part.label,
-                   "values": list(sw.values), "reteach": sw.reteach, "curves": curves[i]}
+                   "values": list(sw.values), "reteach": sw.reteach,
+                   **({"scanner": dict(sw.scanner)} if sw.scanner else {}),
+                   "curves": curves[i]}
                   for i, sw in enumerate(suite.sweeps)]
     return {"suite": suite.name, "noise_model": suite.noise.describe(),
             "breakdown_rule": f"false-reject rate > {BREAKDOWN_FRR:.0%}, or a defect revealed "

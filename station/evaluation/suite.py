@@ -175,6 +175,11 @@ class Sweep(_Model):
     that value's good parts (a plant teaches on its own lot: a lot ×30 as varied as the
     example is another production, not a drift of this one), so the sweep measures whether
     the method still works on such a lot.
+
+    ``scanner``: scanner acquisition keys for the whole sweep — teach, lot and part, at
+    every value (e.g. a ``field_mm`` that holds a more varied lot, with ``spatial`` keeping
+    the pitch); the sweep's recipe is taught on the nominal lot with them. Scanner methods
+    only: a camera method's acquisition is not changed by them.
     """
 
     parameter: Literal["shift_x_mm", "shift_z_mm", "tilt_deg", "ior_rel", "variation_scale",
@@ -186,6 +191,18 @@ class Sweep(_Model):
     #: stability variants (labels) swept; empty: every stability variant of the family
     variants: tuple[str, ...] = ()
     reteach: bool = False
+    scanner: dict[str, Any] = Field(default_factory=dict)
+
+
+def scanner_label(scanner: dict[str, Any]) -> str:
+    """A sweep's scanner keys in words, e.g. ``field 30×40 mm, 120×90 samples``."""
+    parts = []
+    for key, value in scanner.items():
+        v = "×".join(f"{x:g}" for x in value) if isinstance(value, (list, tuple)) else f"{value}"
+        parts.append({"field_mm": f"field {v} mm", "spatial": f"{v} samples"}.get(key,
+                                                                                  f"{key} {v}"))
+    return ", ".join(parts)
+
 
 
 class Suite(_Model):

@@ -219,3 +219,49 @@ async def test_a_reteach_sweep_prepares_the_recipe_on_each_values_lot(monkeypatc
     drift, own = (sw["curves"][0]["points"] for sw in result["sweeps"])
     assert drift[0]["reject_rate"] == own[0]["reject_rate"]
     assert "re-taught" in report.stability_markdown(result)
+
+
+async def test_a_sweep_with_its_own_scanner_keys_teaches_and_judges_with_them(monkeypatch):
+    # ``scanner`` on a sweep: teach, lot and part acquired with those keys (a field that
+    # holds a more varied lot), taught again for the sweep; the family's other sweeps keep
+    # the family's acquisition. Reported with the keys in words.
+    from station.evaluation import stability
+    from station.evaluation.runner import VariantRunner
+
+    suite = Suite.model_validate({
+        "name": "tiny-scanner", "scanner": {"spatial": [16, 16], "angular": [3, 3]},
+        "families": [{"name": "lens", "good": "lens-biconvex-ok", "teach_parts": 2,
+                      "lot_parts": 1, "parts": [{"scene": "lens-biconvex-bubble"}]}],
+        "variants": [{"label": "k", "method": "cmd",
+                      "threshold": {"strategy": "sigma", "k": 8, "per_pixel": True}}],
+        "sweeps": [{"parameter": "shift_x_mm", "family": "lens", "values": [0.0],
+                    "part": {"scene": "lens-biconvex-bubble"}, "lot_parts": 1, **extra}
+                   for extra in ({}, {"scanner": {"spatial": [20, 20]}},
+                                 {"scanner": {"spatial": [20, 20]}, "reteach": True})]})
+    shapes: list[tuple[str, tuple[int, ...]]] = []
+    run_part, teach = VariantRunner.run_part, VariantRunner.teach
+
+    async def spy_part(self, scene, part_key, k=0, **kw):
+        out = await run_part(self, scene, part_key, k, **kw)
+        shapes.append((part_key, tuple(self.acquisition["spatial"]),
+                       tuple((kw.get("part_scanner") or {}).get("spatial", ()))))
+        return out
+
+    async def spy_teach(self, progress=None, *, scenes=None, noise=None):
+        shapes.append(("teach", tuple(self.acquisition["spatial"]), ()))
+        await teach(self, scenes=scenes, noise=noise)
+
+    monkeypatch.setattr(VariantRunner, "run_part", spy_part)
+    monkeypatch.setattr(VariantRunner, "teach", spy_teach)
+    result = await stability.run_stability_async(suite)
+    lot, part = "sweep-lot-shift_x_mm", "sweep-part-shift_x_mm"
+    assert shapes == [
+        ("teach", (16, 16), ()),  # the family's recipe, taught once
+        (lot, (16, 16), ()), (part, (16, 16), ()),
+        ("teach", (20, 20), ()),  # the sweep's own acquisition, taught on the nominal lot
+        (lot, (20, 20), ()), (part, (20, 20), (20, 20)),
+        ("teach", (20, 20), ()),  # re-taught on the value's lot (no nominal teach first)
+        (lot, (20, 20), ()), (part, (20, 20), (20, 20))]
+    assert [sw.get("scanner") for sw in result["sweeps"]] == [None, {"spatial": [20, 20]},
+                                                              {"spatial": [20, 20]}]
+    assert "shift_x_mm, 20×20 samples" in report.stability_markdown(result)
