@@ -210,10 +210,53 @@ def _truth_arrays(truth: list[DefectTruth], shape: tuple[int, int]) -> dict[str,
     return {"truth_masks": masks, "truth_meta": np.array(meta)}
 
 
+#: Defects seen as one compact spot, whose truth is that spot (:func:`_compact`).
+_COMPACT_KINDS = ("bubble", "absorber", "surface_cut")
+
+
+def _compact(mask: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray,
+             center_mm: tuple[float, float]) -> np.ndarray:
+    """The compact image of a defect: of the samples whose rays met it, the connected
+    region (8-connected, pieces one sample apart joined) nearest to the defect's
+    projection ``center_mm`` (ties: the larger).
+
+    Rays also meet a defect far from where the part shows it: through a tilted gob's end
+    face, light runs along the part and passes its particles; after internal reflections
+    in a lens. Those samples are part of the signal, but not where the defect is seen —
+    nor where an operator marks it (the thesis's CNR regions frame a defect) — and a truth
+    spread over them would dilute the defect's CNR and misplace its centre. The direct
+    view may lie off the projection (a cylinder's refraction shows an inclusion up to a
+    few mm sideways), so the region kept is the nearest, not the one at the projection.
+    """
+    from scipy import ndimage
+
+    m = np.asarray(mask, bool)
+    if not m.any():
+        return m
+    labels, n = ndimage.label(ndimage.binary_dilation(m, np.ones((3, 3), bool)),
+                              np.ones((3, 3), bool))
+    if n <= 1:
+        return m
+    ys, xs = np.nonzero(m)
+    lab = labels[ys, xs]
+    d2 = (np.asarray(x_mm)[xs] - center_mm[0]) ** 2 + (np.asarray(y_mm)[ys] - center_mm[1]) ** 2
+    nearest = np.full(n + 1, np.inf)
+    np.minimum.at(nearest, lab, d2)
+    count = np.bincount(lab, minlength=n + 1)
+    best = min(range(1, n + 1), key=lambda k: (nearest[k], -count[k]))
+    return m & (labels == best)
+
+
 def _truth_from(arrays: dict[str, np.ndarray]) -> list[DefectTruth]:
+    # Compacted on reading, so renders cached before this rule get it too.
     meta = json.loads(str(arrays["truth_meta"]))
-    return [DefectTruth(m["name"], m["kind"], tuple(m["center_mm"]), arrays["truth_masks"][i])
-            for i, m in enumerate(meta)]
+    out = []
+    for i, m in enumerate(meta):
+        mask = arrays["truth_masks"][i]
+        if m["kind"] in _COMPACT_KINDS:
+            mask = _compact(mask, arrays["x_mm"], arrays["y_mm"], tuple(m["center_mm"]))
+        out.append(DefectTruth(m["name"], m["kind"], tuple(m["center_mm"]), mask))
+    return out
 
 
 _Setup = TypeVar("_Setup", ScannerSetup, CameraSetup)

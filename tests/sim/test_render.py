@@ -356,3 +356,45 @@ def test_fresnel_reflection_mode_splits_light_as_the_slab_formula():
                                               "samples_per_pixel": 64, "fresnel": "reflect"}},
                           "area", cache=False)
     assert float(c.image().mean()) == pytest.approx((1 - R) / (1 + R), abs=0.02)
+
+
+def test_a_defects_truth_is_its_compact_image_not_every_ray_that_met_it():
+    # Tilted 5°, the gob's end face takes light that runs along the part and passes its
+    # particles: those samples, far from where the particle is seen, are not its truth
+    # (they diluted its CNR and moved its centre by ~9 mm before).
+    scene = sim.load_scene("gob-particles").model_copy(
+        update={"pose": sim.load_scene("gob-particles").pose.model_copy(
+            update={"tilt_deg": (5.0, 0.0)})})
+    r = sim.render_scanner(scene, spatial=(48, 36), angular=(5, 5), cache=False)
+    for t in r.truth:
+        ys, xs = np.nonzero(t.mask)
+        assert ys.size, t.name
+        cx, cy = r.x_mm[xs].mean(), r.y_mm[ys].mean()
+        # the spot is where the part shows the defect: within its radius plus the
+        # refraction's sideways view (≤ 3 mm in x through the cylinder) and a few samples
+        assert abs(cy - t.center_mm[1]) < t_radius(scene, t.name) + 1.5, (t.name, cy)
+        assert abs(cx - t.center_mm[0]) < 3.5, (t.name, cx)
+        span = max(np.ptp(r.x_mm[xs]), np.ptp(r.y_mm[ys]))
+        assert span < 3.0, (t.name, span)
+
+
+def t_radius(scene, name):
+    return next(d.radius_mm for d in scene.defects if d.name == name)
+
+
+def test_compacting_a_truth_keeps_the_connected_spot_nearest_its_projection():
+    from sim.render import _compact
+
+    m = np.zeros((20, 20), bool)
+    m[3:7, 3:7] = True  # the spot
+    m[8, 8] = True  # diagonal neighbour of a piece one sample off: joined
+    m[7, 3] = False
+    m[15, 15] = m[17, 2] = True  # strays
+    axis = np.arange(20.0)
+    out = _compact(m, axis, axis, (4.0, 4.0))
+    assert out[3:7, 3:7].all() and out[8, 8] and not out[15, 15] and not out[17, 2]
+    # the nearest spot to the projection, not the largest: a one-sample direct view
+    # beats a larger stray region far off
+    far = _compact(m, axis, axis, (2.0, 17.0))
+    assert far[17, 2] and far.sum() == 1
+    assert not _compact(np.zeros((4, 4), bool), axis[:4], axis[:4], (0.0, 0.0)).any()
