@@ -409,7 +409,7 @@ def align_to_part(mask, reference: PartOutline, part: PartOutline) -> np.ndarray
     return out & part.mask
 
 
-def edge_band(part_mask, margin_px: int) -> np.ndarray:
+def edge_band(part_mask, margin_px: int, *, close_gaps: bool = False) -> np.ndarray:
     """Band of ``margin_px`` pixels inside the part's outline (its intense edge).
 
     Parameters
@@ -417,6 +417,13 @@ def edge_band(part_mask, margin_px: int) -> np.ndarray:
     part_mask : array_like of bool, shape (H, W)
     margin_px : int
         Band width; 0 gives an empty band.
+    close_gaps : bool, optional
+        The mask is a set of judgeable pixels with gaps inside the part (the inverse light
+        field's clearly lit pixels, a maze), not the part's outline: gaps narrower than
+        twice the band are closed before the band is drawn, so only the outline of the
+        region is left out and the pixels round a gap stay judged. Off (default), every
+        edge of the mask is an edge — a gap in a part mask marks where the method's
+        signal fails, and its surroundings are as unreliable as the part's edge.
 
     Returns
     -------
@@ -429,9 +436,13 @@ def edge_band(part_mask, margin_px: int) -> np.ndarray:
         raise ValueError(f"margin_px must be >= 0, got {margin_px}")
     if margin_px == 0:
         return np.zeros_like(part)
-    # Pad with background so a part cut by the image border is eroded there too.
-    padded = np.pad(part.astype(np.uint8), margin_px)
-    core = cv2.erode(padded, _disk(margin_px))[margin_px:-margin_px, margin_px:-margin_px]
+    # Pad with background so a part cut by the image border is eroded there too (and the
+    # closing does not reach across the border).
+    pad = 2 * margin_px
+    padded = np.pad(part.astype(np.uint8), pad)
+    disk = _disk(margin_px)
+    outline = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, disk) if close_gaps else padded
+    core = cv2.erode(outline, disk)[pad:-pad, pad:-pad]
     return part & ~core.astype(bool)
 
 
@@ -473,7 +484,8 @@ def design_feature_mask(
     return out
 
 
-def inspection_mask(part_mask, *, edge_margin_px: int = 0, exclude=None) -> np.ndarray:
+def inspection_mask(part_mask, *, edge_margin_px: int = 0, exclude=None,
+                    close_gaps: bool = False) -> np.ndarray:
     """Inspectable pixels: the part minus its edge band minus excluded features.
 
     Parameters
@@ -484,13 +496,15 @@ def inspection_mask(part_mask, *, edge_margin_px: int = 0, exclude=None) -> np.n
         Width of the band along the outline that is left out.
     exclude : array_like of bool, shape (H, W), or sequence of them, optional
         Design features and other regions not to inspect.
+    close_gaps : bool, optional
+        The edge band along the closed outline of a patchy mask (:func:`edge_band`).
 
     Returns
     -------
     ndarray of bool, shape (H, W)
     """
     part = np.asarray(part_mask).astype(bool)
-    out = part & ~edge_band(part, edge_margin_px)
+    out = part & ~edge_band(part, edge_margin_px, close_gaps=close_gaps)
     if exclude is not None:
         masks = [exclude] if np.asarray(exclude).ndim == 2 else list(exclude)
         for m in masks:

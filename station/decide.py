@@ -133,14 +133,15 @@ def pixel_pitch_mm(x_mm: np.ndarray, y_mm: np.ndarray) -> tuple[float, float]:
 
 def inspectable_mask(
     mask: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, spec: MaskSpec,
-    pose: Pose | None = None, reach_px: int = 0,
+    pose: Pose | None = None, reach_px: int = 0, close_gaps: bool = False,
 ) -> np.ndarray:
     """Apply a recipe's masks to a method's part mask; bool (H, W).
 
     ``pose`` (the part's registration): the excluded design features, drawn for the
     taught part, are drawn where the part lies. ``reach_px`` (the score's reach,
     :attr:`Processed.reach_px`): each excluded zone grows by it, so a sample whose score
-    compares it with one inside the zone is not judged either.
+    compares it with one inside the zone is not judged either. ``close_gaps``
+    (:attr:`Processed.mask_gaps`): the edge margin along the mask's closed outline.
     """
     h, w = mask.shape
     xx, yy = np.meshgrid(x_mm, y_mm)
@@ -159,7 +160,8 @@ def inspectable_mask(
         cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
         exclude = [cv2.dilate(m.astype(np.uint8), cross, iterations=int(reach_px)).astype(bool)
                    for m in exclude]
-    return segment.inspection_mask(part, edge_margin_px=margin_px, exclude=exclude or None)
+    return segment.inspection_mask(part, edge_margin_px=margin_px, exclude=exclude or None,
+                                   close_gaps=close_gaps and spec.part == "auto")
 
 
 def _region(region: Region, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
@@ -331,7 +333,8 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     else:
         mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks,
                                 pose=reg.pose if reg is not None else None,
-                                reach_px=processed.reach_px)
+                                reach_px=processed.reach_px,
+                                close_gaps=processed.mask_gaps)
     support = taught.get("reg_support") if reg is not None else None
     if reg is not None and support is not None and np.shape(support) == mask.shape:
         # A variation model speaks only where it was taught: a sample that no good part
@@ -344,6 +347,18 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         # Not the taught part, or not where it can be judged: no list of defects.
         return Decision("NOK", reg.reason, [], [], None, mask, np.zeros(score.shape, np.int32),
                         pose, reg.pose)
+    part_samples = int(np.count_nonzero(processed.mask))
+    if part_samples and not mask.any():
+        # A part was found but nothing of it may be judged: "no defect found" would be a
+        # verdict on nothing.
+        m = recipe.masks
+        return Decision(
+            "NOK", f"nothing to judge: the recipe's masks leave none of the part's "
+            f"{part_samples} samples inspectable (edge margin {m.edge_margin_mm:g} mm, "
+            f"{len(m.exclude)} excluded zone(s)"
+            + (", judged only where the teach lot was" if support is not None else "")
+            + "): check masks.edge_margin_mm and masks.exclude against the part",
+            [], [], None, mask, np.zeros(score.shape, np.int32), pose, placement)
     noise = None
     if processed.threshold is not None:
         thr: np.ndarray | float = processed.threshold

@@ -142,7 +142,8 @@ def _judged(processed: Any, recipe: Any, pose: Pose) -> np.ndarray:
 
     return inspectable_mask(np.asarray(processed.mask, bool), processed.x_mm, processed.y_mm,
                             recipe.masks, pose=pose,
-                            reach_px=int(getattr(processed, "reach_px", 0)))
+                            reach_px=int(getattr(processed, "reach_px", 0)),
+                            close_gaps=bool(getattr(processed, "mask_gaps", False)))
 
 
 def _scale_spec(recipe: Any) -> bool:

@@ -213,7 +213,8 @@ class VariantRunner:
             scores.append(processed.score.astype(np.float32))
             masks.append(inspectable_mask(processed.mask, processed.x_mm, processed.y_mm,
                                           self.recipe.masks, pose=pose,
-                                          reach_px=processed.reach_px))
+                                          reach_px=processed.reach_px,
+                                          close_gaps=processed.mask_gaps))
         # Every strategy gets the registration model (pose, wrong part, moved design
         # features); the per-pixel statistics are taught in the reference frame.
         registered = lot.taught() if lot.n >= 2 else {}

@@ -170,6 +170,11 @@ class Processed:
         The part's pose as the method registered it itself (the fusion methods, whose
         dark-field images show no outline): the decide step moves the taught statistics
         with it and reports it (:func:`station.registration.from_method`).
+    mask_gaps : bool
+        ``mask`` is a set of judgeable pixels with gaps inside the part (the inverse light
+        field's clearly lit pixels), not the part's outline: the recipe's edge margin is
+        drawn along its closed outline, not round every gap
+        (:func:`pipeline.segment.edge_band`).
     """
 
     score: np.ndarray
@@ -181,6 +186,7 @@ class Processed:
     images: dict[str, np.ndarray] = field(default_factory=dict)
     reach_px: int = 0
     pose: Any = None
+    mask_gaps: bool = False
 
     def __post_init__(self) -> None:
         if self.score.ndim != 2:

@@ -391,7 +391,7 @@ class InverseLfMethod:
             images["pose_image"] = np.asarray(acq.data["pose_image"], np.float32)
         return Processed(score=res.score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask,
                          reason=reason or res.reason, threshold=float(p.dark_fraction) - 1e-6,
-                         images=images, pose=pose)
+                         images=images, pose=pose, mask_gaps=True)
 
 
 class _BrightfieldBase(Untaught):

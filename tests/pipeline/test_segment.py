@@ -186,6 +186,16 @@ def test_edge_band():
     # A part cut by the image border is eroded at the border too.
     cut = np.ones((10, 10), bool)
     assert edge_band(cut, 1)[0].all()
+    # A patchy mask of judgeable pixels (close_gaps): its gaps are not the outline, the
+    # pixels round them stay judged.
+    patchy = part.copy()
+    patchy[::3, :] &= False
+    patchy[18:21, 18:21] = False
+    assert edge_band(patchy, 2)[20, 22]  # by default every edge of the mask is one
+    band = edge_band(patchy, 2, close_gaps=True)
+    assert not band[20, 22] and not band[19, 24] and band[20, 30]
+    assert not (band & ~patchy).any()
+    assert not (band & ~edge_band(part, 3)).any()  # only along the part's own outline
 
 
 def test_validation():

@@ -9,6 +9,7 @@ import sim
 from drivers.lfg import LfgClient
 from sim.devices.camera import SimCamera
 from sim.devices.lfg import LfgSimulator
+from station.decide import decide
 from station.methods import MethodContext, get_method
 from station.recipes import Recipe
 from tests.pipeline._cam_sim import scene
@@ -89,6 +90,13 @@ async def test_inverse_lf_teach_and_inspect_through_the_drivers(rig):
             if expect_defect:
                 truth = bench.render.truth[0].mask
                 assert found[truth].any()
+        if not expect_reason:
+            # Judged with the recipe's edge margin (0.5 mm, default): the margin is the
+            # part's own edge, not every gap of the patchy lit-pixel mask (before, it
+            # eroded the whole mask away and every part was "OK").
+            d = decide(out, recipe, taught)
+            assert d.mask.any(), name
+            assert (d.verdict == "NOK") == bool(expect_defect), (name, d.reason)
 
 
 async def test_inverse_lf_acquire_without_teach_names_the_problem(rig):

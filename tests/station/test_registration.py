@@ -236,3 +236,16 @@ def test_station_inspect_names_unregistrable_parts(reg_settings, capsys, scene, 
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["verdict"] == "NOK" and out["reason"].startswith(reason), out
     assert out["defects"] == [] and set(out["pose"]) == {"shift_mm", "rotation_deg"}
+
+
+@pytest.mark.parametrize("masks", [{"edge_margin_mm": 20.0},
+                                   {"edge_margin_mm": 1.0,
+                                    "exclude": [{"rect_mm": [-12, -12, 12, 12]}]}])
+def test_a_part_with_nothing_left_to_judge_is_nok_not_ok(masks):
+    # The masks leave none of the found part: "no defect" would be a verdict on nothing.
+    recipe = Recipe(id="r", method="cmd", threshold={"strategy": "fixed", "value": 1.0},
+                    masks=masks)
+    d = decide(_part(seed=1), recipe, {})
+    assert d.verdict == "NOK" and d.defects == []
+    assert d.reason.startswith("nothing to judge: the recipe's masks leave none of the part's")
+    assert "check masks.edge_margin_mm and masks.exclude" in d.reason
