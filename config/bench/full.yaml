@@ -78,9 +78,13 @@ variants:
   # The same CMD score judged by the station's other threshold strategies: taught per-pixel
   # mean + 8σ (follows the nominal structure, so it moves with nothing) and the part's own
   # median + 8·MAD (the recipe default).
-  - {label: "CMD k·σ per pixel", method: cmd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}, families: [lens, gob, headlamp]}
+  # dilate_px 2 as the shipped scanner recipes (config/recipes/lens-cmd.yaml): a
+  # one-sample-wide line of the score that moves by two samples between good parts (the
+  # gob's flank line under the surface undulation's phase; a tilted headlamp's zone
+  # shadow) stays under the threshold of its neighbours.
+  - {label: "CMD k·σ per pixel", method: cmd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 2}, families: [lens, gob, headlamp]}
   # The registered variation model on the EMD score (registration: station.registration).
-  - {label: "EMD k·σ per pixel", method: emd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}, families: [lens, gob, headlamp]}
+  - {label: "EMD k·σ per pixel", method: emd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 2}, families: [lens, gob, headlamp]}
   - {label: "CMD k·MAD", method: cmd, threshold: {strategy: mad, k: 8}, families: [lens]}
   - {label: "EMD", method: emd, families: [lens, gob, headlamp, door]}
   - {label: "EMD 3×3", method: emd, acquisition: {angular: [3, 3]}, families: [lens]}
