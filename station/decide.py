@@ -351,13 +351,15 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     if part_samples and not mask.any():
         # A part was found but nothing of it may be judged: "no defect found" would be a
         # verdict on nothing.
+        # The method's own reason, when it has one, says more.
         m = recipe.masks
         return Decision(
-            "NOK", f"nothing to judge: the recipe's masks leave none of the part's "
-            f"{part_samples} samples inspectable (edge margin {m.edge_margin_mm:g} mm, "
-            f"{len(m.exclude)} excluded zone(s)"
-            + (", judged only where the teach lot was" if support is not None else "")
-            + "): check masks.edge_margin_mm and masks.exclude against the part",
+            "NOK", processed.reason or (
+                f"nothing to judge: the recipe's masks leave none of the part's "
+                f"{part_samples} samples inspectable (edge margin {m.edge_margin_mm:g} mm, "
+                f"{len(m.exclude)} excluded zone(s)"
+                + (", judged only where the teach lot was" if support is not None else "")
+                + "): check masks.edge_margin_mm and masks.exclude against the part"),
             [], [], None, mask, np.zeros(score.shape, np.int32), pose, placement)
     noise = None
     if processed.threshold is not None:

@@ -249,3 +249,7 @@ def test_a_part_with_nothing_left_to_judge_is_nok_not_ok(masks):
     assert d.verdict == "NOK" and d.defects == []
     assert d.reason.startswith("nothing to judge: the recipe's masks leave none of the part's")
     assert "check masks.edge_margin_mm and masks.exclude" in d.reason
+    # A method that says why itself keeps its reason.
+    part = _part(seed=1)
+    part.reason = "part missing: the light never reached the detector"
+    assert decide(part, recipe, {}).reason == part.reason
