@@ -303,12 +303,12 @@ class TeachLot:
         cut_parts = [i + 1 for i, c in enumerate(self._cut) if c]
         whole = [i + 1 for i, c in enumerate(self._cut) if not c]
         raise ValueError(
-            f"good part {len(self._cut)} reaches the scan field's border: part(s) "
-            f"{', '.join(map(str, cut_parts))} reach it, part(s) "
-            f"{', '.join(map(str, whole))} lie wholly inside the field; the registered "
-            "variation model is taught on parts that all lie wholly inside the field — "
-            "place the good part again, or enlarge the recipe's field (acquisition "
-            "field_mm) to hold the lot's placement and size scatter")
+            f"good part {len(self._cut)}: the scan field's border cuts good part(s) "
+            f"{', '.join(map(str, cut_parts))} of the teach lot but not part(s) "
+            f"{', '.join(map(str, whole))}; the registered variation model is taught on "
+            "parts that all lie wholly inside the field — place good part(s) "
+            f"{', '.join(map(str, cut_parts))} again, or enlarge the recipe's field "
+            "(acquisition field_mm) to hold the lot's placement and size scatter")
 
     def _add_structure(self, processed: Any, pose: Pose, judged: np.ndarray) -> None:
         """This part's match against the parts taught before it (in its own frame, over

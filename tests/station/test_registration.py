@@ -124,14 +124,16 @@ def test_a_teach_lot_the_field_cuts_in_part_is_refused_with_the_part_named():
     lot = TeachLot(_recipe())
     lot.add(_part((0, 0), seed=0))
     lot.add(_part((0, 0.4), seed=1))
-    with pytest.raises(ValueError, match=r"good part 3 reaches the scan field's border.*"
-                                         r"part\(s\) 3 reach it.*1, 2 lie wholly inside.*"
-                                         r"enlarge the recipe's field"):
+    with pytest.raises(ValueError, match=r"good part 3: the scan field's border cuts good "
+                                         r"part\(s\) 3 of the teach lot but not part\(s\) "
+                                         r"1, 2.*place good part\(s\) 3 again, or enlarge "
+                                         r"the recipe's field"):
         lot.add(_part((0, 8), seed=2))
     # The same when the first (the reference) is the one cut.
     lot = TeachLot(_recipe())
     lot.add(_part((8, 0), seed=0))
-    with pytest.raises(ValueError, match=r"good part 2 reaches.*part\(s\) 1 reach it"):
+    with pytest.raises(ValueError, match=r"good part 2: .* cuts good part\(s\) 1 of the "
+                                         r"teach lot but not part\(s\) 2"):
         lot.add(_part((0, 0), seed=1))
 
 
