@@ -100,7 +100,9 @@ _EDGE_PX = 3
 #: diameter with other radii or plano-convex of another focal length 0.26 – 0.46; not
 #: caught: a meniscus 0.76, a plano-convex of the same focal length 0.935 (to a deflection
 #: score it is the same lens). Quick suite, CMD/EMD k·σ: lens good parts ≥ 0.83 over every
-#: sweep, IOR +3 – 10 % 0.56 – 0.70 (a list of defects, as before); gob good parts down to
+#: sweep, IOR +3 – 10 % 0.56 – 0.70 (not caught here: with the k·σ threshold dilated by
+#: 2 samples a +3 % part passes, +10 % is a list of defects; a limit above 0.72 would
+#: reject the gob 4 mm off); gob good parts down to
 #: 0.72 (4 mm off, part of it out of the field), its particle part 0.875; headlamp lot
 #: −0.11 – 0.62 (too little structure: no check in effect). A margin of 0.1 below the lot
 #: called the gob's particle part another part; 0.25 a gob 4 mm off.
