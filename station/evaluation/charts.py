@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from pipeline.metrics import ROSE_CNR
-from station.evaluation.suite import scanner_label
+from station.evaluation.suite import sweep_label
 
 __all__ = ["accuracy_speed", "roc", "stability"]
 
@@ -128,10 +128,7 @@ def stability(stab: dict[str, Any], path: Path, *, dpi: int = 90) -> Path:
         label = "reject rate [%]" if sw["parameter"] == "ior_rel" else "false rejects [%]"
         ax.set_ylabel(label + " (solid)", fontsize=8)
         ax.set_xlabel(sw["parameter"])
-        retaught = ", re-taught" if sw.get("reteach") else ""
-        if sw.get("scanner"):
-            retaught += f", {scanner_label(sw['scanner'])}"
-        ax.set_title(f"{sw['parameter']}{retaught} ({sw['part']})", fontsize=9)
+        ax.set_title(f"{sweep_label(sw)} ({sw['part']})", fontsize=9)
         ax.grid(True, alpha=0.3)
     for ax in list(axes.flat)[len(sweeps):]:
         ax.axis("off")

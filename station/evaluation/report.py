@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.metrics import ROSE_CNR
-from station.evaluation.suite import scanner_label
+from station.evaluation.suite import sweep_label
 from station.evaluation.thesis import compare
 
 __all__ = ["accuracy_markdown", "stability_markdown", "thesis_markdown", "write_json"]
@@ -165,11 +165,6 @@ def thesis_markdown(acc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _swept(sweep: dict[str, Any]) -> str:
-    return (sweep["parameter"] + (", re-taught" if sweep.get("reteach") else "")
-            + (f", {scanner_label(sweep['scanner'])}" if sweep.get("scanner") else ""))
-
-
 def stability_markdown(stab: dict[str, Any]) -> str:
     """One table per sweep: false-reject rate and median CNR per value, and the breakdown."""
     lines = [f"Suite `{stab['suite']}`; noise model: {stab['noise_model']}. Breakdown: "
@@ -185,7 +180,7 @@ def stability_markdown(stab: dict[str, Any]) -> str:
                   "rejects)", "",
                   "| method | " + " | ".join(
                       (f"{sw['family']} · " if len({w['family'] for w in sweeps}) > 1 else "")
-                      + f"{_swept(sw)} ({_range(sw['values'])})" for sw in sweeps) + " |",
+                      + f"{sweep_label(sw)} ({_range(sw['values'])})" for sw in sweeps) + " |",
                   "|---|" + "---:|" * len(sweeps)]
         for v in variants:
             cells = []
@@ -205,7 +200,7 @@ def stability_markdown(stab: dict[str, Any]) -> str:
         if not sw["curves"]:
             continue
         vals = sw["values"]
-        lines += [f"**{_swept(sw)}** (family `{sw['family']}`, part `{sw['part']}`"
+        lines += [f"**{sweep_label(sw)}** (family `{sw['family']}`, part `{sw['part']}`"
                   + ("; the recipe prepared again on each value's good parts" if
                      sw.get("reteach") else "") + ")", "",
                   "| method | " + " | ".join(f"{v:g}" for v in vals) + " | breakdown at |",

@@ -204,6 +204,12 @@ def scanner_label(scanner: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
+def sweep_label(sweep: dict[str, Any]) -> str:
+    """A stability result's sweep in words (tables and chart titles), e.g.
+    ``variation_scale, re-taught, field 30×40 mm, 120×90 samples``."""
+    return (sweep["parameter"] + (", re-taught" if sweep.get("reteach") else "")
+            + (f", {scanner_label(sweep['scanner'])}" if sweep.get("scanner") else ""))
+
 
 class Suite(_Model):
     name: str
