@@ -216,7 +216,8 @@ class TeachLot:
 
     def __init__(self, recipe: Any) -> None:
         self.recipe = recipe
-        self.register = _registrable(recipe)
+        self.registrable = _registrable(recipe)  # the recipe registers by the outline
+        self.register = self.registrable  # ... and this lot still can
         self.support: np.ndarray | None = None
         self.reference: Outline | None = None
         self.reference_mask: np.ndarray | None = None
@@ -238,8 +239,9 @@ class TeachLot:
         score = np.asarray(processed.score, np.float64)
         mask = np.asarray(processed.mask, bool)
         pose = getattr(processed, "pose", None)  # a method that registers itself
-        outline = describe_outline(mask) if mask.any() and not mask.all() else None
-        if pose is None and _registrable(self.recipe) and mask.any():
+        outline = None  # the part's outline, where the recipe registers by it
+        if pose is None and self.registrable and mask.any():
+            outline = None if mask.all() else describe_outline(mask)
             self._check_lot(outline is None or outline.touches_border)
         if pose is None and self.register:
             if outline is None:
