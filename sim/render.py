@@ -24,6 +24,7 @@ from typing import Any, TypeVar
 import numpy as np
 import scipy.sparse as sp
 from pydantic import ValidationError
+from scipy import ndimage
 
 from pipeline import cancel
 from sim import _tracer
@@ -228,8 +229,6 @@ def _compact(mask: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray,
     view may lie off the projection (a cylinder's refraction shows an inclusion up to a
     few mm sideways), so the region kept is the nearest, not the one at the projection.
     """
-    from scipy import ndimage
-
     m = np.asarray(mask, bool)
     if not m.any():
         return m

@@ -350,8 +350,7 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     part_samples = int(np.count_nonzero(processed.mask))
     if part_samples and not mask.any():
         # A part was found but nothing of it may be judged: "no defect found" would be a
-        # verdict on nothing.
-        # The method's own reason, when it has one, says more.
+        # verdict on nothing. The method's own reason, when it has one, says more.
         m = recipe.masks
         return Decision(
             "NOK", processed.reason or (
