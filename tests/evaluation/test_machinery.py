@@ -183,21 +183,28 @@ def test_runs_are_deterministic_except_timings(small_suite, small_accuracy):
     assert strip(again) == strip(small_accuracy)[:1]
 
 
+def _tiny_sweep_suite(name: str, sweeps: list[dict]) -> Suite:
+    """A 16×16 lens suite of one taught-σ CMD variant (2 teach parts, 1 lot part) with
+    ``sweeps`` on the bubble lens (each sweep's family, part and lot filled in)."""
+    return Suite.model_validate({
+        "name": name, "scanner": {"spatial": [16, 16], "angular": [3, 3]},
+        "families": [{"name": "lens", "good": "lens-biconvex-ok", "teach_parts": 2,
+                      "lot_parts": 1, "parts": [{"scene": "lens-biconvex-bubble"}]}],
+        "variants": [{"label": "k", "method": "cmd",
+                      "threshold": {"strategy": "sigma", "k": 8, "per_pixel": True}}],
+        "sweeps": [{"family": "lens", "part": {"scene": "lens-biconvex-bubble"},
+                    "lot_parts": 1, **sw} for sw in sweeps]})
+
+
 async def test_a_reteach_sweep_prepares_the_recipe_on_each_values_lot(monkeypatch):
     # reteach: for each value the recipe is taught again on that value's good parts (a
     # plant teaches on its own lot); without it the recipe stays taught on the nominal lot.
     from station.evaluation import stability
     from station.evaluation.runner import VariantRunner
 
-    suite = Suite.model_validate({
-        "name": "tiny-reteach", "scanner": {"spatial": [16, 16], "angular": [3, 3]},
-        "families": [{"name": "lens", "good": "lens-biconvex-ok", "teach_parts": 2,
-                      "lot_parts": 1, "parts": [{"scene": "lens-biconvex-bubble"}]}],
-        "variants": [{"label": "k", "method": "cmd",
-                      "threshold": {"strategy": "sigma", "k": 8, "per_pixel": True}}],
-        "sweeps": [{"parameter": "variation_scale", "family": "lens", "values": [1.0, 30.0],
-                    "part": {"scene": "lens-biconvex-bubble"}, "lot_parts": 1,
-                    "reteach": reteach} for reteach in (False, True)]})
+    suite = _tiny_sweep_suite("tiny-reteach", [
+        {"parameter": "variation_scale", "values": [1.0, 30.0], "reteach": reteach}
+        for reteach in (False, True)])
     taught_on: list[list[float]] = []
     teach = VariantRunner.teach
 
@@ -228,16 +235,10 @@ async def test_a_sweep_with_its_own_scanner_keys_teaches_and_judges_with_them(mo
     from station.evaluation import stability
     from station.evaluation.runner import VariantRunner
 
-    suite = Suite.model_validate({
-        "name": "tiny-scanner", "scanner": {"spatial": [16, 16], "angular": [3, 3]},
-        "families": [{"name": "lens", "good": "lens-biconvex-ok", "teach_parts": 2,
-                      "lot_parts": 1, "parts": [{"scene": "lens-biconvex-bubble"}]}],
-        "variants": [{"label": "k", "method": "cmd",
-                      "threshold": {"strategy": "sigma", "k": 8, "per_pixel": True}}],
-        "sweeps": [{"parameter": "shift_x_mm", "family": "lens", "values": [0.0],
-                    "part": {"scene": "lens-biconvex-bubble"}, "lot_parts": 1, **extra}
-                   for extra in ({}, {"scanner": {"spatial": [20, 20]}},
-                                 {"scanner": {"spatial": [20, 20]}, "reteach": True})]})
+    suite = _tiny_sweep_suite("tiny-scanner", [
+        {"parameter": "shift_x_mm", "values": [0.0], **extra}
+        for extra in ({}, {"scanner": {"spatial": [20, 20]}},
+                      {"scanner": {"spatial": [20, 20]}, "reteach": True})])
     shapes: list[tuple[str, tuple[int, ...]]] = []
     run_part, teach = VariantRunner.run_part, VariantRunner.teach
 
