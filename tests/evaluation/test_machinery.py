@@ -266,3 +266,17 @@ async def test_a_sweep_with_its_own_scanner_keys_teaches_and_judges_with_them(mo
     assert [sw.get("scanner") for sw in result["sweeps"]] == [None, {"spatial": [20, 20]},
                                                               {"spatial": [20, 20]}]
     assert "shift_x_mm, 20×20 samples" in report.stability_markdown(result)
+
+
+async def test_a_sweeps_hostile_scanner_keys_are_named_and_the_variant_left_out():
+    # The keys are the scanner recipe's acquisition keys, with its bounds: out-of-range
+    # or unknown ones leave the variant "not evaluated" with the recipe's error.
+    from station.evaluation import stability
+
+    suite = _tiny_sweep_suite("tiny-hostile", [
+        {"parameter": "shift_x_mm", "values": [0.0],
+         "scanner": {"spatial": [-5, 10**9], "bogus": 1}}])
+    result = await stability.run_stability_async(suite)
+    [why] = [m["why"] for m in result["missing"] if m["variant"] == "k"]
+    assert "acquisition.spatial.0" in why and "acquisition.spatial.1" in why
+    assert "acquisition.bogus" in why and "Extra inputs are not permitted" in why
