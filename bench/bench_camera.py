@@ -264,8 +264,8 @@ def _bench_inverse_lf_devices(quick: bool) -> list[str]:
     from drivers.lfg import LfgClient
     from sim.devices.camera import SimCamera
     from sim.devices.lfg import LfgSimulator
-    from station.methods import MethodContext, get_method
-    from station.recipes import Recipe
+    from station.inspection.methods import MethodContext, get_method
+    from station.inspection.recipes import Recipe
 
     camera = {"shape": [64, 64], "pixel_mm": 0.4, "acceptance_deg": 1.0, "samples_per_pixel": 16}
     ok = sim.render_camera({**yaml_scene("lens-biconvex-ok"), "camera": camera}, "lfg")

@@ -2,7 +2,7 @@
 
 A PLC task in Python (pymodbus client on 127.0.0.1, polling the status word
 every 2 ms as a PLC's cyclic task would) plays the 4-phase handshake of
-``station/plc/REGISTERS.md``: write part id, TRIGGER↑, wait DONE, read the
+``station/line/plc/REGISTERS.md``: write part id, TRIGGER↑, wait DONE, read the
 result, TRIGGER↓, wait DONE↓. Latency = TRIGGER write sent → DONE seen.
 An asyncua client (Basic256Sha256 Sign&Encrypt) calls StartSingleJob and waits
 for the job's ResultReady event. Two stations:
@@ -63,7 +63,7 @@ class _Instant:
         return {}
 
     async def acquire(self, ctx, recipe):
-        from station.methods import Acquisition
+        from station.inspection.methods import Acquisition
 
         img = np.zeros((16, 16), np.float32)
         if _Instant.nok:
@@ -72,7 +72,7 @@ class _Instant:
         return Acquisition({"image": img}, x, x.copy(), timings_s={"acquisition": 0.0})
 
     def process(self, acq, taught, recipe):
-        from station.methods import Processed
+        from station.inspection.methods import Processed
 
         img = acq.data["image"]
         return Processed(img, acq.x_mm, acq.y_mm, np.ones(img.shape, bool))
@@ -85,7 +85,7 @@ def _pct(values: list[float], q: float) -> float:
 async def _plc_cycles(port: int, place) -> tuple[list[float], int]:
     from pymodbus.client import AsyncModbusTcpClient
 
-    from station.plc import HR, Control, Status
+    from station.line.plc import HR, Control, Status
 
     plc = AsyncModbusTcpClient("127.0.0.1", port=port, timeout=30, retries=0)
     await plc.connect()
@@ -118,8 +118,8 @@ async def _opcua_cycles(line, var_dir: Path, place) -> tuple[list[float], int]:
     from asyncua import Client, ua
     from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
-    from station.opcua import NS_URI
-    from station.opcua.certs import ensure_certificate
+    from station.line.opcua import NS_URI
+    from station.line.opcua.certs import ensure_certificate
 
     uri = "urn:lfinspect:bench:opcua-client"
     cert, key = ensure_certificate(var_dir / "bench-client", name="bench", app_uri=uri,
@@ -166,7 +166,7 @@ async def _station(kind: str) -> list[tuple]:
     import httpx
 
     from station.app import create_app
-    from station.methods import base
+    from station.inspection.methods import base
     from station.settings import load_settings
 
     tmp = Path(tempfile.mkdtemp(prefix=f"bench-line-{kind}-"))

@@ -6,7 +6,7 @@ workers, replay parts/s.
 1. *Raw archive*: a headlamp cover's deflection map (``headlamp-features``, 9×9 bins, the
    scene's own 64×84 samples and 2× that, 128×168) with the scanner's noise, as the
    station's ``raw.npz`` (``np.savez``, uncompressed) and as ``raw.zarr``
-   (:mod:`station.archive`): bytes on disk, compression ratio, read rate (uncompressed
+   (:mod:`station.store.archive`): bytes on disk, compression ratio, read rate (uncompressed
    MB/s, median of repeated reads, page cache warm), also through an fsspec ``file://`` URL.
 2. *Bench sweep*: the accuracy units of a reduced suite on a LocalCluster of 1 and of 2
    worker processes (same machine, side by side, after a warm-up run); wall times and ratio.
@@ -31,7 +31,7 @@ SUITE = Path(__file__).resolve().parents[1] / "tests" / "evaluation" / "small_su
 def _headlamp(spatial: tuple[int, int]):
     import sim
     from sim.devices.scanner import acquire_counts
-    from station.methods.base import Acquisition
+    from station.inspection.methods.base import Acquisition
 
     r = sim.render_scanner("headlamp-features", spatial=spatial)
     counts = acquire_counts(r.deflection_map, np.random.default_rng(0), full_well_e=20000,
@@ -50,7 +50,7 @@ def _timed(fn, n: int) -> float:
 
 
 def archive_table(quick: bool) -> str:
-    from station import archive
+    from station.store import archive
 
     rows = ["| map (M×N×J×K, uint16) | raw MB | raw.npz MB | raw.zarr MB | ratio npz/zarr | "
             "read npz MB/s | read zarr MB/s | read zarr file:// MB/s | write zarr s |",
@@ -135,12 +135,11 @@ def build_archive(var: Path, n: int) -> str:
     """``n`` archived lens parts (24×24×5×5) judged by ``replay-cmd`` v1; returns --since."""
     import sim
     from sim.devices.scanner import acquire_counts
-    from station import archive
-    from station.decide import decide
-    from station.methods import get_method
-    from station.methods.base import Acquisition
-    from station.recipes import Recipe
-    from station.store import Store
+    from station.inspection.decide import decide
+    from station.inspection.methods import get_method
+    from station.inspection.methods.base import Acquisition
+    from station.inspection.recipes import Recipe
+    from station.store import Store, archive
 
     store = Store(var).open()
     renders = [sim.render_scanner(s, spatial=(24, 24), angular=(5, 5), rays_per_beam=4)

@@ -102,9 +102,9 @@ async def _best_software_time(station, rid: str, repeats: int = 5) -> tuple[floa
     job loop: the software's own cost, least disturbed by other load on the machine."""
     import tempfile as _tf
 
-    from station import artifacts
-    from station.methods import get_method
+    from station.inspection.methods import get_method
     from station.runtime import process_and_decide
+    from station.store import artifacts
 
     recipe = station.book.get(rid)
     taught = station.book.taught(recipe)

@@ -37,7 +37,7 @@ opcua:
   enabled: false           # STATION_OPCUA__ENABLED=true
   endpoint: opc.tcp://127.0.0.1:4840
 plc:
-  modbus:                  # register map: station/plc/REGISTERS.md
+  modbus:                  # register map: station/line/plc/REGISTERS.md
     enabled: false         # STATION_PLC__MODBUS__ENABLED=true
     port: 502
     unit: 1

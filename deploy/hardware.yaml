@@ -56,7 +56,7 @@ opcua:
   certificate_roles: {}               # X509 user certs: "<sha256 hex>": line
 
 plc:
-  modbus:                             # station/plc/REGISTERS.md
+  modbus:                             # station/line/plc/REGISTERS.md
     enabled: true
     host: 0.0.0.0                     # bind to the line network's interface
     port: 502

@@ -17,7 +17,7 @@ from fastapi import FastAPI
 from station.api.errors import BodyLimit, FiniteJson, install_error_handlers
 from station.api.openapi import install_openapi
 from station.api.routes import routers
-from station.lineio import LineInterfaces
+from station.line.lineio import LineInterfaces
 from station.runtime import Station
 from station.settings import Settings, load_settings
 

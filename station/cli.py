@@ -126,7 +126,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 def default_recipe(method: str, recipes_dir: Path, recipe_id: str | None = None):
     """The recipe ``inspect`` uses: ``recipe_id``, else the first in ``recipes_dir`` for
     ``method`` (``lens-<method>`` preferred), else built-in defaults for the method."""
-    from station.recipes import Recipe, load_recipe_dir
+    from station.inspection.recipes import Recipe, load_recipe_dir
 
     recipes = load_recipe_dir(recipes_dir)
     if recipe_id is not None:
@@ -151,7 +151,7 @@ async def inspect_scene(
     from pipeline import metrics
     from sim.bench import SimBench
     from station.fixtures import SimFixture
-    from station.methods import MethodContext, get_method
+    from station.inspection.methods import MethodContext, get_method
     from station.runtime import run_inspection, teach_recipe
     from station.settings import REPO_ROOT
 
@@ -215,7 +215,7 @@ async def inspect_scene(
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from station.methods import method_names
+    from station.inspection.methods import method_names
 
     if args.method not in method_names():
         print(f"station inspect: unknown method {args.method!r}; known: {method_names()}",

@@ -10,7 +10,7 @@ the fixture and never ask which one they have.
 
 Design choice: the simulator's bench is adapted here, in the station layer, rather
 than made to import a station protocol (``sim`` must not import ``station``); the
-protocol is structural, so a PLC-driven fixture elsewhere (``station/plc/``) only has
+protocol is structural, so a PLC-driven fixture elsewhere (``station/line/plc/``) only has
 to provide the same members.
 """
 

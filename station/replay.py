@@ -2,7 +2,7 @@
 
 ``station replay --recipe ID[@VERSION] --since DATE [--part-id GLOB]`` and
 ``POST /api/v1/replays`` re-run processing + decide of ``ID@VERSION`` (default: the
-newest version) on the archived raw acquisitions (``raw.zarr``, :mod:`station.archive`)
+newest version) on the archived raw acquisitions (``raw.zarr``, :mod:`station.store.archive`)
 of every completed result of recipe ``ID`` since ``DATE`` (and whose part id matches
 the glob), one Dask work unit per (stored part, recipe), and report:
 
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from station import archive
+from station.store import archive
 
 __all__ = ["MAX_REPLAY_PARTS", "ReplayStore", "confusion", "parse_recipe_ref", "parse_since",
            "prepare_replay", "replay_unit", "run_replay", "select_parts"]
@@ -140,7 +140,7 @@ def prepare_replay(var_dir: Path, recipe_ref: str, since: str, part_glob: str | 
         A malformed reference/date/glob, an unknown recipe or version, a recipe version
         that needs teaching and was not taught, or too many parts.
     """
-    from station.recipes import Recipe
+    from station.inspection.recipes import Recipe
 
     rid, version = parse_recipe_ref(recipe_ref)
     since_ts = parse_since(since)
@@ -166,9 +166,9 @@ def prepare_replay(var_dir: Path, recipe_ref: str, since: str, part_glob: str | 
 def replay_unit(part: dict[str, Any], recipe_doc: dict[str, Any], taught: dict[str, Any],
                 storage_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Process + decide one archived part with the recipe (on a worker)."""
-    from station.decide import decide
-    from station.methods import get_method
-    from station.recipes import Recipe
+    from station.inspection.decide import decide
+    from station.inspection.methods import get_method
+    from station.inspection.recipes import Recipe
 
     recipe = Recipe.model_validate(recipe_doc)
     acq, _attrs = archive.open_raw(part["raw_url"], storage_options)

@@ -106,7 +106,7 @@ class JobsConfig(_Section):
     memory_budget_mb: float = Field(
         2048.0, gt=0, le=1 << 20,
         description="per-job memory estimate above which a job (or a prepare) is refused "
-        "with 422 before any work starts (station/budget.py)")
+        "with 422 before any work starts (station/inspection/budget.py)")
     idempotency_window_s: float = Field(
         86_400.0, gt=0, description="how long an Idempotency-Key maps to its job (then forgotten)")
 
@@ -115,7 +115,7 @@ class StoreConfig(_Section):
     keep_results_days: float = Field(90.0, gt=0)
     keep_artifacts_days: float = Field(14.0, gt=0)
     save_raw: bool = False
-    #: raw acquisitions as a zarr group per result (``raw.zarr``, station/archive.py) or
+    #: raw acquisitions as a zarr group per result (``raw.zarr``, station/store/archive.py) or
     #: the older ``raw.npz``
     raw_format: Literal["zarr", "npz"] = "zarr"
     #: the artifact root as Dask workers see it (an fsspec URL, e.g. a shared mount);
@@ -156,7 +156,7 @@ class AuthConfig(_Section):
 
 
 class OpcUaConfig(_Section):
-    """OPC UA server after OPC 40100 (``station/opcua/``); see README "OPC UA"."""
+    """OPC UA server after OPC 40100 (``station/line/opcua/``); see README "OPC UA"."""
 
     enabled: bool = False
     endpoint: str = Field("opc.tcp://127.0.0.1:4840", pattern=r"^opc\.tcp://[^/:\s]+:\d{1,5}/?$",
@@ -188,7 +188,7 @@ class ModbusPlcConfig(_Section):
 
 
 class PlcConfig(_Section):
-    """PLC handshake (``station/plc/REGISTERS.md``)."""
+    """PLC handshake (``station/line/plc/REGISTERS.md``)."""
 
     modbus: ModbusPlcConfig = ModbusPlcConfig()
 

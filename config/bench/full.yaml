@@ -83,7 +83,7 @@ variants:
   # gob's flank line under the surface undulation's phase; a tilted headlamp's zone
   # shadow) stays under the threshold of its neighbours.
   - {label: "CMD k·σ per pixel", method: cmd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 2}, families: [lens, gob, headlamp]}
-  # The registered variation model on the EMD score (registration: station.registration).
+  # The registered variation model on the EMD score (registration: station.inspection.registration).
   - {label: "EMD k·σ per pixel", method: emd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 2}, families: [lens, gob, headlamp]}
   - {label: "CMD k·MAD", method: cmd, threshold: {strategy: mad, k: 8}, families: [lens]}
   - {label: "EMD", method: emd, families: [lens, gob, headlamp, door]}

@@ -87,7 +87,7 @@ variants:
   # gob's flank line under the surface undulation's phase; a tilted headlamp's zone
   # shadow) stays under the threshold of its neighbours.
   - {label: "CMD k·σ per pixel", method: cmd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 2}, families: [lens, gob, headlamp]}
-  # The registered variation model on the EMD score (registration: station.registration).
+  # The registered variation model on the EMD score (registration: station.inspection.registration).
   - {label: "EMD k·σ per pixel", method: emd, threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 2}, families: [lens, gob, headlamp]}
   - {label: "CMD k·MAD", method: cmd, threshold: {strategy: mad, k: 8}, families: [lens]}
   - {label: "EMD", method: emd, families: [lens, gob, headlamp, door]}
@@ -129,6 +129,6 @@ sweeps:
   - {parameter: variation_scale, reteach: true, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 3.0, 10.0, 30.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   # A noisier acquisition than at teach time (a laser ageing, a detector degrading) on the
   # gob and the headlamp: the variation model as shipped (the noise-aware widening,
-  # station.decide.acquisition_noise, is an opt-in: threshold.noise_tolerance).
+  # station.inspection.decide.acquisition_noise, is an opt-in: threshold.noise_tolerance).
   - {parameter: noise_scale, family: gob, part: {scene: gob-particles}, values: [1.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: noise_scale, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}

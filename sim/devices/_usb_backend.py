@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any
 import usb.backend
 import usb.core
 
+from sim.devices._wire import Disconnect, Stall
+
 if TYPE_CHECKING:
     from sim.devices.scanner import ScannerSimulator, _Session
 
@@ -186,7 +188,6 @@ class SimUsbBackend(usb.backend.IBackend):
         return len(chunk)
 
     def bulk_read(self, dev_handle: _Handle, ep: int, intf: int, buff: Any, timeout: int) -> int:
-        from sim.devices.scanner import _Disconnect, _Stall
 
         if ep != EP_IN:
             raise usb.core.USBError("Invalid endpoint", errno=errno.EINVAL)
@@ -212,10 +213,10 @@ class SimUsbBackend(usb.backend.IBackend):
                     if isinstance(action, bytes):
                         h.rx += action
                         continue
-                    if isinstance(action, _Stall):
+                    if isinstance(action, Stall):
                         h.stall_until = now + action.seconds
                         continue
-                    if isinstance(action, _Disconnect):
+                    if isinstance(action, Disconnect):
                         h.alive = False
                         h.session.close()
                         continue

@@ -53,6 +53,7 @@ import numpy as np
 from drivers.errors import ProtocolError
 from drivers.link import feed_all
 from drivers.scanner import codec
+from sim.devices._wire import Action, Disconnect, Stall
 
 __all__ = [
     "FAULT_KINDS",
@@ -328,22 +329,6 @@ def _noise_kw(noise: dict[str, Any]) -> dict[str, Any]:
     return {**defaults, **noise}
 
 
-# ------------------------------------------------------------------ wire actions
-
-
-@dataclass(frozen=True, slots=True)
-class _Stall:
-    seconds: float
-
-
-@dataclass(frozen=True, slots=True)
-class _Disconnect:
-    pass
-
-
-_Action = bytes | _Stall | _Disconnect
-
-
 class _Session:
     """Protocol logic for one host connection (sans-IO): bytes in, actions out."""
 
@@ -352,7 +337,7 @@ class _Session:
         self.link = link
         self.decoder = codec.FrameDecoder()
         self.outbox: deque[bytes] = deque()
-        self.scan: Iterator[_Action] | None = None
+        self.scan: Iterator[Action] | None = None
         self.seq = 0
         self.closed = False
         self.version = 1  # of the last host frame: replies go out in it
@@ -424,7 +409,7 @@ class _Session:
             self.scan = None
             self.sim._laser(False, reason)
 
-    def _scan_actions(self, record: ScanRecord, version: int = 1) -> Iterator[_Action]:
+    def _scan_actions(self, record: ScanRecord, version: int = 1) -> Iterator[Action]:
         sim = self.sim
         counts, psd = record.counts, record.psd
         m_lines = counts.shape[0]
@@ -471,10 +456,10 @@ class _Session:
                 elif kind == "conflict":
                     conflicts.append(m)
                 elif kind == "stall":
-                    yield _Stall(fault.seconds)
+                    yield Stall(fault.seconds)
                 elif kind == "disconnect":
                     self.abort("disconnect")
-                    yield _Disconnect()
+                    yield Disconnect()
                     return
                 elif kind == "error":
                     error = codec.Error(fault.code, f"fault injected at line {m}")
@@ -498,7 +483,7 @@ class _Session:
         self.scan = None
         yield codec.encode(codec.Done(m_lines), self._next_seq(), version)
 
-    def next_action(self) -> _Action | None:
+    def next_action(self) -> Action | None:
         """The next thing to put on the wire, or None when idle."""
         if self.outbox:
             return self.outbox.popleft()
@@ -739,9 +724,9 @@ class ScannerSimulator:
             if action is None:
                 wake.clear()
                 await wake.wait()
-            elif isinstance(action, _Stall):
+            elif isinstance(action, Stall):
                 await asyncio.sleep(action.seconds)
-            elif isinstance(action, _Disconnect):
+            elif isinstance(action, Disconnect):
                 return
             else:
                 await write(action)

@@ -248,5 +248,5 @@ OTHER: dict[str, tuple[str, type[BaseModel]]] = {
 
 #: operationId → model of the request body where the route takes a free mapping.
 REQUESTS: dict[str, str] = {
-    "put_recipe": "station.recipes:Recipe",
+    "put_recipe": "station.inspection.recipes:Recipe",
 }

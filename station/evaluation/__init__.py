@@ -2,7 +2,8 @@
 
 ``station bench accuracy`` and ``station bench stability`` (and ``make bench`` in quick
 mode) run a suite from ``config/bench/`` through the station's own method objects —
-``process`` of :mod:`station.methods` and the common :func:`station.decide.decide` —
+``process`` of :mod:`station.inspection.methods` and the common
+:func:`station.inspection.decide.decide` —
 and write JSON, a Markdown report and PNG charts (see ``docs/benchmarks.md``).
 
 Modules: :mod:`~station.evaluation.suite` (the suite YAML), :mod:`~station.evaluation.acquire`

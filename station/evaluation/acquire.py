@@ -33,7 +33,7 @@ from sim.devices.scanner import acquire_counts
 from sim.scene import Scene
 from station.evaluation.suite import NoiseModel
 from station.fixtures import SimFixture
-from station.methods.base import Acquisition, MethodContext
+from station.inspection.methods.base import Acquisition, MethodContext
 
 __all__ = ["DIRECT_METHODS", "Acquirer", "DeviceSession", "camera_acquisition",
            "scanner_acquisition"]

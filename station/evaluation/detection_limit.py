@@ -47,7 +47,7 @@ import numpy as np
 from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
 from station.evaluation.runner import Progress, VariantRunner, _quiet
 from station.evaluation.suite import Suite, ThresholdChoice, load_suite
-from station.methods.base import get_method
+from station.inspection.methods import get_method
 
 __all__ = ["CAMERA_FPS", "CAMERA_VARIANTS", "SCANNER_VARIANTS", "best_per_method", "chart",
            "charts", "markdown",

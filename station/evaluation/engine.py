@@ -119,13 +119,13 @@ async def _run_unit(suite: Any, unit: Unit) -> dict[str, Any]:
     from station.evaluation.acquire import Acquirer
     from station.evaluation.runner import _quiet, run_variant
     from station.evaluation.stability import _sweep_variant, taught_runner
-    from station.methods import method_names
+    from station.inspection.methods import method_names
 
     family = next(f for f in suite.families if f.name == unit.family)
     variant = next(v for v in suite.variants if v.label == unit.variant)
     base = {"variant": variant.label, "method": variant.method}
     if variant.method not in set(method_names()):
-        why = "method not registered in station.methods"
+        why = "method not registered in station.inspection.methods"
         return {"missing": {**base, "family": family.name, "why": why}
                 if unit.kind == "accuracy" else {**base, "why": why}}
     acquirer = Acquirer(suite.noise)

@@ -92,7 +92,7 @@ REGIONS = {t.key: dict(zip(t.regions, t.defects, strict=True)) for t in FUSION_T
 
 
 def _recipes(recipes_dir=None) -> dict[str, Any]:
-    from station.recipes import Recipe, load_recipe_dir
+    from station.inspection.recipes import Recipe, load_recipe_dir
     from station.settings import REPO_ROOT
 
     book = load_recipe_dir(recipes_dir or REPO_ROOT / "config" / "recipes")
@@ -114,7 +114,7 @@ async def fusion_bench(*, seed: int = 0, scenes_dir: Any = None) -> AsyncIterato
     and closed on exit."""
     from drivers.base import DeviceSet
     from sim.bench import SimBench
-    from station.methods import MethodContext
+    from station.inspection.methods import MethodContext
 
     async with SimBench(scenes_dir=scenes_dir, seed=seed, devices=("camera", "light")) as bench:
         bench.place_part("fusion-lens-ok")

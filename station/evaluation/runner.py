@@ -8,7 +8,7 @@ For every family (part type) and every variant (method + speed settings):
    station's per-pixel mean + k·σ;
 2. *lot*: ``lot_parts`` further parts of the same lot (other part numbers, so other
    manufacturing variation) go through ``process`` and the station's common
-   :func:`station.decide.decide`; every NOK is a false reject;
+   :func:`station.inspection.decide.decide`; every NOK is a false reject;
 3. *defective parts*: per ground-truth defect the CNR (Eq. 6.19, background ring of
    :func:`pipeline.metrics.cnr_of_defects` inside the true part less the edge margin
    and design features), whether a
@@ -40,7 +40,6 @@ import numpy as np
 from drivers.errors import StationError
 from pipeline import metrics
 from sim.scene import Scene
-from station.decide import decide, inspectable_mask
 from station.evaluation.acquire import (
     DIRECT_METHODS,
     Acquirer,
@@ -49,10 +48,11 @@ from station.evaluation.acquire import (
     scanner_acquisition,
 )
 from station.evaluation.suite import Family, NoiseModel, Suite, ThresholdChoice, Variant
-from station.methods import method_names
-from station.methods.base import Acquisition, Processed, get_method
-from station.recipes import MaskSpec, Recipe, TeachSpec, ThresholdSpec
-from station.registration import TeachLot
+from station.inspection.decide import decide, inspectable_mask
+from station.inspection.methods import get_method, method_names
+from station.inspection.methods.base import Acquisition, Processed
+from station.inspection.recipes import MaskSpec, Recipe, TeachSpec, ThresholdSpec
+from station.inspection.registration import TeachLot
 
 __all__ = ["Progress", "VariantRunner", "run_accuracy", "stderr_progress"]
 
@@ -418,7 +418,7 @@ async def run_accuracy_async(suite: Suite, *, acquire_mode: str = "direct",
             if variant.method not in known:
                 missing.append({"variant": variant.label, "method": variant.method,
                                 "family": family.name,
-                                "why": "method not registered in station.methods"})
+                                "why": "method not registered in station.inspection.methods"})
                 continue
             try:
                 row = await run_variant(suite, family, variant, acquirer,

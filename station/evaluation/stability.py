@@ -39,7 +39,7 @@ from sim.scene import Scene
 from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
 from station.evaluation.runner import Progress, VariantRunner, _quiet
 from station.evaluation.suite import Family, NoiseModel, Suite, Sweep, Variant, scanner_label
-from station.methods import get_method, method_names
+from station.inspection.methods import get_method, method_names
 
 __all__ = ["BREAKDOWN_FRR", "perturb_noise", "perturb_scene", "run_stability"]
 
@@ -209,7 +209,7 @@ def selected_variants(suite: Suite, missing: list[dict[str, str]]) -> Iterator[V
             continue
         if variant.method not in known:
             missing.append({"variant": variant.label, "method": variant.method,
-                            "why": "method not registered in station.methods"})
+                            "why": "method not registered in station.inspection.methods"})
             continue
         yield variant
 

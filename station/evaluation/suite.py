@@ -13,7 +13,7 @@ the recipe's ``acquisition``, ``precision`` of the gradient kernel), and
 
 Design choice: the suite is data, validated by pydantic, so a full and a quick
 suite differ only in sizes and counts, never in code; a variant names a method
-of the station's registry and builds an ordinary :class:`station.recipes.Recipe`,
+of the station's registry and builds an ordinary :class:`station.inspection.recipes.Recipe`,
 so what is evaluated is exactly what the station runs.
 """
 

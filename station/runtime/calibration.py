@@ -65,7 +65,7 @@ class CalibrationService:
         return await self.status()
 
     async def _run(self, options: dict[str, Any], who: str) -> None:
-        from station.methods.camera import calibrate_lfg
+        from station.inspection.methods.camera import calibrate_lfg
 
         async def progress(done: int, total: int, text: str) -> None:
             self.progress = {"state": "running", "done": done, "total": total, "text": text}

@@ -13,7 +13,7 @@ from typing import Any
 
 from drivers.errors import StationError
 from station.errors import ConflictError
-from station.recipes import RecipeBook
+from station.inspection.recipes import RecipeBook
 from station.runtime.jobs import JobService
 from station.runtime.rig import Rig
 from station.runtime.teach import TeachService

@@ -13,10 +13,10 @@ from typing import Any
 import numpy as np
 
 from pipeline import cancel
-from station.decide import decide
 from station.errors import TeachError
-from station.methods import MethodContext, get_method
-from station.recipes import Recipe
+from station.inspection.decide import decide
+from station.inspection.methods import MethodContext, get_method
+from station.inspection.recipes import Recipe
 
 __all__ = ["process_and_decide", "run_inspection", "teach_recipe"]
 
@@ -61,8 +61,8 @@ async def teach_recipe(ctx: MethodContext, recipe: Recipe, progress) -> dict[str
 
 async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, np.ndarray]:
     """Per-pixel mean, σ and maximum of the score over the recipe's defect-free teach parts,
-    registered to the first (:class:`station.registration.TeachLot`)."""
-    from station.registration import TeachLot
+    registered to the first (:class:`station.inspection.registration.TeachLot`)."""
+    from station.inspection.registration import TeachLot
 
     parts = list(recipe.teach.parts) or [recipe.teach.reference]
     n = recipe.teach.n_parts or len(parts)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from station.errors import ConflictError, IdempotencyError, QueueFullError
-from station.recipes import Recipe, RecipeBook
+from station.inspection.recipes import Recipe, RecipeBook
 from station.runtime.metrics import Metrics
 from station.runtime.notify import Notifier
 from station.runtime.rig import Rig

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from station.durable import public_url
+from station.line.webhooks import WebhookSender
 from station.state import State, StateMachine
-from station.webhooks import WebhookSender
+from station.store.durable import public_url
 
 __all__ = ["Metrics"]
 

@@ -13,12 +13,12 @@ import logging
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from station.durable import endpoint_keys, public_url
 from station.errors import ConflictError
 from station.events import EventBus
+from station.line.webhooks import WebhookSender
 from station.settings import Settings
 from station.store import Store
-from station.webhooks import WebhookSender
+from station.store.durable import endpoint_keys, public_url
 
 __all__ = ["Notifier"]
 

@@ -14,10 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from station import archive, artifacts
 from station.errors import NotFoundError
 from station.settings import Settings
-from station.store import Store
+from station.store import Store, archive, artifacts
 
 __all__ = ["ResultService"]
 

@@ -24,11 +24,11 @@ import numpy as np
 from drivers.base import DeviceSet, DevicesNotConnectedError
 from drivers.errors import StationError
 from pipeline import cancel
-from station import budget
 from station.errors import InvalidRequestError
 from station.fixtures import Fixture, LineFixture, SimFixture
-from station.methods import MethodContext, get_method
-from station.recipes import Recipe
+from station.inspection import budget
+from station.inspection.methods import MethodContext, get_method
+from station.inspection.recipes import Recipe
 from station.runtime.metrics import Metrics
 from station.settings import Settings
 from station.state import Condition, State, StateMachine

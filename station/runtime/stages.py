@@ -22,8 +22,8 @@ from typing import Any
 
 from drivers.errors import DeviceError, StationError
 from pipeline import cancel
-from station.methods import get_method
-from station.recipes import RecipeBook
+from station.inspection.methods import get_method
+from station.inspection.recipes import RecipeBook
 from station.runtime.inspection import process_and_decide
 from station.runtime.jobs import Job, JobService
 from station.runtime.metrics import Metrics

@@ -28,7 +28,7 @@ from typing import Any
 
 from station.events import EventBus
 from station.fixtures import Fixture
-from station.recipes import RecipeBook
+from station.inspection.recipes import RecipeBook
 from station.runtime.access import AccessService
 from station.runtime.calibration import CalibrationService
 from station.runtime.control import ControlService

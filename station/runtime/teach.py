@@ -20,7 +20,7 @@ from pydantic import ValidationError
 from drivers.errors import DeviceError
 from pipeline import cancel
 from station.errors import ConflictError, InvalidRequestError
-from station.recipes import Recipe, RecipeBook
+from station.inspection.recipes import Recipe, RecipeBook
 from station.runtime.inspection import teach_recipe
 from station.runtime.jobs import JobService
 from station.runtime.notify import Notifier
@@ -163,7 +163,7 @@ def _acquisition_hint(exc: ValidationError, method: Any) -> str | None:
                and tuple(e["loc"][:1]) == ("acquisition",)]
     if not unknown or not isinstance(method, str):
         return None
-    from station.methods import method_params
+    from station.inspection.methods import method_params
 
     try:
         known = sorted(method_params(method).model_fields)

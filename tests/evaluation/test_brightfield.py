@@ -11,7 +11,7 @@ from pipeline.metrics import ROSE_CNR
 from station.evaluation.acquire import Acquirer, DeviceSession
 from station.evaluation.runner import VariantRunner
 from station.evaluation.suite import Variant
-from station.methods import get_method, method_names
+from station.inspection.methods import get_method, method_names
 
 pytestmark = pytest.mark.skipif("brightfield" not in method_names(),
                                 reason="brightfield method not registered")

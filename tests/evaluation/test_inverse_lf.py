@@ -12,8 +12,8 @@ from station.evaluation.acquire import Acquirer, DeviceSession
 from station.evaluation.runner import VariantRunner
 from station.evaluation.stability import perturb_scene
 from station.evaluation.suite import Variant
-from station.methods import method_names
-from station.recipes import RegistrationSpec
+from station.inspection.methods import method_names
+from station.inspection.recipes import RegistrationSpec
 
 pytestmark = pytest.mark.skipif("inverse-lf" not in method_names(),
                                 reason="inverse-lf method not registered")
@@ -22,7 +22,7 @@ pytestmark = pytest.mark.skipif("inverse-lf" not in method_names(),
 async def test_inverse_lf_catches_ior_and_registers_a_2mm_shift(small_suite):
     family = small_suite.family("lens")
     variant = Variant(label="inverse LF", method="inverse-lf")
-    from station.methods import get_method
+    from station.inspection.methods import get_method
 
     async with DeviceSession(get_method("inverse-lf"), small_suite.noise, family.good_scene(),
                              seed=small_suite.seed) as session:

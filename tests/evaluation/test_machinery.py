@@ -14,8 +14,8 @@ from station.evaluation.acquire import Acquirer, DeviceSession, scanner_acquisit
 from station.evaluation.runner import roc_curve
 from station.evaluation.stability import _breakdown, perturb_noise, perturb_scene
 from station.evaluation.suite import NoiseModel, Suite, Sweep, load_suite
-from station.methods import get_method
-from station.recipes import Recipe
+from station.inspection.methods import get_method
+from station.inspection.recipes import Recipe
 
 
 def test_quick_and_full_suites_validate():

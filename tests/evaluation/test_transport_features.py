@@ -11,7 +11,7 @@ import pytest
 from station.evaluation.acquire import Acquirer, DeviceSession
 from station.evaluation.runner import VariantRunner
 from station.evaluation.suite import Family, PartSpec, Variant
-from station.methods import get_method, method_names
+from station.inspection.methods import get_method, method_names
 
 pytestmark = pytest.mark.skipif(not {"ltm-count", "brightfield"} <= set(method_names()),
                                 reason="ltm-count or brightfield not registered")

@@ -14,8 +14,8 @@ from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 from pymodbus.client import AsyncModbusTcpClient
 
 from station.app import create_app
-from station.opcua import NS_URI
-from station.opcua.certs import ensure_certificate
+from station.line.opcua import NS_URI
+from station.line.opcua.certs import ensure_certificate
 from tests.station.conftest import (  # noqa: F401  (fixtures re-exported to tests/line)
     ADMIN,
     FakeScanner,

@@ -12,7 +12,7 @@ import pytest
 from asyncua import ua
 from asyncua.ua.uaerrors import UaStatusCodeError
 
-from station.plc import HR, Control, ErrorCode, ResultCode, Status
+from station.line.plc import HR, Control, ErrorCode, ResultCode, Status
 from tests.line.conftest import (
     LINE_CFG,
     LINE_TOKEN,

@@ -79,7 +79,7 @@ def teach_inverse_lf(frames: Frames):
     u, v, valid, _ = coded_series(frames)
     field = ilf.inverse_light_field(u, v, valid, display_shape=(v_n, u_n))
     reference = frames.snap(field)
-    frames.snap(np.ones((v_n, u_n), dtype=bool))  # the pose image (station.methods.camera)
+    frames.snap(np.ones((v_n, u_n), dtype=bool))  # the pose image (methods.camera)
     mask = ilf.inspectable_mask(reference, dark=dark, noise_sigma=sigma(reference), valid=valid)
     return field, reference, dark, mask, frames.count - start
 

@@ -44,12 +44,11 @@ def _recipe(version: int, value: float) -> dict:
 def archive_var(tmp_path_factory) -> dict:
     import sim
     from sim.devices.scanner import acquire_counts
-    from station import archive
-    from station.decide import decide
-    from station.methods import get_method
-    from station.methods.base import Acquisition
-    from station.recipes import Recipe
-    from station.store import Store
+    from station.inspection.decide import decide
+    from station.inspection.methods import get_method
+    from station.inspection.methods.base import Acquisition
+    from station.inspection.recipes import Recipe
+    from station.store import Store, archive
 
     var = tmp_path_factory.mktemp("replay-var")
     store = Store(var).open()

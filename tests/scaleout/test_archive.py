@@ -1,12 +1,12 @@
-"""station.archive: raw acquisitions as zarr groups, read back through fsspec URLs."""
+"""station.store.archive: raw acquisitions as zarr groups, read back through fsspec URLs."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from station import archive
-from station.methods.base import Acquisition
+from station.inspection.methods.base import Acquisition
+from station.store import archive
 
 
 def _acq(seed: int = 0) -> Acquisition:

@@ -22,7 +22,7 @@ import yaml
 
 from drivers.errors import DeviceFaultError
 from station.app import create_app
-from station.methods import Acquisition, Processed, base
+from station.inspection.methods import Acquisition, Processed, base
 from station.settings import load_settings
 
 ADMIN = "test-admin-token-0123456789"

@@ -384,20 +384,24 @@ async def test_next_acquisition_overlaps_current_processing(mock_settings):
         await prepare(c)
         ids = [(await c.post("/api/v1/jobs", json={"part_id": f"p{i}", "recipe_id": "fake"}
                              )).json()["job_id"] for i in range(3)]
-        async with asyncio.timeout(10):
-            while True:  # part 2 is acquired while part 1 is still being processed
-                if scanner.scans >= 2:
-                    break
-                await asyncio.sleep(0.01)
-        stages = (await c.get("/api/v1/system")).json()["in_flight"]
-        assert stages[ids[0]] == "processing"
-        assert stages[ids[1]] == "waiting for processing"
-        assert stages[ids[2]] == "queued"  # the hand-over holds one part: bounded memory
-        events = [e for e in (await c.get("/api/v1/events/recent")).json()["items"]
-                  if e["type"] in ("AcquisitionDone", "ResultReady")]
-        assert [(e["type"], e["data"]["job_id"]) for e in events] == [
-            ("AcquisitionDone", ids[0]), ("AcquisitionDone", ids[1])]
-        scanner.process_gate.set()
+        try:
+            async with asyncio.timeout(10):
+                while True:  # part 2 is acquired while part 1 is still being processed
+                    if scanner.scans >= 2:
+                        break
+                    await asyncio.sleep(0.01)
+            stages = (await c.get("/api/v1/system")).json()["in_flight"]
+            assert stages[ids[0]] == "processing"
+            assert stages[ids[1]] == "waiting for processing"
+            assert stages[ids[2]] == "queued"  # the hand-over holds one part: bounded memory
+            events = [e for e in (await c.get("/api/v1/events/recent")).json()["items"]
+                      if e["type"] in ("AcquisitionDone", "ResultReady")]
+            assert [(e["type"], e["data"]["job_id"]) for e in events] == [
+                ("AcquisitionDone", ids[0]), ("AcquisitionDone", ids[1])]
+        finally:
+            # a failed check must not leave the processing thread blocked: the station
+            # could not shut down and the test would hang instead of failing
+            scanner.process_gate.set()
         for job_id in ids:
             assert (await wait_result(c, job_id))["result_state"] == "Completed"
 

@@ -7,7 +7,7 @@ import yaml
 
 import sim
 from station.app import create_app
-from station.methods.camera import CALIBRATION_SCENE
+from station.inspection.methods.camera import CALIBRATION_SCENE
 from tests.station.conftest import ADMIN, client_for, mock_station
 
 

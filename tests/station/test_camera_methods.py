@@ -9,9 +9,9 @@ import sim
 from drivers.lfg import LfgClient
 from sim.devices.camera import SimCamera
 from sim.devices.lfg import LfgSimulator
-from station.decide import decide
-from station.methods import MethodContext, get_method
-from station.recipes import Recipe
+from station.inspection.decide import decide
+from station.inspection.methods import MethodContext, get_method
+from station.inspection.recipes import Recipe
 from tests.pipeline._cam_sim import scene
 
 CAMERA = {"shape": [64, 64], "pixel_mm": 0.4, "acceptance_deg": 1.0, "samples_per_pixel": 16}

@@ -62,7 +62,7 @@ async def test_inverse_lf_recipe_through_the_api(tmp_path):
         assert any(math.dist(d["center_mm"], (0.0, 0.0)) < 0.6 for d in content["defects"])
         good_vial = await _job(c, "vial-ilf", "vial-ok", "vial-1")
         assert good_vial["content"]["verdict"] == "OK", good_vial["content"]
-        # Registered (station.methods.camera): the vial 2 mm off is found there and the
+        # Registered (station.inspection.methods.camera): the vial 2 mm off is found there and the
         # light field moved with it.
         shifted = await _job(c, "vial-ilf", "vial-shift2mm", "vial-2")
         assert shifted["content"]["verdict"] == "OK", shifted["content"]

@@ -9,8 +9,8 @@ import sim
 from drivers.lfg import LfgClient
 from sim.devices.camera import SimCamera
 from sim.devices.lfg import LfgSimulator
-from station.methods import MethodContext, get_method
-from station.recipes import Recipe
+from station.inspection.methods import MethodContext, get_method
+from station.inspection.recipes import Recipe
 from tests.pipeline._cam_sim import scene
 
 
@@ -115,7 +115,7 @@ def test_ltm_part_mask_from_the_free_field():
     """With the display pitch known, the part is what the undeflected free field encloses."""
     from scipy import ndimage
 
-    from station.methods.ltm import _part
+    from station.inspection.methods.ltm import _part
 
     render = _display_render("lens-biconvex-bubble", 64, pixel_mm=0.45, samples_per_pixel=16)
     mask = _part(render.transport, render.x_mm, render.y_mm, (60, 60), (60, 60), 1.0)

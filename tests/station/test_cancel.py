@@ -14,9 +14,9 @@ import pytest
 import station.runtime.rig as runtime
 from pipeline import cancel
 from sim import render as render_mod
-from station import budget
 from station.app import create_app
-from station.recipes import Recipe
+from station.inspection import budget
+from station.inspection.recipes import Recipe
 from station.store import Store
 from tests.station.conftest import AUTH, LENS, client_for, serve, wait_result, write_recipes
 

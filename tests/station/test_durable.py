@@ -11,8 +11,8 @@ import time
 import httpx
 import pytest
 
+from station.line.webhooks import WebhookSender
 from station.store import Store
-from station.webhooks import WebhookSender
 from tests.station.conftest import mock_station, wait_result
 
 HOOK = "https://mes.example/hook"

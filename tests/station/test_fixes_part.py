@@ -15,9 +15,9 @@ import numpy as np
 
 from pipeline.part import deflection_part_mask
 from sim.devices.scanner import acquire_counts
-from station.decide import inspectable_mask
-from station.methods import Acquisition, get_method
-from station.recipes import MaskSpec, Recipe
+from station.inspection.decide import inspectable_mask
+from station.inspection.methods import Acquisition, get_method
+from station.inspection.recipes import MaskSpec, Recipe
 from tests._beams import J, K
 from tests._beams import deflected_beam as _deflected_beam
 from tests._beams import free_beam as _free_beam

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from pipeline import segment
-from station.decide import decide
-from station.methods import Processed
-from station.recipes import Recipe
+from station.inspection.decide import decide
+from station.inspection.methods import Processed
+from station.inspection.recipes import Recipe
 
 
 def _taught(rng: np.random.Generator, shape=(40, 40), n=4):

@@ -11,7 +11,7 @@ import pytest
 
 from station.errors import NotFoundError, TeachError
 from station.fixtures import Fixture, LineFixture, SimFixture, fixture_for
-from station.methods import MethodContext
+from station.inspection.methods import MethodContext
 
 STATION = Path(__file__).resolve().parents[2] / "station"
 

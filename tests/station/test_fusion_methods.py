@@ -17,8 +17,8 @@ from drivers.base import DeviceSet
 from drivers.errors import ConnectionLostError, DeviceFaultError
 from sim.bench import SimBench
 from station.cli import inspect_scene
-from station.methods import MethodContext
-from station.methods.fusion import FusionParams, acquire_series
+from station.inspection.methods import MethodContext
+from station.inspection.methods.fusion import FusionParams, acquire_series
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""Typed recipe parameters (station/params.py): every method declares a ``Params`` model,
+"""Typed recipe parameters (station/inspection/params.py): every method declares a ``Params`` model,
 and a recipe is validated against it when loaded (start-up error naming the file and the
 key path) and when saved (``PUT`` answers 422 naming the key path)."""
 
@@ -8,13 +8,13 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
-from station.methods import method_names, method_params
-from station.methods.camera import CameraParams, InverseLfParams
-from station.methods.ltm import LtmParams
-from station.methods.scanner import ScanParams
-from station.methods.schlieren import SchlierenParams
-from station.params import MethodParams, NoParams
-from station.recipes import Recipe, load_recipe_dir
+from station.inspection.methods import method_names, method_params
+from station.inspection.methods.camera import CameraParams, InverseLfParams
+from station.inspection.methods.ltm import LtmParams
+from station.inspection.methods.scanner import ScanParams
+from station.inspection.methods.schlieren import SchlierenParams
+from station.inspection.params import MethodParams, NoParams
+from station.inspection.recipes import Recipe, load_recipe_dir
 from station.settings import REPO_ROOT
 
 from .conftest import mock_station

@@ -62,7 +62,7 @@ async def test_fault_on_either_path_fails_the_job_with_the_laser_off(
 
 
 async def test_psd_source_is_validated(psd_settings, tmp_path):
-    from station.methods.scanner import ScanParams
+    from station.inspection.methods.scanner import ScanParams
 
     with pytest.raises(ValueError, match="psd_source"):
         ScanParams.from_recipe({"psd_source": "udp"})

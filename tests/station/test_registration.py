@@ -1,5 +1,5 @@
-"""The registered variation model (:mod:`station.registration`): teaching in the reference
-frame, moved taught images and design features, the pose in every result, and a part that
+"""The registered variation model (:mod:`station.inspection.registration`): teaching in the
+reference frame, moved taught images and design features, the pose in every result, and a part that
 cannot be registered — another part type, or one placed beyond the capture range — NOK
 with a reason in words, through the decide step, the REST API and ``station inspect``."""
 
@@ -13,10 +13,10 @@ import yaml
 
 from station.app import create_app
 from station.cli import main as station_main
-from station.decide import decide, inspectable_mask
-from station.methods import Processed
-from station.recipes import Recipe
-from station.registration import TeachLot
+from station.inspection.decide import decide, inspectable_mask
+from station.inspection.methods import Processed
+from station.inspection.recipes import Recipe
+from station.inspection.registration import TeachLot
 from tests.station.conftest import LENS, client_for, sim_recipe, wait_result, write_recipes
 
 N = 48

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from pipeline.part import part_mask
-from station import tolerance as iso
-from station.decide import decide, inspectable_mask
 from station.errors import StateError
-from station.methods import Processed, method_names
-from station.recipes import MaskSpec, Recipe
+from station.inspection import tolerance as iso
+from station.inspection.decide import decide, inspectable_mask
+from station.inspection.methods import Processed, method_names
+from station.inspection.recipes import MaskSpec, Recipe
+from station.line.webhooks import sign
 from station.settings import load_settings
 from station.state import State, StateMachine
-from station.webhooks import sign
 
 
 # ---------------------------------------------------------------- ISO 10110
@@ -143,7 +143,7 @@ def test_recipe_validation_messages():
 
 
 def test_shipped_recipes_load():
-    from station.recipes import load_recipe_dir
+    from station.inspection.recipes import load_recipe_dir
     from station.settings import REPO_ROOT
 
     recipes = load_recipe_dir(REPO_ROOT / "config" / "recipes")
@@ -200,7 +200,7 @@ def test_standard_webhooks_signature_reference_vector():
 def test_scanner_score_is_in_beam_power_units(method):
     """The gradient runs on raw counts and is rescaled: equal to the gradient of fractions."""
     from pipeline.gradient import deflection_gradient
-    from station.methods import Acquisition, get_method
+    from station.inspection.methods import Acquisition, get_method
 
     rng = np.random.default_rng(0)
     counts = rng.integers(0, 4096, (12, 10, 3, 3)).astype(np.uint16)

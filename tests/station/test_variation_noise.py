@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from station.decide import acquisition_noise, decide
-from station.methods import Processed
-from station.recipes import Recipe
-from station.registration import TeachLot
+from station.inspection.decide import acquisition_noise, decide
+from station.inspection.methods import Processed
+from station.inspection.recipes import Recipe
+from station.inspection.registration import TeachLot
 
 N = 64
 PITCH = 0.5

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.register import outline_perimeter
-from station.decide import decide
-from station.methods import Processed
-from station.recipes import Recipe
-from station.registration import TeachLot
+from station.inspection.decide import decide
+from station.inspection.methods import Processed
+from station.inspection.recipes import Recipe
+from station.inspection.registration import TeachLot
 
 N = 64
 PITCH = 1 / 3

@@ -1,0 +1,1 @@
+"""What a part is judged by: methods, recipes and parameters, registration, decision, grading."""

@@ -1,0 +1,1 @@
+"""How the line talks to the station besides REST: OPC UA, the PLC handshake, webhooks."""

@@ -1,0 +1,140 @@
+"""Who may talk to the OPC UA server, and as whom: channel certificates and session users.
+
+- :class:`CertificateTrust`: client *application* certificates must be in
+  ``var/opcua/pki/trusted/``; an unknown one is refused and saved to ``pki/rejected/``
+  for an admin to move (the trust list is reloaded when a certificate fails, so a moved
+  file is trusted without a restart).
+- :class:`SessionUsers`: a session's user is a user name + password where the password
+  is a station bearer token (the admin token, an ``auth.tokens`` entry or one from
+  ``POST /api/v1/tokens``; failures throttled like REST's), or an X509 user certificate
+  listed in ``opcua.certificate_roles``, or — only with ``opcua.allow_anonymous`` —
+  anonymous (``operator``). The user carries its station role (:class:`StationUser`).
+- :class:`RequestRuleset` and :func:`current_user`: asyncua calls its permission ruleset
+  for every request, in the connection's task, right before serving it; the ruleset
+  records the session user in a ``ContextVar`` there, which the method handlers read
+  (asyncua passes methods no session).
+"""
+
+from __future__ import annotations
+
+import contextvars
+import hashlib
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from asyncua import ua
+from asyncua.crypto import uacrypto
+from asyncua.crypto.permission_rules import SimpleRoleRuleset, User, UserRole
+from asyncua.crypto.truststore import TrustStore
+from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
+from asyncua.server.user_managers import UserManager
+
+from drivers.errors import StationError
+
+__all__ = ["CertificateTrust", "RequestRuleset", "SessionUsers", "StationUser", "current_user"]
+
+log = logging.getLogger("station.line.opcua")
+
+#: The session user of the request being served (set by :class:`RequestRuleset`).
+_CURRENT_USER: contextvars.ContextVar[User | None] = contextvars.ContextVar(
+    "opcua_user", default=None)
+
+
+def current_user() -> User | None:
+    """The session user of the OPC UA request being served (None outside a request)."""
+    return _CURRENT_USER.get()
+
+
+@dataclass
+class StationUser(User):
+    """An asyncua user with the station role (operator / line / admin) of its credentials."""
+
+    station_role: str = "operator"
+
+
+class RequestRuleset(SimpleRoleRuleset):
+    """asyncua's role ruleset that also records the user of each request."""
+
+    def check_validity(self, user, action_type_id, body):
+        _CURRENT_USER.set(user)
+        return super().check_validity(user, action_type_id, body)
+
+
+class SessionUsers(UserManager):
+    """asyncua user manager: station tokens as passwords, mapped certificates, anonymous."""
+
+    def __init__(self, station: Any) -> None:
+        self.station = station
+        self.cfg = station.settings.opcua
+
+    def get_user(self, iserver, username=None, password=None, certificate=None):
+        # asyncua passes the secure channel's client certificate with every activation
+        # (or the X509 user token's one): user name + password, when given, decide.
+        if username is not None or password is not None:
+            return self._password_user(username, password)
+        if certificate is not None:
+            digest = hashlib.sha256(bytes(certificate)).hexdigest()
+            role = self.cfg.certificate_roles.get(digest)
+            if role is not None:
+                return StationUser(role=UserRole.User, name=f"cert-{digest[:12]}",
+                                   station_role=role)
+        if self.cfg.allow_anonymous:
+            return StationUser(role=UserRole.User, name="anonymous", station_role="operator")
+        log.warning("OPC UA: rejected a session without user name/password or a mapped "
+                    "certificate (anonymous is off)")
+        return None
+
+    def _password_user(self, username, password):
+        if isinstance(password, bytes):
+            password = password.decode("utf-8", "replace")
+        if not password or len(password) > 512:
+            return None
+        try:
+            # One failure budget for every OPC UA client (asyncua does not tell the peer
+            # here): guessing tokens over OPC UA is throttled like it is over REST.
+            role = self.station.auth.role_of(f"Bearer {password}", client="opcua")
+        except StationError as exc:  # AuthError, or too many failures (429 on REST)
+            log.warning("OPC UA: rejected user %r: %s", username, exc)
+            return None
+        name = (username or role)[:64]
+        return StationUser(role=UserRole.User, name=name, station_role=role)
+
+
+class CertificateTrust:
+    """Trust list check of client application certificates; rejected ones are kept."""
+
+    def __init__(self, pki: Path) -> None:
+        self.trusted, self.rejected = pki / "trusted", pki / "rejected"
+        for d in (self.trusted, self.rejected):
+            d.mkdir(parents=True, exist_ok=True)
+        opts = (CertificateValidatorOptions.EXT_VALIDATION | CertificateValidatorOptions.TRUSTED
+                | CertificateValidatorOptions.PEER_CLIENT)
+        self._opts = opts
+        self._validator: CertificateValidator | None = None
+
+    async def _load(self) -> CertificateValidator:
+        store = TrustStore([self.trusted], [])
+        await store.load()
+        return CertificateValidator(self._opts, store)
+
+    async def __call__(self, cert, app_description) -> None:
+        if self._validator is None:
+            self._validator = await self._load()
+        try:
+            await self._validator(cert, app_description)
+            return
+        except ua.UaError:
+            # The trust list may have grown since it was loaded (an admin moved a file).
+            self._validator = await self._load()
+        try:
+            await self._validator(cert, app_description)
+        except ua.UaError:
+            der = uacrypto.der_from_x509(cert)
+            name = hashlib.sha256(der).hexdigest()[:16]
+            (self.rejected / f"{name}.der").write_bytes(der)
+            log.warning("OPC UA: rejected client certificate %s (%s); move it from %s to %s "
+                        "to trust it", name, app_description.ApplicationUri, self.rejected,
+                        self.trusted)
+            raise

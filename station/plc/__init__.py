@@ -1,5 +1,0 @@
-"""PLC handshake over Modbus TCP (``modbus.py``); the register map is ``REGISTERS.md``."""
-
-from station.plc.modbus import HR, Control, ErrorCode, ModbusHandshake, ResultCode, Status
-
-__all__ = ["HR", "Control", "ErrorCode", "ModbusHandshake", "ResultCode", "Status"]
