@@ -1,40 +1,47 @@
 """Numba kernels for the Earth Mover's Distance with L1 ground distance on a grid.
 
-Design: with the L1 (Manhattan) ground distance in bins, the cost of moving
-mass between two bins equals the length of a shortest path in the 4-neighbour
-grid graph with unit edge costs. The dense n x n transportation problem
-(Eq. 6.6-6.7) therefore has the same optimum as an uncapacitated min-cost flow
-on the grid's ~2n edges (the observation behind Ling & Okada's EMD-L1, which
-is the Tree-EMD the thesis used). We solve that flow exactly with successive
-shortest paths in primal-dual form:
+With the L1 (Manhattan) ground distance in bins, moving mass between two bins
+costs the length of a shortest path in the 4-neighbour grid graph with unit
+edges, so the dense n x n transportation problem (Eq. 6.6-6.7) has the same
+optimum as an uncapacitated min-cost flow on the grid's ~2n edges (Ling &
+Okada's EMD-L1, the Tree-EMD the thesis used). Each edge carries a signed flow
+x_e at cost |x_e|.
 
-- node potentials keep every residual reduced cost >= 0 (costs are +-1 and the
-  potentials integers, so reduced costs are exact integers);
-- one Dijkstra per phase (bucket queue: reduced costs are small integers)
-  raises the potentials up to the nearest deficit and augments along the
-  path it found;
-- then, a blocking flow on the zero-reduced-cost (admissible) arcs
-  moves as much mass as they carry, Dinic style: a reverse BFS gives every
-  node its admissible distance to a deficit, and depth-first augmentations
-  follow arcs one level down with persistent current-arc pointers, so no arc
-  is scanned twice per round.
+General grids: a network simplex on that graph.
 
-Phase 1 (potentials 0 on the sources, 1 elsewhere: moves to an adjacent
-deficit) needs no search and is done greedily first. Every later phase ends
-with no admissible path left, so the residual shortest-path length grows by
-at least 1 per phase after the first Dijkstra (which may be at distance 0,
-re-routing greedy moves); it never exceeds the L1 diameter J + K - 2, so there
-are at most J + K phases, each a few linear passes over the grid (blocking
-flow by levels, Edmonds-Karp-like, terminates with real-valued masses). A
-9 x 9 pair of random histograms takes some tens of microseconds.
+- A basis is a spanning tree of the grid. Because every edge may carry flow in
+  either direction, *every* spanning tree is primal feasible for *every*
+  supply vector: its flows are the subtree sums. So a tree optimal for one
+  pair is a valid start for the next one (warm start): the whole-map gradient
+  keeps one tree per thread and per direction (the m pairs and the n pairs)
+  and re-solves from it along the row; a lens-like map's neighbouring pairs
+  differ little, so few pivots remain.
+- Potentials are integers (pi_v = pi_u + 1 along every basic arc u -> v); the
+  basis is optimal iff |pi_u - pi_v| <= 1 on every grid edge (the dual of the
+  L1 transport: 1-Lipschitz potentials). Tree edges satisfy it with equality,
+  so pricing is one branch-free pass over the edges for the largest
+  |pi_u - pi_v| (Dantzig's rule), no membership test.
+- Pivots keep the tree strongly feasible (zero-flow basic arcs point to the
+  root; the leaving arc is the last blocking arc on the cycle from its apex,
+  Cunningham's rule), which rules out cycling; the re-hung subtree's depths
+  and potentials are updated by a search over that subtree only.
+- The result is sum |x_e| over the final tree (exact up to float rounding:
+  flows are the tree's subtree sums updated by the pivots' amounts).
+- A pivot bound far above anything observed is kept; past it the pair is
+  handed to the reference solver (``pipeline._emd_kernels_reference``,
+  successive shortest paths), so no input can make a call spin forever and the
+  answer stays exact.
 
-Every loop has an explicit bound from this argument (phases, blocking-flow rounds per
-phase, bucket-queue scan length); exceeding one returns NaN, which the public functions
-raise as a RuntimeError, so no input can make a call spin forever.
+3 x 3 grids (the scanner's PSD-like angular grid): the dual is solved in
+closed form. By total unimodularity an optimal dual is an integer
+1-Lipschitz function on the grid graph; fix the centre at 0, the four edge
+bins then take -1, 0 or 1, and each corner independently takes the best value
+within 1 of its two edge neighbours. A 3-state dynamic programme around the
+ring of edge bins (27 x 3 table lookups) gives the exact maximum.
 
-Flow is stored per node and direction (right, left, down, up); at most one of
-an edge's two directions carries flow, the other direction's residual arc is
-then the cancelling arc of cost -1.
+Shortcuts that are exact by construction: identical normalised histograms
+(excess all exactly 0) give 0 without a solve; a 1 x K or J x 1 grid's tree
+is the whole graph, so the simplex ends without a pivot (the CDF formula).
 """
 
 from __future__ import annotations
@@ -42,317 +49,322 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-_INF = 1 << 30
+from pipeline import _emd_kernels_reference as _ref
+
 # Reorderable float sums for the Euclidean stencil (NaN/inf still propagate).
 _FM = {"reassoc", "contract"}
-# Mass below this (on histograms normalised to 1) is float rounding, not supply.
-_EPS = 1e-14
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _neighbour(u, d, J, K):  # pragma: no cover - compiled
-    j = u // K
-    k = u - j * K
-    if d == 0:
-        return u + 1 if k + 1 < K else -1
-    if d == 1:
-        return u - 1 if k > 0 else -1
-    if d == 2:
-        return u + K if j + 1 < J else -1
-    return u - K if j > 0 else -1
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _augment(flow, excess, pnode, pdir, depth):  # pragma: no cover - compiled
-    # Push the bottleneck amount along the path pnode[0] -> ... -> pnode[depth]
-    # (source to deficit); pdir[i] is the direction of arc i.
-    s = pnode[0]
-    t = pnode[depth]
-    delta = min(excess[s], -excess[t])
-    for i in range(depth):
-        back = flow[pnode[i + 1], pdir[i] ^ 1]
-        if back > 0.0 and back < delta:
-            delta = back
-    for i in range(depth):
-        u = pnode[i]
-        v = pnode[i + 1]
-        d = pdir[i]
-        back = flow[v, d ^ 1]
-        if back > 0.0:
-            # The cancelling arc: undo flow instead of adding new flow.
-            rest = back - delta
-            flow[v, d ^ 1] = rest if rest > _EPS * 1e-3 else 0.0
-        else:
-            flow[u, d] += delta
-    excess[s] -= delta
-    excess[t] += delta
-
-
-@njit(cache=True, nogil=True)
-def emd_l1_work(excess, J, K, ws):  # pragma: no cover - compiled
-    """Min-cost flow for supplies ``excess`` (n,), summing to ~0; returns the cost.
-
-    ``excess`` is consumed; ``ws`` is the scratch tuple from ``alloc_workspace``.
-    """
-    (
-        flow,
-        pi,
-        dist,
-        done,
-        level,
-        queue,
-        it,
-        pnode,
-        pdir,
-        head,
-        pool_node,
-        pool_next,
-        nbr,
-        pred,
-        predd,
-    ) = ws
-    n = J * K
-    for u in range(n):
-        for d in range(4):
-            flow[u, d] = 0.0
-    # Phase 1 without a search: with potentials 0 on the sources and 1
-    # elsewhere (what Dijkstra would set, all reduced costs >= 0), the
-    # admissible paths of length 1 are the moves from a source to an adjacent
-    # deficit; push them greedily. Re-routings through these moves are left
-    # to the next phase, which then starts at distance 0.
-    for u in range(n):
-        pi[u] = 0 if excess[u] > _EPS else 1
-    for u in range(n):
-        if excess[u] <= _EPS:
-            continue
-        for d in range(4):
-            v = nbr[u, d]
-            if v >= 0 and excess[v] < -_EPS:
-                delta = min(excess[u], -excess[v])
-                flow[u, d] += delta
-                excess[u] -= delta
-                excess[v] += delta
-                if excess[u] <= _EPS:
-                    break
-    phases = 0
-    while True:
-        phases += 1
-        if phases > 2 * (J + K) + 8:
-            # Cannot happen by the bound in the module docstring; a NaN makes
-            # a violated invariant visible instead of looping forever.
-            return np.nan
-        # --- Dijkstra from every remaining source, stop at the first deficit
-        # node. Reduced costs are small non-negative integers, so a circular
-        # bucket queue (Dial) of C + 1 buckets replaces the heap: O(arcs + C).
-        # Every reduced cost c + pi[u] - pi[v] is at most 1 + (max pi - min pi):
-        # a bound from one pass over the nodes instead of all arcs.
-        pmax = pi[0]
-        pmin = pi[0]
-        for u in range(n):
-            done[u] = False
-            dist[u] = _INF
-            if pi[u] > pmax:
-                pmax = pi[u]
-            elif pi[u] < pmin:
-                pmin = pi[u]
-        cmax = 1 + pmax - pmin
-        nb = cmax + 1
-        if nb > head.shape[0]:
-            head = np.empty(nb, np.int64)
-        for b in range(nb):
-            head[b] = -1
-        npool = 0
-        queued = 0
-        for u in range(n):
-            if excess[u] > _EPS:
-                dist[u] = 0
-                pred[u] = -1
-                pool_node[npool] = u
-                pool_next[npool] = head[0]
-                head[0] = npool
-                npool += 1
-                queued += 1
-        if queued == 0:
-            break
-        reach = _INF
-        sink = -1
-        cur = 0
-        # Every distance is at most cmax per arc on a path of < n arcs; a bucket index
-        # past that means a violated invariant (NaN below), never an endless scan.
-        cur_limit = cmax * (n + 1) + 1
-        while queued > 0:
-            if cur > cur_limit:
-                return np.nan
-            slot = cur % nb
-            e = head[slot]
-            if e < 0:
-                cur += 1
-                continue
-            head[slot] = pool_next[e]
-            queued -= 1
-            u = pool_node[e]
-            if done[u] or dist[u] != cur:
-                continue  # stale entry
-            done[u] = True
-            if excess[u] < -_EPS:
-                reach = cur
-                sink = u
-                break
-            for d in range(4):
-                v = nbr[u, d]
-                if v < 0 or done[v]:
-                    continue
-                cost = -1 if flow[v, d ^ 1] > 0.0 else 1
-                nd = cur + cost + pi[u] - pi[v]
-                if nd < dist[v]:
-                    dist[v] = nd
-                    pred[v] = u
-                    predd[v] = d
-                    b = nd % nb
-                    pool_node[npool] = v
-                    pool_next[npool] = head[b]
-                    head[b] = npool
-                    npool += 1
-                    queued += 1
-        if reach == _INF:
-            break  # unbalanced input: nothing more can be routed
-        for u in range(n):
-            pi[u] += dist[u] if dist[u] < reach else reach
-        # The shortest path Dijkstra found is admissible now: augment along it
-        # (plain successive shortest paths).
-        depth = 0
-        v = sink
-        while pred[v] >= 0:
-            depth += 1
-            v = pred[v]
-        v = sink
-        for i in range(depth, 0, -1):
-            pnode[i] = v
-            pdir[i - 1] = predd[v]
-            v = pred[v]
-        pnode[0] = v
-        _augment(flow, excess, pnode, pdir, depth)
-        # --- augment along admissible (zero reduced cost) arcs, Dinic style:
-        # levels = admissible distance to the nearest deficit (reverse BFS), so
-        # every search step moves one level closer to a deficit; arcs are
-        # scanned with persistent current-arc pointers (the level graph is a
-        # DAG, and augmenting only removes arcs from it or adds arcs upwards).
-        rounds = 0
-        while True:
-            # Each round's blocking flow lengthens the shortest admissible path, which
-            # has fewer than n arcs: more rounds than that is a violated invariant.
-            rounds += 1
-            if rounds > n + 1:
-                return np.nan
-            for u in range(n):
-                level[u] = -1
-            qh = 0
-            qt = 0
-            unlabelled = 0
-            for u in range(n):
-                if excess[u] < -_EPS:
-                    level[u] = 0
-                    queue[qt] = u
-                    qt += 1
-                elif excess[u] > _EPS:
-                    unlabelled += 1
-            # BFS runs level by level; once every source has its level, all
-            # nodes on shortest admissible paths from them are labelled too.
-            while qh < qt and unlabelled > 0:
-                v = queue[qh]
-                qh += 1
-                for e in range(4):
-                    u = nbr[v, e]
-                    if u < 0 or level[u] >= 0:
-                        continue
-                    # arc u -> v; its reverse carries flow[v, e]
-                    cost = -1 if flow[v, e] > 0.0 else 1
-                    if cost + pi[u] - pi[v] == 0:
-                        level[u] = level[v] + 1
-                        queue[qt] = u
-                        qt += 1
-                        if excess[u] > _EPS:
-                            unlabelled -= 1
-            any_path = False
-            for u in range(n):
-                it[u] = 0
-                if excess[u] > _EPS and level[u] > 0:
-                    any_path = True
-            if not any_path:
-                break
-            for s in range(n):
-                while excess[s] > _EPS and level[s] > 0:
-                    depth = 0
-                    pnode[0] = s
-                    found = False
-                    while depth >= 0:
-                        u = pnode[depth]
-                        if depth > 0 and excess[u] < -_EPS:
-                            found = True
-                            break
-                        advanced = False
-                        while it[u] < 4:
-                            d = it[u]
-                            v = nbr[u, d]
-                            if v >= 0 and level[v] == level[u] - 1 and level[v] >= 0:
-                                cost = -1 if flow[v, d ^ 1] > 0.0 else 1
-                                if cost + pi[u] - pi[v] == 0:
-                                    pdir[depth] = d
-                                    depth += 1
-                                    pnode[depth] = v
-                                    advanced = True
-                                    break
-                            it[u] += 1
-                        if not advanced:
-                            level[u] = -1  # dead end for this round
-                            depth -= 1
-                            if depth >= 0:
-                                it[pnode[depth]] += 1
-                    if not found:
-                        break
-                    _augment(flow, excess, pnode, pdir, depth)
-    cost = 0.0
-    for u in range(n):
-        for d in range(4):
-            cost += flow[u, d]
-    return cost
 
 
 @njit(cache=True, nogil=True)
 def alloc_workspace(J, K):  # pragma: no cover - compiled
+    """Graph tables and one spanning tree (the comb) for a J x K grid."""
     n = J * K
-    # Neighbour table: the searches look neighbours up thousands of times per
-    # pair, an integer division each when computed on the fly.
-    nbr = np.empty((n, 4), np.int64)
-    for u in range(n):
-        for d in range(4):
-            nbr[u, d] = _neighbour(u, d, J, K)
-    return (
-        np.empty((n, 4)),  # flow per node and direction
-        np.empty(n, np.int64),  # potentials
-        np.empty(n, np.int64),  # Dijkstra distances
-        np.empty(n, np.bool_),  # Dijkstra done
-        np.empty(n, np.int64),  # level: admissible distance to a deficit
-        np.empty(n, np.int64),  # BFS queue
-        np.empty(n, np.int64),  # current-arc pointers
-        np.empty(n + 1, np.int64),  # path nodes
-        np.empty(n + 1, np.int64),  # path directions
-        np.empty(2 * n + 8, np.int64),  # bucket heads
-        np.empty(5 * n + 1, np.int64),
-        np.empty(5 * n + 1, np.int64),
+    eh = J * (K - 1)
+    E = eh + (J - 1) * K
+    eu = np.empty(max(E, 1), np.int64)
+    ev = np.empty(max(E, 1), np.int64)
+    adj = np.full((n, 4), -1, np.int64)  # edge per node and direction
+    nbr = np.full((n, 4), -1, np.int64)  # neighbour per node and direction
+    for j in range(J):
+        for k in range(K - 1):
+            e = j * (K - 1) + k
+            u = j * K + k
+            eu[e] = u
+            ev[e] = u + 1
+            adj[u, 0] = e
+            nbr[u, 0] = u + 1
+            adj[u + 1, 1] = e
+            nbr[u + 1, 1] = u
+    for j in range(J - 1):
+        for k in range(K):
+            e = eh + j * K + k
+            u = j * K + k
+            eu[e] = u
+            ev[e] = u + K
+            adj[u, 2] = e
+            nbr[u, 2] = u + K
+            adj[u + K, 3] = e
+            nbr[u + K, 3] = u
+    intree = np.zeros(max(E, 1), np.bool_)
+    ws = (
+        eu,
+        ev,
+        adj,
         nbr,
-        np.empty(n, np.int64),  # Dijkstra predecessor node
-        np.empty(n, np.int64),  # Dijkstra predecessor direction
+        intree,
+        np.empty(n, np.int64),  # par: parent node
+        np.empty(n, np.int64),  # pe: parent edge
+        np.empty(n, np.int64),  # depth
+        np.empty(n, np.int64),  # pi: potentials
+        np.zeros(max(E, 1)),  # x: signed flow per edge (eu -> ev positive)
+        np.ones(max(E, 1), np.int64),  # sgn: basic arc is eu -> ev (+1) or ev -> eu (-1)
+        np.empty(n, np.int64),  # BFS order / queue
+        np.empty(n),  # subtree supplies
+        np.empty(n),  # scratch for the reference fallback
+        np.zeros(2, np.int64),  # counters: pivots, pairs handed to the reference solver
     )
+    reset_tree(ws, J, K)
+    return ws
+
+
+@njit(cache=True, nogil=True)
+def reset_tree(ws, J, K):  # pragma: no cover - compiled
+    """The comb: every vertical edge and the middle row's horizontal edges."""
+    eu, ev, adj, nbr, intree = ws[0], ws[1], ws[2], ws[3], ws[4]
+    eh = J * (K - 1)
+    E = eh + (J - 1) * K
+    jm = J // 2
+    for e in range(E):
+        intree[e] = e >= eh or (e // max(K - 1, 1)) == jm
+
+
+@njit(cache=True, nogil=True)
+def _emd_3x3(b):  # pragma: no cover - compiled
+    # Exact dual for the 3 x 3 grid (module docstring): nodes 0 1 2 / 3 4 5 / 6 7 8,
+    # centre 4 at 0, edge bins 1 3 5 7 in {-1, 0, 1}, corners 0 (1, 3), 2 (1, 5),
+    # 6 (3, 7), 8 (5, 7) each at their best value within 1 of both neighbours.
+    g0 = np.empty((3, 3))
+    g2 = np.empty((3, 3))
+    g6 = np.empty((3, 3))
+    g8 = np.empty((3, 3))
+    for p in range(3):
+        for q in range(3):
+            lo = max(p, q) - 2  # max(m_p, m_q) - 1 with m = index - 1
+            hi = min(p, q)  # min(m_p, m_q) + 1
+            g0[p, q] = b[0] * (hi if b[0] > 0.0 else lo)
+            g2[p, q] = b[2] * (hi if b[2] > 0.0 else lo)
+            g6[p, q] = b[6] * (hi if b[6] > 0.0 else lo)
+            g8[p, q] = b[8] * (hi if b[8] > 0.0 else lo)
+    best = -np.inf
+    for i1 in range(3):
+        # A[i3]: node 3's term and corner 0; B[i7]: best over i3 plus corner 6 and node 7;
+        # C[i5]: best over i7 plus corner 8, node 5 and corner 2 (which closes the ring).
+        a0 = b[3] * (0 - 1) + g0[i1, 0]
+        a1 = g0[i1, 1]
+        a2 = b[3] + g0[i1, 2]
+        c_best = -np.inf
+        b_vals0 = max(a0 + g6[0, 0], a1 + g6[1, 0], a2 + g6[2, 0]) - b[7]
+        b_vals1 = max(a0 + g6[0, 1], a1 + g6[1, 1], a2 + g6[2, 1])
+        b_vals2 = max(a0 + g6[0, 2], a1 + g6[1, 2], a2 + g6[2, 2]) + b[7]
+        for i5 in range(3):
+            c = max(b_vals0 + g8[i5, 0], b_vals1 + g8[i5, 1], b_vals2 + g8[i5, 2])
+            c += b[5] * (i5 - 1) + g2[i1, i5]
+            if c > c_best:
+                c_best = c
+        total = c_best + b[1] * (i1 - 1)
+        if total > best:
+            best = total
+    return best
+
+
+@njit(cache=True, nogil=True)
+def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
+    """EMD for the supplies ``b`` (n,), summing to ~0, starting from ws's tree.
+
+    ``b`` is not modified; the tree in ``ws`` is left optimal for ``b`` (the warm
+    start of the next call). Returns the cost.
+    """
+    (eu, ev, adj, nbr, intree, par, pe, depth, pi, x, sgn, order, sup, scratch, stats) = ws
+    n = J * K
+    E = J * (K - 1) + (J - 1) * K
+    if E == 0:
+        return 0.0
+    nonzero = False
+    for u in range(n):
+        if b[u] != 0.0:
+            nonzero = True
+            break
+    if not nonzero:
+        return 0.0  # identical normalised histograms
+    root = (J // 2) * K + K // 2
+    # --- the tree's order from the root (parents before children), depths
+    for e in range(E):
+        x[e] = 0.0
+    par[root] = -1
+    pe[root] = -1
+    depth[root] = 0
+    order[0] = root
+    qt = 1
+    qh = 0
+    while qh < qt:
+        w = order[qh]
+        qh += 1
+        for d in range(4):
+            e = adj[w, d]
+            if e >= 0 and intree[e]:
+                c = nbr[w, d]
+                if c != par[w]:
+                    par[c] = w
+                    pe[c] = e
+                    depth[c] = depth[w] + 1
+                    order[qt] = c
+                    qt += 1
+    # --- flows: subtree sums, children before parents; zero flow points to the root
+    for u in range(n):
+        sup[u] = b[u]
+    for i in range(n - 1, 0, -1):
+        w = order[i]
+        p = par[w]
+        s = sup[w]
+        sup[p] += s
+        e = pe[w]
+        up_is_fwd = w == eu[e]  # the arc w -> p is eu -> ev
+        x[e] = s if up_is_fwd else -s
+        up = s >= 0.0
+        sgn[e] = 1 if up == up_is_fwd else -1
+    # --- potentials: pi[ev] = pi[eu] + sgn along every basic arc
+    pi[root] = 0
+    for i in range(1, n):
+        w = order[i]
+        e = pe[w]
+        pi[w] = pi[par[w]] + (sgn[e] if w == ev[e] else -sgn[e])
+    # --- pivots
+    pivots = 0
+    cap = 40 * n + 200
+    while True:
+        best = 1
+        be = -1
+        for e in range(E):
+            dd = pi[eu[e]] - pi[ev[e]]
+            if dd < 0:
+                dd = -dd
+            if dd > best:
+                best = dd
+                be = e
+        if be < 0:
+            break
+        pivots += 1
+        if pivots > cap:
+            # Not seen in practice (strongly feasible trees do not cycle); stay exact.
+            stats[1] += 1
+            for u in range(n):
+                scratch[u] = b[u]
+            reset_tree(ws, J, K)
+            return _ref.emd_l1_work(scratch, J, K, _ref.alloc_workspace(J, K))
+        # entering arc u -> v with pi[v] - pi[u] >= 2
+        if pi[ev[be]] > pi[eu[be]]:
+            u = eu[be]
+            v = ev[be]
+        else:
+            u = ev[be]
+            v = eu[be]
+        # ratio test around the cycle u -> v -> (tree) -> apex -> (tree) -> u
+        a = u
+        c = v
+        th_u = np.inf
+        q_u = -1
+        th_v = np.inf
+        q_v = -1
+        while a != c:
+            if depth[a] >= depth[c]:
+                e = pe[a]
+                p = par[a]
+                # traversed p -> a; blocking if the basic arc is a -> p
+                fwd = p == eu[e]
+                if (sgn[e] == 1) != fwd:
+                    amt = x[e] * sgn[e]
+                    if amt < th_u:
+                        th_u = amt
+                        q_u = a
+                a = p
+            else:
+                e = pe[c]
+                p = par[c]
+                # traversed c -> p
+                fwd = c == eu[e]
+                if (sgn[e] == 1) != fwd:
+                    amt = x[e] * sgn[e]
+                    if amt <= th_v:
+                        th_v = amt
+                        q_v = c
+                c = p
+        apex = a
+        if th_v <= th_u:
+            theta = th_v
+            q = q_v
+            on_u = False
+        else:
+            theta = th_u
+            q = q_u
+            on_u = True
+        if theta < 0.0:
+            theta = 0.0
+        e_out = pe[q]
+        if theta > 0.0:
+            a = u
+            while a != apex:
+                e = pe[a]
+                x[e] += theta if par[a] == eu[e] else -theta
+                a = par[a]
+            c = v
+            while c != apex:
+                e = pe[c]
+                x[e] += theta if c == eu[e] else -theta
+                c = par[c]
+        x[e_out] = 0.0
+        s_in = 1 if u == eu[be] else -1
+        x[be] = theta * s_in
+        sgn[be] = s_in
+        intree[e_out] = False
+        intree[be] = True
+        # re-hang the subtree below e_out from the entering edge
+        if on_u:
+            s0 = u
+            t0 = v
+        else:
+            s0 = v
+            t0 = u
+        prev = t0
+        prev_e = be
+        w = s0
+        while True:
+            nxt = par[w]
+            nxt_e = pe[w]
+            par[w] = prev
+            pe[w] = prev_e
+            if w == q:
+                break
+            prev = w
+            prev_e = nxt_e
+            w = nxt
+        depth[s0] = depth[t0] + 1
+        pi[s0] = pi[t0] + (sgn[be] if s0 == ev[be] else -sgn[be])
+        order[0] = s0
+        qt = 1
+        qh = 0
+        while qh < qt:
+            w = order[qh]
+            qh += 1
+            for d in range(4):
+                e = adj[w, d]
+                if e >= 0 and intree[e]:
+                    c = nbr[w, d]
+                    if c != par[w]:
+                        depth[c] = depth[w] + 1
+                        pi[c] = pi[w] + (sgn[e] if c == ev[e] else -sgn[e])
+                        order[qt] = c
+                        qt += 1
+    stats[0] += pivots
+    cost = 0.0
+    for e in range(E):
+        cost += abs(x[e])
+    return cost
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _solve(b, J, K, ws):  # pragma: no cover - compiled
+    if J == 3 and K == 3:
+        return _emd_3x3(b)
+    return tree_emd(b, J, K, ws)
 
 
 # emd_pair status codes: the public wrapper turns them into ValueErrors, so
 # the checks cost one pass inside the kernel instead of several numpy calls.
-STATUS_OK = 0
-STATUS_NOT_FINITE = 1
-STATUS_NEGATIVE = 2
-STATUS_EMPTY_F = 3
-STATUS_EMPTY_H = 4
+STATUS_OK = _ref.STATUS_OK
+STATUS_NOT_FINITE = _ref.STATUS_NOT_FINITE
+STATUS_NEGATIVE = _ref.STATUS_NEGATIVE
+STATUS_EMPTY_F = _ref.STATUS_EMPTY_F
+STATUS_EMPTY_H = _ref.STATUS_EMPTY_H
 
 
 @njit(cache=True, nogil=True)
@@ -365,26 +377,28 @@ def emd_pair(f, h):  # pragma: no cover - compiled
     for j in range(J):
         for k in range(K):
             a = np.float64(f[j, k])
-            b = np.float64(h[j, k])
-            if not (np.isfinite(a) and np.isfinite(b)):
+            c = np.float64(h[j, k])
+            if not (np.isfinite(a) and np.isfinite(c)):
                 return 0.0, STATUS_NOT_FINITE
-            if a < 0.0 or b < 0.0:
+            if a < 0.0 or c < 0.0:
                 return 0.0, STATUS_NEGATIVE
             sf += a
-            sh += b
+            sh += c
     if not sf > 0.0:
         return 0.0, STATUS_EMPTY_F
     if not sh > 0.0:
         return 0.0, STATUS_EMPTY_H
-    excess = np.empty(n)
+    b = np.empty(n)
     for j in range(J):
         for k in range(K):
-            excess[j * K + k] = np.float64(f[j, k]) / sf - np.float64(h[j, k]) / sh
-    return emd_l1_work(excess, J, K, alloc_workspace(J, K)), STATUS_OK
+            b[j * K + k] = np.float64(f[j, k]) / sf - np.float64(h[j, k]) / sh
+    if J == 3 and K == 3:
+        return _emd_3x3(b), STATUS_OK
+    return tree_emd(b, J, K, alloc_workspace(J, K)), STATUS_OK
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _load_pair(a, m1, n1, m2, n2, excess, J, K):  # pragma: no cover - compiled
+def _load_pair(a, m1, n1, m2, n2, b, J, K):  # pragma: no cover - compiled
     s1 = 0.0
     s2 = 0.0
     for j in range(J):
@@ -395,26 +409,28 @@ def _load_pair(a, m1, n1, m2, n2, excess, J, K):  # pragma: no cover - compiled
         return False
     for j in range(J):
         for k in range(K):
-            excess[j * K + k] = np.float64(a[m1, n1, j, k]) / s1 - np.float64(a[m2, n2, j, k]) / s2
+            b[j * K + k] = np.float64(a[m1, n1, j, k]) / s1 - np.float64(a[m2, n2, j, k]) / s2
     return True
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def emd_gradient(a, out):  # pragma: no cover - compiled
     # Eq. 6.4 with the EMD; a pair where one side carries no light has no
-    # normalised histogram (Eq. 6.8) and contributes 0.
+    # normalised histogram (Eq. 6.8) and contributes 0. One tree per row and
+    # direction, warm-started along the row.
     M, N, J, K = a.shape
     n = J * K
     for m in prange(1, M - 1):
-        ws = alloc_workspace(J, K)
-        excess = np.empty(n)
+        ws_m = alloc_workspace(J, K)
+        ws_n = alloc_workspace(J, K)
+        b = np.empty(n)
         for c in range(1, N - 1):
             dm = 0.0
             dn = 0.0
-            if _load_pair(a, m + 1, c, m - 1, c, excess, J, K):
-                dm = emd_l1_work(excess, J, K, ws)
-            if _load_pair(a, m, c + 1, m, c - 1, excess, J, K):
-                dn = emd_l1_work(excess, J, K, ws)
+            if _load_pair(a, m + 1, c, m - 1, c, b, J, K):
+                dm = _solve(b, J, K, ws_m)
+            if _load_pair(a, m, c + 1, m, c - 1, b, J, K):
+                dn = _solve(b, J, K, ws_n)
             out[m, c] = 0.5 * np.sqrt(dm * dm + dn * dn)
 
 
