@@ -11,11 +11,14 @@ General grids: a network simplex on that graph.
 
 - A basis is a spanning tree of the grid. Because every edge may carry flow in
   either direction, *every* spanning tree is primal feasible for *every*
-  supply vector: its flows are the subtree sums. So a tree optimal for one
-  pair is a valid start for the next one (warm start): the whole-map gradient
-  keeps one tree per thread and per direction (the m pairs and the n pairs)
-  and re-solves from it along the row; a lens-like map's neighbouring pairs
-  differ little, so few pivots remain.
+  supply vector: its flows are the subtree sums. Each solve starts from the
+  comb (every vertical edge and the middle row), rooted at the centre bin: a
+  shortest-path tree, so the first cycles are short. A warm start from the
+  neighbouring pair's optimal tree was measured and rejected: on the random
+  and on the lens-like bench maps it needed more pivots (53 and 48 against 44
+  and 38 per 9 x 9 pair) and, its trees being deeper, longer cycles per pivot,
+  about 1.8x the time; the noise floor makes neighbouring pairs' differences
+  no more alike than random ones.
 - Potentials are integers (pi_v = pi_u + 1 along every basic arc u -> v); the
   basis is optimal iff |pi_u - pi_v| <= 1 on every grid edge (the dual of the
   L1 transport: 1-Lipschitz potentials). Tree edges satisfy it with equality,
@@ -95,7 +98,7 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
         np.empty(n, np.int64),  # par: parent node
         np.empty(n, np.int64),  # pe: parent edge
         np.empty(n, np.int64),  # depth
-        np.empty(n, np.int64),  # pi: potentials
+        np.empty(n, np.int32),  # pi: potentials (|pi| < n)
         np.zeros(max(E, 1)),  # x: signed flow per edge (eu -> ev positive)
         np.ones(max(E, 1), np.int64),  # sgn: basic arc is eu -> ev (+1) or ev -> eu (-1)
         np.empty(n, np.int64),  # BFS order / queue
@@ -222,17 +225,22 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     pivots = 0
     cap = 40 * n + 200
     while True:
-        best = 1
+        # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1), in
+        # two contiguous passes the compiler vectorises; then its first edge.
+        mx = 1
+        for j in range(J):
+            base = j * K
+            for k in range(K - 1):
+                mx = max(mx, abs(pi[base + k] - pi[base + k + 1]))
+        for w in range(n - K):
+            mx = max(mx, abs(pi[w] - pi[w + K]))
+        if mx <= 1:
+            break
         be = -1
         for e in range(E):
-            dd = pi[eu[e]] - pi[ev[e]]
-            if dd < 0:
-                dd = -dd
-            if dd > best:
-                best = dd
+            if abs(pi[eu[e]] - pi[ev[e]]) == mx:
                 be = e
-        if be < 0:
-            break
+                break
         pivots += 1
         if pivots > cap:
             # Not seen in practice (strongly feasible trees do not cycle); stay exact.
@@ -355,6 +363,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
 def _solve(b, J, K, ws):  # pragma: no cover - compiled
     if J == 3 and K == 3:
         return _emd_3x3(b)
+    reset_tree(ws, J, K)
     return tree_emd(b, J, K, ws)
 
 
@@ -416,21 +425,21 @@ def _load_pair(a, m1, n1, m2, n2, b, J, K):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True, parallel=True)
 def emd_gradient(a, out):  # pragma: no cover - compiled
     # Eq. 6.4 with the EMD; a pair where one side carries no light has no
-    # normalised histogram (Eq. 6.8) and contributes 0. One tree per row and
-    # direction, warm-started along the row.
+    # normalised histogram (Eq. 6.8) and contributes 0. One workspace per row;
+    # every pair starts from the comb (a warm start from the neighbouring pair's
+    # optimal tree measured slower: see the module docstring).
     M, N, J, K = a.shape
     n = J * K
     for m in prange(1, M - 1):
-        ws_m = alloc_workspace(J, K)
-        ws_n = alloc_workspace(J, K)
+        ws = alloc_workspace(J, K)
         b = np.empty(n)
         for c in range(1, N - 1):
             dm = 0.0
             dn = 0.0
             if _load_pair(a, m + 1, c, m - 1, c, b, J, K):
-                dm = _solve(b, J, K, ws_m)
+                dm = _solve(b, J, K, ws)
             if _load_pair(a, m, c + 1, m, c - 1, b, J, K):
-                dn = _solve(b, J, K, ws_n)
+                dn = _solve(b, J, K, ws)
             out[m, c] = 0.5 * np.sqrt(dm * dm + dn * dn)
 
 
