@@ -60,50 +60,18 @@ _FM = {"reassoc", "contract"}
 
 @njit(cache=True, nogil=True)
 def alloc_workspace(J, K):  # pragma: no cover - compiled
-    """Graph tables and one spanning tree (the comb) for a J x K grid."""
+    """Scratch for ``tree_emd`` on a J x K grid, holding the comb."""
     n = J * K
-    eh = J * (K - 1)
-    E = eh + (J - 1) * K
-    eu = np.empty(max(E, 1), np.int64)
-    ev = np.empty(max(E, 1), np.int64)
-    adj = np.full((n, 4), -1, np.int64)  # edge per node and direction
-    nbr = np.full((n, 4), -1, np.int64)  # neighbour per node and direction
-    for j in range(J):
-        for k in range(K - 1):
-            e = j * (K - 1) + k
-            u = j * K + k
-            eu[e] = u
-            ev[e] = u + 1
-            adj[u, 0] = e
-            nbr[u, 0] = u + 1
-            adj[u + 1, 1] = e
-            nbr[u + 1, 1] = u
-    for j in range(J - 1):
-        for k in range(K):
-            e = eh + j * K + k
-            u = j * K + k
-            eu[e] = u
-            ev[e] = u + K
-            adj[u, 2] = e
-            nbr[u, 2] = u + K
-            adj[u + K, 3] = e
-            nbr[u + K, 3] = u
-    intree = np.zeros(max(E, 1), np.bool_)
     ws = (
-        eu,
-        ev,
-        adj,
-        nbr,
-        intree,
-        np.empty(n, np.int64),  # par: parent node
-        np.empty(n, np.int64),  # pe: parent edge
+        np.zeros(n, np.int64),  # tm: tree edges per node, bit d = direction d (+1, -1, +K, -K)
+        np.empty(n, np.int64),  # par: parent node (-1 at the root)
+        np.empty(n, np.int64),  # pdir: direction from a node to its parent
         np.empty(n, np.int64),  # depth
         np.empty(n, np.int32),  # pi: potentials (|pi| < n)
-        np.zeros(max(E, 1)),  # x: signed flow per edge (eu -> ev positive)
-        np.ones(max(E, 1), np.int64),  # sgn: basic arc is eu -> ev (+1) or ev -> eu (-1)
+        np.empty(n),  # fup: flow on the parent edge, node -> parent positive
+        np.empty(n, np.bool_),  # bup: the basic arc of the parent edge is node -> parent
         np.empty(n, np.int64),  # BFS order / queue
         np.empty(n),  # subtree supplies
-        np.empty(n),  # scratch for the reference fallback
         np.zeros(2, np.int64),  # counters: pivots, pairs handed to the reference solver
     )
     reset_tree(ws, J, K)
@@ -113,12 +81,21 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def reset_tree(ws, J, K):  # pragma: no cover - compiled
     """The comb: every vertical edge and the middle row's horizontal edges."""
-    eu, ev, adj, nbr, intree = ws[0], ws[1], ws[2], ws[3], ws[4]
-    eh = J * (K - 1)
-    E = eh + (J - 1) * K
+    tm = ws[0]
     jm = J // 2
-    for e in range(E):
-        intree[e] = e >= eh or (e // max(K - 1, 1)) == jm
+    for j in range(J):
+        for k in range(K):
+            m = 0
+            if j + 1 < J:
+                m |= 4
+            if j > 0:
+                m |= 8
+            if j == jm:
+                if k + 1 < K:
+                    m |= 1
+                if k > 0:
+                    m |= 2
+            tm[j * K + k] = m
 
 
 @njit(cache=True, nogil=True)
@@ -164,13 +141,12 @@ def _emd_3x3(b):  # pragma: no cover - compiled
 def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     """EMD for the supplies ``b`` (n,), summing to ~0, starting from ws's tree.
 
-    ``b`` is not modified; the tree in ``ws`` is left optimal for ``b`` (the warm
-    start of the next call). Returns the cost.
+    ``b`` is not modified; the tree in ``ws`` is left optimal for ``b``.
+    Returns the cost.
     """
-    (eu, ev, adj, nbr, intree, par, pe, depth, pi, x, sgn, order, sup, scratch, stats) = ws
+    (tm, par, pdir, depth, pi, fup, bup, order, sup, stats) = ws
     n = J * K
-    E = J * (K - 1) + (J - 1) * K
-    if E == 0:
+    if n == 1:
         return 0.0
     nonzero = False
     for u in range(n):
@@ -179,12 +155,14 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             break
     if not nonzero:
         return 0.0  # identical normalised histograms
+    off0 = 1
+    off1 = -1
+    off2 = K
+    off3 = -K
     root = (J // 2) * K + K // 2
     # --- the tree's order from the root (parents before children), depths
-    for e in range(E):
-        x[e] = 0.0
     par[root] = -1
-    pe[root] = -1
+    pdir[root] = -1
     depth[root] = 0
     order[0] = root
     qt = 1
@@ -192,35 +170,31 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     while qh < qt:
         w = order[qh]
         qh += 1
+        mk = tm[w]
+        if pdir[w] >= 0:
+            mk &= ~(1 << pdir[w])
         for d in range(4):
-            e = adj[w, d]
-            if e >= 0 and intree[e]:
-                c = nbr[w, d]
-                if c != par[w]:
-                    par[c] = w
-                    pe[c] = e
-                    depth[c] = depth[w] + 1
-                    order[qt] = c
-                    qt += 1
+            if mk & (1 << d):
+                c = w + (off0 if d == 0 else off1 if d == 1 else off2 if d == 2 else off3)
+                par[c] = w
+                pdir[c] = d ^ 1
+                depth[c] = depth[w] + 1
+                order[qt] = c
+                qt += 1
     # --- flows: subtree sums, children before parents; zero flow points to the root
     for u in range(n):
         sup[u] = b[u]
     for i in range(n - 1, 0, -1):
         w = order[i]
-        p = par[w]
         s = sup[w]
-        sup[p] += s
-        e = pe[w]
-        up_is_fwd = w == eu[e]  # the arc w -> p is eu -> ev
-        x[e] = s if up_is_fwd else -s
-        up = s >= 0.0
-        sgn[e] = 1 if up == up_is_fwd else -1
-    # --- potentials: pi[ev] = pi[eu] + sgn along every basic arc
+        sup[par[w]] += s
+        fup[w] = s
+        bup[w] = s >= 0.0
+    # --- potentials: pi rises by 1 along every basic arc
     pi[root] = 0
     for i in range(1, n):
         w = order[i]
-        e = pe[w]
-        pi[w] = pi[par[w]] + (sgn[e] if w == ev[e] else -sgn[e])
+        pi[w] = pi[par[w]] + (-1 if bup[w] else 1)
     # --- pivots
     pivots = 0
     cap = 40 * n + 200
@@ -236,27 +210,40 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             mx = max(mx, abs(pi[w] - pi[w + K]))
         if mx <= 1:
             break
-        be = -1
-        for e in range(E):
-            if abs(pi[eu[e]] - pi[ev[e]]) == mx:
-                be = e
+        u = -1
+        v = -1
+        din = -1
+        for j in range(J):
+            base = j * K
+            for k in range(K - 1):
+                if abs(pi[base + k] - pi[base + k + 1]) == mx:
+                    u = base + k
+                    din = 0
+                    break
+            if u >= 0:
                 break
+        if u < 0:
+            for w in range(n - K):
+                if abs(pi[w] - pi[w + K]) == mx:
+                    u = w
+                    din = 2
+                    break
+        v = u + (1 if din == 0 else K)
+        if pi[u] > pi[v]:
+            # the entering arc runs uphill: v -> u
+            u, v = v, u
+            din ^= 1
         pivots += 1
         if pivots > cap:
             # Not seen in practice (strongly feasible trees do not cycle); stay exact.
             stats[1] += 1
-            for u in range(n):
-                scratch[u] = b[u]
+            for w in range(n):
+                sup[w] = b[w]
             reset_tree(ws, J, K)
-            return _ref.emd_l1_work(scratch, J, K, _ref.alloc_workspace(J, K))
-        # entering arc u -> v with pi[v] - pi[u] >= 2
-        if pi[ev[be]] > pi[eu[be]]:
-            u = eu[be]
-            v = ev[be]
-        else:
-            u = ev[be]
-            v = eu[be]
-        # ratio test around the cycle u -> v -> (tree) -> apex -> (tree) -> u
+            return _ref.emd_l1_work(sup, J, K, _ref.alloc_workspace(J, K))
+        # ratio test around the cycle u -> v -> (tree, up) -> apex -> (tree, down) -> u:
+        # the u side is traversed downwards (blocking where the basic arc points up),
+        # the v side upwards (blocking where it points down)
         a = u
         c = v
         th_u = np.inf
@@ -265,27 +252,19 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         q_v = -1
         while a != c:
             if depth[a] >= depth[c]:
-                e = pe[a]
-                p = par[a]
-                # traversed p -> a; blocking if the basic arc is a -> p
-                fwd = p == eu[e]
-                if (sgn[e] == 1) != fwd:
-                    amt = x[e] * sgn[e]
+                if bup[a]:
+                    amt = fup[a]
                     if amt < th_u:
                         th_u = amt
                         q_u = a
-                a = p
+                a = par[a]
             else:
-                e = pe[c]
-                p = par[c]
-                # traversed c -> p
-                fwd = c == eu[e]
-                if (sgn[e] == 1) != fwd:
-                    amt = x[e] * sgn[e]
+                if not bup[c]:
+                    amt = -fup[c]
                     if amt <= th_v:
                         th_v = amt
                         q_v = c
-                c = p
+                c = par[c]
         apex = a
         if th_v <= th_u:
             theta = th_v
@@ -297,65 +276,79 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             on_u = True
         if theta < 0.0:
             theta = 0.0
-        e_out = pe[q]
         if theta > 0.0:
             a = u
             while a != apex:
-                e = pe[a]
-                x[e] += theta if par[a] == eu[e] else -theta
+                fup[a] -= theta
                 a = par[a]
             c = v
             while c != apex:
-                e = pe[c]
-                x[e] += theta if c == eu[e] else -theta
+                fup[c] += theta
                 c = par[c]
-        x[e_out] = 0.0
-        s_in = 1 if u == eu[be] else -1
-        x[be] = theta * s_in
-        sgn[be] = s_in
-        intree[e_out] = False
-        intree[be] = True
-        # re-hang the subtree below e_out from the entering edge
+        # the leaving edge q -> par[q] and the entering edge u -> v (direction din)
+        pq = par[q]
+        dq = pdir[q]
+        tm[q] &= ~(1 << dq)
+        tm[pq] &= ~(1 << (dq ^ 1))
+        tm[u] |= 1 << din
+        tm[v] |= 1 << (din ^ 1)
+        # re-hang the subtree below the leaving edge from the entering edge,
+        # reversing the tree path from s0 (u or v) up to q
         if on_u:
             s0 = u
             t0 = v
+            f0 = theta
+            b0 = True
+            d0 = din
         else:
             s0 = v
             t0 = u
-        prev = t0
-        prev_e = be
+            f0 = -theta
+            b0 = False
+            d0 = din ^ 1
         w = s0
+        prev = t0
         while True:
             nxt = par[w]
-            nxt_e = pe[w]
+            nf = fup[w]
+            nb = bup[w]
+            nd = pdir[w]
             par[w] = prev
-            pe[w] = prev_e
+            fup[w] = f0
+            bup[w] = b0
+            pdir[w] = d0
             if w == q:
                 break
             prev = w
-            prev_e = nxt_e
+            f0 = -nf
+            b0 = not nb
+            d0 = nd ^ 1
             w = nxt
+        # the subtree's potentials shift by one amount; depths are re-derived
+        p_new = pi[t0] + (-1 if bup[s0] else 1)
+        delta = p_new - pi[s0]
         depth[s0] = depth[t0] + 1
-        pi[s0] = pi[t0] + (sgn[be] if s0 == ev[be] else -sgn[be])
+        pi[s0] = p_new
         order[0] = s0
         qt = 1
         qh = 0
         while qh < qt:
             w = order[qh]
             qh += 1
+            mk = tm[w] & ~(1 << pdir[w])
+            dw = depth[w] + 1
             for d in range(4):
-                e = adj[w, d]
-                if e >= 0 and intree[e]:
-                    c = nbr[w, d]
-                    if c != par[w]:
-                        depth[c] = depth[w] + 1
-                        pi[c] = pi[w] + (sgn[e] if c == ev[e] else -sgn[e])
-                        order[qt] = c
-                        qt += 1
+                if mk & (1 << d):
+                    c = w + (off0 if d == 0 else off1 if d == 1 else off2 if d == 2 else off3)
+                    depth[c] = dw
+                    pi[c] += delta
+                    order[qt] = c
+                    qt += 1
     stats[0] += pivots
     cost = 0.0
-    for e in range(E):
-        cost += abs(x[e])
+    for w in range(n):
+        if w != root:
+            cost += abs(fup[w])
     return cost
 
 
