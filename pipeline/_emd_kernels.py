@@ -62,6 +62,15 @@ _FM = {"reassoc", "contract"}
 def alloc_workspace(J, K):  # pragma: no cover - compiled
     """Scratch for ``tree_emd`` on a J x K grid, holding the comb."""
     n = J * K
+    offs = np.array([1, -1, K, -K], np.int64)  # node offset per direction
+    # the set bits of every 4-bit mask: count and directions (a branch-free child loop)
+    nbits = np.zeros(16, np.int64)
+    lut = np.zeros((16, 4), np.int64)
+    for mk in range(16):
+        for d in range(4):
+            if mk & (1 << d):
+                lut[mk, nbits[mk]] = d
+                nbits[mk] += 1
     ws = (
         np.zeros(n, np.int64),  # tm: tree edges per node, bit d = direction d (+1, -1, +K, -K)
         np.empty(n, np.int64),  # par: parent node (-1 at the root)
@@ -73,6 +82,9 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
         np.empty(n, np.int64),  # BFS order / queue
         np.empty(n),  # subtree supplies
         np.zeros(2, np.int64),  # counters: pivots, pairs handed to the reference solver
+        offs,
+        nbits,
+        lut,
     )
     reset_tree(ws, J, K)
     return ws
@@ -144,7 +156,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     ``b`` is not modified; the tree in ``ws`` is left optimal for ``b``.
     Returns the cost.
     """
-    (tm, par, pdir, depth, pi, fup, bup, order, sup, stats) = ws
+    (tm, par, pdir, depth, pi, fup, bup, order, sup, stats, offs, nbits, lut) = ws
     n = J * K
     if n == 1:
         return 0.0
@@ -155,10 +167,6 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             break
     if not nonzero:
         return 0.0  # identical normalised histograms
-    off0 = 1
-    off1 = -1
-    off2 = K
-    off3 = -K
     root = (J // 2) * K + K // 2
     # --- the tree's order from the root (parents before children), depths
     par[root] = -1
@@ -173,14 +181,14 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         mk = tm[w]
         if pdir[w] >= 0:
             mk &= ~(1 << pdir[w])
-        for d in range(4):
-            if mk & (1 << d):
-                c = w + (off0 if d == 0 else off1 if d == 1 else off2 if d == 2 else off3)
-                par[c] = w
-                pdir[c] = d ^ 1
-                depth[c] = depth[w] + 1
-                order[qt] = c
-                qt += 1
+        for i in range(nbits[mk]):
+            d = lut[mk, i]
+            c = w + offs[d]
+            par[c] = w
+            pdir[c] = d ^ 1
+            depth[c] = depth[w] + 1
+            order[qt] = c
+            qt += 1
     # --- flows: subtree sums, children before parents; zero flow points to the root
     for u in range(n):
         sup[u] = b[u]
@@ -250,21 +258,31 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         q_u = -1
         th_v = np.inf
         q_v = -1
+        # the deeper side walks up to the other's depth, then both walk in
+        # lockstep to the apex (no unpredictable depth comparisons)
+        while depth[a] > depth[c]:
+            amt = fup[a] if bup[a] else np.inf
+            if amt < th_u:
+                th_u = amt
+                q_u = a
+            a = par[a]
+        while depth[c] > depth[a]:
+            amt = np.inf if bup[c] else -fup[c]
+            if amt <= th_v:
+                th_v = amt
+                q_v = c
+            c = par[c]
         while a != c:
-            if depth[a] >= depth[c]:
-                if bup[a]:
-                    amt = fup[a]
-                    if amt < th_u:
-                        th_u = amt
-                        q_u = a
-                a = par[a]
-            else:
-                if not bup[c]:
-                    amt = -fup[c]
-                    if amt <= th_v:
-                        th_v = amt
-                        q_v = c
-                c = par[c]
+            amt = fup[a] if bup[a] else np.inf
+            if amt < th_u:
+                th_u = amt
+                q_u = a
+            a = par[a]
+            amt = np.inf if bup[c] else -fup[c]
+            if amt <= th_v:
+                th_v = amt
+                q_v = c
+            c = par[c]
         apex = a
         if th_v <= th_u:
             theta = th_v
@@ -337,13 +355,12 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             qh += 1
             mk = tm[w] & ~(1 << pdir[w])
             dw = depth[w] + 1
-            for d in range(4):
-                if mk & (1 << d):
-                    c = w + (off0 if d == 0 else off1 if d == 1 else off2 if d == 2 else off3)
-                    depth[c] = dw
-                    pi[c] += delta
-                    order[qt] = c
-                    qt += 1
+            for i in range(nbits[mk]):
+                c = w + offs[lut[mk, i]]
+                depth[c] = dw
+                pi[c] += delta
+                order[qt] = c
+                qt += 1
     stats[0] += pivots
     cost = 0.0
     for w in range(n):
