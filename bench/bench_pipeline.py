@@ -31,7 +31,7 @@ import numba
 import numpy as np
 import ot
 
-from pipeline import distances
+from pipeline import _emd_kernels_reference, distances
 from pipeline.gradient import deflection_gradient
 from pipeline.psd import jacobian_frobenius
 
@@ -167,13 +167,31 @@ def _lens_like_map(shape: tuple[int, int, int, int], rng) -> np.ndarray:
 _EMD_QUICK_ROWS = 64
 
 
-def _emd_map_time(a: np.ndarray, quick: bool) -> float:
+# The old kernel (successive shortest paths, ``pipeline._emd_kernels_reference``)
+# is timed beside ours on this many full-width rows in either mode, scaled to
+# the map (it takes ~25 s for the whole 555² map on an idle machine).
+_EMD_OLD_ROWS = 64
+
+
+def _old_emd_gradient(a: np.ndarray) -> np.ndarray:
+    out = np.zeros(a.shape[:2], np.float32)
+    _emd_kernels_reference.emd_gradient(a, out)
+    return out
+
+
+def _emd_map_time(a: np.ndarray, quick: bool) -> tuple[float, float, float]:
+    """(ours, old kernel, max relative difference on the old kernel's band), s for the map."""
     rows = a.shape[0] - 2
+    band = a[: min(rows, _EMD_OLD_ROWS) + 2]
+    old = _once(lambda: _old_emd_gradient(band)) * rows / (band.shape[0] - 2)
+    ref = _old_emd_gradient(band)
+    got = deflection_gradient(band, distance="emd")
+    err = float(np.max(np.abs(got - ref)) / max(float(np.max(ref)), 1e-300))
     if quick and rows > _EMD_QUICK_ROWS:
         band = a[: _EMD_QUICK_ROWS + 2]
         best = min(_once(lambda: deflection_gradient(band, distance="emd")) for _ in range(2))
-        return best * rows / _EMD_QUICK_ROWS
-    return _once(lambda: deflection_gradient(a, distance="emd"))
+        return best * rows / _EMD_QUICK_ROWS, old, err
+    return _once(lambda: deflection_gradient(a, distance="emd")), old, err
 
 
 def _peak_extra_mb(fn) -> float:
@@ -190,7 +208,10 @@ def _maps(quick: bool) -> tuple[str, str]:
     rng = np.random.default_rng(0)
     cmd_rows, emd_rows = [], []
     deflection_gradient(rng.random((4, 4, 9, 9), dtype=np.float32))  # warm caches
-    deflection_gradient(rng.random((4, 4, 3, 3), dtype=np.float32), distance="emd")
+    for bins in (3, 9):
+        warm = rng.random((4, 4, bins, bins), dtype=np.float32)
+        deflection_gradient(warm, distance="emd")
+        _old_emd_gradient(warm)
     for name, (shape, t_cmd, t_emd) in _THESIS_MAPS.items():
         a = rng.random(shape, dtype=np.float32)
         base = deflection_gradient(a, cmd_method="fastcmd")
@@ -208,11 +229,15 @@ def _maps(quick: bool) -> tuple[str, str]:
             f"{mem:.0f} / {a.nbytes / 2**20:.0f} | {err:.1e} |"
         )
         if "gob" not in name:
-            emd_random = _emd_map_time(a, quick)
+            load = os.getloadavg()[0]
+            new_r, old_r, err_r = _emd_map_time(a, quick)
             del a
             a = _lens_like_map(shape, rng)
-            emd_lens = _emd_map_time(a, quick)
-            emd_rows.append(f"| {name} | {emd_random:.2f} | {emd_lens:.2f} | {t_emd:g} |")
+            new_l, old_l, err_l = _emd_map_time(a, quick)
+            emd_rows.append(
+                f"| {name} | {new_r:.2f} | {old_r:.2f} | {new_l:.2f} | {old_l:.2f} | {t_emd:g} | "
+                f"{max(err_r, err_l):.1e} | {load:.1f} / {os.getloadavg()[0]:.1f} |"
+            )
         del a
     cmd_table = (
         "**b) Whole-map CMD gradient** (Eq. 6.4), s (best of 9); float32 maps; fastCMD = Alg. "
@@ -240,25 +265,35 @@ def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
             for f, h in pairs:
                 distances.emd(f, h)
 
+        def old(pairs=pairs):
+            for f, h in pairs:
+                _emd_kernels_reference.emd_pair(f, h)
+
         def pot(norm=norm):
             for f, h in norm:
                 ot.emd2(f, h, cost)
 
         t_ours, t_pot, ratio = _paired(ours, pot, rounds=7, inner=1)
+        t_old = _time(old, repeat=5, min_time=0.0)
         t_ours /= len(pairs)
         t_pot /= len(pairs)
+        t_old /= len(pairs)
         diff = max(
             abs(distances.emd(f, h) - ot.emd2(fn, hn, cost))
             for (f, h), (fn, hn) in zip(pairs[:50], norm[:50], strict=True)
         )
         rows.append(
-            f"| {label} | {t_ours * 1e6:.1f} | {t_pot * 1e6:.1f} | {ratio:.1f}× | {diff:.1e} |"
+            f"| {label} | {t_ours * 1e6:.1f} | {t_old * 1e6:.1f} | {t_pot * 1e6:.1f} | "
+            f"{ratio:.1f}× | {diff:.1e} |"
         )
     return (
         "**c) EMD (L1 ground distance)** per 9×9 pair, µs per call incl. validation (200 "
         "pairs, best of 7; speed-up = median of 7 back-to-back pairs); POT timed on "
-        "pre-normalised inputs (target ≥ 5× faster than `ot.emd2`)\n\n"
-        "| histograms | ours | ot.emd2 | speed-up | max abs diff |\n|---|---|---|---|---|\n"
+        "pre-normalised inputs; old kernel = the successive-shortest-path solver before "
+        "issue 28, its kernel called directly (no Python validation), best of 5 "
+        "(target ≥ 30× faster than `ot.emd2`)\n\n"
+        "| histograms | ours | old kernel | ot.emd2 | speed-up vs ot.emd2 | max abs diff |\n"
+        "|---|---|---|---|---|---|\n"
         + "\n".join(rows)
         + "\n\nWhole-map EMD gradient, s: uniform random histograms (a hard case) and a "
         "lens-like map (one Gaussian spot per position, drifting smoothly, plus a noise floor)"
@@ -267,8 +302,13 @@ def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
             if quick
             else ""
         )
-        + "\n\n| map | ours, random | ours, lens-like | thesis (Tree-EMD, C++) |\n"
-        "|---|---|---|---|\n" + emd_map_rows
+        + f"; the old kernel (successive shortest paths) is timed on {_EMD_OLD_ROWS} "
+        "full-width rows of the same maps and scaled to the map; max rel. diff = ours vs the "
+        "old kernel on those rows, relative to its maximum; load = 1-min load average before "
+        "/ after the row (targets: 4f ≤ 3.5 s, headlamp ≤ 1 s)"
+        + "\n\n| map | ours, random | old, random | ours, lens-like | old, lens-like | "
+        "thesis (Tree-EMD, C++) | max rel. diff | load |\n"
+        "|---|---|---|---|---|---|---|---|\n" + emd_map_rows
     )
 
 
