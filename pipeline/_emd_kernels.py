@@ -85,6 +85,8 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
         offs,
         nbits,
         lut,
+        np.empty(n, np.int64),  # the cycle's nodes below the apex, u side
+        np.empty(n, np.int64),  # and v side
     )
     reset_tree(ws, J, K)
     return ws
@@ -156,7 +158,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     ``b`` is not modified; the tree in ``ws`` is left optimal for ``b``.
     Returns the cost.
     """
-    (tm, par, pdir, depth, pi, fup, bup, order, sup, stats, offs, nbits, lut) = ws
+    (tm, par, pdir, depth, pi, fup, bup, order, sup, stats, offs, nbits, lut, path_u, path_v) = ws
     n = J * K
     if n == 1:
         return 0.0
@@ -258,30 +260,38 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         q_u = -1
         th_v = np.inf
         q_v = -1
-        # the deeper side walks up to the other's depth, then both walk in
-        # lockstep to the apex (no unpredictable depth comparisons)
+        nu = 0
+        nv = 0
         while depth[a] > depth[c]:
             amt = fup[a] if bup[a] else np.inf
             if amt < th_u:
                 th_u = amt
                 q_u = a
+            path_u[nu] = a
+            nu += 1
             a = par[a]
         while depth[c] > depth[a]:
             amt = np.inf if bup[c] else -fup[c]
             if amt <= th_v:
                 th_v = amt
                 q_v = c
+            path_v[nv] = c
+            nv += 1
             c = par[c]
         while a != c:
             amt = fup[a] if bup[a] else np.inf
             if amt < th_u:
                 th_u = amt
                 q_u = a
+            path_u[nu] = a
+            nu += 1
             a = par[a]
             amt = np.inf if bup[c] else -fup[c]
             if amt <= th_v:
                 th_v = amt
                 q_v = c
+            path_v[nv] = c
+            nv += 1
             c = par[c]
         apex = a
         if th_v <= th_u:
@@ -295,14 +305,10 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         if theta < 0.0:
             theta = 0.0
         if theta > 0.0:
-            a = u
-            while a != apex:
-                fup[a] -= theta
-                a = par[a]
-            c = v
-            while c != apex:
-                fup[c] += theta
-                c = par[c]
+            for i in range(nu):
+                fup[path_u[i]] -= theta
+            for i in range(nv):
+                fup[path_v[i]] += theta
         # the leaving edge q -> par[q] and the entering edge u -> v (direction din)
         pq = par[q]
         dq = pdir[q]
