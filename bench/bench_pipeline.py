@@ -9,7 +9,9 @@ b) the whole-map CMD gradient at the thesis's three sizes, ours against the
    faithful fastCMD applied per pair (numba, parallel over rows), and our
    peak extra memory;
 c) EMD per 9 x 9 pair against POT's ``ot.emd2`` on the dense L1 cost matrix,
-   and the whole-map EMD gradient at two thesis sizes;
+   and the whole-map EMD gradient at two thesis sizes, each beside the old
+   (successive-shortest-path) kernel, which is kept as
+   ``pipeline._emd_kernels_reference``;
 d) the PSD Jacobian Frobenius norm at 1000 x 1397.
 
 Times are best-of-several (the machine may be shared; the minimum is the

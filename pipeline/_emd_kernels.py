@@ -24,10 +24,17 @@ General grids: a network simplex on that graph.
   L1 transport: 1-Lipschitz potentials). Tree edges satisfy it with equality,
   so pricing is one branch-free pass over the edges for the largest
   |pi_u - pi_v| (Dantzig's rule), no membership test.
+  Block search and first-eligible pricing were measured too: ~30 % more
+  pivots for no net gain.
 - Pivots keep the tree strongly feasible (zero-flow basic arcs point to the
   root; the leaving arc is the last blocking arc on the cycle from its apex,
   Cunningham's rule), which rules out cycling; the re-hung subtree's depths
   and potentials are updated by a search over that subtree only.
+- The tree is stored per node, not per edge: parent, direction to the parent,
+  flow on the parent edge and which of its two arcs is basic, depth, and a
+  4-bit mask of the node's tree edges (children found by table lookup). A
+  random 9 x 9 pair takes ~43 pivots with ~15-edge cycles and ~12-node
+  re-hung subtrees; a pair of the lens-like bench map ~38.
 - The result is sum |x_e| over the final tree (exact up to float rounding:
   flows are the tree's subtree sums updated by the pivots' amounts).
 - A pivot bound far above anything observed is kept; past it the pair is
@@ -45,6 +52,9 @@ ring of edge bins (27 x 3 table lookups) gives the exact maximum.
 Shortcuts that are exact by construction: identical normalised histograms
 (excess all exactly 0) give 0 without a solve; a 1 x K or J x 1 grid's tree
 is the whole graph, so the simplex ends without a pivot (the CDF formula).
+The separable bound (1-D EMDs of the two marginals) is not used: it equals
+the EMD on under 1 % of random 9 x 9 pairs, so checking it costs more than it
+saves.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ the thesis evaluates, each exact:
   ``fastcmd`` (Alg. 6.1/6.2 as printed) are kept as references.
 - ``emd``: Earth Mover's Distance with L1 ground distance in bins on normalised
   histograms (Eq. 6.6-6.8), solved exactly as a min-cost flow on the
-  4-neighbour grid graph (see ``pipeline._emd_kernels``).
+  4-neighbour grid graph by a network simplex (see ``pipeline._emd_kernels``).
 - ``euclidean``: Eq. 6.20.
 
 ``cmd_factor(J, K)`` exposes the quadratic form behind the fast map gradient:
@@ -104,8 +104,9 @@ def emd(f, h) -> float:
     -----
     Exact: the L1 cost between grid bins is the shortest-path length in the
     4-neighbour grid graph with unit edges, so the transport optimum equals a
-    min-cost flow on ~2n edges, solved by successive shortest paths with
-    integer potentials. Agrees with ``ot.emd2`` on the dense L1 cost matrix.
+    min-cost flow on ~2n edges, solved by a network simplex on spanning trees
+    of the grid with integer potentials (a closed-form dual for 3 x 3 grids).
+    Agrees with ``ot.emd2`` on the dense L1 cost matrix.
 
     Examples
     --------
