@@ -33,7 +33,7 @@ import numba
 import numpy as np
 import ot
 
-from pipeline import _emd_kernels_reference, distances
+from pipeline import _emd_kernels, _emd_kernels_reference, distances
 from pipeline.gradient import deflection_gradient
 from pipeline.psd import jacobian_frobenius
 
@@ -271,31 +271,45 @@ def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
             for f, h in pairs:
                 _emd_kernels_reference.emd_pair(f, h)
 
+        fs = np.stack([f for f, _ in pairs])
+        hs = np.stack([h for _, h in pairs])
+        batch_out = np.empty(len(pairs))
+
+        def batch(fs=fs, hs=hs, out=batch_out):
+            _emd_kernels.emd_batch(fs, hs, out)
+
         def pot(norm=norm):
             for f, h in norm:
                 ot.emd2(f, h, cost)
 
         t_ours, t_pot, ratio = _paired(ours, pot, rounds=7, inner=1)
         t_old = _time(old, repeat=5, min_time=0.0)
+        t_batch, _, ratio_batch = _paired(batch, pot, rounds=7, inner=3)
         t_ours /= len(pairs)
         t_pot /= len(pairs)
         t_old /= len(pairs)
+        t_batch /= len(pairs)
         diff = max(
             abs(distances.emd(f, h) - ot.emd2(fn, hn, cost))
             for (f, h), (fn, hn) in zip(pairs[:50], norm[:50], strict=True)
         )
+        batch(fs, hs, batch_out)
+        diff = max(diff, float(np.max(np.abs(batch_out - [distances.emd(f, h) for f, h in pairs]))))
         rows.append(
-            f"| {label} | {t_ours * 1e6:.1f} | {t_old * 1e6:.1f} | {t_pot * 1e6:.1f} | "
-            f"{ratio:.1f}× | {diff:.1e} |"
+            f"| {label} | {t_ours * 1e6:.1f} | {t_batch * 1e6:.1f} | {t_old * 1e6:.1f} | "
+            f"{t_pot * 1e6:.1f} | {ratio:.1f}× | {ratio_batch:.1f}× | {diff:.1e} |"
         )
     return (
         "**c) EMD (L1 ground distance)** per 9×9 pair, µs per call incl. validation (200 "
         "pairs, best of 7; speed-up = median of 7 back-to-back pairs); POT timed on "
         "pre-normalised inputs; old kernel = the successive-shortest-path solver before "
-        "issue 28, its kernel called directly (no Python validation), best of 5 "
+        "issue 28, its kernel called directly (no Python validation), best of 5; ours, "
+        "kernel = the 200 pairs in one compiled call (`_emd_kernels.emd_batch`: no Python "
+        "call or validation per pair), its speed-up likewise a median of 7 back-to-back pairs "
         "(target ≥ 30× faster than `ot.emd2`)\n\n"
-        "| histograms | ours | old kernel | ot.emd2 | speed-up vs ot.emd2 | max abs diff |\n"
-        "|---|---|---|---|---|---|\n"
+        "| histograms | ours | ours, kernel | old kernel | ot.emd2 | speed-up | "
+        "speed-up, kernel | max abs diff |\n"
+        "|---|---|---|---|---|---|---|---|\n"
         + "\n".join(rows)
         + "\n\nWhole-map EMD gradient, s: uniform random histograms (a hard case) and a "
         "lens-like map (one Gaussian spot per position, drifting smoothly, plus a noise floor)"

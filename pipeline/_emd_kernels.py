@@ -303,7 +303,6 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             path_v[nv] = c
             nv += 1
             c = par[c]
-        apex = a
         if th_v <= th_u:
             theta = th_v
             q = q_v
@@ -430,6 +429,27 @@ def emd_pair(f, h):  # pragma: no cover - compiled
     if J == 3 and K == 3:
         return _emd_3x3(b), STATUS_OK
     return tree_emd(b, J, K, alloc_workspace(J, K)), STATUS_OK
+
+
+@njit(cache=True, nogil=True)
+def emd_batch(f, h, out):  # pragma: no cover - compiled
+    # EMD of every pair (f[i], h[i]), f and h (P, J, K) of non-negative histograms with
+    # light in them (not checked here), into out (P,): one workspace for all pairs.
+    P, J, K = f.shape
+    n = J * K
+    ws = alloc_workspace(J, K)
+    b = np.empty(n)
+    for i in range(P):
+        sf = 0.0
+        sh = 0.0
+        for j in range(J):
+            for k in range(K):
+                sf += np.float64(f[i, j, k])
+                sh += np.float64(h[i, j, k])
+        for j in range(J):
+            for k in range(K):
+                b[j * K + k] = np.float64(f[i, j, k]) / sf - np.float64(h[i, j, k]) / sh
+        out[i] = _solve(b, J, K, ws)
 
 
 @njit(cache=True, nogil=True, inline="always")

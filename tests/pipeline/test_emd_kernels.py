@@ -156,3 +156,14 @@ def test_nan_is_refused():
     f[0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         emd(f, np.ones((9, 9)))
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (9, 9), (4, 7)])
+def test_batch_kernel_equals_pairwise(shape):
+    rng = np.random.default_rng(7)
+    f = rng.random((20, *shape)) ** 4 + 1e-6
+    h = rng.random((20, *shape)) ** 4 + 1e-6
+    out = np.empty(20)
+    new.emd_batch(f, h, out)
+    ref = [old.emd_pair(fi, hi)[0] for fi, hi in zip(f, h, strict=True)]
+    np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12)
