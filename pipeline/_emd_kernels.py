@@ -91,13 +91,14 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
         np.empty(n, np.bool_),  # bup: the basic arc of the parent edge is node -> parent
         np.empty(n, np.int64),  # BFS order / queue
         np.empty(n),  # subtree supplies
-        np.zeros(2, np.int64),  # counters: pivots, pairs handed to the reference solver
+        np.zeros(3, np.int64),  # pivots, pairs handed to the reference solver, pivot bound
         offs,
         nbits,
         lut,
         np.empty(n, np.int64),  # the cycle's nodes below the apex, u side
         np.empty(n, np.int64),  # and v side
     )
+    ws[9][2] = 40 * n + 200
     reset_tree(ws, J, K)
     return ws
 
@@ -217,7 +218,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         pi[w] = pi[par[w]] + (-1 if bup[w] else 1)
     # --- pivots
     pivots = 0
-    cap = 40 * n + 200
+    cap = stats[2]
     while True:
         # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1), in
         # two contiguous passes the compiler vectorises; then its first edge.
