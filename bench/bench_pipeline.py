@@ -181,17 +181,24 @@ def _old_emd_gradient(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _best_of(fn) -> float:
+    """Best of 2 runs, or of 7 when one takes under 0.1 s (a short band scaled to the
+    map would otherwise magnify any scheduling hiccup of a shared machine)."""
+    first = _once(fn)
+    return min([first] + [_once(fn) for _ in range(1 if first > 0.1 else 6)])
+
+
 def _emd_map_time(a: np.ndarray, quick: bool) -> tuple[float, float, float]:
     """(ours, old kernel, max relative difference on the old kernel's band), s for the map."""
     rows = a.shape[0] - 2
     band = a[: min(rows, _EMD_OLD_ROWS) + 2]
-    old = _once(lambda: _old_emd_gradient(band)) * rows / (band.shape[0] - 2)
+    old = _best_of(lambda: _old_emd_gradient(band)) * rows / (band.shape[0] - 2)
     ref = _old_emd_gradient(band)
     got = deflection_gradient(band, distance="emd")
     err = float(np.max(np.abs(got - ref)) / max(float(np.max(ref)), 1e-300))
     if quick and rows > _EMD_QUICK_ROWS:
         band = a[: _EMD_QUICK_ROWS + 2]
-        best = min(_once(lambda: deflection_gradient(band, distance="emd")) for _ in range(2))
+        best = _best_of(lambda: deflection_gradient(band, distance="emd"))
         return best * rows / _EMD_QUICK_ROWS, old, err
     return _once(lambda: deflection_gradient(a, distance="emd")), old, err
 
