@@ -14,6 +14,9 @@ c) EMD per 9 x 9 pair against POT's ``ot.emd2`` on the dense L1 cost matrix,
    ``pipeline._emd_kernels_reference``;
 d) the PSD Jacobian Frobenius norm at 1000 x 1397.
 
+``python -m bench.bench_pipeline --emd [--full]`` prints table c) alone (its maps
+have their own seed, so it times the same data as the whole run).
+
 Times are best-of-several (the machine may be shared; the minimum is the
 least disturbed run); speed-ups are medians of back-to-back pairs of runs.
 Quick mode skips the naive CMD above 60^2 bins (it alone takes ~10 s more)
@@ -213,15 +216,11 @@ def _peak_extra_mb(fn) -> float:
     return (peak - base) / 2**20
 
 
-def _maps(quick: bool) -> tuple[str, str]:
+def _maps(quick: bool) -> str:
     rng = np.random.default_rng(0)
-    cmd_rows, emd_rows = [], []
+    cmd_rows = []
     deflection_gradient(rng.random((4, 4, 9, 9), dtype=np.float32))  # warm caches
-    for bins in (3, 9):
-        warm = rng.random((4, 4, bins, bins), dtype=np.float32)
-        deflection_gradient(warm, distance="emd")
-        _old_emd_gradient(warm)
-    for name, (shape, t_cmd, t_emd) in _THESIS_MAPS.items():
+    for name, (shape, t_cmd, _t_emd) in _THESIS_MAPS.items():
         a = rng.random(shape, dtype=np.float32)
         base = deflection_gradient(a, cmd_method="fastcmd")
         ours, fast, ratio = _paired(
@@ -237,18 +236,8 @@ def _maps(quick: bool) -> tuple[str, str]:
             f"| {name} | {ours:.3f} | {fast:.2f} | {ratio:.0f}× | {t_cmd:g} | "
             f"{mem:.0f} / {a.nbytes / 2**20:.0f} | {err:.1e} |"
         )
-        if "gob" not in name:
-            load = os.getloadavg()[0]
-            new_r, old_r, err_r = _emd_map_time(a, quick)
-            del a
-            a = _lens_like_map(shape, rng)
-            new_l, old_l, err_l = _emd_map_time(a, quick)
-            emd_rows.append(
-                f"| {name} | {new_r:.2f} | {old_r:.2f} | {new_l:.2f} | {old_l:.2f} | {t_emd:g} | "
-                f"{max(err_r, err_l):.1e} | {load:.1f} / {os.getloadavg()[0]:.1f} |"
-            )
         del a
-    cmd_table = (
+    return (
         "**b) Whole-map CMD gradient** (Eq. 6.4), s (best of 9); float32 maps; fastCMD = Alg. "
         "6.1 per neighbour pair, numba, parallel over rows, same data, speed-up = median of 3 "
         "back-to-back pairs (targets: gob ≤ 1.0 s and ≥ 10× "
@@ -256,8 +245,32 @@ def _maps(quick: bool) -> tuple[str, str]:
         "| map | ours | fastCMD | speed-up | thesis (C#) | peak extra / input MiB | "
         "max rel. diff |\n|---|---|---|---|---|---|---|\n" + "\n".join(cmd_rows)
     )
-    emd_table = "\n".join(emd_rows)
-    return cmd_table, emd_table
+
+
+def _emd_maps(quick: bool) -> str:
+    """Rows of the whole-map EMD table: the thesis maps but the gob (its own seeded data,
+    so ``run_emd`` alone times the same maps as ``run``)."""
+    rng = np.random.default_rng(28)
+    for bins in (3, 9):
+        warm = rng.random((4, 4, bins, bins), dtype=np.float32)
+        deflection_gradient(warm, distance="emd")
+        _old_emd_gradient(warm)
+    emd_rows = []
+    for name, (shape, _t_cmd, t_emd) in _THESIS_MAPS.items():
+        if "gob" in name:
+            continue
+        load = os.getloadavg()[0]
+        a = rng.random(shape, dtype=np.float32)
+        new_r, old_r, err_r = _emd_map_time(a, quick)
+        del a
+        a = _lens_like_map(shape, rng)
+        new_l, old_l, err_l = _emd_map_time(a, quick)
+        del a
+        emd_rows.append(
+            f"| {name} | {new_r:.2f} | {old_r:.2f} | {new_l:.2f} | {old_l:.2f} | {t_emd:g} | "
+            f"{max(err_r, err_l):.1e} | {load:.1f} / {os.getloadavg()[0]:.1f} |"
+        )
+    return "\n".join(emd_rows)
 
 
 def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
@@ -351,14 +364,32 @@ def run(quick: bool) -> str:
     # absolute numbers (ratios are measured side by side in this one run).
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    parts = [_per_pair_cmd(quick)]
-    cmd_table, emd_map_rows = _maps(quick)
-    parts.append(cmd_table)
-    parts.append(_emd_pairs(emd_map_rows, quick))
-    parts.append(_psd())
-    parts.append(
+    parts = [_per_pair_cmd(quick), _maps(quick), _emd_pairs(_emd_maps(quick), quick), _psd()]
+    parts.append(_footer(load0, t0, quick))
+    return "\n\n".join(parts)
+
+
+def _footer(load0: float, t0: float, quick: bool) -> str:
+    return (
         f"_{os.cpu_count()} CPUs, numba threads {numba.get_num_threads()}; 1-min load average "
         f"{load0:.1f} at start, {os.getloadavg()[0]:.1f} at end; "
         f"{time.perf_counter() - t0:.0f} s in all ({'quick' if quick else 'full'} mode)._"
     )
-    return "\n\n".join(parts)
+
+
+def run_emd(quick: bool) -> str:
+    """Table c) alone (EMD per pair and whole maps, beside the old kernel and POT):
+    ``python -m bench.bench_pipeline --emd [--full]``."""
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    return _emd_pairs(_emd_maps(quick), quick) + "\n\n" + _footer(load0, t0, quick)
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_pipeline", description=__doc__)
+    parser.add_argument("--full", action="store_true", help="full sizes instead of quick mode")
+    parser.add_argument("--emd", action="store_true", help="only table c), the EMD")
+    args = parser.parse_args()
+    print((run_emd if args.emd else run)(quick=not args.full), flush=True)
