@@ -81,6 +81,11 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
             if mk & (1 << d):
                 lut[mk, nbits[mk]] = d
                 nbits[mk] += 1
+    # all ones where (w, w + 1) is a grid edge, 0 at the row ends: the horizontal edges
+    # are priced in one flat pass (|pi_w - pi_w+1| & hmask[w])
+    hmask = np.full(n, -1, np.int32)
+    for j in range(J):
+        hmask[j * K + K - 1] = 0
     ws = (
         np.zeros(n, np.int64),  # tm: tree edges per node, bit d = direction d (+1, -1, +K, -K)
         np.empty(n, np.int64),  # par: parent node (-1 at the root)
@@ -97,6 +102,7 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
         lut,
         np.empty(n, np.int64),  # the cycle's nodes below the apex, u side
         np.empty(n, np.int64),  # and v side
+        hmask,
     )
     ws[9][2] = 40 * n + 200
     reset_tree(ws, J, K)
@@ -169,7 +175,24 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     ``b`` is not modified; the tree in ``ws`` is left optimal for ``b``.
     Returns the cost.
     """
-    (tm, par, pdir, depth, pi, fup, bup, order, sup, stats, offs, nbits, lut, path_u, path_v) = ws
+    (
+        tm,
+        par,
+        pdir,
+        depth,
+        pi,
+        fup,
+        bup,
+        order,
+        sup,
+        stats,
+        offs,
+        nbits,
+        lut,
+        path_u,
+        path_v,
+        hmask,
+    ) = ws
     n = J * K
     if n == 1:
         return 0.0
@@ -221,12 +244,11 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     cap = stats[2]
     while True:
         # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1), in
-        # two contiguous passes the compiler vectorises; then its first edge.
-        mx = 1
-        for j in range(J):
-            base = j * K
-            for k in range(K - 1):
-                mx = max(mx, abs(pi[base + k] - pi[base + k + 1]))
+        # two flat int32 passes the compiler vectorises (the row ends masked to 0,
+        # ~1.4x faster than a loop per row); then its first edge, horizontal first.
+        mx = np.int32(1)
+        for w in range(n - 1):
+            mx = max(mx, abs(pi[w] - pi[w + 1]) & hmask[w])
         for w in range(n - K):
             mx = max(mx, abs(pi[w] - pi[w + K]))
         if mx <= 1:
@@ -234,14 +256,10 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         u = -1
         v = -1
         din = -1
-        for j in range(J):
-            base = j * K
-            for k in range(K - 1):
-                if abs(pi[base + k] - pi[base + k + 1]) == mx:
-                    u = base + k
-                    din = 0
-                    break
-            if u >= 0:
+        for w in range(n - 1):
+            if (abs(pi[w] - pi[w + 1]) & hmask[w]) == mx:
+                u = w
+                din = 0
                 break
         if u < 0:
             for w in range(n - K):
