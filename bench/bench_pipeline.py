@@ -9,8 +9,13 @@ b) the whole-map CMD gradient at the thesis's three sizes, ours against the
    faithful fastCMD applied per pair (numba, parallel over rows), and our
    peak extra memory;
 c) EMD per 9 x 9 pair against POT's ``ot.emd2`` on the dense L1 cost matrix,
-   and the whole-map EMD gradient at two thesis sizes;
+   and the whole-map EMD gradient at two thesis sizes, each beside the old
+   (successive-shortest-path) kernel, which is kept as
+   ``pipeline._emd_kernels_reference``;
 d) the PSD Jacobian Frobenius norm at 1000 x 1397.
+
+``python -m bench.bench_pipeline --emd [--full]`` prints table c) alone (its maps
+have their own seed, so it times the same data as the whole run).
 
 Times are best-of-several (the machine may be shared; the minimum is the
 least disturbed run); speed-ups are medians of back-to-back pairs of runs.
@@ -31,7 +36,7 @@ import numba
 import numpy as np
 import ot
 
-from pipeline import distances
+from pipeline import _emd_kernels, _emd_kernels_reference, distances
 from pipeline.gradient import deflection_gradient
 from pipeline.psd import jacobian_frobenius
 
@@ -167,13 +172,38 @@ def _lens_like_map(shape: tuple[int, int, int, int], rng) -> np.ndarray:
 _EMD_QUICK_ROWS = 64
 
 
-def _emd_map_time(a: np.ndarray, quick: bool) -> float:
+# The old kernel (successive shortest paths, ``pipeline._emd_kernels_reference``)
+# is timed beside ours on this many full-width rows in either mode, scaled to
+# the map (it takes ~25 s for the whole 555² map on an idle machine).
+_EMD_OLD_ROWS = 64
+
+
+def _old_emd_gradient(a: np.ndarray) -> np.ndarray:
+    out = np.zeros(a.shape[:2], np.float32)
+    _emd_kernels_reference.emd_gradient(a, out)
+    return out
+
+
+def _best_of(fn) -> float:
+    """Best of 2 runs, or of 7 when one takes under 0.1 s (a short band scaled to the
+    map would otherwise magnify any scheduling hiccup of a shared machine)."""
+    first = _once(fn)
+    return min([first] + [_once(fn) for _ in range(1 if first > 0.1 else 6)])
+
+
+def _emd_map_time(a: np.ndarray, quick: bool) -> tuple[float, float, float]:
+    """(ours, old kernel, max relative difference on the old kernel's band), s for the map."""
     rows = a.shape[0] - 2
+    band = a[: min(rows, _EMD_OLD_ROWS) + 2]
+    old = _best_of(lambda: _old_emd_gradient(band)) * rows / (band.shape[0] - 2)
+    ref = _old_emd_gradient(band)
+    got = deflection_gradient(band, distance="emd")
+    err = float(np.max(np.abs(got - ref)) / max(float(np.max(ref)), 1e-300))
     if quick and rows > _EMD_QUICK_ROWS:
         band = a[: _EMD_QUICK_ROWS + 2]
-        best = min(_once(lambda: deflection_gradient(band, distance="emd")) for _ in range(2))
-        return best * rows / _EMD_QUICK_ROWS
-    return _once(lambda: deflection_gradient(a, distance="emd"))
+        best = _best_of(lambda: deflection_gradient(band, distance="emd"))
+        return best * rows / _EMD_QUICK_ROWS, old, err
+    return _once(lambda: deflection_gradient(a, distance="emd")), old, err
 
 
 def _peak_extra_mb(fn) -> float:
@@ -186,12 +216,11 @@ def _peak_extra_mb(fn) -> float:
     return (peak - base) / 2**20
 
 
-def _maps(quick: bool) -> tuple[str, str]:
+def _maps(quick: bool) -> str:
     rng = np.random.default_rng(0)
-    cmd_rows, emd_rows = [], []
+    cmd_rows = []
     deflection_gradient(rng.random((4, 4, 9, 9), dtype=np.float32))  # warm caches
-    deflection_gradient(rng.random((4, 4, 3, 3), dtype=np.float32), distance="emd")
-    for name, (shape, t_cmd, t_emd) in _THESIS_MAPS.items():
+    for name, (shape, t_cmd, _t_emd) in _THESIS_MAPS.items():
         a = rng.random(shape, dtype=np.float32)
         base = deflection_gradient(a, cmd_method="fastcmd")
         ours, fast, ratio = _paired(
@@ -207,14 +236,8 @@ def _maps(quick: bool) -> tuple[str, str]:
             f"| {name} | {ours:.3f} | {fast:.2f} | {ratio:.0f}× | {t_cmd:g} | "
             f"{mem:.0f} / {a.nbytes / 2**20:.0f} | {err:.1e} |"
         )
-        if "gob" not in name:
-            emd_random = _emd_map_time(a, quick)
-            del a
-            a = _lens_like_map(shape, rng)
-            emd_lens = _emd_map_time(a, quick)
-            emd_rows.append(f"| {name} | {emd_random:.2f} | {emd_lens:.2f} | {t_emd:g} |")
         del a
-    cmd_table = (
+    return (
         "**b) Whole-map CMD gradient** (Eq. 6.4), s (best of 9); float32 maps; fastCMD = Alg. "
         "6.1 per neighbour pair, numba, parallel over rows, same data, speed-up = median of 3 "
         "back-to-back pairs (targets: gob ≤ 1.0 s and ≥ 10× "
@@ -222,8 +245,32 @@ def _maps(quick: bool) -> tuple[str, str]:
         "| map | ours | fastCMD | speed-up | thesis (C#) | peak extra / input MiB | "
         "max rel. diff |\n|---|---|---|---|---|---|---|\n" + "\n".join(cmd_rows)
     )
-    emd_table = "\n".join(emd_rows)
-    return cmd_table, emd_table
+
+
+def _emd_maps(quick: bool) -> str:
+    """Rows of the whole-map EMD table: the thesis maps but the gob (its own seeded data,
+    so ``run_emd`` alone times the same maps as ``run``)."""
+    rng = np.random.default_rng(28)
+    for bins in (3, 9):
+        warm = rng.random((4, 4, bins, bins), dtype=np.float32)
+        deflection_gradient(warm, distance="emd")
+        _old_emd_gradient(warm)
+    emd_rows = []
+    for name, (shape, _t_cmd, t_emd) in _THESIS_MAPS.items():
+        if "gob" in name:
+            continue
+        load = os.getloadavg()[0]
+        a = rng.random(shape, dtype=np.float32)
+        new_r, old_r, err_r = _emd_map_time(a, quick)
+        del a
+        a = _lens_like_map(shape, rng)
+        new_l, old_l, err_l = _emd_map_time(a, quick)
+        del a
+        emd_rows.append(
+            f"| {name} | {new_r:.2f} | {old_r:.2f} | {new_l:.2f} | {old_l:.2f} | {t_emd:g} | "
+            f"{max(err_r, err_l):.1e} | {load:.1f} / {os.getloadavg()[0]:.1f} |"
+        )
+    return "\n".join(emd_rows)
 
 
 def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
@@ -240,25 +287,49 @@ def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
             for f, h in pairs:
                 distances.emd(f, h)
 
+        def old(pairs=pairs):
+            for f, h in pairs:
+                _emd_kernels_reference.emd_pair(f, h)
+
+        fs = np.stack([f for f, _ in pairs])
+        hs = np.stack([h for _, h in pairs])
+        batch_out = np.empty(len(pairs))
+
+        def batch(fs=fs, hs=hs, out=batch_out):
+            _emd_kernels.emd_batch(fs, hs, out)
+
         def pot(norm=norm):
             for f, h in norm:
                 ot.emd2(f, h, cost)
 
         t_ours, t_pot, ratio = _paired(ours, pot, rounds=7, inner=1)
+        t_old = _time(old, repeat=5, min_time=0.0)
+        t_batch, _, ratio_batch = _paired(batch, pot, rounds=7, inner=3)
         t_ours /= len(pairs)
         t_pot /= len(pairs)
+        t_old /= len(pairs)
+        t_batch /= len(pairs)
         diff = max(
             abs(distances.emd(f, h) - ot.emd2(fn, hn, cost))
             for (f, h), (fn, hn) in zip(pairs[:50], norm[:50], strict=True)
         )
+        batch(fs, hs, batch_out)
+        diff = max(diff, float(np.max(np.abs(batch_out - [distances.emd(f, h) for f, h in pairs]))))
         rows.append(
-            f"| {label} | {t_ours * 1e6:.1f} | {t_pot * 1e6:.1f} | {ratio:.1f}× | {diff:.1e} |"
+            f"| {label} | {t_ours * 1e6:.1f} | {t_batch * 1e6:.1f} | {t_old * 1e6:.1f} | "
+            f"{t_pot * 1e6:.1f} | {ratio:.1f}× | {ratio_batch:.1f}× | {diff:.1e} |"
         )
     return (
         "**c) EMD (L1 ground distance)** per 9×9 pair, µs per call incl. validation (200 "
         "pairs, best of 7; speed-up = median of 7 back-to-back pairs); POT timed on "
-        "pre-normalised inputs (target ≥ 5× faster than `ot.emd2`)\n\n"
-        "| histograms | ours | ot.emd2 | speed-up | max abs diff |\n|---|---|---|---|---|\n"
+        "pre-normalised inputs; old kernel = the successive-shortest-path solver before "
+        "issue 28, its kernel called directly (no Python validation), best of 5; ours, "
+        "kernel = the 200 pairs in one compiled call (`_emd_kernels.emd_batch`: no Python "
+        "call or validation per pair), its speed-up likewise a median of 7 back-to-back pairs "
+        "(target ≥ 30× faster than `ot.emd2`)\n\n"
+        "| histograms | ours | ours, kernel | old kernel | ot.emd2 | speed-up | "
+        "speed-up, kernel | max abs diff |\n"
+        "|---|---|---|---|---|---|---|---|\n"
         + "\n".join(rows)
         + "\n\nWhole-map EMD gradient, s: uniform random histograms (a hard case) and a "
         "lens-like map (one Gaussian spot per position, drifting smoothly, plus a noise floor)"
@@ -267,8 +338,13 @@ def _emd_pairs(emd_map_rows: str, quick: bool) -> str:
             if quick
             else ""
         )
-        + "\n\n| map | ours, random | ours, lens-like | thesis (Tree-EMD, C++) |\n"
-        "|---|---|---|---|\n" + emd_map_rows
+        + f"; the old kernel (successive shortest paths) is timed on {_EMD_OLD_ROWS} "
+        "full-width rows of the same maps and scaled to the map; max rel. diff = ours vs the "
+        "old kernel on those rows, relative to its maximum; load = 1-min load average before "
+        "/ after the row (targets: 4f ≤ 3.5 s, headlamp ≤ 1 s)"
+        + "\n\n| map | ours, random | old, random | ours, lens-like | old, lens-like | "
+        "thesis (Tree-EMD, C++) | max rel. diff | load |\n"
+        "|---|---|---|---|---|---|---|---|\n" + emd_map_rows
     )
 
 
@@ -288,14 +364,32 @@ def run(quick: bool) -> str:
     # absolute numbers (ratios are measured side by side in this one run).
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    parts = [_per_pair_cmd(quick)]
-    cmd_table, emd_map_rows = _maps(quick)
-    parts.append(cmd_table)
-    parts.append(_emd_pairs(emd_map_rows, quick))
-    parts.append(_psd())
-    parts.append(
+    parts = [_per_pair_cmd(quick), _maps(quick), _emd_pairs(_emd_maps(quick), quick), _psd()]
+    parts.append(_footer(load0, t0, quick))
+    return "\n\n".join(parts)
+
+
+def _footer(load0: float, t0: float, quick: bool) -> str:
+    return (
         f"_{os.cpu_count()} CPUs, numba threads {numba.get_num_threads()}; 1-min load average "
         f"{load0:.1f} at start, {os.getloadavg()[0]:.1f} at end; "
         f"{time.perf_counter() - t0:.0f} s in all ({'quick' if quick else 'full'} mode)._"
     )
-    return "\n\n".join(parts)
+
+
+def run_emd(quick: bool) -> str:
+    """Table c) alone (EMD per pair and whole maps, beside the old kernel and POT):
+    ``python -m bench.bench_pipeline --emd [--full]``."""
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    return _emd_pairs(_emd_maps(quick), quick) + "\n\n" + _footer(load0, t0, quick)
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_pipeline", description=__doc__)
+    parser.add_argument("--full", action="store_true", help="full sizes instead of quick mode")
+    parser.add_argument("--emd", action="store_true", help="only table c), the EMD")
+    args = parser.parse_args()
+    print((run_emd if args.emd else run)(quick=not args.full), flush=True)
