@@ -50,8 +50,9 @@ REASON_MISALIGNED = "misaligned or wrong part type"
 #: Below this normalised cross-correlation of the pose image with the taught one the part
 #: does not match the taught part (good parts correlate near 1, unrelated images near 0).
 MIN_POSE_MATCH = 0.5
-#: Pose-image shifts whose correlation lies this close to the best are alike: the
-#: smallest of them is the pose (:func:`estimate_part_shift`).
+#: Pose-image shifts whose correlation lies this close to the best are alike: where they
+#: spread beyond the best one's neighbours (a ridge: a part that looks the same along a
+#: direction), the smallest of them is the pose (:func:`estimate_part_shift`).
 AMBIGUOUS_NCC = 0.01
 
 
@@ -503,8 +504,16 @@ def estimate_part_shift(
     lag_r = np.arange(h)[:, None] - (a.shape[0] - 1)
     lag_c = np.arange(w)[None, :] - (a.shape[1] - 1)
     near = ncc >= best - AMBIGUOUS_NCC
-    dist = np.where(near, lag_r * lag_r + lag_c * lag_c, np.iinfo(np.int64).max)
-    i, j = np.unravel_index(int(np.argmin(dist)), ncc.shape)
+    rows, cols = np.nonzero(near)
+    span_r, span_c = int(np.ptp(rows)), int(np.ptp(cols))
+    if span_r <= 2 * span_c + 2 and span_c <= 2 * span_r + 2:
+        # a round peak (the near-best shifts spread alike along both axes, not a ridge):
+        # the best, to a fraction of a pixel below — the smallest of them would bias the
+        # pose towards zero (a 2 mm shift read as 1.5 mm)
+        i, j = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
+    else:
+        dist = np.where(near, lag_r * lag_r + lag_c * lag_c, np.iinfo(np.int64).max)
+        i, j = np.unravel_index(int(np.argmin(dist)), ncc.shape)
     best = float(ncc[i, j])
 
     def vertex(lo: float, mid: float, hi: float) -> float:

@@ -30,11 +30,14 @@ from pipeline._validate import as_bool_mask
 
 __all__ = ["Outline", "Pose", "border_band", "describe_outline", "estimate_pose",
            "match_outline", "move_image", "move_mask", "normalised_correlation",
-           "outline_perimeter", "outline_residual", "reference_coordinates"]
+           "outline_perimeter", "outline_residual", "reference_coordinates",
+           "refine_shift", "subsample_envelope"]
 
 #: Below this anisotropy ((λ₁ − λ₂)/(λ₁ + λ₂) of the outline's second moments) the
 #: principal axis is not defined well enough to measure a rotation: a disc's is noise.
 MIN_ANISOTROPY = 0.05
+#: The interpolation of sub-sample moves (:func:`move_image` with ``subsample``).
+SUBSAMPLE_FLAGS = cv2.INTER_LINEAR
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,13 @@ class Pose:
         across it (1: the same size), about the reference centre, before the rotation.
     axis_rad : float
         The reference's principal axis against the column axis (the scale's axes).
+    tilt_deg : (float, float)
+        Tilt out of the plane about the y and x axes (x, y), where the method measures
+        it; (0, 0) where it cannot see tilt (an outline, a pose image).
+    measured_px : (float, float) or None
+        The shift as measured, where ``shift_px`` is the whole-sample move a method chose
+        near it (the fusion methods move their taught weights by whole samples): what
+        :meth:`to_dict` reports. None: ``shift_px`` is the measured shift.
     """
 
     shift_px: tuple[float, float] = (0.0, 0.0)
@@ -111,16 +121,21 @@ class Pose:
     centre_px: tuple[float, float] = (0.0, 0.0)
     scale: tuple[float, float] = (1.0, 1.0)
     axis_rad: float = 0.0
+    tilt_deg: tuple[float, float] = (0.0, 0.0)
+    measured_px: tuple[float, float] | None = None
 
     @property
     def scaled(self) -> bool:
         return self.scale != (1.0, 1.0)
 
     def to_dict(self, pitch_mm: tuple[float, float]) -> dict:
-        """``{"shift_mm": [x, y], "rotation_deg": r}`` for sample pitch (dx, dy) in mm."""
+        """``{"shift_mm": [x, y], "rotation_deg": r, "tilt_deg": [x, y]}`` for sample pitch
+        (dx, dy) in mm; the shift to a fraction of a sample as measured (0.1 µm)."""
         dx, dy = pitch_mm
-        return {"shift_mm": [round(self.shift_px[1] * dx, 4), round(self.shift_px[0] * dy, 4)],
-                "rotation_deg": round(math.degrees(self.rotation_rad), 3)}
+        sy, sx = self.shift_px if self.measured_px is None else self.measured_px
+        return {"shift_mm": [round(sx * dx, 4), round(sy * dy, 4)],
+                "rotation_deg": round(math.degrees(self.rotation_rad), 3),
+                "tilt_deg": [round(float(self.tilt_deg[0]), 3), round(float(self.tilt_deg[1]), 3)]}
 
     def is_identity(self) -> bool:
         """True when a nearest-sample move by this pose changes nothing."""
@@ -253,6 +268,89 @@ def match_outline(reference_mask, mask, pose: Pose, *, max_steps: int = 64) -> P
     return replace(pose, shift_px=(float(best[0]), float(best[1])))
 
 
+#: Structure images are smoothed by a Gaussian of this σ (samples) before they are
+#: correlated (:func:`refine_shift`): the correlation peak of one-sample-wide rings is then
+#: round enough for a parabola to place it to a fraction of a sample.
+REFINE_SMOOTH_PX = 1.0
+#: ... and the refined shift is kept only where the correlation at its whole-sample peak
+#: reaches this (the part has the reference's structure) and the peak lies inside the
+#: searched window (not at its edge).
+REFINE_MIN_NCC = 0.5
+
+
+def refine_shift(reference_image, image, pose: Pose, mask, *, radius_px: int = 2,
+                 ) -> tuple[Pose, float | None]:
+    """Refine ``pose``'s shift to a fraction of a sample from the part's own structure.
+
+    The reference image (a taught score in the reference frame) is moved by ``pose`` with
+    every whole-sample shift within ``radius_px`` of its rounded shift; the normalised
+    cross-correlation with ``image`` over ``mask`` (both smoothed by
+    :data:`REFINE_SMOOTH_PX`) is taken at each, and a parabola through the best one and its
+    neighbours along each axis gives the sub-sample peak. The outline's centre of area
+    (:func:`estimate_pose`) jitters by a few tenths of a sample as the thresholded outline
+    gains or loses a sample; the structure inside it does not.
+
+    Parameters
+    ----------
+    reference_image : array_like of shape (H, W)
+        In the reference frame.
+    image : array_like of shape (H, W)
+        The current part's image of the same kind.
+    pose : Pose
+        The starting pose (rotation and scale are kept).
+    mask : array_like of bool, shape (H, W)
+        Where the two are compared (the part, in the current frame).
+    radius_px : int, optional
+
+    Returns
+    -------
+    (Pose, float or None)
+        The refined pose (``pose`` unchanged where the peak is not found: flat images, a
+        correlation below :data:`REFINE_MIN_NCC`, the peak at the window's edge) and the
+        correlation at the whole-sample peak (None where it could not be computed).
+    """
+    ref = np.asarray(reference_image, np.float32)
+    img = np.asarray(image, np.float32)
+    m = as_bool_mask(mask, "mask")
+    if ref.shape != img.shape or m.shape != img.shape:
+        raise ValueError(f"reference_image {ref.shape}, image {img.shape} and mask {m.shape} "
+                         "must have one shape")
+    if radius_px < 1:
+        raise ValueError(f"radius_px must be >= 1, got {radius_px}")
+    if int(m.sum()) < 16:
+        return pose, None
+    k = (0, 0)
+    smooth_ref = cv2.GaussianBlur(ref, k, REFINE_SMOOTH_PX)
+    b = cv2.GaussianBlur(img, k, REFINE_SMOOTH_PX)[m].astype(np.float64)
+    r0, c0 = round(pose.shift_px[0]), round(pose.shift_px[1])
+    n = 2 * radius_px + 1
+    ncc = np.full((n, n), -np.inf)
+    for i in range(n):
+        for j in range(n):
+            moved = move_image(smooth_ref, replace(
+                pose, shift_px=(float(r0 + i - radius_px), float(c0 + j - radius_px))))
+            v = normalised_correlation(moved[m].astype(np.float64), b)
+            if v is not None:
+                ncc[i, j] = v
+    i, j = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
+    best = float(ncc[i, j])
+    if not np.isfinite(best):
+        return pose, None
+    if best < REFINE_MIN_NCC or i in (0, n - 1) or j in (0, n - 1):
+        return pose, best
+
+    def vertex(lo: float, mid: float, hi: float) -> float:
+        den = lo - 2.0 * mid + hi
+        if not (np.isfinite(lo) and np.isfinite(hi)) or den >= 0:
+            return 0.0
+        return float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5))
+
+    fy = vertex(ncc[i - 1, j], best, ncc[i + 1, j])
+    fx = vertex(ncc[i, j - 1], best, ncc[i, j + 1])
+    shift = (r0 + i - radius_px + fy, c0 + j - radius_px + fx)
+    return replace(pose, shift_px=(float(shift[0]), float(shift[1]))), best
+
+
 def border_band(shape: tuple[int, int], width_px: int) -> np.ndarray:
     """The samples within ``width_px`` of the field's border; bool (H, W)."""
     h, w = shape
@@ -279,8 +377,9 @@ def _inverse_map(pose: Pose) -> np.ndarray:
     return np.hstack([lin, off[:, None]])
 
 
-def move_image(image, pose: Pose, *, to_reference: bool = False) -> np.ndarray:
-    """Move a taught image by ``pose`` with nearest-sample moves.
+def move_image(image, pose: Pose, *, to_reference: bool = False,
+               subsample: bool = False) -> np.ndarray:
+    """Move a taught image by ``pose``: nearest-sample moves, or to a fraction of a sample.
 
     Parameters
     ----------
@@ -290,6 +389,11 @@ def move_image(image, pose: Pose, *, to_reference: bool = False) -> np.ndarray:
         into the reference frame, e.g. a teach part's score before it is accumulated).
     pose : Pose
     to_reference : bool, optional
+    subsample : bool, optional
+        Move by the pose's exact (fractional) shift with bilinear interpolation
+        (:data:`SUBSAMPLE_FLAGS`) instead of the nearest sample: what registers the teach
+        lot's scores onto each other and the taught mean onto the part (see
+        :func:`subsample_envelope` for the spread that must not be interpolated).
 
     Returns
     -------
@@ -299,15 +403,47 @@ def move_image(image, pose: Pose, *, to_reference: bool = False) -> np.ndarray:
     img = np.asarray(image, dtype=np.float32)
     if img.ndim != 2:
         raise ValueError(f"image: expected (H, W), got shape {img.shape}")
-    if pose.rotation_rad == 0.0 and not pose.scaled:
+    if not subsample and pose.rotation_rad == 0.0 and not pose.scaled:
         return _shift(img, round(pose.shift_px[0]), round(pose.shift_px[1]), to_reference,
                       fill=None)
+    if subsample and pose.rotation_rad == 0.0 and not pose.scaled \
+            and pose.shift_px == (0.0, 0.0):
+        return img.copy()
     m = _inverse_map(pose)  # current → reference: a move to the current part samples it
     if to_reference:
         m = cv2.invertAffineTransform(m)  # reference → current
     h, w = img.shape
-    return cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+    flags = SUBSAMPLE_FLAGS if subsample else cv2.INTER_NEAREST
+    return cv2.warpAffine(img, m, (w, h), flags=flags | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_REPLICATE)
+
+
+def subsample_envelope(image, pose: Pose) -> np.ndarray:
+    """The maximum of a taught image over the sub-sample neighbourhood of ``pose``: the
+    image moved by the nearest-sample move and by the moves to the four whole samples
+    round the pose's exact place (floor and ceiling of each shift), taken sample by sample.
+
+    A spread (σ) or envelope interpolated between samples is lowered on a
+    one-sample-wide ring (the bin-crossing rings of a lens' score); the maximum over the
+    samples that bracket the exact place keeps it, while the mean moves by interpolation.
+
+    Parameters
+    ----------
+    image : array_like of shape (H, W), real
+        In the reference frame.
+    pose : Pose
+
+    Returns
+    -------
+    ndarray of shape (H, W), float32
+    """
+    ty, tx = pose.shift_px
+    out = move_image(image, pose)
+    for dy in {math.floor(ty), math.ceil(ty)}:
+        for dx in {math.floor(tx), math.ceil(tx)}:
+            np.maximum(out, move_image(image, replace(pose, shift_px=(float(dy), float(dx)))),
+                       out=out)
+    return out
 
 
 def move_mask(mask, pose: Pose) -> np.ndarray:

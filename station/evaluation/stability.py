@@ -49,14 +49,27 @@ BREAKDOWN_FRR = 0.1
 _RADIUS_KINDS = ("bubble", "absorber", "surface_cut")
 
 
-def perturb_scene(scene: Scene, parameter: str, value: float) -> Scene:
+#: Seed offset of the defective part's placement draw (the lot's parts use their index).
+_PART_DRAW = 100_003
+
+
+def perturb_scene(scene: Scene, parameter: str, value: float, *, index: int = 0,
+                  placement: tuple[float, float] = (2.0, 5.0)) -> Scene:
     """``scene`` with one perturbation applied (see :class:`~station.evaluation.suite.Sweep`).
 
     ``variation_scale`` scales the lot's variation, so apply it before ``instance``.
-    Noise parameters leave the scene unchanged.
+    Noise parameters and ``teach_parts`` leave the scene unchanged. ``placement`` moves the
+    part by a random shift within ±value·``placement[0]`` mm (x and y) and tilt within
+    ±value·``placement[1]`` degrees (about x and y), uniform, drawn from ``index`` (the
+    same part index gives the same placement).
     """
     sx, sy, sz = scene.pose.shift_mm
     tx, ty = scene.pose.tilt_deg
+    if parameter == "placement":
+        u = np.random.default_rng([int(index), 29]).uniform(-1.0, 1.0, 4) * float(value)
+        return scene.with_updates(pose={
+            "shift_mm": (sx + u[0] * placement[0], sy + u[1] * placement[0], sz),
+            "tilt_deg": (tx + u[2] * placement[1], ty + u[3] * placement[1])})
     if parameter == "shift_x_mm":
         return scene.with_updates(pose={"shift_mm": (sx + value, sy, sz)})
     if parameter == "shift_z_mm":
@@ -74,7 +87,7 @@ def perturb_scene(scene: Scene, parameter: str, value: float) -> Scene:
             if d["kind"] in _RADIUS_KINDS:
                 d["radius_mm"] = value
         return scene.with_updates(defects=defects)
-    if parameter in ("noise_scale", "laser_drift"):
+    if parameter in ("noise_scale", "laser_drift", "teach_parts"):
         return scene
     raise ValueError(f"unknown sweep parameter {parameter!r}")
 
@@ -117,12 +130,25 @@ def _breakdown(sweep: Sweep, points: list[dict[str, Any]]) -> dict[str, Any] | N
     return None
 
 
-def _good_parts(good: Scene, parameter: str, value: float, ks: range) -> list[Scene]:
-    """Good parts number ``ks`` of the lot perturbed by ``parameter`` = ``value``."""
-    if parameter == "variation_scale":
-        base = perturb_scene(good, parameter, value)
+def _good_parts(good: Scene, sweep: Sweep, value: float, ks: range) -> list[Scene]:
+    """Good parts number ``ks`` of the lot perturbed by ``sweep.parameter`` = ``value``."""
+    if sweep.parameter == "variation_scale":
+        base = perturb_scene(good, sweep.parameter, value)
         return [base.instance(k) for k in ks]
-    return [perturb_scene(good.instance(k), parameter, value) for k in ks]
+    return [perturb_scene(good.instance(k), sweep.parameter, value, index=k,
+                          placement=(sweep.placement_mm, sweep.placement_deg)) for k in ks]
+
+
+def _teach_range(family: Family, sweep: Sweep, value: float) -> range:
+    """The good parts a sweep value is taught on (the first n for ``teach_parts``)."""
+    return range(int(value) if sweep.parameter == "teach_parts" else family.teach_parts)
+
+
+def _lot_start(family: Family, sweep: Sweep) -> int:
+    """The first good part of the judged lot: past every part any value is taught on."""
+    if sweep.parameter == "teach_parts":
+        return max(family.teach_parts, *(int(v) for v in sweep.values))
+    return family.teach_parts
 
 
 async def _retaught(runner: VariantRunner, sweep: Sweep, value: float, noise: NoiseModel,
@@ -133,8 +159,8 @@ async def _retaught(runner: VariantRunner, sweep: Sweep, value: float, noise: No
                          f"{runner.variant.method!r} teaches through the devices: not "
                          "supported by the stability bench")
     out = copy.copy(runner)
-    teach = _good_parts(runner.family.good_scene(), sweep.parameter, value,
-                        range(runner.family.teach_parts))
+    teach = _good_parts(runner.family.good_scene(), sweep, value,
+                        _teach_range(runner.family, sweep, value))
     progress(f"{sweep.parameter} = {value:g} · {runner.variant.label} · re-teaching")
     await out.teach(progress, scenes=teach, noise=noise)
     return out
@@ -164,15 +190,16 @@ async def _sweep_variant(runner: VariantRunner, sweep: Sweep, progress: Progress
         noise = perturb_noise(suite.noise, sweep.parameter, value)
         if sweep.reteach:
             runner = await _retaught(taught_on_nominal, sweep, value, noise, progress)
+        start = _lot_start(family, sweep)
         if sweep.parameter == "defect_radius_mm":
             lot_scenes = []  # the lot is unchanged by the defect's size
         else:
-            lot_scenes = _good_parts(good_nominal, sweep.parameter, value,
-                                     range(family.teach_parts,
-                                           family.teach_parts + sweep.lot_parts))
-        lot = [await runner.run_part(s, f"sweep-lot-{sweep.parameter}", family.teach_parts + i,
+            lot_scenes = _good_parts(good_nominal, sweep, value,
+                                     range(start, start + sweep.lot_parts))
+        lot = [await runner.run_part(s, f"sweep-lot-{sweep.parameter}", start + i,
                                      noise=noise) for i, s in enumerate(lot_scenes)]
-        part_scene = perturb_scene(part_nominal, sweep.parameter, value)
+        part_scene = perturb_scene(part_nominal, sweep.parameter, value, index=_PART_DRAW,
+                                   placement=(sweep.placement_mm, sweep.placement_deg))
         part = await runner.run_part(part_scene, f"sweep-part-{sweep.parameter}", 0, noise=noise,
                                      part_scanner=part_scanner)
         cnrs = [d["cnr"] for d in part.defects if d["cnr"] is not None]

@@ -168,7 +168,12 @@ class Sweep(_Model):
     (about x), ``ior_rel`` (relative index change of the whole part), ``variation_scale``
     (manufacturing variation × value), ``noise_scale`` (photon budget ÷ value², so noise
     × value), ``laser_drift`` (relative amplitude), ``defect_radius_mm`` (size of the
-    ``part``'s defects).
+    ``part``'s defects), ``placement`` (the line's combined placement: each part — the
+    teach lot where re-taught, the judged lot and the defective part — at its own random
+    shift, uniform within ±value·``placement_mm`` in x and y, and tilt, uniform within
+    ±value·``placement_deg`` about x and y, drawn from the part's index: value 1 is the
+    full scatter), ``teach_parts`` (the lot size n the recipe is taught on: re-taught on
+    the first n good parts at every value; needs ``reteach``).
 
     ``reteach``: false (default) — the recipe stays taught on the nominal lot, so the sweep
     measures drift *since teaching*; true — for each value the recipe is prepared again on
@@ -183,7 +188,8 @@ class Sweep(_Model):
     """
 
     parameter: Literal["shift_x_mm", "shift_z_mm", "tilt_deg", "ior_rel", "variation_scale",
-                       "noise_scale", "laser_drift", "defect_radius_mm"]
+                       "noise_scale", "laser_drift", "defect_radius_mm", "placement",
+                       "teach_parts"]
     family: str
     part: PartSpec
     values: tuple[float, ...]
@@ -192,6 +198,21 @@ class Sweep(_Model):
     variants: tuple[str, ...] = ()
     reteach: bool = False
     scanner: dict[str, Any] = Field(default_factory=dict)
+    #: the ``placement`` sweep's scatter at value 1: shift (mm, each of x and y) and tilt
+    #: (degrees, about each of x and y)
+    placement_mm: float = Field(2.0, ge=0, le=50)
+    placement_deg: float = Field(5.0, ge=0, le=45)
+
+    @model_validator(mode="after")
+    def _lot_size(self) -> Sweep:
+        if self.parameter == "teach_parts":
+            if not self.reteach:
+                raise ValueError("a teach_parts sweep re-teaches at every value: set "
+                                 "reteach: true")
+            if any(v != int(v) or not 2 <= v <= 200 for v in self.values):
+                raise ValueError(f"teach_parts values must be whole numbers in [2, 200], "
+                                 f"got {list(self.values)}")
+        return self
 
 
 def scanner_label(scanner: dict[str, Any]) -> str:

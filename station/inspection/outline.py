@@ -19,7 +19,7 @@ from station.inspection.masks import inspectable_mask
 
 __all__ = ["EDGE_PX", "MOVED_KEYS", "SAMPLES_TOLERANCE", "STRUCTURE_LOT_FACTOR", "STRUCTURE_MATCH",
            "judged_samples", "outline_pose", "registrable", "sample_pitch", "scales_registered",
-           "structure_match", "uncut_scale"]
+           "structure_match", "subsample_registered", "uncut_scale"]
 
 #: Taught images that are moved with the part.
 MOVED_KEYS = ("score_mean", "score_std", "score_max")
@@ -89,6 +89,12 @@ def judged_samples(processed: Any, recipe: Any, pose: Pose) -> np.ndarray:
                             recipe.masks, pose=pose,
                             reach_px=int(getattr(processed, "reach_px", 0)),
                             close_gaps=bool(getattr(processed, "mask_gaps", False)))
+
+
+def subsample_registered(recipe: Any) -> bool:
+    """The recipe registers to a fraction of a sample (``registration.subsample``)."""
+    spec = getattr(recipe, "registration", None)
+    return True if spec is None else bool(getattr(spec, "subsample", True))
 
 
 def scales_registered(recipe: Any) -> bool:

@@ -165,6 +165,11 @@ class RegistrationSpec(_Model):
     capture_mm: float = Field(5.0, gt=0, le=1000)
     capture_deg: float = Field(10.0, ge=0, le=180)
     spread_k: float = Field(4.0, gt=0, le=100)
+    subsample: bool = Field(
+        True, description="register to a fraction of a sample: the teach lot's scores and "
+        "the taught mean move by interpolation, the taught σ and maximum as their maximum "
+        "over the sub-sample neighbourhood (pipeline.register.subsample_envelope); false: "
+        "nearest-sample moves (the second release)")
 
 
 class Recipe(_Model):

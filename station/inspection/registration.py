@@ -69,6 +69,8 @@ from pipeline.register import (
     move_mask,
     outline_perimeter,
     outline_residual,
+    refine_shift,
+    subsample_envelope,
 )
 from station.inspection.outline import (
     EDGE_PX,
@@ -81,6 +83,7 @@ from station.inspection.outline import (
     registrable,
     sample_pitch,
     structure_match,
+    subsample_registered,
 )
 from station.inspection.teaching import TeachLot
 
@@ -153,11 +156,34 @@ def _misplaced(pose_dict: dict[str, Any], spec: Any) -> str | None:
     return None
 
 
+def _envelope(recipe: Any) -> bool:
+    """Whether the taught spread moves as its maximum over the sub-sample neighbourhood: not
+    where the recipe's per-pixel threshold is dilated (``threshold.dilate_px`` ≥ 1), whose
+    maximum over the ±1 sample neighbourhood already holds the samples that bracket the
+    exact place — both would widen a ring's threshold by two samples."""
+    spec = getattr(recipe, "threshold", None)
+    return int(getattr(spec, "dilate_px", 0) or 0) < 1
+
+
 def _outcome(pose: Pose, pose_dict: dict[str, Any], reason: str | None,
-             taught: dict[str, Any]) -> Registration:
-    """The registration with the taught images moved to a part that can be judged."""
+             taught: dict[str, Any], subsample: bool = False,
+             envelope: bool = True) -> Registration:
+    """The registration with the taught images moved to a part that can be judged:
+    nearest-sample moves, or (``subsample``) the mean by interpolation to the pose's exact
+    place and the spread and maximum by the nearest sample or (``envelope``) as their
+    maximum over the samples that bracket it (:func:`pipeline.register.subsample_envelope`),
+    so a one-sample-wide ring keeps its taught level either way."""
     moved = dict(taught)
-    if reason is None and not pose.is_identity():
+    if reason is None and subsample:
+        for key in MOVED_KEYS:
+            if key not in taught:
+                continue
+            if key == "score_mean":
+                moved[key] = move_image(taught[key], pose, subsample=True)
+            else:
+                moved[key] = (subsample_envelope(taught[key], pose) if envelope
+                              else move_image(taught[key], pose))
+    elif reason is None and not pose.is_identity():
         for key in MOVED_KEYS:
             if key in taught:
                 moved[key] = move_image(taught[key], pose)
@@ -191,6 +217,11 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
         moved_ref = move_mask(ref_mask, pose)
         near_edge = near_edge or bool((moved_ref & band).any()) \
             or int(moved_ref.sum()) < int(ref_mask.sum())
+    subsample = subsample_registered(recipe) and "reg_image" in taught
+    if subsample and np.shape(taught["reg_image"]) == mask.shape:
+        # to a fraction of a sample, from the structure inside the outline
+        pose, _ = refine_shift(taught["reg_image"], processed.score, pose,
+                               mask & ~_band_grown(band) if near_edge else mask)
     dx, dy = sample_pitch(processed.x_mm, processed.y_mm)
     pose_dict = pose.to_dict((dx, dy))
     pitch = math.sqrt(dx * dy)
@@ -231,7 +262,8 @@ def register(processed: Any, recipe: Any, taught: dict[str, Any]) -> Registratio
         # operator checks the placement and the field before doubting the part's type.
         reason += ("; the part reaches the scan field's border, so the field may cut it: "
                    "check its placement and that the recipe's field contains the whole part")
-    out = _outcome(pose, pose_dict, reason, taught)
+    out = _outcome(pose, pose_dict, reason, taught, subsample=subsample,
+                   envelope=_envelope(recipe))
     if reason is None:
         out.judged = judged_samples(processed, recipe, pose)
         out.reason = _structure_reason(processed, recipe, out)

@@ -9,13 +9,21 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.register import Outline, Pose, describe_outline, move_image, outline_residual
+from pipeline.register import (
+    Outline,
+    Pose,
+    describe_outline,
+    move_image,
+    outline_residual,
+    refine_shift,
+)
 from pipeline.robust import highpass_sigma
 from station.inspection.outline import (
     judged_samples,
     outline_pose,
     registrable,
     structure_match,
+    subsample_registered,
 )
 
 __all__ = ["TeachLot"]
@@ -34,9 +42,12 @@ class TeachLot:
         self.recipe = recipe
         self.registrable = registrable(recipe)  # the recipe registers by the outline
         self.register = self.registrable  # ... and this lot still can
+        # the scores move into the reference frame to a fraction of a sample
+        self.subsample = self.registrable and subsample_registered(recipe)
         self.support: np.ndarray | None = None
         self.reference: Outline | None = None
         self.reference_mask: np.ndarray | None = None
+        self.reference_image: np.ndarray | None = None  # the reference part's score
         self.poses: list[Pose] = []
         self.outlines: list[Outline] = []
         self.masks: list[np.ndarray] = []
@@ -70,9 +81,12 @@ class TeachLot:
                 else:
                     if self.reference is None:
                         self.reference, self.reference_mask = outline, mask.copy()
+                        self.reference_image = score.astype(np.float32)
                     assert self.reference_mask is not None
                     pose = outline_pose(self.reference, self.reference_mask, outline,
                                          mask, self.recipe)
+                    if self.subsample and self.reference_image is not None:
+                        pose, _ = refine_shift(self.reference_image, score, pose, mask)
                     self.outlines.append(outline)
                     self.masks.append(mask.copy())
                     self.poses.append(pose)
@@ -87,7 +101,9 @@ class TeachLot:
         elif pose is not None:
             judged = move_image(mask.astype(np.float32), pose, to_reference=True) > 0.5
         if pose is not None:
-            score = move_image(score, pose, to_reference=True).astype(np.float64)
+            by_outline = outline is not None and self.register
+            score = move_image(score, pose, to_reference=True,
+                               subsample=self.subsample and by_outline).astype(np.float64)
         if self._mean is None or self._m2 is None or self._max is None:
             self._mean, self._m2 = np.zeros_like(score), np.zeros_like(score)
             self._max = np.full_like(score, -np.inf)
@@ -169,6 +185,9 @@ class TeachLot:
                                   for o, r, p in zip(self.outlines, residuals, self.poses,
                                                      strict=True)], np.float64),
             )
+            if self.subsample and self.reference_image is not None:
+                out["reg_subsample"] = np.asarray(1, np.uint8)
+                out["reg_image"] = self.reference_image
             if self.structure:
                 out["reg_structure"] = np.array(self.structure, np.float64)
             if self.support is not None:

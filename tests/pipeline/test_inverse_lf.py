@@ -150,6 +150,13 @@ def test_estimate_part_shift_finds_a_shift_and_prefers_the_smallest_along_a_flat
     moved = np.tile(ndimage.shift(ref[32], 4, order=1, mode="nearest"), (64, 1))
     dy, dx, match = ilf.estimate_part_shift(stripes, moved)
     assert dy == 0.0 and abs(dx - 4.0) < 0.2 and match > 0.9
+    # A broad pattern (the pose image's large lit areas): the correlation peak is round and
+    # flat, the shift is still found to a fraction of a pixel, not rounded towards zero.
+    broad = ndimage.gaussian_filter(rng.random((96, 96)), 8.0) * 4000.0 + 100.0
+    for shift in ((2.6, -1.4), (-3.3, 4.5)):
+        dy, dx, match = ilf.estimate_part_shift(
+            broad, ndimage.shift(broad, shift, order=1, mode="nearest"), dark=100.0)
+        assert abs(dy - shift[0]) < 0.2 and abs(dx - shift[1]) < 0.2 and match > 0.9
     # Something else in the field does not match.
     _, _, match = ilf.estimate_part_shift(ref, rng.random((64, 64)))
     assert match < ilf.MIN_POSE_MATCH

@@ -42,7 +42,7 @@ def test_pose_of_a_shifted_disc_and_a_rotated_ellipse():
     assert math.degrees(pose.rotation_rad) == pytest.approx(7.0, abs=0.3)
     assert pose.to_dict((0.5, 0.25)) == {
         "shift_mm": [pytest.approx(-0.5, abs=0.02), pytest.approx(0.5, abs=0.01)],
-        "rotation_deg": pytest.approx(7.0, abs=0.3)}
+        "rotation_deg": pytest.approx(7.0, abs=0.3), "tilt_deg": [0.0, 0.0]}
     assert Outline.from_array(ref.to_array()) == ref
     with pytest.raises(ValueError, match="empty"):
         describe_outline(np.zeros((4, 4), bool))
@@ -110,3 +110,51 @@ def test_the_size_of_a_part_is_registered_along_its_axes():
     # an outline stored before the spreads were (6 values) still loads, and never scales
     old = Outline.from_array(r.to_array()[:6])
     assert not estimate_pose(old, w, scale=True).scaled
+
+
+def _rings(h, w, cy, cx, pitch=3.0, width=0.6):
+    """Rings about (cy, cx), about one sample wide: a lens' bin-crossing score."""
+    yy, xx = np.mgrid[:h, :w].astype(np.float64)
+    r = np.hypot(yy - cy, xx - cx)
+    return np.exp(-0.5 * (((r + 0.5 * pitch) % pitch - 0.5 * pitch) / width) ** 2
+                  ).astype(np.float32)
+
+
+@pytest.mark.parametrize("shift", [(0.3, -0.4), (2.45, 1.2), (-1.7, 0.05)])
+def test_the_structure_places_the_part_to_a_fraction_of_a_sample(shift):
+    from pipeline.register import refine_shift
+
+    ref = _rings(64, 64, 31.5, 31.5)
+    cur = _rings(64, 64, 31.5 + shift[0], 31.5 + shift[1])
+    mask = _ellipse(64, 64, 31.5 + shift[0], 31.5 + shift[1], 20, 20)
+    start = Pose((float(round(shift[0])), float(round(shift[1]))), 0.0, (31.5, 31.5))
+    pose, ncc = refine_shift(ref, cur, start, mask)
+    assert ncc is not None and ncc > 0.5
+    assert pose.shift_px == pytest.approx(shift, abs=0.12)
+    # reported to a fraction of a sample, not rounded
+    d = pose.to_dict((0.25, 0.25))
+    assert d["shift_mm"] == [pytest.approx(shift[1] * 0.25, abs=0.03),
+                             pytest.approx(shift[0] * 0.25, abs=0.03)]
+    # another structure (a flat part) leaves the pose as it was
+    same, none = refine_shift(np.ones_like(ref), np.ones_like(cur), start, mask)
+    assert same == start and none is None
+
+
+def test_subsample_moves_keep_the_taught_spread_on_one_sample_rings():
+    from pipeline.register import subsample_envelope
+
+    ref = _rings(64, 64, 31.5, 31.5)
+    pose = Pose((0.5, -0.5), 0.0, (31.5, 31.5))
+    mean = move_image(ref, pose, subsample=True)
+    # the mean moves by interpolation: it lies between the bracketing whole-sample moves
+    assert float(mean[20:44, 20:44].max()) < float(ref.max())
+    env = subsample_envelope(ref, pose)
+    # the spread is never lowered: at least every bracketing whole-sample move, sample by sample
+    for dy in (0.0, 1.0):
+        for dx in (-1.0, 0.0):
+            assert (env >= move_image(ref, Pose((dy, dx))) - 1e-7).all()
+    # and the ring keeps its taught peak level where the interpolated one loses it
+    assert float(env.max()) == pytest.approx(float(ref.max()), rel=1e-6)
+    assert float(mean.max()) < 0.99 * float(ref.max())
+    # a zero pose moves nothing
+    assert np.array_equal(move_image(ref, Pose(), subsample=True), ref)

@@ -88,7 +88,7 @@ def test_wrong_part_type_and_misplaced_parts_are_named():
     assert small.verdict == "NOK" and small.defects == []
     assert small.reason.startswith("wrong part type: outline diameter")
     far = decide(_part((0, 6), seed=7), recipe, taught)  # 3 mm, capture range 2 mm
-    assert far.verdict == "NOK" and far.reason.startswith("misplaced: shifted 3.00 mm")
+    assert far.verdict == "NOK" and far.reason.startswith("misplaced: shifted 3.0")
     assert far.pose["shift_mm"][0] == pytest.approx(3.0, abs=0.05)
     square = _part(seed=7)
     yy, xx = np.mgrid[:N, :N]
@@ -237,7 +237,7 @@ def test_station_inspect_names_unregistrable_parts(reg_settings, capsys, scene, 
     assert rc == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["verdict"] == "NOK" and out["reason"].startswith(reason), out
-    assert out["defects"] == [] and set(out["pose"]) == {"shift_mm", "rotation_deg"}
+    assert out["defects"] == [] and set(out["pose"]) == {"shift_mm", "rotation_deg", "tilt_deg"}
 
 
 @pytest.mark.parametrize("masks", [{"edge_margin_mm": 20.0},

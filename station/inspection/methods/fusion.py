@@ -253,8 +253,8 @@ def _best_move(g: np.ndarray, weights: np.ndarray, usable: np.ndarray, pose: Any
     round it (floor / ceil per axis, those within ``_AMBIGUOUS_PX`` of it) the one whose
     fused image is darkest where every candidate is usable is taken: a misplaced
     reflection zone lets a reflection into the fused image, a defect is there for every
-    candidate alike. Returns the pose at that whole-sample shift and the moved weights
-    and usable mask.
+    candidate alike. Returns the pose at that whole-sample shift (reporting the measured
+    shift, ``measured_px``) and the moved weights and usable mask.
     """
     from pipeline import fusion
     from pipeline.register import Pose
@@ -266,7 +266,8 @@ def _best_move(g: np.ndarray, weights: np.ndarray, usable: np.ndarray, pose: Any
     cands = sorted({(a, b) for a in near(dy) for b in near(dx)})
     moved = []
     for a, b in cands:
-        p = Pose((float(a), float(b)), 0.0, pose.centre_px)
+        # the move is whole samples; the pose reported is the shift as measured
+        p = Pose((float(a), float(b)), 0.0, pose.centre_px, measured_px=(dy, dx))
         moved.append((p, _move(weights, p), _move(usable, p)))
     if len(moved) == 1:
         return moved[0]
