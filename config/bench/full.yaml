@@ -106,3 +106,12 @@ sweeps:
   - {parameter: noise_scale, family: lens, part: {scene: lens-biconvex-bubble}, values: [1.0, 2.0, 4.0, 8.0], lot_parts: 8}
   - {parameter: laser_drift, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.01, 0.05, 0.1, 0.2], lot_parts: 8}
   - {parameter: defect_radius_mm, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.4, 0.2, 0.1, 0.05], lot_parts: 8}
+  # The line's combined placement (issue 29): every part of one lot at its own random shift
+  # within ±2 mm and tilt within ±5° (value 1), the recipe taught on the lot's own parts.
+  - {parameter: placement, reteach: true, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 0.5, 1.0], lot_parts: 8, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: placement, reteach: true, family: gob, part: {scene: gob-particles}, values: [0.0, 1.0], lot_parts: 8, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: placement, reteach: true, family: headlamp, part: {scene: headlamp-features}, values: [0.0, 1.0], lot_parts: 8, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  # Lot size: the recipe taught on the first n good parts, at the suite's (fine) sampling
+  # and at half of it (coarse).
+  - {parameter: teach_parts, reteach: true, family: lens, part: {scene: lens-biconvex-bubble}, values: [4, 8, 16, 32], lot_parts: 8, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  - {parameter: teach_parts, reteach: true, family: lens, part: {scene: lens-biconvex-bubble}, values: [4, 8, 16, 32], lot_parts: 8, scanner: {spatial: [48, 48]}, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}

@@ -132,3 +132,8 @@ sweeps:
   # station.inspection.decide.acquisition_noise, is an opt-in: threshold.noise_tolerance).
   - {parameter: noise_scale, family: gob, part: {scene: gob-particles}, values: [1.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
   - {parameter: noise_scale, family: headlamp, part: {scene: headlamp-features}, values: [1.0, 2.0, 4.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}
+  # The line's combined placement (issue 29): every part of one lot — the teach parts
+  # (re-taught), the judged lot and the defective part — at its own random shift within
+  # ±2 mm and tilt within ±5° (value 1; 0: the nominal pose). Gob and headlamp, and the
+  # lot-size sweep, in the full suite (each placement is a render of its own).
+  - {parameter: placement, reteach: true, family: lens, part: {scene: lens-biconvex-bubble}, values: [0.0, 1.0], lot_parts: 3, variants: ["CMD k·σ per pixel", "EMD k·σ per pixel"]}

@@ -280,3 +280,56 @@ async def test_a_sweeps_hostile_scanner_keys_are_named_and_the_variant_left_out(
     [why] = [m["why"] for m in result["missing"] if m["variant"] == "k"]
     assert "acquisition.spatial.0" in why and "acquisition.spatial.1" in why
     assert "acquisition.bogus" in why and "Extra inputs are not permitted" in why
+
+
+def test_the_placement_sweep_draws_each_parts_own_shift_and_tilt():
+    scene = sim.load_scene("lens-biconvex-ok")
+    assert perturb_scene(scene, "placement", 0.0, index=3).pose == scene.pose
+    poses = [perturb_scene(scene, "placement", 1.0, index=k).pose for k in range(40)]
+    assert poses[7] == perturb_scene(scene, "placement", 1.0, index=7).pose  # by the index
+    shifts = np.array([p.shift_mm[:2] for p in poses])
+    tilts = np.array([p.tilt_deg for p in poses])
+    assert np.abs(shifts).max() <= 2.0 and np.abs(tilts).max() <= 5.0
+    assert np.abs(shifts).max() > 1.5 and np.abs(tilts).max() > 4.0  # the full range
+    assert len({tuple(s) for s in shifts}) == 40  # every part its own placement
+    half = perturb_scene(scene, "placement", 0.5, index=7, placement=(1.0, 2.0)).pose
+    assert np.abs(half.shift_mm[:2]).max() <= 0.5 and np.abs(half.tilt_deg).max() <= 1.0
+    assert perturb_scene(scene, "teach_parts", 8.0) == scene
+    part = {"scene": "lens-biconvex-bubble"}
+    with pytest.raises(ValueError, match="reteach: true"):
+        Sweep.model_validate({"parameter": "teach_parts", "family": "lens", "part": part,
+                              "values": [4, 8]})
+    with pytest.raises(ValueError, match="whole numbers"):
+        Sweep.model_validate({"parameter": "teach_parts", "family": "lens", "part": part,
+                              "values": [4.5], "reteach": True})
+
+
+async def test_a_lot_size_sweep_teaches_on_the_first_n_parts_and_judges_past_them(monkeypatch):
+    from station.evaluation import stability
+    from station.evaluation.runner import VariantRunner
+
+    suite = _tiny_sweep_suite("tiny-lot-size", [
+        {"parameter": "teach_parts", "values": [2, 3], "reteach": True},
+        {"parameter": "placement", "values": [0.0, 1.0], "reteach": True}])
+    taught_on: list[int] = []
+    judged: list[int] = []
+    teach, run_part = VariantRunner.teach, VariantRunner.run_part
+
+    async def spy_teach(self, progress=None, *, scenes=None, noise=None):
+        await teach(self, scenes=scenes, noise=noise)
+        taught_on.append(len(scenes) if scenes is not None else -1)
+
+    async def spy_part(self, scene, kind, index, **kw):
+        if kind.startswith("sweep-lot"):
+            judged.append(index)
+        return await run_part(self, scene, kind, index, **kw)
+
+    monkeypatch.setattr(VariantRunner, "teach", spy_teach)
+    monkeypatch.setattr(VariantRunner, "run_part", spy_part)
+    result = await stability.run_stability_async(suite)
+    # nominal teaching, then n = 2 and n = 3 re-taught, then the placement lot twice
+    assert taught_on == [-1, 2, 3, 2, 2]
+    assert judged[:2] == [3, 3]  # the judged lot lies past the largest teach lot
+    assert [sw["parameter"] for sw in result["sweeps"]] == ["teach_parts", "placement"]
+    assert all(len(sw["curves"][0]["points"]) == 2 for sw in result["sweeps"])
+    assert "placement" in report.stability_markdown(result)
