@@ -332,7 +332,8 @@ def refine_shift(reference_image, image, pose: Pose, mask, *, radius_px: int = 2
             v = normalised_correlation(moved[m].astype(np.float64), b)
             if v is not None:
                 ncc[i, j] = v
-    i, j = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
+    pi, pj = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
+    i, j = int(pi), int(pj)
     best = float(ncc[i, j])
     if not np.isfinite(best):
         return pose, None

@@ -94,7 +94,7 @@ def judged_samples(processed: Any, recipe: Any, pose: Pose) -> np.ndarray:
 def subsample_registered(recipe: Any) -> bool:
     """The recipe registers to a fraction of a sample (``registration.subsample``)."""
     spec = getattr(recipe, "registration", None)
-    return True if spec is None else bool(getattr(spec, "subsample", True))
+    return False if spec is None else bool(getattr(spec, "subsample", False))
 
 
 def scales_registered(recipe: Any) -> bool:

@@ -166,10 +166,14 @@ class RegistrationSpec(_Model):
     capture_deg: float = Field(10.0, ge=0, le=180)
     spread_k: float = Field(4.0, gt=0, le=100)
     subsample: bool = Field(
-        True, description="register to a fraction of a sample: the teach lot's scores and "
-        "the taught mean move by interpolation, the taught σ and maximum as their maximum "
-        "over the sub-sample neighbourhood (pipeline.register.subsample_envelope); false: "
-        "nearest-sample moves (the second release)")
+        False, description="register to a fraction of a sample: each part's pose refined "
+        "from the structure inside its outline, the teach lot's scores and the taught mean "
+        "moved by interpolation, the taught σ and maximum by the nearest sample (a dilated "
+        "threshold) or as their maximum over the sub-sample neighbourhood "
+        "(pipeline.register.subsample_envelope); false (default): nearest-sample moves of "
+        "the outline's pose (the second release). Opt-in: interpolating a score whose "
+        "structure is finer than a sample raises the taught σ between its rings "
+        "(docs/design.md)")
 
 
 class Recipe(_Model):

@@ -51,10 +51,12 @@ def _teach(recipe, shifts=((0, 0), (0, 0.4), (0.3, -0.2), (-0.4, 0.1))):
     return lot.taught()
 
 
-def test_a_shifted_good_part_passes_only_when_registered():
-    recipe = _recipe()
+@pytest.mark.parametrize("subsample", [False, True])
+def test_a_shifted_good_part_passes_only_when_registered(subsample):
+    recipe = _recipe(registration={"subsample": subsample})
     taught = _teach(recipe)
     assert {"reg_outline", "reg_mask", "reg_lot", "score_max"} <= set(taught)
+    assert ("reg_image" in taught) == subsample  # the structure the pose is refined on
     good = _part((4, -6), seed=9)  # 2 mm down, 3 mm left: the rings moved
     d = decide(good, recipe, taught)
     assert d.verdict == "OK", d.reason
