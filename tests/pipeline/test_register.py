@@ -158,3 +158,12 @@ def test_subsample_moves_keep_the_taught_spread_on_one_sample_rings():
     assert float(mean.max()) < 0.99 * float(ref.max())
     # a zero pose moves nothing
     assert np.array_equal(move_image(ref, Pose(), subsample=True), ref)
+
+
+def test_a_whole_sample_move_reports_the_shift_as_measured():
+    pose = Pose((2.0, -1.0), 0.0, (31.5, 31.5), measured_px=(2.3, -0.6))
+    assert pose.to_dict((0.5, 0.5))["shift_mm"] == [pytest.approx(-0.3), pytest.approx(1.15)]
+    assert pose.to_dict((0.5, 0.5))["tilt_deg"] == [0.0, 0.0]
+    img = np.arange(64.0, dtype=np.float32).reshape(8, 8)
+    # the move is the whole-sample one
+    assert np.array_equal(move_image(img, pose), move_image(img, Pose((2.0, -1.0))))
