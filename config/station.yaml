@@ -39,5 +39,11 @@ opcua:
 plc:
   modbus:                  # register map: station/line/plc/REGISTERS.md
     enabled: false         # STATION_PLC__MODBUS__ENABLED=true
+    # Modbus has NO authentication: anyone who reaches the port can trigger, halt and
+    # reset. Bind host to the line-network interface only (never 0.0.0.0 on a shared or
+    # office network) and firewall the port to the PLC's address.
+    host: 127.0.0.1
+    max_connections: 8     # one more is closed at once (logged)
+    idle_timeout_s: 60     # a connection silent this long (also right after connect) is closed
     port: 502
     unit: 1

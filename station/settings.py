@@ -175,6 +175,11 @@ class ModbusPlcConfig(_Section):
     port: int = Field(502, ge=0, le=65535, description="0: any free port (tests)")
     unit: int = Field(1, ge=0, le=247)
     heartbeat_s: float = Field(1.0, gt=0, le=60)
+    max_connections: int = Field(
+        8, ge=1, le=256, description="open Modbus connections; one more is closed (logged)")
+    idle_timeout_s: float = Field(
+        60.0, gt=0, le=3600,
+        description="close a connection that sends no request this long (also after connect)")
     recipe_numbers: dict[int, str] = Field(
         default_factory=dict,
         description="RECIPE_NO → recipe id; empty: the recipe ids in sorted order from 1")

@@ -20,12 +20,12 @@ from enum import IntEnum, IntFlag
 from typing import Any
 
 from pymodbus.constants import ExcCodes
-from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from drivers.errors import StationError
 from station.errors import ConflictError, NotFoundError, QueueFullError, StateError
 from station.events import Event
+from station.line.plc.guard import GuardedTcpServer
 from station.state import State
 
 __all__ = ["HR", "Control", "ErrorCode", "ModbusHandshake", "ResultCode", "Status"]
@@ -119,7 +119,9 @@ class ModbusHandshake:
         self._part_no = 0
         self._t_trigger = 0.0
         self._seq = 0
-        self._server: ModbusTcpServer | None = None
+        self._server: GuardedTcpServer | None = None
+        #: FC 23 writes held until its read part is known to be valid (per request task)
+        self._pending_rw: dict[int, tuple[int, list[int]]] = {}
         self._tasks: set[asyncio.Task] = set()
         self._heartbeat: asyncio.Task | None = None
         self._gone_since: tuple[str, float] | None = None
@@ -139,7 +141,9 @@ class ModbusHandshake:
             ),
             action=self._action,
         )
-        self._server = ModbusTcpServer(device, address=(self.cfg.host, self.cfg.port))
+        self._server = GuardedTcpServer(device, address=(self.cfg.host, self.cfg.port),
+                                        max_connections=self.cfg.max_connections,
+                                        idle_timeout_s=self.cfg.idle_timeout_s)
         await self._server.serve_forever(background=True)
         self.port = getattr(self._server.transport, "sockets")[0].getsockname()[1]  # noqa: B009 (asyncio.Server)
         self._heartbeat = asyncio.create_task(self._beat(), name="plc:heartbeat")
@@ -231,22 +235,43 @@ class ModbusHandshake:
     async def _action(self, fc: int, start: int, address: int, count: int,
                       registers: list[int], values: list[int] | list[bool] | None
                       ) -> ExcCodes | None:
-        if fc in (3, 4) and values is None:
-            if fc == 4:
-                return ExcCodes.ILLEGAL_FUNCTION
+        """Serve one register access of a request. Every answer matches its effect:
+
+        - FC 3 read, and the read-back that pymodbus does after an FC 6/16 write (the
+          response echoes it): from :attr:`hr`;
+        - FC 6/16 write: HR 0–9 only (else exception 02 and nothing written);
+        - FC 23 read/write: the write is held until pymodbus asks for the read part,
+          which it does only when the read range is valid — so an exception means no
+          write took effect;
+        - anything else (FC 4, 22, coils, discrete inputs): exception 01, no effect.
+        """
+        if fc in (3, 6, 16, 23) and values is None:  # a read, or a write's read-back
+            if fc == 23:
+                pending = self._pending_rw.pop(id(asyncio.current_task()), None)
+                if pending is not None:
+                    self._write(*pending)
             self._refresh()
             off = address - start
             registers[off : off + count] = self.hr[address : address + count]
             return None
-        if fc in (6, 16) and values is not None:
+        if fc in (6, 16, 23) and values is not None:
             if address + len(values) > HR.PLC_END:
                 return ExcCodes.ILLEGAL_ADDRESS
-            old = self.hr[HR.CONTROL]
-            self.hr[address : address + len(values)] = [int(v) & 0xFFFF for v in values]
-            if address <= HR.CONTROL < address + len(values):
-                self._control(old, self.hr[HR.CONTROL])
+            words = [int(v) & 0xFFFF for v in values]
+            if fc == 23:
+                self._pending_rw[id(asyncio.current_task())] = (address, words)
+                while len(self._pending_rw) > 64:  # requests whose read part was refused
+                    self._pending_rw.pop(next(iter(self._pending_rw)))
+                return None
+            self._write(address, words)
             return None
         return ExcCodes.ILLEGAL_FUNCTION
+
+    def _write(self, address: int, words: list[int]) -> None:
+        old = self.hr[HR.CONTROL]
+        self.hr[address : address + len(words)] = words
+        if address <= HR.CONTROL < address + len(words):
+            self._control(old, self.hr[HR.CONTROL])
 
     # ------------------------------------------------------------------ handshake
     def _control(self, old: int, new: int) -> None:
