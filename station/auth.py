@@ -173,6 +173,23 @@ class Authenticator:
                 return role, None
         return None
 
+    def revalidate(self, authorization: str | None) -> tuple[str, str | None] | None:
+        """``(role, token id)`` if the token is still accepted now, else None — for a
+        session opened with it earlier (never counts a failure; may read the store)."""
+        if not self.enabled:
+            return "admin", None
+        if not authorization or not authorization.lower().startswith("bearer "):
+            return None
+        token = authorization[7:].strip()
+        digest = _digest(token)
+        if hmac.compare_digest(digest, self._admin):
+            return "admin", None
+        for known, role in self._static:
+            if hmac.compare_digest(digest, known):
+                return role, None
+        found = self._store.token_lookup(token) if token else None
+        return None if found is None else (found[1], found[0])
+
     def role_of(self, authorization: str | None, client: str = "unknown") -> str:
         """The role of an ``Authorization: Bearer <token>`` header; raises :class:`AuthError`."""
         return self.identify(authorization, client)[0]

@@ -153,6 +153,9 @@ class AuthConfig(_Section):
         20, ge=1, description="failed authentications per client address and window before "
         "429 + Retry-After")
     failure_window_s: float = Field(60.0, gt=0)
+    session_recheck_s: float = Field(
+        5.0, gt=0, le=300, description="how often an open session (SSE stream) checks that "
+        "its token is still valid and its role still allows it; a revoke ends it at once")
 
 
 class OpcUaConfig(_Section):

@@ -13,6 +13,7 @@ from typing import Any
 from drivers.errors import StationError
 from station.auth import Authenticator
 from station.errors import NotFoundError
+from station.runtime.sessions import LiveSessions
 from station.settings import Settings
 from station.store import Store
 
@@ -26,6 +27,9 @@ class AccessService:
         self.settings, self.store = settings, store
         #: The token checker; None until :meth:`start` (OPC UA checks its users with it).
         self.auth: Authenticator | None = None
+        #: Open long-lived sessions (SSE streams): ended on revoke, expiry, role change.
+        self.sessions = LiveSessions(lambda a: self.authenticator.revalidate(a),
+                                     store.audit, recheck_s=settings.auth.session_recheck_s)
 
     def start(self) -> None:
         self.auth = Authenticator.from_settings(self.settings, self.store)
@@ -77,4 +81,5 @@ class AccessService:
         await asyncio.to_thread(self.store.audit, who, "token.revoke", token_id, None,
                                 {"revoked_at": rec["revoked_at"], "role": rec["role"],
                                  "label": rec["label"]})
+        await self.sessions.end_token(token_id)
         return rec
