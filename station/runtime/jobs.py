@@ -78,6 +78,9 @@ class JobService:
                       who: str) -> tuple[str, bool]:
         request_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
         if idempotency_key is not None:
+            # Scoped per caller (``who``: role and token id/tag): one caller's key never
+            # names another caller's job.
+            idempotency_key = f"{who}\x1f{idempotency_key}"
             prior = await asyncio.to_thread(self.store.by_idempotency_key, idempotency_key,
                                             window_s=self.settings.jobs.idempotency_window_s)
             if prior is not None:

@@ -225,6 +225,19 @@ class Rig:
 
     # ------------------------------------------------------------------ part and status
     def place_part(self, scene: Any) -> dict[str, Any]:
+        info = self._place(scene)
+        self._publish("PartPlaced", scene=info.get("name"))
+        return info
+
+    async def place_part_async(self, scene: Any) -> dict[str, Any]:
+        """:meth:`place_part` with the scene's validation in a worker thread: an inline
+        scene of the allowed size still takes milliseconds, which the event loop (PLC
+        heartbeat, OPC UA, SSE) must not wait for."""
+        info = await asyncio.to_thread(self._place, scene)
+        self._publish("PartPlaced", scene=info.get("name"))
+        return info
+
+    def _place(self, scene: Any) -> dict[str, Any]:
         if self.fixture.name == "simulator":
             try:
                 if isinstance(scene, str):  # a name in scenes_dir, never a path (issue 14)
@@ -237,9 +250,7 @@ class Rig:
                                     f"{type(scene).__name__}")
             except (ValueError, TypeError) as exc:
                 raise InvalidRequestError(f"invalid scene: {exc}", device="sim") from exc
-        info = self.fixture.place(scene)  # NotFoundError on a line, 422 for a bad scene
-        self._publish("PartPlaced", scene=info.get("name"))
-        return info
+        return self.fixture.place(scene)  # NotFoundError on a line, 422 for a bad scene
 
     def status(self) -> dict[str, Any]:
         """Every device kind: ``fault`` (an active condition names it), ``connected`` (the

@@ -33,7 +33,7 @@ def _error(r, status):
         ("lens-biconvex-ok", "no scene named 'lens-biconvex-ok'"),  # only scenes_dir counts
         ({**LENS, "camera": {"shape": [100000, 100000]}}, "camera.shape"),
         ({**LENS, "scanner": {"spatial": [4096, 4096]}}, "exceeds the bound"),
-        ({**LENS, "defects": [{"kind": "bubble"}] * 100}, "at most 64"),
+        ({**LENS, "defects": [{"kind": "bubble"}] * 100}, "at most 62"),
     ],
 )
 async def test_scene_reproducers_are_422_and_keep_the_part(sim_settings, scene, text):

@@ -5,10 +5,11 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter
-from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, field_validator
 
 from station.api import models
 from station.api.deps import Line, Operator, RigDep
+from station.api.limits import check_scene_shape
 from station.errors import NotFoundError
 
 router = APIRouter(prefix="/api/v1/sim", tags=["simulator"])
@@ -26,13 +27,22 @@ class PartPlacement(BaseModel):
             ) = Field(description="a scene name in the scenes folder (`name` or `name#k`, never "
                                   "a path) or an inline scene object (config/scenes/README.md)")
 
+    @field_validator("scene", mode="before")
+    @classmethod
+    def _bounded(cls, v: Any) -> Any:
+        # Before pydantic copies the mapping: list lengths and nesting at the documented
+        # limits (62 defects, ...), so an oversized body is refused in O(limit).
+        if isinstance(v, dict):
+            check_scene_shape(v)
+        return v
+
 
 @router.put("/part", operation_id="place_part", response_model=models.SimPart)
 async def place_part(body: PartPlacement, rig: RigDep, caller: Line) -> dict:
     """Place the next simulated part: a scene name from ``config/scenes/`` or an inline
     scene (the keys of ``config/scenes/README.md``). Acquisition settings come from the
     recipe of the job. 404 in hardware mode, 422 for an invalid scene."""
-    return rig.place_part(body.scene)
+    return await rig.place_part_async(body.scene)  # validation off the event loop
 
 
 @router.get("/part", operation_id="get_part", response_model=models.SimPart)
