@@ -42,6 +42,17 @@ class ConditionRaised(EventData):
     device: str
 
 
+class ConditionCleared(EventData):
+    code: str
+    text: str
+    device: str
+
+
+class StorageLow(EventData):
+    free_mb: float
+    warn_mb: float
+
+
 class AcquisitionDone(EventData):
     job_id: str
     part_id: str
@@ -113,7 +124,8 @@ class LfgCalibrated(EventData):
 
 #: Event type name → payload model.
 EVENT_TYPES: dict[str, type[EventData]] = {cls.__name__: cls for cls in (
-    StateChanged, StationStopping, ConditionRaised, AcquisitionDone, ResultReady,
+    StateChanged, StationStopping, ConditionRaised, ConditionCleared, StorageLow,
+    AcquisitionDone, ResultReady,
     RecipePrepareProgress, RecipePrepared, RecipePrepareFailed, RecipeUnprepared,
     TeachPartRequested, PartPlaced, LfgCalibrationProgress, LfgCalibrationFailed,
     LfgCalibrated,

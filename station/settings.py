@@ -125,6 +125,14 @@ class StoreConfig(_Section):
     render_png: Literal["on_demand", "eager"] = "on_demand"
     keep_events_days: float = Field(
         7.0, gt=0, description="durable events and finished webhook deliveries kept this long")
+    free_space_warn_mb: float = Field(
+        512.0, ge=0, description="free space on the volume of var/ below which the station "
+        "warns (log, StorageLow event, /system storage.state 'low') before it is full")
+    free_space_resume_mb: float = Field(
+        8.0, ge=0, description="after a full disk: free space at which the station tries a "
+        "write again and, when it succeeds, clears the 'storage_full' condition itself")
+    free_space_check_s: float = Field(5.0, gt=0, le=3600,
+                                      description="how often the free space is looked at")
 
 
 class WebhookConfig(_Section):

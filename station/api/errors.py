@@ -33,7 +33,8 @@ def _body(code: str, message: str, *, device=None, hint=None, detail=None) -> di
 HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
               405: "method_not_allowed", 406: "not_acceptable", 409: "conflict",
               413: "body_too_large", 415: "unsupported_media_type", 422: "invalid_request",
-              429: "too_many_requests", 500: "internal_error", 503: "unavailable"}
+              429: "too_many_requests", 500: "internal_error", 503: "unavailable",
+              507: "insufficient_storage"}
 
 _HINTS = {404: "see /docs for the API's paths", 405: "see the Allow header",
           413: "send a smaller body (max_body_bytes in settings)"}

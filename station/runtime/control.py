@@ -34,6 +34,7 @@ class ControlService:
         self.started_at = time.time()
         self._continuous: asyncio.Task | None = None
         rig.on_fault.append(self._stop_continuous)
+        self.storage: Any = None  # the station's StorageWatch (its /system "storage")
 
     def system(self) -> dict[str, Any]:
         """State, active conditions, allowed actions, devices, queue."""
@@ -46,6 +47,7 @@ class ControlService:
             "in_flight": dict(self.jobs.in_flight),
             "uptime_s": round(time.time() - self.started_at, 3),
             "simulator": self.rig.fixture.describe(),
+            **({"storage": self.storage.snapshot()} if self.storage is not None else {}),
         }
 
     async def halt(self, who: str) -> None:

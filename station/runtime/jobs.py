@@ -28,6 +28,7 @@ from station.runtime.rig import Rig
 from station.settings import Settings
 from station.state import State, StateMachine
 from station.store import Store
+from station.store.space import StorageFullError
 
 __all__ = ["Job", "JobService"]
 
@@ -57,6 +58,8 @@ class JobService:
         self.in_flight: dict[str, str] = {}  # job_id -> stage
         self._submit_lock = asyncio.Lock()
         self._idle = asyncio.Event()
+        #: Jobs that ended while the disk was full: job id → finish() arguments.
+        self.unsaved: dict[str, tuple] = {}
         self._idle.set()
         #: Cancellation tokens (:mod:`pipeline.cancel`) of the jobs in flight; set on a
         #: timeout, a halt or a stop, they end the job's renders and processing threads.
@@ -155,8 +158,17 @@ class JobService:
         content["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
         # Trigger → result stored (the commit below adds a few ms more).
         content["timings_s"]["total"] = round(time.time() - job.created_at, 6)
-        closed = await self.notifier.close_result(job.job_id, job.part_id, state, verdict,
-                                                  reason, content)
+        try:
+            closed = await self.notifier.close_result(job.job_id, job.part_id, state,
+                                                      verdict, reason, content)
+        except StorageFullError:
+            # The disk is full (the storage condition is raised): the outcome is kept here
+            # and stored when space is back (StorageWatch → store_unsaved), not lost, and
+            # the processing loop goes on.
+            log.error("job %s ended %s but could not be stored (disk full); kept until "
+                      "space is back", job.job_id, state)
+            self.unsaved[job.job_id] = (job, state, verdict, reason, content)
+            closed = False
         if not closed:  # ended elsewhere already (its one ResultReady went then)
             self.in_flight.pop(job.job_id, None)
             if not self.in_flight:
@@ -175,6 +187,13 @@ class JobService:
             self._idle.set()
         if not self.in_flight and self.sm.state is State.SINGLE_EXECUTION:
             self.sm.to(self.sm.idle_state(any_prepared=self.book.any_prepared()), "jobs done")
+
+    async def store_unsaved(self) -> None:
+        """Store the outcomes a full disk held back (in the order the jobs ended)."""
+        for job_id in list(self.unsaved):
+            job, state, verdict, reason, content = self.unsaved.pop(job_id)
+            self.in_flight.setdefault(job_id, "storing")
+            await self.finish(job, state, verdict, reason, content)
 
     async def abort_queued(self, reason: str) -> None:
         """End every queued job ``Aborted`` (its part was never measured)."""

@@ -46,9 +46,8 @@ class ResultService:
     async def acknowledge(self, job_id: str, who: str) -> dict[str, Any]:
         """An operator saw this result (recorded with who and when, audited)."""
         await self.get(job_id)
+        # the acknowledgement and its audit row: one transaction (Store.acknowledge)
         await asyncio.to_thread(self.store.acknowledge, job_id, who)
-        await asyncio.to_thread(self.store.audit, who, "result.acknowledge", job_id, None,
-                                None)
         return await self.get(job_id)
 
     async def counts(self) -> dict[tuple[str, str | None], int]:

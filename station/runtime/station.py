@@ -39,6 +39,7 @@ from station.runtime.replays import ReplayService
 from station.runtime.results import ResultService
 from station.runtime.rig import Rig
 from station.runtime.stages import Stages
+from station.runtime.storage import StorageWatch
 from station.runtime.teach import TeachService
 from station.settings import Settings
 from station.state import State, StateMachine
@@ -97,6 +98,11 @@ class Station:
                                               self.jobs, self.notifier)
         self.access = AccessService(settings, self.store)
         self.replays = ReplayService(settings, self.store)
+        self.storage = StorageWatch(
+            settings, self.sm, self.store, self.notifier.publish, on_fault=self.rig.on_fault,
+            on_recover=[self.jobs.store_unsaved],
+            idle_state=lambda: self.sm.idle_state(any_prepared=self.book.any_prepared()))
+        self.control.storage = self.storage
         self._loops: list[asyncio.Task] = []
         # The calls OPC UA, the PLC handshake, the CLI, benches and tests make on the
         # station, answered by the service that owns each.
@@ -136,6 +142,7 @@ class Station:
         # Event ids continue above every id used before (a crash leaves a gap); the
         # ResultReady of the jobs just aborted is in the history and the outbox already.
         self.events.use_store(self.store)  # on the loop: two small queries
+        self.storage.start()  # a write that fails for space is a condition from now on
         self.access.start()
         await asyncio.to_thread(self.book.load)
         await self.results.apply_retention()
@@ -162,7 +169,7 @@ class Station:
         self.begin_close()
         await self.rig.stop_bring_up()
         tasks = [*self._loops, *self.control.tasks(), *self.teach.tasks(),
-                 *self.calibration.tasks()]
+                 *self.calibration.tasks(), *self.storage.tasks()]
         for t in tasks:
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)

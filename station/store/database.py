@@ -13,6 +13,9 @@ starts belong to jobs that were in flight at a crash; :meth:`Store.open` marks
 them ``Aborted``, each with its one ``ResultReady`` event and webhook deliveries in the
 same commit (as :meth:`Store.finish_job` does for every other end of a job).
 
+A write that fails for space raises :class:`~station.store.space.StorageFullError` (507,
+"storage full: N MB free") and calls :attr:`Store.on_full`; its transaction rolled back.
+
 Design choice: one connection guarded by a lock and driven from worker threads
 (``asyncio.to_thread``) — SQLite serialises writers anyway, and a single
 writer keeps the daemon's latency predictable.
@@ -31,7 +34,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from station import tokens
-from station.store import durable
+from station.store import durable, space
 from station.store import results as store_results
 from station.store.results import RESULT_STATES
 from station.store.schema import connect
@@ -57,6 +60,14 @@ class Store:
         self.result_endpoints: list[str] = []
         #: The ``ResultReady`` events of :attr:`aborted_at_open` (to publish at start).
         self.aborted_events: list[dict[str, Any]] = []
+        #: Called with the free MiB when a write fails for space (from any thread), before
+        #: the write raises :class:`~station.store.space.StorageFullError` (HTTP 507).
+        self.on_full: Callable[[float], None] | None = None
+        self.full_retry_after_s = 5
+
+    def free_space(self) -> float:
+        """Free MiB on the volume of ``var_dir``."""
+        return space.free_mb(self.var_dir)
 
     # --- lifecycle ------------------------------------------------------------------------
     def open(self) -> Store:
@@ -81,8 +92,23 @@ class Store:
     def _run(self, fn: Callable[[sqlite3.Connection], T]) -> T:
         if self._db is None:
             raise RuntimeError("store is not open")
-        with self._lock:
-            return fn(self._db)
+        try:
+            with self._lock:
+                return fn(self._db)
+        except (sqlite3.OperationalError, OSError) as exc:
+            if not space.is_disk_full(exc):
+                raise
+            free = self.free_space()
+            if self.on_full is not None:
+                self.on_full(free)
+            raise space.StorageFullError(free, retry_after_s=self.full_retry_after_s
+                                         ) from exc
+
+    def probe(self) -> None:
+        """One small write (raises :class:`~station.store.space.StorageFullError` while the
+        disk is still full): the storage watch's test that space is back."""
+        self._run(lambda db: db.execute(
+            "INSERT OR REPLACE INTO meta VALUES ('storage_probe', ?)", (int(time.time()),)))
 
     async def run(self, fn: Callable[[sqlite3.Connection], T]) -> T:
         """Run ``fn(connection)`` in a worker thread under the store lock."""
@@ -123,6 +149,7 @@ class Store:
             before_seq=before_seq))
 
     def acknowledge(self, job_id: str, who: str) -> None:
+        """Acknowledge a result and audit it, in one transaction."""
         self._run(lambda db: store_results.acknowledge(db, job_id, who))
 
     def counts(self) -> dict[tuple[str, str | None], int]:
@@ -130,10 +157,13 @@ class Store:
 
     # --- conditions, audit, recipes, tokens ---------------------------------------------
     def raise_condition(self, code: str, text: str, device: str | None,
-                        job_id: str | None = None) -> None:
+                        job_id: str | None = None, *, raised_at: float | None = None,
+                        cleared_at: float | None = None) -> None:
         self._run(lambda db: db.execute(
-            "INSERT INTO conditions (code, text, device, raised_at, job_id) VALUES (?,?,?,?,?)",
-            (code, text, device, time.time(), job_id)))
+            "INSERT INTO conditions (code, text, device, raised_at, job_id, cleared_at)"
+            " VALUES (?,?,?,?,?,?)",
+            (code, text, device, time.time() if raised_at is None else raised_at, job_id,
+             cleared_at)))
 
     def clear_conditions(self, device: str | None = None) -> None:
         if device is None:

@@ -125,8 +125,14 @@ def listing(db: sqlite3.Connection, *, part_id: str | None, recipe_id: str | Non
 
 
 def acknowledge(db: sqlite3.Connection, job_id: str, who: str) -> None:
-    db.execute("UPDATE results SET acknowledged_at=?, acknowledged_by=? WHERE job_id=?",
-               (time.time(), who, job_id))
+    """Record who acknowledged the result and its audit row in one transaction: a write
+    that fails (a full disk) leaves neither, never an acknowledgement without its audit."""
+    now = time.time()
+    with immediate(db):
+        db.execute("UPDATE results SET acknowledged_at=?, acknowledged_by=? WHERE job_id=?",
+                   (now, who, job_id))
+        db.execute("INSERT INTO audit (ts, who, action, target, old, new)"
+                   " VALUES (?, ?, 'result.acknowledge', ?, NULL, NULL)", (now, who, job_id))
 
 
 def counts(db: sqlite3.Connection) -> dict[tuple[str, str | None], int]:
