@@ -111,6 +111,18 @@ class JobsConfig(_Section):
         86_400.0, gt=0, description="how long an Idempotency-Key maps to its job (then forgotten)")
 
 
+class ReplaysConfig(_Section):
+    """Replays (``POST /api/v1/replays``): a bounded queue, workers within the memory budget."""
+
+    max_running: int = Field(1, ge=1, le=8, description="replays that run at once")
+    max_queued: int = Field(2, ge=0, le=100, description="replays that wait for a slot; "
+                            "beyond them a new one answers 429 with Retry-After")
+    retry_after_s: int = Field(30, ge=1, le=3600)
+    worker_memory_mb: float = Field(
+        512.0, gt=0, description="memory estimate of one replay worker process; a replay gets "
+        "at most jobs.memory_budget_mb / worker_memory_mb workers (at least 1)")
+
+
 class StoreConfig(_Section):
     keep_results_days: float = Field(90.0, gt=0)
     keep_artifacts_days: float = Field(14.0, gt=0)
@@ -229,6 +241,7 @@ class Settings(BaseSettings):
     devices: DevicesConfig = DevicesConfig()
     simulator: SimulatorConfig = SimulatorConfig()
     jobs: JobsConfig = JobsConfig()
+    replays: ReplaysConfig = ReplaysConfig()
     store: StoreConfig = StoreConfig()
     webhooks: tuple[WebhookConfig, ...] = ()
     auth: AuthConfig = AuthConfig()

@@ -221,7 +221,7 @@ class ChartList(_Doc):
 
 class ReplayStarted(_Doc):
     replay_id: str
-    state: Literal["running"]
+    state: Literal["running", "queued"]
     parts: int
 
 

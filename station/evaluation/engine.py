@@ -27,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -193,6 +194,9 @@ def assemble_stability(suite: Any, units: Sequence[Unit], results: Sequence[Any]
 
 
 # ---------------------------------------------------------------------------- cluster
+_CLUSTER_LIFECYCLE = threading.Lock()
+
+
 @contextmanager
 def dask_client(scheduler: str | None = None, *, workers: int | None = None,
                 threads_per_worker: int = 1, connect_timeout_s: float = 30.0,
@@ -234,17 +238,26 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None,
     # numba's parallel kernels would each start a thread per core in every worker: share
     # the cores out instead of oversubscribing them.
     numba_threads = numba_threads or max(1, (os.cpu_count() or 1) // n)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=threads_per_worker,
-                           processes=True, dashboard_address="127.0.0.1:0", host="127.0.0.1",
-                           env={"NUMBA_NUM_THREADS": str(numba_threads)})
-    try:
-        client = Client(cluster, timeout=connect_timeout_s)
+    # Starting and closing LocalClusters from several threads at once (concurrent replays
+    # of the station) raced in distributed's loop set-up: "... is bound to a different
+    # event loop" (issue 27). One at a time; the clusters then run side by side.
+    with _CLUSTER_LIFECYCLE:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=threads_per_worker,
+                               processes=True, dashboard_address="127.0.0.1:0",
+                               host="127.0.0.1", env={"NUMBA_NUM_THREADS": str(numba_threads)})
         try:
-            yield client
-        finally:
-            client.close()
+            client = Client(cluster, timeout=connect_timeout_s)
+        except BaseException:
+            cluster.close()
+            raise
+    try:
+        yield client
     finally:
-        cluster.close()
+        with _CLUSTER_LIFECYCLE:
+            try:
+                client.close()
+            finally:
+                cluster.close()
 
 
 class ProgressBar:

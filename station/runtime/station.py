@@ -169,7 +169,7 @@ class Station:
         self.begin_close()
         await self.rig.stop_bring_up()
         tasks = [*self._loops, *self.control.tasks(), *self.teach.tasks(),
-                 *self.calibration.tasks(), *self.storage.tasks()]
+                 *self.calibration.tasks(), *self.storage.tasks(), *self.replays.tasks()]
         for t in tasks:
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
