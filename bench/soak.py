@@ -21,6 +21,11 @@ seeded schedule. A final start drains the outbox, then the checks run:
   (``--warmup`` of its jobs) to its end;
 - ``PRAGMA integrity_check`` is ok.
 
+Then the issue-27 reproducers run against a fresh station (:mod:`bench.soak_hostile`:
+revocation with an open SSE stream, lockout from another client, Modbus FC 6, a flood of
+scene bodies, concurrent replays, a full disk) with ``/health`` p99 under each; their
+table follows (``--hostile-only``: these alone; ``--no-hostile``: without them).
+
 Prints a table and writes ``bench/out/soak.json``; exits 1 when a check fails. Not part
 of ``make test`` (it runs for minutes to an hour).
 """
@@ -577,16 +582,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cycle-timeout-s", type=float, default=1800.0)
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "soak.json")
     p.add_argument("--keep", action="store_true", help="keep the work folder (var/, log)")
+    p.add_argument("--hostile-only", action="store_true",
+                   help="only the issue-27 reproducers (bench/soak_hostile.py)")
+    p.add_argument("--no-hostile", action="store_true",
+                   help="only the kill -9 soak, without the issue-27 reproducers")
     a = p.parse_args(argv)
     if a.jobs < 1 or a.cycles < 1:
         p.error("--jobs and --cycles must be >= 1")
     work = Path(tempfile.mkdtemp(prefix="station-soak-"))
     print(f"soak: {a.jobs} jobs, {a.cycles} cycles, fault rate {a.fault_rate}, seed {a.seed};"
           f" work folder {work}", flush=True)
-    rep = Soak(a, work).run()
+    soak = Soak(a, work)
+    rep: dict[str, Any] = {"ok": True}
+    if not a.hostile_only:
+        rep = soak.run()
+    if not a.no_hostile:
+        from bench.soak_hostile import hostile_table, run_hostile
+
+        rep["hostile"] = run_hostile(work, soak.config, StationProcess, H, _free_port)
+        rep["ok"] = rep["ok"] and rep["hostile"]["ok"]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(rep, indent=2, default=list))
-    print(_table(rep))
+    if not a.hostile_only:
+        print(_table(rep))
+    if not a.no_hostile:
+        print("\nissue 27 reproducers:\n" + hostile_table(rep["hostile"]))
     print(f"\nsoak {'PASSED' if rep['ok'] else 'FAILED'} (details in {a.out})")
     if not a.keep:
         import shutil

@@ -78,3 +78,30 @@ async def test_inline_scene_flood_is_422_and_valid_scenes_validate_off_the_loop(
         assert r.status_code == 200, r.text
         assert where == [False], "scene validation must run in a worker thread"
         assert (await c.get("/api/v1/sim/part")).json()["name"] == "inline"
+
+
+async def test_a_clients_failed_logins_never_lock_out_another_client(mock_settings):
+    """REST login failures are counted per client address: a burst of wrong tokens from one
+    address (a misconfigured HMI) leaves the admin on another address unaffected (issue 27,
+    finding 2, on the REST side)."""
+    import httpx
+
+    from tests.station.conftest import AUTH
+
+    settings = mock_settings(auth={"max_failures": 5, "failure_window_s": 60})
+    app = create_app(settings)
+    async with client_for(app):
+        def at(host: str) -> httpx.AsyncClient:
+            return httpx.AsyncClient(transport=httpx.ASGITransport(app=app, client=(host, 1)),
+                                     base_url="http://station", timeout=60)
+
+        async with at("10.0.0.66") as hmi, at("10.0.0.7") as admin:
+            bad = {"Authorization": "Bearer stale-token-of-the-hmi"}
+            codes = [(await hmi.get("/api/v1/system", headers=bad)).status_code
+                     for _ in range(25)]
+            assert codes[:5] == [401] * 5 and set(codes[5:]) == {429}
+            ok = [(await admin.get("/api/v1/system", headers=AUTH)).status_code
+                  for _ in range(20)]
+            assert ok == [200] * 20  # 100 %: nobody else's failures count against it
+            # the locked-out address itself is refused even with the right token
+            assert (await hmi.get("/api/v1/system", headers=AUTH)).status_code == 429
