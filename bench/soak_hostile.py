@@ -46,7 +46,8 @@ class HealthProbe(threading.Thread):
 
     def __init__(self, base: str) -> None:
         super().__init__(daemon=True)
-        self.base, self.samples, self.stop = base, [], threading.Event()
+        self.base, self.stop = base, threading.Event()
+        self.samples: list[tuple[float, float]] = []
 
     def run(self) -> None:
         with httpx.Client(base_url=self.base, timeout=5) as c:
@@ -143,10 +144,15 @@ def _modbus(port: int, c: httpx.Client) -> dict[str, Any]:
         after = plc.read_holding_registers(13, count=1, device_id=1).registers[0]
         checks.append(w.isError() and after == before)
         plc.write_register(2, 0, device_id=1)
+        plc.write_register(1, 1, device_id=1)  # RECIPE_NO 1: the soak recipe
         n0 = len(c.get("/api/v1/results", params={"limit": 500}).json()["items"])
         w = plc.write_register(0, 1, device_id=1)  # CONTROL: TRIGGER edge via FC 6
-        time.sleep(1.0)
+        t0, n1 = time.monotonic(), n0
+        while n1 == n0 and time.monotonic() - t0 < 10:
+            time.sleep(0.2)
+            n1 = len(c.get("/api/v1/results", params={"limit": 500}).json()["items"])
         plc.write_register(0, 0, device_id=1)
+        time.sleep(0.5)  # a retried or repeated answer would add a second job by now
         n1 = len(c.get("/api/v1/results", params={"limit": 500}).json()["items"])
         checks.append(not w.isError() and n1 == n0 + 1)
     finally:
@@ -170,8 +176,10 @@ def _scene_flood(c: httpx.Client, base: str, admin: dict[str, str]) -> dict[str,
                 codes[r.status_code] = codes.get(r.status_code, 0) + 1
 
     ts = [threading.Thread(target=worker, args=(k,)) for k in range(4)]
-    [t.start() for t in ts]
-    [t.join() for t in ts]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
     c.put("/api/v1/sim/part", json={"scene": "soak-ok"})
     return {"answers": codes}
 
@@ -189,8 +197,10 @@ def _replays(c: httpx.Client, base: str, admin: dict[str, str]) -> dict[str, Any
                 "recipe": "soak", "since": "2000-01-01", "workers": 2}))
 
     ts = [threading.Thread(target=start) for _ in range(4)]
-    [t.start() for t in ts]
-    [t.join() for t in ts]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
     ids = [r.json()["replay_id"] for r in answers if r.status_code == 202]
     states: dict[str, str] = {}
     t0 = time.monotonic()
