@@ -239,13 +239,16 @@ def _disk_full(c: httpx.Client, small: Path | None) -> dict[str, Any]:
     state_full = sysdoc["state"]
     filler.unlink()
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 60 and c.get("/api/v1/system").json()["state"] == "Error":
+    state_after = state_full
+    while time.monotonic() - t0 < 60 and state_after == "Error":
         time.sleep(0.5)
+        state_after = c.get("/api/v1/system").json()["state"]
     recovered_s = round(time.monotonic() - t0, 1)
     jid = _job(c, "after-full")
     return {"ran": True, "answer": answer.get("status"), "message": answer.get("message"),
             "condition": cond[0] if cond else None, "state_when_full": state_full,
-            "state_after": c.get("/api/v1/system").json()["state"],
+            # the held result is stored then, so the first look may see its job still
+            "state_after": state_after,
             "recovered_after_s": recovered_s,
             "job_after": _wait_final(c, jid) if jid else "refused"}
 
@@ -318,7 +321,8 @@ def _ok(r: dict[str, Any]) -> bool:
             and g("modbus_fc6", "fc6_answers_equal_effects") == "3/3"
             and g("concurrent_replays", "failed") == 0
             and (not disk.get("ran") or (disk.get("answer") == 507
-                                         and disk.get("state_after") == "Ready"))
+                                         and disk.get("state_after") in ("Ready", "SingleExecution")
+                                         and disk.get("job_after") == "Completed"))
             and all((v.get("health_p99_ms") or 0) < 100 for v in r.values()
                     if isinstance(v, dict)))
 
