@@ -590,8 +590,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.jobs < 1 or a.cycles < 1:
         p.error("--jobs and --cycles must be >= 1")
     work = Path(tempfile.mkdtemp(prefix="station-soak-"))
-    print(f"soak: {a.jobs} jobs, {a.cycles} cycles, fault rate {a.fault_rate}, seed {a.seed};"
-          f" work folder {work}", flush=True)
+    what = ("issue-27 reproducers only" if a.hostile_only else
+            f"{a.jobs} jobs, {a.cycles} cycles, fault rate {a.fault_rate}, seed {a.seed}")
+    print(f"soak: {what}; work folder {work}", flush=True)
     soak = Soak(a, work)
     rep: dict[str, Any] = {"ok": True}
     if not a.hostile_only:

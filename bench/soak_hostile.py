@@ -269,6 +269,9 @@ def run_hostile(work: Path, base_config: Path, station_process: Any, admin_heade
     small = _mount_small(work / "small")
     cfg["var_dir"] = str((small or work) / "var-hostile")
     cfg["simulator"]["faults"] = {"rate": 0.0}
+    # Kernels compiled before /ready: a first-job numba compile (it holds the GIL for
+    # seconds) is not what the /health p99 of a reproducer should measure.
+    cfg["warm_kernels"] = True
     cfg["webhooks"] = []
     cfg["store"] = {**cfg.get("store", {}), "save_raw": True, "free_space_check_s": 1,
                     "free_space_warn_mb": 8, "free_space_resume_mb": 4}

@@ -25,6 +25,16 @@ store:
   save_images: true        # inspection image (.npy) and pseudo-colour PNG per result
   save_raw: false          # raw acquisition (.npz) per result
   render_png: on_demand    # pseudo-colour PNG on first request (eager: with the result)
+  # A write that fails for space: condition "storage full: N MB free", state Error, 507;
+  # cleared by itself once free_space_resume_mb are free again (docs/reliability.md).
+  free_space_warn_mb: 512  # warn (log, StorageLow event) below this, before it is full
+  free_space_resume_mb: 8
+  free_space_check_s: 5
+
+replays:                   # POST /api/v1/replays: a bounded queue
+  max_running: 1           # at once
+  max_queued: 2            # waiting; one more answers 429 with Retry-After
+  worker_memory_mb: 512    # workers per replay <= jobs.memory_budget_mb / this
 
 auth:
   enabled: true

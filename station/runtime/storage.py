@@ -104,11 +104,11 @@ class StorageWatch:
     # ------------------------------------------------------------------ the watch
     async def _watch(self) -> None:
         while True:
-            await asyncio.sleep(self.cfg.free_space_check_s)
             try:
                 await self.check()
             except Exception:  # the watch goes on; the next look may succeed
                 log.exception("storage check failed")
+            await asyncio.sleep(self.cfg.free_space_check_s)
 
     async def check(self) -> None:
         """One look at the free space: warn, or recover from a full disk."""
