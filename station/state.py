@@ -94,14 +94,8 @@ class StateMachine:
         return self.state in ACTIONS[action]
 
     def require(self, action: str) -> None:
-        """Raise :class:`StateError` (409) when ``action`` is forbidden now (507
-        :class:`~station.store.space.StorageFullError` while the disk is full)."""
+        """Raise :class:`StateError` (409) when ``action`` is forbidden now."""
         if not self.allowed(action):
-            full = next((c for c in self.conditions if c.code == "storage_full"), None)
-            if full is not None:  # say why (507), not just the state (409)
-                from station.store.space import StorageFullError
-
-                raise StorageFullError.from_condition(full.text)
             raise StateError(action.replace("_", " "), self.state.value,
                              sorted(s.value for s in ACTIONS[action]))
 

@@ -15,7 +15,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
 from drivers.errors import DeviceError, StationError
-from station.errors import QueueFullError
+from station.errors import QueueFullError, StateError
 
 __all__ = ["BodyLimit", "FiniteJson", "install_error_handlers"]
 
@@ -38,6 +38,12 @@ HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "n
 
 _HINTS = {404: "see /docs for the API's paths", 405: "see the Allow header",
           413: "send a smaller body (max_body_bytes in settings)"}
+
+
+def _storage_full(request: Request) -> StationError | None:
+    """The station's full-disk refusal while that condition holds (its StorageWatch)."""
+    storage = getattr(getattr(request.app.state, "station", None), "storage", None)
+    return None if storage is None else storage.refusal()
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -64,6 +70,12 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StationError)
     async def station_error(request: Request, exc: StationError) -> JSONResponse:
+        if isinstance(exc, StateError):
+            # Refused because the disk is full: say so (507), not just the state (409).
+            # The PLC and OPC UA keep their own answer (NOT_READY, BadInvalidState).
+            full = _storage_full(request)
+            if full is not None:
+                exc = full
         status = getattr(exc, "status_code", None) or (503 if isinstance(exc, DeviceError)
                                                        else 500)
         headers = {}

@@ -5,7 +5,8 @@ worker thread, before the write raises its 507). On the event loop the watch the
 Error with the condition ``storage_full`` ("storage full: N MB free", device ``store``) —
 the state the PLC's FAULT bit and OPC UA's state show — stops continuous mode (the
 fault hooks of the rig) and publishes ``ConditionRaised``. While the condition holds,
-actions the state refuses answer 507 with that text, not 409.
+REST requests the state refuses answer 507 with that text, not 409
+(``station.api.errors``; the PLC keeps NOT_READY, OPC UA BadInvalidState).
 
 Every ``store.free_space_check_s`` the watch looks at the free space: below
 ``store.free_space_warn_mb`` it warns once (log and ``StorageLow``) before the disk is
@@ -59,6 +60,13 @@ class StorageWatch:
     @property
     def active(self) -> bool:
         return any(c.code == space.CONDITION_CODE for c in self.sm.conditions)
+
+    def refusal(self) -> space.StorageFullError | None:
+        """The 507 for a request the state refuses while the disk is full, else None."""
+        for c in self.sm.conditions:
+            if c.code == space.CONDITION_CODE:
+                return space.StorageFullError.from_condition(c.text)
+        return None
 
     def start(self) -> None:
         self._loop = asyncio.get_running_loop()

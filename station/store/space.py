@@ -40,7 +40,6 @@ class StorageFullError(StationError):
                          hint="free space on the volume of var/ (old artifacts, logs); the "
                               "station recovers by itself when space is back")
 
-
     @classmethod
     def from_condition(cls, text: str) -> StorageFullError:
         """The refusal of an action while the ``storage_full`` condition holds."""
