@@ -111,6 +111,18 @@ class JobsConfig(_Section):
         86_400.0, gt=0, description="how long an Idempotency-Key maps to its job (then forgotten)")
 
 
+class ReplaysConfig(_Section):
+    """Replays (``POST /api/v1/replays``): a bounded queue, workers within the memory budget."""
+
+    max_running: int = Field(1, ge=1, le=8, description="replays that run at once")
+    max_queued: int = Field(2, ge=0, le=100, description="replays that wait for a slot; "
+                            "beyond them a new one answers 429 with Retry-After")
+    retry_after_s: int = Field(30, ge=1, le=3600)
+    worker_memory_mb: float = Field(
+        512.0, gt=0, description="memory estimate of one replay worker process; a replay gets "
+        "at most jobs.memory_budget_mb / worker_memory_mb workers (at least 1)")
+
+
 class StoreConfig(_Section):
     keep_results_days: float = Field(90.0, gt=0)
     keep_artifacts_days: float = Field(14.0, gt=0)
@@ -125,6 +137,14 @@ class StoreConfig(_Section):
     render_png: Literal["on_demand", "eager"] = "on_demand"
     keep_events_days: float = Field(
         7.0, gt=0, description="durable events and finished webhook deliveries kept this long")
+    free_space_warn_mb: float = Field(
+        512.0, ge=0, description="free space on the volume of var/ below which the station "
+        "warns (log, StorageLow event, /system storage.state 'low') before it is full")
+    free_space_resume_mb: float = Field(
+        8.0, ge=0, description="after a full disk: free space at which the station tries a "
+        "write again and, when it succeeds, clears the 'storage_full' condition itself")
+    free_space_check_s: float = Field(5.0, gt=0, le=3600,
+                                      description="how often the free space is looked at")
 
 
 class WebhookConfig(_Section):
@@ -153,6 +173,9 @@ class AuthConfig(_Section):
         20, ge=1, description="failed authentications per client address and window before "
         "429 + Retry-After")
     failure_window_s: float = Field(60.0, gt=0)
+    session_recheck_s: float = Field(
+        5.0, gt=0, le=300, description="how often an open session (SSE stream) checks that "
+        "its token is still valid and its role still allows it; a revoke ends it at once")
 
 
 class OpcUaConfig(_Section):
@@ -175,6 +198,11 @@ class ModbusPlcConfig(_Section):
     port: int = Field(502, ge=0, le=65535, description="0: any free port (tests)")
     unit: int = Field(1, ge=0, le=247)
     heartbeat_s: float = Field(1.0, gt=0, le=60)
+    max_connections: int = Field(
+        8, ge=1, le=256, description="open Modbus connections; one more is closed (logged)")
+    idle_timeout_s: float = Field(
+        60.0, gt=0, le=3600,
+        description="close a connection that sends no request this long (also after connect)")
     recipe_numbers: dict[int, str] = Field(
         default_factory=dict,
         description="RECIPE_NO → recipe id; empty: the recipe ids in sorted order from 1")
@@ -213,6 +241,7 @@ class Settings(BaseSettings):
     devices: DevicesConfig = DevicesConfig()
     simulator: SimulatorConfig = SimulatorConfig()
     jobs: JobsConfig = JobsConfig()
+    replays: ReplaysConfig = ReplaysConfig()
     store: StoreConfig = StoreConfig()
     webhooks: tuple[WebhookConfig, ...] = ()
     auth: AuthConfig = AuthConfig()
