@@ -34,7 +34,7 @@ import numpy as np
 from pipeline import segment
 from pipeline.register import Pose, move_mask
 from pipeline.robust import highpass_sigma, median_sigma
-from station.inspection import registration
+from station.inspection import lens, registration
 from station.inspection import tolerance as iso
 from station.inspection.masks import inspectable_mask, pixel_pitch_mm
 from station.inspection.methods.base import Processed
@@ -109,6 +109,8 @@ class Decision:
     placement: Pose | None = None
     #: The acquisition's noise against the teach's; None without a taught noise level.
     noise: AcquisitionNoise | None = None
+    #: Lens metrology (:func:`station.inspection.lens.judge`); None where not measured.
+    optics: dict[str, Any] | None = None
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -120,6 +122,7 @@ class Decision:
             "threshold": self.threshold,
             "pose": self.pose,
             "acquisition_noise": self.noise.content() if self.noise is not None else None,
+            "optics": self.optics,
         }
 
 
@@ -310,6 +313,13 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
                 + (", judged only where the teach lot was" if support is not None else "")
                 + "): check masks.edge_margin_mm and masks.exclude against the part"),
             [], [], None, mask, np.zeros(score.shape, np.int32), pose, placement)
+    # Lens metrology first: a lens of the wrong power or centring is NOK for that, with
+    # no defect list (a wrong glass is not a large defect).
+    fit = lens.measure(processed, recipe, mask)
+    optics_reason, optics_content = lens.judge(fit, recipe, taught)
+    if optics_reason:
+        return Decision("NOK", optics_reason, [], [], None, mask, np.zeros(score.shape, np.int32),
+                        pose, placement, optics=optics_content)
     noise = None
     if processed.threshold is not None:
         thr: np.ndarray | float = processed.threshold
@@ -324,11 +334,12 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         thr_value = float(np.median(np.asarray(thr)[mask])) if mask.any() else None
     for d in defects:
         d["score_ratio"] = round(d["score"] / thr_value, 4) if thr_value else None
+    lens.classify(defects, labels, processed, fit, mask)
     if processed.reason:
         return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels, pose,
-                        placement, noise)
+                        placement, noise, optics_content)
     ok, reason, results = iso.evaluate(recipe.iso_tolerance, defects)
     return Decision(
         "OK" if ok else "NOK", reason, defects, [r.to_dict() for r in results], thr_value, mask,
-        labels, pose, placement, noise,
+        labels, pose, placement, noise, optics_content,
     )

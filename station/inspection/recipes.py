@@ -31,7 +31,8 @@ from pydantic import (
 
 from station.inspection import tolerance as iso
 
-__all__ = ["MaskSpec", "Recipe", "Region", "TeachSpec", "ThresholdSpec", "load_recipe_dir"]
+__all__ = ["MaskSpec", "OpticsSpec", "Recipe", "Region", "TeachSpec", "ThresholdSpec",
+           "load_recipe_dir"]
 
 RECIPE_ID = r"^[a-z0-9][a-z0-9_.-]{0,63}$"
 
@@ -167,6 +168,22 @@ class RegistrationSpec(_Model):
     spread_k: float = Field(4.0, gt=0, le=100)
 
 
+class OpticsSpec(_Model):
+    """Lens metrology from the mean-deflection field (:mod:`station.inspection.lens`).
+
+    ``enabled``: fit f, decentration and prism per part (scanner methods). The nominal
+    focal length is ``focal_mm`` or, unset, the median of the teach lot's; a part whose
+    focal length differs by more than ``focal_tol_pct`` % (its power by as much) is NOK
+    with a power reason and no defect list, as is one decentred by more than
+    ``decenter_tol_mm`` (unset: not judged). ``degree``: the fit's polynomial degree."""
+
+    enabled: bool = False
+    focal_mm: float | None = Field(None, gt=0, le=1e5)
+    focal_tol_pct: float = Field(1.0, gt=0, le=100)
+    decenter_tol_mm: float | None = Field(None, gt=0, le=100)
+    degree: int = Field(3, ge=1, le=7)
+
+
 class Recipe(_Model):
     id: str = Field(pattern=RECIPE_ID)
     method: str
@@ -180,6 +197,7 @@ class Recipe(_Model):
     min_area_px: int = Field(2, ge=1)
     teach: TeachSpec = TeachSpec()
     registration: RegistrationSpec = RegistrationSpec()
+    optics: OpticsSpec = OpticsSpec()
     #: The method's parsed ``acquisition`` (``station.inspection.params``), set at validation.
     _params: Any = PrivateAttr(None)
     _params_key: Any = PrivateAttr(None)

@@ -11,6 +11,7 @@ import numpy as np
 
 from pipeline.register import Outline, Pose, describe_outline, move_image, outline_residual
 from pipeline.robust import highpass_sigma
+from station.inspection import lens
 from station.inspection.outline import (
     judged_samples,
     outline_pose,
@@ -49,9 +50,14 @@ class TeachLot:
         # Each good part's score and judged samples (reference frame), for the taught
         # noise level (the residual's high-pass spread, see ``taught``).
         self._residual_parts: list[tuple[np.ndarray, np.ndarray]] = []
+        self.optics: list[np.ndarray] = []  # each good part's focal length and decentration
 
     def add(self, processed: Any) -> Pose | None:
         """Accumulate one good part; returns its pose (None when not registered)."""
+        if getattr(self.recipe, "optics", None) is not None and hasattr(processed, "beams"):
+            fit = lens.measure(processed, self.recipe)
+            if fit is not None:
+                self.optics.append(lens.teach_values(fit))
         score = np.asarray(processed.score, np.float64)
         mask = np.asarray(processed.mask, bool)
         pose = getattr(processed, "pose", None)  # a method that registers itself
@@ -155,6 +161,8 @@ class TeachLot:
                "score_std": np.sqrt(self._m2 / (self.n - 1)).astype(np.float32),
                "score_max": self._max.astype(np.float32),
                "score_count": np.asarray(self.n)}
+        if self.optics:
+            out["optics_lot"] = np.stack(self.optics)
         noise = self._noise_level()
         if math.isfinite(noise) and noise > 0:
             out["score_noise"] = np.asarray(noise, np.float64)

@@ -168,6 +168,12 @@ class Processed:
         The part's pose as the method registered it itself (the fusion methods, whose
         dark-field images show no outline): the decide step moves the taught statistics
         with it and reports it (:func:`station.inspection.registration.from_method`).
+    beams : dict[str, ndarray]
+        Per-beam measurements for lens metrology and defect classes
+        (:mod:`station.inspection.lens`), where the method has them: ``"w"`` (H, W, 2)
+        mean exit tangents, ``"power"`` (H, W) transmitted power relative to the free
+        field, ``"spread"`` (H, W) the beam's angular RMS spread (tangent), ``"crossings"``
+        (P, 4) bin-edge crossings (:func:`pipeline.optics.bin_crossings`).
     mask_gaps : bool
         ``mask`` is a set of judgeable pixels with gaps inside the part (the inverse light
         field's clearly lit pixels), not the part's outline: the recipe's edge margin is
@@ -185,6 +191,7 @@ class Processed:
     reach_px: int = 0
     pose: Any = None
     mask_gaps: bool = False
+    beams: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.score.ndim != 2:

@@ -247,7 +247,24 @@ class _DeflectionMapMethod(Untaught):
                                  free_fraction=p.background_fraction, full_scale=full_scale),
             acq.x_mm, acq.y_mm, p.beam_diameter_mm, reach_px=1))
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
-                         reach_px=1)
+                         reach_px=1, beams=_map_beams(counts, acq, recipe, mask))
+
+
+def _map_beams(counts: np.ndarray, acq: Acquisition, recipe: Any,
+               mask: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-beam centroid, power and spread, and the bin-edge crossings where the recipe
+    measures optics (:mod:`station.inspection.lens`)."""
+    from pipeline.optics import beam_moments, bin_crossings
+
+    angle = float(acq.meta.get("max_angle_deg") or 0.0)
+    if not 0.0 < angle < 90.0:
+        return {}
+    w, power, spread = beam_moments(counts, angle)
+    beams = {"w": w, "power": power, "spread": spread}
+    spec = getattr(recipe, "optics", None)
+    if spec is not None and spec.enabled:
+        beams["crossings"] = bin_crossings(counts, angle, acq.x_mm, acq.y_mm, mask)
+    return beams
 
 
 @register
@@ -309,4 +326,4 @@ class PsdMethod(Untaught):
         mask, reason = _part(recipe, w.shape[:2], lambda: psd_part_mask(
             w, k=p.part_k, completion=p.part_completion, free_tan=p.background_tan))
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
-                         reach_px=1)
+                         reach_px=1, beams={"w": w})
