@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LensFit", "beam_moments", "bin_crossings", "fit_lens", "fit_lens_points",
-           "power_map", "thick_lens_efl"]
+__all__ = ["LensFit", "beam_edge_samples", "beam_moments", "beam_scatter", "bin_crossings",
+           "fit_lens", "fit_lens_points", "misdirected", "power_map", "thick_lens_efl"]
 
 
 @dataclass(frozen=True)
@@ -121,6 +121,21 @@ def _terms(u: np.ndarray, v: np.ndarray, degree: int) -> np.ndarray:
     """Monomials uⁱvʲ, i + j ≤ degree, ordered (1, u, v, u², uv, v², ...) → (S, T)."""
     cols = [u ** (d - j) * v ** j for d in range(degree + 1) for j in range(d + 1)]
     return np.stack(cols, axis=1)
+
+
+def _gradient_map(degree: int) -> np.ndarray:
+    """L (2T, G): the free coefficients (x then y, :func:`_terms` order) of the gradient of
+    a potential W = Σ γ uᵃvᵇ, 1 ≤ a + b ≤ degree + 1 (a curl-free field)."""
+    n_terms = (degree + 1) * (degree + 2) // 2
+    monos = [(d - b, b) for d in range(1, degree + 2) for b in range(d + 1)]
+    lmat = np.zeros((2 * n_terms, len(monos)))
+    for g, (a, b) in enumerate(monos):
+        d = a + b - 1
+        if a:
+            lmat[d * (d + 1) // 2 + b, g] = a
+        if b:
+            lmat[n_terms + d * (d + 1) // 2 + b - 1, g] = b
+    return lmat
 
 
 def beam_moments(deflection_map: np.ndarray, max_angle_deg: float) -> tuple[
@@ -261,6 +276,130 @@ def bin_crossings(deflection_map: np.ndarray, max_angle_deg: float, x_mm: np.nda
     return np.concatenate(out) if out else np.zeros((0, 4))
 
 
+def _segment_inverse(frac: np.ndarray) -> np.ndarray:
+    """u ∈ [−1, 1] where the share of a uniform disk beyond the chord at u·radius is ``frac``."""
+    u = np.linspace(1.0, -1.0, 2001)
+    share = (np.arccos(u) - u * np.sqrt(1.0 - u * u)) / math.pi  # 0 → 1 as u goes 1 → −1
+    return np.interp(frac, share, u)
+
+
+def beam_edge_samples(deflection_map: np.ndarray, max_angle_deg: float, x_mm: np.ndarray,
+                      y_mm: np.ndarray, mask: np.ndarray, beam_diameter_mm: float,
+                      power_per_mm: float, *, margin: float = 0.5 / 16) -> np.ndarray:
+    """The mean tangent of each beam that a bin edge splits, from how it splits it.
+
+    A collimated beam of radius ``a`` (uniform disk) through a lens of local power ``P``
+    leaves with its rays' tangents spread linearly across it, ``t(ξ) = t₀ − P ξ``. Where
+    a bin edge ``e`` cuts that spread, the share ``F`` of the beam's power on the edge's
+    low side is the disk's share beyond the chord ``ξ = (t₀ − e) / P``, so
+    ``t₀ = e + |P| a u(F)`` with ``u`` the inverse of the circular-segment share — an
+    exact sample of the field at the beam's own position, where the beam's centroid
+    would only give the bin's centre. ``P`` needs to be known roughly (from a first fit
+    on :func:`bin_crossings`): the correction is at most ``|P| a``.
+
+    Parameters
+    ----------
+    deflection_map : ndarray of shape (M, N, J, K)
+    max_angle_deg : float
+        The detector's half range (degrees), in (0, 90).
+    x_mm, y_mm : ndarray of shape (N,), (M,)
+    mask : ndarray of bool, shape (M, N)
+    beam_diameter_mm : float
+        The scanning beam's diameter, > 0.
+    power_per_mm : float
+        The lens's power 1/f (1/mm), roughly; its sign does not matter.
+    margin : float
+        Shares within ``margin`` of 0 or 1 are not split beams (half a ray of 16).
+
+    Returns
+    -------
+    ndarray of shape (P, 4), float64
+        x, y (mm), component (0: x, 1: y), tangent — as :func:`bin_crossings`.
+    """
+    dm = np.asarray(deflection_map)
+    mask = np.asarray(mask, bool)
+    if dm.ndim != 4 or mask.shape != dm.shape[:2]:
+        raise ValueError(f"deflection_map (M, N, J, K) and mask (M, N) needed, got "
+                         f"{dm.shape} and {mask.shape}")
+    if not 0.0 < max_angle_deg < 90.0 or not beam_diameter_mm > 0:
+        raise ValueError("max_angle_deg must lie in (0, 90) and beam_diameter_mm be > 0")
+    _, _, nj, nk = dm.shape
+    t = math.tan(math.radians(max_angle_deg))
+    xx, yy = np.meshgrid(np.asarray(x_mm, np.float64), np.asarray(y_mm, np.float64))
+    reach = abs(power_per_mm) * beam_diameter_mm / 2
+    out = []
+    for comp, marg, nb in ((0, dm.sum(axis=2, dtype=np.float64), nk),
+                           (1, dm.sum(axis=3, dtype=np.float64), nj)):
+        tot = marg.sum(axis=2)
+        cum = np.cumsum(marg, axis=2)[..., :-1] / np.where(tot > 0, tot, 1.0)[..., None]
+        edges = -t + np.arange(1, nb) * 2 * t / nb
+        split = (mask & (tot > 0))[..., None] & (cum > margin) & (cum < 1 - margin)
+        m, n, e = np.nonzero(split)
+        t0 = edges[e] + reach * _segment_inverse(cum[m, n, e])
+        out.append(np.stack([xx[m, n], yy[m, n], np.full(m.size, comp), t0], axis=1))
+    return np.concatenate(out)
+
+def beam_scatter(deflection_map: np.ndarray) -> np.ndarray:
+    """Share of each beam's power outside its brightest 2×2 block of bins.
+
+    A collimated beam narrower in angle than a bin lands in one bin, or in two or four
+    where a bin edge splits it: its share outside the brightest 2×2 block is 0. A
+    scatterer (a bubble, a scratch's rough strip) fans rays over many bins.
+
+    Parameters
+    ----------
+    deflection_map : ndarray of shape (M, N, J, K)
+
+    Returns
+    -------
+    ndarray of shape (M, N), float32
+        In [0, 1]; NaN where no power arrived.
+    """
+    dm = np.asarray(deflection_map, np.float64)
+    if dm.ndim != 4:
+        raise ValueError(f"deflection_map must be (M, N, J, K), got shape {dm.shape}")
+    tot = dm.sum(axis=(2, 3))
+    pad = np.pad(dm, ((0, 0), (0, 0), (0, 1), (0, 1)))
+    block = pad[..., :-1, :-1] + pad[..., 1:, :-1] + pad[..., :-1, 1:] + pad[..., 1:, 1:]
+    best = block.max(axis=(2, 3))
+    out = np.where(tot > 0, 1.0 - best / np.where(tot > 0, tot, 1.0), np.nan)
+    return out.astype(np.float32)
+
+
+def misdirected(deflection_map: np.ndarray, max_angle_deg: float, expected: np.ndarray,
+                tolerance: float) -> np.ndarray:
+    """Share of each beam's power in bins farther than ``tolerance`` from its expected tangent.
+
+    Parameters
+    ----------
+    deflection_map : ndarray of shape (M, N, J, K)
+    max_angle_deg : float
+        The detector's half range (degrees), in (0, 90).
+    expected : ndarray of shape (M, N, 2)
+        The tangent (x, y) each beam should have (a fitted lens field).
+    tolerance : float
+        Tangent distance (per axis) from a bin's range within which power counts as
+        where expected (the beam's own spread and the fit's error).
+
+    Returns
+    -------
+    ndarray of shape (M, N), float32
+        In [0, 1]; NaN where no power arrived. A shape defect bends the beam away.
+    """
+    dm = np.asarray(deflection_map, np.float64)
+    _, _, nj, nk = dm.shape
+    t = math.tan(math.radians(max_angle_deg))
+    ey, ex = (np.linspace(-t, t, nb + 1) for nb in (nj, nk))
+    ex_ = np.asarray(expected, np.float64)
+    okx = ((ex[None, None, 1:] >= ex_[..., 0:1] - tolerance)
+           & (ex[None, None, :-1] <= ex_[..., 0:1] + tolerance))  # (M, N, K)
+    oky = ((ey[None, None, 1:] >= ex_[..., 1:2] - tolerance)
+           & (ey[None, None, :-1] <= ex_[..., 1:2] + tolerance))  # (M, N, J)
+    inside = np.einsum("mnjk,mnj,mnk->mn", dm, oky.astype(np.float64), okx.astype(np.float64))
+    tot = dm.sum(axis=(2, 3))
+    out = np.where(tot > 0, 1.0 - inside / np.where(tot > 0, tot, 1.0), np.nan)
+    return out.astype(np.float32)
+
 def fit_lens(
     w: np.ndarray,
     x_mm: np.ndarray,
@@ -316,6 +455,7 @@ def fit_lens_points(
     degree: int = 5,
     cutoff: float = 4.685,
     max_iter: int = 20,
+    curl_free: bool = False,
 ) -> LensFit:
     """:func:`fit_lens` on scattered samples of either tangent component.
 
@@ -326,6 +466,11 @@ def fit_lens_points(
         :func:`bin_crossings` or of a grid.
     centre_mm, degree, cutoff, max_iter
         As :func:`fit_lens` (default centre: the points' centroid).
+    curl_free : bool
+        Fit the field as the gradient of one polynomial potential (the exit tangents of a
+        thin element are the gradient of its optical path): half the parameters, and each
+        component's samples constrain the other's — for samples on few lines (the split
+        beams of a deflection map lie along the bin edges).
 
     Returns
     -------
@@ -360,9 +505,11 @@ def fit_lens_points(
     a = np.zeros((len(pts), 2 * n_terms))
     a[comp == 0, :n_terms] = terms[comp == 0]
     a[comp == 1, n_terms:] = terms[comp == 1]
+    lmat = _gradient_map(degree) if curl_free else np.eye(2 * n_terms)
+    a = a @ lmat
     t = pts[:, 3]
     wt = np.ones(len(t))
-    beta = np.zeros(2 * n_terms)
+    beta = np.zeros(lmat.shape[1])
     for _ in range(max_iter):
         sw = np.sqrt(wt)
         beta = np.linalg.lstsq(a * sw[:, None], t * sw, rcond=None)[0]
@@ -376,15 +523,16 @@ def fit_lens_points(
         wt = new
         if done:
             break
-    coef = beta.reshape(2, n_terms)
     res = t - a @ beta
     used = wt > 0
-    dof = max(float(wt.sum()) - 2 * n_terms, 1.0)
+    dof = max(float(wt.sum()) - lmat.shape[1], 1.0)
     s2 = float(np.sum(wt * res * res)) / dof
     try:
-        cov = s2 * np.linalg.inv((a * wt[:, None]).T @ a)
+        cov = lmat @ (s2 * np.linalg.inv((a * wt[:, None]).T @ a)) @ lmat.T
     except np.linalg.LinAlgError:
         cov = np.full((2 * n_terms, 2 * n_terms), np.nan)
+    beta = lmat @ beta
+    coef = beta.reshape(2, n_terms)
     kmat = -np.array([[coef[0, 1], coef[0, 2]], [coef[1, 1], coef[1, 2]]]) / radius
     p = coef[:, 0]
     mean_power = 0.5 * float(np.trace(kmat))

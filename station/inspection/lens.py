@@ -21,10 +21,14 @@ the defect's samples against a ring of samples around it —
 * ``elongation``: length / width of the outline.
 
 Rule (its physics in ``docs/optics.md``): elongation ≥ 4 and length ≥ 1 mm → ``scratch``;
-else power ratio < 0.85 with spread rise < 20 mrad → ``inclusion`` (light lost, not
-redirected); else deflection change ≥ 5 mrad with power ratio ≥ 0.85 → ``shape``
-(light kept, bent); else spread rise ≥ 20 mrad or power ratio < 0.85 → ``bubble``;
-else ``unknown``. A method without beams (camera methods) classes by elongation only.
+else power ratio < 0.85 without scatter (< 0.05 of the beam outside its 2×2 bins) →
+``inclusion`` (light lost, not redirected); else bent but not lossy (PSD: mean deflection
+changed ≥ 5 mrad; deflection map: ≥ 0.3 of a beam outside the bins the fitted field
+predicts), or ≥ 0.1 of the defect's beams bent with their power kept (the smooth flank
+of a surface cut) → ``shape``; else scatter or loss → ``bubble``; else ``unknown``. A
+method without beams (camera methods) classes by elongation only. The deflection map
+carries ``power_ratio``, ``scatter``, ``misdirected`` and ``bent_share``; the PSD only
+``deflection_mrad`` (its means have no power: a bubble and an absorber look alike).
 """
 
 from __future__ import annotations
@@ -41,7 +45,9 @@ __all__ = ["CLASSES", "classify", "judge", "measure", "teach_values"]
 
 CLASSES = ("bubble", "inclusion", "scratch", "shape", "unknown")
 #: Rule thresholds (see the module docstring).
-ELONGATION, SCRATCH_MIN_MM, POWER_LOSS, SPREAD_MRAD, DEFLECTION_MRAD = 4.0, 1.0, 0.85, 20.0, 5.0
+ELONGATION, SCRATCH_MIN_MM, POWER_LOSS, SCATTER, DEFLECTION_MRAD, MISDIRECTED = (
+    4.0, 1.0, 0.85, 0.05, 5.0, 0.3)
+BENT_SHARE = 0.1
 
 
 def measure(processed: Any, recipe: Any, mask: np.ndarray | None = None) -> optics.LensFit | None:
@@ -49,7 +55,7 @@ def measure(processed: Any, recipe: Any, mask: np.ndarray | None = None) -> opti
     edge margin); None when the recipe does not measure optics or the method has no field."""
     spec = recipe.optics
     beams = getattr(processed, "beams", {}) or {}
-    if not spec.enabled or not ("w" in beams or "crossings" in beams):
+    if not spec.enabled or "w" not in beams:
         return None
     if mask is None:
         mask = inspectable_mask(processed.mask, processed.x_mm, processed.y_mm, recipe.masks)
@@ -60,14 +66,21 @@ def measure(processed: Any, recipe: Any, mask: np.ndarray | None = None) -> opti
     centre = (float(np.interp(xx.mean(), np.arange(processed.x_mm.size), processed.x_mm)),
               float(np.interp(yy.mean(), np.arange(processed.y_mm.size), processed.y_mm)))
     try:
-        if "crossings" in beams:
-            pts = np.asarray(beams["crossings"], np.float64)
-            col = np.clip(np.searchsorted(processed.x_mm, pts[:, 0]), 0, mask.shape[1] - 1)
-            row = np.clip(np.searchsorted(processed.y_mm, pts[:, 1]), 0, mask.shape[0] - 1)
-            return optics.fit_lens_points(pts[mask[row, col]], centre_mm=centre,
-                                          degree=spec.degree)
-        return optics.fit_lens(beams["w"], processed.x_mm, processed.y_mm, mask,
-                               centre_mm=centre, degree=spec.degree)
+        if "map" not in beams:
+            return optics.fit_lens(beams["w"], processed.x_mm, processed.y_mm, mask,
+                                   centre_mm=centre, degree=spec.degree or 5)
+        counts, angle = beams["map"], float(beams["max_angle_deg"])
+        fit = optics.fit_lens_points(
+            optics.bin_crossings(counts, angle, processed.x_mm, processed.y_mm, mask),
+            centre_mm=centre, degree=spec.degree or 3)
+        if "beam_diameter_mm" not in beams:
+            return fit
+        for _ in range(2):  # the split beams' exact tangents, with the power refined
+            fit = optics.fit_lens_points(
+                optics.beam_edge_samples(counts, angle, processed.x_mm, processed.y_mm, mask,
+                                         float(beams["beam_diameter_mm"]), 1.0 / fit.focal_mm),
+                centre_mm=centre, degree=spec.degree or 3)
+        return fit
     except ValueError:
         return None
 
@@ -129,45 +142,67 @@ def classify(defects: list[dict[str, Any]], labels: np.ndarray, processed: Any,
     ``labels`` (H, W): defect ``i`` is label ``i + 1``; ``mask``: the judged samples.
     """
     beams = getattr(processed, "beams", {}) or {}
-    power, spread, w = beams.get("power"), beams.get("spread"), beams.get("w")
-    residual = None
-    if w is not None and fit is not None:
+    power, w, counts = beams.get("power"), beams.get("w"), beams.get("map")
+    bent = scatter = expected = None
+    if w is not None and fit is not None and defects:
         xx, yy = np.meshgrid(processed.x_mm, processed.y_mm)
-        residual = np.hypot(*np.moveaxis(np.asarray(w, np.float64) - fit.evaluate(xx, yy),
-                                         -1, 0)) * 1e3
+        expected = fit.evaluate(xx, yy)
+    if counts is not None and defects:
+        scatter = optics.beam_scatter(counts)
+        if expected is not None:
+            # the beam's own spread (|P|·a) and a quarter of a bin of fit error
+            reach = 0.5 * float(beams.get("beam_diameter_mm", 0.0)) / abs(fit.focal_mm)
+            bin_t = 2 * np.tan(np.radians(float(beams["max_angle_deg"]))) / counts.shape[3]
+            bent = optics.misdirected(counts, float(beams["max_angle_deg"]), expected,
+                                      reach + 0.25 * bin_t)
+    elif expected is not None:  # a PSD field: the mean deflection itself
+        bent = np.hypot(*np.moveaxis(np.asarray(w, np.float64) - expected, -1, 0)) * 1e3
     kernel = np.ones((3, 3), np.uint8)
+    part = np.asarray(processed.mask, bool)
     for i, d in enumerate(defects):
         region = labels == i + 1
         near = cv2.dilate(region.astype(np.uint8), kernel, iterations=1) > 0
-        ring = (cv2.dilate(region.astype(np.uint8), kernel, iterations=3) > 0) & ~near
-        ring &= np.asarray(processed.mask, bool)
-        sig: dict[str, float | None] = {}
+        ring = (cv2.dilate(region.astype(np.uint8), kernel, iterations=3) > 0) & ~near & part
         length, width = float(d.get("length_mm", 0.0)), float(d.get("width_mm", 0.0))
-        elong = length / width if width > 0 else 1.0
-        sig["elongation"] = round(elong, 3)
-        if power is not None and ring.any():
-            ref = _stat(power[ring], "median")
-            sig["power_ratio"] = round(_stat(power[region], "min") / ref, 4) if ref > 0 else None
-        if spread is not None and ring.any():
-            sig["spread_mrad"] = round(1e3 * (_stat(spread[region], "max")
-                                              - _stat(spread[ring], "median")), 3)
-        if residual is not None and ring.any():
-            sig["deflection_mrad"] = round(_stat(residual[region], "max")
-                                           - _stat(residual[ring], "median"), 3)
-        sig = {k: (None if v is not None and not np.isfinite(v) else v) for k, v in sig.items()}
+        sig: dict[str, float | None] = {"elongation": round(length / width, 3) if width > 0
+                                        else 1.0}
+        if ring.any():
+            if power is not None:
+                ref = _stat(power[ring], "median")
+                sig["power_ratio"] = _round(_stat(power[near], "min") / ref if ref > 0 else
+                                            float("nan"), 4)
+            if scatter is not None:
+                sig["scatter"] = _round(_stat(scatter[near], "max")
+                                        - _stat(scatter[ring], "median"), 4)
+            if bent is not None and counts is not None:
+                sig["misdirected"] = _round(_stat(bent[near], "max")
+                                            - _stat(bent[ring], "median"), 4)
+                if power is not None and np.isfinite(ref) and ref > 0:
+                    # the defect's samples whose beam was bent but kept its power
+                    kept = (bent[near] >= MISDIRECTED) & (power[near] >= POWER_LOSS * ref)
+                    sig["bent_share"] = round(float(np.mean(kept)), 4)
+            elif bent is not None:
+                sig["deflection_mrad"] = _round(_stat(bent[near], "max")
+                                                - _stat(bent[ring], "median"), 3)
         d["class"], d["signature"] = _rule(sig, length), sig
+
+
+def _round(v: float, nd: int) -> float | None:
+    return round(v, nd) if np.isfinite(v) else None
 
 
 def _rule(sig: dict[str, float | None], length_mm: float) -> str:
     elong = sig.get("elongation") or 1.0
     if elong >= ELONGATION and length_mm >= SCRATCH_MIN_MM:
         return "scratch"
-    pr, sp, de = sig.get("power_ratio"), sig.get("spread_mrad"), sig.get("deflection_mrad")
+    pr, sc = sig.get("power_ratio"), sig.get("scatter")
     lossy = pr is not None and pr < POWER_LOSS
-    scatters = sp is not None and sp >= SPREAD_MRAD
+    scatters = sc is not None and sc >= SCATTER
+    de, mis = sig.get("deflection_mrad"), sig.get("misdirected")
+    bends = (de is not None and de >= DEFLECTION_MRAD) or (mis is not None and mis >= MISDIRECTED)
     if lossy and not scatters:
         return "inclusion"
-    if de is not None and de >= DEFLECTION_MRAD and not lossy:
+    if (bends and not lossy) or (sig.get("bent_share") or 0.0) >= BENT_SHARE:
         return "shape"
     if scatters or lossy:
         return "bubble"

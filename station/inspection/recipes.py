@@ -175,13 +175,16 @@ class OpticsSpec(_Model):
     focal length is ``focal_mm`` or, unset, the median of the teach lot's; a part whose
     focal length differs by more than ``focal_tol_pct`` % (its power by as much) is NOK
     with a power reason and no defect list, as is one decentred by more than
-    ``decenter_tol_mm`` (unset: not judged). ``degree``: the fit's polynomial degree."""
+    ``decenter_tol_mm`` (unset: not judged). ``degree``: the fit's polynomial degree (unset:
+    5 on a PSD field, 3 on a deflection map's split beams, which sample it on fewer lines).
+    A deflection map's beams are read exactly only with ``acquisition.beam_diameter_mm``
+    known; without it the bin-edge crossings alone give f to about half a sample."""
 
     enabled: bool = False
     focal_mm: float | None = Field(None, gt=0, le=1e5)
     focal_tol_pct: float = Field(1.0, gt=0, le=100)
     decenter_tol_mm: float | None = Field(None, gt=0, le=100)
-    degree: int = Field(3, ge=1, le=7)
+    degree: int | None = Field(None, ge=1, le=7)
 
 
 class Recipe(_Model):

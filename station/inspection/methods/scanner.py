@@ -252,18 +252,19 @@ class _DeflectionMapMethod(Untaught):
 
 def _map_beams(counts: np.ndarray, acq: Acquisition, recipe: Any,
                mask: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-beam centroid, power and spread, and the bin-edge crossings where the recipe
-    measures optics (:mod:`station.inspection.lens`)."""
-    from pipeline.optics import beam_moments, bin_crossings
+    """Per-beam centroid, power and spread (:mod:`station.inspection.lens`), and the map
+    itself (no copy) with its detector range and beam diameter for the lens fit."""
+    from pipeline.optics import beam_moments
 
     angle = float(acq.meta.get("max_angle_deg") or 0.0)
     if not 0.0 < angle < 90.0:
         return {}
     w, power, spread = beam_moments(counts, angle)
-    beams = {"w": w, "power": power, "spread": spread}
-    spec = getattr(recipe, "optics", None)
-    if spec is not None and spec.enabled:
-        beams["crossings"] = bin_crossings(counts, angle, acq.x_mm, acq.y_mm, mask)
+    beams = {"w": w, "power": power, "spread": spread, "map": counts,
+             "max_angle_deg": np.asarray(angle)}
+    diameter = ScanParams.of(recipe).beam_diameter_mm
+    if diameter is not None:
+        beams["beam_diameter_mm"] = np.asarray(float(diameter))
     return beams
 
 
