@@ -62,7 +62,7 @@ class LensFit:
     tilt_deg : tuple of float
         ``atan(p)`` (x, y) in degrees: the prism's deviation.
     residual_rms_mrad : float
-        RMS length of the residual vectors of the samples that kept weight (mrad of tangent).
+        RMS residual per tangent component of the samples that kept weight (mrad).
     n_used : int
         Samples with a non-zero final weight.
     power_matrix : ndarray of shape (2, 2)

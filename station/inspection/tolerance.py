@@ -14,10 +14,13 @@ may replace the allowed ones as long as their summed area stays within
 with a grade below ``min_grade_fraction·A`` are not counted (the standard's
 "negligible" imperfections; 0 counts everything).
 
-Design choice: the score image of a light-field method does not tell a bubble
-from a surface digit, so every localised code is applied to every localised
-defect; elongated defects longer than 2 mm are judged by the ``L`` code when
-the recipe has one (they are long scratches), else as localised defects.
+Design choice: a defect with a ``class`` (:mod:`station.inspection.lens`) is graded by the
+part of the standard that covers it — a ``bubble`` or an ``inclusion`` by the ``1/`` codes
+(ISO 10110-3), a ``scratch`` or a ``shape`` defect (a surface imperfection) by the ``5/``
+and ``L`` codes (ISO 10110-7) — where the recipe has codes of that part, else by the
+codes it has (a tolerance of one part only judges every defect, as before classes). An
+``unknown`` or unclassed defect is judged by every localised code; elongated defects longer
+than 2 mm are judged by the ``L`` code when the recipe has one (they are long scratches).
 """
 
 from __future__ import annotations
@@ -137,8 +140,13 @@ def evaluate(
         One entry per code, for the result record.
     """
     has_long = any(c.kind == "long" for c in tol.codes)
+    kinds = {c.kind for c in tol.codes}
+    part3 = "inclusions" in kinds
+    part7 = bool(kinds & {"surface", "long"})
+    graded = [_graded_by(d.get("class"), part3, part7) for d in defects]
     is_long = [
-        has_long and float(d.get("length_mm", 0.0)) > LONG_SCRATCH_MIN_LENGTH_MM for d in defects
+        has_long and g != "inclusions" and float(d.get("length_mm", 0.0))
+        > LONG_SCRATCH_MIN_LENGTH_MM for d, g in zip(defects, graded, strict=True)
     ]
     results: list[CodeResult] = []
     for code in tol.codes:
@@ -150,7 +158,8 @@ def evaluate(
             if wide:
                 w, i = max(wide)
                 r.ok, r.reason = False, (
-                    f"long scratch #{i} is {w:.3f} mm wide, above {code.grade_mm} mm ({code.text})"
+                    f"long scratch #{i} is {w:.3f} mm wide, above {code.grade_mm} mm "
+                    f"({_iso(code)})"
                 )
             elif len(idx) > code.count:
                 r.ok, r.reason = False, (
@@ -162,6 +171,7 @@ def evaluate(
         idx = [
             i for i, d in enumerate(defects)
             if not is_long[i] and float(d["grade_mm"]) >= floor
+            and graded[i] in ("all", code.kind)
         ]
         area = math.fsum(float(defects[i]["area_mm2"]) for i in idx)
         r = CodeResult(code.text, True, len(idx), area, code.total_area_mm2, defects=idx)
@@ -170,7 +180,8 @@ def evaluate(
         if too_big:
             g, i = max(too_big)
             r.ok, r.reason = False, (
-                f"defect #{i} has grade {g:.3f} mm, above {code.grade_mm} mm ({code.text})"
+                f"defect #{i}{_what(defects[i])} has grade {g:.3f} mm, above "
+                f"{code.grade_mm} mm ({_iso(code)})"
             )
         elif area > code.total_area_mm2 * (1 + 1e-9):
             r.ok, r.reason = False, (
@@ -180,3 +191,23 @@ def evaluate(
         results.append(r)
     failed = [r for r in results if not r.ok]
     return (not failed, failed[0].reason if failed else None, results)
+
+
+def _graded_by(cls: Any, part3: bool, part7: bool) -> str:
+    """Which codes grade a defect of class ``cls``: ``"inclusions"`` (ISO 10110-3),
+    ``"surface"`` (ISO 10110-7: the ``5/`` and ``L`` codes) or ``"all"``."""
+    if cls in ("bubble", "inclusion") and part3:
+        return "inclusions"
+    if cls in ("scratch", "shape") and part7:
+        return "surface"
+    return "all"
+
+
+def _what(d: dict[str, Any]) -> str:
+    cls = d.get("class")
+    return f" ({cls})" if cls and cls != "unknown" else ""
+
+
+def _iso(code: ToleranceCode) -> str:
+    part = "ISO 10110-3" if code.kind == "inclusions" else "ISO 10110-7"
+    return f"{part} {code.text}"
