@@ -11,12 +11,16 @@ acquisition:
   angular: [9, 9]          # simulator optics; on hardware must equal the scanner's bins
   max_angle_deg: 20
   exposure_us: 10
+  beam_diameter_mm: 0.3     # the split beams' exact tangents need it (docs/optics.md)
   timeout_s: 60
 threshold: {strategy: sigma, k: 6, per_pixel: true, floor: 0.02, dilate_px: 2}
 masks:
   edge_margin_mm: 1.5
   exclude: []              # design features, e.g. [{circle_mm: [0, 0, 1.0]}]
 tolerance: "1/2×0.25"      # ISO 10110-3: at most 2 bubbles/inclusions of grade 0.25 mm
+# Lens metrology (docs/optics.md): f, decentration and prism fitted per part; the nominal
+# is the teach lot's median focal length; a power off by more than ±1 % is NOK for power.
+optics: {enabled: true, focal_tol_pct: 1.0}
 min_area_px: 2
 teach:
   parts: [lens-biconvex-ok#1, lens-biconvex-ok#2, lens-biconvex-ok#3, lens-biconvex-ok#4,
