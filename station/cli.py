@@ -206,11 +206,13 @@ async def inspect_scene(
     return {
         "verdict": decision.verdict,
         "reason": decision.reason,
-        "defects": [{k: d[k] for k in ("center_mm", "area_mm2", "grade_mm", "score")}
+        "defects": [{k: d[k] for k in ("center_mm", "area_mm2", "grade_mm", "score", "class",
+                                       "signature") if k in d}
                     for d in decision.defects],
         "truth": truth_out,
         "timings_s": {k: round(v, 6) for k, v in timings.items()},
         "pose": decision.pose,
+        "optics": decision.optics,
     }
 
 
@@ -236,8 +238,13 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             sx, sy = out["pose"]["shift_mm"]
             print(f"  pose: shifted ({sx:+.2f}, {sy:+.2f}) mm, rotated "
                   f"{out['pose']['rotation_deg']:+.1f}° from the taught reference")
+        if out.get("optics"):
+            o = out["optics"]
+            print(f"  optics: f {o['focal_mm']:.3f} mm ({o['power_dpt']:.3f} dpt), decentred "
+                  f"({o['decenter_mm'][0]:+.3f}, {o['decenter_mm'][1]:+.3f}) mm")
         for d in out["defects"]:
-            print(f"  defect at ({d['center_mm'][0]:.2f}, {d['center_mm'][1]:.2f}) mm, "
+            print(f"  {d.get('class', 'defect')} at ({d['center_mm'][0]:.2f}, "
+                  f"{d['center_mm'][1]:.2f}) mm, "
                   f"{d['area_mm2']:.3f} mm², grade {d['grade_mm']:.3f} mm, score {d['score']:.3g}")
         for t in out["truth"]:
             print(f"  truth {t['kind']} at ({t['center_mm'][0]:.2f}, {t['center_mm'][1]:.2f}) mm:"

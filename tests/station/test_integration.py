@@ -108,10 +108,13 @@ def test_cli_inspect_json(sim_settings, capsys):
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     # ARCHITECTURE.md's CLI shape, with the second release's ``pose`` (registered recipe)
-    assert set(out) == {"verdict", "reason", "defects", "truth", "timings_s", "pose"}
+    # and the third release's ``optics`` (null: this recipe does not measure it, issue 24)
+    assert set(out) == {"verdict", "reason", "defects", "truth", "timings_s", "pose", "optics"}
     assert set(out["pose"]) == {"shift_mm", "rotation_deg"} and len(out["pose"]["shift_mm"]) == 2
     assert out["verdict"] == "NOK"
-    assert set(out["defects"][0]) == {"center_mm", "area_mm2", "grade_mm", "score"}
+    assert set(out["defects"][0]) == {"center_mm", "area_mm2", "grade_mm", "score", "class",
+                                      "signature"}
+    assert out["defects"][0]["class"] in ("bubble", "inclusion", "scratch", "shape", "unknown")
     (truth,) = out["truth"]
     assert set(truth) == {"kind", "center_mm", "cnr", "detected"}
     assert truth["kind"] == "bubble" and truth["detected"] is True and truth["cnr"] >= 5
