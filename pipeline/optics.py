@@ -539,7 +539,7 @@ def fit_lens_points(
     # P̄ = −(β_x,u + β_y,v) / (2R): its variance from the two coefficients' covariance.
     g = np.zeros(2 * n_terms)
     g[1], g[n_terms + 2] = -0.5 / radius, -0.5 / radius
-    sigma_power = float(np.sqrt(max(g @ cov @ g, 0.0)))
+    sigma_power = math.sqrt(max(float(g @ cov @ g), 0.0))
     eig = np.linalg.eigvalsh(0.5 * (kmat + kmat.T))
     try:
         dec = np.linalg.solve(kmat, p)

@@ -132,7 +132,9 @@ def _stat(values: np.ndarray, how: str) -> float:
     v = values[np.isfinite(values)]
     if not v.size:
         return float("nan")
-    return float({"min": np.min, "max": np.max, "median": np.median}[how](v))
+    if how == "min":
+        return float(np.min(v))
+    return float(np.max(v)) if how == "max" else float(np.median(v))
 
 
 def classify(defects: list[dict[str, Any]], labels: np.ndarray, processed: Any,
@@ -149,7 +151,7 @@ def classify(defects: list[dict[str, Any]], labels: np.ndarray, processed: Any,
         expected = fit.evaluate(xx, yy)
     if counts is not None and defects:
         scatter = optics.beam_scatter(counts)
-        if expected is not None:
+        if expected is not None and fit is not None:
             # the beam's own spread (|P|·a) and a quarter of a bin of fit error
             reach = 0.5 * float(beams.get("beam_diameter_mm", 0.0)) / abs(fit.focal_mm)
             bin_t = 2 * np.tan(np.radians(float(beams["max_angle_deg"]))) / counts.shape[3]
