@@ -196,7 +196,10 @@ async def inspect_scene(
     truths = list(getattr(render, "truth", []) or [])
     masks = [t.mask for t in truths if t.mask.shape == processed.score.shape]
     if masks:
-        cnrs = metrics.cnr_of_defects(processed.score, masks, valid_mask=processed.mask)
+        try:
+            cnrs = metrics.cnr_of_defects(processed.score, masks, valid_mask=processed.mask)
+        except ValueError:  # a whole-part truth (an index shift) has no background ring
+            cnrs = [float("nan")] * len(masks)
         match = metrics.match_detections(decision.labels, masks)
         for t, c, hit in zip(truths, cnrs, match.detected, strict=True):
             truth_out.append({"kind": t.kind,
