@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench run browser clean soak
+.PHONY: install install-prod test lint bench run browser clean soak
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -13,6 +13,14 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# A line PC (docs/deploy.md): the runtime dependencies only, no test tools, into .venv of
+# this checkout (editable: the settings find config/ next to the code). Then install
+# deploy/lfinspect-station.service as docs/deploy.md says.
+install-prod:
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e .
 
 # Chromium for the dashboard's browser tests comes from Debian; the tests skip
 # with a clear message where it cannot be installed.

@@ -26,7 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BENCH_COMMANDS", "inspect_scene", "main"]
+__all__ = ["BENCH_COMMANDS", "inspect_scene", "main", "serve_settings"]
 
 #: Extra ``station bench NAME ...`` commands: NAME → ``callable(argv) -> int``. Areas not
 #: listed here dispatch to ``bench/bench_<NAME>.py`` through ``python -m bench``; add an
@@ -53,15 +53,23 @@ def _progress(text: str) -> None:
 
 
 # ---------------------------------------------------------------------------- serve
+def serve_settings(args: argparse.Namespace):
+    """The settings ``station serve`` runs with: ``--config`` if given, else the file in
+    ``STATION_CONFIG`` (the container and the systemd unit set only that), then the
+    ``STATION_*`` environment and ``--host``/``--port``."""
+    from station.settings import load_settings
+
+    overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
+    return load_settings(args.config, **overrides)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from station.app import create_app
-    from station.settings import load_settings
 
-    overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     try:
-        settings = load_settings(args.config, **overrides)
+        settings = serve_settings(args)
     except ValueError as exc:
         print(f"station: {exc}", file=sys.stderr)
         return 2
@@ -270,7 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("serve", help="run the daemon (REST API, OpenAPI at /docs)")
     s.add_argument("--host")
     s.add_argument("--port", type=int)
-    s.add_argument("--config", type=Path, help="station.yaml (default config/station.yaml)")
+    s.add_argument("--config", type=Path,
+                   help="station.yaml (default: $STATION_CONFIG, else config/station.yaml)")
     s.set_defaults(func=cmd_serve)
 
     r = sub.add_parser("render", help="render (or load from cache) a simulated part")
