@@ -14,6 +14,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
+from station.api.docs import install_docs
 from station.api.errors import BodyLimit, FiniteJson, install_error_handlers
 from station.api.openapi import install_openapi
 from station.api.routes import routers
@@ -57,12 +58,14 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
         description="REST API of the inspection station (concepts after OPC UA for Machine "
         "Vision, OPC 40100-1). Authenticate with `Authorization: Bearer <token>`.",
         lifespan=lifespan,
+        docs_url=None, redoc_url=None,  # served with local assets (station/api/docs.py)
     )
     app.state.settings = settings
     install_error_handlers(app)
     for router in routers():
         app.include_router(router)
     install_openapi(app)  # the one error shape and every error status, per operation
+    install_docs(app)
     app.add_middleware(FiniteJson)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost
     return app
