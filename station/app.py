@@ -12,11 +12,12 @@ import asyncio
 from contextlib import asynccontextmanager
 from typing import Any
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 
 from station.api.docs import install_docs
 from station.api.errors import BodyLimit, FiniteJson, install_error_handlers
 from station.api.openapi import install_openapi
+from station.api.query import forbid_unknown_query
 from station.api.routes import routers
 from station.line.lineio import LineInterfaces
 from station.runtime import Station
@@ -59,6 +60,7 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
         "Vision, OPC 40100-1). Authenticate with `Authorization: Bearer <token>`.",
         lifespan=lifespan,
         docs_url=None, redoc_url=None,  # served with local assets (station/api/docs.py)
+        dependencies=[Depends(forbid_unknown_query)],  # ?unknown= → 422, not ignored
     )
     app.state.settings = settings
     install_error_handlers(app)

@@ -55,6 +55,9 @@ class ResultReady(EventData):
     result_state: str
     verdict: str | None
     reason: str | None
+    recipe_id: str | None = None
+    recipe_version: int | None = None
+    defect_count: int | None = None  # defects found; None when the job did not complete
 
 
 class RecipePrepareProgress(EventData):

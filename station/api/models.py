@@ -100,6 +100,9 @@ class Result(_Doc):
     finished_at: float | None
     acknowledged_at: float | None
     acknowledged_by: str | None
+    created_at_iso: str | None = Field(None, description="created_at as ISO 8601 UTC")
+    finished_at_iso: str | None = Field(None, description="finished_at as ISO 8601 UTC")
+    acknowledged_at_iso: str | None = Field(None, description="acknowledged_at, ISO 8601 UTC")
     content: dict[str, Any] | None = Field(
         description="verdict, reason, defects, timings_s, pose, artifacts, ... (null while "
         "Processing)")

@@ -16,6 +16,10 @@ by a random ``jitter`` fraction (so many stations do not retry in lockstep), up 
 ``max_attempts``; then — or at once after another 4xx — the row becomes ``dead``
 (the dead-letter state, listed by ``GET /api/v1/webhooks/deliveries?state=dead``) and
 the next row goes. Failures never touch the inspection path.
+
+Body: ``{"type", "timestamp" (epoch seconds), "time" (the same, ISO 8601 UTC), "data"}``;
+a ``ResultReady``'s data has the job, part, state, verdict, reason, recipe id and version
+and ``defect_count``.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import contextlib
+import datetime as dt
 import hashlib
 import hmac
 import json
@@ -36,6 +41,11 @@ import httpx
 __all__ = ["WebhookSender", "sign"]
 
 log = logging.getLogger("station.line.webhooks")
+
+
+def _iso(t: float) -> str:
+    text = dt.datetime.fromtimestamp(t, dt.UTC).isoformat(timespec="milliseconds")
+    return text.replace("+00:00", "Z")
 
 
 def _secret_bytes(secret: str) -> bytes:
@@ -135,7 +145,7 @@ class WebhookSender:
         """Attempt ``row`` until it is delivered or dead; every attempt is recorded."""
         msg_id = f"evt_{row['event_id']}_{int(row['ts'] * 1000)}"
         body = json.dumps({"type": row["type"], "timestamp": row["ts"],
-                           "data": row["data"]}).encode()
+                           "time": _iso(row["ts"]), "data": row["data"]}).encode()
         cfg = self.config
         attempts = row["attempts"]
         wait = row["next_attempt_at"] - time.time()

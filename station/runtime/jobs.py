@@ -152,8 +152,9 @@ class JobService:
         content["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
         # Trigger → result stored (the commit below adds a few ms more).
         content["timings_s"]["total"] = round(time.time() - job.created_at, 6)
-        closed = await self.notifier.close_result(job.job_id, job.part_id, state, verdict,
-                                                  reason, content)
+        closed = await self.notifier.close_result(
+            job.job_id, job.part_id, state, verdict, reason, content,
+            recipe_id=job.recipe.id, recipe_version=job.recipe.version)
         if not closed:  # ended elsewhere already (its one ResultReady went then)
             self.in_flight.pop(job.job_id, None)
             if not self.in_flight:
@@ -185,11 +186,11 @@ class JobService:
         crash the store marks them Aborted at the next start instead)."""
         for job_id in list(self.in_flight):
             try:
-                row = await asyncio.to_thread(self.store.get_result, job_id)
-                part_id = row["part_id"] if row else None
-                await self.notifier.close_result(job_id, part_id, "Aborted", None, reason,
-                                                 {"verdict": None, "reason": reason,
-                                                  "defects": []})
+                row = await asyncio.to_thread(self.store.get_result, job_id) or {}
+                await self.notifier.close_result(
+                    job_id, row.get("part_id"), "Aborted", None, reason,
+                    {"verdict": None, "reason": reason, "defects": []},
+                    recipe_id=row.get("recipe_id"), recipe_version=row.get("recipe_version"))
             except Exception:  # the store may be what failed; the next start cleans up
                 log.exception("could not mark job %s aborted", job_id)
         self.in_flight.clear()

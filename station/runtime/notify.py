@@ -68,11 +68,15 @@ class Notifier:
 
     async def close_result(self, job_id: str, part_id: str | None, state: str,
                            verdict: str | None, reason: str | None,
-                           content: dict[str, Any]) -> bool:
+                           content: dict[str, Any], *, recipe_id: str | None = None,
+                           recipe_version: int | None = None) -> bool:
         """Store the final state with its one ``ResultReady`` (and its webhook deliveries) in
         one commit, then publish it; False when the job had been closed already."""
+        defects = len(content.get("defects") or []) if state == "Completed" else None
         event = self.events.allocate("ResultReady", job_id=job_id, part_id=part_id,
-                                     result_state=state, verdict=verdict, reason=reason)
+                                     result_state=state, verdict=verdict, reason=reason,
+                                     recipe_id=recipe_id, recipe_version=recipe_version,
+                                     defect_count=defects)
         keys = tuple(self.store.result_endpoints)
         try:
             closed = await asyncio.to_thread(self.store.finish_job, job_id, state, verdict,

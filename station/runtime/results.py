@@ -9,39 +9,78 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from station.errors import NotFoundError
+from station.events import EventBus
 from station.settings import Settings
 from station.store import Store, archive, artifacts
 
 __all__ = ["ResultService"]
 
 log = logging.getLogger("station")
+T = TypeVar("T")
 
 
 class ResultService:
     """The results store as the routes and the job pipeline use it."""
 
-    def __init__(self, settings: Settings, store: Store, in_flight: dict[str, str]) -> None:
+    def __init__(self, settings: Settings, store: Store, in_flight: dict[str, str],
+                 events: EventBus | None = None) -> None:
         self.settings, self.store, self._in_flight = settings, store, in_flight
+        self._events = events  # ResultReady wakes the long polls (``wait_s``)
 
-    async def get(self, job_id: str) -> dict[str, Any]:
-        """One result; 404 for an unknown job."""
-        r = await asyncio.to_thread(self.store.get_result, job_id)
-        if r is None:
-            raise NotFoundError(f"no job {job_id!r}", device="results")
+    async def get(self, job_id: str, *, wait_s: float = 0.0) -> dict[str, Any]:
+        """One result; 404 for an unknown job. ``wait_s`` > 0: a long poll, answered when the
+        job is no longer ``Processing`` or after ``wait_s`` (then still ``Processing``)."""
+        r = await self._wait(lambda: self._get(job_id),
+                             lambda r: r["result_state"] != "Processing", wait_s)
         if job_id in self._in_flight:
             r["stage"] = self._in_flight[job_id]
         return r
 
-    async def page(self, *, limit: int, **query: Any) -> dict[str, Any]:
-        """Newest first, ``limit`` at most, with the cursor of the next page."""
-        items = await asyncio.to_thread(self.store.list_results, limit=limit, **query)
+    async def _get(self, job_id: str) -> dict[str, Any]:
+        r = await asyncio.to_thread(self.store.get_result, job_id)
+        if r is None:
+            raise NotFoundError(f"no job {job_id!r}", device="results")
+        return r
+
+    async def page(self, *, limit: int, wait_s: float = 0.0, **query: Any) -> dict[str, Any]:
+        """Newest first, ``limit`` at most, with the cursor of the next page. ``wait_s`` > 0:
+        a long poll, answered when the page has a result or after ``wait_s`` (then empty)."""
+        items = await self._wait(
+            lambda: asyncio.to_thread(self.store.list_results, limit=limit, **query),
+            bool, wait_s)
         return {"items": items, "next": items[-1]["seq"] if len(items) == limit else None}
+
+    async def _wait(self, fetch: Callable[[], Awaitable[T]], done: Callable[[T], bool],
+                    wait_s: float) -> T:
+        """``fetch()`` again at each ``ResultReady`` until ``done`` or ``wait_s`` passed (or
+        the station stops); the first answer at once when it is done or nobody waits."""
+        value = await fetch()
+        if done(value) or wait_s <= 0 or self._events is None:
+            return value
+        q = self._events.subscribe()
+        try:
+            value = await fetch()  # subscribed: a result that ends now is not missed
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + wait_s
+            while not done(value):
+                try:
+                    event = await asyncio.wait_for(q.get(), deadline - loop.time())
+                except TimeoutError:
+                    break
+                if event.type == "StationStopping":
+                    break
+                if event.type == "ResultReady":
+                    value = await fetch()
+        finally:
+            self._events.unsubscribe(q)
+        return value
 
     async def acknowledge(self, job_id: str, who: str) -> dict[str, Any]:
         """An operator saw this result (recorded with who and when, audited)."""

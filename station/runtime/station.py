@@ -86,7 +86,7 @@ class Station:
                        devices=devices, bench=bench, fixture=fixture)
         self.jobs = JobService(settings, self.sm, self.store, self.book, self.rig,
                                self.metrics, self.notifier, queue)
-        self.results = ResultService(settings, self.store, self.jobs.in_flight)
+        self.results = ResultService(settings, self.store, self.jobs.in_flight, self.events)
         self.stages = Stages(settings, self.sm, self.book, self.rig, self.jobs, self.results,
                              self.metrics, self.notifier)
         self.teach = TeachService(self.sm, self.store, self.book, self.rig, self.jobs,

@@ -117,10 +117,11 @@ class Store:
     def list_results(
         self, *, part_id: str | None = None, recipe_id: str | None = None,
         verdict: str | None = None, limit: int = 50, before_seq: int | None = None,
+        since: float | None = None, until: float | None = None,
     ) -> list[dict[str, Any]]:
         return self._run(lambda db: store_results.listing(
             db, part_id=part_id, recipe_id=recipe_id, verdict=verdict, limit=limit,
-            before_seq=before_seq))
+            before_seq=before_seq, since=since, until=until))
 
     def acknowledge(self, job_id: str, who: str) -> None:
         self._run(lambda db: store_results.acknowledge(db, job_id, who))

@@ -12,6 +12,7 @@ All helpers take an open :class:`sqlite3.Connection` and run inside the store's 
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import sqlite3
 import time
@@ -74,7 +75,7 @@ def abort_in_flight(db: sqlite3.Connection, endpoints: list[str]
     can never finish now) ``Aborted``, each with its one ``ResultReady`` queued for
     ``endpoints``, in one commit; returns their job ids and events (to publish at start)."""
     with immediate(db):
-        rows = db.execute("SELECT job_id, part_id FROM results"
+        rows = db.execute("SELECT job_id, part_id, recipe_id, recipe_version FROM results"
                           " WHERE result_state='Processing' ORDER BY seq").fetchall()
         events: list[dict[str, Any]] = []
         if rows:
@@ -82,7 +83,9 @@ def abort_in_flight(db: sqlite3.Connection, endpoints: list[str]
             first, _ = durable.reserve_event_ids(db, len(rows))
             for i, r in enumerate(rows):
                 data = {"job_id": r["job_id"], "part_id": r["part_id"],
-                        "result_state": "Aborted", "verdict": None, "reason": _RESTART_REASON}
+                        "result_state": "Aborted", "verdict": None, "reason": _RESTART_REASON,
+                        "recipe_id": r["recipe_id"], "recipe_version": r["recipe_version"],
+                        "defect_count": None}
                 db.execute(
                     "UPDATE results SET result_state='Aborted', finished_at=?, reason=?"
                     " WHERE job_id=?", (now, _RESTART_REASON, r["job_id"]))
@@ -116,11 +119,15 @@ def get(db: sqlite3.Connection, job_id: str) -> dict[str, Any] | None:
 
 
 def listing(db: sqlite3.Connection, *, part_id: str | None, recipe_id: str | None,
-            verdict: str | None, limit: int, before_seq: int | None) -> list[dict[str, Any]]:
+            verdict: str | None, limit: int, before_seq: int | None,
+            since: float | None = None, until: float | None = None) -> list[dict[str, Any]]:
+    """Newest first; ``since``/``until``: finished at or after / before (epoch seconds;
+    either one leaves out the jobs still ``Processing``)."""
     sql, args = newest_first(
         "SELECT * FROM results",
         (("part_id", part_id), ("recipe_id", recipe_id), ("verdict", verdict)),
-        key="seq", before=before_seq, limit=limit)
+        key="seq", before=before_seq, limit=limit,
+        ranges=(("finished_at >= ?", since), ("finished_at < ?", until)))
     return [public(r) for r in db.execute(sql, args).fetchall()]
 
 
@@ -160,5 +167,17 @@ def public(row: sqlite3.Row) -> dict[str, Any]:
         "finished_at": d["finished_at"],
         "acknowledged_at": d["acknowledged_at"],
         "acknowledged_by": d["acknowledged_by"],
+        "created_at_iso": iso(d["created_at"]),
+        "finished_at_iso": iso(d["finished_at"]),
+        "acknowledged_at_iso": iso(d["acknowledged_at"]),
         "content": content,
     }
+
+
+def iso(t: float | None) -> str | None:
+    """Epoch seconds as ISO 8601 UTC with milliseconds (``2026-12-25T01:00:00.000Z``), the
+    form the results show beside each epoch time."""
+    if t is None:
+        return None
+    text = dt.datetime.fromtimestamp(t, dt.UTC).isoformat(timespec="milliseconds")
+    return text.replace("+00:00", "Z")

@@ -35,15 +35,21 @@ def immediate(db: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
 
 
 def newest_first(select: str, equal: Iterable[tuple[str, Any]], *, key: str,
-                 before: int | None, limit: int) -> tuple[str, list[Any]]:
-    """``select`` restricted to the ``(column, value)`` pairs of ``equal`` whose value is
-    not None and to ``key < before``, ordered by ``key`` descending, at most ``limit`` rows;
-    returns the SQL and its arguments."""
+                 before: int | None, limit: int,
+                 ranges: Iterable[tuple[str, Any]] = ()) -> tuple[str, list[Any]]:
+    """``select`` restricted to the ``(column, value)`` pairs of ``equal`` and the
+    ``(condition with one ?, value)`` pairs of ``ranges`` whose value is not None and to
+    ``key < before``, ordered by ``key`` descending, at most ``limit`` rows; returns the
+    SQL and its arguments."""
     where: list[str] = []
     args: list[Any] = []
     for col, val in equal:
         if val is not None:
             where.append(f"{col}=?")
+            args.append(val)
+    for cond, val in ranges:
+        if val is not None:
+            where.append(cond)
             args.append(val)
     if before is not None:
         where.append(f"{key}<?")

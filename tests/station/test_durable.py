@@ -58,7 +58,8 @@ def test_aborted_at_open_gets_one_result_event_queued_for_each_endpoint(tmp_path
     (ev,) = store.aborted_events
     assert ev["data"] == {"job_id": "flight", "part_id": "p-flight", "result_state": "Aborted",
                           "verdict": None, "reason": "station restarted while the job was "
-                          "in flight"}
+                          "in flight", "recipe_id": "fake", "recipe_version": 1,
+                          "defect_count": None}
     assert store.outbox_count(HOOK) == 1 and store.outbox_count(OTHER) == 1
     # Finishing it again (a late writer) changes nothing and emits nothing.
     assert store.finish_job("flight", "Completed", "OK", None, {}) is False

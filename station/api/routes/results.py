@@ -9,6 +9,14 @@ from fastapi.responses import FileResponse
 
 from station.api import models
 from station.api.deps import Operator, ResultsDep
+from station.api.query import instant
+
+#: the longest long poll (``?wait=``), seconds: below common proxy and client timeouts
+MAX_WAIT_S = 60.0
+_WAIT = ("long poll: answer when {what}, or after this many seconds (at most 60; 0: at "
+         "once)")
+_TIME = ("finished {how} this time: epoch seconds or ISO 8601 (2026-12-25T01:00:00Z; UTC "
+         "without an offset); leaves out jobs still Processing")
 
 router = APIRouter(prefix="/api/v1/results", tags=["results"])
 
@@ -21,16 +29,28 @@ async def list_results(
     limit: int = Query(50, ge=1, le=500),
     before: int | None = Query(None, ge=0, le=2**63 - 1,
                                description="page cursor: 'next' of the previous page"),
+    since: str | None = Query(None, max_length=40, description=_TIME.format(how="at or after")),
+    until: str | None = Query(None, max_length=40, description=_TIME.format(how="before")),
+    wait: float = Query(0.0, ge=0, le=MAX_WAIT_S,
+                        description=_WAIT.format(what="the page has a result")),
 ) -> dict:
-    """Newest first; pass ``before=<next>`` for the next page."""
+    """Newest first; pass ``before=<next>`` for the next page. An MES keeps up with
+    ``?since=<finished_at of the newest it has>&wait=30`` (repeat; an empty page after the
+    wait means nothing new)."""
     return await results.page(part_id=part_id, recipe_id=recipe_id, verdict=verdict,
-                              limit=limit, before_seq=before)
+                              limit=limit, before_seq=before, since=instant(since, "since"),
+                              until=instant(until, "until"), wait_s=wait)
 
 
 @router.get("/{job_id}", operation_id="get_result", response_model=models.Result)
-async def get_result(job_id: str, results: ResultsDep, caller: Operator) -> dict:
-    """``result_state`` (Processing, Completed, Aborted, Failed) and ``content``."""
-    return await results.get(job_id)
+async def get_result(
+    job_id: str, results: ResultsDep, caller: Operator,
+    wait: float = Query(0.0, ge=0, le=MAX_WAIT_S,
+                        description=_WAIT.format(what="the job is no longer Processing")),
+) -> dict:
+    """``result_state`` (Processing, Completed, Aborted, Failed) and ``content``.
+    ``?wait=30`` after ``POST /api/v1/jobs``: the result as soon as it is there."""
+    return await results.get(job_id, wait_s=wait)
 
 
 @router.get("/{job_id}/artifacts/{name}", operation_id="get_artifact")
