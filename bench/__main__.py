@@ -6,6 +6,7 @@ import argparse
 import importlib
 import pkgutil
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -19,8 +20,25 @@ def _areas() -> list[str]:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+def _keep_alive(every_s: float = 15.0) -> threading.Event:
+    """A line on stderr every ``every_s`` while the benchmarks run (an area prints its
+    table only at its end, after minutes; stdout stays the tables alone) until the
+    returned event is set or the process ends."""
+    t0 = time.perf_counter()
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(every_s):
+            print(f"  (bench: still measuring, {time.perf_counter() - t0:.0f} s so far)",
+                  file=sys.stderr, flush=True)
+
+    threading.Thread(target=beat, name="bench-keep-alive", daemon=True).start()
+    return stop
+
+
+def main(argv: list[str] | None = None, *, prog: str = "python -m bench",
+         epilog: str | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__, epilog=epilog)
     parser.add_argument("areas", nargs="*", help=f"areas to run (default: all of {_areas()})")
     parser.add_argument("--full", action="store_true", help="full sizes instead of quick mode")
     args = parser.parse_args(argv)
@@ -28,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(areas) - set(_areas()))
     if unknown:
         parser.error(f"unknown benchmark area(s) {unknown}; known: {_areas()}")
+    print(f"(bench: {', '.join(areas)} in {'full' if args.full else 'quick'} mode; each "
+          "table follows when its area is done)", file=sys.stderr, flush=True)
+    _keep_alive()  # a daemon thread: it ends with the process
     for area in areas:
         module = importlib.import_module(f"bench.bench_{area}")
         t0 = time.perf_counter()

@@ -267,7 +267,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     except ImportError as exc:
         print(f"station bench: the benchmarks need a source checkout ({exc})", file=sys.stderr)
         return 2
-    return runner.main(argv)
+    return runner.main(argv, prog="station bench", epilog=(
+        f"station bench {{{','.join(sorted(BENCH_COMMANDS))}}} --help: the evaluation "
+        "commands' own options"))
 
 
 # ---------------------------------------------------------------------------- main
@@ -313,6 +315,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["bench"]:  # the rest is the benchmark's own, --help too (argparse's
+        # REMAINDER does not take a leading option: `station bench --help` failed)
+        return int(cmd_bench(argparse.Namespace(rest=argv[1:])) or 0)
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

@@ -158,6 +158,14 @@ def prepare_replay(var_dir: Path, recipe_ref: str, since: str, part_glob: str | 
     root = archive_root or str((Path(var_dir) / "artifacts").resolve())
     for p in parts:
         p["raw_url"] = archive.raw_url(root, p["job_id"])
+    if parts and archive_root is None and not any(Path(p["raw_url"]).is_dir() for p in parts):
+        # Nothing to re-judge: the station kept no raw acquisitions (the default). Running
+        # would "replay" every part as failed.
+        raise ValueError(
+            f"none of the {len(parts)} parts of {rid} since {since} has its raw acquisition "
+            f"archived ({archive.RAW_GROUP}): replay needs store.save_raw: true with "
+            "store.raw_format: zarr at inspection time; parts inspected before that cannot "
+            "be replayed")
     return {"recipe": recipe.model_dump(mode="json"), "taught": taught, "parts": parts,
             "since": since, "since_ts": since_ts, "part_glob": part_glob}
 

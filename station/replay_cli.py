@@ -8,7 +8,9 @@
 
 Prints the confusion table (old against new verdicts) and the parts that changed, with
 links to both results; writes the whole report to ``<var>/replays/<id>.json``. The
-results store is only read.
+results store is only read. Exit status 0: every part replayed; 1: some could not be
+(archive retired, ...; the report says which); 2: nothing to replay (no raw acquisitions
+archived: ``store.save_raw`` was false) or a bad request.
 """
 
 from __future__ import annotations
@@ -66,4 +68,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     else:
         print(confusion_markdown(report))
     print(f"\n(report in {ReplayStore(var_dir).path(report['replay_id'])})", file=sys.stderr)
+    if report["failed"]:  # the table is incomplete: say so in the exit status too
+        print(f"station replay: {len(report['failed'])} of {report['parts']} part(s) could not "
+              "be replayed (the report lists why)", file=sys.stderr)
+        return 1
     return 0
