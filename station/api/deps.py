@@ -69,6 +69,7 @@ TeachDep = Annotated[TeachService, _service(lambda s: s.teach)]
 class Caller:
     role: str
     who: str  # for the audit log: role and a short, non-reversible token tag
+    token_id: str | None = None  # an API token's id (its label names the person)
 
 
 #: Declares the bearer scheme in OpenAPI (``components.securitySchemes.bearer`` and
@@ -91,7 +92,7 @@ def _require(needed: str):
         client = request.client.host if request.client else "unknown"
         role, token_id = await access.caller(authorization, needed, client)
         tag = token_id or hashlib.sha256((authorization or "").encode()).hexdigest()[:8]
-        return Caller(role, f"{role}:{tag}")
+        return Caller(role, f"{role}:{tag}", token_id)
 
     return dep
 

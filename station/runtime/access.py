@@ -49,6 +49,15 @@ class AccessService:
             identity = await asyncio.to_thread(auth.identify, authorization, client)
         return auth.check_role(identity, needed)
 
+    async def attribution(self, who: str, token_id: str | None) -> str:
+        """``who`` as a person reads it: the API token's label first where it has one
+        (``"Anna, shift B (operator:tok_1a2b)"``), else ``who`` itself."""
+        if token_id is None:
+            return who
+        rows = await asyncio.to_thread(self.store.list_tokens, include_revoked=True)
+        label = next((r["label"] for r in rows if r["id"] == token_id), None)
+        return f"{label} ({who})" if label else who
+
     async def create(self, role: str, label: str | None, expires_in_s: float | None,
                      who: str) -> dict[str, Any]:
         """Issue a token; the secret is in this answer only (the store keeps its SHA-256)."""

@@ -82,10 +82,12 @@ class ResultService:
             self._events.unsubscribe(q)
         return value
 
-    async def acknowledge(self, job_id: str, who: str) -> dict[str, Any]:
-        """An operator saw this result (recorded with who and when, audited)."""
+    async def acknowledge(self, job_id: str, who: str, *, by: str | None = None
+                          ) -> dict[str, Any]:
+        """An operator saw this result (recorded with ``by`` — default ``who`` — and when;
+        audited as ``who``)."""
         await self.get(job_id)
-        await asyncio.to_thread(self.store.acknowledge, job_id, who)
+        await asyncio.to_thread(self.store.acknowledge, job_id, by or who)
         await asyncio.to_thread(self.store.audit, who, "result.acknowledge", job_id, None,
                                 None)
         return await self.get(job_id)

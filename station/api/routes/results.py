@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse
 
 from station.api import models
-from station.api.deps import Operator, ResultsDep
+from station.api.deps import AccessDep, Operator, ResultsDep
 from station.api.query import instant
 
 #: the longest long poll (``?wait=``), seconds: below common proxy and client timeouts
@@ -64,6 +64,9 @@ async def get_artifact(job_id: str, name: str, results: ResultsDep,
 
 @router.post("/{job_id}/acknowledge", operation_id="acknowledge_result",
              response_model=models.Result)
-async def acknowledge(job_id: str, results: ResultsDep, caller: Operator) -> dict:
-    """An operator saw this result (recorded with who and when, audited)."""
-    return await results.acknowledge(job_id, caller.who)
+async def acknowledge(job_id: str, results: ResultsDep, access: AccessDep,
+                      caller: Operator) -> dict:
+    """An operator saw this result (recorded with who and when, audited):
+    ``acknowledged_by`` is the token's label with its role and id (``"Anna (operator:tok_…)"``)."""
+    return await results.acknowledge(job_id, caller.who,
+                                     by=await access.attribution(caller.who, caller.token_id))
