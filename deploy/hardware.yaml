@@ -39,12 +39,15 @@ auth:
   enabled: true
   tokens: {}                          # prefer POST /api/v1/tokens; static tokens live here
 
-webhooks:
-  - url: https://mes.example.internal/hooks/inspection
-    secret: whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw   # replace: base64 after whsec_
-    events: [ResultReady, StateChanged, ConditionRaised]
-    max_attempts: 5
-    backoff_s: 1.0
+# Webhooks to the MES: none until you name yours (a shipped example endpoint would be
+# retried for ever and fill the dead letters). Uncomment and fill in, with a secret of
+# your own (`python -c "import secrets,base64;print('whsec_'+base64.b64encode(secrets.token_bytes(24)).decode())"`):
+webhooks: []
+#  - url: https://<your-mes>/hooks/inspection
+#    secret: whsec_<base64 of 24 random bytes>
+#    events: [ResultReady, StateChanged, ConditionRaised]
+#    max_attempts: 5
+#    backoff_s: 1.0
 
 # Line interfaces (README "Line interfaces"; both drive the same station as REST).
 opcua:

@@ -213,3 +213,13 @@ def test_pipeline_imports_from_a_read_only_tree_with_the_units_cache(tmp_path):
     finally:
         for p in [tree, *tree.rglob("*")]:
             p.chmod(p.stat().st_mode | 0o200)
+
+
+def test_hardware_settings_ship_no_webhook(monkeypatch):
+    # a live-looking example endpoint and secret would be used as they are
+    settings = _container_settings(
+        monkeypatch, {"STATION_CONFIG": f"{IMAGE_ROOT}/deploy/hardware.yaml"})
+    assert settings.webhooks == ()
+    text = (DEPLOY / "hardware.yaml").read_text()
+    live = [ln for ln in text.splitlines() if "whsec_" in ln and not ln.lstrip().startswith("#")]
+    assert not live, live

@@ -219,8 +219,7 @@ def test_hardware_example_builds_the_real_drivers():
     from station.settings import REPO_ROOT
 
     s = load_settings(REPO_ROOT / "deploy" / "hardware.yaml")
-    assert s.mode == "hardware" and s.webhooks[0].events == ("ResultReady", "StateChanged",
-                                                             "ConditionRaised")
+    assert s.mode == "hardware" and s.webhooks == ()  # the example ships none (issue 25)
     devices = _hardware_drivers(s)
     assert isinstance(devices["scanner"], ScannerDevice)
     assert isinstance(devices["psd"], PsdDevice)
