@@ -219,6 +219,10 @@ class Settings(BaseSettings):
     admin_token: str | None = Field(None, min_length=16)
     opcua: OpcUaConfig = OpcUaConfig()
     plc: PlcConfig = PlcConfig()
+    webhook_local_targets: bool = Field(
+        False, description="webhooks registered through the API (POST "
+        "/api/v1/webhooks/endpoints) may target loopback and link-local addresses "
+        "(a receiver on this PC; off: refused, as the cloud metadata address would be)")
 
     @classmethod
     def settings_customise_sources(

@@ -16,7 +16,8 @@ from typing import Any
 from station.errors import ConflictError
 from station.events import EventBus
 from station.line.webhooks import WebhookSender
-from station.settings import Settings
+from station.runtime.webhook_registry import EndpointRegistry
+from station.settings import Settings, WebhookConfig
 from station.store import Store
 from station.store.durable import endpoint_keys, public_url
 
@@ -32,14 +33,44 @@ class Notifier:
                  http_transport: Any = None,
                  sleep: Callable[[float], Awaitable[None]] = asyncio.sleep) -> None:
         self.events, self.store = events, store
+        self._transport, self._sleep = http_transport, sleep
         keys = endpoint_keys([str(w.url) for w in settings.webhooks])
         self.webhooks = [WebhookSender(w, store=store, key=k, transport=http_transport,
                                        sleep=sleep)
                          for w, k in zip(settings.webhooks, keys, strict=True)]
-        store.result_endpoints = [w.key for w in self.webhooks if w.wants("ResultReady")]
+        #: endpoints added through the API (kept in var/webhooks.json)
+        self.registry = EndpointRegistry(settings, self)
+        for config, key in self.registry.load():
+            if key not in self.keys():
+                self.webhooks.append(self._sender(config, key))
+        self._sync_endpoints()
         self._background: set[asyncio.Task] = set()  # durable events being written
         #: Set when the station begins to stop: event streams end so the server can drain.
         self.closing = asyncio.Event()
+
+    def _sender(self, config: WebhookConfig, key: str) -> WebhookSender:
+        return WebhookSender(config, store=self.store, key=key, transport=self._transport,
+                             sleep=self._sleep)
+
+    def _sync_endpoints(self) -> None:
+        self.store.result_endpoints = [w.key for w in self.webhooks if w.wants("ResultReady")]
+
+    def keys(self) -> list[str]:
+        return [w.key for w in self.webhooks]
+
+    def attach(self, config: WebhookConfig, key: str) -> None:
+        """Start delivering to one more endpoint (registered through the API)."""
+        sender = self._sender(config, key)
+        self.webhooks.append(sender)  # in place: the metrics hold this list
+        self._sync_endpoints()
+        sender.start()
+
+    async def detach(self, key: str) -> None:
+        """Stop delivering to ``key``; its pending rows stay in the outbox."""
+        for w in [w for w in self.webhooks if w.key == key]:
+            self.webhooks.remove(w)
+            self._sync_endpoints()
+            await w.close()
 
     def publish(self, type_: str, **data: Any) -> None:
         """Publish an event; one a webhook subscribes to is persisted to the outbox first."""
