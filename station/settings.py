@@ -219,6 +219,9 @@ class Settings(BaseSettings):
     admin_token: str | None = Field(None, min_length=16)
     opcua: OpcUaConfig = OpcUaConfig()
     plc: PlcConfig = PlcConfig()
+    long_poll_max_s: float = Field(
+        60.0, ge=0, le=60, description="the longest ?wait= a long poll on the results "
+        "holds (shorter asks are kept; 0 turns long polls off)")
     webhook_local_targets: bool = Field(
         False, description="webhooks registered through the API (POST "
         "/api/v1/webhooks/endpoints) may target loopback and link-local addresses "

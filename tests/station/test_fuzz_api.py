@@ -29,7 +29,8 @@ def test_schemathesis_finds_no_failure(tmp_path):
     # The fuzzer sends many bad tokens on purpose (ignored_auth); a high failure limit keeps
     # the auth rate limit (429, declared) from hiding the operations behind it.
     station = live.start(tmp_path, [sim_recipe("cmd-small", "cmd", 0.05)],
-                         jobs={"queue_size": 2}, auth={"max_failures": 1_000_000})
+                         jobs={"queue_size": 2}, auth={"max_failures": 1_000_000},
+                         long_poll_max_s=0.2)  # ?wait=60 on a filter nothing matches
     try:
         run = subprocess.run(
             [sys.executable, "-m", "schemathesis.cli", "--config-file",

@@ -132,3 +132,17 @@ async def test_webhook_body_has_recipe_and_defect_count(mock_settings):
             verdict, "fake", count)
         assert data["recipe_version"] == ok["recipe_version"]
         assert got[part]["time"] == _iso(got[part]["timestamp"])
+
+
+async def test_long_poll_is_bounded_by_the_setting(mock_settings):
+    scanner = FakeScanner()
+    scanner.gate = asyncio.Event()
+    async with mock_station(mock_settings(long_poll_max_s=0), scanner) as c:
+        await prepare(c)
+        job = await submit(c, "p1")
+        r = await c.get(f"/api/v1/results/{job}", params={"wait": 30})
+        assert r.json()["result_state"] == "Processing"  # answered at once: long polls off
+        r = await c.get("/api/v1/results", params={"since": "0", "wait": 30})
+        assert r.json()["items"] == []
+        scanner.gate.set()
+        assert (await wait_result(c, job))["result_state"] == "Completed"

@@ -8,13 +8,13 @@ from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse
 
 from station.api import models
-from station.api.deps import AccessDep, Operator, ResultsDep
+from station.api.deps import AccessDep, Operator, ResultsDep, SettingsDep
 from station.api.query import instant
 
 #: the longest long poll (``?wait=``), seconds: below common proxy and client timeouts
 MAX_WAIT_S = 60.0
-_WAIT = ("long poll: answer when {what}, or after this many seconds (at most 60; 0: at "
-         "once)")
+_WAIT = ("long poll: answer when {what}, or after this many seconds (at most 60 and "
+         "the station's long_poll_max_s; 0: at once)")
 _TIME = ("finished {how} this time: epoch seconds or ISO 8601 (2026-12-25T01:00:00Z; UTC "
          "without an offset); leaves out jobs still Processing")
 
@@ -23,7 +23,7 @@ router = APIRouter(prefix="/api/v1/results", tags=["results"])
 
 @router.get("", operation_id="list_results", response_model=models.ResultPage)
 async def list_results(
-    results: ResultsDep, caller: Operator,
+    results: ResultsDep, settings: SettingsDep, caller: Operator,
     part_id: str | None = None, recipe_id: str | None = None,
     verdict: Literal["OK", "NOK"] | None = None,
     limit: int = Query(50, ge=1, le=500),
@@ -39,18 +39,19 @@ async def list_results(
     wait means nothing new)."""
     return await results.page(part_id=part_id, recipe_id=recipe_id, verdict=verdict,
                               limit=limit, before_seq=before, since=instant(since, "since"),
-                              until=instant(until, "until"), wait_s=wait)
+                              until=instant(until, "until"),
+                              wait_s=min(wait, settings.long_poll_max_s))
 
 
 @router.get("/{job_id}", operation_id="get_result", response_model=models.Result)
 async def get_result(
-    job_id: str, results: ResultsDep, caller: Operator,
+    job_id: str, results: ResultsDep, settings: SettingsDep, caller: Operator,
     wait: float = Query(0.0, ge=0, le=MAX_WAIT_S,
                         description=_WAIT.format(what="the job is no longer Processing")),
 ) -> dict:
     """``result_state`` (Processing, Completed, Aborted, Failed) and ``content``.
     ``?wait=30`` after ``POST /api/v1/jobs``: the result as soon as it is there."""
-    return await results.get(job_id, wait_s=wait)
+    return await results.get(job_id, wait_s=min(wait, settings.long_poll_max_s))
 
 
 @router.get("/{job_id}/artifacts/{name}", operation_id="get_artifact")
