@@ -12,10 +12,12 @@ import asyncio
 from contextlib import asynccontextmanager
 from typing import Any
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 
+from station.api.docs import install_docs
 from station.api.errors import BodyLimit, FiniteJson, install_error_handlers
 from station.api.openapi import install_openapi
+from station.api.query import forbid_unknown_query
 from station.api.routes import routers
 from station.line.lineio import LineInterfaces
 from station.runtime import Station
@@ -57,12 +59,15 @@ def create_app(settings: Settings | None = None, **station_kwargs: Any) -> FastA
         description="REST API of the inspection station (concepts after OPC UA for Machine "
         "Vision, OPC 40100-1). Authenticate with `Authorization: Bearer <token>`.",
         lifespan=lifespan,
+        docs_url=None, redoc_url=None,  # served with local assets (station/api/docs.py)
+        dependencies=[Depends(forbid_unknown_query)],  # ?unknown= → 422, not ignored
     )
     app.state.settings = settings
     install_error_handlers(app)
     for router in routers():
         app.include_router(router)
     install_openapi(app)  # the one error shape and every error status, per operation
+    install_docs(app)
     app.add_middleware(FiniteJson)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost
     return app

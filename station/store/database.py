@@ -143,14 +143,16 @@ class Store:
     def list_results(
         self, *, part_id: str | None = None, recipe_id: str | None = None,
         verdict: str | None = None, limit: int = 50, before_seq: int | None = None,
+        since: float | None = None, until: float | None = None,
     ) -> list[dict[str, Any]]:
         return self._run(lambda db: store_results.listing(
             db, part_id=part_id, recipe_id=recipe_id, verdict=verdict, limit=limit,
-            before_seq=before_seq))
+            before_seq=before_seq, since=since, until=until))
 
-    def acknowledge(self, job_id: str, who: str) -> None:
-        """Acknowledge a result and audit it, in one transaction."""
-        self._run(lambda db: store_results.acknowledge(db, job_id, who))
+    def acknowledge(self, job_id: str, who: str, by: str | None = None) -> None:
+        """Acknowledge a result (recorded as ``by``, default ``who``) and audit it (as
+        ``who``), in one transaction."""
+        self._run(lambda db: store_results.acknowledge(db, job_id, who, by))
 
     def counts(self) -> dict[tuple[str, str | None], int]:
         return self._run(store_results.counts)
