@@ -104,7 +104,7 @@ async def test_connection_limit_and_idle_timeout(mock_settings, line_station, ca
             rr = None
             try:
                 rr = await clients[2].read_holding_registers(HR.STATUS, count=1, device_id=1)
-            except Exception:  # noqa: BLE001 (closed by the server: the client raises)
+            except Exception:  # closed by the server: the client raises
                 rr = None
             assert rr is None or rr.isError(), "a third connection must be refused"
             await until(lambda: _true(line.modbus._server.refused >= 1), timeout_s=5)
