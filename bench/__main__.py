@@ -23,6 +23,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     parser.add_argument("areas", nargs="*", help=f"areas to run (default: all of {_areas()})")
     parser.add_argument("--full", action="store_true", help="full sizes instead of quick mode")
+    parser.add_argument("--no-docs", action="store_true",
+                        help="do not rewrite the Current section of docs/benchmarks.md "
+                             "and its charts after the accuracy area")
     args = parser.parse_args(argv)
     areas = args.areas or _areas()
     unknown = sorted(set(areas) - set(_areas()))
@@ -34,6 +37,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n## {area}\n", flush=True)
         print(module.run(quick=not args.full), flush=True)
         print(f"\n({area}: {time.perf_counter() - t0:.1f} s)", flush=True)
+        if area == "accuracy" and not args.no_docs:
+            from station.evaluation.cli import DEFAULT_OUT
+            from station.evaluation.current import update_docs
+
+            print(f"(Current section rewritten: {update_docs(DEFAULT_OUT)})", flush=True)
     return 0
 
 

@@ -45,7 +45,7 @@ def _evaluation(what: str) -> Callable[[list[str]], int]:
 
 
 BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"),
-                      limit=_evaluation("limit"))
+                      limit=_evaluation("limit"), current=_evaluation("current"))
 
 
 def _progress(text: str) -> None:

@@ -1,7 +1,8 @@
 """PNG charts of the evaluation with matplotlib's Agg backend (no display needed).
 
-* :func:`accuracy_speed`: median CNR and recall against the median processing
-  time per method, log time axis, the Rose criterion as a line;
+* :func:`accuracy_speed`: median CNR and recall against the cycle time per part
+  (modelled acquisition + processing, :mod:`station.evaluation.cycle`), log time axis,
+  the Rose criterion as a line, the Pareto front drawn and labelled;
 * :func:`roc`: pixel-level ROC curves from the score images, per family;
 * :func:`stability`: per sweep the false-reject rate (and the median CNR on a
   second axis) against the perturbation, the breakdown point marked.
@@ -24,7 +25,7 @@ import matplotlib.pyplot as plt
 from pipeline.metrics import ROSE_CNR
 from station.evaluation.suite import sweep_label
 
-__all__ = ["accuracy_speed", "roc", "stability"]
+__all__ = ["accuracy_speed", "pareto_front", "roc", "stability"]
 
 _MARKERS = "osD^v<>pPXh*"
 
@@ -38,21 +39,51 @@ def _family_of(method: str) -> str:
     return _COLOURS.get(method, "k")
 
 
+def pareto_front(points: list[tuple[float, float, str]]) -> list[tuple[float, float, str]]:
+    """The points no other point beats: none both faster (smaller x) and better (larger y).
+
+    ``points`` are ``(cycle, accuracy, label)``; the front comes sorted by cycle.
+    """
+    front: list[tuple[float, float, str]] = []
+    for p in sorted(points, key=lambda p: (p[0], -p[1])):
+        if not front or p[1] > front[-1][1]:
+            front.append(p)
+    return front
+
+
 def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None,
                    dpi: int = 100) -> Path:
-    """CNR and recall against processing time (log axis) for one family (default: first)."""
+    """CNR and recall against the cycle time per part (log axis) for one family (default:
+    first); the Pareto front (shortest cycle for its accuracy) drawn and labelled.
+
+    The cycle is ``cycle_s`` of the row (modelled acquisition + best processing time,
+    :func:`station.evaluation.cycle.annotate`); rows without it fall back to processing
+    time, and the axis says so.
+    """
     rows = [r for r in acc["rows"] if r.get("process_s_min")]
     family = family or (rows[0]["family"] if rows else "")
     rows = [r for r in rows if r["family"] == family]
-    fig, axes = plt.subplots(1, 2, figsize=(12.5, 4.4))
+    cycle = all(r.get("cycle_s") for r in rows) and bool(rows)
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 4.6))
+    pts: list[list[tuple[float, float, str]]] = [[], []]
     for i, r in enumerate(rows):
-        t = r["process_s_min"] * 1e3  # best of the parts: least disturbed by other load
+        t = (r["cycle_s"] if cycle else r["process_s_min"]) * 1e3
         kw = {"marker": _MARKERS[i % len(_MARKERS)], "color": _family_of(r["method"]),
               "linestyle": "none", "markersize": 8, "label": r["variant"]}
         if r["cnr_median"] is not None:
-            axes[0].plot([t], [max(r["cnr_median"], 1e-2)], **kw)
+            y = max(r["cnr_median"], 1e-2)
+            axes[0].plot([t], [y], **kw)
+            pts[0].append((t, y, r["variant"]))
         if r["recall"] is not None:
             axes[1].plot([t], [100 * r["recall"]], **kw)
+            pts[1].append((t, 100 * r["recall"], r["variant"]))
+    for ax, p in zip(axes, pts, strict=True):
+        front = pareto_front(p)
+        if len(front) > 1:
+            ax.step([f[0] for f in front], [f[1] for f in front], where="post",
+                    color="black", linewidth=1, alpha=0.5, linestyle="-", zorder=0)
+        for x, y, label in front:
+            ax.annotate(label, (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
     axes[0].axhline(ROSE_CNR, color="grey", linestyle="--", linewidth=1)
     axes[0].text(axes[0].get_xlim()[0], ROSE_CNR * 1.08, " Rose criterion", color="grey",
                  fontsize=8)
@@ -60,15 +91,19 @@ def accuracy_speed(acc: dict[str, Any], path: Path, *, family: str | None = None
     axes[0].set_ylabel("median CNR of the defects (Eq. 6.19)")
     axes[1].set_ylabel("recall of ground-truth defects [%]")
     axes[1].set_ylim(-5, 105)
+    xlabel = ("cycle per part: modelled acquisition + best processing [ms] (log)" if cycle
+              else "processing time per part, best of the parts [ms] (log)")
     for ax in axes:
         ax.set_xscale("log")
-        ax.set_xlabel("processing time per part, best of the parts [ms] (log)")
+        ax.set_xlabel(xlabel, fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[1].get_legend_handles_labels()
     if not handles:
         handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, loc="center right", frameon=False)
-    fig.suptitle(f"Accuracy against speed — family '{family}' ({acc['suite']} suite)")
+    what = "cycle time" if cycle else "processing time"
+    fig.suptitle(f"Accuracy against {what} — family '{family}' ({acc['suite']} suite); "
+                 "line: Pareto front (labelled)", fontsize=11)
     fig.tight_layout(rect=(0, 0, 0.84, 1))
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

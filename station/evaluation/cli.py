@@ -5,6 +5,7 @@
     station bench accuracy  [--suite quick|full|PATH] [--out DIR] [--acquire direct|devices] [-q]
     station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
     station bench limit     [--full] [--out DIR] [-q]
+    station bench current   [--from DIR] [--commit REV]
         accuracy, stability, limit: [--scheduler tcp://HOST:8786 | --workers N | --serial]
         [--unit-timeout-s S]
 
@@ -20,7 +21,9 @@ image-fusion bench of thesis 6.3.4: ``fusion_accuracy.json``, ``fusion_stability
 ``accuracy_speed.png`` (one per family), ``roc.png``; ``stability.json``, ``stability.md``,
 ``stability.png``; ``detection_limit.json``, ``detection_limit.md``,
 ``detection_limit_scanner.png``, ``detection_limit_camera.png``. Progress goes
-to stderr, the Markdown report to stdout.
+to stderr, the Markdown report to stdout. ``current`` rewrites the Current section of
+``docs/benchmarks.md`` and its charts in ``docs/img/`` from a saved ``accuracy.json``
+(:mod:`station.evaluation.current`; ``make bench`` does it after its accuracy run).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from station.evaluation import charts, report
+from station.evaluation import charts, cycle, report
 from station.evaluation.runner import Progress, run_accuracy, stderr_progress
 from station.evaluation.stability import run_stability
 from station.evaluation.suite import load_suite
@@ -57,6 +60,8 @@ def accuracy(suite_name: str, out: Path, *, acquire: str = "direct",
     if suite_name in FUSION_SUITES:
         md += _fusion_accuracy(out, progress)
     (out / "accuracy.md").write_text(md)
+    cycle.annotate(acc, load_suite(suite_name))  # cycle_s for the charts, kept in the JSON
+    report.write_json(out / "accuracy.json", acc)
     families = list(dict.fromkeys(r["family"] for r in acc["rows"]))
     for i, fam in enumerate(families):
         suffix = "" if i == 0 else f"_{fam}"
@@ -145,7 +150,12 @@ def detection_limit(suite_name: str, out: Path, *, acquire: str = "direct",
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="station bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["accuracy", "stability", "limit"])
+    p.add_argument("what", choices=["accuracy", "stability", "limit", "current"])
+    p.add_argument("--from", dest="source", type=Path, default=None,
+                   help="current: the directory (or accuracy.json) of a saved accuracy run "
+                        "(default: --out)")
+    p.add_argument("--commit", default=None,
+                   help="current: the commit the saved run measured (default: HEAD)")
     p.add_argument("--suite", default="quick", help="suite name in config/bench or a path")
     p.add_argument("--full", action="store_true", help="shorthand for --suite full")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default {DEFAULT_OUT}")
@@ -158,6 +168,11 @@ def main(argv: list[str] | None = None) -> int:
     suite = "full" if args.full else args.suite
     try:
         engine = engine_options(args)
+        if args.what == "current":
+            from station.evaluation.current import update_docs
+
+            print(f"wrote {update_docs(args.source or args.out, commit=args.commit)}")
+            return 0
         if args.what == "limit":
             _, md = detection_limit(suite, args.out, acquire=args.acquire, quiet=args.quiet,
                                     engine=engine)
