@@ -109,6 +109,9 @@ class Decision:
     placement: Pose | None = None
     #: The acquisition's noise against the teach's; None without a taught noise level.
     noise: AcquisitionNoise | None = None
+    #: The threshold the components were cut at: a float or the per-pixel (H, W) array
+    #: (``threshold`` is its median); the artifacts draw score ÷ this.
+    threshold_map: np.ndarray | float | None = None
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -326,9 +329,9 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
         d["score_ratio"] = round(d["score"] / thr_value, 4) if thr_value else None
     if processed.reason:
         return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels, pose,
-                        placement, noise)
+                        placement, noise, thr)
     ok, reason, results = iso.evaluate(recipe.iso_tolerance, defects)
     return Decision(
         "OK" if ok else "NOK", reason, defects, [r.to_dict() for r in results], thr_value, mask,
-        labels, pose, placement, noise,
+        labels, pose, placement, noise, thr,
     )

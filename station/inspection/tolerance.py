@@ -150,7 +150,7 @@ def evaluate(
             if wide:
                 w, i = max(wide)
                 r.ok, r.reason = False, (
-                    f"long scratch #{i} is {w:.3f} mm wide, above {code.grade_mm} mm ({code.text})"
+                    f"long scratch #{i + 1} is {w:.3f} mm wide, above {code.grade_mm} mm ({code.text})"
                 )
             elif len(idx) > code.count:
                 r.ok, r.reason = False, (
@@ -170,7 +170,7 @@ def evaluate(
         if too_big:
             g, i = max(too_big)
             r.ok, r.reason = False, (
-                f"defect #{i} has grade {g:.3f} mm, above {code.grade_mm} mm ({code.text})"
+                f"defect #{i + 1} has grade {g:.3f} mm, above {code.grade_mm} mm ({code.text})"
             )
         elif area > code.total_area_mm2 * (1 + 1e-9):
             r.ok, r.reason = False, (

@@ -102,7 +102,8 @@ class ResultService:
         if st.save_images:
             files = artifacts.write_artifacts(
                 folder, processed.score, decision.mask, decision.labels,
-                raw=acq.data if npz else None, png=st.render_png == "eager")
+                raw=acq.data if npz else None, png=st.render_png == "eager",
+                threshold=getattr(decision, "threshold_map", None))
         elif npz:
             folder.mkdir(parents=True, exist_ok=True)
             np.savez(folder / "raw.npz", **acq.data)

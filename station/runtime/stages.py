@@ -20,6 +20,8 @@ import logging
 import time
 from typing import Any
 
+import numpy as np
+
 from drivers.errors import DeviceError, StationError
 from pipeline import cancel
 from station.inspection.methods import get_method
@@ -32,6 +34,7 @@ from station.runtime.results import ResultService
 from station.runtime.rig import Rig
 from station.settings import Settings
 from station.state import State, StateMachine
+from station.store.artifacts import RATIO_MAX
 
 __all__ = ["Stages"]
 
@@ -159,9 +162,26 @@ class Stages:
                        "method": job.recipe.method},
             "artifacts": files,
             "image_shape": list(processed.score.shape),
+            # The score PNG: score ÷ threshold on one fixed map, y up (station/store/artifacts.py).
+            "image_extent_mm": _extent_mm(processed),
+            "image_scale": {"kind": "score/threshold", "max": RATIO_MAX, "y": "up"}
+            if getattr(decision, "threshold_map", None) is not None else None,
         }
         await self.jobs.finish(job, "Completed", decision.verdict, decision.reason, content)
 
     async def _cancelled(self, job: Job, stage: str, exc: cancel.Cancelled) -> None:
         await self.jobs.finish(job, "Aborted", None,
                                f"{stage} cancelled ({exc}; station {self.sm.state.value})", {})
+
+
+def _extent_mm(processed: Any) -> list[float] | None:
+    """``[x_min, x_max, y_min, y_max]`` of the score image's pixel edges (mm), or None."""
+    try:
+        x, y = (np.asarray(v, float).ravel() for v in (processed.x_mm, processed.y_mm))
+    except (AttributeError, TypeError, ValueError):
+        return None
+    if x.size < 2 or y.size < 2 or not (np.isfinite(x).all() and np.isfinite(y).all()):
+        return None
+    dx, dy = (x[-1] - x[0]) / (x.size - 1), (y[-1] - y[0]) / (y.size - 1)
+    return [round(float(v), 4) for v in (x[0] - dx / 2, x[-1] + dx / 2,
+                                           y[0] - dy / 2, y[-1] + dy / 2)]

@@ -2,9 +2,9 @@
 
 Per job, under ``var/artifacts/<job_id>/``: ``score.npy`` (the float32 score
 image, exact), ``overlay.npz`` (the inspected mask, bit-packed, and the defect
-labels as pixel lists), ``score.png`` (pseudo colours as the thesis shows its
-inspection images, non-inspectable pixels dimmed, each defect outlined and
-numbered), and optionally ``raw.npz`` (the acquisition). Files are written to a
+labels as pixel lists, the decide step's threshold), ``score.png`` (score ÷
+threshold on one fixed colour map for every part, y up, pixels not judged in grey,
+each defect outlined), and optionally ``raw.npz`` (the acquisition). Files are written to a
 temporary name and renamed, so a crash never leaves a half-written artifact
 behind a "Completed" result.
 
@@ -24,34 +24,80 @@ from typing import Any
 import cv2
 import numpy as np
 
-__all__ = ["ARTIFACT_KINDS", "pseudo_colour", "render_png", "write_artifacts"]
+__all__ = ["ARTIFACT_KINDS", "RATIO_MAX", "pseudo_colour", "render_png", "threshold_lut",
+           "write_artifacts"]
 
 ARTIFACT_KINDS = {"score.npy": "application/octet-stream", "score.png": "image/png",
                   "overlay.npz": "application/octet-stream", "raw.npz": "application/octet-stream"}
 
 
+#: The colour scale's top: score ÷ threshold from 0 to this, the threshold in its middle.
+RATIO_MAX = 2.0
+#: Colour stops (RGB) of the fixed threshold-anchored map: below the threshold a calm
+#: ramp of blues, from the threshold on a hot ramp of yellow → orange → red → magenta.
+CALM_STOPS = ((0.0, (8, 12, 28)), (0.5, (24, 58, 102)), (1.0, (92, 150, 204)))
+HOT_STOPS = ((1.0, (255, 214, 10)), (1.4, (255, 128, 0)), (1.8, (225, 20, 30)),
+             (2.0, (255, 60, 220)))
+
+
+def _ramp(stops: tuple, ratios: np.ndarray) -> np.ndarray:
+    xs = [r for r, _ in stops]
+    return np.stack([np.interp(ratios, xs, [c[k] for _, c in stops]) for k in range(3)], -1)
+
+
+def threshold_lut() -> np.ndarray:
+    """The fixed colour map, (256, 3) uint8 **RGB**: entry i shows score ÷ threshold
+    ``i · RATIO_MAX / 256`` (entries 0–127 below the threshold, 128–255 at or above it)."""
+    ratios = (np.arange(256) + 0.5) * RATIO_MAX / 256
+    lut = np.where((ratios < 1.0)[:, None], _ramp(CALM_STOPS, ratios), _ramp(HOT_STOPS, ratios))
+    return np.round(lut).astype(np.uint8)
+
+
+_LUT_BGR = np.ascontiguousarray(threshold_lut()[:, ::-1])
+
+
 def pseudo_colour(
-    score: np.ndarray, mask: np.ndarray, labels: np.ndarray | None, *, min_side: int = 256
+    score: np.ndarray, mask: np.ndarray, labels: np.ndarray | None, *, min_side: int = 256,
+    threshold: np.ndarray | float | None = None,
 ) -> np.ndarray:
-    """BGR uint8 image of ``score`` (H, W) with defects of ``labels`` (H, W, 0 = none) outlined."""
-    # Colour limits from a subsample: percentiles of a 1.4 M-pixel image cost more than
-    # the rest of the rendering, and a quarter of the pixels give the same limits.
-    step = max(1, int(np.sqrt(score.size / 250_000)))
-    sub, sub_mask = score[::step, ::step], mask[::step, ::step]
-    inside = sub[sub_mask] if sub_mask.any() else sub.ravel()
-    lo, hi = (float(np.percentile(inside, 1)), float(np.percentile(inside, 99.9))) if inside.size \
-        else (0.0, 1.0)
-    if hi <= lo:
-        hi = lo + 1.0
-    norm = np.clip((score - lo) / (hi - lo), 0, 1)
-    img = cv2.applyColorMap((norm * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
-    img[~mask] = (img[~mask] * 0.35).astype(np.uint8)
+    """BGR uint8 image of ``score`` (H, W), **y up** (row 0, the smallest y, at the bottom),
+    with the defects of ``labels`` (H, W, 0 = none) outlined (white, no numbers: a viewer
+    numbers them 1, 2, … in the order of the result's defect list).
+
+    With ``threshold`` (a float or the per-pixel (H, W) threshold the decide step used)
+    every part is drawn on one fixed map of score ÷ threshold, 0 … :data:`RATIO_MAX`
+    (:func:`threshold_lut`): below the threshold calm blues, at and above it yellow → red,
+    so an OK part looks calm and a defect stands out on the same scale. Pixels that were
+    not judged are grey. Without a threshold (artifacts of older results) the score is
+    scaled to its own 1st–99.9th percentiles on the same map's shape.
+    """
+    if threshold is not None:
+        thr = np.asarray(threshold, np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(thr > 0, score / np.where(thr > 0, thr, 1), 0.0)
+        idx = np.clip(np.floor(np.nan_to_num(ratio) * (256 / RATIO_MAX)), 0, 255)
+    else:
+        # Colour limits from a subsample: percentiles of a 1.4 M-pixel image cost more
+        # than the rest of the rendering, and a quarter of the pixels give the same limits.
+        step = max(1, int(np.sqrt(score.size / 250_000)))
+        sub, sub_mask = score[::step, ::step], mask[::step, ::step]
+        inside = sub[sub_mask] if sub_mask.any() else sub.ravel()
+        lo, hi = (float(np.percentile(inside, 1)), float(np.percentile(inside, 99.9))) \
+            if inside.size else (0.0, 1.0)
+        if hi <= lo:
+            hi = lo + 1.0
+        idx = np.clip((score - lo) / (hi - lo), 0, 1) * 255
+    idx = idx.astype(np.uint8)
+    img = _LUT_BGR[idx]
+    grey = (40 + idx.astype(np.float32) * (70 / 255)).astype(np.uint8)
+    img[~mask] = grey[~mask][:, None]
+    img = np.ascontiguousarray(img[::-1])  # y up
     scale = max(1, int(np.ceil(min_side / max(1, min(score.shape)))))
     if scale > 1:
         img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     if labels is not None and labels.max() > 0:
-        big = cv2.resize(labels.astype(np.uint16), (img.shape[1], img.shape[0]),
-                         interpolation=cv2.INTER_NEAREST)
+        big = cv2.resize(np.ascontiguousarray(labels[::-1]).astype(np.uint16),
+                         (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
         for label in range(1, int(labels.max()) + 1):
             comp = (big == label).astype(np.uint8)
             if not comp.any():
@@ -60,9 +106,6 @@ def pseudo_colour(
             ring = cv2.dilate(comp, np.ones((2 * scale + 1, 2 * scale + 1), np.uint8))
             contours, _ = cv2.findContours(ring, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             cv2.drawContours(img, contours, -1, (255, 255, 255), 1)
-            x, y, _, _ = cv2.boundingRect(contours[0])
-            cv2.putText(img, str(label - 1), (x, max(10, y - 2)), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
-                        (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
 
@@ -80,9 +123,14 @@ def write_artifacts(
     *,
     raw: dict[str, np.ndarray] | None = None,
     png: bool = False,
+    threshold: np.ndarray | float | None = None,
 ) -> dict[str, Any]:
     """Write the artifacts of one result; returns ``{name: size_bytes}``
-    (``score.png``: ``"on_demand"`` until the first request renders it, unless ``png``)."""
+    (``score.png``: ``"on_demand"`` until the first request renders it, unless ``png``).
+
+    ``threshold``: the decide step's threshold (a float or the per-pixel (H, W) array),
+    kept in ``overlay.npz`` so the PNG is drawn on the threshold-anchored scale.
+    """
     folder.mkdir(parents=True, exist_ok=True)
 
     def npy(p: Path) -> None:
@@ -97,7 +145,9 @@ def write_artifacts(
         with open(p, "wb") as f:
             np.savez(f, shape=np.asarray(score.shape), mask=np.packbits(mask.astype(bool)),
                      rows=rows.astype(np.int32), cols=cols.astype(np.int32),
-                     ids=lab[rows, cols].astype(np.int32))
+                     ids=lab[rows, cols].astype(np.int32),
+                     **({} if threshold is None
+                        else {"threshold": np.asarray(threshold, np.float32)}))
 
     _atomic(folder / "overlay.npz", overlay)
     if raw:
@@ -125,7 +175,8 @@ def render_png(folder: Path) -> Path:
         mask = np.unpackbits(ov["mask"], count=shape[0] * shape[1]).reshape(shape).astype(bool)
         labels = np.zeros(shape, np.int32)
         labels[ov["rows"], ov["cols"]] = ov["ids"]
-    img = pseudo_colour(score, mask, labels)
+        threshold = ov["threshold"] if "threshold" in ov.files else None
+    img = pseudo_colour(score, mask, labels, threshold=threshold)
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
         raise OSError(f"OpenCV could not encode the PNG for {folder}")

@@ -50,6 +50,17 @@ def test_evaluate_grade_count_and_area_substitution():
     assert not ok and "exceed" in reason and res[0].counted == 9
 
 
+def test_reason_numbers_defects_from_one_as_the_screen_does():
+    # The reason names defects as the dashboard's table and outlines number them: 1, 2, …
+    # (the result's ``tolerance[].defects`` stay 0-based indices into ``defects``).
+    ok, reason, res = iso.evaluate(iso.parse("1/2×0.25"), [d(0.1), d(0.3)])
+    assert not ok and reason.startswith("defect #2 has grade 0.300 mm")
+    assert res[0].defects == [0, 1]
+    wide = {"area_mm2": 0.1, "grade_mm": 0.3, "length_mm": 5.0, "width_mm": 0.02}
+    ok, reason, _ = iso.evaluate(iso.parse("5/1×0.5;L1×0.01"), [wide])
+    assert not ok and reason.startswith("long scratch #1 is")
+
+
 def test_evaluate_min_grade_fraction_and_long_scratches():
     tol = iso.parse("5/1×0.1;L1×0.01", min_grade_fraction=0.2)
     tiny = [d(0.01)] * 50  # below 0.2·A: negligible
