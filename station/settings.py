@@ -153,6 +153,9 @@ class AuthConfig(_Section):
         20, ge=1, description="failed authentications per client address and window before "
         "429 + Retry-After")
     failure_window_s: float = Field(60.0, gt=0)
+    operator_can_stop: bool = Field(
+        False, description="an operator token may Stop continuous running and Halt the "
+        "station (REST, dashboard); otherwise these need the line role")
 
 
 class OpcUaConfig(_Section):

@@ -30,7 +30,7 @@ from station.settings import Settings
 
 __all__ = ["AccessDep", "Admin", "CalibrationDep", "Caller", "ControlDep", "JobsDep", "Line",
            "MetricsDep", "NotifierDep", "Operator", "ReplaysDep", "ResultsDep", "RigDep",
-           "SettingsDep", "StationDep", "TeachDep"]
+           "SettingsDep", "StationDep", "Stopper", "TeachDep", "stop_role"]
 
 
 async def get_station(request: Request) -> Station:
@@ -79,17 +79,20 @@ _bearer = HTTPBearer(auto_error=False, scheme_name="bearer",
                      description="a station token: `Authorization: Bearer <token>`")
 
 
-def _require(needed: str):
-    async def dep(request: Request, access: AccessDep,
+def _require(needed: str | Callable[[Settings], str]):
+    """A caller of at least role ``needed`` (or the role ``needed(settings)`` names)."""
+
+    async def dep(request: Request, access: AccessDep, settings: SettingsDep,
                   _credentials: Annotated[HTTPAuthorizationCredentials | None,
                                           Security(_bearer)] = None) -> Caller:
+        role_needed = needed if isinstance(needed, str) else needed(settings)
         # On the event loop for the tokens known without the store (admin, static): no
         # thread-pool hop per request, which under load cost polled routes such as
         # ``GET /system`` most of their latency; an API token's store lookup (SQLite)
         # still runs in a thread (AccessService.caller).
         authorization = request.headers.get("authorization")
         client = request.client.host if request.client else "unknown"
-        role, token_id = await access.caller(authorization, needed, client)
+        role, token_id = await access.caller(authorization, role_needed, client)
         tag = token_id or hashlib.sha256((authorization or "").encode()).hexdigest()[:8]
         return Caller(role, f"{role}:{tag}")
 
@@ -99,3 +102,13 @@ def _require(needed: str):
 Operator = Annotated[Caller, Depends(_require("operator"))]
 Line = Annotated[Caller, Depends(_require("line"))]
 Admin = Annotated[Caller, Depends(_require("admin"))]
+
+
+def stop_role(settings: Settings) -> str:
+    """The least role that may Stop and Halt: ``line``, or ``operator`` where
+    ``auth.operator_can_stop`` lets an operator stop the station (most lines do)."""
+    return "operator" if settings.auth.operator_can_stop else "line"
+
+
+#: Stop continuous running and Halt: an operator where the setting allows it.
+Stopper = Annotated[Caller, Depends(_require(stop_role))]

@@ -123,6 +123,8 @@ class RecipeSummary(_Doc):
     is_prepared: bool
     needs_teach: bool
     prepare: PrepareState
+    parts: list[str] = Field(description="scenes the teach step uses (simulator), without #k")
+    devices: list[str] = Field(description="device kinds the recipe's method drives")
 
 
 class RecipeList(_Doc):
@@ -171,6 +173,8 @@ class WhoAmI(_Doc):
     role: str
     who: str
     mode: str
+    stop_role: str = Field(description="the least role that may Stop and Halt "
+                           "(auth.operator_can_stop)")
 
 
 class DashboardStats(_Doc):

@@ -391,6 +391,8 @@ class RecipeBook:
         return existed
 
     def summary(self, rid: str) -> dict[str, Any]:
+        from station.inspection.methods import get_method
+
         r = self.recipes[rid]
         return {
             "id": r.id,
@@ -400,6 +402,12 @@ class RecipeBook:
             "is_prepared": self.is_prepared(rid),
             "needs_teach": r.needs_teach,
             "prepare": self.progress.get(rid, {"state": "idle"}),
+            # What the recipe is for, so a screen can pick the one matching the part on
+            # the bench: the scene names its teach step uses (without "#k"), and the
+            # device kinds its method drives.
+            "parts": sorted({str(n).split("#", 1)[0] for n in
+                             (*r.teach.parts, r.teach.reference, r.teach.signal_sample) if n}),
+            "devices": list(get_method(r.method).devices),
         }
 
 

@@ -150,7 +150,8 @@ def evaluate(
             if wide:
                 w, i = max(wide)
                 r.ok, r.reason = False, (
-                    f"long scratch #{i + 1} is {w:.3f} mm wide, above {code.grade_mm} mm ({code.text})"
+                    f"long scratch #{i + 1} is {w:.3f} mm wide, above {code.grade_mm} mm "
+                    f"({code.text})"
                 )
             elif len(idx) > code.count:
                 r.ok, r.reason = False, (

@@ -33,7 +33,7 @@ __all__ = ["TeachService"]
 log = logging.getLogger("station")
 
 #: Keys of a recipe answer that a client may send back but that are not the recipe's.
-_DERIVED_KEYS = ("version", "is_prepared", "prepare", "needs_teach")
+_DERIVED_KEYS = ("version", "is_prepared", "prepare", "needs_teach", "parts", "devices")
 
 
 class TeachService:

@@ -21,6 +21,7 @@
      sim.js        the simulator panel
      bench.js      the Charts tab (the evaluation's PNG charts)
      replays.js    recent replays (admin)
+     tokens.js     the Tokens tab: issue, list and revoke access tokens (admin)
    This module wires them: the login, the start-up order, what each event of the stream
    does, the tabs and the fallback polls.
 
@@ -41,6 +42,7 @@ import { refreshStats } from "./stats.js";
 import * as stream from "./stream.js";
 import * as system from "./system.js";
 import * as teach from "./teach.js";
+import * as tokens from "./tokens.js";
 import { $, failed, toast } from "./ui.js";
 import * as verdict from "./verdict.js";
 import * as viewer from "./viewer.js";
@@ -63,7 +65,7 @@ async function login(token) {
   try {
     const me = await api("GET", "/api/v1/dashboard/whoami");
     sessionStorage.setItem(TOKEN_KEY, token);
-    store.set({ signedIn: true, role: me.role, mode: me.mode });
+    store.set({ signedIn: true, role: me.role, mode: me.mode, stopRole: me.stop_role || "line" });
     $("login").hidden = true;
     await start();
   } catch (err) {
@@ -73,9 +75,11 @@ async function login(token) {
   }
 }
 
-function applyRole({ role, mode }) {
+function applyRole({ role, mode, stopRole }) {
   $("role").textContent = role ? role.toUpperCase() : "";
   $("role").className = "chip " + (role === "admin" ? "chip-warn" : role === "line" ? "chip-ok" : "");
+  // Stop and Halt: an operator may use them where the station's setting allows it.
+  ["btn-stop", "btn-halt"].forEach((id) => { $(id).dataset.needs = stopRole || "line"; });
   const have = ROLES.indexOf(role);
   document.querySelectorAll("[data-needs]").forEach((b) => {
     const need = b.dataset.needs;
@@ -86,6 +90,8 @@ function applyRole({ role, mode }) {
   $("mode-badge").hidden = mode !== "simulator";
   document.querySelectorAll(".sim-only").forEach((e) => { e.hidden = mode !== "simulator"; });
   $("tab-sim").hidden = mode !== "simulator";
+  $("tab-tokens").hidden = role !== "admin";
+  if (store.get("system")) system.renderButtons();   // a disabled button's tooltip says why
 }
 
 // ------------------------------------------------------------------ start-up
@@ -173,8 +179,8 @@ async function handle(e) {
 }
 
 // ------------------------------------------------------------------ wiring
-store.subscribe(["role", "mode"], applyRole);
-[system, verdict, viewer, filmstrip, recipes, teach, calibration, sim, bench, replays]
+store.subscribe(["role", "mode", "stopRole"], applyRole);
+[system, verdict, viewer, filmstrip, recipes, teach, calibration, sim, bench, replays, tokens]
   .forEach((m) => m.init());
 onUnauthorized(showLogin);
 
@@ -193,6 +199,17 @@ document.querySelectorAll(".tab").forEach((t) => t.addEventListener("click", () 
   document.querySelectorAll(".tab").forEach((x) => x.classList.toggle("active", x === t));
   document.querySelectorAll(".tab-body").forEach((b) => b.classList.toggle("active", b.dataset.body === t.dataset.tab));
 }));
+
+// The side panel's tabs opened wide over the page (below the top bar), and back.
+$("tabs-expand").addEventListener("click", () => {
+  const panel = document.querySelector(".tabs-panel");
+  const wide = !panel.classList.contains("expanded");
+  const bar = document.querySelector(".topbar").getBoundingClientRect();
+  document.documentElement.style.setProperty("--top", Math.ceil(bar.bottom + 10) + "px");
+  panel.classList.toggle("expanded", wide);
+  $("tabs-expand").setAttribute("aria-pressed", String(wide));
+  $("tabs-expand").textContent = wide ? "⤡ Narrow" : "⤢ Wide";
+});
 
 window.addEventListener("beforeunload", stream.stop);
 const saved = sessionStorage.getItem(TOKEN_KEY) || "";

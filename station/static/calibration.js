@@ -1,13 +1,17 @@
 /* The light-field generator's calibration card (Teach tab; shown only when the station
-   has a camera and a generator): the last calibration, and a run with its progress. */
+   has a camera and a generator and the selected recipe drives the generator): the last
+   calibration, and a run with its progress. */
 import { api } from "./api.js";
 import * as store from "./state.js";
 import { $, act, esc, num } from "./ui.js";
 
+/** The card is for a station with a camera and a generator, and a selected recipe that
+    uses the generator (not, e.g., a fusion recipe: camera and light controller only). */
 function hasLfg() {
   const sys = store.get("system");
   const devs = (sys && sys.devices) || [];
-  return devs.includes("lfg") && devs.includes("camera");
+  const sum = store.currentRecipe();
+  return devs.includes("lfg") && devs.includes("camera") && !!sum && (sum.devices || []).includes("lfg");
 }
 
 export async function refreshCalibration() {
@@ -43,6 +47,10 @@ export function calibrationProgress(p) {
 }
 
 export function init() {
+  let shown = null;
+  store.subscribe(["recipes", "recipe"], () => {
+    if (hasLfg() !== shown) { shown = hasLfg(); refreshCalibration(); }
+  });
   $("lfg-cal-go").addEventListener("click", async () => {
     const r = await act("LFG calibration", () => api("POST", "/api/v1/calibration/lfg"));
     if (r) calibrationProgress(r.progress || {});

@@ -4,12 +4,17 @@ import { api } from "./api.js";
 import * as store from "./state.js";
 import { $, esc } from "./ui.js";
 
+// An empty list or value says nothing (a camera with every feature has missing_features=[]).
+const empty = (v) => v === null || v === undefined || v === "" || (Array.isArray(v) && !v.length);
+// Numbers are a shape (2048×1536), names a list (TriggerSource, ExposureAuto).
+const value = (v) => !Array.isArray(v) ? v : v.every((e) => typeof e === "number") ? v.join("×") : v.join(", ");
+
 export async function refreshDevices() {
   if (!store.get("token")) return;
   let d;
   try { d = await api("GET", "/api/v1/dashboard/devices"); } catch (_) { return; }
   $("devices").innerHTML = d.items.map((x) => {
-    const info = x.info ? Object.entries(x.info).map(([k, v]) => `${k}=${Array.isArray(v) ? v.join("×") : v}`).join("  ") : "";
+    const info = x.info ? Object.entries(x.info).filter(([, v]) => !empty(v)).map(([k, v]) => `${k}=${value(v)}`).join("  ") : "";
     const cond = x.conditions.map((c) => esc(c.text)).join("; ");
     return `<li class="${x.status}" data-kind="${esc(x.kind)}"><span class="dot"></span><span class="name">${esc(x.label)}</span>` +
       `<span class="st">${esc(x.status)}</span><span class="info">${esc(x.driver || "not part of this station")}${info ? " · " + esc(info) : ""}${cond ? "<br>" + cond : ""}</span></li>`;

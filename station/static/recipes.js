@@ -22,11 +22,24 @@ export async function refreshRecipes() {
   wanted = null;
   if (!recipe || !recipes.some((r) => r.id === recipe)) {
     const stored = sessionStorage.getItem(RECIPE_KEY);
-    const pick = recipes.find((r) => r.id === stored) || recipes.find((r) => r.is_prepared) || recipes[0];
+    const fits = forBench(recipes);
+    const pick = recipes.find((r) => r.id === stored) || fits.find((r) => r.is_prepared) ||
+      fits[0] || recipes.find((r) => r.is_prepared) || recipes[0];
     recipe = pick ? pick.id : null;
   }
   store.set({ recipes, recipe });
   await loadRecipe();
+}
+
+/** The recipes made for the part on the simulator's bench (their teach step uses its
+    scene) that this station's devices can run; [] on a line (no bench). */
+export function forBench(recipes) {
+  const sys = store.get("system");
+  const part = sys && sys.simulator && sys.simulator.name;
+  if (!part) return [];
+  const scene = String(part).split("#")[0], have = new Set(sys.devices || []);
+  return recipes.filter((r) => (r.parts || []).includes(scene) &&
+    (r.devices || []).every((d) => have.has(d)));
 }
 
 /** Fetch the selected recipe in full (store `recipeDoc`; null when none is selected). */
@@ -87,7 +100,7 @@ function renderEditor({ recipeDoc: r }) {
   if (!r) { $("recipe-json").value = ""; return; }
   const body = {};
   for (const [k, v] of Object.entries(r)) {
-    if (!["version", "is_prepared", "prepare", "needs_teach"].includes(k)) body[k] = v;
+    if (!["version", "is_prepared", "prepare", "needs_teach", "parts", "devices"].includes(k)) body[k] = v;
   }
   $("recipe-json").value = JSON.stringify(body, null, 2);
 }

@@ -16,6 +16,7 @@ const state = {
   signedIn: false,    // the token was accepted (whoami) and not logged out since
   role: null,         // operator | line | admin
   mode: null,         // simulator | hardware
+  stopRole: "line",   // the least role that may Stop and Halt (auth.operator_can_stop)
   system: null,       // GET /api/v1/system
   recipes: [],        // recipe summaries (GET /api/v1/recipes)
   recipe: null,       // id of the selected recipe

@@ -20,13 +20,8 @@ function render({ system: sys }) {
   const st = $("state");
   st.textContent = sys.state;
   st.className = "state st-" + sys.state;
-  const allowed = new Set(sys.allowed_actions || []);
   const busy = Object.keys(sys.in_flight || {}).length;
-  $("btn-single").disabled = !allowed.has("run_job");
-  $("btn-cont").disabled = !allowed.has("start_continuous");
-  $("btn-stop").disabled = !allowed.has("stop_continuous");
-  $("btn-halt").disabled = !allowed.has("halt");
-  $("btn-reset").disabled = !allowed.has("reset");
+  renderButtons();
   const stages = {};
   Object.values(sys.in_flight || {}).forEach((s) => { stages[s] = (stages[s] || 0) + 1; });
   $("cur-stage").textContent = busy ? Object.entries(stages).map(([s, n]) => `${n} ${s}`).join(" · ") : "";
@@ -35,6 +30,43 @@ function render({ system: sys }) {
   $("cond-list").innerHTML = conds.length ? conds.map((c) =>
     `<li><b>${esc(c.device || "station")}</b> · ${esc(c.text)} <span class="small">(${esc(c.code)}, since ${fmtTime(c.since)})</span></li>`).join("")
     : `<li>Station halted — reset to resume</li>`;
+}
+
+const BUTTONS = { "btn-single": "run_job", "btn-cont": "start_continuous", "btn-stop": "stop_continuous",
+  "btn-halt": "halt", "btn-reset": "reset" };
+
+/** Why `action` cannot be done now (a disabled button's tooltip), or "" when it can. */
+export function whyNot(action) {
+  const sys = store.get("system");
+  if (!sys) return "waiting for the station's state";
+  const allowed = new Set(sys.allowed_actions || []);
+  const sum = store.currentRecipe();
+  const st = sys.state;
+  if (action === "run_job" || action === "start_continuous") {
+    if (!sum) return "no recipe selected (pick one in the top bar)";
+    if (!sum.is_prepared) {
+      return (sum.prepare || {}).state === "preparing" ? `recipe ${sum.id} is being prepared — wait for it`
+        : `recipe ${sum.id} is not prepared: teach/prepare it first (Teach tab → Prepare recipe)`;
+    }
+  }
+  if (allowed.has(action)) return "";
+  if (st === "Preoperational") return "the station is starting up (devices, kernels) — wait for Initialized";
+  if (st === "Error") return "the station is in Error: clear the fault, then Reset";
+  if (st === "Halted") return "the station is halted: Reset first";
+  if (action === "stop_continuous") return "not running continuously";
+  if (action === "reset") return `nothing to reset (station ${st})`;
+  if (action === "start_continuous" && st === "ContinuousExecution") return "already running continuously";
+  return `not allowed while the station is ${st}`;
+}
+
+/** Enable the run controls from the system state and the selected recipe; a disabled one
+    says why in its tooltip (the role lock's tooltip, set in app.js, comes first). */
+export function renderButtons() {
+  for (const [id, action] of Object.entries(BUTTONS)) {
+    const b = $(id), why = whyNot(action);
+    b.disabled = !!why;
+    if (!b.classList.contains("locked")) b.title = why ? `Disabled: ${why}` : "";
+  }
 }
 
 /** POST (toasting a refusal), then refresh the system state; the answer or undefined. */
@@ -67,6 +99,7 @@ export async function inspectOne() {
 
 export function init() {
   store.subscribe("system", render);
+  store.subscribe(["recipes", "recipe"], () => { if (store.get("system")) renderButtons(); });
   $("btn-single").addEventListener("click", inspectOne);
   // A barcode scanner types the part id and Enter: inspect it.
   $("part-id").addEventListener("keydown", (e) => {

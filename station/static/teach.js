@@ -5,7 +5,7 @@
 
    Follows the store: the form is filled from `recipeDoc` (the selected recipe in full),
    the progress from the selected recipe's summary, the Prepare button from `system`. */
-import { onCurrentRecipe, refreshRecipes, saveRecipe } from "./recipes.js";
+import { forBench, onCurrentRecipe, refreshRecipes, saveRecipe } from "./recipes.js";
 import * as store from "./state.js";
 import { $, esc, fmtTime } from "./ui.js";
 import { inspectOne, post } from "./system.js";
@@ -99,19 +99,44 @@ async function saveSettings() {
   $("teach-save-msg").className = "msg small " + (saved ? "ok" : "err");
 }
 
+/** The first step, in the verdict banner while the selected recipe is not prepared:
+    what to do next and a one-click Teach & prepare. */
+function renderNextStep() {
+  const sum = store.currentRecipe(), sys = store.get("system");
+  const box = $("next-step");
+  const st = sum && (sum.prepare || {}).state;
+  box.hidden = !sum || !sys || sum.is_prepared || st === "preparing";
+  if (box.hidden) return;
+  const part = sys.simulator && sys.simulator.name;
+  const fits = part && forBench(store.get("recipes")).some((r) => r.id === sum.id);
+  const how = sum.needs_teach ? "teach it on good parts and prepare it" : "prepare it";
+  $("next-text").textContent = (st === "failed" ? `Preparing ${sum.id} failed — try again: ` : "Next: ") +
+    (fits ? `recipe ${sum.id} fits the part on the bench (${part}); ${how}, then inspect.`
+      : `recipe ${sum.id} is not prepared; ${how}, then inspect.`);
+  const allowed = new Set(sys.allowed_actions || []).has("prepare");
+  $("next-go").disabled = !allowed;
+  if (!$("next-go").classList.contains("locked")) {
+    $("next-go").title = allowed ? `Prepare ${sum.id} (Teach tab, step 3)` : `Disabled: not while the station is ${sys.state}`;
+  }
+}
+
+async function prepareSelected() {
+  const recipe = store.get("recipe");
+  if (!recipe) return;
+  const r = await post(`/api/v1/recipes/${encodeURIComponent(recipe)}/prepare`, undefined, "prepare");
+  if (r) await refreshRecipes();
+}
+
 export function init() {
+  store.subscribe(["recipes", "recipe", "system"], renderNextStep);
+  $("next-go").addEventListener("click", prepareSelected);
   store.subscribe("recipeDoc", fillForm);
   onCurrentRecipe(renderProgress);
   store.subscribe("system", ({ system }) => {
     $("teach-go").disabled = !new Set(system.allowed_actions || []).has("prepare");
   });
   $("teach-save").addEventListener("click", saveSettings);
-  $("teach-go").addEventListener("click", async () => {
-    const recipe = store.get("recipe");
-    if (!recipe) return;
-    const r = await post(`/api/v1/recipes/${encodeURIComponent(recipe)}/prepare`, undefined, "prepare");
-    if (r) await refreshRecipes();
-  });
+  $("teach-go").addEventListener("click", prepareSelected);
   $("teach-continue").addEventListener("click", async () => {
     $("teach-ask").hidden = true;
     await post(`/api/v1/recipes/${encodeURIComponent(store.get("recipe"))}/prepare/continue`, undefined, "continue teaching");

@@ -19,7 +19,7 @@ export async function showImage(r) {
   $("img-empty").hidden = !!has;
   img.hidden = !has;
   $("overlay").innerHTML = "";
-  if (!has) { $("img-caption").textContent = ""; return; }
+  if (!has) { $("img-caption").textContent = ""; $("scalebar").hidden = true; return; }
   let url;
   try { url = await blobUrl(`/api/v1/results/${r.job_id}/artifacts/score.png`); }
   catch (err) { $("img-empty").hidden = false; $("img-empty").textContent = "Image expired"; img.hidden = true; return; }
@@ -34,7 +34,8 @@ export async function showImage(r) {
   }
   if (store.get("shown") !== r) return;
   const [h, w] = c.image_shape || [img.naturalHeight, img.naturalWidth];
-  $("img-caption").textContent = `${w} × ${h} px · ${(r.content.recipe || {}).method || ""} score`;
+  $("img-caption").textContent = `${w} × ${h} px · ${(r.content.recipe || {}).method || ""} score · y up`;
+  legend(c);
   drawOverlay(c, w, h);
   fit();
 }
@@ -44,11 +45,13 @@ function drawOverlay(c, w, h) {
   svg.setAttribute("viewBox", `0 0 ${w} ${h}`);
   const img = $("img");
   svg.style.width = img.naturalWidth + "px"; svg.style.height = img.naturalHeight + "px";
-  svg.innerHTML = (c.defects || []).map((d, i) => {
+  // The score PNG is drawn y up (row 0, the smallest y, at the bottom): flip the boxes.
+  // One number per outline, 1-based as in the table and the reason (the PNG has none).
+  svg.innerHTML = axes(c.image_extent_mm, w, h) + (c.defects || []).map((d, i) => {
     const [t, l, b, r] = d.bbox_px || [0, 0, 0, 0];
-    const pad = 0.6;
-    return `<rect class="d" data-i="${i}" x="${l - pad}" y="${t - pad}" width="${r - l + 2 * pad}" height="${b - t + 2 * pad}" rx="0.6"/>` +
-      `<text data-i="${i}" x="${r + pad + 0.3}" y="${t - pad}" dominant-baseline="hanging">${i}</text>`;
+    const pad = 0.6, top = h - 1 - b;
+    return `<rect class="d" data-i="${i}" x="${l - pad}" y="${top - pad}" width="${r - l + 2 * pad}" height="${b - t + 2 * pad}" rx="0.6"/>` +
+      `<text data-i="${i}" x="${r + pad + 0.3}" y="${top - pad}" dominant-baseline="hanging">${i + 1}</text>`;
   }).join("");
   labelSize();
   svg.querySelectorAll("rect.d").forEach((el) => {
@@ -56,6 +59,53 @@ function drawOverlay(c, w, h) {
     el.addEventListener("mouseleave", () => highlight(selected));
     el.addEventListener("click", (e) => { e.stopPropagation(); select(+el.dataset.i, false); });
   });
+}
+
+/** A step of 1, 2 or 5 × 10^k giving about n intervals over span. */
+function niceStep(span, n) {
+  const raw = span / n, p = Math.pow(10, Math.floor(Math.log10(raw)));
+  return [1, 2, 5, 10].map((k) => k * p).find((v) => v >= raw) || raw;
+}
+
+/** mm ticks along the image's bottom (x) and left (y, up) edges, inside the image. */
+function axes(ext, w, h) {
+  if (!ext || ext.length !== 4) return "";
+  const [x0, x1, y0, y1] = ext;
+  const X = (x) => (x - x0) / (x1 - x0) * w, Y = (y) => (y1 - y) / (y1 - y0) * h;
+  const out = [];
+  const sx = niceStep(x1 - x0, 5), sy = niceStep(y1 - y0, 5);
+  for (let x = Math.ceil(x0 / sx) * sx; x <= x1; x += sx) {
+    out.push(`<line class="tick" x1="${X(x)}" y1="${h}" x2="${X(x)}" y2="${h - 0.04 * h}"/>` +
+      `<text class="ax" x="${X(x)}" y="${h - 0.05 * h}" text-anchor="middle">${+x.toFixed(3)}</text>`);
+  }
+  for (let y = Math.ceil(y0 / sy) * sy; y <= y1; y += sy) {
+    out.push(`<line class="tick" x1="0" y1="${Y(y)}" x2="${0.04 * w}" y2="${Y(y)}"/>` +
+      `<text class="ax" x="${0.05 * w}" y="${Y(y)}" dominant-baseline="middle">${+y.toFixed(3)}</text>`);
+  }
+  return `<g class="axes" data-testid="image-axes">${out.join("")}</g>`;
+}
+
+/** The scale bar: a round number of mm about 90 screen px long at the current zoom. */
+function scaleBar() {
+  const bar = $("scalebar"), shown = store.get("shown"), img = $("img");
+  const c = shown && shown.content, ext = c && c.image_extent_mm;
+  if (!ext || !img.naturalWidth || img.hidden) { bar.hidden = true; return; }
+  const pxPerMm = Z.s * img.naturalWidth / (ext[1] - ext[0]);
+  const mm = niceStep(90 / pxPerMm, 1);
+  bar.hidden = false;
+  bar.querySelector("i").style.width = (mm * pxPerMm) + "px";
+  bar.querySelector("span").textContent = `${+mm.toFixed(3)} mm`;
+}
+
+/** The legend: score ÷ threshold on the fixed map (threshold in its middle), or, for a
+    result without a threshold scale, the image's own range. */
+function legend(c) {
+  const fixed = !!(c.image_scale && c.image_scale.kind === "score/threshold");
+  $("legend-fixed").hidden = !fixed;
+  $("legend-own").hidden = fixed;
+  if (fixed) $("legend-max").textContent = `${c.image_scale.max}× thr`;
+  $("legend-thr").textContent = c.threshold !== undefined && c.threshold !== null
+    ? `threshold ${num(c.threshold, 4)}` : "threshold";
 }
 
 /** The defect table and the tolerance codes of result content c (clears the selection). */
@@ -71,7 +121,7 @@ export function showDefects(c) {
   const tb = $("defect-table").querySelector("tbody");
   tb.innerHTML = defects.map((d, i) => {
     const [x, y] = d.center_mm || [null, null];
-    return `<tr data-i="${i}"><td>${i}</td><td>${num(x, 2)}</td><td>${num(y, 2)}</td>` +
+    return `<tr data-i="${i}"><td>${i + 1}</td><td>${num(x, 2)}</td><td>${num(y, 2)}</td>` +
       `<td>${num(d.area_mm2, 3)}</td><td class="${failing.has(i) ? "fail" : ""}">${num(d.grade_mm, 3)}</td>` +
       `<td>${num(d.score, 3)}</td><td>${num(d.score_ratio, 1)}</td></tr>`;
   }).join("");
@@ -99,8 +149,9 @@ function select(i, zoomTo) {
   const row = document.querySelector(`#defect-table tbody tr[data-i="${i}"]`);
   if (row) row.scrollIntoView({ block: "nearest" });
   if (zoomTo && d && d.bbox_px) {
-    const [t, l, b, r] = d.bbox_px;
     const [h, w] = shown.content.image_shape;
+    const [t0, l, b0, r] = d.bbox_px;
+    const t = h - 1 - b0, b = h - 1 - t0;   // y up on screen
     const img = $("img");
     const kx = img.naturalWidth / w, ky = img.naturalHeight / h;
     const stage = $("stage").getBoundingClientRect();
@@ -117,6 +168,7 @@ function setZoom(s, x, y) {
   $("zoomable").style.transform = `translate(${x}px, ${y}px) scale(${s})`;
   $("zoom-level").textContent = Math.round(100 * s / Z.fit) + "%";
   labelSize();
+  scaleBar();
 }
 
 /** Defect numbers stay 16 screen px whatever the zoom (the outlines scale, text should not). */
@@ -126,7 +178,7 @@ function labelSize() {
   if (!shape || !img.naturalWidth) return;
   const px = Z.s * img.naturalWidth / shape[1];   // screen px per score pixel
   document.querySelectorAll("#overlay text").forEach((t) => {
-    t.style.fontSize = (16 / px) + "px";
+    t.style.fontSize = ((t.classList.contains("ax") ? 12 : 16) / px) + "px";
     t.style.strokeWidth = (3 / px) + "px";
   });
 }

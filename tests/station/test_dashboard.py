@@ -24,6 +24,7 @@ import httpx
 import pytest
 
 CHROMIUM = Path("/usr/bin/chromium")
+REPO = Path(__file__).resolve().parents[2]
 ADMIN = "admin-token-dashboard-test-0001"
 LINE = "line-token-dashboard-test-0001"
 OPERATOR = "operator-token-dashboard-test-1"
@@ -252,7 +253,7 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     assert page.locator("#overlay rect.d").count() == len(content["defects"])
     for i, d in enumerate(content["defects"]):
         cells = rows.nth(i).locator("td").all_inner_texts()
-        assert cells[0] == str(i)
+        assert cells[0] == str(i + 1)                 # numbered 1, 2, … as in the reason
         assert float(cells[1]) == pytest.approx(d["center_mm"][0], abs=0.006)
         assert float(cells[2]) == pytest.approx(d["center_mm"][1], abs=0.006)
         assert float(cells[3]) == pytest.approx(d["area_mm2"], abs=6e-4)
@@ -261,15 +262,25 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     xs = [d["center_mm"][0] for d in content["defects"]]
     assert min(abs(x - (-1.0)) for x in xs) < 1.0, xs
 
-    # Outline geometry: the SVG box of defect 0 is its bbox (in score pixels).
+    # Outline geometry: the SVG box of defect 0 is its bbox (in score pixels), flipped
+    # because the image is drawn y up; one number per outline, 1-based.
     top, left, bottom, right = content["defects"][0]["bbox_px"]
+    h, w = content["image_shape"]
     box = page.locator('#overlay rect.d[data-i="0"]')
     assert float(box.get_attribute("x")) == pytest.approx(left - 0.6)
     assert float(box.get_attribute("width")) == pytest.approx(right - left + 1.2)
-    assert float(box.get_attribute("y")) == pytest.approx(top - 0.6)
+    assert float(box.get_attribute("y")) == pytest.approx(h - 1 - bottom - 0.6)
     assert float(box.get_attribute("height")) == pytest.approx(bottom - top + 1.2)
-    h, w = content["image_shape"]
     assert page.locator("#overlay").get_attribute("viewBox") == f"0 0 {w} {h}"
+    assert page.locator('#overlay text[data-i="0"]').text_content() == "1"
+    assert page.locator("#overlay text[data-i]").count() == len(content["defects"])
+    # One fixed scale: score ÷ threshold, the threshold on the legend, mm axes, a scale bar.
+    assert content["image_scale"] == {"kind": "score/threshold", "max": 2.0, "y": "up"}
+    assert "threshold" in _text(page, "legend-threshold")
+    assert page.get_by_test_id("legend-threshold").is_visible()
+    assert page.locator("#overlay .axes text.ax").count() >= 4
+    assert page.get_by_test_id("scalebar").is_visible()
+    assert _text(page, "scalebar").endswith(" mm")
 
     # Table ↔ outline: hovering a row highlights its outline; a click zooms onto it.
     rows.nth(0).hover()
@@ -314,6 +325,83 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     log = page.get_by_test_id("event-log").inner_text()
     assert "ResultReady" in log and "StateChanged" in log and "RecipePrepared" in log
     page.screenshot(path=shots / "09-events.png")
+
+
+# Every control the page shows, checked for being on screen and not clipped: not outside
+# the viewport, not cut by an ancestor that clips (a scroll container may hide it only in
+# the direction it scrolls), and its own text not wider than its box. The side panel's
+# tab bodies, the filmstrip and the tables scroll by design; the two columns must not.
+_CLIPPED = """() => {
+  const W = innerWidth, H = innerHeight, bad = [];
+  const name = (el) => el.dataset.testid || el.id || el.className || el.tagName;
+  const sel = "button, select, input, textarea, .state, .chip, .tile, .tab, .legend, " +
+              "#verdict-reason, #verdict-word, .conn, .scalebar";
+  for (const el of document.querySelectorAll(sel)) {
+    if (!el.getClientRects().length || getComputedStyle(el).visibility === "hidden") continue;
+    if (el.closest(".modal, [hidden]")) continue;
+    const r = el.getBoundingClientRect();
+    if (r.width < 1 || r.height < 1) continue;
+    let scrollsX = false, scrollsY = false;
+    for (let a = el.parentElement; a && a !== document.body; a = a.parentElement) {
+      const cs = getComputedStyle(a), ar = a.getBoundingClientRect();
+      const sx = /auto|scroll/.test(cs.overflowX), sy = /auto|scroll/.test(cs.overflowY);
+      if (cs.overflowX !== "visible" && !sx && (r.left < ar.left - 1 || r.right > ar.right + 1))
+        bad.push(`${name(el)}: clipped (x) by ${name(a)}`);
+      if (cs.overflowY !== "visible" && !sy && (r.top < ar.top - 1 || r.bottom > ar.bottom + 1))
+        bad.push(`${name(el)}: clipped (y) by ${name(a)}`);
+      scrollsX = scrollsX || sx; scrollsY = scrollsY || sy;
+    }
+    if (!scrollsX && (r.left < -1 || r.right > W + 1)) bad.push(`${name(el)}: off-screen (x)`);
+    if (!scrollsY && (r.top < -1 || r.bottom > H + 1)) bad.push(`${name(el)}: off-screen (y)`);
+    if (el.matches("button, .chip, .state, .tab") && el.scrollWidth > el.clientWidth + 1)
+      bad.push(`${name(el)}: text wider than its box`);
+  }
+  for (const c of document.querySelectorAll(".col-main, .col-side, html"))
+    if (c.scrollHeight > c.clientHeight + 1 || c.scrollWidth > c.clientWidth + 1)
+      bad.push(`${name(c)} scrolls (${c.scrollWidth}×${c.scrollHeight} in ` +
+               `${c.clientWidth}×${c.clientHeight})`);
+  return bad;
+}"""
+
+PANELS = [(1024, 768), (1280, 800), (1920, 1080)]
+
+
+@pytest.mark.parametrize("size", PANELS, ids=[f"{w}x{h}" for w, h in PANELS])
+def test_panel_sizes_nothing_clipped(browser, station_url, test_output_dir, size):
+    """The operator screen on common panels: every control on screen and whole, the NOK
+    reason on readable lines, the side panel opened wide for the teach wizard and editor."""
+    w, h = size
+    ctx = browser.new_context(viewport={"width": w, "height": h})
+    pg = ctx.new_page()
+    pg.set_default_timeout(60_000)
+    try:
+        _login(pg, station_url, ADMIN)   # admin: every tab and button shows
+        # The newest result (the first test's NOK part) comes on screen with its image.
+        pg.wait_for_function("['OK', 'NOK'].includes(document.getElementById('verdict-word')"
+                             ".innerText)")
+        pg.wait_for_function("document.getElementById('img').naturalWidth > 0")
+        pg.screenshot(path=test_output_dir / f"{w}x{h}-main.png")
+        assert pg.evaluate(_CLIPPED) == []
+        reason = pg.get_by_test_id("verdict-reason").bounding_box()
+        assert reason["width"] >= 240          # 1024 × 768 wrapped it one character a line
+        assert pg.get_by_test_id("image-stage").bounding_box()["height"] >= 220
+        for tab in ("devices", "events", "teach", "recipe", "sim", "bench", "tokens"):
+            _tab(pg, tab)
+            assert pg.evaluate(_CLIPPED) == [], tab
+        # The side panel opened wide: the teach wizard and the recipe editor get room.
+        pg.get_by_test_id("tabs-expand").click()
+        _tab(pg, "teach")
+        panel = pg.locator(".tabs-panel").bounding_box()
+        assert panel["width"] >= min(980, w - 24) - 2 and panel["height"] >= h - 160
+        assert panel["x"] >= 0 and panel["x"] + panel["width"] <= w + 1
+        assert pg.evaluate(_CLIPPED) == []
+        pg.screenshot(path=test_output_dir / f"{w}x{h}-teach-wide.png")
+        _tab(pg, "recipe")
+        assert pg.get_by_test_id("recipe-json").bounding_box()["height"] >= 200
+        pg.get_by_test_id("tabs-expand").click()
+        assert pg.locator(".tabs-panel").bounding_box()["width"] < 500
+    finally:
+        ctx.close()
 
 
 def test_operator_cannot_change_recipe(page, station_url, test_output_dir):
@@ -590,6 +678,11 @@ def test_lfg_calibration_card(page, tmp_path, test_output_dir):
     from station.app import create_app
 
     (tmp_path / "recipes").mkdir()
+    # The card is for recipes that drive the generator: not for a fusion recipe (camera
+    # and light controller only), shown for the inverse light field.
+    for rid in ("lens-fusion-noise", "lens-inverse-lf"):
+        (tmp_path / "recipes" / f"{rid}.yaml").write_text(
+            (REPO / "config" / "recipes" / f"{rid}.yaml").read_text())
     (tmp_path / "scenes").mkdir()
     (tmp_path / "scenes" / "lens-ok.yaml").write_text(SCENES["lens-ok"])
     settings = _settings(tmp_path).model_copy(update={"simulator": _settings(
@@ -597,6 +690,11 @@ def test_lfg_calibration_card(page, tmp_path, test_output_dir):
     with _Server(create_app(settings)) as url:
         _login(page, url, ADMIN)
         _tab(page, "teach")
+        page.get_by_test_id("recipe-select").select_option("lens-fusion-noise")
+        page.wait_for_function("document.getElementById('teach-recipe').innerText"
+                               ".includes('lens-fusion-noise')")
+        assert page.get_by_test_id("lfg-calibration").is_hidden()
+        page.get_by_test_id("recipe-select").select_option("lens-inverse-lf")
         page.get_by_test_id("lfg-calibration").wait_for(state="visible")
         assert _text(page, "lfg-cal-summary") == "Not calibrated yet."
         page.get_by_test_id("lfg-calibrate").click()

@@ -25,7 +25,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, RedirectResponse
 
 from station.api import models
-from station.api.deps import Operator, ResultsDep, RigDep, SettingsDep
+from station.api.deps import Operator, ResultsDep, RigDep, SettingsDep, stop_role
 from station.errors import NotFoundError
 from station.settings import REPO_ROOT
 
@@ -75,7 +75,8 @@ def _media_type(path: str) -> str:
             response_model=models.WhoAmI)
 async def whoami(settings: SettingsDep, caller: Operator) -> dict:
     """The caller's role, so the page can label what it may do (the server still decides)."""
-    return {"role": caller.role, "who": caller.who, "mode": settings.mode}
+    return {"role": caller.role, "who": caller.who, "mode": settings.mode,
+            "stop_role": stop_role(settings)}
 
 
 # ---------------------------------------------------------------------- counters

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query
 from pydantic import BaseModel, ConfigDict, Field
 
 from station.api import models
-from station.api.deps import AccessDep, Admin, ControlDep, Line, Operator
+from station.api.deps import AccessDep, Admin, ControlDep, Line, Operator, Stopper
 from station.runtime.control import ControlService
 
 router = APIRouter(prefix="/api/v1", tags=["system"])
@@ -37,8 +37,9 @@ async def get_system(control: ControlDep, caller: Operator) -> dict:
 
 
 @router.post("/system/halt", operation_id="halt", response_model=models.System)
-async def halt(control: ControlDep, caller: Line) -> dict:
-    """Stop everything and make the devices safe (laser off); pending jobs are aborted."""
+async def halt(control: ControlDep, caller: Stopper) -> dict:
+    """Stop everything and make the devices safe (laser off); pending jobs are aborted.
+    Role line, or operator where ``auth.operator_can_stop`` is set."""
     return await _then_system(control, control.halt(caller.who))
 
 
@@ -56,7 +57,9 @@ async def start_continuous(body: ContinuousStart, control: ControlDep, caller: L
 
 
 @router.delete("/system/continuous", operation_id="stop_continuous", response_model=models.System)
-async def stop_continuous(control: ControlDep, caller: Line) -> dict:
+async def stop_continuous(control: ControlDep, caller: Stopper) -> dict:
+    """Leave ContinuousExecution after the part in the machine (role line, or operator
+    where ``auth.operator_can_stop`` is set)."""
     return await _then_system(control, control.stop_continuous(caller.who))
 
 
