@@ -91,7 +91,8 @@ function scaleBar() {
   const c = shown && shown.content, ext = c && c.image_extent_mm;
   if (!ext || !img.naturalWidth || img.hidden) { bar.hidden = true; return; }
   const pxPerMm = Z.s * img.naturalWidth / (ext[1] - ext[0]);
-  const mm = niceStep(90 / pxPerMm, 1);
+  const want = 90 / pxPerMm, p = Math.pow(10, Math.floor(Math.log10(want)));
+  const mm = [5, 2, 1].map((k) => k * p).find((v) => v <= want * 1.2) || p;
   bar.hidden = false;
   bar.querySelector("i").style.width = (mm * pxPerMm) + "px";
   bar.querySelector("span").textContent = `${+mm.toFixed(3)} mm`;
