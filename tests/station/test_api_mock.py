@@ -233,6 +233,43 @@ async def test_auth_roles(mock_settings):
         assert ADMIN not in str(audit)
 
 
+async def test_operator_stop_and_halt_is_a_setting(mock_settings):
+    """Most lines let an operator stop a station: ``auth.operator_can_stop`` allows it;
+    without it Stop and Halt need the line role (and whoami tells the page which)."""
+    for can_stop, want in ((False, 403), (True, 200)):
+        async with mock_station(mock_settings(auth={"operator_can_stop": can_stop})) as c:
+            r = await c.post("/api/v1/tokens", json={"role": "operator", "label": "panel"})
+            op = {"Authorization": f"Bearer {r.json()['token']}"}
+            who = (await c.get("/api/v1/dashboard/whoami", headers=op)).json()
+            assert who["stop_role"] == ("operator" if can_stop else "line")
+            await prepare(c)
+            r = await c.post("/api/v1/system/continuous", json={"recipe_id": "fake"})
+            assert r.status_code == 200
+            r = await c.delete("/api/v1/system/continuous", headers=op)
+            assert r.status_code == want, r.text
+            r = await c.post("/api/v1/system/halt", headers=op)
+            assert r.status_code == want, r.text
+            if want == 200:
+                assert r.json()["state"] == "Halted"
+            else:
+                assert "needs 'line'" in r.json()["error"]["message"]
+            # Reset stays with the line role either way.
+            assert (await c.post("/api/v1/system/reset", headers=op)).status_code == 403
+
+
+async def test_recipe_summary_names_its_parts_and_devices(mock_settings):
+    # The dashboard picks the recipe made for the part on the bench from these.
+    async with mock_station(mock_settings()) as c:
+        item = (await c.get("/api/v1/recipes")).json()["items"][0]
+        assert item["devices"] == ["scanner"] and isinstance(item["parts"], list)
+        body = (await c.get("/api/v1/recipes/fake")).json()
+        body["teach"] = {**body.get("teach", {}), "parts": ["lens-a#1", "lens-a#2"],
+                         "reference": "lens-b"}
+        r = await c.put("/api/v1/recipes/fake", json=body)   # derived keys are dropped
+        assert r.status_code == 200, r.text
+        assert r.json()["parts"] == ["lens-a", "lens-b"]
+
+
 async def test_recipe_versioned_and_audited(mock_settings):
     async with mock_station(mock_settings()) as c:
         await prepare(c)

@@ -187,7 +187,8 @@ async def charts(caller: Operator) -> dict:
     for folder in CHART_DIRS:
         if folder.is_dir():
             for p in folder.rglob("*.png"):
-                found[p.relative_to(folder).as_posix()] = p
+                if not p.name.startswith("dashboard-"):  # screenshots of this page, no chart
+                    found[p.relative_to(folder).as_posix()] = p
     items: list[dict[str, Any]] = sorted(
         ({"name": name, "title": _title(name), "bytes": p.stat().st_size,
           "modified": p.stat().st_mtime, "url": f"/api/v1/dashboard/charts/{name}"}
