@@ -81,10 +81,10 @@ class _Server:
 
     def __enter__(self) -> str:
         self.thread.start()
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         while not self.server.started:
             if not self.thread.is_alive() or time.monotonic() > deadline:
-                raise RuntimeError("uvicorn did not start within 60 s")
+                raise RuntimeError("uvicorn did not start within 120 s")
             time.sleep(0.05)
         port = self.server.servers[0].sockets[0].getsockname()[1]
         return f"http://127.0.0.1:{port}"
@@ -202,9 +202,18 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     page.get_by_test_id("login-submit").click()
     page.get_by_test_id("login").wait_for(state="hidden")
     assert _text(page, "role") == "LINE"
-    # No recipe prepared yet: OPC 40100 Initialized, and the job button is disabled.
+    # No recipe prepared yet: OPC 40100 Initialized, and the job button is disabled and
+    # says why; the recipe made for the part on the bench is selected and the banner
+    # offers to teach it.
     _wait_text(page, "state", "Initialized")
     assert page.get_by_test_id("start-single").is_disabled()
+    assert page.get_by_test_id("recipe-select").input_value() == "tiny-cmd"
+    title = page.get_by_test_id("start-single").get_attribute("title")
+    assert title.startswith("Disabled: ") and "not prepared" in title and "tiny-cmd" in title
+    assert "nothing to reset" in page.get_by_test_id("reset").get_attribute("title")
+    page.get_by_test_id("next-step").wait_for(state="visible")
+    assert "fits the part on the bench (lens-ok)" in _text(page, "next-step")
+    assert page.get_by_test_id("next-prepare").is_enabled()
     page.screenshot(path=shots / "02-initialized.png")
 
     # Teach wizard: prepare the recipe; the state follows to Ready over SSE.
@@ -214,6 +223,8 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     _wait_text(page, "state", "Ready")
     page.wait_for_function("document.getElementById('recipe-prep').innerText === 'prepared'")
     assert "Prepared" in _text(page, "prepare-text")
+    page.get_by_test_id("next-step").wait_for(state="hidden")
+    assert page.get_by_test_id("start-single").get_attribute("title") == ""
     page.screenshot(path=shots / "03-prepared.png")
 
     # --- an OK part
@@ -402,6 +413,37 @@ def test_panel_sizes_nothing_clipped(browser, station_url, test_output_dir, size
         assert pg.locator(".tabs-panel").bounding_box()["width"] < 500
     finally:
         ctx.close()
+
+
+def test_tokens_tab_issues_and_revokes(page, station_url, test_output_dir):
+    """An admin issues a token on the Tokens tab (its secret shown once), sees it listed by
+    label, and revokes it: the station refuses it from then on."""
+    _login(page, station_url, ADMIN)
+    _tab(page, "tokens")
+    page.get_by_test_id("token-role").select_option("operator")
+    page.get_by_test_id("token-label").fill("panel line 3")
+    page.get_by_test_id("token-create").click()
+    page.get_by_test_id("token-new").wait_for(state="visible")
+    secret = _text(page, "token-secret")
+    with _api(station_url, secret) as api:
+        assert api.get("/api/v1/dashboard/whoami").json()["role"] == "operator"
+    row = page.locator("#tokens-table tbody tr", has_text="panel line 3")
+    row.wait_for(state="visible")
+    assert row.locator("td").nth(1).inner_text() == "operator"
+    page.screenshot(path=test_output_dir / "01-token-issued.png")
+    row.get_by_role("button", name="Revoke").click()
+    row.wait_for(state="detached")
+    with _api(station_url, secret) as api:
+        assert api.get("/api/v1/dashboard/whoami").status_code == 401
+
+
+def test_operator_screen_roles_and_tokens_tab(page, station_url):
+    # An operator sees no Tokens tab; Stop and Halt need the line role by default.
+    _login(page, station_url, OPERATOR)
+    assert page.locator("#tab-tokens").is_hidden()
+    for testid in ("stop", "halt"):
+        b = page.get_by_test_id(testid)
+        assert b.get_attribute("data-needs") == "line" and "locked" in b.get_attribute("class")
 
 
 def test_operator_cannot_change_recipe(page, station_url, test_output_dir):
