@@ -581,7 +581,8 @@ def test_static_files_and_views(station_url):
         assert anon.get("/api/v1/dashboard/stats").status_code == 401
     with _api(station_url, OPERATOR) as api:
         me = api.get("/api/v1/dashboard/whoami").json()
-        assert me == {"role": "operator", "who": me["who"], "mode": "simulator"}
+        assert me == {"role": "operator", "who": me["who"], "mode": "simulator",
+                      "stop_role": "line"}
         scenes = api.get("/api/v1/dashboard/scenes").json()["items"]
         assert [s["name"] for s in scenes] == ["lens-bubble", "lens-ok"]
         assert scenes[0]["defects"] == 1 and scenes[0]["scene"]["object"]["kind"] == "lens"
@@ -731,6 +732,14 @@ def test_lfg_calibration_card(page, tmp_path, test_output_dir):
         tmp_path).simulator.model_copy(update={"devices": ("scanner", "psd", "camera", "lfg")})})
     with _Server(create_app(settings)) as url:
         _login(page, url, ADMIN)
+        # The camera's info leaves out what is empty (it printed "missing_features=").
+        with _api(url, ADMIN) as api:
+            cam = next(d for d in api.get("/api/v1/dashboard/devices").json()["items"]
+                       if d["kind"] == "camera")
+        assert cam["info"]["missing_features"] == []
+        camera = page.locator('#devices li[data-kind="camera"] .info')
+        camera.wait_for(state="visible")
+        assert "width=" in camera.inner_text() and "missing_features" not in camera.inner_text()
         _tab(page, "teach")
         page.get_by_test_id("recipe-select").select_option("lens-fusion-noise")
         page.wait_for_function("document.getElementById('teach-recipe').innerText"
