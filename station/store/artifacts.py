@@ -141,13 +141,16 @@ def write_artifacts(
     lab = labels if labels is not None else np.zeros(score.shape, np.int32)
     rows, cols = np.nonzero(lab)
 
+    arrays: dict[str, np.ndarray] = {
+        "shape": np.asarray(score.shape), "mask": np.packbits(mask.astype(bool)),
+        "rows": rows.astype(np.int32), "cols": cols.astype(np.int32),
+        "ids": lab[rows, cols].astype(np.int32)}
+    if threshold is not None:
+        arrays["threshold"] = np.asarray(threshold, np.float32)
+
     def overlay(p: Path) -> None:
         with open(p, "wb") as f:
-            np.savez(f, shape=np.asarray(score.shape), mask=np.packbits(mask.astype(bool)),
-                     rows=rows.astype(np.int32), cols=cols.astype(np.int32),
-                     ids=lab[rows, cols].astype(np.int32),
-                     **({} if threshold is None
-                        else {"threshold": np.asarray(threshold, np.float32)}))
+            np.savez(f, **arrays)
 
     _atomic(folder / "overlay.npz", overlay)
     if raw:
