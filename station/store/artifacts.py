@@ -141,7 +141,7 @@ def write_artifacts(
     lab = labels if labels is not None else np.zeros(score.shape, np.int32)
     rows, cols = np.nonzero(lab)
 
-    arrays: dict[str, np.ndarray] = {
+    arrays: dict[str, Any] = {  # Any: numpy's stub types savez's **kwds against allow_pickle
         "shape": np.asarray(score.shape), "mask": np.packbits(mask.astype(bool)),
         "rows": rows.astype(np.int32), "cols": cols.astype(np.int32),
         "ids": lab[rows, cols].astype(np.int32)}
