@@ -446,6 +446,31 @@ def test_operator_screen_roles_and_tokens_tab(page, station_url):
         assert b.get_attribute("data-needs") == "line" and "locked" in b.get_attribute("class")
 
 
+def test_operator_may_halt_where_the_setting_allows(page, tmp_path):
+    """``auth.operator_can_stop``: an operator's Stop and Halt are not locked, and Halt
+    halts the station."""
+    from station.app import create_app
+
+    (tmp_path / "recipes").mkdir()
+    (tmp_path / "recipes" / "tiny-cmd.yaml").write_text(RECIPE)
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "lens-ok.yaml").write_text(SCENES["lens-ok"])
+    base = _settings(tmp_path)
+    settings = base.model_copy(update={"auth": base.auth.model_copy(
+        update={"operator_can_stop": True})})
+    with _Server(create_app(settings)) as url:
+        _login(page, url, OPERATOR)
+        _wait_text(page, "state", "Initialized")
+        for testid in ("stop", "halt"):
+            b = page.get_by_test_id(testid)
+            assert b.get_attribute("data-needs") == "operator"
+            assert "locked" not in b.get_attribute("class")
+        assert "locked" in page.get_by_test_id("reset").get_attribute("class")
+        page.get_by_test_id("halt").click()
+        _wait_text(page, "state", "Halted")
+        page.goto("about:blank")
+
+
 def test_operator_cannot_change_recipe(page, station_url, test_output_dir):
     with _api(station_url, ADMIN) as api:
         before = api.get("/api/v1/recipes/tiny-cmd").json()
