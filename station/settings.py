@@ -176,6 +176,9 @@ class AuthConfig(_Section):
     session_recheck_s: float = Field(
         5.0, gt=0, le=300, description="how often an open session (SSE stream) checks that "
         "its token is still valid and its role still allows it; a revoke ends it at once")
+    operator_can_stop: bool = Field(
+        False, description="an operator token may Stop continuous running and Halt the "
+        "station (REST, dashboard); otherwise these need the line role")
 
 
 class OpcUaConfig(_Section):

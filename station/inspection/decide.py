@@ -111,6 +111,9 @@ class Decision:
     noise: AcquisitionNoise | None = None
     #: Lens metrology (:func:`station.inspection.lens.judge`); None where not measured.
     optics: dict[str, Any] | None = None
+    #: The threshold the components were cut at: a float or the per-pixel (H, W) array
+    #: (``threshold`` is its median); the artifacts draw score ÷ this.
+    threshold_map: np.ndarray | float | None = None
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -337,9 +340,9 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     lens.classify(defects, labels, processed, fit, mask)
     if processed.reason:
         return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels, pose,
-                        placement, noise, optics_content)
+                        placement, noise, optics_content, thr)
     ok, reason, results = iso.evaluate(recipe.iso_tolerance, defects)
     return Decision(
         "OK" if ok else "NOK", reason, defects, [r.to_dict() for r in results], thr_value, mask,
-        labels, pose, placement, noise, optics_content,
+        labels, pose, placement, noise, optics_content, thr,
     )

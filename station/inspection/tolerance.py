@@ -158,7 +158,7 @@ def evaluate(
             if wide:
                 w, i = max(wide)
                 r.ok, r.reason = False, (
-                    f"long scratch #{i} is {w:.3f} mm wide, above {code.grade_mm} mm "
+                    f"long scratch #{i + 1} is {w:.3f} mm wide, above {code.grade_mm} mm "
                     f"({_iso(code)})"
                 )
             elif len(idx) > code.count:
@@ -180,7 +180,7 @@ def evaluate(
         if too_big:
             g, i = max(too_big)
             r.ok, r.reason = False, (
-                f"defect #{i}{_what(defects[i])} has grade {g:.3f} mm, above "
+                f"defect #{i + 1}{_what(defects[i])} has grade {g:.3f} mm, above "
                 f"{code.grade_mm} mm ({_iso(code)})"
             )
         elif area > code.total_area_mm2 * (1 + 1e-9):

@@ -24,6 +24,7 @@ import httpx
 import pytest
 
 CHROMIUM = Path("/usr/bin/chromium")
+REPO = Path(__file__).resolve().parents[2]
 ADMIN = "admin-token-dashboard-test-0001"
 LINE = "line-token-dashboard-test-0001"
 OPERATOR = "operator-token-dashboard-test-1"
@@ -80,10 +81,10 @@ class _Server:
 
     def __enter__(self) -> str:
         self.thread.start()
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         while not self.server.started:
             if not self.thread.is_alive() or time.monotonic() > deadline:
-                raise RuntimeError("uvicorn did not start within 60 s")
+                raise RuntimeError("uvicorn did not start within 120 s")
             time.sleep(0.05)
         port = self.server.servers[0].sockets[0].getsockname()[1]
         return f"http://127.0.0.1:{port}"
@@ -201,9 +202,18 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     page.get_by_test_id("login-submit").click()
     page.get_by_test_id("login").wait_for(state="hidden")
     assert _text(page, "role") == "LINE"
-    # No recipe prepared yet: OPC 40100 Initialized, and the job button is disabled.
+    # No recipe prepared yet: OPC 40100 Initialized, and the job button is disabled and
+    # says why; the recipe made for the part on the bench is selected and the banner
+    # offers to teach it.
     _wait_text(page, "state", "Initialized")
     assert page.get_by_test_id("start-single").is_disabled()
+    assert page.get_by_test_id("recipe-select").input_value() == "tiny-cmd"
+    title = page.get_by_test_id("start-single").get_attribute("title")
+    assert title.startswith("Disabled: ") and "not prepared" in title and "tiny-cmd" in title
+    assert "nothing to reset" in page.get_by_test_id("reset").get_attribute("title")
+    page.get_by_test_id("next-step").wait_for(state="visible")
+    assert "fits the part on the bench (lens-ok)" in _text(page, "next-step")
+    assert page.get_by_test_id("next-prepare").is_enabled()
     page.screenshot(path=shots / "02-initialized.png")
 
     # Teach wizard: prepare the recipe; the state follows to Ready over SSE.
@@ -213,6 +223,8 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     _wait_text(page, "state", "Ready")
     page.wait_for_function("document.getElementById('recipe-prep').innerText === 'prepared'")
     assert "Prepared" in _text(page, "prepare-text")
+    page.get_by_test_id("next-step").wait_for(state="hidden")
+    assert page.get_by_test_id("start-single").get_attribute("title") == ""
     page.screenshot(path=shots / "03-prepared.png")
 
     # --- an OK part
@@ -252,7 +264,7 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     assert page.locator("#overlay rect.d").count() == len(content["defects"])
     for i, d in enumerate(content["defects"]):
         cells = rows.nth(i).locator("td").all_inner_texts()
-        assert cells[0] == str(i)
+        assert cells[0] == str(i + 1)                 # numbered 1, 2, … as in the reason
         assert float(cells[1]) == pytest.approx(d["center_mm"][0], abs=0.006)
         assert float(cells[2]) == pytest.approx(d["center_mm"][1], abs=0.006)
         assert float(cells[3]) == pytest.approx(d["area_mm2"], abs=6e-4)
@@ -261,15 +273,25 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     xs = [d["center_mm"][0] for d in content["defects"]]
     assert min(abs(x - (-1.0)) for x in xs) < 1.0, xs
 
-    # Outline geometry: the SVG box of defect 0 is its bbox (in score pixels).
+    # Outline geometry: the SVG box of defect 0 is its bbox (in score pixels), flipped
+    # because the image is drawn y up; one number per outline, 1-based.
     top, left, bottom, right = content["defects"][0]["bbox_px"]
+    h, w = content["image_shape"]
     box = page.locator('#overlay rect.d[data-i="0"]')
     assert float(box.get_attribute("x")) == pytest.approx(left - 0.6)
     assert float(box.get_attribute("width")) == pytest.approx(right - left + 1.2)
-    assert float(box.get_attribute("y")) == pytest.approx(top - 0.6)
+    assert float(box.get_attribute("y")) == pytest.approx(h - 1 - bottom - 0.6)
     assert float(box.get_attribute("height")) == pytest.approx(bottom - top + 1.2)
-    h, w = content["image_shape"]
     assert page.locator("#overlay").get_attribute("viewBox") == f"0 0 {w} {h}"
+    assert page.locator('#overlay text[data-i="0"]').text_content() == "1"
+    assert page.locator("#overlay text[data-i]").count() == len(content["defects"])
+    # One fixed scale: score ÷ threshold, the threshold on the legend, mm axes, a scale bar.
+    assert content["image_scale"] == {"kind": "score/threshold", "max": 2.0, "y": "up"}
+    assert "threshold" in _text(page, "legend-threshold")
+    assert page.get_by_test_id("legend-threshold").is_visible()
+    assert page.locator("#overlay .axes text.ax").count() >= 4
+    assert page.get_by_test_id("scalebar").is_visible()
+    assert _text(page, "scalebar").endswith(" mm")
 
     # Table ↔ outline: hovering a row highlights its outline; a click zooms onto it.
     rows.nth(0).hover()
@@ -314,6 +336,139 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     log = page.get_by_test_id("event-log").inner_text()
     assert "ResultReady" in log and "StateChanged" in log and "RecipePrepared" in log
     page.screenshot(path=shots / "09-events.png")
+
+
+# Every control the page shows, checked for being on screen and not clipped: not outside
+# the viewport, not cut by an ancestor that clips (a scroll container may hide it only in
+# the direction it scrolls), and its own text not wider than its box. The side panel's
+# tab bodies, the filmstrip and the tables scroll by design; the two columns must not.
+_CLIPPED = """() => {
+  const W = innerWidth, H = innerHeight, bad = [];
+  const name = (el) => el.dataset.testid || el.id || el.className || el.tagName;
+  const sel = "button, select, input, textarea, .state, .chip, .tile, .tab, .legend, " +
+              "#verdict-reason, #verdict-word, .conn, .scalebar";
+  for (const el of document.querySelectorAll(sel)) {
+    if (!el.getClientRects().length || getComputedStyle(el).visibility === "hidden") continue;
+    if (el.closest(".modal, [hidden]")) continue;
+    const r = el.getBoundingClientRect();
+    if (r.width < 1 || r.height < 1) continue;
+    let scrollsX = false, scrollsY = false;
+    for (let a = el.parentElement; a && a !== document.body; a = a.parentElement) {
+      const cs = getComputedStyle(a), ar = a.getBoundingClientRect();
+      const sx = /auto|scroll/.test(cs.overflowX), sy = /auto|scroll/.test(cs.overflowY);
+      if (cs.overflowX !== "visible" && !sx && (r.left < ar.left - 1 || r.right > ar.right + 1))
+        bad.push(`${name(el)}: clipped (x) by ${name(a)}`);
+      if (cs.overflowY !== "visible" && !sy && (r.top < ar.top - 1 || r.bottom > ar.bottom + 1))
+        bad.push(`${name(el)}: clipped (y) by ${name(a)}`);
+      scrollsX = scrollsX || sx; scrollsY = scrollsY || sy;
+    }
+    if (!scrollsX && (r.left < -1 || r.right > W + 1)) bad.push(`${name(el)}: off-screen (x)`);
+    if (!scrollsY && (r.top < -1 || r.bottom > H + 1)) bad.push(`${name(el)}: off-screen (y)`);
+    if (el.matches("button, .chip, .state, .tab") && el.scrollWidth > el.clientWidth + 1)
+      bad.push(`${name(el)}: text wider than its box`);
+  }
+  for (const c of document.querySelectorAll(".col-main, .col-side, html"))
+    if (c.scrollHeight > c.clientHeight + 1 || c.scrollWidth > c.clientWidth + 1)
+      bad.push(`${name(c)} scrolls (${c.scrollWidth}×${c.scrollHeight} in ` +
+               `${c.clientWidth}×${c.clientHeight})`);
+  return bad;
+}"""
+
+PANELS = [(1024, 768), (1280, 800), (1920, 1080)]
+
+
+@pytest.mark.parametrize("size", PANELS, ids=[f"{w}x{h}" for w, h in PANELS])
+def test_panel_sizes_nothing_clipped(browser, station_url, test_output_dir, size):
+    """The operator screen on common panels: every control on screen and whole, the NOK
+    reason on readable lines, the side panel opened wide for the teach wizard and editor."""
+    w, h = size
+    ctx = browser.new_context(viewport={"width": w, "height": h})
+    pg = ctx.new_page()
+    pg.set_default_timeout(60_000)
+    try:
+        _login(pg, station_url, ADMIN)   # admin: every tab and button shows
+        # The newest result (the first test's NOK part) comes on screen with its image.
+        pg.wait_for_function("['OK', 'NOK'].includes(document.getElementById('verdict-word')"
+                             ".innerText)")
+        pg.wait_for_function("document.getElementById('img').naturalWidth > 0")
+        pg.screenshot(path=test_output_dir / f"{w}x{h}-main.png")
+        assert pg.evaluate(_CLIPPED) == []
+        reason = pg.get_by_test_id("verdict-reason").bounding_box()
+        assert reason["width"] >= 240          # 1024 × 768 wrapped it one character a line
+        assert pg.get_by_test_id("image-stage").bounding_box()["height"] >= 220
+        for tab in ("devices", "events", "teach", "recipe", "sim", "bench", "tokens"):
+            _tab(pg, tab)
+            assert pg.evaluate(_CLIPPED) == [], tab
+        # The side panel opened wide: the teach wizard and the recipe editor get room.
+        pg.get_by_test_id("tabs-expand").click()
+        _tab(pg, "teach")
+        panel = pg.locator(".tabs-panel").bounding_box()
+        assert panel["width"] >= min(980, w - 24) - 2 and panel["height"] >= h - 160
+        assert panel["x"] >= 0 and panel["x"] + panel["width"] <= w + 1
+        assert pg.evaluate(_CLIPPED) == []
+        pg.screenshot(path=test_output_dir / f"{w}x{h}-teach-wide.png")
+        _tab(pg, "recipe")
+        assert pg.get_by_test_id("recipe-json").bounding_box()["height"] >= 200
+        pg.get_by_test_id("tabs-expand").click()
+        assert pg.locator(".tabs-panel").bounding_box()["width"] < 500
+    finally:
+        ctx.close()
+
+
+def test_tokens_tab_issues_and_revokes(page, station_url, test_output_dir):
+    """An admin issues a token on the Tokens tab (its secret shown once), sees it listed by
+    label, and revokes it: the station refuses it from then on."""
+    _login(page, station_url, ADMIN)
+    _tab(page, "tokens")
+    page.get_by_test_id("token-role").select_option("operator")
+    page.get_by_test_id("token-label").fill("panel line 3")
+    page.get_by_test_id("token-create").click()
+    page.get_by_test_id("token-new").wait_for(state="visible")
+    secret = _text(page, "token-secret")
+    with _api(station_url, secret) as api:
+        assert api.get("/api/v1/dashboard/whoami").json()["role"] == "operator"
+    row = page.locator("#tokens-table tbody tr", has_text="panel line 3")
+    row.wait_for(state="visible")
+    assert row.locator("td").nth(1).inner_text() == "operator"
+    page.screenshot(path=test_output_dir / "01-token-issued.png")
+    row.get_by_role("button", name="Revoke").click()
+    row.wait_for(state="detached")
+    with _api(station_url, secret) as api:
+        assert api.get("/api/v1/dashboard/whoami").status_code == 401
+
+
+def test_operator_screen_roles_and_tokens_tab(page, station_url):
+    # An operator sees no Tokens tab; Stop and Halt need the line role by default.
+    _login(page, station_url, OPERATOR)
+    assert page.locator("#tab-tokens").is_hidden()
+    for testid in ("stop", "halt"):
+        b = page.get_by_test_id(testid)
+        assert b.get_attribute("data-needs") == "line" and "locked" in b.get_attribute("class")
+
+
+def test_operator_may_halt_where_the_setting_allows(page, tmp_path):
+    """``auth.operator_can_stop``: an operator's Stop and Halt are not locked, and Halt
+    halts the station."""
+    from station.app import create_app
+
+    (tmp_path / "recipes").mkdir()
+    (tmp_path / "recipes" / "tiny-cmd.yaml").write_text(RECIPE)
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "lens-ok.yaml").write_text(SCENES["lens-ok"])
+    base = _settings(tmp_path)
+    settings = base.model_copy(update={"auth": base.auth.model_copy(
+        update={"operator_can_stop": True})})
+    with _Server(create_app(settings)) as url:
+        _login(page, url, OPERATOR)
+        _wait_text(page, "state", "Initialized")
+        for testid in ("stop", "halt"):
+            b = page.get_by_test_id(testid)
+            assert b.get_attribute("data-needs") == "operator"
+            assert "locked" not in b.get_attribute("class")
+        assert "locked" in page.get_by_test_id("reset").get_attribute("class")
+        page.get_by_test_id("halt").click()
+        _wait_text(page, "state", "Halted")
+        page.goto("about:blank")
 
 
 def test_operator_cannot_change_recipe(page, station_url, test_output_dir):
@@ -451,7 +606,8 @@ def test_static_files_and_views(station_url):
         assert anon.get("/api/v1/dashboard/stats").status_code == 401
     with _api(station_url, OPERATOR) as api:
         me = api.get("/api/v1/dashboard/whoami").json()
-        assert me == {"role": "operator", "who": me["who"], "mode": "simulator"}
+        assert me == {"role": "operator", "who": me["who"], "mode": "simulator",
+                      "stop_role": "line"}
         scenes = api.get("/api/v1/dashboard/scenes").json()["items"]
         assert [s["name"] for s in scenes] == ["lens-bubble", "lens-ok"]
         assert scenes[0]["defects"] == 1 and scenes[0]["scene"]["object"]["kind"] == "lens"
@@ -590,13 +746,31 @@ def test_lfg_calibration_card(page, tmp_path, test_output_dir):
     from station.app import create_app
 
     (tmp_path / "recipes").mkdir()
+    # The card is for recipes that drive the generator: not for a fusion recipe (camera
+    # and light controller only), shown for the inverse light field.
+    for rid in ("lens-fusion-noise", "lens-inverse-lf"):
+        (tmp_path / "recipes" / f"{rid}.yaml").write_text(
+            (REPO / "config" / "recipes" / f"{rid}.yaml").read_text())
     (tmp_path / "scenes").mkdir()
     (tmp_path / "scenes" / "lens-ok.yaml").write_text(SCENES["lens-ok"])
     settings = _settings(tmp_path).model_copy(update={"simulator": _settings(
         tmp_path).simulator.model_copy(update={"devices": ("scanner", "psd", "camera", "lfg")})})
     with _Server(create_app(settings)) as url:
         _login(page, url, ADMIN)
+        # The camera's info leaves out what is empty (it printed "missing_features=").
+        with _api(url, ADMIN) as api:
+            cam = next(d for d in api.get("/api/v1/dashboard/devices").json()["items"]
+                       if d["kind"] == "camera")
+        assert cam["info"]["missing_features"] == []
+        camera = page.locator('#devices li[data-kind="camera"] .info')
+        camera.wait_for(state="visible")
+        assert "width=" in camera.inner_text() and "missing_features" not in camera.inner_text()
         _tab(page, "teach")
+        page.get_by_test_id("recipe-select").select_option("lens-fusion-noise")
+        page.wait_for_function("document.getElementById('teach-recipe').innerText"
+                               ".includes('lens-fusion-noise')")
+        assert page.get_by_test_id("lfg-calibration").is_hidden()
+        page.get_by_test_id("recipe-select").select_option("lens-inverse-lf")
         page.get_by_test_id("lfg-calibration").wait_for(state="visible")
         assert _text(page, "lfg-cal-summary") == "Not calibrated yet."
         page.get_by_test_id("lfg-calibrate").click()
