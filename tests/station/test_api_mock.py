@@ -227,7 +227,7 @@ async def test_auth_roles(mock_settings):
         r = await c.put("/api/v1/recipes/fake", json={"method": "test-fake"}, headers=line)
         assert r.status_code == 403
         r = await c.post(f"/api/v1/results/{job_id}/acknowledge", headers=op)
-        assert r.status_code == 200 and r.json()["acknowledged_by"].startswith("operator:")
+        assert r.status_code == 200 and "(operator:" in r.json()["acknowledged_by"]  # "label (role:id)"
         audit = (await c.get("/api/v1/audit")).json()["items"]
         assert audit[0]["action"] == "result.acknowledge"
         assert ADMIN not in str(audit)
