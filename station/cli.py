@@ -211,7 +211,18 @@ async def inspect_scene(
         "truth": truth_out,
         "timings_s": {k: round(v, 6) for k, v in timings.items()},
         "pose": decision.pose,
+        "teach": _teach_report(taught),
+        "expected_false_reject_rate": decision.expected_false_reject_rate,
     }
+
+
+def _teach_report(taught: dict[str, Any]) -> dict[str, Any] | None:
+    """``expected_false_reject_rate``, ``min_teach_parts`` and the rest of the taught lot's
+    error-rate report (None without a taught ``sigma`` lot)."""
+    from station.inspection.error_rate import TeachReport
+
+    report = TeachReport.from_taught(taught)
+    return report.content() if report is not None else None
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
@@ -232,6 +243,13 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         print(f"{out['verdict']}" + (f": {out['reason']}" if out["reason"] else ""))
+        if out["teach"] is not None:
+            t = out["teach"]
+            print(f"  teach: {t['n_parts']} good parts, {t['samples_judged']} samples judged, "
+                  f"limit {t['multiplier']:.2f}·σ: expected "
+                  f"{t['expected_false_rejects_per_1000']:g} false rejects per 1000 parts; "
+                  f"needs {t['min_teach_parts'] or '> 1000'} good parts for "
+                  f"{t['target_rate']:g}")
         if out["pose"] is not None:
             sx, sy = out["pose"]["shift_mm"]
             print(f"  pose: shifted ({sx:+.2f}, {sy:+.2f}) mm, rotated "

@@ -123,6 +123,15 @@ class RecipeSummary(_Doc):
     is_prepared: bool
     needs_teach: bool
     prepare: PrepareState
+    expected_false_reject_rate: float | None = Field(
+        None, description="per part, from the taught lot (station.inspection.error_rate); "
+        "null while unprepared or for a threshold that is not taught")
+    min_teach_parts: int | None = Field(
+        None, description="good parts the recipe needs for its stated rate (or, for a k "
+        "recipe, for 1 false reject in 1000); null: no lot up to 1000 meets it")
+    false_reject: dict[str, Any] | None = Field(
+        None, description="the teach report: n_parts, samples_judged, multiplier, "
+        "expected_false_rejects_per_1000, target_rate")
 
 
 class RecipeList(_Doc):

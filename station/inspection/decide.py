@@ -34,7 +34,7 @@ import numpy as np
 from pipeline import segment
 from pipeline.register import Pose, move_mask
 from pipeline.robust import highpass_sigma, median_sigma
-from station.inspection import registration
+from station.inspection import error_rate, registration
 from station.inspection import tolerance as iso
 from station.inspection.masks import inspectable_mask, pixel_pitch_mm
 from station.inspection.methods.base import Processed
@@ -109,6 +109,9 @@ class Decision:
     placement: Pose | None = None
     #: The acquisition's noise against the teach's; None without a taught noise level.
     noise: AcquisitionNoise | None = None
+    #: The per-part false-reject rate the recipe version's taught lot promises
+    #: (:mod:`station.inspection.error_rate`); None without a taught ``sigma`` lot.
+    expected_false_reject_rate: float | None = None
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -120,6 +123,7 @@ class Decision:
             "threshold": self.threshold,
             "pose": self.pose,
             "acquisition_noise": self.noise.content() if self.noise is not None else None,
+            "expected_false_reject_rate": self.expected_false_reject_rate,
         }
 
 
@@ -204,6 +208,7 @@ def threshold_image(
         When ``sigma`` is asked for without taught statistics, or their shape differs.
     """
     reference = None
+    k = spec.k
     if spec.strategy == "sigma":
         mean, std = taught.get("score_mean"), taught.get("score_std")
         if mean is None or std is None:
@@ -220,6 +225,12 @@ def threshold_image(
             std = np.asarray(std, np.float32)
             std = np.maximum(np.sqrt(np.square(std) + np.float32(noise.extra_sigma) ** 2),
                              std * np.float32(noise.scale))
+        if spec.false_reject_rate is not None and mask.any():
+            # A stated per-part rate: the pooled σ and the multiplier of this part's judged
+            # samples (station.inspection.error_rate).
+            std = error_rate.pooled_sigma(std, mask, spec.pool_px)
+            k = error_rate.multiplier_for_rate(spec.false_reject_rate, max(count, 2),
+                                               int(np.count_nonzero(mask)))
         reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
     if spec.strategy == "mad" and not mask.any():
         return float("inf")
@@ -228,7 +239,7 @@ def threshold_image(
         sigma_floor = max(spec.sigma_floor,
                           spec.sigma_floor_factor * segment.robust_sigma(reference, mask=mask))
     thr = segment.compute_threshold(
-        score, spec.strategy, value=spec.value, k=spec.k, reference=reference,
+        score, spec.strategy, value=spec.value, k=k, reference=reference,
         per_pixel=spec.per_pixel, mask=mask, floor=spec.floor, sigma_floor=sigma_floor)
     if spec.strategy == "sigma" and spec.per_pixel and spec.dilate_px > 0:
         size = 2 * spec.dilate_px + 1
@@ -270,6 +281,14 @@ def _defects(
 
 def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) -> Decision:
     """Judge one processed part by ``recipe``; see the module docstring for the steps."""
+    decision = _decide(processed, recipe, taught)
+    report = error_rate.TeachReport.from_taught(taught)
+    if report is not None and recipe.threshold.strategy == "sigma":
+        decision.expected_false_reject_rate = float(f"{report.expected_false_reject_rate:.4g}")
+    return decision
+
+
+def _decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) -> Decision:
     score = np.asarray(processed.score, dtype=np.float32)
     if not np.all(np.isfinite(score[processed.mask])):
         raise ValueError("score image has NaN or infinite values inside the inspectable mask")

@@ -85,10 +85,41 @@ class ThresholdSpec(_Model):
         "the value measured against 2-8× noise) for a station whose parts register well",
     )
 
+    false_reject_rate: float | None = Field(
+        None, ge=1e-9, le=0.5, allow_inf_nan=False,
+        description="sigma: the per-part false-reject rate the limit is derived for "
+        "(station.inspection.error_rate), instead of k: a prediction interval (t quantile, "
+        "n − 1 degrees of freedom) over the judged samples (Šidák) on the pooled σ",
+    )
+    max_k: float = Field(
+        12.0, gt=1, le=100, allow_inf_nan=False,
+        description="with false_reject_rate: the coarsest per-sample multiplier of σ the "
+        "recipe accepts; a teach lot too small to meet the rate within it is refused at "
+        "prepare, naming the lot size it needs",
+    )
+    pool_px: int = Field(
+        2, ge=0, le=10,
+        description="with false_reject_rate: each sample's σ is at least the RMS σ of its "
+        "(2·pool_px + 1)² neighbourhood, so one lucky-small σ from a few parts is no trap",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _rate_means_sigma(cls, data: Any) -> Any:
+        # A stated rate is a taught, per-pixel limit: the strategy follows when not named.
+        if isinstance(data, dict) and data.get("false_reject_rate") is not None \
+                and "strategy" not in data:
+            data = {"strategy": "sigma", "per_pixel": True, **data}
+        return data
+
     @model_validator(mode="after")
     def _value_for_fixed(self) -> ThresholdSpec:
         if self.strategy == "fixed" and self.value is None:
             raise ValueError("threshold strategy 'fixed' needs 'value'")
+        if self.false_reject_rate is not None and (self.strategy != "sigma"
+                                                   or not self.per_pixel):
+            raise ValueError("false_reject_rate is a taught per-pixel limit: it needs "
+                             "strategy 'sigma' with per_pixel true")
         return self
 
 
@@ -400,7 +431,23 @@ class RecipeBook:
             "is_prepared": self.is_prepared(rid),
             "needs_teach": r.needs_teach,
             "prepare": self.progress.get(rid, {"state": "idle"}),
+            **self.error_rate(rid),
         }
+
+    def error_rate(self, rid: str) -> dict[str, Any]:
+        """``expected_false_reject_rate`` and ``min_teach_parts`` of ``rid``'s taught lot
+        (None while unprepared or for a strategy other than ``sigma``), and the report."""
+        from station.inspection.error_rate import TeachReport
+
+        report = None
+        if self.is_prepared(rid):
+            try:
+                report = TeachReport.from_taught(self.taught(self.recipes[rid]))
+            except (OSError, ValueError, KeyError):  # an unreadable file: not prepared
+                report = None
+        c = report.content() if report is not None else None
+        return {"expected_false_reject_rate": c["expected_false_reject_rate"] if c else None,
+                "min_teach_parts": c["min_teach_parts"] if c else None, "false_reject": c}
 
 
 def _strip(body: dict[str, Any]) -> dict[str, Any]:

@@ -15,6 +15,7 @@ import numpy as np
 from pipeline import cancel
 from station.errors import TeachError
 from station.inspection.decide import decide
+from station.inspection.error_rate import teach_report
 from station.inspection.methods import MethodContext, get_method
 from station.inspection.recipes import Recipe
 
@@ -70,6 +71,7 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
         raise TeachError(f"threshold 'sigma' needs at least 2 good parts, recipe gives {n}",
                          device="recipes", hint="set teach.n_parts / teach.parts")
     lot = TeachLot(recipe)
+    judged: list[int] = []  # samples judged per good part, for the error-rate report
     for i in range(n):
         await progress(i, n, f"good part {i + 1} of {n}")
         await ctx.present_part(parts[i % len(parts)], f"good part {i + 1} of {n}")
@@ -79,8 +81,36 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
             lot.add(processed)
         except ValueError as exc:
             raise TeachError(str(exc), device="recipes") from exc
+        judged.append(int(np.count_nonzero(processed.mask)))
+        if i == 0:
+            _check_lot_size(recipe, n, judged[0])  # refuse before the lot is acquired
     await progress(n, n, "statistics done")
-    return lot.taught()
+    out = lot.taught()
+    if judged and max(judged) > 0:
+        report = teach_report(recipe.threshold, n, int(np.median(judged)))
+        out.update(report.arrays())
+    return out
+
+
+def _check_lot_size(recipe: Recipe, n: int, samples: int) -> None:
+    """A recipe stating a false-reject rate refuses a lot too small to meet it within
+    ``threshold.max_k`` (error_rate.min_teach_parts): accepting it would silently trade
+    the stated rate or the sensitivity."""
+    spec = recipe.threshold
+    if spec.false_reject_rate is None or samples <= 0:
+        return
+    report = teach_report(spec, n, samples)
+    if report.min_teach_parts is not None and n >= report.min_teach_parts:
+        return
+    need = (f"{report.min_teach_parts} good parts" if report.min_teach_parts is not None
+            else "more good parts than any lot up to 1000")
+    raise TeachError(
+        f"a lot of {n} good parts cannot meet false_reject_rate "
+        f"{spec.false_reject_rate:g} per part over {samples} judged samples within "
+        f"max_k {spec.max_k:g} (its limit would be {report.multiplier:.1f}·σ): the recipe "
+        f"needs {need}", device="recipes",
+        hint=f"set teach.n_parts to {report.min_teach_parts or 'more'}, or raise "
+        "threshold.false_reject_rate or threshold.max_k")
 
 
 def process_and_decide(method, acq, taught, recipe):

@@ -33,7 +33,8 @@ __all__ = ["TeachService"]
 log = logging.getLogger("station")
 
 #: Keys of a recipe answer that a client may send back but that are not the recipe's.
-_DERIVED_KEYS = ("version", "is_prepared", "prepare", "needs_teach")
+_DERIVED_KEYS = ("version", "is_prepared", "prepare", "needs_teach",
+                 "expected_false_reject_rate", "min_teach_parts", "false_reject")
 
 
 class TeachService:
@@ -128,7 +129,8 @@ class TeachService:
                 self.rig.fault(exc)
             log.warning("prepare %s failed: %s", rid, exc)
             return
-        self.book.progress[rid] = {"state": "prepared", "prepared_at": time.time()}
+        self.book.progress[rid] = {"state": "prepared", "prepared_at": time.time(),
+                                   **self.book.error_rate(rid)}
         await asyncio.to_thread(self.store.audit, who, "recipe.prepare", rid, None,
                                 {"version": recipe.version, "taught": sorted(taught)})
         self.notifier.publish("RecipePrepared", recipe_id=rid, version=recipe.version)
