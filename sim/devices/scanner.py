@@ -174,6 +174,7 @@ def acquire_counts(
     full_well_e: float = 20_000.0,
     read_noise_counts: float = 1.5,
     laser_drift: float = 0.01,
+    laser_power: float = 1.0,
 ) -> np.ndarray:
     """Detector counts for one scan of a noise-free deflection map.
 
@@ -193,6 +194,8 @@ def acquire_counts(
         Gaussian read noise, in counts.
     laser_drift : float
         Relative amplitude of a slow sinusoidal laser-power drift over the lines.
+    laser_power : float
+        The laser's power relative to the nominal (an ageing laser: < 1), in (0, 10].
 
     Returns
     -------
@@ -202,7 +205,7 @@ def acquire_counts(
                              exposure_us=exposure_us,
                              reference_exposure_us=reference_exposure_us,
                              full_well_e=full_well_e, read_noise_counts=read_noise_counts,
-                             laser_drift=laser_drift)
+                             laser_drift=laser_drift, laser_power=laser_power)
     assert counts is not None  # only a cancelled draw returns None
     return counts
 
@@ -218,6 +221,7 @@ def _acquire_counts(
     full_well_e: float,
     read_noise_counts: float,
     laser_drift: float,
+    laser_power: float = 1.0,
 ) -> np.ndarray | None:
     """:func:`acquire_counts`; with ``cancelled``, drawn in steps of lines and ``None`` as
     soon as ``cancelled()`` holds (the same numbers when it never does)."""
@@ -230,6 +234,10 @@ def _acquire_counts(
     full_scale = (1 << bit_depth) - 1
     phase = rng.uniform(0.0, 2.0 * np.pi)
     gain = 1.0 + laser_drift * np.sin(2.0 * np.pi * np.arange(m_lines) / max(m_lines, 1) + phase)
+    if not 0.0 < laser_power <= 10.0:
+        raise ValueError(f"laser_power must be in (0, 10], got {laser_power}")
+    if laser_power != 1.0:  # the nominal laser draws bit for bit as before
+        gain *= laser_power
     # One float64 work buffer, updated in place (a headlamp-size map is 12.6 M values:
     # every temporary is 100 MB of fresh pages). The operations, their order and the
     # generator's draws are those of the plain expression

@@ -51,7 +51,7 @@ from scipy import stats
 
 __all__ = ["DEFAULT_TARGET_RATE", "MAX_TEACH_PARTS", "TeachReport", "min_teach_parts",
            "multiplier_for_rate", "per_sample_tail", "pooled_sigma", "rate_for_multiplier",
-           "teach_report"]
+           "summary", "teach_report"]
 
 #: The per-part false-reject rate a ``k`` recipe's ``min_teach_parts`` is measured against
 #: (one good part in a thousand), where the recipe states none.
@@ -273,3 +273,17 @@ def teach_report(spec: Any, n: int, samples: int) -> TeachReport:
     need = min_teach_parts(samples, rate=DEFAULT_TARGET_RATE, k=k)
     return TeachReport(n, samples, k, rate_for_multiplier(k, n, samples), need,
                        DEFAULT_TARGET_RATE)
+
+
+def summary(taught: dict[str, Any] | None) -> dict[str, Any]:
+    """The REST recipe summary's keys: ``expected_false_reject_rate``, ``min_teach_parts``
+    and ``false_reject`` (the whole report); None each without a taught report."""
+    report = None
+    if taught is not None:
+        try:
+            report = TeachReport.from_taught(taught)
+        except (KeyError, TypeError, ValueError):  # an older or foreign file: no report
+            report = None
+    c = report.content() if report is not None else None
+    return {"expected_false_reject_rate": c["expected_false_reject_rate"] if c else None,
+            "min_teach_parts": c["min_teach_parts"] if c else None, "false_reject": c}

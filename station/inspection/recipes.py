@@ -30,6 +30,7 @@ from pydantic import (
 )
 
 from station.inspection import tolerance as iso
+from station.inspection.quality import QualitySpec
 
 __all__ = ["MaskSpec", "Recipe", "Region", "TeachSpec", "ThresholdSpec", "load_recipe_dir"]
 
@@ -86,29 +87,26 @@ class ThresholdSpec(_Model):
     )
 
     false_reject_rate: float | None = Field(
-        None, ge=1e-9, le=0.5, allow_inf_nan=False,
-        description="sigma: the per-part false-reject rate the limit is derived for "
-        "(station.inspection.error_rate), instead of k: a prediction interval (t quantile, "
-        "n − 1 degrees of freedom) over the judged samples (Šidák) on the pooled σ",
-    )
-    max_k: float = Field(
-        12.0, gt=1, le=100, allow_inf_nan=False,
-        description="with false_reject_rate: the coarsest per-sample multiplier of σ the "
-        "recipe accepts; a teach lot too small to meet the rate within it is refused at "
-        "prepare, naming the lot size it needs",
-    )
-    pool_px: int = Field(
-        2, ge=0, le=10,
-        description="with false_reject_rate: each sample's σ is at least the RMS σ of its "
-        "(2·pool_px + 1)² neighbourhood, so one lucky-small σ from a few parts is no trap",
-    )
+        None, ge=1e-9, le=0.5, allow_inf_nan=False, description="sigma, instead of k: the "
+        "per-part false-reject rate the limit is derived for (station.inspection.error_rate)")
+    max_k: float = Field(12.0, gt=1, le=100, allow_inf_nan=False, description="with "
+                         "false_reject_rate: the coarsest multiplier of σ accepted; a smaller "
+                         "teach lot is refused at prepare, naming the lot size it needs")
+    pool_px: int = Field(2, ge=0, le=10, description="with false_reject_rate: each σ is at "
+                         "least the RMS σ of its (2·pool_px + 1)² neighbourhood")
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_rate(self, handler):  # unset: stored bodies (versions) stay as they were
+        data = handler(self)
+        for key in ("false_reject_rate", "max_k", "pool_px") if self.false_reject_rate is None \
+                and isinstance(data, dict) else ():
+            data.pop(key, None)
+        return data
 
     @model_validator(mode="before")
     @classmethod
-    def _rate_means_sigma(cls, data: Any) -> Any:
-        # A stated rate is a taught, per-pixel limit: the strategy follows when not named.
-        if isinstance(data, dict) and data.get("false_reject_rate") is not None \
-                and "strategy" not in data:
+    def _rate_means_sigma(cls, data: Any) -> Any:  # a stated rate is a taught per-pixel limit
+        if isinstance(data, dict) and data.get("false_reject_rate") is not None:
             data = {"strategy": "sigma", "per_pixel": True, **data}
         return data
 
@@ -116,10 +114,8 @@ class ThresholdSpec(_Model):
     def _value_for_fixed(self) -> ThresholdSpec:
         if self.strategy == "fixed" and self.value is None:
             raise ValueError("threshold strategy 'fixed' needs 'value'")
-        if self.false_reject_rate is not None and (self.strategy != "sigma"
-                                                   or not self.per_pixel):
-            raise ValueError("false_reject_rate is a taught per-pixel limit: it needs "
-                             "strategy 'sigma' with per_pixel true")
+        if self.false_reject_rate and (self.strategy, self.per_pixel) != ("sigma", True):
+            raise ValueError("false_reject_rate needs strategy 'sigma' with per_pixel true")
         return self
 
 
@@ -211,9 +207,17 @@ class Recipe(_Model):
     min_area_px: int = Field(2, ge=1)
     teach: TeachSpec = TeachSpec()
     registration: RegistrationSpec = RegistrationSpec()
+    quality: QualitySpec = QualitySpec()  # the gate (station.inspection.quality)
     #: The method's parsed ``acquisition`` (``station.inspection.params``), set at validation.
     _params: Any = PrivateAttr(None)
     _params_key: Any = PrivateAttr(None)
+
+    @model_serializer(mode="wrap")
+    def _drop_default_quality(self, handler):  # default: stored bodies stay as they were
+        data = handler(self)
+        if isinstance(data, dict) and self.quality == QualitySpec():
+            data.pop("quality", None)
+        return data
 
     @model_validator(mode="before")
     @classmethod
@@ -435,19 +439,10 @@ class RecipeBook:
         }
 
     def error_rate(self, rid: str) -> dict[str, Any]:
-        """``expected_false_reject_rate`` and ``min_teach_parts`` of ``rid``'s taught lot
-        (None while unprepared or for a strategy other than ``sigma``), and the report."""
-        from station.inspection.error_rate import TeachReport
+        """The taught lot's error-rate keys (:func:`error_rate.summary`)."""
+        from station.inspection import error_rate
 
-        report = None
-        if self.is_prepared(rid):
-            try:
-                report = TeachReport.from_taught(self.taught(self.recipes[rid]))
-            except (OSError, ValueError, KeyError):  # an unreadable file: not prepared
-                report = None
-        c = report.content() if report is not None else None
-        return {"expected_false_reject_rate": c["expected_false_reject_rate"] if c else None,
-                "min_teach_parts": c["min_teach_parts"] if c else None, "false_reject": c}
+        return error_rate.summary(self.taught(self.recipes[rid]) if self.is_prepared(rid) else None)
 
 
 def _strip(body: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,99 @@
+"""The acquisition quality gate: a measurement too degraded to judge is not judged.
+
+A laser ageing or a detector degrading raises and scatters every good part's score; a
+variation model taught at the nominal noise calls that scatter defects ("defect #11 has
+grade 1.58 mm") and the line cannot tell "this part is bad" from "this measurement is
+bad". Beyond the recipe's limits the decide step therefore ends the part with a distinct
+outcome: ``NOK`` with a reason that begins :data:`DEGRADED` and names the measured figure,
+no defect list, and the station raises a condition and counts it apart
+(:mod:`station.runtime.stages`).
+
+Two figures, both measured on the part's own acquisition against the teach lot's:
+
+* **noise**: the high-pass σ of the part's residual from the taught mean over the taught
+  one (:func:`station.inspection.decide.acquisition_noise`, ``level``), counted only
+  where the residual is white (a part changed as a whole leaves a structured residual:
+  judged as taught, since that is the part, not the acquisition);
+* **power**: the free-field beam power (the median over the samples outside the part of
+  each beam's summed counts, as a fraction of full scale; the scanner methods measure it,
+  :attr:`~station.inspection.methods.base.Processed.quality`) over the teach lot's median.
+
+Design choice — zero false accepts first: the gate can only turn a verdict into NOK,
+never a NOK into OK, so a degraded measurement never passes a defective part. Below the
+limits the part is judged exactly as taught. The old opt-in widening
+(``threshold.noise_tolerance``) keeps its meaning: a recipe that turns it on judges noisy
+parts with the widened model, and its noise gate applies only where ``max_noise`` is
+given explicitly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["DEFAULT_MAX_NOISE", "DEGRADED", "QualitySpec", "degraded_reason"]
+
+#: Every degraded outcome's reason begins with this (the line's contract).
+DEGRADED = "acquisition degraded:"
+#: The noise limit (× the taught level) where a recipe gives none and does not widen.
+DEFAULT_MAX_NOISE = 1.5
+
+
+class QualitySpec(BaseModel):
+    """Recipe ``quality``: the limits beyond which an acquisition is not judged.
+
+    ``max_noise``: the part's acquisition noise over the taught level (default 1.5 —
+    where the old widening was measured to be needed; none for a recipe that widens
+    instead); ``min_power``: the free-field beam power over the taught one (a laser below
+    80 % of its taught power); ``enabled: false`` turns the gate off."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    enabled: bool = True
+    max_noise: float | None = Field(None, gt=1, le=100, allow_inf_nan=False)
+    min_power: float = Field(0.8, gt=0, lt=1, allow_inf_nan=False)
+
+    def noise_limit(self, noise_tolerance: float) -> float | None:
+        """The effective noise limit: ``max_noise``, else the default unless the recipe
+        widens its model (``threshold.noise_tolerance`` > 0)."""
+        if not self.enabled:
+            return None
+        if self.max_noise is not None:
+            return self.max_noise
+        return None if noise_tolerance > 0 else DEFAULT_MAX_NOISE
+
+
+def degraded_reason(spec: QualitySpec, noise_tolerance: float, *, noise: Any = None,
+                    power: float | None = None, taught_power: float | None = None,
+                    white_ratio: float = 1.4) -> str | None:
+    """The degraded outcome's reason, or None when the acquisition may be judged.
+
+    Parameters
+    ----------
+    spec : QualitySpec
+    noise_tolerance : float
+        The recipe's ``threshold.noise_tolerance`` (see :meth:`QualitySpec.noise_limit`).
+    noise : AcquisitionNoise, optional
+        The part's measured noise (``level``, ``whiteness``).
+    power, taught_power : float, optional
+        The part's and the teach lot's free-field beam power (fractions of full scale).
+    white_ratio : float
+        A residual whose ``whiteness`` exceeds this is structure, not noise.
+    """
+    if not spec.enabled:
+        return None
+    if power is not None and taught_power is not None and taught_power > 0 \
+            and math.isfinite(power):
+        ratio = power / taught_power
+        if ratio < spec.min_power:
+            return (f"{DEGRADED} laser power {100 * ratio:.0f} % of the taught "
+                    f"(limit {100 * spec.min_power:.0f} %): check the light source, or "
+                    "prepare the recipe again")
+    limit = spec.noise_limit(noise_tolerance)
+    if noise is not None and limit is not None and math.isfinite(noise.level) \
+            and noise.level > limit and noise.whiteness <= white_ratio:
+        return (f"{DEGRADED} noise {noise.level:.2f}× the taught level (limit {limit:g}×): "
+                "check the light source and the detector, or prepare the recipe again")
+    return None
