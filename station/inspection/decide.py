@@ -34,7 +34,7 @@ import numpy as np
 from pipeline import segment
 from pipeline.register import Pose, move_mask
 from pipeline.robust import highpass_sigma, median_sigma
-from station.inspection import error_rate, registration
+from station.inspection import error_rate, quality, registration
 from station.inspection import tolerance as iso
 from station.inspection.masks import inspectable_mask, pixel_pitch_mm
 from station.inspection.methods.base import Processed
@@ -112,6 +112,14 @@ class Decision:
     #: The per-part false-reject rate the recipe version's taught lot promises
     #: (:mod:`station.inspection.error_rate`); None without a taught ``sigma`` lot.
     expected_false_reject_rate: float | None = None
+    #: The quality gate's figures (:mod:`station.inspection.quality`): ``degraded``, and
+    #: ``noise_level`` / ``beam_power_ratio`` where measured; None where nothing was.
+    acquisition: dict[str, Any] | None = None
+
+    @property
+    def degraded(self) -> bool:
+        """The acquisition was too degraded to judge (the reason says why)."""
+        return bool(self.acquisition and self.acquisition.get("degraded"))
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -124,6 +132,7 @@ class Decision:
             "pose": self.pose,
             "acquisition_noise": self.noise.content() if self.noise is not None else None,
             "expected_false_reject_rate": self.expected_false_reject_rate,
+            "acquisition_quality": self.acquisition,
         }
 
 
@@ -285,7 +294,35 @@ def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) 
     report = error_rate.TeachReport.from_taught(taught)
     if report is not None and recipe.threshold.strategy == "sigma":
         decision.expected_false_reject_rate = float(f"{report.expected_false_reject_rate:.4g}")
+    _gate(decision, processed, recipe, taught)
     return decision
+
+
+def _gate(decision: Decision, processed: Processed, recipe: Recipe,
+          taught: dict[str, np.ndarray]) -> None:
+    """The acquisition quality gate (:mod:`station.inspection.quality`): beyond the
+    recipe's limits the part is NOK "acquisition degraded: …" with no defect list — never
+    OK, whatever was found (zero false accepts first); below them, as judged."""
+    power = processed.quality.get("beam_power")
+    power0 = taught.get("acq_power")
+    figures: dict[str, Any] = {}
+    if decision.noise is not None and np.isfinite(decision.noise.level):
+        figures["noise_level"] = round(float(decision.noise.level), 3)
+    if power is not None and power0 is not None and float(np.asarray(power0)) > 0:
+        figures["beam_power_ratio"] = round(float(power) / float(np.asarray(power0)), 4)
+    if not figures:
+        return
+    reason = quality.degraded_reason(
+        recipe.quality, recipe.threshold.noise_tolerance, noise=decision.noise, power=power,
+        taught_power=None if power0 is None else float(np.asarray(power0)),
+        white_ratio=WHITE_NOISE_RATIO)
+    decision.acquisition = {"degraded": reason is not None, **figures}
+    if reason is not None:
+        decision.acquisition["found_defects"] = len(decision.defects)
+        decision.verdict, decision.reason = "NOK", reason
+        decision.defects, decision.tolerance = [], []
+        if decision.labels is not None:
+            decision.labels = np.zeros_like(decision.labels)
 
 
 def _decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) -> Decision:

@@ -72,6 +72,7 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
                          device="recipes", hint="set teach.n_parts / teach.parts")
     lot = TeachLot(recipe)
     judged: list[int] = []  # samples judged per good part, for the error-rate report
+    powers: list[float] = []  # the acquisitions' beam power, for the quality gate
     for i in range(n):
         await progress(i, n, f"good part {i + 1} of {n}")
         await ctx.present_part(parts[i % len(parts)], f"good part {i + 1} of {n}")
@@ -82,6 +83,8 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
         except ValueError as exc:
             raise TeachError(str(exc), device="recipes") from exc
         judged.append(int(np.count_nonzero(processed.mask)))
+        if "beam_power" in processed.quality:
+            powers.append(float(processed.quality["beam_power"]))
         if i == 0:
             _check_lot_size(recipe, n, judged[0])  # refuse before the lot is acquired
     await progress(n, n, "statistics done")
@@ -89,6 +92,8 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
     if judged and max(judged) > 0:
         report = teach_report(recipe.threshold, n, int(np.median(judged)))
         out.update(report.arrays())
+    if powers and len(powers) == n:
+        out["acq_power"] = np.asarray(float(np.median(powers)))
     return out
 
 

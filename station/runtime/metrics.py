@@ -31,6 +31,9 @@ class Metrics:
         self.jobs: dict[str, int] = {}
         self.verdicts: dict[str, int] = {}
         self.device_errors: dict[tuple[str, str], int] = {}
+        #: NOK verdicts by cause: ``defects`` (the part) apart from ``acquisition_degraded``
+        #: (the measurement, station.inspection.quality) and ``other`` (misplaced, …).
+        self.rejects: dict[str, int] = {}
         self.cycle: dict[str, list[float]] = {}
 
     def observe(self, stage: str, seconds: float) -> None:
@@ -42,6 +45,14 @@ class Metrics:
         self.jobs[state] = self.jobs.get(state, 0) + 1
         if verdict:
             self.verdicts[verdict] = self.verdicts.get(verdict, 0) + 1
+
+    def count_reject(self, decision: Any) -> None:
+        """Count a NOK decision by its cause (see :attr:`rejects`)."""
+        if getattr(decision, "verdict", None) != "NOK":
+            return
+        cause = ("acquisition_degraded" if getattr(decision, "degraded", False)
+                 else "defects" if getattr(decision, "defects", None) else "other")
+        self.rejects[cause] = self.rejects.get(cause, 0) + 1
 
     def count_device_error(self, device: str, code: str) -> None:
         self.device_errors[(device, code)] = self.device_errors.get((device, code), 0) + 1
@@ -61,6 +72,10 @@ class Metrics:
                   "# TYPE station_verdicts_total counter"]
         for k, v in sorted(self.verdicts.items()):
             lines.append(f'station_verdicts_total{{verdict="{k}"}} {v}')
+        lines += ["# HELP station_rejects_total NOK verdicts by cause (defects, "
+                  "acquisition_degraded, other).", "# TYPE station_rejects_total counter"]
+        for k, v in sorted(self.rejects.items()):
+            lines.append(f'station_rejects_total{{cause="{k}"}} {v}')
         lines += ["# HELP station_device_errors_total Device errors by device and code.",
                   "# TYPE station_device_errors_total counter"]
         for (dev, code), v in sorted(self.device_errors.items()):

@@ -23,6 +23,7 @@ from typing import Any
 from drivers.errors import DeviceError, StationError
 from pipeline import cancel
 from station.inspection.methods import get_method
+from station.inspection.quality import DEGRADED
 from station.inspection.recipes import RecipeBook
 from station.runtime.inspection import process_and_decide
 from station.runtime.jobs import Job, JobService
@@ -161,6 +162,15 @@ class Stages:
             "image_shape": list(processed.score.shape),
         }
         await self.jobs.finish(job, "Completed", decision.verdict, decision.reason, content)
+        self.metrics.count_reject(decision)
+        if decision.degraded:
+            # The measurement is bad, not (necessarily) the part: a condition on the
+            # method's light source / detector (dashboard, OPC UA, PLC FAULT): every next
+            # part would be measured as badly, so the line stops until a reset.
+            devices = get_method(job.recipe.method).devices
+            self.rig.fault(DeviceError(decision.reason or DEGRADED, device=devices[0]
+                                       if devices else "station", code="acquisition_degraded"),
+                           job.job_id)
 
     async def _cancelled(self, job: Job, stage: str, exc: cancel.Cancelled) -> None:
         await self.jobs.finish(job, "Aborted", None,

@@ -55,6 +55,12 @@ export async function showResult(r) {
     const line = $("verdict-pose").textContent;
     $("verdict-pose").textContent = (line ? line + " · " : "") + `⚠ ${noise.warning}`;
   }
+  // A degraded acquisition: the measurement, not the part, was bad (the reason says which).
+  const quality = c.acquisition_quality;
+  if (quality && quality.degraded) {
+    const line = $("verdict-pose").textContent;
+    $("verdict-pose").textContent = (line ? line + " · " : "") + "⚠ acquisition degraded — not a defect reject";
+  }
   if ($("cur-part").textContent === "—") $("cur-part").textContent = r.part_id;
   $("ack").hidden = !(verdict === "NOK" || r.result_state === "Failed") || !!r.acknowledged_at;
   $("ack-info").textContent = r.acknowledged_at ? `acknowledged ${fmtTime(r.acknowledged_at)} by ${r.acknowledged_by}` : "";

@@ -173,6 +173,10 @@ class Processed:
         field's clearly lit pixels), not the part's outline: the recipe's edge margin is
         drawn along its closed outline, not round every gap
         (:func:`pipeline.segment.edge_band`).
+    quality : dict[str, float]
+        Figures of the acquisition itself, for the quality gate
+        (:mod:`station.inspection.quality`): ``beam_power``, the median beam power over
+        the field's unclipped samples as a fraction of full scale (the scanner methods).
     """
 
     score: np.ndarray
@@ -185,6 +189,7 @@ class Processed:
     reach_px: int = 0
     pose: Any = None
     mask_gaps: bool = False
+    quality: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.score.ndim != 2:

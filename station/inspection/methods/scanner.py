@@ -188,6 +188,29 @@ async def _scan_and_read_modbus(scanner: Any, psd: Any, m: int, n: int,
         raise
 
 
+def _beam_power(counts: np.ndarray, full_scale: float) -> dict[str, float]:
+    """``{"beam_power": …}``: the median over the map's unclipped samples of each beam's
+    summed counts, as a fraction of full scale (empty when most samples are clipped).
+
+    A beam's power is conserved by deflection (every bin is summed), so over the whole
+    field — part and free field alike — the median follows the laser, not the part; a
+    sample with a bin at full scale is only a lower bound and is left out.
+
+    Parameters
+    ----------
+    counts : ndarray of shape (M, N, J, K)
+    full_scale : float
+    """
+    c = np.asarray(counts)
+    if c.ndim != 4 or c.size == 0 or full_scale <= 0:
+        return {}
+    total = c.sum(axis=(2, 3), dtype=np.float64)
+    unclipped = (c < full_scale).all(axis=(2, 3))
+    if np.count_nonzero(unclipped) * 2 < unclipped.size:
+        return {}
+    return {"beam_power": float(np.median(total[unclipped])) / float(full_scale)}
+
+
 def _part(recipe: Any, shape: tuple[int, ...], find: Any) -> tuple[np.ndarray, str | None]:
     """The method's part mask and its reason: found by ``find()``, unless the recipe's
     ``masks.part`` gives the outline (then the decide step draws it on the whole field)."""
@@ -247,7 +270,7 @@ class _DeflectionMapMethod(Untaught):
                                  free_fraction=p.background_fraction, full_scale=full_scale),
             acq.x_mm, acq.y_mm, p.beam_diameter_mm, reach_px=1))
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
-                         reach_px=1)
+                         reach_px=1, quality=_beam_power(counts, full_scale))
 
 
 @register

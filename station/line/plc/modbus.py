@@ -75,6 +75,7 @@ class Status(IntFlag):
     HALTED = 1 << 7
     TRIGGER_ACK = 1 << 8
     TRIGGER_OVERRUN = 1 << 9
+    DEGRADED = 1 << 10
 
 
 class ResultCode(IntEnum):
@@ -103,7 +104,7 @@ STATE_CODES = {State.PREOPERATIONAL: 0, State.INITIALIZED: 1, State.READY: 2,
                State.SINGLE_EXECUTION: 3, State.CONTINUOUS_EXECUTION: 4, State.HALTED: 5,
                State.ERROR: 6}
 
-_DONE_GROUP = Status.DONE | Status.OK | Status.NOK | Status.ERROR
+_DONE_GROUP = Status.DONE | Status.OK | Status.NOK | Status.ERROR | Status.DEGRADED
 
 
 class ModbusHandshake:
@@ -300,9 +301,11 @@ class ModbusHandshake:
             log.exception("PLC trigger failed")
             self._done(ResultCode.REJECTED, ErrorCode.INTERNAL, 0)
 
-    def _done(self, result: ResultCode, error: ErrorCode, defects: int) -> None:
+    def _done(self, result: ResultCode, error: ErrorCode, defects: int,
+              degraded: bool = False) -> None:
         """Publish one handshake result: registers first, then DONE (a PLC reading DONE
-        always reads the matching result)."""
+        always reads the matching result); ``degraded``: a NOK for a degraded acquisition
+        (STATUS bit 10 with NOK)."""
         hr = self.hr
         self._seq = self._seq % 0xFFFF + 1  # 1..65535, 0 = no result since start
         hr[HR.RESULT_SEQ] = self._seq
@@ -317,6 +320,8 @@ class ModbusHandshake:
         del self.latencies[:-10_000]
         verdict = {ResultCode.OK: Status.OK, ResultCode.NOK: Status.NOK}.get(result,
                                                                             Status.ERROR)
+        if degraded and result == ResultCode.NOK:
+            verdict |= Status.DEGRADED
         self.flags = (self.flags & ~(_DONE_GROUP | Status.BUSY)) | Status.DONE | verdict
         if not self.hr[HR.CONTROL] & Control.TRIGGER:
             self.flags &= ~Status.TRIGGER_ACK
@@ -349,8 +354,9 @@ class ModbusHandshake:
         defects = len(content.get("defects") or [])
         verdict = event.data.get("verdict")
         if state == "Completed" and verdict in ("OK", "NOK"):
+            quality = content.get("acquisition_quality") or {}
             self._done(ResultCode.OK if verdict == "OK" else ResultCode.NOK, ErrorCode.NONE,
-                       defects)
+                       defects, bool(quality.get("degraded")))
         elif state == "Aborted":
             self._done(ResultCode.ABORTED, ErrorCode.JOB_ABORTED, 0)
         else:
