@@ -377,6 +377,15 @@ class SimBench:
         self.last_render = render
         return render
 
+    def set_scanner_noise(self, **noise: float) -> dict[str, float]:
+        """Change the scanner's acquisition (``acquire_counts`` keywords: ``full_well_e``,
+        ``read_noise_counts``, ``laser_drift``, ``laser_power`` — an ageing laser, a
+        degrading detector) from the next scan on; returns the new settings."""
+        if self.scanner_sim is None:
+            raise ValueError(f"no scanner simulator on this bench (running: {self.kinds})")
+        self.scanner_sim.noise = {**self.scanner_sim.noise, **noise}
+        return dict(self.scanner_sim.noise)
+
     # ------------------------------------------------------------------ faults
     def inject_fault(self, device: str, kind: str, **kwargs: Any) -> Any:
         """Arm a fault on a simulator (``scanner``: see ``sim.devices.scanner.FAULT_KINDS``)."""

@@ -192,6 +192,8 @@ async def _child_op(bench: SimBench, op: str, args: tuple, kwargs: dict) -> Any:
 
         arm_random_scanner_faults(bench.scanner_sim, **kwargs)
         return None
+    if op == "set_scanner_noise":
+        return bench.set_scanner_noise(**kwargs)
     if op == "set_psd_noise":
         if bench.psd_sim is not None:
             bench.psd_sim.noise_std = float(args[0])
@@ -437,6 +439,11 @@ class ProcessBench(SimBench):
             return super().inject_fault(device, kind, **kwargs)
         # Synchronous, as SimBench's: waits (briefly) for the child's answer.
         return self._call_sync("inject_fault", device, kind, **kwargs)
+
+    def set_scanner_noise(self, **noise: float) -> dict[str, float]:
+        if "scanner" not in self.remote_kinds:
+            return super().set_scanner_noise(**noise)
+        return self._call_sync("set_scanner_noise", **noise)
 
     async def inject_fault_async(self, device: str, kind: str, **kwargs: Any) -> Any:
         """Arm a fault on a simulator, wherever it runs."""

@@ -226,6 +226,7 @@ def _teach_report(taught: dict[str, Any]) -> dict[str, Any] | None:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    from drivers.errors import StationError
     from station.inspection.methods import method_names
 
     if args.method not in method_names():
@@ -236,7 +237,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         out = asyncio.run(inspect_scene(
             args.scene, args.method, reference=args.reference, recipe_id=args.recipe,
             recipes_dir=args.recipes_dir, scenes_dir=args.scenes_dir, seed=args.seed))
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, StationError) as exc:  # StationError: a refused teach
         print(f"station inspect: {exc}", file=sys.stderr)
         return 2
     if args.json:

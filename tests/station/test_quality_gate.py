@@ -117,5 +117,9 @@ def test_beam_power_follows_the_laser_not_the_part():
     dimmer = (counts * 0.7).astype(np.uint16)
     assert _beam_power(dimmer, 4095.0)["beam_power"] / p == pytest.approx(0.7, abs=0.01)
     clipped = counts.copy()
-    clipped[:15, :, 1, 1] = 4095  # most samples clipped: no figure rather than a wrong one
+    clipped[:17, :, 1, 1] = 4095  # most samples clipped: no figure rather than a wrong one
     assert _beam_power(clipped, 4095.0) == {}
+    part = np.zeros((20, 20), bool)
+    part[17:, :] = True  # but the part's own beams are unclipped: measured there
+    assert _beam_power(clipped, 4095.0, part)["beam_power"] == pytest.approx(
+        np.median(counts[17:].sum(axis=(2, 3))) / 4095.0)

@@ -188,27 +188,34 @@ async def _scan_and_read_modbus(scanner: Any, psd: Any, m: int, n: int,
         raise
 
 
-def _beam_power(counts: np.ndarray, full_scale: float) -> dict[str, float]:
-    """``{"beam_power": …}``: the median over the map's unclipped samples of each beam's
-    summed counts, as a fraction of full scale (empty when most samples are clipped).
+def _beam_power(counts: np.ndarray, full_scale: float,
+                mask: np.ndarray | None = None) -> dict[str, float]:
+    """``{"beam_power": …}``: the median over the part's unclipped samples of each beam's
+    summed counts, as a fraction of full scale (empty when fewer than a fifth of them are
+    unclipped).
 
-    A beam's power is conserved by deflection (every bin is summed), so over the whole
-    field — part and free field alike — the median follows the laser, not the part; a
-    sample with a bin at full scale is only a lower bound and is left out.
+    A beam's power is conserved by deflection (every bin is summed), so over the part the
+    median follows the laser, not the part's structure; a sample with a bin at full scale
+    is only a lower bound and is left out — a free-field beam is often set to fill the
+    ADC, so the part (``mask``; the whole field without one) is where the figure is.
 
     Parameters
     ----------
     counts : ndarray of shape (M, N, J, K)
     full_scale : float
+    mask : ndarray of bool, shape (M, N), optional
     """
     c = np.asarray(counts)
     if c.ndim != 4 or c.size == 0 or full_scale <= 0:
         return {}
-    total = c.sum(axis=(2, 3), dtype=np.float64)
-    unclipped = (c < full_scale).all(axis=(2, 3))
-    if np.count_nonzero(unclipped) * 2 < unclipped.size:
+    sel = np.ones(c.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    if sel.shape != c.shape[:2] or not sel.any():
         return {}
-    return {"beam_power": float(np.median(total[unclipped])) / float(full_scale)}
+    total = c.sum(axis=(2, 3), dtype=np.float64)
+    usable = sel & (c < full_scale).all(axis=(2, 3))
+    if np.count_nonzero(usable) * 5 < np.count_nonzero(sel):
+        return {}
+    return {"beam_power": float(np.median(total[usable])) / float(full_scale)}
 
 
 def _part(recipe: Any, shape: tuple[int, ...], find: Any) -> tuple[np.ndarray, str | None]:
@@ -270,7 +277,7 @@ class _DeflectionMapMethod(Untaught):
                                  free_fraction=p.background_fraction, full_scale=full_scale),
             acq.x_mm, acq.y_mm, p.beam_diameter_mm, reach_px=1))
         return Processed(score=score, x_mm=acq.x_mm, y_mm=acq.y_mm, mask=mask, reason=reason,
-                         reach_px=1, quality=_beam_power(counts, full_scale))
+                         reach_px=1, quality=_beam_power(counts, full_scale, mask))
 
 
 @register
