@@ -87,7 +87,8 @@ function renderEditor({ recipeDoc: r }) {
   if (!r) { $("recipe-json").value = ""; return; }
   const body = {};
   for (const [k, v] of Object.entries(r)) {
-    if (!["version", "is_prepared", "prepare", "needs_teach"].includes(k)) body[k] = v;
+    if (!["version", "is_prepared", "prepare", "needs_teach", "expected_false_reject_rate",
+      "min_teach_parts", "false_reject"].includes(k)) body[k] = v;
   }
   $("recipe-json").value = JSON.stringify(body, null, 2);
 }

@@ -61,7 +61,12 @@ function renderProgress(sum) {
   } else if (sum.is_prepared) {
     steps[2].classList.add("done"); steps[3].classList.add("active");
     bar.classList.add("done"); bar.style.width = "100%";
-    $("teach-text").textContent = "Prepared" + (p.prepared_at ? " at " + fmtTime(p.prepared_at) : "");
+    // The taught lot's promise (issue 29): false rejects per 1000 good parts, and the
+    // lot the recipe needs for its target.
+    const fr = sum.false_reject;
+    $("teach-text").textContent = "Prepared" + (p.prepared_at ? " at " + fmtTime(p.prepared_at) : "") +
+      (fr ? ` · expected ${fr.expected_false_rejects_per_1000} false rejects per 1000 parts` +
+        ` (${fr.n_parts} good parts taught; ${fr.min_teach_parts ?? "over 1000"} needed for ${fr.target_rate})` : "");
   } else {
     steps[2].classList.add("active");
     bar.style.width = "0";
