@@ -106,6 +106,23 @@ async def test_stated_rate_and_degraded_acquisition_through_rest(tmp_path):
         again = await _inspect(c, "rate-lens", "lens25-ok#33", "good-3")
         assert again["content"]["verdict"] == "OK", again["content"]["reason"]
 
+        # A degrading detector: 16× fewer photons, 4× the noise. A good part and one with
+        # an absorber are both NOK "acquisition degraded: noise …" — neither is OK.
+        app.state.station.bench.set_scanner_noise(full_well_e=20_000 / 16)
+        absorber = {**LENS25, "name": "lens25-absorber", "defects": [
+            {"kind": "absorber", "center_mm": [3.0, -2.0, 0.0], "radius_mm": 0.5}]}
+        for scene in ("lens25-ok#34", absorber):
+            noisy = await _inspect(c, "rate-lens", scene, "noisy")
+            content = noisy["content"]
+            assert content["verdict"] == "NOK" and content["defects"] == []
+            assert content["reason"].startswith("acquisition degraded: noise "), content
+            assert content["acquisition_quality"]["noise_level"] > 2.5
+            r = await c.post("/api/v1/system/reset",
+                             headers={"Authorization": f"Bearer {ADMIN}"})
+            assert r.status_code == 200, r.text
+        metrics = (await c.get("/metrics")).text
+        assert 'station_rejects_total{cause="acquisition_degraded"} 3' in metrics
+
 
 def test_station_inspect_reports_the_teach_lot_and_refuses_a_small_one(tmp_path, capsys):
     scenes, recipes, _ = _settings(tmp_path)
