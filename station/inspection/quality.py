@@ -11,9 +11,10 @@ no defect list, and the station raises a condition and counts it apart
 Two figures, both measured on the part's own acquisition against the teach lot's:
 
 * **noise**: the high-pass σ of the part's residual from the taught mean over the taught
-  one (:func:`station.inspection.decide.acquisition_noise`, ``level``), counted only
-  where the residual is white (a part changed as a whole leaves a structured residual:
-  judged as taught, since that is the part, not the acquisition);
+  one (:func:`station.inspection.decide.acquisition_noise`, ``level``), counted up to
+  twice the limit only where the residual is white (a part changed as a whole leaves a
+  structured residual: judged as taught, since that is the part, not the acquisition),
+  beyond twice the limit whatever its structure;
 * **power**: the free-field beam power (the median over the samples outside the part of
   each beam's summed counts, as a fraction of full scale; the scanner methods measure it,
   :attr:`~station.inspection.methods.base.Processed.quality`) over the teach lot's median.
@@ -92,8 +93,12 @@ def degraded_reason(spec: QualitySpec, noise_tolerance: float, *, noise: Any = N
                     f"(limit {100 * spec.min_power:.0f} %): check the light source, or "
                     "prepare the recipe again")
     limit = spec.noise_limit(noise_tolerance)
+    # Between the limit and twice it, only a white residual counts (a lot's own structure
+    # reads up to ~2× on a steep lens: measured 0.6–1.9 at the nominal noise); beyond
+    # twice the limit the level alone decides — a part changed that much is NOK anyway.
     if noise is not None and limit is not None and math.isfinite(noise.level) \
-            and noise.level > limit and noise.whiteness <= white_ratio:
+            and noise.level > limit and (noise.whiteness <= white_ratio
+                                         or noise.level > 2.0 * limit):
         return (f"{DEGRADED} noise {noise.level:.2f}× the taught level (limit {limit:g}×): "
                 "check the light source and the detector, or prepare the recipe again")
     return None

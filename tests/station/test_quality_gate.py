@@ -123,3 +123,15 @@ def test_beam_power_follows_the_laser_not_the_part():
     part[17:, :] = True  # but the part's own beams are unclipped: measured there
     assert _beam_power(clipped, 4095.0, part)["beam_power"] == pytest.approx(
         np.median(counts[17:].sum(axis=(2, 3))) / 4095.0)
+
+
+def test_a_structured_residual_counts_as_noise_only_far_beyond_the_limit():
+    from station.inspection.decide import AcquisitionNoise
+
+    spec = QualitySpec()  # limit 1.5
+    structured = AcquisitionNoise(2.5, False, whiteness=2.0)
+    assert degraded_reason(spec, 0.0, noise=structured) is None  # the part, judged
+    white = AcquisitionNoise(2.5, False, whiteness=1.0)
+    assert degraded_reason(spec, 0.0, noise=white).startswith(f"{DEGRADED} noise 2.50×")
+    far = AcquisitionNoise(3.5, False, whiteness=2.0)
+    assert degraded_reason(spec, 0.0, noise=far).startswith(DEGRADED)
