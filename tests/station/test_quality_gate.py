@@ -135,3 +135,22 @@ def test_a_structured_residual_counts_as_noise_only_far_beyond_the_limit():
     assert degraded_reason(spec, 0.0, noise=white).startswith(f"{DEGRADED} noise 2.50×")
     far = AcquisitionNoise(3.5, False, whiteness=2.0)
     assert degraded_reason(spec, 0.0, noise=far).startswith(DEGRADED)
+
+
+async def test_the_plc_sees_a_degraded_nok_apart_from_a_defect_nok():
+    from types import SimpleNamespace
+
+    from station.events import Event
+    from station.line.plc.modbus import ModbusHandshake, Status
+
+    station = SimpleNamespace(settings=SimpleNamespace(plc=SimpleNamespace(modbus=None)))
+    plc = ModbusHandshake(station, None)
+    for degraded, defects in ((True, []), (False, [{"id": 1}])):
+        plc.job_id = "j"
+        content = {"verdict": "NOK", "defects": defects,
+                   "acquisition_quality": {"degraded": degraded}}
+        await plc.on_event(Event(1, "ResultReady", {"job_id": "j", "result_state": "Completed",
+                                                   "verdict": "NOK"}, 0.0),
+                           {"content": content})
+        assert plc.flags & Status.DONE and plc.flags & Status.NOK
+        assert bool(plc.flags & Status.DEGRADED) is degraded
