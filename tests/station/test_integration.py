@@ -108,7 +108,8 @@ def test_cli_inspect_json(sim_settings, capsys):
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     # ARCHITECTURE.md's CLI shape, with the second release's ``pose`` (registered recipe)
-    assert set(out) == {"verdict", "reason", "defects", "truth", "timings_s", "pose"}
+    assert set(out) == {"verdict", "reason", "defects", "truth", "timings_s", "pose",
+                        "teach", "expected_false_reject_rate"}  # the last two: issue 29
     assert set(out["pose"]) == {"shift_mm", "rotation_deg"} and len(out["pose"]["shift_mm"]) == 2
     assert out["verdict"] == "NOK"
     assert set(out["defects"][0]) == {"center_mm", "area_mm2", "grade_mm", "score"}
