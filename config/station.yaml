@@ -25,6 +25,16 @@ store:
   save_images: true        # inspection image (.npy) and pseudo-colour PNG per result
   save_raw: false          # raw acquisition (.npz) per result
   render_png: on_demand    # pseudo-colour PNG on first request (eager: with the result)
+  # A write that fails for space: condition "storage full: N MB free", state Error, 507;
+  # cleared by itself once free_space_resume_mb are free again (docs/reliability.md).
+  free_space_warn_mb: 512  # warn (log, StorageLow event) below this, before it is full
+  free_space_resume_mb: 8
+  free_space_check_s: 5
+
+replays:                   # POST /api/v1/replays: a bounded queue
+  max_running: 1           # at once
+  max_queued: 2            # waiting; one more answers 429 with Retry-After
+  worker_memory_mb: 512    # workers per replay <= jobs.memory_budget_mb / this
 
 auth:
   enabled: true
@@ -39,5 +49,11 @@ opcua:
 plc:
   modbus:                  # register map: station/line/plc/REGISTERS.md
     enabled: false         # STATION_PLC__MODBUS__ENABLED=true
+    # Modbus has NO authentication: anyone who reaches the port can trigger, halt and
+    # reset. Bind host to the line-network interface only (never 0.0.0.0 on a shared or
+    # office network) and firewall the port to the PLC's address.
+    host: 127.0.0.1
+    max_connections: 8     # one more is closed at once (logged)
+    idle_timeout_s: 60     # a connection silent this long (also right after connect) is closed
     port: 502
     unit: 1

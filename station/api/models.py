@@ -230,7 +230,7 @@ class ChartList(_Doc):
 
 class ReplayStarted(_Doc):
     replay_id: str
-    state: Literal["running"]
+    state: Literal["running", "queued"]
     parts: int
 
 

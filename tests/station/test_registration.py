@@ -51,10 +51,12 @@ def _teach(recipe, shifts=((0, 0), (0, 0.4), (0.3, -0.2), (-0.4, 0.1))):
     return lot.taught()
 
 
-def test_a_shifted_good_part_passes_only_when_registered():
-    recipe = _recipe()
+@pytest.mark.parametrize("subsample", [False, True])
+def test_a_shifted_good_part_passes_only_when_registered(subsample):
+    recipe = _recipe(registration={"subsample": subsample})
     taught = _teach(recipe)
     assert {"reg_outline", "reg_mask", "reg_lot", "score_max"} <= set(taught)
+    assert ("reg_image" in taught) == subsample  # the structure the pose is refined on
     good = _part((4, -6), seed=9)  # 2 mm down, 3 mm left: the rings moved
     d = decide(good, recipe, taught)
     assert d.verdict == "OK", d.reason
@@ -88,7 +90,7 @@ def test_wrong_part_type_and_misplaced_parts_are_named():
     assert small.verdict == "NOK" and small.defects == []
     assert small.reason.startswith("wrong part type: outline diameter")
     far = decide(_part((0, 6), seed=7), recipe, taught)  # 3 mm, capture range 2 mm
-    assert far.verdict == "NOK" and far.reason.startswith("misplaced: shifted 3.00 mm")
+    assert far.verdict == "NOK" and far.reason.startswith("misplaced: shifted 3.0")
     assert far.pose["shift_mm"][0] == pytest.approx(3.0, abs=0.05)
     square = _part(seed=7)
     yy, xx = np.mgrid[:N, :N]
@@ -237,7 +239,7 @@ def test_station_inspect_names_unregistrable_parts(reg_settings, capsys, scene, 
     assert rc == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["verdict"] == "NOK" and out["reason"].startswith(reason), out
-    assert out["defects"] == [] and set(out["pose"]) == {"shift_mm", "rotation_deg"}
+    assert out["defects"] == [] and set(out["pose"]) == {"shift_mm", "rotation_deg", "tilt_deg"}
 
 
 @pytest.mark.parametrize("masks", [{"edge_margin_mm": 20.0},
