@@ -29,6 +29,7 @@ from pydantic import (
     model_validator,
 )
 
+from station.inspection import error_rate
 from station.inspection import tolerance as iso
 from station.inspection.quality import QualitySpec
 
@@ -97,11 +98,9 @@ class ThresholdSpec(_Model):
 
     @model_serializer(mode="wrap")
     def _drop_unset_rate(self, handler):  # unset: stored bodies (versions) stay as they were
-        data = handler(self)
-        for key in ("false_reject_rate", "max_k", "pool_px") if self.false_reject_rate is None \
-                and isinstance(data, dict) else ():
-            data.pop(key, None)
-        return data
+        data, rate_keys = handler(self), ("false_reject_rate", "max_k", "pool_px")
+        return {k: v for k, v in data.items() if k not in rate_keys} \
+            if self.false_reject_rate is None and isinstance(data, dict) else data
 
     @model_validator(mode="before")
     @classmethod
@@ -224,9 +223,8 @@ class Recipe(_Model):
     @model_serializer(mode="wrap")
     def _drop_default_quality(self, handler):  # default: stored bodies stay as they were
         data = handler(self)
-        if isinstance(data, dict) and self.quality == QualitySpec():
-            data.pop("quality", None)
-        return data
+        return {k: v for k, v in data.items() if k != "quality"} \
+            if isinstance(data, dict) and self.quality == QualitySpec() else data
 
     @model_validator(mode="before")
     @classmethod
@@ -444,14 +442,8 @@ class RecipeBook:
             "is_prepared": self.is_prepared(rid),
             "needs_teach": r.needs_teach,
             "prepare": self.progress.get(rid, {"state": "idle"}),
-            **self.error_rate(rid),
+            **error_rate.summary(self.taught(r) if self.is_prepared(rid) else None),
         }
-
-    def error_rate(self, rid: str) -> dict[str, Any]:
-        """The taught lot's error-rate keys (:func:`error_rate.summary`)."""
-        from station.inspection import error_rate
-
-        return error_rate.summary(self.taught(self.recipes[rid]) if self.is_prepared(rid) else None)
 
 
 def _strip(body: dict[str, Any]) -> dict[str, Any]:

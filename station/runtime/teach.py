@@ -20,6 +20,7 @@ from pydantic import ValidationError
 from drivers.errors import DeviceError
 from pipeline import cancel
 from station.errors import ConflictError, InvalidRequestError
+from station.inspection import error_rate
 from station.inspection.recipes import Recipe, RecipeBook
 from station.runtime.inspection import teach_recipe
 from station.runtime.jobs import JobService
@@ -130,7 +131,7 @@ class TeachService:
             log.warning("prepare %s failed: %s", rid, exc)
             return
         self.book.progress[rid] = {"state": "prepared", "prepared_at": time.time(),
-                                   **self.book.error_rate(rid)}
+                                   **error_rate.summary(self.book.taught(recipe))}
         await asyncio.to_thread(self.store.audit, who, "recipe.prepare", rid, None,
                                 {"version": recipe.version, "taught": sorted(taught)})
         self.notifier.publish("RecipePrepared", recipe_id=rid, version=recipe.version)
