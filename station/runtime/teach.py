@@ -131,12 +131,14 @@ class TeachService:
             log.warning("prepare %s failed: %s", rid, exc)
             return
         self.book.progress[rid] = {"state": "prepared", "prepared_at": time.time(),
-                                   **error_rate.summary(self.book.taught(recipe))}
-        await asyncio.to_thread(self.store.audit, who, "recipe.prepare", rid, None,
-                                {"version": recipe.version, "taught": sorted(taught)})
-        self.notifier.publish("RecipePrepared", recipe_id=rid, version=recipe.version)
+                                   **error_rate.summary(taught)}
+        # Ready as soon as the recipe reads prepared (a client polling is_prepared may
+        # submit at once); the audit record follows.
         if self.sm.state is State.INITIALIZED:
             self.sm.to(State.READY, f"recipe {rid} prepared")
+        self.notifier.publish("RecipePrepared", recipe_id=rid, version=recipe.version)
+        await asyncio.to_thread(self.store.audit, who, "recipe.prepare", rid, None,
+                                {"version": recipe.version, "taught": sorted(taught)})
 
     async def unprepare(self, rid: str, who: str) -> None:
         """Forget what ``rid`` was taught (OPC 40100 UnprepareRecipe); Ready falls back to
