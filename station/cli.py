@@ -224,10 +224,22 @@ async def inspect_scene(
         "timings_s": {k: round(v, 6) for k, v in timings.items()},
         "pose": decision.pose,
         "optics": decision.optics,
+        "teach": _teach_report(taught),
+        "expected_false_reject_rate": decision.expected_false_reject_rate,
     }
 
 
+def _teach_report(taught: dict[str, Any]) -> dict[str, Any] | None:
+    """``expected_false_reject_rate``, ``min_teach_parts`` and the rest of the taught lot's
+    error-rate report (None without a taught ``sigma`` lot)."""
+    from station.inspection.error_rate import TeachReport
+
+    report = TeachReport.from_taught(taught)
+    return report.content() if report is not None else None
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
+    from drivers.errors import StationError
     from station.inspection.methods import method_names
 
     if args.method not in method_names():
@@ -238,13 +250,20 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         out = asyncio.run(inspect_scene(
             args.scene, args.method, reference=args.reference, recipe_id=args.recipe,
             recipes_dir=args.recipes_dir, scenes_dir=args.scenes_dir, seed=args.seed))
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, StationError) as exc:  # StationError: a refused teach
         print(f"station inspect: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(out))
     else:
         print(f"{out['verdict']}" + (f": {out['reason']}" if out["reason"] else ""))
+        if out["teach"] is not None:
+            t = out["teach"]
+            print(f"  teach: {t['n_parts']} good parts, {t['samples_judged']} samples judged, "
+                  f"limit {t['multiplier']:.2f}·σ: expected "
+                  f"{t['expected_false_rejects_per_1000']:g} false rejects per 1000 parts; "
+                  f"needs {t['min_teach_parts'] or '> 1000'} good parts for "
+                  f"{t['target_rate']:g}")
         if out["pose"] is not None:
             sx, sy = out["pose"]["shift_mm"]
             print(f"  pose: shifted ({sx:+.2f}, {sy:+.2f}) mm, rotated "

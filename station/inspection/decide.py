@@ -34,7 +34,7 @@ import numpy as np
 from pipeline import segment
 from pipeline.register import Pose, move_mask
 from pipeline.robust import highpass_sigma, median_sigma
-from station.inspection import lens, registration
+from station.inspection import error_rate, lens, quality, registration
 from station.inspection import tolerance as iso
 from station.inspection.masks import inspectable_mask, pixel_pitch_mm
 from station.inspection.methods.base import Processed
@@ -114,6 +114,17 @@ class Decision:
     #: The threshold the components were cut at: a float or the per-pixel (H, W) array
     #: (``threshold`` is its median); the artifacts draw score ÷ this.
     threshold_map: np.ndarray | float | None = None
+    #: The per-part false-reject rate the recipe version's taught lot promises
+    #: (:mod:`station.inspection.error_rate`); None without a taught ``sigma`` lot.
+    expected_false_reject_rate: float | None = None
+    #: The quality gate's figures (:mod:`station.inspection.quality`): ``degraded``, and
+    #: ``noise_level`` / ``beam_power_ratio`` where measured; None where nothing was.
+    acquisition: dict[str, Any] | None = None
+
+    @property
+    def degraded(self) -> bool:
+        """The acquisition was too degraded to judge (the reason says why)."""
+        return bool(self.acquisition and self.acquisition.get("degraded"))
 
     def content(self) -> dict[str, Any]:
         """The JSON-ready part of a result's content."""
@@ -126,6 +137,8 @@ class Decision:
             "pose": self.pose,
             "acquisition_noise": self.noise.content() if self.noise is not None else None,
             "optics": self.optics,
+            "expected_false_reject_rate": self.expected_false_reject_rate,
+            "acquisition_quality": self.acquisition,
         }
 
 
@@ -210,6 +223,7 @@ def threshold_image(
         When ``sigma`` is asked for without taught statistics, or their shape differs.
     """
     reference = None
+    k = spec.k
     if spec.strategy == "sigma":
         mean, std = taught.get("score_mean"), taught.get("score_std")
         if mean is None or std is None:
@@ -226,6 +240,12 @@ def threshold_image(
             std = np.asarray(std, np.float32)
             std = np.maximum(np.sqrt(np.square(std) + np.float32(noise.extra_sigma) ** 2),
                              std * np.float32(noise.scale))
+        if spec.false_reject_rate is not None and mask.any():
+            # A stated per-part rate: the pooled σ and the multiplier of this part's judged
+            # samples (station.inspection.error_rate).
+            std = error_rate.pooled_sigma(std, mask, spec.pool_px)
+            k = error_rate.multiplier_for_rate(spec.false_reject_rate, max(count, 2),
+                                               int(np.count_nonzero(mask)))
         reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
     if spec.strategy == "mad" and not mask.any():
         return float("inf")
@@ -234,7 +254,7 @@ def threshold_image(
         sigma_floor = max(spec.sigma_floor,
                           spec.sigma_floor_factor * segment.robust_sigma(reference, mask=mask))
     thr = segment.compute_threshold(
-        score, spec.strategy, value=spec.value, k=spec.k, reference=reference,
+        score, spec.strategy, value=spec.value, k=k, reference=reference,
         per_pixel=spec.per_pixel, mask=mask, floor=spec.floor, sigma_floor=sigma_floor)
     if spec.strategy == "sigma" and spec.per_pixel and spec.dilate_px > 0:
         size = 2 * spec.dilate_px + 1
@@ -276,6 +296,42 @@ def _defects(
 
 def decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) -> Decision:
     """Judge one processed part by ``recipe``; see the module docstring for the steps."""
+    decision = _decide(processed, recipe, taught)
+    report = error_rate.TeachReport.from_taught(taught)
+    if report is not None and recipe.threshold.strategy == "sigma":
+        decision.expected_false_reject_rate = float(f"{report.expected_false_reject_rate:.4g}")
+    _gate(decision, processed, recipe, taught)
+    return decision
+
+
+def _gate(decision: Decision, processed: Processed, recipe: Recipe,
+          taught: dict[str, np.ndarray]) -> None:
+    """The acquisition quality gate (:mod:`station.inspection.quality`): beyond the
+    recipe's limits the part is NOK "acquisition degraded: …" with no defect list — never
+    OK, whatever was found (zero false accepts first); below them, as judged."""
+    power = processed.quality.get("beam_power")
+    power0 = taught.get("acq_power")
+    figures: dict[str, Any] = {}
+    if decision.noise is not None and np.isfinite(decision.noise.level):
+        figures["noise_level"] = round(float(decision.noise.level), 3)
+    if power is not None and power0 is not None and float(np.asarray(power0)) > 0:
+        figures["beam_power_ratio"] = round(float(power) / float(np.asarray(power0)), 4)
+    if not figures:
+        return
+    reason = quality.degraded_reason(
+        recipe.quality, recipe.threshold.noise_tolerance, noise=decision.noise, power=power,
+        taught_power=None if power0 is None else float(np.asarray(power0)),
+        white_ratio=WHITE_NOISE_RATIO)
+    decision.acquisition = {"degraded": reason is not None, **figures}
+    if reason is not None:
+        decision.acquisition["found_defects"] = len(decision.defects)
+        decision.verdict, decision.reason = "NOK", reason
+        decision.defects, decision.tolerance = [], []
+        if decision.labels is not None:
+            decision.labels = np.zeros_like(decision.labels)
+
+
+def _decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray]) -> Decision:
     score = np.asarray(processed.score, dtype=np.float32)
     if not np.all(np.isfinite(score[processed.mask])):
         raise ValueError("score image has NaN or infinite values inside the inspectable mask")

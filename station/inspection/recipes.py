@@ -29,7 +29,9 @@ from pydantic import (
     model_validator,
 )
 
+from station.inspection import error_rate
 from station.inspection import tolerance as iso
+from station.inspection.quality import QualitySpec
 
 __all__ = ["MaskSpec", "OpticsSpec", "Recipe", "Region", "TeachSpec", "ThresholdSpec",
            "load_recipe_dir"]
@@ -86,10 +88,34 @@ class ThresholdSpec(_Model):
         "the value measured against 2-8× noise) for a station whose parts register well",
     )
 
+    false_reject_rate: float | None = Field(
+        None, ge=1e-9, le=0.5, allow_inf_nan=False, description="sigma, instead of k: the "
+        "per-part false-reject rate the limit is derived for (station.inspection.error_rate)")
+    max_k: float = Field(12.0, gt=1, le=100, allow_inf_nan=False, description="with "
+                         "false_reject_rate: the coarsest multiplier of σ accepted; a smaller "
+                         "teach lot is refused at prepare, naming the lot size it needs")
+    pool_px: int = Field(2, ge=0, le=10, description="with false_reject_rate: each σ is at "
+                         "least the RMS σ of its (2·pool_px + 1)² neighbourhood")
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_rate(self, handler):  # unset: stored bodies (versions) stay as they were
+        data, rate_keys = handler(self), ("false_reject_rate", "max_k", "pool_px")
+        return {k: v for k, v in data.items() if k not in rate_keys} \
+            if self.false_reject_rate is None and isinstance(data, dict) else data
+
+    @model_validator(mode="before")
+    @classmethod
+    def _rate_means_sigma(cls, data: Any) -> Any:  # a stated rate is a taught per-pixel limit
+        if isinstance(data, dict) and data.get("false_reject_rate") is not None:
+            data = {"strategy": "sigma", "per_pixel": True, **data}
+        return data
+
     @model_validator(mode="after")
     def _value_for_fixed(self) -> ThresholdSpec:
         if self.strategy == "fixed" and self.value is None:
             raise ValueError("threshold strategy 'fixed' needs 'value'")
+        if self.false_reject_rate and (self.strategy, self.per_pixel) != ("sigma", True):
+            raise ValueError("false_reject_rate needs strategy 'sigma' with per_pixel true")
         return self
 
 
@@ -210,9 +236,16 @@ class Recipe(_Model):
     teach: TeachSpec = TeachSpec()
     registration: RegistrationSpec = RegistrationSpec()
     optics: OpticsSpec = OpticsSpec()
+    quality: QualitySpec = QualitySpec()  # the gate (station.inspection.quality)
     #: The method's parsed ``acquisition`` (``station.inspection.params``), set at validation.
     _params: Any = PrivateAttr(None)
     _params_key: Any = PrivateAttr(None)
+
+    @model_serializer(mode="wrap")
+    def _drop_default_quality(self, handler):  # default: stored bodies stay as they were
+        data = handler(self)
+        return {k: v for k, v in data.items() if k != "quality"} \
+            if isinstance(data, dict) and self.quality == QualitySpec() else data
 
     @model_validator(mode="before")
     @classmethod
@@ -438,6 +471,7 @@ class RecipeBook:
             "parts": sorted({str(n).split("#", 1)[0] for n in
                              (*r.teach.parts, r.teach.reference, r.teach.signal_sample) if n}),
             "devices": list(get_method(r.method).devices),
+            **error_rate.summary(self.taught(r) if self.is_prepared(rid) else None),
         }
 
 

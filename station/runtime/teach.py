@@ -20,6 +20,7 @@ from pydantic import ValidationError
 from drivers.errors import DeviceError
 from pipeline import cancel
 from station.errors import ConflictError, InvalidRequestError
+from station.inspection import error_rate
 from station.inspection.recipes import Recipe, RecipeBook
 from station.runtime.inspection import teach_recipe
 from station.runtime.jobs import JobService
@@ -33,7 +34,8 @@ __all__ = ["TeachService"]
 log = logging.getLogger("station")
 
 #: Keys of a recipe answer that a client may send back but that are not the recipe's.
-_DERIVED_KEYS = ("version", "is_prepared", "prepare", "needs_teach", "parts", "devices")
+_DERIVED_KEYS = ("version", "is_prepared", "prepare", "needs_teach", "parts", "devices",
+                 "expected_false_reject_rate", "min_teach_parts", "false_reject")
 
 
 class TeachService:
@@ -128,12 +130,15 @@ class TeachService:
                 self.rig.fault(exc)
             log.warning("prepare %s failed: %s", rid, exc)
             return
-        self.book.progress[rid] = {"state": "prepared", "prepared_at": time.time()}
-        await asyncio.to_thread(self.store.audit, who, "recipe.prepare", rid, None,
-                                {"version": recipe.version, "taught": sorted(taught)})
-        self.notifier.publish("RecipePrepared", recipe_id=rid, version=recipe.version)
+        self.book.progress[rid] = {"state": "prepared", "prepared_at": time.time(),
+                                   **error_rate.summary(taught)}
+        # Ready as soon as the recipe reads prepared (a client polling is_prepared may
+        # submit at once); the audit record follows.
         if self.sm.state is State.INITIALIZED:
             self.sm.to(State.READY, f"recipe {rid} prepared")
+        self.notifier.publish("RecipePrepared", recipe_id=rid, version=recipe.version)
+        await asyncio.to_thread(self.store.audit, who, "recipe.prepare", rid, None,
+                                {"version": recipe.version, "taught": sorted(taught)})
 
     async def unprepare(self, rid: str, who: str) -> None:
         """Forget what ``rid`` was taught (OPC 40100 UnprepareRecipe); Ready falls back to

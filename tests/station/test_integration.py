@@ -108,8 +108,10 @@ def test_cli_inspect_json(sim_settings, capsys):
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     # ARCHITECTURE.md's CLI shape, with the second release's ``pose`` (registered recipe)
-    # and the third release's ``optics`` (null: this recipe does not measure it, issue 24)
-    assert set(out) == {"verdict", "reason", "defects", "truth", "timings_s", "pose", "optics"}
+    # and the third release's ``optics`` (null: this recipe does not measure it, issue 24),
+    # ``teach`` and ``expected_false_reject_rate`` (issue 29)
+    assert set(out) == {"verdict", "reason", "defects", "truth", "timings_s", "pose", "optics",
+                        "teach", "expected_false_reject_rate"}
     assert set(out["pose"]) == {"shift_mm", "rotation_deg", "tilt_deg"}
     assert len(out["pose"]["shift_mm"]) == 2
     assert out["verdict"] == "NOK"
