@@ -116,11 +116,11 @@ def test_scratch_graded_by_part_7_and_bubble_by_part_3_in_one_part():
     by = {r.code: r for r in res}
     assert by["1/2×0.25"].defects == [0] and by["1/2×0.25"].ok  # the bubble, not the scratch
     assert by["L1×0.04"].defects == [1]
-    assert not ok and reason == "long scratch #1 is 0.060 mm wide, above 0.04 mm " \
+    assert not ok and reason == "long scratch #2 is 0.060 mm wide, above 0.04 mm " \
         "(ISO 10110-7 L1×0.04)"
     # without classes every code judges every defect, as before
     ok, reason, _ = iso.evaluate(iso.parse("1/2×0.25"), [{**scratch, "class": None}])
-    assert not ok and reason.startswith("defect #0 has grade 0.548 mm")
+    assert not ok and reason.startswith("defect #1 has grade 0.548 mm")
     # a tolerance of part 3 only still judges a scratch (no code of its part)
     ok, reason, _ = iso.evaluate(iso.parse("1/2×0.25"), [scratch])
-    assert reason == "defect #0 (scratch) has grade 0.548 mm, above 0.25 mm (ISO 10110-3 1/2×0.25)"
+    assert reason == "defect #1 (scratch) has grade 0.548 mm, above 0.25 mm (ISO 10110-3 1/2×0.25)"
