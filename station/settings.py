@@ -167,6 +167,15 @@ class OpcUaConfig(_Section):
         "in var/opcua/pki/trusted/ (rejected ones are saved to var/opcua/pki/rejected/)")
     certificate_roles: dict[str, Literal["operator", "line", "admin"]] = Field(
         default_factory=dict, description="X509 user identity: certificate SHA-256 hex → role")
+    max_connections: int = Field(
+        256, ge=1, le=10_000, description="open TCP connections at most; at the limit a new "
+        "one closes the oldest that has no activated session yet, or is refused (logged)")
+    handshake_timeout_s: float = Field(
+        10.0, gt=0, le=300, description="a connection without an activated session after "
+        "this long is closed (hello, secure channel and session included)")
+    session_check_s: float = Field(
+        1.0, gt=0, le=60, description="open sessions' API tokens are checked again this "
+        "often (revoked/expired: the session is closed); method calls check on every call")
 
 
 class ModbusPlcConfig(_Section):

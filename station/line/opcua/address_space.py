@@ -1,23 +1,25 @@
-"""The station's OPC UA address space: a ``VisionSystem`` object after OPC 40100-1.
+"""The station's OPC UA address space: a ``VisionSystemType`` instance of OPC 40100-1.
 
-Structure (namespace ``urn:lfinspect:station``, string node ids = the browse
-path below Objects, e.g. ``ns=<idx>;s=VisionSystem.VisionStateMachine.Halt``)::
+Built from the official MachineVision nodeset (:mod:`station.line.opcua.nodeset`). Below
+Objects, in the station's namespace ``urn:lfinspect:station`` with string node ids = the
+browse path (the spec's children carry MachineVision browse names)::
 
-    VisionSystem
-      VisionStateMachine   CurrentState, OperationalState, StationState, AllowedActions,
-                           LastTransition; methods StartSingleJob, StartContinuous, Stop,
-                           Abort, Halt, Reset
-      RecipeManagement     Recipes, PreparedRecipes, SelectedRecipe, PrepareProgress;
-                           methods GetRecipeList, PrepareRecipe, UnprepareRecipe, SelectRecipe
-      ResultManagement     LastResult{ResultId, PartId, RecipeId, ResultState, Verdict,
-                           DefectCount, Reason, SequenceNumber, Timestamp}; GetResultById
-      SystemState          Mode, Ready, Devices, ActiveConditions, ConditionCount
-      Diagnostics          LastMethodError
-    events (emitted by VisionSystem): ResultReadyEventType, StationConditionEventType
+    VisionSystem                         VisionSystemType; emits ResultReadyEventType
+      VisionStateMachine                 CurrentState{Id}; Halt, Reset (Cause, CauseDescription)
+        AutomaticModeStateMachine        CurrentState{Id}; StartSingleJob, StartContinuous
+                                         (MeasId, PartId, RecipeId, ProductId, Parameters),
+                                         Stop, Abort
+      RecipeManagement                   GetRecipeListFiltered, PrepareRecipe, UnprepareRecipe
+      ResultManagement                   GetResultById, GetResultComponentsById,
+                                         GetResultListFiltered; Results/LastResult (ResultType)
+      SafetyStateManagement              ReportSafetyState; VisionSafetyTriggered, …Information
+      SystemState                        SystemStateDescriptionDataType (PRD/SBY/ENG/SDT/UDT)
+      Station                            the station's own flat view for PLCs (String/Boolean
+                                         variables, SelectRecipe, LastResult.*, LastMethodError)
 
-This module declares the nodes — each method with its role, its arguments and their
-descriptions — and binds the methods to the handlers of :mod:`station.line.opcua.methods`;
-:mod:`station.line.opcua.publish` writes the variables and emits the events.
+What the spec has and this server leaves out, and why: ``docs/opcua.md``. Methods are bound
+to the handlers of :mod:`station.line.opcua.methods`; :mod:`station.line.opcua.publish`
+writes the variables and emits the events.
 """
 
 from __future__ import annotations
@@ -27,130 +29,122 @@ from dataclasses import dataclass
 from typing import Any
 
 from asyncua import Server, ua
+from asyncua.common.instantiate_util import instantiate
 
 from station.line.opcua.methods import Methods
+from station.line.opcua.nodeset import load, type_node
 
-__all__ = ["LAST_RESULT", "NS_URI", "AddressSpace", "VisionSystem", "build"]
+__all__ = ["LAST_RESULT", "NS_URI", "STATION", "AddressSpace", "VisionSystem", "build"]
 
 NS_URI = "urn:lfinspect:station"
-LAST_RESULT = "VisionSystem.ResultManagement.LastResult."
+STATION = "VisionSystem.Station."
+LAST_RESULT = STATION + "LastResult."
 
-
-def _arg(name: str, vtype: ua.VariantType, text: str, array: bool = False) -> ua.Argument:
-    a = ua.Argument()
-    a.Name = name
-    a.DataType = ua.NodeId(ua.Int32(vtype.value))
-    a.ValueRank = 1 if array else -1
-    a.ArrayDimensions = [0] if array else []
-    a.Description = ua.LocalizedText(text)
-    return a
+#: (parent path, method, role needed, handler name) of the spec's methods.
+_SPEC_METHODS = (
+    ("VisionSystem.VisionStateMachine", "Halt", "line", "halt"),
+    ("VisionSystem.VisionStateMachine", "Reset", "line", "reset"),
+    ("VisionSystem.VisionStateMachine.AutomaticModeStateMachine", "StartSingleJob", "line",
+     "start_single_job"),
+    ("VisionSystem.VisionStateMachine.AutomaticModeStateMachine", "StartContinuous", "line",
+     "start_continuous"),
+    ("VisionSystem.VisionStateMachine.AutomaticModeStateMachine", "Stop", "line", "stop"),
+    ("VisionSystem.VisionStateMachine.AutomaticModeStateMachine", "Abort", "line", "abort"),
+    ("VisionSystem.RecipeManagement", "GetRecipeListFiltered", "operator", "get_recipe_list"),
+    ("VisionSystem.RecipeManagement", "PrepareRecipe", "line", "prepare"),
+    ("VisionSystem.RecipeManagement", "UnprepareRecipe", "line", "unprepare"),
+    ("VisionSystem.ResultManagement", "GetResultById", "operator", "get_result"),
+    ("VisionSystem.ResultManagement", "GetResultComponentsById", "operator",
+     "get_result_components"),
+    ("VisionSystem.ResultManagement", "GetResultListFiltered", "operator", "get_result_list"),
+    ("VisionSystem.SafetyStateManagement", "ReportSafetyState", "line", "report_safety"),
+)
 
 
 class AddressSpace:
-    """The station's namespace: nodes by browse path, and the variables to write."""
+    """The instance's nodes by string node id, and the variables to write."""
 
     def __init__(self) -> None:
-        self.idx = 0
-        #: browse path → (variable node, its variant type)
+        self.idx = 0  # the station's namespace
+        self.mv = 0  # the MachineVision namespace
+        #: node id string → (variable node, its variant type, the last value written)
         self.nodes: dict[str, Any] = {}
+        self.server: Server | None = None
+        #: State node ids of the spec's state machine types, by state name.
+        self.state_ids: dict[str, ua.NodeId] = {}
 
     def nid(self, path: str) -> ua.NodeId:
         return ua.NodeId(ua.String(path), ua.Int16(self.idx))
 
-    def qname(self, name: str) -> ua.QualifiedName:
-        return ua.QualifiedName(name, self.idx)
-
-    async def obj(self, parent, path: str):
-        return await parent.add_object(self.nid(path), self.qname(path.rsplit(".", 1)[-1]))
+    def node(self, path: str) -> Any:
+        assert self.server is not None
+        return self.server.get_node(self.nid(path))
 
     async def var(self, parent, path: str, value: Any, vtype: ua.VariantType) -> None:
         name = path.rsplit(".", 1)[-1]
-        node = await parent.add_variable(self.nid(path), self.qname(name),
+        node = await parent.add_variable(self.nid(path), ua.QualifiedName(name, self.idx),
                                          ua.Variant(value, vtype))
-        self.nodes[path] = (node, vtype)
+        self.nodes[path] = [node, vtype, value]
+
+    def track(self, path: str, vtype: ua.VariantType) -> None:
+        """Write an instantiated (spec) variable through :meth:`set` too."""
+        self.nodes[path] = [self.node(path), vtype, object()]
 
     async def set(self, path: str, value: Any) -> None:
-        node, vtype = self.nodes[path]
-        await node.write_value(ua.Variant(value, vtype))
+        """Write a variable; a value equal to the last one written is not written again."""
+        entry = self.nodes[path]
+        if entry[2] == value and type(entry[2]) is type(value):
+            return
+        await entry[0].write_value(ua.Variant(value, entry[1]))
+        entry[2] = value
 
 
 @dataclass
 class VisionSystem:
-    """The built ``VisionSystem`` object and the generators of the events it emits."""
+    """The built instance and the generators of the events it emits."""
 
     node: Any
     result_events: Any
     condition_events: Any
 
 
-async def build(srv: Server, space: AddressSpace, methods: Methods, *, mode: str
-                ) -> VisionSystem:
-    """Register the namespace and build the VisionSystem below Objects."""
-    space.idx = await srv.register_namespace(NS_URI)
-    V = ua.VariantType
-    S = V.String
+async def _instantiate(space: AddressSpace, parent: Any, type_root: Any, type_path: tuple,
+                       path: str, name: str) -> Any:
+    """An instance of a MachineVision type (mandatory children only) at node id ``path``."""
+    t = await type_node(type_root, space.mv, *type_path)
+    nodes = await instantiate(parent, t, nodeid=space.nid(path),
+                              bname=ua.QualifiedName(name, space.mv), instantiate_optional=False)
+    return nodes[0]
 
-    async def method(parent, path: str, needed: str, fn, inputs: list[ua.Argument],
-                     outputs: list[ua.Argument], text: str) -> None:
-        name = path.rsplit(".", 1)[-1]
-        node = await parent.add_method(space.nid(path), space.qname(name),
-                                       methods.guarded(name, needed, fn, len(inputs)),
-                                       inputs, outputs)
-        await node.write_attribute(ua.AttributeIds.Description,
-                                   ua.DataValue(ua.Variant(ua.LocalizedText(text))))
 
-    vs = await space.obj(srv.nodes.objects, "VisionSystem")
+async def _state_ids(srv: Server, space: AddressSpace) -> None:
+    root = srv.nodes.base_object_type
+    for type_path, names in (
+            (("0:StateMachineType", "0:FiniteStateMachineType", "VisionStateMachineType"),
+             ("Preoperational", "Operational", "Halted", "Error")),
+            (("0:StateMachineType", "0:FiniteStateMachineType",
+              "VisionAutomaticModeStateMachineType"),
+             ("Initialized", "Ready", "SingleExecution", "ContinuousExecution"))):
+        t = await type_node(root, space.mv, *type_path)
+        for n in names:
+            space.state_ids[n] = (await t.get_child(f"{space.mv}:{n}")).nodeid
 
-    sm = await space.obj(vs, "VisionSystem.VisionStateMachine")
-    p = "VisionSystem.VisionStateMachine."
-    await space.var(sm, p + "CurrentState", "Preoperational", S)
-    await space.var(sm, p + "OperationalState", "", S)
-    await space.var(sm, p + "StationState", "Preoperational", S)
-    await space.var(sm, p + "AllowedActions", [], S)
-    await space.var(sm, p + "LastTransition", "", S)
-    await method(sm, p + "StartSingleJob", "line", methods.start_single_job,
-                 [_arg("RecipeId", S, "recipe; empty: the selected recipe"),
-                  _arg("PartId", S, "part id; empty: one is generated"),
-                  _arg("MeasId", S, "measurement id (optional)")],
-                 [_arg("JobId", S, "the job (= result id)")],
-                 "Queue one inspection (REST POST /api/v1/jobs).")
-    await method(sm, p + "StartContinuous", "line", methods.start_continuous,
-                 [_arg("RecipeId", S, "recipe; empty: the selected recipe"),
-                  _arg("PartPrefix", S, "part id prefix; empty: 'cont'")], [],
-                 "Enter ContinuousExecution (REST POST /api/v1/system/continuous).")
-    await method(sm, p + "Stop", "line", methods.stop, [], [],
-                 "Leave ContinuousExecution (REST DELETE /api/v1/system/continuous).")
-    await method(sm, p + "Abort", "line", methods.abort, [],
-                 [_arg("AbortedJobs", V.UInt32, "queued jobs ended Aborted")],
-                 "Stop continuous mode and abort queued jobs; the part in "
-                 "acquisition or processing is finished.")
-    await method(sm, p + "Halt", "line", methods.halt, [], [],
-                 "Halt: devices safe (laser off), pending jobs aborted.")
-    await method(sm, p + "Reset", "line", methods.reset, [], [],
-                 "Leave Error/Halted once the faulted devices answer again.")
 
-    rm = await space.obj(vs, "VisionSystem.RecipeManagement")
-    p = "VisionSystem.RecipeManagement."
-    await space.var(rm, p + "Recipes", [], S)
-    await space.var(rm, p + "PreparedRecipes", [], S)
-    await space.var(rm, p + "SelectedRecipe", "", S)
-    await space.var(rm, p + "PrepareProgress", "", S)
-    rid = _arg("RecipeId", S, "recipe id")
-    await method(rm, p + "GetRecipeList", "operator", methods.get_recipe_list, [],
-                 [_arg("RecipeIds", S, "every recipe", array=True),
-                  _arg("IsPrepared", V.Boolean, "per recipe", array=True)],
-                 "Every recipe and whether it is prepared.")
-    await method(rm, p + "PrepareRecipe", "line", methods.prepare, [rid],
-                 [_arg("IsCompleted", V.Boolean, "false: teaching runs; watch "
-                       "PreparedRecipes / PrepareProgress")],
-                 "Teach the recipe (REST POST /api/v1/recipes/{id}/prepare).")
-    await method(rm, p + "UnprepareRecipe", "line", methods.unprepare, [rid], [],
-                 "Forget what the recipe was taught.")
-    await method(rm, p + "SelectRecipe", "line", methods.select, [rid], [],
-                 "Select the recipe for jobs that name none (OPC UA, PLC).")
-
-    res = await space.obj(vs, "VisionSystem.ResultManagement")
-    last = await space.obj(res, LAST_RESULT.rstrip("."))
+async def _station_view(srv: Server, space: AddressSpace, vs: Any, methods: Methods,
+                        mode: str) -> None:
+    """The flat ``Station`` object: plain variables a PLC reads without structures."""
+    V, S = ua.VariantType, ua.VariantType.String
+    st = await vs.add_object(space.nid(STATION[:-1]), ua.QualifiedName("Station", space.idx))
+    for name, default, vt in (("StationState", "Preoperational", S), ("AllowedActions", [], S),
+                              ("LastTransition", "", S), ("Mode", mode, S),
+                              ("Ready", False, V.Boolean), ("Devices", [], S),
+                              ("ActiveConditions", [], S), ("ConditionCount", 0, V.UInt32),
+                              ("LastMethodError", "", S), ("Recipes", [], S),
+                              ("PreparedRecipes", [], S), ("SelectedRecipe", "", S),
+                              ("PrepareProgress", "", S)):
+        await space.var(st, STATION + name, default, vt)
+    last = await st.add_object(space.nid(LAST_RESULT[:-1]),
+                               ua.QualifiedName("LastResult", space.idx))
     for name, default, vt in (("ResultId", "", S), ("PartId", "", S), ("RecipeId", "", S),
                               ("ResultState", "", S), ("Verdict", "", S),
                               ("DefectCount", 0, V.UInt32), ("Reason", "", S),
@@ -158,35 +152,77 @@ async def build(srv: Server, space: AddressSpace, methods: Methods, *, mode: str
                               ("Timestamp", datetime.datetime(1970, 1, 1, tzinfo=datetime.UTC),
                                V.DateTime)):
         await space.var(last, LAST_RESULT + name, default, vt)
-    await method(res, "VisionSystem.ResultManagement.GetResultById", "operator",
-                 methods.get_result,
-                 [_arg("ResultId", S, "job id")],
-                 [_arg("ResultState", S, "Processing, Completed, Failed, Aborted"),
-                  _arg("Verdict", S, "OK, NOK or empty"),
-                  _arg("DefectCount", V.UInt32, "defects found"),
-                  _arg("ResultJson", S, "the REST result as JSON")],
-                 "One result (REST GET /api/v1/results/{id}).")
+    arg = ua.Argument(Name="RecipeId", DataType=ua.NodeId(ua.ObjectIds.String), ValueRank=-1,
+                      ArrayDimensions=[], Description=ua.LocalizedText("recipe id"))
+    await st.add_method(space.nid(STATION + "SelectRecipe"),
+                        ua.QualifiedName("SelectRecipe", space.idx),
+                        methods.guarded("SelectRecipe", "line", methods.select, 1), [arg], [])
 
-    ss = await space.obj(vs, "VisionSystem.SystemState")
-    p = "VisionSystem.SystemState."
-    await space.var(ss, p + "Mode", mode, S)
-    await space.var(ss, p + "Ready", False, V.Boolean)
-    await space.var(ss, p + "Devices", [], S)
-    await space.var(ss, p + "ActiveConditions", [], S)
-    await space.var(ss, p + "ConditionCount", 0, V.UInt32)
-    diag = await space.obj(vs, "VisionSystem.Diagnostics")
-    await space.var(diag, "VisionSystem.Diagnostics.LastMethodError", "", S)
 
-    result_type = await srv.create_custom_event_type(
-        space.idx, "ResultReadyEventType",
-        ua.ObjectIds.BaseEventType,
-        [("ResultId", V.String), ("PartId", V.String), ("RecipeId", V.String),
-         ("ResultState", V.String), ("Verdict", V.String), ("DefectCount", V.UInt32),
-         ("Reason", V.String), ("SequenceNumber", V.UInt32)])
+async def build(srv: Server, space: AddressSpace, methods: Methods, *, mode: str
+                ) -> VisionSystem:
+    """Load the nodeset, register the station's namespace, build the instance below Objects."""
+    space.server = srv
+    space.mv = await load(srv)
+    space.idx = await srv.register_namespace(NS_URI)
+    mv, objects = space.mv, srv.nodes.base_object_type
+    await _state_ids(srv, space)
+    vs_type = await type_node(objects, mv, "VisionSystemType")
+    vs = (await instantiate(srv.nodes.objects, vs_type, nodeid=space.nid("VisionSystem"),
+                            bname=ua.QualifiedName("VisionSystem", space.idx),
+                            instantiate_optional=False))[0]
+    sm = space.node("VisionSystem.VisionStateMachine")
+    sm_path = ("0:StateMachineType", "0:FiniteStateMachineType",
+               "VisionAutomaticModeStateMachineType")
+    await _instantiate(space, sm, objects, sm_path,
+                       "VisionSystem.VisionStateMachine.AutomaticModeStateMachine",
+                       "AutomaticModeStateMachine")
+    for type_name, name in (("RecipeManagementType", "RecipeManagement"),
+                            ("ResultManagementType", "ResultManagement"),
+                            ("SafetyStateManagementType", "SafetyStateManagement")):
+        await _instantiate(space, vs, objects, (type_name,), f"VisionSystem.{name}", name)
+    results = await _instantiate(space, space.node("VisionSystem.ResultManagement"), objects,
+                                 ("0:FolderType", "ResultFolderType"),
+                                 "VisionSystem.ResultManagement.Results", "Results")
+    result_type = await type_node(srv.get_node(ua.ObjectIds.BaseDataVariableType), mv,
+                                  "ResultType")
+    await results.add_variable(space.nid("VisionSystem.ResultManagement.Results.LastResult"),
+                               ua.QualifiedName("LastResult", space.idx),
+                               ua.Variant(None, ua.VariantType.ExtensionObject),
+                               datatype=ua.NodeId(3006, mv), varianttype=None)
+    await space.node("VisionSystem.ResultManagement.Results.LastResult").add_reference(
+        result_type.nodeid, ua.ObjectIds.HasTypeDefinition)
+    system_state = await vs.add_variable(
+        space.nid("VisionSystem.SystemState"), ua.QualifiedName("SystemState", mv),
+        ua.Variant(None, ua.VariantType.ExtensionObject), datatype=ua.NodeId(3024, mv))
+    del system_state
+    for path in ("VisionSystem.ResultManagement.Results.LastResult", "VisionSystem.SystemState"):
+        space.track(path, ua.VariantType.ExtensionObject)
+    for p in ("VisionSystem.VisionStateMachine.CurrentState",
+              "VisionSystem.VisionStateMachine.AutomaticModeStateMachine.CurrentState"):
+        space.track(p, ua.VariantType.LocalizedText)
+        space.track(p + ".Id", ua.VariantType.NodeId)
+    space.track("VisionSystem.SafetyStateManagement.VisionSafetyTriggered",
+                ua.VariantType.Boolean)
+    space.track("VisionSystem.SafetyStateManagement.VisionSafetyInformation",
+                ua.VariantType.String)
+    for parent, name, needed, handler in _SPEC_METHODS:
+        node = space.node(f"{parent}.{name}")
+        n_in = len(await _input_args(node))
+        srv.link_method(node, methods.guarded(name, needed, getattr(methods, handler), n_in))
+    await _station_view(srv, space, vs, methods, mode)
+    result_event = await type_node(srv.nodes.base_event_type, mv, "ResultReadyEventType")
     condition_type = await srv.create_custom_event_type(
-        space.idx, "StationConditionEventType",
-        ua.ObjectIds.BaseEventType,
-        [("Code", V.String), ("Device", V.String), ("Text", V.String)])
+        space.idx, "StationConditionEventType", ua.ObjectIds.BaseEventType,
+        [("Code", ua.VariantType.String), ("Device", ua.VariantType.String),
+         ("Text", ua.VariantType.String)])
     return VisionSystem(node=vs,
-                        result_events=await srv.get_event_generator(result_type, vs),
+                        result_events=await srv.get_event_generator(result_event, vs),
                         condition_events=await srv.get_event_generator(condition_type, vs))
+
+
+async def _input_args(method: Any) -> list[Any]:
+    for child in await method.get_children():
+        if (await child.read_browse_name()).Name == "InputArguments":
+            return list(await child.read_value() or [])
+    return []

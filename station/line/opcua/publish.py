@@ -1,80 +1,107 @@
 """The station's state published into the OPC UA address space: variables and events.
 
-Every variable is written from the station's event bus (:meth:`Publisher.on_event`,
-called by :class:`~station.line.lineio.LineInterfaces` for each event), so OPC UA, REST and the
-dashboard see one state; nothing here caches a state machine of its own. The bus's
-``ConditionRaised`` is also emitted as a ``StationConditionEventType`` event and its
-``ResultReady`` as a ``ResultReadyEventType`` event (with ``LastResult`` written first, so a
-client reading on the event reads the matching result).
+Every variable is written from the station's event bus (:meth:`Publisher.on_event`, called by
+:class:`~station.line.lineio.LineInterfaces` for each event) and re-read once a second by the
+server's housekeeping (:meth:`Publisher.refresh_state`: readiness — the end of the kernels'
+warm-up — changes without an event); only changed values are written. Nothing here caches a
+state machine of its own. The bus's ``ResultReady`` is emitted as the spec's
+``ResultReadyEventType`` (the ``ResultDataType`` fields as event fields; ``Results/LastResult``
+and the flat ``Station.LastResult`` written first, so a client reading on the event reads the
+matching result) and ``ConditionRaised`` as a ``StationConditionEventType``.
 """
 
 from __future__ import annotations
 
 import datetime
 import logging
+from importlib import metadata
 from typing import Any
 
+from asyncua import ua
+
 from station.events import Event
-from station.line.opcua.address_space import LAST_RESULT, AddressSpace
-from station.state import State
+from station.line.opcua import spec
+from station.line.opcua.address_space import LAST_RESULT, STATION, AddressSpace
 
 __all__ = ["Publisher"]
 
 log = logging.getLogger("station.line.opcua")
 
-#: The OPC 40100 top state of the station's states that are not operational.
-_TOP = {State.PREOPERATIONAL: "Preoperational", State.HALTED: "Halted", State.ERROR: "Error"}
-
 #: Station actions listed in AllowedActions (the REST ``allowed_actions`` names).
 _ALLOWED = ("prepare", "run_job", "start_continuous", "stop_continuous", "abort", "halt",
             "reset")
+_SM = "VisionSystem.VisionStateMachine."
+
+
+def _version() -> str:
+    try:
+        return metadata.version("lfinspect")
+    except metadata.PackageNotFoundError:
+        return "dev"
 
 
 class Publisher:
-    """Writes the VisionSystem's variables and emits its events."""
+    """Writes the instance's variables and emits its events."""
 
     def __init__(self, station: Any, line: Any, space: AddressSpace) -> None:
         self.station = station
         self.line = line
         self.space = space
-        #: ``LastResult.SequenceNumber`` of the last result published (wraps at 2**32).
+        #: ``Station.LastResult.SequenceNumber`` of the last result published (wraps at 2**32).
         self.sequence = 0
         self.result_events: Any = None  # asyncua event generators, set once built
         self.condition_events: Any = None
+        self.configuration = f"lfinspect-{station.settings.mode}-{_version()}"
+
+    def spec_result(self, result: dict[str, Any]) -> Any:
+        """A REST result as the spec's ``ResultDataType``."""
+        return spec.result_data(result, configuration=self.configuration,
+                                simulated=self.station.settings.mode == "simulator")
 
     async def error(self, text: str) -> None:
-        """A refused method call: logged and shown in ``Diagnostics.LastMethodError``."""
+        """A refused method call: logged and shown in ``Station.LastMethodError``."""
         log.info("OPC UA method refused: %s", text)
-        await self.space.set("VisionSystem.Diagnostics.LastMethodError", text[:1000])
+        await self.space.set(STATION + "LastMethodError", text[:1000])
+
+    async def safety(self, triggered: bool, text: str) -> None:
+        p = "VisionSystem.SafetyStateManagement."
+        await self.space.set(p + "VisionSafetyTriggered", triggered)
+        await self.space.set(p + "VisionSafetyInformation", text)
 
     # ------------------------------------------------------------------ variables
     async def refresh_state(self) -> None:
         st, put = self.station, self.space.set
         state = st.sm.state
-        p = "VisionSystem.VisionStateMachine."
-        await put(p + "CurrentState", _TOP.get(state, "Operational"))
-        await put(p + "OperationalState", state.value if state.operational else "")
-        await put(p + "StationState", state.value)
-        await put(p + "AllowedActions", sorted(a for a in _ALLOWED if st.sm.allowed(a)))
-        p = "VisionSystem.SystemState."
-        await put(p + "Ready", bool(st.ready))
-        await put(p + "Devices", sorted(st.devices))
+        top = spec.top_state(state)
+        await put(_SM + "CurrentState", ua.LocalizedText(top))
+        await put(_SM + "CurrentState.Id", self.space.state_ids[top])
+        auto = spec.automatic_state(state)
+        await put(_SM + "AutomaticModeStateMachine.CurrentState", ua.LocalizedText(auto))
+        await put(_SM + "AutomaticModeStateMachine.CurrentState.Id",
+                  self.space.state_ids[auto] if auto else ua.NodeId())
+        preparing = any(v.get("state") == "preparing" for v in st.book.progress.values())
+        value, text = spec.system_state(state, preparing=preparing, ready=bool(st.ready))
+        await put("VisionSystem.SystemState", ua.SystemStateDescriptionDataType(
+            State=ua.SystemStateDataType(value), StateDescription=text))
+        await put(STATION + "StationState", state.value)
+        await put(STATION + "AllowedActions", sorted(a for a in _ALLOWED if st.sm.allowed(a)))
+        await put(STATION + "Ready", bool(st.ready))
+        await put(STATION + "Devices", sorted(st.devices))
         conds = [f"{c.device or 'station'}/{c.code}: {c.text}" for c in st.sm.conditions]
-        await put(p + "ActiveConditions", conds)
-        await put(p + "ConditionCount", len(conds))
+        await put(STATION + "ActiveConditions", conds)
+        await put(STATION + "ConditionCount", len(conds))
 
     async def refresh_recipes(self) -> None:
         book, put = self.station.book, self.space.set
         ids = sorted(book.recipes)
-        p = "VisionSystem.RecipeManagement."
-        await put(p + "Recipes", ids)
-        await put(p + "PreparedRecipes", [r for r in ids if book.is_prepared(r)])
-        await put(p + "SelectedRecipe", self.line.selected_recipe or "")
+        await put(STATION + "Recipes", ids)
+        await put(STATION + "PreparedRecipes", [r for r in ids if book.is_prepared(r)])
+        await put(STATION + "SelectedRecipe", self.line.selected_recipe or "")
         prog = [f"{r}: {v.get('state')}" + (f" {v['done']}/{v['total']}" if "done" in v
                                              and v.get("state") == "preparing" else "")
                 + (f" ({v['error']})" if v.get("error") else "")
                 for r, v in sorted(book.progress.items())]
-        await put(p + "PrepareProgress", "; ".join(prog)[:2000])
+        await put(STATION + "PrepareProgress", "; ".join(prog)[:2000])
 
     async def refresh_all(self) -> None:
         await self.refresh_state()
@@ -82,15 +109,14 @@ class Publisher:
 
     # ------------------------------------------------------------------ bus → address space
     async def on_selected(self, recipe_id: str | None) -> None:
-        await self.space.set("VisionSystem.RecipeManagement.SelectedRecipe", recipe_id or "")
+        await self.space.set(STATION + "SelectedRecipe", recipe_id or "")
 
     async def on_event(self, event: Event, result: dict[str, Any] | None) -> None:
         t = event.type
         if t == "StateChanged":
             d = event.data
             transition = f"{d.get('old')} -> {d.get('new')}: {d.get('reason', '')}"
-            await self.space.set("VisionSystem.VisionStateMachine.LastTransition",
-                                 transition[:1000])
+            await self.space.set(STATION + "LastTransition", transition[:1000])
             await self.refresh_state()
         elif t == "ConditionRaised":
             await self.refresh_state()
@@ -108,23 +134,32 @@ class Publisher:
 
     async def _result_ready(self, event: Event, result: dict[str, Any] | None) -> None:
         d = event.data
-        content = (result or {}).get("content") or {}
-        recipe = (content.get("recipe") or {}).get("id") or (result or {}).get("recipe_id") or ""
+        r = dict(result or {})
+        r.setdefault("job_id", d["job_id"])
+        r.setdefault("part_id", d.get("part_id"))
+        r.setdefault("result_state", d.get("result_state"))
+        content = r.get("content") or {}
         self.sequence = (self.sequence + 1) & 0xFFFFFFFF
-        values = {
+        flat = {
             "ResultId": d["job_id"], "PartId": str(d.get("part_id") or ""),
-            "RecipeId": str(recipe), "ResultState": str(d.get("result_state") or ""),
+            "RecipeId": str(r.get("recipe_id") or ""),
+            "ResultState": str(d.get("result_state") or ""),
             "Verdict": str(d.get("verdict") or ""),
             "DefectCount": len(content.get("defects") or []),
             "Reason": str(d.get("reason") or "")[:1000], "SequenceNumber": self.sequence,
         }
-        for k, v in values.items():
+        for k, v in flat.items():
             await self.space.set(LAST_RESULT + k, v)
         await self.space.set(LAST_RESULT + "Timestamp",
                              datetime.datetime.fromtimestamp(event.ts, datetime.UTC))
+        data = self.spec_result(r)
+        await self.space.set("VisionSystem.ResultManagement.Results.LastResult", data)
         ev = self.result_events.event
-        for k, v in values.items():
-            setattr(ev, k, v)
-        ev.Severity = 100 if values["Verdict"] == "OK" else 500
+        for name in ("ResultId", "IsPartial", "IsSimulated", "ResultState", "MeasId", "PartId",
+                     "ExternalRecipeId", "InternalRecipeId", "ProductId",
+                     "ExternalConfigurationId", "InternalConfigurationId", "JobId",
+                     "CreationTime", "ProcessingTimes", "ResultContent"):
+            setattr(ev, name, getattr(data, name))
+        ev.Severity = 100 if flat["Verdict"] == "OK" else 500
         await self.result_events.trigger(
-            message=f"{values['PartId']}: {values['Verdict'] or values['ResultState']}")
+            message=f"{flat['PartId']}: {flat['Verdict'] or flat['ResultState']}")

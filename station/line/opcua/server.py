@@ -1,10 +1,14 @@
-"""The station's OPC UA server: a ``VisionSystem`` object after OPC 40100-1.
+"""The station's OPC UA server: a ``VisionSystemType`` instance of OPC 40100-1.
 
 :class:`OpcUaServer` starts and stops the asyncua server and wires its parts: the address
-space (:mod:`station.line.opcua.address_space`: the nodes after OPC 40100-1), the method
+space (:mod:`station.line.opcua.address_space`: the official MachineVision nodeset and the
+instance), the method
 handlers (:mod:`station.line.opcua.methods`), the publishing of variables and events from the
 station's event bus (:mod:`station.line.opcua.publish`) and who may connect
-(:mod:`station.line.opcua.security`).
+(:mod:`station.line.opcua.security`), connection limits (:mod:`station.line.opcua.limits`).
+A housekeeping task re-reads the state once a second (readiness has no event) and closes
+open sessions whose API token was revoked, expired or changed role (audited
+``opcua.session.close``).
 
 Every method is a call on the same :class:`~station.runtime.Station` the REST
 routes use (state machine, recipe book, job queue); every variable is updated
@@ -19,13 +23,14 @@ admin token, an ``auth.tokens`` entry or one from ``POST /api/v1/tokens``) — t
 token's role (operator < line < admin) is the session's role; or an X509 user
 certificate listed in ``opcua.certificate_roles``. Anonymous sessions are
 refused unless ``opcua.allow_anonymous`` (then they are ``operator``).
-Reading and browsing need a session; methods check the role: GetRecipeList and
-GetResultById need operator, job and state methods line, recipe methods line
-(PrepareRecipe/SelectRecipe) — the same roles the REST routes ask for.
+Reading and browsing need a session; methods check the role on every call:
+GetRecipeListFiltered and the result methods need operator, job, state, recipe and safety
+methods line — the same roles the REST routes ask for.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 import socket
@@ -33,11 +38,12 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
-from asyncua import Server, ua
+from asyncua import ua
 
 from station.events import Event
 from station.line.opcua.address_space import NS_URI, AddressSpace, build
 from station.line.opcua.certs import ensure_certificate
+from station.line.opcua.limits import StationServer
 from station.line.opcua.methods import Methods
 from station.line.opcua.publish import Publisher
 from station.line.opcua.security import CertificateTrust, RequestRuleset, SessionUsers, StationUser
@@ -57,10 +63,13 @@ class OpcUaServer:
         self.station = station
         self.line = line
         self.cfg = station.settings.opcua
-        self.server: Server | None = None
+        self.server: StationServer | None = None
         self.space = AddressSpace()
         self.publisher = Publisher(station, line, self.space)
-        self.methods = Methods(station, line, self.publisher)
+        self.users = SessionUsers(station)
+        self.methods = Methods(station, line, self.publisher, self.users)
+        self.methods.on_invalid = self.close_sessions_of
+        self._housekeeping: asyncio.Task | None = None
         self.port: int | None = None
         self.endpoint = self.cfg.endpoint
         self.cert_path: Path | None = None
@@ -74,8 +83,10 @@ class OpcUaServer:
                  if h not in ("0.0.0.0", "::")]
         self.cert_path, key_path = ensure_certificate(
             var, name="station-server", app_uri=APP_URI, hosts=hosts)
-        server = Server(user_manager=SessionUsers(self.station))
+        server = StationServer(user_manager=self.users)
         await server.init()
+        server.configure_limits(max_connections=self.cfg.max_connections,
+                                handshake_timeout_s=self.cfg.handshake_timeout_s)
         server.set_endpoint(self.cfg.endpoint)
         server.set_server_name("lfinspect light-field inspection station")
         await server.set_application_uri(APP_URI)
@@ -101,13 +112,69 @@ class OpcUaServer:
         self.port = sockets[0].getsockname()[1] if sockets else url.port
         self.endpoint = f"opc.tcp://{host}:{self.port}"
         await self.publisher.refresh_all()
+        self._housekeeping = asyncio.create_task(self._keep(), name="station:opcua-sessions")
         log.info("OPC UA server on %s (Basic256Sha256 SignAndEncrypt)", self.endpoint)
 
     async def stop(self) -> None:
+        if self._housekeeping is not None:
+            self._housekeeping.cancel()
+            await asyncio.gather(self._housekeeping, return_exceptions=True)
+            self._housekeeping = None
         if self.server is not None:
             server, self.server = self.server, None
             with contextlib.suppress(Exception):
                 await server.stop()
+
+    # ------------------------------------------------------------------ sessions
+    def sessions(self) -> list[tuple[Any, StationUser]]:
+        """``(connection, user)`` of every connection with an activated session."""
+        out = []
+        for conn in self.server.connections() if self.server is not None else []:
+            session = getattr(conn.processor, "session", None)
+            user = getattr(session, "user", None)
+            if isinstance(user, StationUser) and session.is_activated():
+                out.append((conn, user))
+        return out
+
+    async def close_sessions_of(self, user: StationUser, why: str) -> int:
+        """Close every connection whose session runs on ``user``'s token (audited)."""
+        n = 0
+        for conn, u in self.sessions():
+            if u is user or (user.token_id is not None and u.token_id == user.token_id):
+                transport = conn.transport
+                if transport is not None:  # after the answer to the call being served
+                    asyncio.get_running_loop().call_later(0.05, transport.close)
+                n += 1
+                log.warning("OPC UA: closing the session of %r from %s: %s", u.name,
+                            conn.peer_name, why)
+                with contextlib.suppress(Exception):
+                    await asyncio.to_thread(
+                        self.station.store.audit, f"{u.station_role}:opcua:{u.name}",
+                        "opcua.session.close", u.token_id, None,
+                        {"reason": why, "peer": str(conn.peer_name)})
+        return n
+
+    async def check_sessions(self) -> None:
+        """Close sessions whose API token is revoked, expired or holds another role now."""
+        seen: set[int] = set()
+        for _, user in self.sessions():
+            if user.secret is None or id(user) in seen:
+                continue
+            seen.add(id(user))
+            role = await self.users.current_role(user)
+            if role != user.station_role:
+                why = ("token revoked or expired" if role is None
+                       else f"token role changed {user.station_role!r} -> {role!r}")
+                await self.close_sessions_of(user, why)
+
+    async def _keep(self) -> None:
+        while True:
+            await asyncio.sleep(self.cfg.session_check_s)
+            try:
+                await self.publisher.refresh_state()
+                await self.check_sessions()
+            except Exception:  # keep housekeeping alive; the next round retries
+                log.exception("OPC UA housekeeping failed")
 
     # ------------------------------------------------------------------ bus (LineInterfaces)
     async def on_selected(self, recipe_id: str | None) -> None:
