@@ -26,6 +26,8 @@ from tests.station.conftest import (  # noqa: F401  (fixtures re-exported to tes
 )
 
 CLIENT_URI = "urn:lfinspect:tests:opcua-client"
+#: The MachineVision namespace (OPC 40100-1), as a generic client knows it.
+MV_URI = "http://opcfoundation.org/UA/MachineVision"
 
 
 def client_certificate(folder: Path) -> tuple[Path, Path]:
@@ -42,9 +44,11 @@ def trust(var_dir: Path, cert: Path) -> None:
 
 @contextlib.asynccontextmanager
 async def ua_client(endpoint: str, certs: tuple[Path, Path], *, user: str | None = "plc",
-                    password: str | None = None, timeout_s: float = 10):
+                    password: str | None = None, timeout_s: float = 60):
     cert, key = certs
-    client = Client(endpoint, timeout=timeout_s)
+    # The keep-alive probe answers within watchdog_intervall or the client drops the
+    # connection; on a loaded test machine a second is too short behind a type browse.
+    client = Client(endpoint, timeout=timeout_s, watchdog_intervall=timeout_s)
     client.application_uri = CLIENT_URI
     await client.set_security(SecurityPolicyBasic256Sha256, str(cert), str(key),
                               mode=ua.MessageSecurityMode.SignAndEncrypt)
@@ -53,6 +57,7 @@ async def ua_client(endpoint: str, certs: tuple[Path, Path], *, user: str | None
         client.set_password(password)
     async with client:
         client.ns = await client.get_namespace_index(NS_URI)
+        client.mv = await client.get_namespace_index(MV_URI)
         yield client
 
 
@@ -113,8 +118,16 @@ class Events:
         return await asyncio.wait_for(self.events.get(), timeout_s)
 
 
+def result_content(event) -> dict:
+    """A ResultReadyEventType's ``ResultContent`` (Variants of KeyValuePairs) as a dict."""
+    pairs = [v.Value if isinstance(v, ua.Variant) else v for v in event.ResultContent]
+    return {kv.Key.Name: kv.Value.Value if isinstance(kv.Value, ua.Variant) else kv.Value
+            for kv in pairs}
+
+
 async def subscribe_results(client, handler: Events, type_name: str = "ResultReadyEventType"):
-    etype = await client.nodes.base_event_type.get_child(f"{client.ns}:{type_name}")
+    ns = client.mv if type_name == "ResultReadyEventType" else client.ns
+    etype = await client.nodes.base_event_type.get_child(f"{ns}:{type_name}")
     sub = await client.create_subscription(20, handler)
     await sub.subscribe_events(node(client, "VisionSystem"), etype)
     return sub
@@ -122,16 +135,19 @@ async def subscribe_results(client, handler: Events, type_name: str = "ResultRea
 
 @pytest.fixture
 def line_station(tmp_path):
-    """``async with line_station(settings) as (rest, station, line, certs)``."""
+    """``async with line_station(settings) as (rest, station, line, certs)``; the client
+    certificate is trusted beforehand unless ``trusted=False`` (a fresh install)."""
 
     @contextlib.asynccontextmanager
-    async def make(settings, scanner: FakeScanner | None = None, **kw):
+    async def make(settings, scanner: FakeScanner | None = None, *, trusted: bool = True,
+                   **kw):
         scanner = scanner or FakeScanner()
         devices = {"scanner": scanner} if settings.mode == "hardware" else None
         app = create_app(settings, **({"devices": devices} if devices else {}), **kw)
         async with client_for(app) as rest:
             certs = client_certificate(tmp_path / "client-pki")
-            trust(settings.var_dir, certs[0])
+            if trusted:
+                trust(settings.var_dir, certs[0])
             rest.scanner = scanner
             yield rest, app.state.station, app.state.line, certs
 

@@ -21,6 +21,7 @@ from tests.line.conftest import (
     node,
     plc_client,
     read_hr,
+    result_content,
     subscribe_results,
     ua_client,
     until,
@@ -30,6 +31,9 @@ from tests.line.conftest import (
 
 DONE, OK, NOK, ERR = Status.DONE, Status.OK, Status.NOK, Status.ERROR
 SM = "VisionSystem.VisionStateMachine."
+CAUSE = ua.Variant(0, ua.VariantType.Int32)
+NONE = ua.Variant(None, ua.VariantType.Null)
+NO_PARAMETERS = ua.Variant([], ua.VariantType.ExtensionObject)
 
 
 def reg(block: list[int], address: int) -> int:
@@ -108,10 +112,10 @@ async def test_fault_shows_on_all_three_and_plc_reset(mock_settings, line_statio
         assert (ev.Code, ev.Device) == ("laser_fault", "scanner")
 
         async def ua_error():
-            return await node(ua_c, SM + "CurrentState").read_value() == "Error"
+            return await (await node(ua_c, SM + "CurrentState").read_value()).Text == "Error"
 
         await until(ua_error)
-        active = await node(ua_c, "VisionSystem.SystemState.ActiveConditions").read_value()
+        active = await node(ua_c, "VisionSystem.Station.ActiveConditions").read_value()
         text = station.sm.conditions[0].text
         assert "laser power dropped" in text and active == [f"scanner/laser_fault: {text}"]
         # A trigger while faulted is answered (DONE + ERROR, NOT_READY), never left hanging.
@@ -135,7 +139,7 @@ async def test_fault_shows_on_all_three_and_plc_reset(mock_settings, line_statio
         assert (await rest.get("/api/v1/system")).json()["state"] == "Ready"
 
         async def ua_ready():
-            return await node(ua_c, SM + "StationState").read_value() == "Ready"
+            return await node(ua_c, "VisionSystem.Station.StationState").read_value() == "Ready"
 
         await until(ua_ready)
         block = await cycle(plc, 7)
@@ -148,11 +152,11 @@ async def test_halt_from_any_interface_halts_for_all(mock_settings, line_station
             plc_client(line) as plc, \
             ua_client(line.opcua.endpoint, certs, password=LINE_TOKEN) as ua_c:
         await rest.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
-        await call(ua_c, "VisionSystem.RecipeManagement.SelectRecipe", "fake")
+        await call(ua_c, "VisionSystem.Station.SelectRecipe", "fake")
         if via == "rest":
             assert (await rest.post("/api/v1/system/halt")).status_code == 200
         elif via == "opcua":
-            await call(ua_c, SM + "Halt")
+            await call(ua_c, SM + "Halt", CAUSE, "")
         else:
             await write_hr(plc, HR.CONTROL, [Control.HALT])
         block = await wait_status(plc, Status.HALTED, Status.HALTED)
@@ -160,7 +164,7 @@ async def test_halt_from_any_interface_halts_for_all(mock_settings, line_station
         assert (await rest.get("/api/v1/system")).json()["state"] == "Halted"
 
         async def ua_halted():
-            return await node(ua_c, SM + "CurrentState").read_value() == "Halted"
+            return await (await node(ua_c, SM + "CurrentState").read_value()).Text == "Halted"
 
         await until(ua_halted)
         assert rest.scanner.stops and rest.scanner.stops[-1] is False  # devices made safe
@@ -168,13 +172,14 @@ async def test_halt_from_any_interface_halts_for_all(mock_settings, line_station
         r = await rest.post("/api/v1/jobs", json={"part_id": "x", "recipe_id": "fake"})
         assert r.status_code == 409
         with pytest.raises(UaStatusCodeError) as err:
-            await call(ua_c, SM + "StartSingleJob", "", "y", "")
+            await call(ua_c, SM + "AutomaticModeStateMachine.StartSingleJob", "", "y", "",
+                       NONE, NO_PARAMETERS)
         assert err.value.code == ua.StatusCodes.BadInvalidState
         await write_hr(plc, HR.CONTROL, [0])
         block = await cycle(plc, 9)
         assert block[0] & ERR and reg(block, HR.ERROR_CODE) == ErrorCode.NOT_READY
         # Reset (from OPC UA here) brings every interface back.
-        await call(ua_c, SM + "Reset")
+        await call(ua_c, SM + "Reset", CAUSE, "")
         await wait_status(plc, Status.READY | Status.HALTED, Status.READY)
         assert (await cycle(plc, 10))[0] & OK
 
@@ -252,8 +257,10 @@ async def test_sim_ok_and_nok_lenses_through_plc_and_opcua(sim_settings, line_st
             assert block[0] & (OK | NOK | ERR) == verdict, (k, block)
             assert (reg(block, HR.DEFECT_COUNT) > 0) == (verdict == NOK)
             ev = await events.next(10)
-            assert ev.PartId == str(100 + k) and ev.Verdict == ("OK" if verdict == OK else "NOK")
-            assert ev.DefectCount == reg(block, HR.DEFECT_COUNT)
+            pairs = result_content(ev)
+            assert ev.PartId.Id == str(100 + k)
+            assert pairs["Verdict"] == ("OK" if verdict == OK else "NOK")
+            assert pairs["DefectCount"] == reg(block, HR.DEFECT_COUNT)
 
 
 async def test_busy_ends_even_if_the_result_event_was_lost(mock_settings, line_station):

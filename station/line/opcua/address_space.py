@@ -34,11 +34,24 @@ from asyncua.common.instantiate_util import instantiate
 from station.line.opcua.methods import Methods
 from station.line.opcua.nodeset import load, type_node
 
-__all__ = ["LAST_RESULT", "NS_URI", "STATION", "AddressSpace", "VisionSystem", "build"]
+__all__ = ["LAST_RESULT", "NS_URI", "RESULTS_LAST", "RESULT_CHILDREN", "STATION", "AddressSpace",
+           "VisionSystem", "build"]
 
 NS_URI = "urn:lfinspect:station"
 STATION = "VisionSystem.Station."
 LAST_RESULT = STATION + "LastResult."
+#: ``ResultManagement/Results/LastResult`` (a ``ResultType`` variable).
+RESULTS_LAST = "VisionSystem.ResultManagement.Results.LastResult"
+#: ResultType's mandatory children and their variant types (written with the value).
+RESULT_CHILDREN = (("ResultId", ua.VariantType.ExtensionObject),
+                   ("IsPartial", ua.VariantType.Boolean),
+                   ("ResultState", ua.VariantType.Int32),
+                   ("InternalRecipeId", ua.VariantType.ExtensionObject),
+                   ("InternalConfigurationId", ua.VariantType.ExtensionObject),
+                   ("JobId", ua.VariantType.ExtensionObject),
+                   ("CreationTime", ua.VariantType.DateTime))
+#: SystemStateDescriptionDataType's id in the MachineVision nodeset.
+_SYSTEM_STATE_DESCRIPTION = 3024
 
 #: (parent path, method, role needed, handler name) of the spec's methods.
 _SPEC_METHODS = (
@@ -184,19 +197,19 @@ async def build(srv: Server, space: AddressSpace, methods: Methods, *, mode: str
     results = await _instantiate(space, space.node("VisionSystem.ResultManagement"), objects,
                                  ("0:FolderType", "ResultFolderType"),
                                  "VisionSystem.ResultManagement.Results", "Results")
+    # The last result as a ResultType variable (its mandatory children written with it).
     result_type = await type_node(srv.get_node(ua.ObjectIds.BaseDataVariableType), mv,
                                   "ResultType")
-    await results.add_variable(space.nid("VisionSystem.ResultManagement.Results.LastResult"),
-                               ua.QualifiedName("LastResult", space.idx),
-                               ua.Variant(None, ua.VariantType.ExtensionObject),
-                               datatype=ua.NodeId(3006, mv), varianttype=None)
-    await space.node("VisionSystem.ResultManagement.Results.LastResult").add_reference(
-        result_type.nodeid, ua.ObjectIds.HasTypeDefinition)
-    system_state = await vs.add_variable(
+    await instantiate(results, result_type, nodeid=space.nid(RESULTS_LAST),
+                      bname=ua.QualifiedName("LastResult", space.idx),
+                      instantiate_optional=False)
+    for name, vtype in RESULT_CHILDREN:
+        space.track(f"{RESULTS_LAST}.{name}", vtype)
+    await vs.add_variable(
         space.nid("VisionSystem.SystemState"), ua.QualifiedName("SystemState", mv),
-        ua.Variant(None, ua.VariantType.ExtensionObject), datatype=ua.NodeId(3024, mv))
-    del system_state
-    for path in ("VisionSystem.ResultManagement.Results.LastResult", "VisionSystem.SystemState"):
+        ua.Variant(None, ua.VariantType.ExtensionObject),
+        datatype=ua.NodeId(_SYSTEM_STATE_DESCRIPTION, mv))
+    for path in (RESULTS_LAST, "VisionSystem.SystemState"):
         space.track(path, ua.VariantType.ExtensionObject)
     for p in ("VisionSystem.VisionStateMachine.CurrentState",
               "VisionSystem.VisionStateMachine.AutomaticModeStateMachine.CurrentState"):

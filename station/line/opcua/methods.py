@@ -46,20 +46,24 @@ _STATUS = ((StateError, ua.StatusCodes.BadInvalidState),
            (InvalidRequestError, ua.StatusCodes.BadInvalidArgument),
            (ConflictError, ua.StatusCodes.BadInvalidState))
 
-#: REST hints said the OPC UA way (anything else naming a REST route is left out).
+#: REST hints said the OPC UA way; a hint that still names an HTTP route is left out.
 _HINTS = ((re.compile(r"POST /api/v1/recipes/([^/\s]+)/prepare"),
            r"call RecipeManagement.PrepareRecipe(\1)"),
           (re.compile(r"POST /api/v1/system/reset"), "call VisionStateMachine.Reset"),
-          (re.compile(r"GET /api/v1/tokens|POST /api/v1/tokens"), "ask an admin for a token"))
+          (re.compile(r"when /ready answers 200"), "when Station.Ready is true"),
+          (re.compile(r"wait for (\w+), then"), r"wait for \1 (an event), then"),
+          (re.compile(r"(ask an admin for a token) \((?:GET|POST) /api/v1/tokens\)"), r"\1"))
+_HTTP = re.compile(r"\b(?:GET|POST|PUT|PATCH|DELETE)\s+/|/api/|/ready\b|/health\b")
 
 
 def opcua_text(exc: StationError) -> str:
-    """The refusal's text for ``LastMethodError``: the message, the hint in OPC UA terms."""
+    """The refusal's text for ``LastMethodError``: the message, the hint in OPC UA terms
+    (never a REST route an OPC UA client cannot call)."""
     text = f"{exc.device}: {exc.message}" if exc.device else exc.message
     hint = exc.hint or ""
     for pattern, repl in _HINTS:
         hint = pattern.sub(repl, hint)
-    if hint and "/api/" not in hint:
+    if hint and not _HTTP.search(hint):
         text = f"{text} — {hint}"
     return text
 
@@ -224,7 +228,8 @@ class Methods:
         return _ok(ua.Variant(start + n >= len(ids), ua.VariantType.Boolean),
                    ua.Variant(len(ids), ua.VariantType.UInt32),
                    ua.Variant(0, ua.VariantType.UInt32),
-                   ua.Variant([self._internal(r) for r in page]))
+                   ua.Variant([self._internal(r) for r in page],
+                              ua.VariantType.ExtensionObject))
 
     def _recipe_arg(self, external_id: Any, internal_id: Any) -> str:
         rid = _id(external_id, "ExternalId") or _id(internal_id, "InternalIdIn")
@@ -299,7 +304,8 @@ class Methods:
         return _ok(ua.Variant(len(items) <= start + n, ua.VariantType.Boolean),
                    ua.Variant(len(chosen), ua.VariantType.UInt32),
                    ua.Variant(0, ua.VariantType.UInt32),
-                   ua.Variant([self.publisher.spec_result(r) for r in chosen]))
+                   ua.Variant([self.publisher.spec_result(r) for r in chosen],
+                              ua.VariantType.ExtensionObject))
 
     # ------------------------------------------------------------------ SafetyStateManagement
     async def report_safety(self, who, triggered, information):

@@ -21,7 +21,13 @@ from asyncua import ua
 
 from station.events import Event
 from station.line.opcua import spec
-from station.line.opcua.address_space import LAST_RESULT, STATION, AddressSpace
+from station.line.opcua.address_space import (
+    LAST_RESULT,
+    RESULT_CHILDREN,
+    RESULTS_LAST,
+    STATION,
+    AddressSpace,
+)
 
 __all__ = ["Publisher"]
 
@@ -31,6 +37,15 @@ log = logging.getLogger("station.line.opcua")
 _ALLOWED = ("prepare", "run_job", "start_continuous", "stop_continuous", "abort", "halt",
             "reset")
 _SM = "VisionSystem.VisionStateMachine."
+
+_X, _V = ua.VariantType.ExtensionObject, ua.VariantType
+#: ResultReadyEventType's ResultDataType fields (OPC 40100-1 8.3.8.4) and their variant types.
+_EVENT_FIELDS = (("ResultId", _X), ("IsPartial", _V.Boolean), ("IsSimulated", _V.Boolean),
+                 ("ResultState", _V.Int32), ("MeasId", _X), ("PartId", _X),
+                 ("ExternalRecipeId", _X), ("InternalRecipeId", _X), ("ProductId", _X),
+                 ("ExternalConfigurationId", _X), ("InternalConfigurationId", _X),
+                 ("JobId", _X), ("CreationTime", _V.DateTime), ("ProcessingTimes", _X),
+                 ("ResultContent", _V.Variant))
 
 
 def _version() -> str:
@@ -153,13 +168,15 @@ class Publisher:
         await self.space.set(LAST_RESULT + "Timestamp",
                              datetime.datetime.fromtimestamp(event.ts, datetime.UTC))
         data = self.spec_result(r)
-        await self.space.set("VisionSystem.ResultManagement.Results.LastResult", data)
+        await self.space.set(RESULTS_LAST, data)
+        for name, _ in RESULT_CHILDREN:
+            await self.space.set(f"{RESULTS_LAST}.{name}", getattr(data, name))
         ev = self.result_events.event
-        for name in ("ResultId", "IsPartial", "IsSimulated", "ResultState", "MeasId", "PartId",
-                     "ExternalRecipeId", "InternalRecipeId", "ProductId",
-                     "ExternalConfigurationId", "InternalConfigurationId", "JobId",
-                     "CreationTime", "ProcessingTimes", "ResultContent"):
+        for name, vtype in _EVENT_FIELDS:
             setattr(ev, name, getattr(data, name))
+            # The nodeset's event properties carry no value, so asyncua knows no variant
+            # type for them (it takes the type from the declaration's value).
+            ev.data_types[name] = vtype
         ev.Severity = 100 if flat["Verdict"] == "OK" else 500
         await self.result_events.trigger(
             message=f"{flat['PartId']}: {flat['Verdict'] or flat['ResultState']}")

@@ -123,10 +123,13 @@ class SessionUsers(UserManager):
             return getattr(user, "station_role", None)
         if user.secret is None:
             return user.station_role
-        try:
-            role, _ = await asyncio.to_thread(self.station.auth.identify,
-                                              f"Bearer {user.secret}", user.client)
-        except StationError:
+        # Straight to the token table: a check of an open session is no failed login, so
+        # it never counts against the client's failure budget.
+        found = await asyncio.to_thread(self.station.store.token_lookup, user.secret)
+        if found is None:
+            return None
+        token_id, role = found
+        if token_id != user.token_id:
             return None
         return role
 
