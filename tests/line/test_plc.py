@@ -112,7 +112,7 @@ async def test_fault_shows_on_all_three_and_plc_reset(mock_settings, line_statio
         assert (ev.Code, ev.Device) == ("laser_fault", "scanner")
 
         async def ua_error():
-            return await (await node(ua_c, SM + "CurrentState").read_value()).Text == "Error"
+            return (await node(ua_c, SM + "CurrentState").read_value()).Text == "Error"
 
         await until(ua_error)
         active = await node(ua_c, "VisionSystem.Station.ActiveConditions").read_value()
@@ -164,7 +164,7 @@ async def test_halt_from_any_interface_halts_for_all(mock_settings, line_station
         assert (await rest.get("/api/v1/system")).json()["state"] == "Halted"
 
         async def ua_halted():
-            return await (await node(ua_c, SM + "CurrentState").read_value()).Text == "Halted"
+            return (await node(ua_c, SM + "CurrentState").read_value()).Text == "Halted"
 
         await until(ua_halted)
         assert rest.scanner.stops and rest.scanner.stops[-1] is False  # devices made safe
