@@ -44,7 +44,7 @@ async def _run(endpoint: str, home: Path) -> tuple[int, dict]:
 @pytest.mark.skipif(not _have_node_opcua(), reason=f"node or node-opcua-client not found "
                     f"(npm install node-opcua-client@2 in {NODE_DIR})")
 async def test_node_opcua_client(mock_settings, line_station, tmp_path):
-    async with line_station(mock_settings(**LINE_CFG)) as (rest, station, line, _):
+    async with line_station(mock_settings(**LINE_CFG), trusted=False) as (rest, station, line, _):
         await rest.post("/api/v1/recipes/fake/prepare", params={"wait": "true"})
         pki = station.settings.var_dir / "opcua" / "pki"
         code, first = await _run(line.opcua.endpoint, tmp_path)
