@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench run browser clean soak
+.PHONY: install test lint bench run browser node-opcua clean soak
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,13 +20,22 @@ browser:
 	@command -v chromium >/dev/null 2>&1 || ( (apt-get update -qq && apt-get install -y -qq chromium) >/dev/null 2>&1 \
 	  || echo "note: could not install chromium; browser tests will be skipped" )
 
+# node-opcua's client, an independent OPC UA stack, for tests/line/test_interop_node_opcua.py
+# (installed from the npm registry into a local folder; the test skips where npm cannot).
+NODE_OPCUA_DIR ?= .cache/node-opcua
+node-opcua:
+	@test -f $(NODE_OPCUA_DIR)/node_modules/node-opcua-client/package.json \
+	  || ( command -v npm >/dev/null 2>&1 && mkdir -p $(NODE_OPCUA_DIR) \
+	       && npm install -s --no-audit --no-fund --prefix $(NODE_OPCUA_DIR) node-opcua-client@2 ) \
+	  || echo "note: could not install node-opcua-client; its interop test will be skipped"
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
 	$(VENV)/bin/mypy
 
-test: $(STAMP) browser lint
-	$(PY) -m pytest
+test: $(STAMP) browser node-opcua lint
+	NODE_OPCUA_DIR=$(abspath $(NODE_OPCUA_DIR)) $(PY) -m pytest
 
 bench: $(STAMP)
 	$(PY) -m bench
