@@ -158,15 +158,18 @@ async def _station_view(srv: Server, space: AddressSpace, vs: Any, methods: Meth
         await space.var(st, STATION + name, default, vt)
     last = await st.add_object(space.nid(LAST_RESULT[:-1]),
                                ua.QualifiedName("LastResult", space.idx))
-    for name, default, vt in (("ResultId", "", S), ("PartId", "", S), ("RecipeId", "", S),
+    fields: tuple[tuple[str, Any, ua.VariantType], ...] = (
+        ("ResultId", "", S), ("PartId", "", S), ("RecipeId", "", S),
                               ("ResultState", "", S), ("Verdict", "", S),
                               ("DefectCount", 0, V.UInt32), ("Reason", "", S),
                               ("SequenceNumber", 0, V.UInt32),
                               ("Timestamp", datetime.datetime(1970, 1, 1, tzinfo=datetime.UTC),
-                               V.DateTime)):
+                               V.DateTime))
+    for name, default, vt in fields:
         await space.var(last, LAST_RESULT + name, default, vt)
-    arg = ua.Argument(Name="RecipeId", DataType=ua.NodeId(ua.ObjectIds.String), ValueRank=-1,
-                      ArrayDimensions=[], Description=ua.LocalizedText("recipe id"))
+    arg = ua.Argument(Name="RecipeId", DataType=ua.NodeId(ua.Int32(ua.ObjectIds.String)),
+                      ValueRank=-1, ArrayDimensions=[],
+                      Description=ua.LocalizedText("recipe id"))
     await st.add_method(space.nid(STATION + "SelectRecipe"),
                         ua.QualifiedName("SelectRecipe", space.idx),
                         methods.guarded("SelectRecipe", "line", methods.select, 1), [arg], [])
@@ -208,7 +211,7 @@ async def build(srv: Server, space: AddressSpace, methods: Methods, *, mode: str
     await vs.add_variable(
         space.nid("VisionSystem.SystemState"), ua.QualifiedName("SystemState", mv),
         ua.Variant(None, ua.VariantType.ExtensionObject),
-        datatype=ua.NodeId(_SYSTEM_STATE_DESCRIPTION, mv))
+        datatype=ua.NodeId(ua.Int32(_SYSTEM_STATE_DESCRIPTION), ua.Int16(mv)))
     for path in (RESULTS_LAST, "VisionSystem.SystemState"):
         space.track(path, ua.VariantType.ExtensionObject)
     for p in ("VisionSystem.VisionStateMachine.CurrentState",
@@ -230,8 +233,8 @@ async def build(srv: Server, space: AddressSpace, methods: Methods, *, mode: str
         [("Code", ua.VariantType.String), ("Device", ua.VariantType.String),
          ("Text", ua.VariantType.String)])
     return VisionSystem(node=vs,
-                        result_events=await srv.get_event_generator(result_event, vs),
-                        condition_events=await srv.get_event_generator(condition_type, vs))
+                        result_events=await srv.get_event_generator(result_event, vs.nodeid),
+                        condition_events=await srv.get_event_generator(condition_type, vs.nodeid))
 
 
 async def _input_args(method: Any) -> list[Any]:

@@ -63,7 +63,7 @@ class StationServer(Server):
         await self.iserver.start()
         try:
             host, port = self._get_bind_socket_info()
-            self.bserver = _BinaryServer(self.iserver, host, port, self.limits)
+            self.bserver = _BinaryServer(self.iserver, host or "", port or 0, self.limits)
             self.bserver.set_policies(self._policies)
             await self.bserver.start()
         except Exception:

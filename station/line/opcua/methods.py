@@ -122,7 +122,7 @@ class Methods:
         #: :class:`station.line.opcua.security.SessionUsers` (the per-call role check).
         self.users = users
         #: ``await on_invalid(user, why)``: close the sessions of a user whose token is gone.
-        self.on_invalid: Callable[[Any, str], Awaitable[None]] | None = None
+        self.on_invalid: Callable[[Any, str], Awaitable[Any]] | None = None
 
     def guarded(self, name: str, needed: str, fn: Callable[..., Awaitable[list[ua.Variant]]],
                 n_in: int) -> Callable[..., Awaitable[Any]]:

@@ -96,8 +96,7 @@ class Publisher:
                   self.space.state_ids[auto] if auto else ua.NodeId())
         preparing = any(v.get("state") == "preparing" for v in st.book.progress.values())
         value, text = spec.system_state(state, preparing=preparing, ready=bool(st.ready))
-        await put("VisionSystem.SystemState", ua.SystemStateDescriptionDataType(
-            State=ua.SystemStateDataType(value), StateDescription=text))
+        await put("VisionSystem.SystemState", spec.system_state_description(value, text))
         await put(STATION + "StationState", state.value)
         await put(STATION + "AllowedActions", sorted(a for a in _ALLOWED if st.sm.allowed(a)))
         await put(STATION + "Ready", bool(st.ready))

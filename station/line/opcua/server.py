@@ -132,7 +132,7 @@ class OpcUaServer:
         for conn in self.server.connections() if self.server is not None else []:
             session = getattr(conn.processor, "session", None)
             user = getattr(session, "user", None)
-            if isinstance(user, StationUser) and session.is_activated():
+            if isinstance(user, StationUser) and session is not None and session.is_activated():
                 out.append((conn, user))
         return out
 

@@ -20,12 +20,12 @@ import datetime
 import json
 from typing import Any
 
-from asyncua import ua
+from asyncua import ua as _ua
 
 from station.state import State
 
 __all__ = ["RESULT_STATE", "SYSTEM_STATE", "automatic_state", "content_pairs", "ident",
-           "result_data", "system_state", "top_state"]
+           "result_data", "system_state", "system_state_description", "top_state"]
 
 #: REST ``result_state`` → ResultStateDataType (OPC 40100-1 12.19).
 RESULT_STATE = {"Completed": 1, "Processing": 2, "Aborted": 3, "Failed": 4}
@@ -41,6 +41,9 @@ SYSTEM_STATE: dict[State, tuple[int, str]] = {
     State.HALTED: (4, "scheduled downtime: halted on command (Reset to resume)"),
     State.ERROR: (5, "unscheduled downtime: a device fault (see ActiveConditions)"),
 }
+
+#: asyncua's ``ua`` module; the MachineVision structures are added to it at run time.
+ua: Any = _ua
 
 _MAX_JSON = 1_000_000
 _EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.UTC)
@@ -66,6 +69,12 @@ def system_state(state: State, *, preparing: bool, ready: bool) -> tuple[int, st
     if state.operational and not ready:
         return 4, "scheduled downtime: warming up (kernels compiling)"
     return SYSTEM_STATE[state]
+
+
+def system_state_description(value: int, text: str) -> Any:
+    """The spec's ``SystemStateDescriptionDataType``."""
+    return ua.SystemStateDescriptionDataType(State=ua.SystemStateDataType(value),
+                                             StateDescription=text)
 
 
 def ident(cls_name: str, value: str, **extra: Any) -> Any:
