@@ -471,20 +471,8 @@ def emd_batch(f, h, out):  # pragma: no cover - compiled
         out[i] = _solve(b, J, K, ws)
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _load_pair(a, m1, n1, m2, n2, b, J, K):  # pragma: no cover - compiled
-    s1 = 0.0
-    s2 = 0.0
-    for j in range(J):
-        for k in range(K):
-            s1 += np.float64(a[m1, n1, j, k])
-            s2 += np.float64(a[m2, n2, j, k])
-    if s1 <= 0.0 or s2 <= 0.0:
-        return False
-    for j in range(J):
-        for k in range(K):
-            b[j * K + k] = np.float64(a[m1, n1, j, k]) / s1 - np.float64(a[m2, n2, j, k]) / s2
-    return True
+#: One pair's normalised histogram difference (the same loader as the old kernel's).
+_load_pair = _ref._load_pair
 
 
 @njit(cache=True, nogil=True, parallel=True)
