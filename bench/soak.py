@@ -22,9 +22,11 @@ seeded schedule. A final start drains the outbox, then the checks run:
 - ``PRAGMA integrity_check`` is ok.
 
 Then the issue-27 reproducers run against a fresh station (:mod:`bench.soak_hostile`:
-revocation with an open SSE stream, lockout from another client, Modbus FC 6, a flood of
-scene bodies, concurrent replays, a full disk) with ``/health`` p99 under each; their
-table follows (``--hostile-only``: these alone; ``--no-hostile``: without them).
+revocation with an open SSE stream and an open OPC UA session, lockout from another
+client on REST and OPC UA, 1 000 idle OPC UA connections, Modbus FC 6, a flood of scene
+bodies, concurrent replays, a full disk) with ``/health`` p99 under each; their table
+follows (``--hostile-only``: these alone; ``--only opcua``: a subset; ``--no-hostile``:
+without them).
 
 Prints a table and writes ``bench/out/soak.json``; exits 1 when a check fails. Not part
 of ``make test`` (it runs for minutes to an hour).
@@ -586,7 +588,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="only the issue-27 reproducers (bench/soak_hostile.py)")
     p.add_argument("--no-hostile", action="store_true",
                    help="only the kill -9 soak, without the issue-27 reproducers")
+    p.add_argument("--only", default=None, metavar="NAMES",
+                   help="with --hostile-only: the reproducers whose names start with one "
+                   "of these comma-separated prefixes (e.g. opcua)")
     a = p.parse_args(argv)
+    if a.only:
+        a.hostile_only = True
     if a.jobs < 1 or a.cycles < 1:
         p.error("--jobs and --cycles must be >= 1")
     work = Path(tempfile.mkdtemp(prefix="station-soak-"))
@@ -600,7 +607,8 @@ def main(argv: list[str] | None = None) -> int:
     if not a.no_hostile:
         from bench.soak_hostile import hostile_table, run_hostile
 
-        rep["hostile"] = run_hostile(work, soak.config, StationProcess, H, _free_port)
+        rep["hostile"] = run_hostile(work, soak.config, StationProcess, H, _free_port,
+                                     only=a.only)
         rep["ok"] = rep["ok"] and rep["hostile"]["ok"]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(rep, indent=2, default=list))

@@ -20,15 +20,25 @@ gives one row of the summary table:
   run) filled up: the 507 answer, the ``storage_full`` condition and the state Error,
   then the filler removed: back to Ready by itself and a job completes.
 
-The OPC UA reproducers (revocation of an open session, 1 000 idle connections) belong
-to the OPC UA work and are not here.
+- OPC UA (Basic256Sha256 Sign&Encrypt, two trusted client certificates, the password a
+  station token): a line token's open session, the token revoked over REST: method calls
+  that still succeed (target 0), a new session with it (refused), ``opcua.session.close``
+  in the audit;
+- 25 wrong passwords from client certificate A while B logs in with the admin token 20
+  times: B's success rate (target 100 %);
+- 1 000 idle TCP connections to the OPC UA port (the shipped ``max_connections`` and
+  ``handshake_timeout_s``), then a real secure session: it must succeed.
+
+``--only opcua`` (comma-separated name prefixes) runs a subset.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
+import shutil
 import subprocess
 import threading
 import time
@@ -253,6 +263,145 @@ def _disk_full(c: httpx.Client, small: Path | None) -> dict[str, Any]:
             "job_after": _wait_final(c, jid) if jid else "refused"}
 
 
+# ------------------------------------------------------------------ OPC UA
+#: The soak's OPC UA client application URI (both client certificates are bound to it).
+UA_CLIENT_URI = "urn:lfinspect:soak:opcua-client"
+UA_SELECT = "VisionSystem.Station.SelectRecipe"
+
+
+def _ua_certs(folder: Path, trusted: Path) -> dict[str, tuple[Path, Path]]:
+    """Client certificates ``hmi`` (the stale-token client) and ``adm``, both trusted.
+    Each its own subject: asyncua's trust store matches issuers by subject name."""
+    import socket
+
+    from station.line.opcua.certs import ensure_certificate
+
+    trusted.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for name in ("hmi", "adm"):
+        cert, key = ensure_certificate(folder / name, name=f"soak-{name}",
+                                       app_uri=UA_CLIENT_URI, client=True,
+                                       hosts=["localhost", socket.gethostname()])
+        shutil.copy(cert, trusted / cert.name)
+        out[name] = (cert, key)
+    return out
+
+
+@contextlib.asynccontextmanager
+async def _ua_session(endpoint: str, certs: tuple[Path, Path], password: str,
+                      timeout_s: float = 30):
+    """A secure asyncua session (Basic256Sha256 Sign&Encrypt, user ``soak``, the password
+    a station token), as an HMI opens one; a failed close is no error of the caller's."""
+    from asyncua import Client, ua
+    from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+
+    from station.line.opcua import NS_URI
+
+    client = Client(endpoint, timeout=timeout_s, watchdog_intervall=timeout_s)
+    client.application_uri = UA_CLIENT_URI
+    await client.set_security(SecurityPolicyBasic256Sha256, str(certs[0]), str(certs[1]),
+                              mode=ua.MessageSecurityMode.SignAndEncrypt)
+    client.set_user("soak")
+    client.set_password(password)
+    await client.connect()
+    try:
+        client.ns = await client.get_namespace_index(NS_URI)
+        yield client
+    finally:
+        with contextlib.suppress(Exception):
+            await client.disconnect()
+
+
+async def _ua_call(client: Any, path: str, *args: Any) -> bool:
+    """Call method ``path``; True when it succeeded (any refusal or a gone session: False)."""
+    from asyncua import ua
+
+    obj, _ = path.rsplit(".", 1)
+    try:
+        await asyncio.wait_for(client.get_node(ua.NodeId(obj, client.ns)).call_method(
+            ua.NodeId(path, client.ns), *args), 15)
+        return True
+    except Exception:  # BadUserAccessDenied, a closed session or channel, a timeout
+        return False
+
+
+async def _ua_login(endpoint: str, certs: tuple[Path, Path], password: str) -> bool:
+    try:
+        async with _ua_session(endpoint, certs, password, timeout_s=15) as ua_c:
+            return await _ua_call(ua_c, UA_SELECT, "soak")
+    except Exception:  # refused at activation, or the channel closed
+        return False
+
+
+def _ua_revocation(c: httpx.Client, endpoint: str, certs: tuple[Path, Path]) -> dict[str, Any]:
+    tok = c.post("/api/v1/tokens", json={"role": "line", "label": "soak-opcua"}).json()
+
+    async def run() -> dict[str, Any]:
+        async with _ua_session(endpoint, certs, tok["token"]) as ua_c:
+            before = await _ua_call(ua_c, UA_SELECT, "soak")  # allowed while it lives
+            await asyncio.to_thread(c.delete, f"/api/v1/tokens/{tok['id']}")
+            after = [await _ua_call(ua_c, UA_SELECT, "soak") for _ in range(10)]
+        return {"call_before_revoke_ok": before, "calls_after_revoke": sum(after),
+                "calls_tried": len(after),
+                "new_session_with_revoked": await _ua_login(endpoint, certs, tok["token"])}
+
+    out = asyncio.run(run())
+    t0, actions = time.monotonic(), []
+    while "opcua.session.close" not in actions and time.monotonic() - t0 < 15:
+        actions = [a["action"] for a in c.get("/api/v1/audit", params={
+            "target": tok["id"]}).json()["items"]]
+        time.sleep(0.2)
+    return {**out, "audit_session_close": "opcua.session.close" in actions}
+
+
+def _ua_lockout(endpoint: str, certs: dict[str, tuple[Path, Path]],
+                admin_token: str) -> dict[str, Any]:
+    """Client certificate ``hmi`` retries a stale token 25 times (over the failure limit)
+    while ``adm`` logs in with the admin token 20 times: ``adm``'s success rate."""
+
+    async def run() -> dict[str, Any]:
+        async def burst() -> list[bool]:
+            return [await _ua_login(endpoint, certs["hmi"], "stale-hmi-token-0000")
+                    for _ in range(25)]
+
+        b = asyncio.create_task(burst())
+        await asyncio.sleep(0.5)  # the burst under way first
+        ok = [await _ua_login(endpoint, certs["adm"], admin_token) for _ in range(20)]
+        stale = await b
+        return {"admin_success_pct": round(100 * sum(ok) / len(ok), 1), "tries": len(ok),
+                "stale_accepted": sum(stale),
+                # the stale client is over its own limit now, even with the good token
+                "hmi_with_admin_token": await _ua_login(endpoint, certs["hmi"], admin_token)}
+
+    return asyncio.run(run())
+
+
+def _ua_idle(endpoint: str, port: int, certs: tuple[Path, Path],
+             admin_token: str) -> dict[str, Any]:
+    """1 000 TCP connections that never say Hello, then a real secure session."""
+
+    async def run() -> dict[str, Any]:
+        idle: list[tuple[asyncio.StreamReader, asyncio.StreamWriter]] = []
+        refused = 0
+        for _ in range(1000):
+            try:
+                idle.append(await asyncio.wait_for(
+                    asyncio.open_connection("127.0.0.1", port), 10))
+            except (OSError, TimeoutError):
+                refused += 1
+        t0 = time.monotonic()
+        ok = await _ua_login(endpoint, certs, admin_token)
+        took = round(time.monotonic() - t0, 2)
+        await asyncio.sleep(1.0)
+        closed = sum(r.at_eof() for r, _ in idle)  # closed by the server by now
+        for _, w in idle:
+            w.close()
+        return {"idle_opened": len(idle), "idle_refused": refused,
+                "idle_closed_by_server": closed, "session_ok": ok, "session_s": took}
+
+    return asyncio.run(run())
+
+
 def _mount_small(where: Path) -> Path | None:
     where.mkdir(parents=True, exist_ok=True)
     if os.geteuid() != 0:
@@ -263,8 +412,12 @@ def _mount_small(where: Path) -> Path | None:
 
 
 def run_hostile(work: Path, base_config: Path, station_process: Any, admin_header: dict,
-                free_port: Any) -> dict[str, Any]:
-    """Every reproducer against one fresh station; a dict of results per check."""
+                free_port: Any, only: str | None = None) -> dict[str, Any]:
+    """Every reproducer against one fresh station; a dict of results per check.
+
+    ``only``: comma-separated prefixes of the reproducers' names to run (``opcua``: the
+    three OPC UA ones); the others are left out of the results and of ``ok``.
+    """
     cfg = yaml.safe_load(base_config.read_text())
     small = _mount_small(work / "small")
     cfg["var_dir"] = str((small or work) / "var-hostile")
@@ -279,6 +432,13 @@ def run_hostile(work: Path, base_config: Path, station_process: Any, admin_heade
     mport = free_port()
     cfg["plc"] = {"modbus": {"enabled": True, "host": "127.0.0.1", "port": mport,
                              "recipe_numbers": {1: "soak"}}}
+    oport = free_port()
+    endpoint = f"opc.tcp://127.0.0.1:{oport}"
+    # The shipped connection limit and handshake timeout (256, 10 s): what 1 000 idle
+    # connections meet on a default install.
+    cfg["opcua"] = {"enabled": True, "endpoint": endpoint}
+    ua_certs = _ua_certs(work / "opcua-clients", Path(cfg["var_dir"]) / "opcua" / "pki" / "trusted")
+    admin_token = admin_header["Authorization"].removeprefix("Bearer ")
     path = work / "station-hostile.yaml"
     path.write_text(yaml.safe_dump(cfg))
     st = station_process(path, work / "station-hostile.log")
@@ -293,9 +453,16 @@ def run_hostile(work: Path, base_config: Path, station_process: Any, admin_heade
                     ("revocation_sse", lambda: _revocation(c, st.base)),
                     ("lockout_other_client", lambda: _lockout(st.base, admin_header)),
                     ("modbus_fc6", lambda: _modbus(mport, c)),
+                    ("opcua_revocation", lambda: _ua_revocation(c, endpoint, ua_certs["adm"])),
+                    ("opcua_lockout_other_client",
+                     lambda: _ua_lockout(endpoint, ua_certs, admin_token)),
+                    ("opcua_idle_connections",
+                     lambda: _ua_idle(endpoint, oport, ua_certs["adm"], admin_token)),
                     ("scene_flood", lambda: _scene_flood(c, st.base, admin_header)),
                     ("concurrent_replays", lambda: _replays(c, st.base, admin_header)),
                     ("disk_full", lambda: _disk_full(c, small))):
+                if only and not any(name.startswith(p) for p in only.split(",")):
+                    continue
                 t0 = time.monotonic()
                 try:
                     out[name] = fn()
@@ -313,21 +480,30 @@ def run_hostile(work: Path, base_config: Path, station_process: Any, admin_heade
     return out
 
 
-def _ok(r: dict[str, Any]) -> bool:
-    def g(k: str, f: str, default: Any = None) -> Any:
-        return r.get(k, {}).get(f, default)
+#: Each reproducer's pass condition on its result (one left out by ``only`` is not checked).
+_PASS: dict[str, Any] = {
+    "revocation_sse": lambda v: (v.get("events_after_revoke") == 0
+                                 and v.get("reconnect_status") == 401),
+    "lockout_other_client": lambda v: v.get("admin_success_pct") == 100.0,
+    "modbus_fc6": lambda v: v.get("fc6_answers_equal_effects") == "3/3",
+    "opcua_revocation": lambda v: (v.get("call_before_revoke_ok") is True
+                                   and v.get("calls_after_revoke") == 0
+                                   and v.get("new_session_with_revoked") is False
+                                   and v.get("audit_session_close") is True),
+    "opcua_lockout_other_client": lambda v: v.get("admin_success_pct") == 100.0,
+    "opcua_idle_connections": lambda v: (v.get("idle_opened", 0) + v.get("idle_refused", 0)
+                                         == 1000 and v.get("session_ok") is True),
+    "concurrent_replays": lambda v: v.get("failed") == 0,
+    "disk_full": lambda v: (not v.get("ran") or (
+        v.get("answer") == 507 and v.get("state_after") in ("Ready", "SingleExecution")
+        and v.get("job_after") == "Completed")),
+}
 
-    disk = r.get("disk_full", {})
-    return (g("revocation_sse", "events_after_revoke") == 0
-            and g("revocation_sse", "reconnect_status") == 401
-            and g("lockout_other_client", "admin_success_pct") == 100.0
-            and g("modbus_fc6", "fc6_answers_equal_effects") == "3/3"
-            and g("concurrent_replays", "failed") == 0
-            and (not disk.get("ran") or (disk.get("answer") == 507
-                                         and disk.get("state_after") in ("Ready", "SingleExecution")
-                                         and disk.get("job_after") == "Completed"))
-            and all((v.get("health_p99_ms") or 0) < 100 for v in r.values()
-                    if isinstance(v, dict)))
+
+def _ok(r: dict[str, Any]) -> bool:
+    checks = {k: v for k, v in r.items() if isinstance(v, dict)}
+    return (bool(checks) and all(p(checks[k]) for k, p in _PASS.items() if k in checks)
+            and all((v.get("health_p99_ms") or 0) < 100 for v in checks.values()))
 
 
 def hostile_table(r: dict[str, Any]) -> str:
@@ -335,25 +511,39 @@ def hostile_table(r: dict[str, Any]) -> str:
         return r.get(k, {})
 
     rv, lo, mb = g("revocation_sse"), g("lockout_other_client"), g("modbus_fc6")
+    ur, ul, ui = g("opcua_revocation"), g("opcua_lockout_other_client"), g("opcua_idle_connections")
     fl, rp, dk = g("scene_flood"), g("concurrent_replays"), g("disk_full")
     rows = [
-        ("SSE events after revoke / reconnect", f"{rv.get('events_after_revoke')} / "
-         f"{rv.get('reconnect_status')}", "0 / 401"),
-        ("admin login success under another client's burst",
+        ("revocation_sse", "SSE events after revoke / reconnect",
+         f"{rv.get('events_after_revoke')} / {rv.get('reconnect_status')}", "0 / 401"),
+        ("lockout_other_client", "admin login success under another client's burst",
          f"{lo.get('admin_success_pct')} %", "100 %"),
-        ("Modbus FC 6 answers = effects", mb.get("fc6_answers_equal_effects"), "3/3"),
-        ("scene-body flood answers", fl.get("answers"), "200 + 422"),
-        ("concurrent replays accepted / 429 / failed",
+        ("modbus_fc6", "Modbus FC 6 answers = effects", mb.get("fc6_answers_equal_effects"),
+         "3/3"),
+        ("opcua_revocation", "OPC UA calls after revoke / new session / audit close",
+         f"{ur.get('calls_after_revoke')} of {ur.get('calls_tried')} / "
+         f"{'accepted' if ur.get('new_session_with_revoked') else 'refused'} / "
+         f"{ur.get('audit_session_close')}", "0 / refused / True"),
+        ("opcua_lockout_other_client",
+         "OPC UA admin login success under another client's wrong-password burst",
+         f"{ul.get('admin_success_pct')} % of {ul.get('tries')}", "100 %"),
+        ("opcua_idle_connections", "new OPC UA sessions at 1 000 idle connections",
+         (f"{'ok' if ui.get('session_ok') else 'FAILED'} in {ui.get('session_s')} s "
+          f"({ui.get('idle_opened')} opened, {ui.get('idle_closed_by_server')} closed by "
+          "the server)"), "ok"),
+        ("scene_flood", "scene-body flood answers", fl.get("answers"), "200 + 422"),
+        ("concurrent_replays", "concurrent replays accepted / 429 / failed",
          f"{rp.get('accepted')} / {rp.get('refused_429')} / {rp.get('failed')}", "– / – / 0"),
-        ("disk full: answer, condition, state → after",
+        ("disk_full", "disk full: answer, condition, state → after",
          (f"{dk.get('answer')}, {dk.get('condition')!r}, {dk.get('state_when_full')} → "
           f"{dk.get('state_after')} in {dk.get('recovered_after_s')} s, next job "
           f"{dk.get('job_after')}") if dk.get("ran") else f"not run: {dk.get('why')}",
          "507, storage full, Error → Ready"),
     ]
-    rows += [(f"/health p99 ms during {k}", v.get("health_p99_ms"), "< 100")
-             for k, v in r.items() if isinstance(v, dict)]
-    w = max(len(k) for k, _, _ in rows)
+    table = [(k, v, t) for key, k, v, t in rows if key in r]
+    table += [(f"/health p99 ms during {k}", v.get("health_p99_ms"), "< 100")
+              for k, v in r.items() if isinstance(v, dict)]
+    w = max((len(k) for k, _, _ in table), default=5)
     lines = [f"| {'check'.ljust(w)} | value | target |", f"|{'-' * (w + 2)}|---|---|"]
-    lines += [f"| {k.ljust(w)} | {v} | {t} |" for k, v, t in rows]
+    lines += [f"| {k.ljust(w)} | {v} | {t} |" for k, v, t in table]
     return "\n".join(lines)
