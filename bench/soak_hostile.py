@@ -37,6 +37,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -297,6 +298,9 @@ async def _ua_session(endpoint: str, certs: tuple[Path, Path], password: str,
 
     from station.line.opcua import NS_URI
 
+    # The client's own complaints about refused activations are this check's expected
+    # outcome, not news (the station's log has its side).
+    logging.getLogger("asyncua").setLevel(logging.CRITICAL)
     client = Client(endpoint, timeout=timeout_s, watchdog_intervall=timeout_s)
     client.application_uri = UA_CLIENT_URI
     await client.set_security(SecurityPolicyBasic256Sha256, str(certs[0]), str(certs[1]),
