@@ -380,9 +380,11 @@ def _ua_lockout(endpoint: str, certs: dict[str, tuple[Path, Path]],
     return asyncio.run(run())
 
 
-def _ua_idle(endpoint: str, port: int, certs: tuple[Path, Path],
-             admin_token: str) -> dict[str, Any]:
-    """1 000 TCP connections that never say Hello, then a real secure session."""
+def _ua_idle(endpoint: str, port: int, certs: tuple[Path, Path], admin_token: str,
+             probe: HealthProbe) -> dict[str, Any]:
+    """1 000 TCP connections that never say Hello, then a real secure session; the
+    connections are held 5 s more. ``/health`` p99 also while they are only held (the
+    row's own p99 includes opening them, 745 of which the server closes for newer ones)."""
 
     async def run() -> dict[str, Any]:
         idle: list[tuple[asyncio.StreamReader, asyncio.StreamWriter]] = []
@@ -396,12 +398,15 @@ def _ua_idle(endpoint: str, port: int, certs: tuple[Path, Path],
         t0 = time.monotonic()
         ok = await _ua_login(endpoint, certs, admin_token)
         took = round(time.monotonic() - t0, 2)
-        await asyncio.sleep(1.0)
+        held = time.monotonic()
+        await asyncio.sleep(5.0)
         closed = sum(r.at_eof() for r, _ in idle)  # closed by the server by now
+        p99_held, n_held = probe.p99_ms(held)
         for _, w in idle:
             w.close()
         return {"idle_opened": len(idle), "idle_refused": refused,
-                "idle_closed_by_server": closed, "session_ok": ok, "session_s": took}
+                "idle_closed_by_server": closed, "session_ok": ok, "session_s": took,
+                "health_p99_ms_held": p99_held, "health_samples_held": n_held}
 
     return asyncio.run(run())
 
@@ -461,7 +466,7 @@ def run_hostile(work: Path, base_config: Path, station_process: Any, admin_heade
                     ("opcua_lockout_other_client",
                      lambda: _ua_lockout(endpoint, ua_certs, admin_token)),
                     ("opcua_idle_connections",
-                     lambda: _ua_idle(endpoint, oport, ua_certs["adm"], admin_token)),
+                     lambda: _ua_idle(endpoint, oport, ua_certs["adm"], admin_token, probe)),
                     ("scene_flood", lambda: _scene_flood(c, st.base, admin_header)),
                     ("concurrent_replays", lambda: _replays(c, st.base, admin_header)),
                     ("disk_full", lambda: _disk_full(c, small))):
@@ -535,6 +540,8 @@ def hostile_table(r: dict[str, Any]) -> str:
          (f"{'ok' if ui.get('session_ok') else 'FAILED'} in {ui.get('session_s')} s "
           f"({ui.get('idle_opened')} opened, {ui.get('idle_closed_by_server')} closed by "
           "the server)"), "ok"),
+        ("opcua_idle_connections", "/health p99 ms while the 1 000 are held",
+         ui.get("health_p99_ms_held"), "< 100"),
         ("scene_flood", "scene-body flood answers", fl.get("answers"), "200 + 422"),
         ("concurrent_replays", "concurrent replays accepted / 429 / failed",
          f"{rp.get('accepted')} / {rp.get('refused_429')} / {rp.get('failed')}", "– / – / 0"),

@@ -18,7 +18,8 @@ GOOD = {
                                    "health_p99_ms": 50.0},
     "opcua_idle_connections": {"idle_opened": 1000, "idle_refused": 0,
                                "idle_closed_by_server": 745, "session_ok": True,
-                               "session_s": 0.2, "health_p99_ms": 60.0},
+                               "session_s": 0.2, "health_p99_ms": 60.0,
+                               "health_p99_ms_held": 30.0},
 }
 
 
@@ -51,4 +52,6 @@ def test_the_table_has_a_row_per_check_run_and_none_for_the_others():
     assert "100.0 % of 20" in table
     assert "ok in 0.2 s (1000 opened, 745 closed by the server)" in table
     assert table.count("/health p99 ms during") == 3
+    (held,) = [line for line in table.splitlines() if "while the 1 000 are held" in line]
+    assert held.endswith("| 30.0 | < 100 |")
     assert "SSE events after revoke" not in table  # not run: no row
