@@ -13,13 +13,6 @@ gives one row of the summary table:
   the admin's success rate (target 100 %);
 - Modbus FC 6 writes: a writable register (answer ok, value read back), a read-only one
   (exception 02, value unchanged), the CONTROL trigger edge (one job): answers = effects;
-- a flood of allowed large scene bodies (62 defects) and oversized ones (120 000
-  defects, 422) from 4 threads: ``/health`` p99 (target < 100 ms);
-- 4 replays at once: accepted / refused 429, failed (target 0), ``/health`` p99;
-- a full disk: ``var/`` on a 24 MB tmpfs (root only; otherwise the row says it did not
-  run) filled up: the 507 answer, the ``storage_full`` condition and the state Error,
-  then the filler removed: back to Ready by itself and a job completes.
-
 - OPC UA (Basic256Sha256 Sign&Encrypt, two trusted client certificates, the password a
   station token): a line token's open session, the token revoked over REST: method calls
   that still succeed (target 0), a new session with it (refused), ``opcua.session.close``
@@ -27,7 +20,13 @@ gives one row of the summary table:
 - 25 wrong passwords from client certificate A while B logs in with the admin token 20
   times: B's success rate (target 100 %);
 - 1 000 idle TCP connections to the OPC UA port (the shipped ``max_connections`` and
-  ``handshake_timeout_s``), then a real secure session: it must succeed.
+  ``handshake_timeout_s``), then a real secure session: it must succeed;
+- a flood of allowed large scene bodies (62 defects) and oversized ones (120 000
+  defects, 422) from 4 threads: ``/health`` p99 (target < 100 ms);
+- 4 replays at once: accepted / refused 429, failed (target 0), ``/health`` p99;
+- a full disk: ``var/`` on a 24 MB tmpfs (root only; otherwise the row says it did not
+  run) filled up: the 507 answer, the ``storage_full`` condition and the state Error,
+  then the filler removed: back to Ready by itself and a job completes.
 
 ``--only opcua`` (comma-separated name prefixes) runs a subset.
 """
