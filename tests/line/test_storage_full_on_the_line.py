@@ -1,5 +1,6 @@
 """Issue 27, finding 7: a full disk is seen on the line — the PLC's STATUS FAULT bit and
-STATE register, OPC UA's StationState and ActiveConditions — and clears by itself.
+STATE register, OPC UA's StationState and ActiveConditions (the flat ``VisionSystem.Station``
+view) — and clears by itself.
 
 The full disk is SQLite's ``SQLITE_FULL`` (the database capped at its page count)."""
 
@@ -31,8 +32,8 @@ async def test_a_full_disk_is_a_fault_on_the_plc_and_opc_ua(mock_settings, line_
             return bool(regs[0] & Status.FAULT) == fault and (regs[1] == 6) == fault
 
         async def ua_sees(fault: bool) -> bool:
-            state = await node(ua_c, "VisionSystem.VisionStateMachine.StationState").read_value()
-            conds = await node(ua_c, "VisionSystem.SystemState.ActiveConditions").read_value()
+            state = await node(ua_c, "VisionSystem.Station.StationState").read_value()
+            conds = await node(ua_c, "VisionSystem.Station.ActiveConditions").read_value()
             has = any("storage_full: storage full: 1 MB free" in c for c in conds or [])
             return (state == "Error" and has) if fault else (state == "Ready" and not has)
 
