@@ -21,7 +21,17 @@ Two figures, both measured on the part's own acquisition against the teach lot's
 
 Design choice — zero false accepts first: the gate can only turn a verdict into NOK,
 never a NOK into OK, so a degraded measurement never passes a defective part. Below the
-limits the part is judged exactly as taught. The old opt-in widening
+limits the part is judged exactly as taught.
+
+Design choice — no false rejects from the gate itself: the power gate is on by default
+(the free-field beam power of a good part is the teach lot's within a few per cent); the
+noise gate applies only where a recipe states ``quality.max_noise``. The noise figure is
+measured on the part's residual from the taught mean, and on the quick bench's lots at
+the *nominal* noise it reads 1.6–4× on good parts of the lens, gob and headlamp (placement
+residuals and each part's own structure, not noise): a default limit of 1.5× rejected
+12–50 % of the good parts of every ``sigma`` recipe there. A recipe whose lot is steady
+(teach at the line's placement scatter, then read ``acquisition_noise.level`` of good
+parts in the results) sets its limit above that. The old opt-in widening
 (``threshold.noise_tolerance``) keeps its meaning: a recipe that turns it on judges noisy
 parts with the widened model, and its noise gate applies only where ``max_noise`` is
 given explicitly.
@@ -38,17 +48,18 @@ __all__ = ["DEFAULT_MAX_NOISE", "DEGRADED", "QualitySpec", "degraded_reason"]
 
 #: Every degraded outcome's reason begins with this (the line's contract).
 DEGRADED = "acquisition degraded:"
-#: The noise limit (× the taught level) where a recipe gives none and does not widen.
+#: A suggested noise limit (× the taught level) for a recipe whose good parts read below
+#: it (not applied unless the recipe states ``quality.max_noise``; see the module notes).
 DEFAULT_MAX_NOISE = 1.5
 
 
 class QualitySpec(BaseModel):
     """Recipe ``quality``: the limits beyond which an acquisition is not judged.
 
-    ``max_noise``: the part's acquisition noise over the taught level (default 1.5 —
-    where the old widening was measured to be needed; none for a recipe that widens
-    instead); ``min_power``: the free-field beam power over the taught one (a laser below
-    80 % of its taught power); ``enabled: false`` turns the gate off."""
+    ``max_noise``: the part's acquisition noise over the taught level (none by default:
+    the noise gate is opt-in, see the module notes); ``min_power``: the free-field beam
+    power over the taught one (a laser below 80 % of its taught power; on by default);
+    ``enabled: false`` turns the gate off."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -57,13 +68,12 @@ class QualitySpec(BaseModel):
     min_power: float = Field(0.8, gt=0, lt=1, allow_inf_nan=False)
 
     def noise_limit(self, noise_tolerance: float) -> float | None:
-        """The effective noise limit: ``max_noise``, else the default unless the recipe
-        widens its model (``threshold.noise_tolerance`` > 0)."""
+        """The effective noise limit: the recipe's ``max_noise`` (None: no noise gate).
+        ``noise_tolerance`` (a recipe that widens its model) changes nothing here: such a
+        recipe's gate, too, applies only where ``max_noise`` is given."""
         if not self.enabled:
             return None
-        if self.max_noise is not None:
-            return self.max_noise
-        return None if noise_tolerance > 0 else DEFAULT_MAX_NOISE
+        return self.max_noise
 
 
 def degraded_reason(spec: QualitySpec, noise_tolerance: float, *, noise: Any = None,

@@ -32,6 +32,7 @@ def _recipe(rid: str, n: int) -> dict:
     return {"id": rid, "method": "cmd", "acquisition": ACQ,
             "threshold": {"false_reject_rate": 0.01, "max_k": 9.0},
             "masks": {"edge_margin_mm": 1.5}, "tolerance": "1/2×0.5",
+            "quality": {"max_noise": 1.5},  # the noise gate is opt-in (station.inspection.quality)
             "teach": {"parts": [f"lens25-ok#{k}" for k in range(1, n + 1)]}}
 
 

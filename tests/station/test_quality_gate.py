@@ -32,7 +32,7 @@ def _with_power(part, power: float):
 
 @pytest.mark.parametrize("noise", [2.0, 4.0, 8.0])
 def test_a_noisier_acquisition_is_degraded_not_defective(noise):
-    recipe = _recipe()
+    recipe = _recipe(max_noise=1.5)
     taught = _teach(recipe)
     for seed in range(3):
         for spot in (0.0, 3.0):  # a good part and a defective one: neither is OK
@@ -99,8 +99,21 @@ def test_a_recipe_that_widens_keeps_its_widening_unless_it_gives_a_limit():
     assert decide(_part(3, noise=4.0), capped, taught).degraded
 
 
-def test_rejects_are_counted_by_cause():
+def test_the_noise_gate_is_opt_in():
+    # Without ``quality.max_noise`` a noisier part is judged as taught (the noise figure
+    # reads 1.6-4x on good parts of the bench's lots at the nominal noise: a default limit
+    # rejected good parts); the power gate stays on.
     recipe = _recipe()
+    taught = _teach(recipe)
+    d = decide(_part(1, noise=4.0), recipe, taught)
+    assert not d.degraded and not (d.reason or "").startswith(DEGRADED)
+    assert d.content()["acquisition_quality"]["degraded"] is False
+    assert d.content()["acquisition_quality"]["noise_level"] > 2.5  # measured, reported
+    assert QualitySpec().noise_limit(0.0) is None and QualitySpec().min_power == 0.8
+
+
+def test_rejects_are_counted_by_cause():
+    recipe = _recipe(max_noise=1.5)
     taught = _teach(recipe)
     m = Metrics.__new__(Metrics)
     m.rejects = {}
@@ -128,7 +141,7 @@ def test_beam_power_follows_the_laser_not_the_part():
 def test_a_structured_residual_counts_as_noise_only_far_beyond_the_limit():
     from station.inspection.decide import AcquisitionNoise
 
-    spec = QualitySpec()  # limit 1.5
+    spec = QualitySpec(max_noise=1.5)
     structured = AcquisitionNoise(2.5, False, whiteness=2.0)
     assert degraded_reason(spec, 0.0, noise=structured) is None  # the part, judged
     white = AcquisitionNoise(2.5, False, whiteness=1.0)
