@@ -57,7 +57,11 @@ async def test_uvicorn_lifespan_ready_and_sse(sim_settings):
             assert kinds.index("AcquisitionDone") < kinds.index("ResultReady")
             assert events[-1][1] == {"job_id": job_id, "part_id": "sse-1",
                                      "result_state": "Completed", "verdict": "NOK",
-                                     "reason": events[-1][1]["reason"]}
+                                     "reason": events[-1][1]["reason"],
+                                     # the third release's MES fields (issue 25 item 8)
+                                     "recipe_id": "cmd-small", "recipe_version": 1,
+                                     "defect_count": events[-1][1]["defect_count"]}
+            assert events[-1][1]["defect_count"] >= 1
             body = (await c.get(f"/api/v1/results/{job_id}")).json()
             assert any(math.dist(d["center_mm"], BUBBLE["defects"][0]["center_mm"][:2]) < 0.5
                        for d in body["content"]["defects"])
