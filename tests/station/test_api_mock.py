@@ -237,7 +237,8 @@ async def test_operator_stop_and_halt_is_a_setting(mock_settings):
     """Most lines let an operator stop a station: ``auth.operator_can_stop`` allows it;
     without it Stop and Halt need the line role (and whoami tells the page which)."""
     for can_stop, want in ((False, 403), (True, 200)):
-        async with mock_station(mock_settings(auth={"operator_can_stop": can_stop})) as c:
+        async with asyncio.timeout(60), \
+                mock_station(mock_settings(auth={"operator_can_stop": can_stop})) as c:
             r = await c.post("/api/v1/tokens", json={"role": "operator", "label": "panel"})
             op = {"Authorization": f"Bearer {r.json()['token']}"}
             who = (await c.get("/api/v1/dashboard/whoami", headers=op)).json()
@@ -255,6 +256,8 @@ async def test_operator_stop_and_halt_is_a_setting(mock_settings):
                 assert "needs 'line'" in r.json()["error"]["message"]
             # Reset stays with the line role either way.
             assert (await c.post("/api/v1/system/reset", headers=op)).status_code == 403
+            if want == 403:  # the line role ends continuous running, as a line would
+                assert (await c.delete("/api/v1/system/continuous")).status_code == 200
 
 
 async def test_recipe_summary_names_its_parts_and_devices(mock_settings):
