@@ -424,27 +424,10 @@ STATUS_EMPTY_H = _ref.STATUS_EMPTY_H
 def emd_pair(f, h):  # pragma: no cover - compiled
     # f, h: (J, K) any real dtype; normalised here (Eq. 6.8). Returns (cost, status).
     J, K = f.shape
-    n = J * K
-    sf = 0.0
-    sh = 0.0
-    for j in range(J):
-        for k in range(K):
-            a = np.float64(f[j, k])
-            c = np.float64(h[j, k])
-            if not (np.isfinite(a) and np.isfinite(c)):
-                return 0.0, STATUS_NOT_FINITE
-            if a < 0.0 or c < 0.0:
-                return 0.0, STATUS_NEGATIVE
-            sf += a
-            sh += c
-    if not sf > 0.0:
-        return 0.0, STATUS_EMPTY_F
-    if not sh > 0.0:
-        return 0.0, STATUS_EMPTY_H
-    b = np.empty(n)
-    for j in range(J):
-        for k in range(K):
-            b[j * K + k] = np.float64(f[j, k]) / sf - np.float64(h[j, k]) / sh
+    b = np.empty(J * K)
+    status = _ref.load_checked_pair(f, h, b)
+    if status != STATUS_OK:
+        return 0.0, status
     if J == 3 and K == 3:
         return _emd_3x3(b), STATUS_OK
     return tree_emd(b, J, K, alloc_workspace(J, K)), STATUS_OK

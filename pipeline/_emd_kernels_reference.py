@@ -361,7 +361,17 @@ STATUS_EMPTY_H = 4
 def emd_pair(f, h):  # pragma: no cover - compiled
     # f, h: (J, K) any real dtype; normalised here (Eq. 6.8). Returns (cost, status).
     J, K = f.shape
-    n = J * K
+    excess = np.empty(J * K)
+    status = load_checked_pair(f, h, excess)
+    if status != STATUS_OK:
+        return 0.0, status
+    return emd_l1_work(excess, J, K, alloc_workspace(J, K)), STATUS_OK
+
+
+@njit(cache=True, nogil=True, inline="always")
+def load_checked_pair(f, h, excess):  # pragma: no cover - compiled
+    # f, h: (J, K); excess (J*K,) <- f/sum(f) - h/sum(h) (Eq. 6.8); returns a STATUS_*.
+    J, K = f.shape
     sf = 0.0
     sh = 0.0
     for j in range(J):
@@ -369,20 +379,19 @@ def emd_pair(f, h):  # pragma: no cover - compiled
             a = np.float64(f[j, k])
             b = np.float64(h[j, k])
             if not (np.isfinite(a) and np.isfinite(b)):
-                return 0.0, STATUS_NOT_FINITE
+                return STATUS_NOT_FINITE
             if a < 0.0 or b < 0.0:
-                return 0.0, STATUS_NEGATIVE
+                return STATUS_NEGATIVE
             sf += a
             sh += b
     if not sf > 0.0:
-        return 0.0, STATUS_EMPTY_F
+        return STATUS_EMPTY_F
     if not sh > 0.0:
-        return 0.0, STATUS_EMPTY_H
-    excess = np.empty(n)
+        return STATUS_EMPTY_H
     for j in range(J):
         for k in range(K):
             excess[j * K + k] = np.float64(f[j, k]) / sf - np.float64(h[j, k]) / sh
-    return emd_l1_work(excess, J, K, alloc_workspace(J, K)), STATUS_OK
+    return STATUS_OK
 
 
 @njit(cache=True, nogil=True, inline="always")
