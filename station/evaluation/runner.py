@@ -226,9 +226,8 @@ class VariantRunner:
                        for s, m in zip(scores, masks, strict=True))
             spec = ThresholdSpec(strategy="fixed", value=c.margin * peak)
         elif c.strategy == "sigma":
-            self.taught.update({k: registered[k] for k in
-                                ("score_mean", "score_std", "score_max", "score_count",
-                                 "score_noise") if k in registered})
+            self.taught.update({k: v for k, v in registered.items()
+                                if k.startswith("score_")})
             spec = ThresholdSpec(strategy="sigma", k=c.k, per_pixel=c.per_pixel,
                                  dilate_px=c.dilate_px)
         elif c.strategy == "mad":

@@ -34,7 +34,7 @@ import numpy as np
 from pipeline import segment
 from pipeline.register import Pose, move_mask
 from pipeline.robust import highpass_sigma, median_sigma
-from station.inspection import error_rate, lens, quality, registration
+from station.inspection import error_rate, lens, modes, quality, registration
 from station.inspection import tolerance as iso
 from station.inspection.masks import inspectable_mask, pixel_pitch_mm
 from station.inspection.methods.base import Processed
@@ -244,8 +244,9 @@ def threshold_image(
             # A stated per-part rate: the pooled σ and the multiplier of this part's judged
             # samples (station.inspection.error_rate).
             std = error_rate.pooled_sigma(std, mask, spec.pool_px)
-            k = error_rate.multiplier_for_rate(spec.false_reject_rate, max(count, 2),
-                                               int(np.count_nonzero(mask)))
+            k = error_rate.multiplier_for_rate(
+                spec.false_reject_rate, max(count - modes.mode_count(taught), 2),
+                int(np.count_nonzero(mask)))
         reference = segment.ReferenceStatistics(mean=mean, std=std, count=count)
     if spec.strategy == "mad" and not mask.any():
         return float("inf")
@@ -380,6 +381,9 @@ def _decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray])
         return Decision("NOK", optics_reason, [], [], None, mask, np.zeros(score.shape, np.int32),
                         pose, placement, optics=optics_content)
     noise = None
+    if processed.threshold is None and recipe.threshold.strategy == "sigma":
+        # the taught placement modes fitted to this part (station.inspection.modes)
+        taught, _ = modes.apply_modes(score, mask, taught)
     if processed.threshold is not None:
         thr: np.ndarray | float = processed.threshold
     else:

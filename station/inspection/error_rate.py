@@ -252,7 +252,7 @@ class TeachReport:
                    float(np.asarray(taught["frr_target"])))
 
 
-def teach_report(spec: Any, n: int, samples: int) -> TeachReport:
+def teach_report(spec: Any, n: int, samples: int, modes: int = 0) -> TeachReport:
     """The expected false-reject rate and the lot size needed, for a ``sigma`` threshold.
 
     Parameters
@@ -263,15 +263,21 @@ def teach_report(spec: Any, n: int, samples: int) -> TeachReport:
         Good parts taught.
     samples : int
         Judged samples per part (the teach lot's typical count).
+    modes : int
+        Placement modes taught (:mod:`station.inspection.modes`): each costs the σ a degree
+        of freedom, so the t quantile is that of ``n − modes`` parts (the lot needed is
+        the one without modes: a lot with no degree of freedom to spare teaches fewer, see
+        :class:`station.inspection.teaching.TeachLot`).
     """
     rate = getattr(spec, "false_reject_rate", None)
+    eff = max(int(n) - int(modes), 2)
     if rate is not None:
-        q = multiplier_for_rate(rate, n, samples)
+        q = multiplier_for_rate(rate, eff, samples)
         need = min_teach_parts(samples, rate=rate, max_k=spec.max_k)
-        return TeachReport(n, samples, q, rate_for_multiplier(q, n, samples), need, rate)
+        return TeachReport(n, samples, q, rate_for_multiplier(q, eff, samples), need, rate)
     k = float(spec.k)
     need = min_teach_parts(samples, rate=DEFAULT_TARGET_RATE, k=k)
-    return TeachReport(n, samples, k, rate_for_multiplier(k, n, samples), need,
+    return TeachReport(n, samples, k, rate_for_multiplier(k, eff, samples), need,
                        DEFAULT_TARGET_RATE)
 
 

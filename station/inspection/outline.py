@@ -22,7 +22,7 @@ __all__ = ["EDGE_PX", "MOVED_KEYS", "SAMPLES_TOLERANCE", "STRUCTURE_LOT_FACTOR",
            "structure_match", "subsample_registered", "uncut_scale"]
 
 #: Taught images that are moved with the part.
-MOVED_KEYS = ("score_mean", "score_std", "score_max")
+MOVED_KEYS = ("score_mean", "score_std", "score_max", *(f"score_mode_{i}" for i in range(6)))
 #: A good part's outline may lie this many samples further out or in, all round, than
 #: the taught ones: its sub-sample place (up to half a sample on each side) plus what
 #: registration in the plane cannot undo — a tilt out of the plane or the form of the part

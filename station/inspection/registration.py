@@ -178,7 +178,7 @@ def _outcome(pose: Pose, pose_dict: dict[str, Any], reason: str | None,
         for key in MOVED_KEYS:
             if key not in taught:
                 continue
-            if key == "score_mean":
+            if key == "score_mean" or key.startswith("score_mode_"):
                 moved[key] = move_image(taught[key], pose, subsample=True)
             else:
                 moved[key] = (subsample_envelope(taught[key], pose) if envelope

@@ -18,7 +18,7 @@ from pipeline.register import (
     refine_shift,
 )
 from pipeline.robust import highpass_sigma
-from station.inspection import lens
+from station.inspection import error_rate, lens, modes
 from station.inspection.outline import (
     judged_samples,
     outline_pose,
@@ -62,6 +62,7 @@ class TeachLot:
         # noise level (the residual's high-pass spread, see ``taught``).
         self._residual_parts: list[tuple[np.ndarray, np.ndarray]] = []
         self.optics: list[np.ndarray] = []  # each good part's focal length and decentration
+        self._samples: list[int] = []  # each good part's samples (as the teach report counts)
 
     def add(self, processed: Any) -> Pose | None:
         """Accumulate one good part; returns its pose (None when not registered)."""
@@ -71,6 +72,7 @@ class TeachLot:
                 self.optics.append(lens.teach_values(fit))
         score = np.asarray(processed.score, np.float64)
         mask = np.asarray(processed.mask, bool)
+        self._samples.append(int(np.count_nonzero(mask)))
         pose = getattr(processed, "pose", None)  # a method that registers itself
         outline = None  # the part's outline, where the recipe registers by it
         if pose is None and self.registrable and mask.any():
@@ -179,6 +181,12 @@ class TeachLot:
                "score_count": np.asarray(self.n)}
         if self.optics:
             out["optics_lot"] = np.stack(self.optics)
+        limit = self._mode_limit()
+        if limit != 0 and self.n >= 5:
+            # what the lot's own placement does to the score (station.inspection.modes)
+            out.update(modes.teach_modes([s for s, _ in self._residual_parts],
+                                         [j for _, j in self._residual_parts],
+                                         self._mean, out["score_std"], max_modes=limit))
         noise = self._noise_level()
         if math.isfinite(noise) and noise > 0:
             out["score_noise"] = np.asarray(noise, np.float64)
@@ -201,6 +209,23 @@ class TeachLot:
             if self.support is not None:
                 out["reg_support"] = self.support.astype(np.uint8)
         return out
+
+    def _mode_limit(self) -> int:
+        """At most this many placement modes: the recipe's ``threshold.placement_modes``
+        (unset: :data:`~station.inspection.modes.MAX_MODES`) and, for a recipe stating a
+        false-reject rate, no more than keep its multiplier within ``max_k`` (each mode
+        costs the σ a degree of freedom: the lot must still meet the rate)."""
+        spec = getattr(self.recipe, "threshold", None)
+        limit = getattr(spec, "placement_modes", None)
+        limit = min(modes.MAX_MODES if limit is None else int(limit), (self.n - 1) // 3)
+        rate = getattr(spec, "false_reject_rate", None)
+        if rate is None or limit <= 0 or not self._samples:
+            return max(limit, 0)
+        samples = max(int(np.median(self._samples)), 1)
+        while limit > 0 and error_rate.multiplier_for_rate(
+                rate, max(self.n - limit, 2), samples) > float(getattr(spec, "max_k", 12.0)):
+            limit -= 1
+        return limit
 
     def _noise_level(self) -> float:
         """The taught acquisition noise in the score: the high-pass σ of each good part's

@@ -17,6 +17,7 @@ from station.errors import TeachError
 from station.inspection.decide import decide
 from station.inspection.error_rate import teach_report
 from station.inspection.methods import MethodContext, get_method
+from station.inspection.modes import mode_count
 from station.inspection.recipes import Recipe
 
 __all__ = ["process_and_decide", "run_inspection", "teach_recipe"]
@@ -90,7 +91,7 @@ async def _teach_statistics(ctx, method, recipe, taught, progress) -> dict[str, 
     await progress(n, n, "statistics done")
     out = lot.taught()
     if judged and max(judged) > 0:
-        report = teach_report(recipe.threshold, n, int(np.median(judged)))
+        report = teach_report(recipe.threshold, n, int(np.median(judged)), mode_count(out))
         out.update(report.arrays())
     if powers and len(powers) == n:
         out["acq_power"] = np.asarray(float(np.median(powers)))
