@@ -5,6 +5,7 @@
     station bench accuracy  [--suite quick|full|PATH] [--out DIR] [--acquire direct|devices] [-q]
     station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
     station bench limit     [--full] [--out DIR] [-q]
+    station bench rates     [--parts N] [--out DIR] [-q]
     station bench current   [--from DIR] [--commit REV]
         accuracy, stability, limit: [--scheduler tcp://HOST:8786 | --workers N | --serial]
         [--unit-timeout-s S]
@@ -20,7 +21,9 @@ thesis's tables side by side; after the shipped ``quick``/``full`` suites also t
 image-fusion bench of thesis 6.3.4: ``fusion_accuracy.json``, ``fusion_stability.json``),
 ``accuracy_speed.png`` (one per family), ``roc.png``; ``stability.json``, ``stability.md``,
 ``stability.png``; ``detection_limit.json``, ``detection_limit.md``,
-``detection_limit_scanner.png``, ``detection_limit_camera.png``. Progress goes
+``detection_limit_scanner.png``, ``detection_limit_camera.png``,
+``detection_limit_placement.png``; ``rates.json``, ``rates.md`` (expected against measured
+false rejects, :mod:`station.evaluation.rates`). Progress goes
 to stderr, the Markdown report to stdout. ``current`` rewrites the Current section of
 ``docs/benchmarks.md`` and its charts in ``docs/img/`` from a saved ``accuracy.json``
 (:mod:`station.evaluation.current`; ``make bench`` does it after its accuracy run).
@@ -150,7 +153,11 @@ def detection_limit(suite_name: str, out: Path, *, acquire: str = "direct",
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="station bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["accuracy", "stability", "limit", "current"])
+    p.add_argument("what", choices=["accuracy", "stability", "limit", "rates", "current"])
+    p.add_argument("--parts", type=int, default=100,
+                   help="rates: good parts judged per case (default 100)")
+    p.add_argument("--family", action="append", default=None,
+                   help="rates: only this family (repeatable; drawn lens, gob, headlamp)")
     p.add_argument("--from", dest="source", type=Path, default=None,
                    help="current: the directory (or accuracy.json) of a saved accuracy run "
                         "(default: --out)")
@@ -173,7 +180,9 @@ def main(argv: list[str] | None = None) -> int:
 
             print(f"wrote {update_docs(args.source or args.out, commit=args.commit)}")
             return 0
-        if args.what == "limit":
+        if args.what == "rates":
+            md = rates(args.out, parts=args.parts, quiet=args.quiet, families=args.family)
+        elif args.what == "limit":
             _, md = detection_limit(suite, args.out, acquire=args.acquire, quiet=args.quiet,
                                     engine=engine)
         else:
@@ -186,6 +195,24 @@ def main(argv: list[str] | None = None) -> int:
     print(md)
     print(f"\n(files in {args.out})", file=sys.stderr)
     return 0
+
+
+def rates(out: Path, *, parts: int = 100, quiet: bool = False,
+          families: list[str] | None = None) -> str:
+    """Expected against measured error rates (:mod:`station.evaluation.rates`), serial;
+    writes ``rates.json`` and ``rates.md`` to ``out`` and returns the Markdown."""
+    from station.evaluation import rates as er
+
+    if parts < 1:
+        raise ValueError(f"--parts must be >= 1, got {parts}")
+    out.mkdir(parents=True, exist_ok=True)
+    progress = (lambda text: None) if quiet else stderr_progress("rates")
+    res = er.run_rates(parts=parts, progress=progress,
+                       families=tuple(families) if families else er.FAMILIES)
+    report.write_json(out / "rates.json", res)
+    md = "### Error rates: expected against measured\n\n" + er.markdown(res)
+    (out / "rates.md").write_text(md)
+    return md
 
 
 def add_engine_arguments(p: argparse.ArgumentParser) -> None:

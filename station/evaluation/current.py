@@ -91,7 +91,9 @@ def current_markdown(acc: dict[str, Any], *, commit: str, when: str, machine: st
         lines += ["", f"![accuracy against cycle time, {fam}](img/{_chart_name(i, fam)})", ""]
     lines += ["Detection limit against cycle time (`station bench limit`, its own sweep): "
               "[scanner family](img/detection_limit_scanner.png), "
-              "[camera family](img/detection_limit_camera.png)."]
+              "[camera family](img/detection_limit_camera.png), "
+              "[taught variation model at the nominal pose and under the line's placement]"
+              "(img/detection_limit_placement.png)."]
     return "\n".join(lines)
 
 

@@ -46,12 +46,13 @@ import numpy as np
 
 from station.evaluation.acquire import DIRECT_METHODS, Acquirer, DeviceSession
 from station.evaluation.runner import Progress, VariantRunner, _quiet
+from station.evaluation.stability import perturb_scene
 from station.evaluation.suite import Suite, ThresholdChoice, load_suite
 from station.inspection.methods import get_method
 
-__all__ = ["CAMERA_FPS", "CAMERA_VARIANTS", "SCANNER_VARIANTS", "best_per_method", "chart",
-           "charts", "markdown",
-           "plan", "run_detection_limit", "run_unit", "summarise"]
+__all__ = ["CAMERA_FPS", "CAMERA_VARIANTS", "PLACEMENT", "PLACEMENT_TEACH_PARTS",
+           "PLACEMENT_VARIANTS", "SCANNER_VARIANTS", "best_per_method", "chart", "charts",
+           "markdown", "plan", "run_detection_limit", "run_unit", "summarise"]
 
 #: The defect's place on the lens (mm, x y z): off the axis, away from the rim.
 _CENTER_MM = (-3.0, 2.5, 0.0)
@@ -77,7 +78,17 @@ _CAMERA_RECIPES: dict[str, dict[str, Any]] = {
                                 "dilate_px": 1}},
 }
 _GROUPS = {"scanner": "scanner family (laser deflection scanner)",
-           "camera": "camera family (telecentric camera)"}
+           "camera": "camera family (telecentric camera)",
+           "placement": "scanner family, taught variation model: nominal pose against the "
+                        "line's placement (±2 mm, ±5°)"}
+#: The placement group's variants (the taught per-pixel variation model, which the line's
+#: placement scatter widens), the lot it is taught on (each part at its own placement,
+#: as a plant teaches) and the scatter (shift mm in x and y, tilt ° about x and y).
+PLACEMENT_VARIANTS = ("CMD k·σ per pixel", "EMD k·σ per pixel")
+PLACEMENT_TEACH_PARTS = 16
+PLACEMENT = (2.0, 5.0)
+#: Seed offset of a defective part's placement draw (lot parts use their own index).
+_DEFECT_DRAW = 200_003
 
 
 def _camera_knob(pixel_mm: float) -> dict[str, Any]:
@@ -87,7 +98,8 @@ def _camera_knob(pixel_mm: float) -> dict[str, Any]:
 
 def plan(suite: Suite, *, full: bool = False, family: str = "lens",
          variants: tuple[str, ...] | None = None,
-         camera_variants: tuple[str, ...] | None = None) -> list[dict[str, Any]]:
+         camera_variants: tuple[str, ...] | None = None,
+         placement_variants: tuple[str, ...] | None = None) -> list[dict[str, Any]]:
     """The work units of the sweep (JSON-ready dicts), one per variant and knob value.
 
     The suite's thresholds (taught maximum; ScatterCount: the shipped recipe's taught
@@ -97,14 +109,25 @@ def plan(suite: Suite, *, full: bool = False, family: str = "lens",
     7×7 source blocks (63 images instead of 255); radii 0.5–0.05 mm in six steps; 24 lot
     parts. ``variants`` / ``camera_variants`` (suite labels) default to
     :data:`SCANNER_VARIANTS` / :data:`CAMERA_VARIANTS`; ``()`` leaves a family out.
+
+    The ``placement`` group (``placement_variants``, default :data:`PLACEMENT_VARIANTS`):
+    the taught variation model at the same samplings, taught on
+    :data:`PLACEMENT_TEACH_PARTS` good parts, once with every part at the nominal pose and
+    once with every part — teach lot, judged lot and each defective part — at its own
+    random placement within :data:`PLACEMENT` (uniform shift and tilt, drawn from the
+    part's index), so the two limits differ by what placement costs.
     """
     variants = SCANNER_VARIANTS if variants is None else variants
     camera_variants = CAMERA_VARIANTS if camera_variants is None else camera_variants
+    placement_variants = PLACEMENT_VARIANTS if placement_variants is None \
+        else placement_variants
     by_label = {v.label: v for v in suite.variants}
-    unknown = [v for v in (*variants, *camera_variants) if v not in by_label]
+    unknown = [v for v in (*variants, *camera_variants, *placement_variants)
+               if v not in by_label]
     if unknown:
         raise ValueError(f"variants {unknown} are not in suite {suite.name!r}")
-    wrong = [v for v in variants if by_label[v].method not in DIRECT_METHODS]
+    wrong = [v for v in (*variants, *placement_variants)
+             if by_label[v].method not in DIRECT_METHODS]
     wrong += [v for v in camera_variants if by_label[v].method in DIRECT_METHODS]
     if wrong:
         raise ValueError(f"variants {wrong} are in the other method family")
@@ -119,6 +142,13 @@ def plan(suite: Suite, *, full: bool = False, family: str = "lens",
     units = [{**common, "group": "scanner", "variant": v, "knob": f"{n}²", "spatial": [n, n],
               "acquisition": {"spatial": [n, n]}, "scene_camera": None}
              for v in variants for n in spatial]
+    units += [{**common, "group": "placement", "variant": v, "spatial": [n, n],
+               "knob": f"{n}², {'placed' if placed else 'nominal'}",
+               "series": f"{v}, {'±2 mm ±5°' if placed else 'nominal pose'}",
+               "acquisition": {"spatial": [n, n]}, "scene_camera": None,
+               "teach_parts": PLACEMENT_TEACH_PARTS,
+               "placement": list(PLACEMENT) if placed else None}
+              for v in placement_variants for placed in (False, True) for n in spatial]
     for v in camera_variants:
         for p in pitches:
             knobs: list[tuple[dict[str, Any], str]] = [({}, f"{p:g} mm px")]
@@ -143,6 +173,8 @@ async def _run_unit_async(suite: Suite, unit: dict[str, Any], progress: Progress
         # is seen at the unit's pixel pitch.
         family = family.model_copy(update={"good_changes": {
             **family.good_changes, "camera": dict(unit["scene_camera"])}})
+    if unit.get("teach_parts"):
+        family = family.model_copy(update={"teach_parts": int(unit["teach_parts"])})
     acquisition = {**base.acquisition, **unit.get("acquisition", {})}
     update: dict[str, Any] = {"acquisition": acquisition}
     if unit.get("threshold"):
@@ -175,25 +207,35 @@ async def _measure(suite: Suite, family: Any, variant: Any, unit: dict[str, Any]
                            acquire_mode="direct" if session is None else "devices",
                            session=session)
     tag = f"{variant.label} {unit['knob']}"
-    await runner.teach(lambda text: progress(f"{tag} · {text}"))
     good = runner.good
+    scatter = unit.get("placement")
+
+    def placed(scene: Any, index: int) -> Any:
+        if not scatter:
+            return scene
+        return perturb_scene(scene, "placement", 1.0, index=index,
+                             placement=(float(scatter[0]), float(scatter[1])))
+
+    await runner.teach(lambda text: progress(f"{tag} · {text}"),
+                       scenes=[placed(good.instance(k), k) for k in range(family.teach_parts)])
     lot = []
     for i in range(int(unit["lot_parts"])):
         progress(f"{tag} · lot part {i + 1}/{unit['lot_parts']}")
-        lot.append(await runner.run_part(good.instance(family.teach_parts + i), "limit-lot",
-                                         family.teach_parts + i))
+        k = family.teach_parts + i
+        lot.append(await runner.run_part(placed(good.instance(k), k), "limit-lot", k))
     false_rejects = float(np.mean([p.verdict == "NOK" for p in lot])) if lot else 0.0
     found: dict[str, dict[str, bool]] = {}
     cnr: dict[str, dict[str, float | None]] = {}
     for kind in unit["kinds"]:
         found[kind], cnr[kind] = {}, {}
-        for r in unit["radii_mm"]:
+        for j, r in enumerate(unit["radii_mm"]):
             progress(f"{tag} · {kind} r = {r} mm")
             scene = good.with_updates(name=f"{good.name}-{kind}-{r:g}", variation={},
                                       defects=[{"kind": kind, "name": f"{kind}-{r:g}",
                                                 "center_mm": list(unit["center_mm"]),
                                                 "radius_mm": float(r)}])
-            out = await runner.run_part(scene, f"limit-{kind}-{r:g}", 0)
+            draw = _DEFECT_DRAW + 100 * unit["kinds"].index(kind) + j
+            out = await runner.run_part(placed(scene, draw), f"limit-{kind}-{r:g}", 0)
             d = out.defects[0] if out.defects else {"found": False, "cnr": None}
             found[kind][f"{r:g}"] = bool(d["found"])
             cnr[kind][f"{r:g}"] = d["cnr"]
@@ -318,6 +360,11 @@ def _group(u: dict[str, Any]) -> str:
     return str(u.get("group", "scanner"))
 
 
+def _series(u: dict[str, Any]) -> str:
+    """A chart line: the variant, or the variant and its pose (placement group)."""
+    return str(u.get("series") or u["variant"])
+
+
 def _knob(u: dict[str, Any]) -> str:
     return str(u.get("knob") or f"{u['spatial'][0]}²")
 
@@ -328,7 +375,7 @@ def best_per_method(res: dict[str, Any]) -> list[dict[str, Any]]:
     rows: dict[tuple[str, str], dict[str, Any]] = {}
     inf = float("inf")
     for u in res["units"]:
-        key = (_group(u), u["variant"])
+        key = (_group(u), _series(u))
         rank = (*(u["limit_mm"].get(k) or inf for k in u["kinds"]), u["cycle_s"])
         if key not in rows or rank < rows[key]["_rank"]:
             rows[key] = {**u, "_rank": rank}
@@ -405,9 +452,9 @@ def chart(res: dict[str, Any], path: Path, *, group: str | None = None,
     fig, axes = plt.subplots(1, max(len(kinds), 1), figsize=(6.2 * max(len(kinds), 1), 4.2),
                              squeeze=False)
     for ax, kind in zip(axes[0], kinds, strict=False):
-        for i, label in enumerate(dict.fromkeys(u["variant"] for u in units)):
+        for i, label in enumerate(dict.fromkeys(_series(u) for u in units)):
             pts = sorted((u["cycle_s"], u["limit_mm"][kind], _knob(u))
-                         for u in units if u["variant"] == label)
+                         for u in units if _series(u) == label)
             xs = [p[0] for p in pts if p[1] is not None]
             ys = [p[1] for p in pts if p[1] is not None]
             ax.plot(xs, ys, marker="osD^v<>"[i % 7], label=label, color=f"C{i}")

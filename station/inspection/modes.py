@@ -139,14 +139,21 @@ def _held_out_sigma(x: np.ndarray, m: int) -> np.ndarray:
     inspected part meets — the model's own uncertainty included.
     """
     n = x.shape[0]
-    acc = np.zeros(x.shape[1])
+    held = []
     for i in range(n):
         others = np.delete(x, i, axis=0)
         centre = others.mean(axis=0)
         vt = np.linalg.svd(others - centre, full_matrices=False)[2][:m]
-        r = x[i] - centre
-        r = r - vt.T @ (vt @ r)  # the modes are orthonormal
-        acc += r * r
+        held.append((x[i] - centre, vt, (others - centre) @ vt.T))
+    # First the least-squares residuals (the modes are orthonormal), then each part fitted
+    # as an inspected part is (fit_modes: robust, bounded, weighted by that σ) — a sample
+    # where the lot's parts differ in a way the robust fit does not follow (a bin-crossing
+    # line that some good parts show and others not) keeps its spread.
+    sd = np.sqrt(np.mean([(r - vt.T @ (vt @ r)) ** 2 for r, vt, _ in held], axis=0))
+    acc = np.zeros(x.shape[1])
+    for r, vt, lot in held:
+        c = fit_modes(r, sd, vt, lot)
+        acc += (r - c @ vt) ** 2
     return np.sqrt(acc / n)
 
 
@@ -159,7 +166,7 @@ def fit_modes(residual: np.ndarray, sigma: np.ndarray, modes: np.ndarray,
     residual : ndarray of shape (P,)
         The part's score minus the taught mean over its judged samples.
     sigma : ndarray of shape (P,)
-        The taught σ there (> 0).
+        The taught σ there (floored at its median for the weights).
     modes : ndarray of shape (m, P)
         The mode images there.
     lot : ndarray of shape (n, m)
@@ -173,7 +180,11 @@ def fit_modes(residual: np.ndarray, sigma: np.ndarray, modes: np.ndarray,
         Each within ±:data:`EXTRAPOLATION` × the lot's largest magnitude of that mode.
     """
     r = np.asarray(residual, np.float64)
-    s = np.maximum(np.asarray(sigma, np.float64), 1e-12)
+    s = np.asarray(sigma, np.float64)
+    # Each sample weighs by 1/σ², σ floored at the typical (median) σ: a σ taught on n
+    # values is lucky-small here and there, and those few samples would otherwise decide
+    # the whole fit (the modes themselves were taught unweighted).
+    s = np.maximum(s, max(float(np.median(s)) if s.size else 0.0, 1e-12))
     a = np.asarray(modes, np.float64).T / s[:, None]  # (P, m), whitened
     b = r / s
     bound = EXTRAPOLATION * np.max(np.abs(np.asarray(lot, np.float64)), axis=0)

@@ -97,18 +97,20 @@ class ThresholdSpec(_Model):
                          "teach lot is refused at prepare, naming the lot size it needs")
     pool_px: int = Field(2, ge=0, le=10, description="with false_reject_rate: each σ is at "
                          "least the RMS σ of its (2·pool_px + 1)² neighbourhood")
-    placement_modes: int | None = Field(
-        None, ge=0, le=6, description="sigma: at most this many placement modes (what tilt, "
+    placement_modes: int = Field(
+        0, ge=0, le=6, description="sigma: at most this many placement modes (what tilt, "
         "axial shift and sub-sample placement do to a good part's score, taught from the "
-        "lot and fitted to each part: station.inspection.modes); unset: as many as stand "
-        "out of the lot's noise (up to 6, and (n − 1) // 3), 0: none")
-
+        "lot and fitted to each part: station.inspection.modes); as many as stand out of "
+        "the lot's noise, at most (n − 1) // 3. 0 (the default): none — measured: on a "
+        "lens taught across the line's placement more small defects are found at the same "
+        "false-reject rate, on the gob's flickering bin-crossing lines more good parts are "
+        "rejected (docs/error-rates.md)")
     @model_serializer(mode="wrap")
     def _drop_unset_rate(self, handler):  # unset: stored bodies (versions) stay as they were
         data, rate_keys = handler(self), ("false_reject_rate", "max_k", "pool_px")
         if not isinstance(data, dict):
             return data
-        if self.placement_modes is None:
+        if not self.placement_modes:
             data = {k: v for k, v in data.items() if k != "placement_modes"}
         return {k: v for k, v in data.items() if k not in rate_keys} \
             if self.false_reject_rate is None else data

@@ -182,7 +182,7 @@ class TeachLot:
         if self.optics:
             out["optics_lot"] = np.stack(self.optics)
         limit = self._mode_limit()
-        if limit != 0 and self.n >= 5:
+        if limit > 0 and self.n >= 5:
             # what the lot's own placement does to the score (station.inspection.modes)
             out.update(modes.teach_modes([s for s, _ in self._residual_parts],
                                          [j for _, j in self._residual_parts],
@@ -212,12 +212,12 @@ class TeachLot:
 
     def _mode_limit(self) -> int:
         """At most this many placement modes: the recipe's ``threshold.placement_modes``
-        (unset: :data:`~station.inspection.modes.MAX_MODES`) and, for a recipe stating a
-        false-reject rate, no more than keep its multiplier within ``max_k`` (each mode
-        costs the σ a degree of freedom: the lot must still meet the rate)."""
+        (0: none) and, for a recipe stating a false-reject rate, no more than keep its
+        multiplier within ``max_k`` (each mode costs the σ a degree of freedom: the lot
+        must still meet the rate)."""
         spec = getattr(self.recipe, "threshold", None)
-        limit = getattr(spec, "placement_modes", None)
-        limit = min(modes.MAX_MODES if limit is None else int(limit), (self.n - 1) // 3)
+        limit = min(int(getattr(spec, "placement_modes", 0) or 0), modes.MAX_MODES,
+                    (self.n - 1) // 3)
         rate = getattr(spec, "false_reject_rate", None)
         if rate is None or limit <= 0 or not self._samples:
             return max(limit, 0)

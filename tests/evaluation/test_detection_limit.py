@@ -32,7 +32,14 @@ def test_plan_is_json_ready_work_units_for_both_families():
     assert len([u for u in full if u["group"] == "scanner"]) == 4 * 3
     blocks = [u for u in full if u["acquisition"].get("blocks") == [7, 7]]
     assert len(blocks) == 3 and {u["variant"] for u in blocks} == {"ScatterCount"}
-    assert dl.plan(suite, camera_variants=()) == scanner
+    assert dl.plan(suite, camera_variants=(), placement_variants=()) == scanner
+    # the taught variation model at the nominal pose and under the line's placement
+    placed = [u for u in units if u["group"] == "placement"]
+    assert {u["variant"] for u in placed} == set(dl.PLACEMENT_VARIANTS)
+    assert len(placed) == 2 * 2 * 2
+    assert {tuple(u["placement"] or ()) for u in placed} == {(), dl.PLACEMENT}
+    assert all(u["teach_parts"] == dl.PLACEMENT_TEACH_PARTS for u in placed)
+    assert len({u["series"] for u in placed}) == 4
     with pytest.raises(ValueError, match="not in suite"):
         dl.plan(suite, variants=("nope",))
     with pytest.raises(ValueError, match="other method family"):

@@ -109,7 +109,7 @@ def _processed(score: np.ndarray) -> Processed:
     return Processed(score.astype(np.float32), AXIS.copy(), AXIS.copy(), np.ones((N, N), bool))
 
 
-@pytest.mark.parametrize("limit", [None, 0])
+@pytest.mark.parametrize("limit", [6, None])
 def test_teach_lot_stores_modes_and_decide_uses_them(limit):
     threshold = {"strategy": "sigma", "k": 6, "per_pixel": True, "dilate_px": 0,
                  "sigma_floor_factor": 0.0}
@@ -122,7 +122,7 @@ def test_teach_lot_stores_modes_and_decide_uses_them(limit):
         lot.add(_processed(_part(k)))
     taught = lot.taught()
     bad = decide(_processed(_part(201, spot=(13, 22))), recipe, taught)
-    if limit == 0:  # without the modes the ring's placement spread hides the defect
+    if limit is None:  # without the modes (the default) the ring's placement spread hides it
         assert modes.mode_count(taught) == 0
         assert bad.verdict == "OK", bad.defects
         return
@@ -136,6 +136,7 @@ def test_teach_lot_stores_modes_and_decide_uses_them(limit):
 
 def test_placement_modes_is_a_recipe_key_dropped_when_unset():
     assert "placement_modes" not in ThresholdSpec(strategy="sigma").model_dump()
+    assert "placement_modes" not in ThresholdSpec(strategy="sigma", placement_modes=0).model_dump()
     assert ThresholdSpec(strategy="sigma", placement_modes=2).model_dump()["placement_modes"] == 2
     with pytest.raises(ValueError):
         ThresholdSpec(strategy="sigma", placement_modes=7)
