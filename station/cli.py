@@ -45,7 +45,8 @@ def _evaluation(what: str) -> Callable[[list[str]], int]:
 
 
 BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"),
-                      limit=_evaluation("limit"), current=_evaluation("current"))
+                      limit=_evaluation("limit"), current=_evaluation("current"),
+                      confusion=_evaluation("confusion"))
 
 
 def _progress(text: str) -> None:

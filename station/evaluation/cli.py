@@ -6,6 +6,7 @@
     station bench stability [--suite quick|full|PATH] [--out DIR] [-q]
     station bench limit     [--full] [--out DIR] [-q]
     station bench current   [--from DIR] [--commit REV]
+    station bench confusion [--suite quick|full|PATH] [--variants CMD,PSD] [--out DIR] [-q]
         accuracy, stability, limit: [--scheduler tcp://HOST:8786 | --workers N | --serial]
         [--unit-timeout-s S]
 
@@ -20,8 +21,9 @@ thesis's tables side by side; after the shipped ``quick``/``full`` suites also t
 image-fusion bench of thesis 6.3.4: ``fusion_accuracy.json``, ``fusion_stability.json``),
 ``accuracy_speed.png`` (one per family), ``roc.png``; ``stability.json``, ``stability.md``,
 ``stability.png``; ``detection_limit.json``, ``detection_limit.md``,
-``detection_limit_scanner.png``, ``detection_limit_camera.png``. Progress goes
-to stderr, the Markdown report to stdout. ``current`` rewrites the Current section of
+``detection_limit_scanner.png``, ``detection_limit_camera.png``; ``confusion.json``,
+``confusion.md`` (ground-truth defect kinds against classes, :mod:`.confusion`, serial).
+Progress goes to stderr, the Markdown report to stdout. ``current`` rewrites the Current section of
 ``docs/benchmarks.md`` and its charts in ``docs/img/`` from a saved ``accuracy.json``
 (:mod:`station.evaluation.current`; ``make bench`` does it after its accuracy run).
 """
@@ -147,10 +149,26 @@ def detection_limit(suite_name: str, out: Path, *, acquire: str = "direct",
     return res, md
 
 
+def confusion(suite_name: str, out: Path, *, variants: list[str],
+              quiet: bool = False) -> tuple[dict[str, Any], str]:
+    """The class confusion matrix (serial, this process); files under ``out``."""
+    from station.evaluation import confusion as cm
+
+    progress = (lambda _t: None) if quiet else stderr_progress("confusion")
+    res = cm.run_confusion(load_suite(suite_name), variants=variants, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)
+    report.write_json(out / "confusion.json", res)
+    md = "### Defect classes: confusion matrix\n\n" + cm.markdown(res)
+    (out / "confusion.md").write_text(md)
+    return res, md
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="station bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["accuracy", "stability", "limit", "current"])
+    p.add_argument("what", choices=["accuracy", "stability", "limit", "current", "confusion"])
+    p.add_argument("--variants", default="CMD,PSD",
+                   help="confusion: the suite's variant labels, comma-separated")
     p.add_argument("--from", dest="source", type=Path, default=None,
                    help="current: the directory (or accuracy.json) of a saved accuracy run "
                         "(default: --out)")
@@ -173,7 +191,10 @@ def main(argv: list[str] | None = None) -> int:
 
             print(f"wrote {update_docs(args.source or args.out, commit=args.commit)}")
             return 0
-        if args.what == "limit":
+        if args.what == "confusion":
+            _, md = confusion(suite, args.out, variants=args.variants.split(","),
+                              quiet=args.quiet)
+        elif args.what == "limit":
             _, md = detection_limit(suite, args.out, acquire=args.acquire, quiet=args.quiet,
                                     engine=engine)
         else:

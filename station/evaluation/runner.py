@@ -49,6 +49,7 @@ from station.evaluation.acquire import (
 )
 from station.evaluation.suite import Family, NoiseModel, Suite, ThresholdChoice, Variant
 from station.inspection.decide import decide, inspectable_mask
+from station.inspection.lens import class_at
 from station.inspection.methods import get_method, method_names
 from station.inspection.methods.base import Acquisition, Processed
 from station.inspection.recipes import MaskSpec, Recipe, TeachSpec, ThresholdSpec
@@ -267,7 +268,10 @@ class VariantRunner:
             pose=decision.placement, reach_px=processed.reach_px)
         cnrs = _cnrs(score, [t.mask for t in local], cnr_valid)
         for t, c, found in zip(local, cnrs, match.detected, strict=True):
-            out.defects.append({"name": t.name, "kind": t.kind, "cnr": c, "found": bool(found)})
+            entry = {"name": t.name, "kind": t.kind, "cnr": c, "found": bool(found)}
+            if found:  # the class of the detection that covers most of it (issue 24)
+                entry.update(class_at(t.mask, labels, decision.defects))
+            out.defects.append(entry)
         for t in truth:
             if t.kind in GLOBAL_KINDS:
                 out.defects.append({"name": t.name, "kind": t.kind, "cnr": None,

@@ -41,7 +41,7 @@ import numpy as np
 from pipeline import optics
 from station.inspection.masks import inspectable_mask
 
-__all__ = ["CLASSES", "classify", "judge", "measure", "teach_values"]
+__all__ = ["CLASSES", "class_at", "classify", "judge", "measure", "teach_values"]
 
 CLASSES = ("bubble", "inclusion", "scratch", "shape", "unknown")
 #: Rule thresholds (see the module docstring).
@@ -187,6 +187,19 @@ def classify(defects: list[dict[str, Any]], labels: np.ndarray, processed: Any,
                 sig["deflection_mrad"] = _round(_stat(bent[near], "max")
                                                 - _stat(bent[ring], "median"), 3)
         d["class"], d["signature"] = _rule(sig, length), sig
+
+
+def class_at(truth: np.ndarray, labels: np.ndarray,
+             defects: list[dict[str, Any]]) -> dict[str, Any]:
+    """``class`` and ``signature`` of the defect (``labels``: defect ``i`` is label ``i + 1``)
+    that covers most of ``truth`` grown by one sample — as
+    :func:`pipeline.metrics.match_detections` matches; ``{}`` where none touches it."""
+    near = cv2.dilate(np.asarray(truth, np.uint8), np.ones((3, 3), np.uint8)) > 0
+    ids, counts = np.unique(labels[near & (labels > 0)], return_counts=True)
+    if not ids.size or int(ids[np.argmax(counts)]) > len(defects):
+        return {}
+    d = defects[int(ids[np.argmax(counts)]) - 1]
+    return {"class": d.get("class"), "signature": d.get("signature")}
 
 
 def _round(v: float, nd: int) -> float | None:
