@@ -120,6 +120,9 @@ class Decision:
     #: The quality gate's figures (:mod:`station.inspection.quality`): ``degraded``, and
     #: ``noise_level`` / ``beam_power_ratio`` where measured; None where nothing was.
     acquisition: dict[str, Any] | None = None
+    #: The fitted lens field (:class:`pipeline.optics.LensFit`) behind ``optics``, for the
+    #: power-map artifact; not part of the content.
+    lens_fit: Any = None
 
     @property
     def degraded(self) -> bool:
@@ -378,7 +381,7 @@ def _decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray])
     optics_reason, optics_content = lens.judge(fit, recipe, taught)
     if optics_reason:
         return Decision("NOK", optics_reason, [], [], None, mask, np.zeros(score.shape, np.int32),
-                        pose, placement, optics=optics_content)
+                        pose, placement, optics=optics_content, lens_fit=fit)
     noise = None
     if processed.threshold is not None:
         thr: np.ndarray | float = processed.threshold
@@ -396,9 +399,9 @@ def _decide(processed: Processed, recipe: Recipe, taught: dict[str, np.ndarray])
     lens.classify(defects, labels, processed, fit, mask)
     if processed.reason:
         return Decision("NOK", processed.reason, defects, [], thr_value, mask, labels, pose,
-                        placement, noise, optics_content, thr)
+                        placement, noise, optics_content, thr, lens_fit=fit)
     ok, reason, results = iso.evaluate(recipe.iso_tolerance, defects)
     return Decision(
         "OK" if ok else "NOK", reason, defects, [r.to_dict() for r in results], thr_value, mask,
-        labels, pose, placement, noise, optics_content, thr,
+        labels, pose, placement, noise, optics_content, thr, lens_fit=fit,
     )

@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from pipeline import optics
 from station.errors import NotFoundError
 from station.events import EventBus
 from station.settings import Settings
@@ -145,6 +146,13 @@ class ResultService:
                 folder, processed.score, decision.mask, decision.labels,
                 raw=acq.data if npz else None, png=st.render_png == "eager",
                 threshold=getattr(decision, "threshold_map", None))
+            fit = getattr(decision, "lens_fit", None)
+            w = (getattr(processed, "beams", None) or {}).get("w")
+            if fit is not None and w is not None and decision.mask is not None:
+                # the part's power map (issue 24): local power and the fit's residual
+                power, residual = optics.power_map(w, processed.x_mm, processed.y_mm, fit)
+                files.update(artifacts.write_power_map(folder, power, residual, decision.mask,
+                                                       fit.power_dpt))
         elif npz:
             folder.mkdir(parents=True, exist_ok=True)
             np.savez(folder / "raw.npz", **acq.data)

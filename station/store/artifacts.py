@@ -4,7 +4,10 @@ Per job, under ``var/artifacts/<job_id>/``: ``score.npy`` (the float32 score
 image, exact), ``overlay.npz`` (the inspected mask, bit-packed, and the defect
 labels as pixel lists, the decide step's threshold), ``score.png`` (score ÷
 threshold on one fixed colour map for every part, y up, pixels not judged in grey,
-each defect outlined), and optionally ``raw.npz`` (the acquisition). Files are written to a
+each defect outlined), optionally ``raw.npz`` (the acquisition), and for a result with lens
+metrology ``power.npz`` (the local power in dioptres and the fit's residual in mrad, float32,
+and the judged mask) with ``power.png`` (the two side by side, y up, rendered with the
+result: a 100×100 map costs a millisecond). Files are written to a
 temporary name and renamed, so a crash never leaves a half-written artifact
 behind a "Completed" result.
 
@@ -24,11 +27,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-__all__ = ["ARTIFACT_KINDS", "RATIO_MAX", "pseudo_colour", "render_png", "threshold_lut",
-           "write_artifacts"]
+__all__ = ["ARTIFACT_KINDS", "POWER_SPAN", "RATIO_MAX", "power_image", "pseudo_colour",
+           "render_png", "threshold_lut", "write_artifacts", "write_power_map"]
 
 ARTIFACT_KINDS = {"score.npy": "application/octet-stream", "score.png": "image/png",
-                  "overlay.npz": "application/octet-stream", "raw.npz": "application/octet-stream"}
+                  "overlay.npz": "application/octet-stream", "raw.npz": "application/octet-stream",
+                  "power.png": "image/png", "power.npz": "application/octet-stream"}
 
 
 #: The colour scale's top: score ÷ threshold from 0 to this, the threshold in its middle.
@@ -185,3 +189,64 @@ def render_png(folder: Path) -> Path:
         raise OSError(f"OpenCV could not encode the PNG for {folder}")
     _atomic(path, lambda p: p.write_bytes(buf.tobytes()))
     return path
+
+
+#: The power map's colour scale: the part's mean power P̄ ± this fraction of it.
+POWER_SPAN = 0.1
+#: Diverging stops (RGB) for the power map: below P̄ blue, at P̄ white, above red.
+POWER_STOPS = ((-1.0, (33, 102, 172)), (-0.5, (146, 197, 222)), (0.0, (247, 247, 247)),
+               (0.5, (244, 165, 130)), (1.0, (178, 24, 43)))
+
+
+def _panel(rgb: np.ndarray, mask: np.ndarray, label: str, scale: int) -> np.ndarray:
+    img = np.ascontiguousarray(rgb[..., ::-1]).astype(np.uint8)  # BGR
+    img[~mask] = (60, 60, 60)
+    img = np.ascontiguousarray(img[::-1])  # y up
+    img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    band = np.full((22, img.shape[1], 3), 24, np.uint8)
+    cv2.putText(band, label, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (235, 235, 235), 1,
+                cv2.LINE_AA)
+    return np.vstack([band, img])
+
+
+def power_image(power_dpt: np.ndarray, residual_mrad: np.ndarray, mask: np.ndarray,
+                mean_power_dpt: float, *, min_side: int = 256) -> np.ndarray:
+    """BGR uint8: the local power (P̄ ± :data:`POWER_SPAN` · |P̄| on a diverging map, white
+    at P̄) beside the fit's residual (0 to its 99th percentile over ``mask``, at least
+    1 mrad), both y up, samples outside ``mask`` grey, each panel labelled with its scale."""
+    mask = np.asarray(mask, bool) & np.isfinite(power_dpt)
+    span = max(abs(mean_power_dpt) * POWER_SPAN, 0.1)
+    rel = np.clip((np.nan_to_num(power_dpt) - mean_power_dpt) / span, -1, 1)
+    p_rgb = _ramp(POWER_STOPS, rel)
+    res = np.nan_to_num(residual_mrad)
+    inside = res[mask & np.isfinite(residual_mrad)]
+    top = max(float(np.percentile(inside, 99)) if inside.size else 1.0, 1.0)
+    r_rgb = threshold_lut()[np.clip((res / top) * 255, 0, 255).astype(np.uint8)].astype(float)
+    scale = max(1, int(np.ceil(min_side / max(1, min(power_dpt.shape)))))
+    left = _panel(p_rgb, mask, f"power {mean_power_dpt - span:.2f} .. "
+                  f"{mean_power_dpt + span:.2f} dpt", scale)
+    right = _panel(r_rgb, mask, f"residual 0 .. {top:.2f} mrad", scale)
+    gap = np.full((left.shape[0], 6, 3), 24, np.uint8)
+    return np.hstack([left, gap, right])
+
+
+def write_power_map(folder: Path, power_dpt: np.ndarray, residual_mrad: np.ndarray,
+                    mask: np.ndarray, mean_power_dpt: float) -> dict[str, int]:
+    """Write ``power.npz`` and ``power.png`` of one result; returns ``{name: size_bytes}``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, Any] = {"power_dpt": np.asarray(power_dpt, np.float32),
+                              "residual_mrad": np.asarray(residual_mrad, np.float32),
+                              "mask": np.asarray(mask, bool),
+                              "mean_power_dpt": np.asarray(mean_power_dpt, np.float64)}
+
+    def npz(p: Path) -> None:
+        with open(p, "wb") as f:
+            np.savez(f, **arrays)
+
+    _atomic(folder / "power.npz", npz)
+    ok, buf = cv2.imencode(".png", power_image(power_dpt, residual_mrad, mask, mean_power_dpt),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise OSError(f"OpenCV could not encode the power map for {folder}")
+    _atomic(folder / "power.png", lambda p: p.write_bytes(buf.tobytes()))
+    return {n: (folder / n).stat().st_size for n in ("power.npz", "power.png")}

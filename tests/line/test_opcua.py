@@ -10,6 +10,7 @@ and the nodeset's types (browse names, data type definitions), never our node id
 from __future__ import annotations
 
 import asyncio
+import math
 
 import pytest
 from asyncua import ua
@@ -143,6 +144,13 @@ async def test_spec_client_prepares_starts_and_decodes_result(mock_settings, lin
         ev = await handler.next()
         assert (ev.PartId.Id, verdict(ev.ResultContent)["Verdict"]) == ("part-rest", "NOK")
         assert verdict(ev.ResultContent)["DefectCount"] == 1
+        # The flat view's figures (issue 24): classes per defect, no lens figures here.
+        last = STATION + "LastResult."
+        assert await node(ua_c, last + "DefectClasses").read_value() == ["unknown"]
+        assert await node(ua_c, last + "UnknownCount").read_value() == 1
+        assert await node(ua_c, last + "BubbleCount").read_value() == 0
+        assert await node(ua_c, last + "OpticsMeasured").read_value() is False
+        assert math.isnan(await node(ua_c, last + "FocalLength_mm").read_value())
         _handle, result, err = await mv.call("ResultManagement", "GetResultById",
                                              args=(ua.ResultIdDataType(Id=job_rest),
                                                    ua.Variant(0, ua.VariantType.Int32)))

@@ -13,6 +13,7 @@ from asyncua import ua
 from asyncua.ua.uaerrors import UaStatusCodeError
 
 from station.line.plc import HR, Control, ErrorCode, ResultCode, Status
+from station.line.plc.modbus import NO_INT16, NO_UINT16, Optics, figure_registers
 from tests.line.conftest import (
     LINE_CFG,
     LINE_TOKEN,
@@ -74,6 +75,11 @@ async def test_hundred_cycles_ok_nok_and_sequence(mock_settings, line_station):
             part = (reg(block, HR.RESULT_PART_ID_HI) << 16) | reg(block, HR.RESULT_PART_ID_LO)
             assert part == 70_000 + i
             assert reg(block, HR.ACTIVE_RECIPE_NO) == 1
+            # HR 22–30: no lens recipe; the fake method's 2×2 blob has no beams → unknown
+            figs = await read_hr(plc, HR.OPTICS, 9)
+            assert figs[0] == Optics.NOT_MEASURED and figs[1:4] == [NO_INT16, NO_INT16,
+                                                                    NO_UINT16]
+            assert figs[4:] == [0, 0, 0, 0, 1 if nok else 0], (i, figs)
             expected.append(("NOK" if nok else "OK", str(70_000 + i)))
         # REST saw the same 100 jobs, verdicts and part ids.
         items = (await rest.get("/api/v1/results", params={"limit": 200})).json()["items"]
@@ -226,6 +232,27 @@ async def test_bad_input_overrun_and_pulse_trigger(mock_settings, line_station):
         assert not block[0] & Status.TRIGGER_OVERRUN and reg(block, HR.RESULT_SEQ) == 5
 
 
+def test_figure_registers_scale_sign_and_saturate():
+    content = {"defects": [{"class": "bubble"}, {"class": "scratch"}, {"class": "bubble"},
+                           {"class": "shape"}, {}],
+               "optics": {"focal_mm": 32.1, "power_dpt": 31.152, "power_error_pct": -1.337,
+                          "decenter_mm": [0.03, -0.04], "ok": False}}
+    regs = figure_registers(content)
+    assert regs[HR.OPTICS] == Optics.OUT_OF_TOLERANCE
+    assert regs[HR.POWER_CDPT] == 3115
+    assert regs[HR.POWER_ERROR_BP] == (-134) & 0xFFFF  # two's complement int16
+    assert regs[HR.DECENTER_UM] == 50
+    assert [regs[a] for a in range(HR.BUBBLE_COUNT, HR.UNKNOWN_COUNT + 1)] == [2, 0, 1, 1, 1]
+    content["optics"].update(ok=True, power_dpt=-400.0, decenter_mm=[80.0, 0.0])
+    regs = figure_registers(content)
+    assert regs[HR.OPTICS] == Optics.IN_TOLERANCE
+    assert regs[HR.POWER_CDPT] == (-0x7FFF) & 0xFFFF and regs[HR.DECENTER_UM] == 65534
+    none = figure_registers(None)
+    assert none[HR.OPTICS] == Optics.NOT_MEASURED and none[HR.POWER_CDPT] == NO_INT16
+    assert none[HR.DECENTER_UM] == NO_UINT16 and none[HR.UNKNOWN_COUNT] == 0
+    assert max(none) < HR.COUNT and HR.CYCLE_MS == 21  # appended: old addresses unchanged
+
+
 def test_settings_bounds(mock_settings):
     with pytest.raises(ValueError, match=r"plc\.modbus\.unit"):
         mock_settings(plc={"modbus": {"unit": 300}})
@@ -238,11 +265,17 @@ def test_settings_bounds(mock_settings):
 @pytest.mark.slow
 async def test_sim_ok_and_nok_lenses_through_plc_and_opcua(sim_settings, line_station):
     """Real PSD inspections (48×48 lens renders) triggered by the PLC, seen on OPC UA."""
-    from tests.station.conftest import BUBBLE
+    import yaml
+
+    from tests.station.conftest import BUBBLE, sim_recipe
 
     cfg = {**LINE_CFG, "plc": {"modbus": {"enabled": True, "port": 0,
-                                          "recipe_numbers": {7: "psd-small"}}}}
+                                          "recipe_numbers": {7: "psd-small",
+                                                             8: "psd-optics"}}}}
     settings = sim_settings(**cfg)
+    # The PSD recipe measuring the lens (issue 24): figures on the PLC and OPC UA.
+    (settings.recipes_dir / "psd-optics.yaml").write_text(yaml.safe_dump(
+        {**sim_recipe("psd-optics", "psd", 0.02), "optics": {"enabled": True}}))
     async with line_station(settings) as (rest, _station, line, certs), \
             plc_client(line) as plc, \
             ua_client(line.opcua.endpoint, certs, password=LINE_TOKEN) as ua_c:
@@ -261,6 +294,33 @@ async def test_sim_ok_and_nok_lenses_through_plc_and_opcua(sim_settings, line_st
             assert ev.PartId.Id == str(100 + k)
             assert pairs["Verdict"] == ("OK" if verdict == OK else "NOK")
             assert pairs["DefectCount"] == reg(block, HR.DEFECT_COUNT)
+        # A lens recipe: the optics figures and the classes, the same on all three.
+        r = await rest.post("/api/v1/recipes/psd-optics/prepare", params={"wait": "true"})
+        assert r.status_code == 200, r.text
+        for k, scene in enumerate(("lens-small-ok#7", BUBBLE), start=10):
+            assert (await rest.put("/api/v1/sim/part", json={"scene": scene})).status_code == 200
+            block = await cycle(plc, 100 + k, recipe_no=8, timeout_s=120)
+            ev = await events.next(10)
+            content = (await rest.get(f"/api/v1/results/{ev.JobId.Id}")).json()["content"]
+            o = content["optics"]
+            figs = await read_hr(plc, HR.OPTICS, 9)
+            assert figs[0] == Optics.IN_TOLERANCE and o["ok"] is True, o
+            assert figs[1] == round(o["power_dpt"] * 100) and 3000 < figs[1] < 12000
+            assert figs[3] == round(1000 * (o["decenter_mm"][0] ** 2
+                                            + o["decenter_mm"][1] ** 2) ** 0.5)
+            classes = [d["class"] for d in content["defects"]]
+            assert sum(figs[4:]) == len(classes) == reg(block, HR.DEFECT_COUNT)
+            assert figs[4:] == [classes.count(c) for c in ("bubble", "inclusion", "scratch",
+                                                           "shape", "unknown")]
+            last = "VisionSystem.Station.LastResult."
+            assert await node(ua_c, last + "FocalLength_mm").read_value() == o["focal_mm"]
+            assert await node(ua_c, last + "Power_dpt").read_value() == o["power_dpt"]
+            assert await node(ua_c, last + "OpticsMeasured").read_value() is True
+            assert await node(ua_c, last + "DefectClasses").read_value() == classes
+            assert await node(ua_c, last + "BubbleCount").read_value() == figs[4]
+            assert (await node(ua_c, last + "DecenterX_mm").read_value()
+                    == o["decenter_mm"][0])
+        assert classes, "the bubble lens has defects"
 
 
 async def test_busy_ends_even_if_the_result_event_was_lost(mock_settings, line_station):

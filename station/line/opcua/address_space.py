@@ -15,7 +15,8 @@ browse path (the spec's children carry MachineVision browse names)::
       SafetyStateManagement              ReportSafetyState; VisionSafetyTriggered, …Information
       SystemState                        SystemStateDescriptionDataType (PRD/SBY/ENG/SDT/UDT)
       Station                            the station's own flat view for PLCs (String/Boolean
-                                         variables, SelectRecipe, LastResult.*, LastMethodError)
+                                         variables, SelectRecipe, LastResult.*, LastMethodError;
+                                         LastResult has class counts and lens figures)
 
 What the spec has and this server leaves out, and why: ``docs/opcua.md``. Methods are bound
 to the handlers of :mod:`station.line.opcua.methods`; :mod:`station.line.opcua.publish`
@@ -31,11 +32,12 @@ from typing import Any
 from asyncua import Server, ua
 from asyncua.common.instantiate_util import instantiate
 
+from station.line.figures import CLASSES
 from station.line.opcua.methods import Methods
 from station.line.opcua.nodeset import load, type_node
 
-__all__ = ["LAST_RESULT", "NS_URI", "RESULTS_LAST", "RESULT_CHILDREN", "STATION", "AddressSpace",
-           "VisionSystem", "build"]
+__all__ = ["FIGURE_FIELDS", "LAST_RESULT", "NS_URI", "RESULTS_LAST", "RESULT_CHILDREN",
+           "STATION", "AddressSpace", "VisionSystem", "build"]
 
 NS_URI = "urn:lfinspect:station"
 STATION = "VisionSystem.Station."
@@ -50,6 +52,16 @@ RESULT_CHILDREN = (("ResultId", ua.VariantType.ExtensionObject),
                    ("InternalConfigurationId", ua.VariantType.ExtensionObject),
                    ("JobId", ua.VariantType.ExtensionObject),
                    ("CreationTime", ua.VariantType.DateTime))
+#: ``Station.LastResult`` figures (issue 24, :mod:`station.line.figures`): defect classes and
+#: counts per class, the lens metrology (NaN and False where the result has none).
+FIGURE_FIELDS: tuple[tuple[str, Any, ua.VariantType], ...] = (
+    ("DefectClasses", [], ua.VariantType.String),
+    *((f"{c.capitalize()}Count", 0, ua.VariantType.UInt32) for c in CLASSES),
+    ("OpticsMeasured", False, ua.VariantType.Boolean),
+    ("OpticsInTolerance", False, ua.VariantType.Boolean),
+    *((name, float("nan"), ua.VariantType.Double) for name in (
+        "FocalLength_mm", "Power_dpt", "PowerError_pct", "Decenter_mm", "DecenterX_mm",
+        "DecenterY_mm", "TiltX_deg", "TiltY_deg", "ResidualRms_mrad")))
 #: SystemStateDescriptionDataType's id in the MachineVision nodeset.
 _SYSTEM_STATE_DESCRIPTION = 3024
 
@@ -165,7 +177,7 @@ async def _station_view(srv: Server, space: AddressSpace, vs: Any, methods: Meth
                               ("SequenceNumber", 0, V.UInt32),
                               ("Timestamp", datetime.datetime(1970, 1, 1, tzinfo=datetime.UTC),
                                V.DateTime))
-    for name, default, vt in fields:
+    for name, default, vt in fields + FIGURE_FIELDS:
         await space.var(last, LAST_RESULT + name, default, vt)
     arg = ua.Argument(Name="RecipeId", DataType=ua.NodeId(ua.Int32(ua.ObjectIds.String)),
                       ValueRank=-1, ArrayDimensions=[],

@@ -20,6 +20,7 @@ from typing import Any
 from asyncua import ua
 
 from station.events import Event
+from station.line import figures
 from station.line.opcua import spec
 from station.line.opcua.address_space import (
     LAST_RESULT,
@@ -29,7 +30,7 @@ from station.line.opcua.address_space import (
     AddressSpace,
 )
 
-__all__ = ["Publisher"]
+__all__ = ["Publisher", "figure_values"]
 
 log = logging.getLogger("station.line.opcua")
 
@@ -46,6 +47,25 @@ _EVENT_FIELDS = (("ResultId", _X), ("IsPartial", _V.Boolean), ("IsSimulated", _V
                  ("ExternalConfigurationId", _X), ("InternalConfigurationId", _X),
                  ("JobId", _X), ("CreationTime", _V.DateTime), ("ProcessingTimes", _X),
                  ("ResultContent", _V.Variant))
+
+
+#: ``Station.LastResult`` figure variable → key of :func:`station.line.figures.optics_figures`.
+_OPTICS_VARS = {"OpticsMeasured": "measured", "OpticsInTolerance": "in_tolerance",
+                "FocalLength_mm": "focal_mm", "Power_dpt": "power_dpt",
+                "PowerError_pct": "power_error_pct", "Decenter_mm": "decenter_mm",
+                "DecenterX_mm": "decenter_x_mm", "DecenterY_mm": "decenter_y_mm",
+                "TiltX_deg": "tilt_x_deg", "TiltY_deg": "tilt_y_deg",
+                "ResidualRms_mrad": "residual_rms_mrad"}
+
+
+def figure_values(content: dict[str, Any]) -> dict[str, Any]:
+    """The ``Station.LastResult`` figure variables (``FIGURE_FIELDS``) of a result's content:
+    the defects' classes and counts per class, the lens metrology."""
+    o = figures.optics_figures(content)
+    out: dict[str, Any] = {"DefectClasses": figures.defect_classes(content)}
+    out.update({f"{c.capitalize()}Count": n for c, n in figures.class_counts(content).items()})
+    out.update({var: o[key] for var, key in _OPTICS_VARS.items()})
+    return out
 
 
 def _version() -> str:
@@ -162,7 +182,7 @@ class Publisher:
             "DefectCount": len(content.get("defects") or []),
             "Reason": str(d.get("reason") or "")[:1000], "SequenceNumber": self.sequence,
         }
-        for k, v in flat.items():
+        for k, v in {**flat, **figure_values(content)}.items():
             await self.space.set(LAST_RESULT + k, v)
         await self.space.set(LAST_RESULT + "Timestamp",
                              datetime.datetime.fromtimestamp(event.ts, datetime.UTC))

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from enum import IntEnum, IntFlag
 from typing import Any
@@ -25,10 +26,12 @@ from pymodbus.simulator import DataType, SimData, SimDevice
 from drivers.errors import StationError
 from station.errors import ConflictError, NotFoundError, QueueFullError, StateError
 from station.events import Event
+from station.line import figures
 from station.line.plc.guard import GuardedTcpServer
 from station.state import State
 
-__all__ = ["HR", "Control", "ErrorCode", "ModbusHandshake", "ResultCode", "Status"]
+__all__ = ["HR", "Control", "ErrorCode", "ModbusHandshake", "Optics", "ResultCode", "Status",
+           "figure_registers"]
 
 log = logging.getLogger("station.line.plc")
 
@@ -55,6 +58,16 @@ class HR(IntEnum):
     RESULT_PART_ID_LO = 19
     CONDITION_COUNT = 20
     CYCLE_MS = 21
+    # the last result's figures (issue 24): lens metrology and defects per class
+    OPTICS = 22
+    POWER_CDPT = 23
+    POWER_ERROR_BP = 24
+    DECENTER_UM = 25
+    BUBBLE_COUNT = 26
+    INCLUSION_COUNT = 27
+    SCRATCH_COUNT = 28
+    SHAPE_COUNT = 29
+    UNKNOWN_COUNT = 30
     COUNT = 32
 
 
@@ -98,6 +111,46 @@ class ErrorCode(IntEnum):
     RESET_FAILED = 7
     NO_RECIPE = 8
     INTERNAL = 9
+
+
+class Optics(IntEnum):
+    """HR 22: the last result's lens metrology."""
+
+    NOT_MEASURED = 0
+    IN_TOLERANCE = 1
+    OUT_OF_TOLERANCE = 2
+
+
+#: A signed figure register (two's complement int16) without a value.
+NO_INT16 = 0x8000
+#: An unsigned figure register without a value.
+NO_UINT16 = 0xFFFF
+_CLASS_REGISTERS = {"bubble": HR.BUBBLE_COUNT, "inclusion": HR.INCLUSION_COUNT,
+                    "scratch": HR.SCRATCH_COUNT, "shape": HR.SHAPE_COUNT,
+                    "unknown": HR.UNKNOWN_COUNT}
+
+
+def _int16(v: float, scale: float) -> int:
+    """``v · scale`` rounded as a two's complement word, saturating; NaN: :data:`NO_INT16`."""
+    if not math.isfinite(v):
+        return NO_INT16
+    return max(-0x7FFF, min(0x7FFF, round(v * scale))) & 0xFFFF
+
+
+def figure_registers(content: dict[str, Any] | None) -> dict[int, int]:
+    """HR 22–30 of a result's content (:mod:`station.line.figures`; REGISTERS.md)."""
+    content = content or {}
+    o = figures.optics_figures(content)
+    dec = o["decenter_mm"]
+    out = {HR.OPTICS: (Optics.NOT_MEASURED if not o["measured"] else Optics.IN_TOLERANCE
+                       if o["in_tolerance"] else Optics.OUT_OF_TOLERANCE),
+           HR.POWER_CDPT: _int16(o["power_dpt"], 100.0),
+           HR.POWER_ERROR_BP: _int16(o["power_error_pct"], 100.0),
+           HR.DECENTER_UM: min(round(dec * 1000.0), NO_UINT16 - 1) if math.isfinite(dec)
+           else NO_UINT16}
+    for cls, n in figures.class_counts(content).items():
+        out[_CLASS_REGISTERS[cls]] = min(n, 0xFFFF)
+    return {int(k): int(v) for k, v in out.items()}
 
 
 STATE_CODES = {State.PREOPERATIONAL: 0, State.INITIALIZED: 1, State.READY: 2,
@@ -327,11 +380,13 @@ class ModbusHandshake:
             self._done(ResultCode.REJECTED, ErrorCode.INTERNAL, 0)
 
     def _done(self, result: ResultCode, error: ErrorCode, defects: int,
-              degraded: bool = False) -> None:
+              degraded: bool = False, content: dict[str, Any] | None = None) -> None:
         """Publish one handshake result: registers first, then DONE (a PLC reading DONE
         always reads the matching result); ``degraded``: a NOK for a degraded acquisition
-        (STATUS bit 10 with NOK)."""
+        (STATUS bit 10 with NOK); ``content``: the result's, for HR 22–30."""
         hr = self.hr
+        for address, word in figure_registers(content).items():
+            hr[address] = word
         self._seq = self._seq % 0xFFFF + 1  # 1..65535, 0 = no result since start
         hr[HR.RESULT_SEQ] = self._seq
         hr[HR.DEFECT_COUNT] = min(defects, 0xFFFF)
@@ -381,7 +436,7 @@ class ModbusHandshake:
         if state == "Completed" and verdict in ("OK", "NOK"):
             quality = content.get("acquisition_quality") or {}
             self._done(ResultCode.OK if verdict == "OK" else ResultCode.NOK, ErrorCode.NONE,
-                       defects, bool(quality.get("degraded")))
+                       defects, bool(quality.get("degraded")), content)
         elif state == "Aborted":
             self._done(ResultCode.ABORTED, ErrorCode.JOB_ABORTED, 0)
         else:
