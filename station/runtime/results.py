@@ -151,8 +151,9 @@ class ResultService:
             if fit is not None and w is not None and decision.mask is not None:
                 # the part's power map (issue 24): local power and the fit's residual
                 power, residual = optics.power_map(w, processed.x_mm, processed.y_mm, fit)
-                files.update(artifacts.write_power_map(folder, power, residual, decision.mask,
-                                                       fit.power_dpt))
+                files.update(artifacts.write_power_map(
+                    folder, power, residual, decision.mask, fit.power_dpt,
+                    x_mm=processed.x_mm, y_mm=processed.y_mm))
         elif npz:
             folder.mkdir(parents=True, exist_ok=True)
             np.savez(folder / "raw.npz", **acq.data)

@@ -231,10 +231,15 @@ def power_image(power_dpt: np.ndarray, residual_mrad: np.ndarray, mask: np.ndarr
 
 
 def write_power_map(folder: Path, power_dpt: np.ndarray, residual_mrad: np.ndarray,
-                    mask: np.ndarray, mean_power_dpt: float) -> dict[str, int]:
-    """Write ``power.npz`` and ``power.png`` of one result; returns ``{name: size_bytes}``."""
+                    mask: np.ndarray, mean_power_dpt: float, *,
+                    x_mm: np.ndarray | None = None,
+                    y_mm: np.ndarray | None = None) -> dict[str, int]:
+    """Write ``power.npz`` (with the sample coordinates ``x_mm``, ``y_mm`` where given) and
+    ``power.png`` of one result; returns ``{name: size_bytes}``."""
     folder.mkdir(parents=True, exist_ok=True)
-    arrays: dict[str, Any] = {"power_dpt": np.asarray(power_dpt, np.float32),
+    coords = {k: np.asarray(v, np.float64) for k, v in (("x_mm", x_mm), ("y_mm", y_mm))
+              if v is not None}
+    arrays: dict[str, Any] = {**coords, "power_dpt": np.asarray(power_dpt, np.float32),
                               "residual_mrad": np.asarray(residual_mrad, np.float32),
                               "mask": np.asarray(mask, bool),
                               "mean_power_dpt": np.asarray(mean_power_dpt, np.float64)}
