@@ -13,6 +13,7 @@
      system.js     system state, conditions and the run controls
      verdict.js    the verdict banner; putting a result on screen
      viewer.js     the score image, outlines, defect table, zoom and pan
+     optics.js     defect classes (colour, icon, legend) and the lens panel, power map
      filmstrip.js  recent results, filters, browsing, back to live
      stats.js      counters and the cycle-time trend (drawn by chart.js)
      recipes.js    recipe picker and the JSON editor
@@ -34,6 +35,7 @@ import * as calibration from "./calibration.js";
 import { refreshDevices } from "./devices.js";
 import { loadHistory, logEvent } from "./events.js";
 import * as filmstrip from "./filmstrip.js";
+import * as optics from "./optics.js";
 import * as recipes from "./recipes.js";
 import * as replays from "./replays.js";
 import * as sim from "./sim.js";
@@ -180,7 +182,8 @@ async function handle(e) {
 
 // ------------------------------------------------------------------ wiring
 store.subscribe(["role", "mode", "stopRole"], applyRole);
-[system, verdict, viewer, filmstrip, recipes, teach, calibration, sim, bench, replays, tokens]
+[system, verdict, viewer, optics, filmstrip, recipes, teach, calibration, sim, bench, replays,
+  tokens]
   .forEach((m) => m.init());
 onUnauthorized(showLogin);
 

@@ -8,6 +8,7 @@
 import { api } from "./api.js";
 import { fmtSeconds } from "./chart.js";
 import * as store from "./state.js";
+import { showOptics } from "./optics.js";
 import { $, act, fmtTime, num } from "./ui.js";
 import { showDefects, showImage } from "./viewer.js";
 
@@ -65,6 +66,7 @@ export async function showResult(r) {
   $("ack").hidden = !(verdict === "NOK" || r.result_state === "Failed") || !!r.acknowledged_at;
   $("ack-info").textContent = r.acknowledged_at ? `acknowledged ${fmtTime(r.acknowledged_at)} by ${r.acknowledged_by}` : "";
   showDefects(c);
+  showOptics(r);
   await showImage(r);
 }
 

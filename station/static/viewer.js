@@ -5,6 +5,7 @@
    Private state: the zoom (Z) and the selected defect; the result it draws is the store's
    `shown`, so an image that arrives after a newer result is dropped. */
 import { blobUrl } from "./api.js";
+import { classCell, classLegend, classOf } from "./optics.js";
 import * as store from "./state.js";
 import { $, esc, num } from "./ui.js";
 
@@ -50,8 +51,9 @@ function drawOverlay(c, w, h) {
   svg.innerHTML = axes(c.image_extent_mm, w, h) + (c.defects || []).map((d, i) => {
     const [t, l, b, r] = d.bbox_px || [0, 0, 0, 0];
     const pad = 0.6, top = h - 1 - b;
-    return `<rect class="d" data-i="${i}" x="${l - pad}" y="${top - pad}" width="${r - l + 2 * pad}" height="${b - t + 2 * pad}" rx="0.6"/>` +
-      `<text data-i="${i}" x="${r + pad + 0.3}" y="${top - pad}" dominant-baseline="hanging">${i + 1}</text>`;
+    const cls = classOf(d);
+    return `<rect class="d" data-i="${i}" data-class="${cls}" x="${l - pad}" y="${top - pad}" width="${r - l + 2 * pad}" height="${b - t + 2 * pad}" rx="0.6"/>` +
+      `<text data-i="${i}" data-class="${cls}" x="${r + pad + 0.3}" y="${top - pad}" dominant-baseline="hanging">${i + 1}</text>`;
   }).join("");
   labelSize();
   svg.querySelectorAll("rect.d").forEach((el) => {
@@ -119,10 +121,11 @@ export function showDefects(c) {
   $("defect-count").textContent = defects.length;
   $("defect-count").className = "chip " + (defects.length ? "chip-nok" : "chip-ok");
   $("defect-empty").hidden = defects.length > 0;
+  classLegend(c);
   const tb = $("defect-table").querySelector("tbody");
   tb.innerHTML = defects.map((d, i) => {
     const [x, y] = d.center_mm || [null, null];
-    return `<tr data-i="${i}"><td>${i + 1}</td><td>${num(x, 2)}</td><td>${num(y, 2)}</td>` +
+    return `<tr data-i="${i}"><td>${i + 1}</td>${classCell(d)}<td>${num(x, 2)}</td><td>${num(y, 2)}</td>` +
       `<td>${num(d.area_mm2, 3)}</td><td class="${failing.has(i) ? "fail" : ""}">${num(d.grade_mm, 3)}</td>` +
       `<td>${num(d.score, 3)}</td><td>${num(d.score_ratio, 1)}</td></tr>`;
   }).join("");

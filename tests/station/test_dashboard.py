@@ -53,6 +53,7 @@ acquisition: {spatial: [32, 32], field_mm: [28, 28], angular: [5, 5], max_angle_
 threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}
 teach: {parts: [lens-ok#1, lens-ok#2, lens-ok#3]}
 tolerance: "1/1×0.25"
+optics: {enabled: true, focal_tol_pct: 20}
 """
 LENS = ("{kind: lens, diameter_mm: 25.4, center_thickness_mm: 5.24, front_radius_mm: 50.6, "
         "back_radius_mm: -50.6, ior: 1.51509}")
@@ -207,7 +208,9 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     # offers to teach it.
     _wait_text(page, "state", "Initialized")
     assert page.get_by_test_id("start-single").is_disabled()
-    assert page.get_by_test_id("recipe-select").input_value() == "tiny-cmd"
+    # (the recipe list arrives in its own request, after or before the state)
+    page.wait_for_function("document.querySelector('[data-testid=recipe-select]').value"
+                           " === 'tiny-cmd'", timeout=20_000)
     title = page.get_by_test_id("start-single").get_attribute("title")
     assert title.startswith("Disabled: ") and "not prepared" in title and "tiny-cmd" in title
     assert "nothing to reset" in page.get_by_test_id("reset").get_attribute("title")
@@ -265,10 +268,48 @@ def test_login_prepare_ok_then_nok(page, station_url, test_output_dir):
     for i, d in enumerate(content["defects"]):
         cells = rows.nth(i).locator("td").all_inner_texts()
         assert cells[0] == str(i + 1)                 # numbered 1, 2, … as in the reason
-        assert float(cells[1]) == pytest.approx(d["center_mm"][0], abs=0.006)
-        assert float(cells[2]) == pytest.approx(d["center_mm"][1], abs=0.006)
-        assert float(cells[3]) == pytest.approx(d["area_mm2"], abs=6e-4)
-        assert float(cells[4]) == pytest.approx(d["grade_mm"], abs=6e-4)
+        assert float(cells[2]) == pytest.approx(d["center_mm"][0], abs=0.006)
+        assert float(cells[3]) == pytest.approx(d["center_mm"][1], abs=0.006)
+        assert float(cells[4]) == pytest.approx(d["area_mm2"], abs=6e-4)
+        assert float(cells[5]) == pytest.approx(d["grade_mm"], abs=6e-4)
+        # issue 24: each defect's class beside its number, its colour on the outline
+        assert cells[1].split()[-1] == d["class"]
+        assert rows.nth(i).locator("td.cls").get_attribute("data-class") == d["class"]
+        assert page.locator(f'#overlay rect.d[data-i="{i}"]').get_attribute(
+            "data-class") == d["class"]
+    assert page.locator("#defect-table thead th").nth(1).inner_text() == "class"
+    legend = page.get_by_test_id("class-legend")
+    assert legend.is_visible()
+    classes = [d["class"] for d in content["defects"]]
+    for cls in set(classes):
+        assert legend.locator(f'[data-class="{cls}"]').inner_text().endswith(
+            f"{cls} {classes.count(cls)}")
+    # The lens panel: the part's optics figures as REST has them, the tolerance verdict,
+    # and the power map opening as an image.
+    o = content["optics"]
+    assert o and page.get_by_test_id("optics").is_visible()
+    table = page.get_by_test_id("optics-table")
+    focal = table.locator('[data-key="focal_mm"] .v').inner_text()
+    assert float(focal.split()[0]) == pytest.approx(o["focal_mm"], abs=6e-4)
+    power = table.locator('[data-key="power_dpt"] .v').inner_text()
+    assert float(power.split()[0]) == pytest.approx(o["power_dpt"], abs=6e-4)
+    for key in ("power_error_pct", "decenter_mm", "tilt_deg", "residual_rms_mrad"):
+        assert table.locator(f'[data-key="{key}"]').count() == 1, key
+    error = table.locator('[data-key="power_error_pct"] .v').inner_text()
+    assert "±20" in error and float(error.split()[0]) == pytest.approx(o["power_error_pct"],
+                                                                        abs=0.006)
+    assert _text(page, "optics-verdict") == ("in tolerance" if o["ok"] else "out of tolerance")
+    page.screenshot(path=shots / "05b-nok-classes-optics.png")
+    page.get_by_test_id("power-map").click()
+    page.wait_for_function("document.getElementById('power-img').naturalWidth > 0")
+    assert page.get_by_test_id("power-map-modal").is_visible()
+    size = page.evaluate("[document.getElementById('power-img').naturalWidth,"
+                         " document.getElementById('power-img').naturalHeight]")
+    assert size[0] > size[1] >= 256  # the power and residual panels side by side
+    page.screenshot(path=shots / "05c-power-map.png")
+    page.get_by_test_id("power-map-close").click()
+    assert page.get_by_test_id("power-map-modal").is_hidden()
+
     # The bubble sits at x = -3 mm in the part; the 2 mm shift moves it to about -1 mm.
     xs = [d["center_mm"][0] for d in content["defects"]]
     assert min(abs(x - (-1.0)) for x in xs) < 1.0, xs
