@@ -149,20 +149,19 @@ def classify(defects: list[dict[str, Any]], labels: np.ndarray, processed: Any,
     """
     beams = getattr(processed, "beams", {}) or {}
     power, w, counts = beams.get("power"), beams.get("w"), beams.get("map")
-    bent = scatter = expected = None
-    if w is not None and fit is not None and defects:
-        xx, yy = np.meshgrid(processed.x_mm, processed.y_mm)
-        expected = fit.evaluate(xx, yy)
+    spill = tol = None
     if counts is not None and defects:
-        scatter = optics.beam_scatter(counts)
-        if expected is not None and fit is not None:
-            # the beam's own spread (|P|·a) and a quarter of a bin of fit error
-            reach = 0.5 * float(beams.get("beam_diameter_mm", 0.0)) / abs(fit.focal_mm)
-            bin_t = 2 * np.tan(np.radians(float(beams["max_angle_deg"]))) / counts.shape[3]
-            bent = optics.misdirected(counts, float(beams["max_angle_deg"]), expected,
-                                      reach + 0.25 * bin_t)
-    elif expected is not None:  # a PSD field: the mean deflection itself
-        bent = np.hypot(*np.moveaxis(np.asarray(w, np.float64) - expected, -1, 0)) * 1e3
+        # Power outside each beam's brightest 2×2 bins, in counts: normalised by the
+        # *incident* power (the ring's), not the beam's own — a beam an absorber left with
+        # 1 % of its light has the detector's noise floor for a "share" (the noise of 81
+        # bins over 1 % of a beam), but redirects nothing.
+        spill = np.nan_to_num(optics.beam_scatter(counts)) * np.nan_to_num(power)
+        bin_t = 2 * np.tan(np.radians(float(beams["max_angle_deg"]))) / counts.shape[3]
+        # the beam's own spread (|P|·a) and a quarter of a bin of error of the field
+        reach = (0.5 * float(beams.get("beam_diameter_mm", 0.0)) / abs(fit.focal_mm)
+                 if fit is not None and np.isfinite(fit.focal_mm) else 0.0)
+        tol = reach + 0.25 * bin_t
+    xx, yy = np.meshgrid(processed.x_mm, processed.y_mm)
     kernel = np.ones((3, 3), np.uint8)
     part = np.asarray(processed.mask, bool)
     for i, d in enumerate(defects):
@@ -173,24 +172,55 @@ def classify(defects: list[dict[str, Any]], labels: np.ndarray, processed: Any,
         sig: dict[str, float | None] = {"elongation": round(length / width, 3) if width > 0
                                         else 1.0}
         if ring.any():
+            ref = float("nan")
             if power is not None:
                 ref = _stat(power[ring], "median")
                 sig["power_ratio"] = _round(_stat(power[near], "min") / ref if ref > 0 else
                                             float("nan"), 4)
-            if scatter is not None:
-                sig["scatter"] = _round(_stat(scatter[near], "max")
-                                        - _stat(scatter[ring], "median"), 4)
-            if bent is not None and counts is not None:
-                sig["misdirected"] = _round(_stat(bent[near], "max")
-                                            - _stat(bent[ring], "median"), 4)
+            field = _field(fit, w, power, xx, yy, near, ring)
+            if spill is not None and ref > 0:
+                sig["scatter"] = _round((_stat(spill[near], "max")
+                                         - _stat(spill[ring], "median")) / ref, 4)
+            if field is not None and counts is not None and tol is not None:
+                angle = float(beams["max_angle_deg"])
+                bent_near, bent_ring = (optics.misdirected(
+                    counts[sel][:, None], angle, e[:, None], tol)[:, 0]
+                    for sel, e in ((near, field[0]), (ring, field[1])))
+                sig["misdirected"] = _round(_stat(bent_near, "max")
+                                            - _stat(bent_ring, "median"), 4)
                 if power is not None and np.isfinite(ref) and ref > 0:
                     # the defect's samples whose beam was bent but kept its power
-                    kept = (bent[near] >= MISDIRECTED) & (power[near] >= POWER_LOSS * ref)
+                    kept = (bent_near >= MISDIRECTED) & (power[near] >= POWER_LOSS * ref)
                     sig["bent_share"] = round(float(np.mean(kept)), 4)
-            elif bent is not None:
-                sig["deflection_mrad"] = _round(_stat(bent[near], "max")
-                                                - _stat(bent[ring], "median"), 3)
+            elif field is not None and w is not None and counts is None:  # a PSD field
+                de_near, de_ring = (np.hypot(*(np.asarray(w, np.float64)[sel] - e).T) * 1e3
+                                    for sel, e in ((near, field[0]), (ring, field[1])))
+                sig["deflection_mrad"] = _round(_stat(de_near, "max")
+                                                - _stat(de_ring, "median"), 3)
         d["class"], d["signature"] = _rule(sig, length), sig
+
+
+def _field(fit: optics.LensFit | None, w: np.ndarray | None, power: np.ndarray | None,
+           xx: np.ndarray, yy: np.ndarray, near: np.ndarray,
+           ring: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The mean deflection each beam of ``near`` and of ``ring`` should have, (n, 2) each:
+    the fitted lens field, or — a part without a lens fit — the plane fitted to the
+    ring's own mean deflections (the part's local field to first order: a shape defect
+    bends the beam against the part around it). None where neither is known."""
+    if fit is not None:
+        return fit.evaluate(xx[near], yy[near]), fit.evaluate(xx[ring], yy[ring])
+    if w is None:
+        return None
+    lit = ring & (np.asarray(power) > 0) if power is not None else ring
+    if np.count_nonzero(lit) < 6:
+        return None
+    a = np.stack([np.ones(np.count_nonzero(lit)), xx[lit], yy[lit]], axis=1)
+    coef, *_ = np.linalg.lstsq(a, np.asarray(w, np.float64)[lit], rcond=None)
+
+    def at(sel: np.ndarray) -> np.ndarray:
+        return np.stack([np.ones(np.count_nonzero(sel)), xx[sel], yy[sel]], axis=1) @ coef
+
+    return at(near), at(ring)
 
 
 def class_at(truth: np.ndarray, labels: np.ndarray,
