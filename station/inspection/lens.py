@@ -14,16 +14,20 @@ the defect's samples against a ring of samples around it —
 
 * ``power_ratio``: the least transmitted power in the defect over the ring's median
   (an absorber loses light; a scatterer also sends some out of the detector's range);
-* ``spread_mrad``: the largest rise of the beam's angular RMS spread over the ring's
-  (a bubble or a scratch fans the beam out; an absorber leaves the rays it passes alone);
-* ``deflection_mrad``: the largest change of the mean deflection from the fitted lens
-  field (from the ring's median residual): a shape defect bends the beam as a whole;
+* ``scatter``: the largest rise, over the ring's, of the power outside the beam's brightest
+  2×2 bins as a share of the *incident* power (the ring's median beam power) — a bubble or
+  a scratch fans the beam out; an absorber leaves the rays it passes alone, and the
+  detector's noise floor on a beam it left 1 % of its light is not scatter;
+* ``deflection_mrad`` (PSD) / ``misdirected`` (deflection map): the largest change of the
+  mean deflection from, or the share of power outside the bins of, the expected field — the
+  fitted lens field, or without one the plane fitted to the ring's mean deflections (the
+  part's local field): a shape defect bends the beam as a whole;
 * ``elongation``: length / width of the outline.
 
 Rule (its physics in ``docs/optics.md``): elongation ≥ 4 and length ≥ 1 mm → ``scratch``;
-else power ratio < 0.85 without scatter (< 0.05 of the beam outside its 2×2 bins) →
+else power ratio < 0.85 without scatter (< 0.05 of the incident power outside the 2×2 bins) →
 ``inclusion`` (light lost, not redirected); else bent but not lossy (PSD: mean deflection
-changed ≥ 5 mrad; deflection map: ≥ 0.3 of a beam outside the bins the fitted field
+changed ≥ 5 mrad; deflection map: ≥ 0.3 of a beam outside the bins the expected field
 predicts), or ≥ 0.1 of the defect's beams bent with their power kept (the smooth flank
 of a surface cut) → ``shape``; else scatter or loss → ``bubble``; else ``unknown``. A
 method without beams (camera methods) classes by elongation only. The deflection map
