@@ -80,14 +80,10 @@ def measure(processed: Any, recipe: Any, mask: np.ndarray | None = None) -> opti
         if "beam_diameter_mm" not in beams:
             return fit
         for _ in range(2):  # the split beams' exact tangents, with the power refined
-            try:
-                fit = optics.fit_lens_points(
-                    optics.beam_edge_samples(counts, angle, processed.x_mm, processed.y_mm,
-                                             mask, float(beams["beam_diameter_mm"]),
-                                             1.0 / fit.focal_mm),
-                    centre_mm=centre, degree=spec.degree or 3)
-            except ValueError:
-                break  # too few split beams (a coarse scan): the crossings' fit stands
+            fit = optics.fit_lens_points(
+                optics.beam_edge_samples(counts, angle, processed.x_mm, processed.y_mm, mask,
+                                         float(beams["beam_diameter_mm"]), 1.0 / fit.focal_mm),
+                centre_mm=centre, degree=spec.degree or 3)
         return fit
     except ValueError:
         return None

@@ -1,8 +1,9 @@
 """The operator dashboard in a real browser: a real uvicorn server in simulator mode,
 Debian's Chromium driven by Playwright.
 
-One server (tiny recipe: 32 × 32 scan, 5 × 5 bins, so a part takes well under a
-second) serves every test of the module. The tests log in, prepare the recipe,
+One server (small recipe: 48 × 48 scan, 9 × 9 bins — the lens fit needs 40 split beams per
+tangent, and a 32 × 32 scan has 26 — so a part takes well under a second) serves every test
+of the module. The tests log in, prepare the recipe,
 place an OK and a NOK part through the simulator panel, and check that the verdict,
 the image, the defect table (against the REST result, number by number), the
 outlines, the counters and the filmstrip follow; and that an operator's recipe
@@ -47,8 +48,8 @@ pytestmark = [
 # (pipeline.part.beam_inside) the good lens came out as one 147 mm² "defect".
 RECIPE = """\
 method: cmd
-description: tiny dashboard test recipe (32 x 32 scan)
-acquisition: {spatial: [32, 32], field_mm: [28, 28], angular: [5, 5], max_angle_deg: 20,
+description: tiny dashboard test recipe (48 x 48 scan)
+acquisition: {spatial: [48, 48], field_mm: [28, 28], angular: [9, 9], max_angle_deg: 20,
               rays_per_beam: 4, beam_diameter_mm: 0.4}
 threshold: {strategy: sigma, k: 8, per_pixel: true, dilate_px: 1}
 teach: {parts: [lens-ok#1, lens-ok#2, lens-ok#3]}
@@ -654,7 +655,7 @@ def test_static_files_and_views(station_url):
         assert scenes[0]["defects"] == 1 and scenes[0]["scene"]["object"]["kind"] == "lens"
         devices = {d["kind"]: d for d in api.get("/api/v1/dashboard/devices").json()["items"]}
         assert devices["scanner"]["status"] == "connected"
-        assert devices["scanner"]["info"]["angular"] == [5, 5]
+        assert devices["scanner"]["info"]["angular"] == [9, 9]
         assert devices["lfg"]["status"] == "absent"
         assert api.get("/api/v1/dashboard/charts/none.png").status_code == 404
         assert api.get("/api/v1/dashboard/charts/../pyproject.toml").status_code == 404
