@@ -46,7 +46,7 @@ def _evaluation(what: str) -> Callable[[list[str]], int]:
 
 BENCH_COMMANDS.update(accuracy=_evaluation("accuracy"), stability=_evaluation("stability"),
                       limit=_evaluation("limit"), rates=_evaluation("rates"),
-                      current=_evaluation("current"))
+                      current=_evaluation("current"), confusion=_evaluation("confusion"))
 
 
 def _progress(text: str) -> None:

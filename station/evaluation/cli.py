@@ -7,6 +7,7 @@
     station bench limit     [--full] [--out DIR] [-q]
     station bench rates     [--parts N] [--out DIR] [-q]
     station bench current   [--from DIR] [--commit REV]
+    station bench confusion [--suite quick|full|PATH] [--variants CMD,PSD] [--out DIR] [-q]
         accuracy, stability, limit: [--scheduler tcp://HOST:8786 | --workers N | --serial]
         [--unit-timeout-s S]
 
@@ -23,7 +24,8 @@ image-fusion bench of thesis 6.3.4: ``fusion_accuracy.json``, ``fusion_stability
 ``stability.png``; ``detection_limit.json``, ``detection_limit.md``,
 ``detection_limit_scanner.png``, ``detection_limit_camera.png``,
 ``detection_limit_placement.png``; ``rates.json``, ``rates.md`` (expected against measured
-false rejects, :mod:`station.evaluation.rates`). Progress goes
+false rejects, :mod:`station.evaluation.rates`); ``confusion.json``, ``confusion.md``
+(ground-truth defect kinds against classes, :mod:`.confusion`, serial). Progress goes
 to stderr, the Markdown report to stdout. ``current`` rewrites the Current section of
 ``docs/benchmarks.md`` and its charts in ``docs/img/`` from a saved ``accuracy.json``
 (:mod:`station.evaluation.current`; ``make bench`` does it after its accuracy run).
@@ -150,14 +152,31 @@ def detection_limit(suite_name: str, out: Path, *, acquire: str = "direct",
     return res, md
 
 
+def confusion(suite_name: str, out: Path, *, variants: list[str],
+              quiet: bool = False) -> tuple[dict[str, Any], str]:
+    """The class confusion matrix (serial, this process); files under ``out``."""
+    from station.evaluation import confusion as cm
+
+    progress = (lambda _t: None) if quiet else stderr_progress("confusion")
+    res = cm.run_confusion(load_suite(suite_name), variants=variants, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)
+    report.write_json(out / "confusion.json", res)
+    md = "### Defect classes: confusion matrix\n\n" + cm.markdown(res)
+    (out / "confusion.md").write_text(md)
+    return res, md
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="station bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["accuracy", "stability", "limit", "rates", "current"])
+    p.add_argument("what", choices=["accuracy", "stability", "limit", "rates", "current",
+                                    "confusion"])
     p.add_argument("--parts", type=int, default=100,
                    help="rates: good parts judged per case (default 100)")
     p.add_argument("--family", action="append", default=None,
                    help="rates: only this family (repeatable; drawn lens, gob, headlamp)")
+    p.add_argument("--variants", default="CMD,PSD",
+                   help="confusion: the suite's variant labels, comma-separated")
     p.add_argument("--from", dest="source", type=Path, default=None,
                    help="current: the directory (or accuracy.json) of a saved accuracy run "
                         "(default: --out)")
@@ -182,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.what == "rates":
             md = rates(args.out, parts=args.parts, quiet=args.quiet, families=args.family)
+        elif args.what == "confusion":
+            _, md = confusion(suite, args.out, variants=args.variants.split(","),
+                              quiet=args.quiet)
         elif args.what == "limit":
             _, md = detection_limit(suite, args.out, acquire=args.acquire, quiet=args.quiet,
                                     engine=engine)
