@@ -155,7 +155,8 @@ def classify(defects: list[dict[str, Any]], labels: np.ndarray, processed: Any,
         # *incident* power (the ring's), not the beam's own — a beam an absorber left with
         # 1 % of its light has the detector's noise floor for a "share" (the noise of 81
         # bins over 1 % of a beam), but redirects nothing.
-        spill = np.nan_to_num(optics.beam_scatter(counts)) * np.nan_to_num(power)
+        spill = np.nan_to_num(optics.beam_scatter(counts)) * np.nan_to_num(
+            np.asarray(1.0 if power is None else power, np.float64))
         bin_t = 2 * np.tan(np.radians(float(beams["max_angle_deg"]))) / counts.shape[3]
         # the beam's own spread (|P|·a) and a quarter of a bin of error of the field
         reach = (0.5 * float(beams.get("beam_diameter_mm", 0.0)) / abs(fit.focal_mm)

@@ -202,7 +202,8 @@ def _panel(rgb: np.ndarray, mask: np.ndarray, label: str, scale: int) -> np.ndar
     img = np.ascontiguousarray(rgb[..., ::-1]).astype(np.uint8)  # BGR
     img[~mask] = (60, 60, 60)
     img = np.ascontiguousarray(img[::-1])  # y up
-    img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    img = np.asarray(cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST),
+                     np.uint8)
     band = np.full((22, img.shape[1], 3), 24, np.uint8)
     cv2.putText(band, label, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (235, 235, 235), 1,
                 cv2.LINE_AA)

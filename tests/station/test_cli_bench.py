@@ -19,7 +19,7 @@ def test_station_bench_help_lists_areas_and_evaluation_commands(capsys):
     out = capsys.readouterr().out
     assert out.startswith("usage: station bench")
     assert "pipeline" in out and "--full" in out
-    assert "station bench {accuracy,confusion,current,limit,stability} --help" in \
+    assert "station bench {accuracy,confusion,current,limit,rates,stability} --help" in \
         out.replace("\n", " ")
 
 
