@@ -111,12 +111,12 @@ async def _case(suite: Any, family: Family, good: Scene, bad: Scene, *, placed: 
         return perturb_scene(scene, "placement", 1.0, index=k) if placed else scene
 
     plain = runner._recipe
-    if with_modes:  # the teach lot's recipe asks for the modes (threshold.placement_modes)
-        runner._recipe = lambda spec: plain(spec.model_copy(  # type: ignore[method-assign,assignment]
-            update={"placement_modes": modes.MAX_MODES}))
+    rate = ThresholdSpec(strategy="sigma", per_pixel=True, false_reject_rate=RATE, dilate_px=0,
+                         placement_modes=modes.MAX_MODES if with_modes else 0)
+    # the lot is taught by the recipe that judges (its rate and modes shape what is taught)
+    runner._recipe = lambda spec: plain(rate)  # type: ignore[method-assign,assignment]
     await runner.teach(scenes=[at(good.instance(k), k) for k in range(TEACH_PARTS)])
-    runner.recipe = runner._recipe(ThresholdSpec(strategy="sigma", per_pixel=True,
-                                                 false_reject_rate=RATE, dilate_px=0))
+    runner.recipe = runner._recipe(rate)
     rejected, times, samples, reasons = 0, [], [], set[str]()
     for i in range(parts):
         k = 1000 + i

@@ -117,7 +117,7 @@ def teach_modes(scores: list[np.ndarray], judged: list[np.ndarray], mean: np.nda
     if m < 1:
         return {}
     coef = u[:, :m] * sv[:m]  # (n, m)
-    sd = _held_out_sigma(x, m)
+    sd, worst = _held_out_sigma(x, m)
     out: dict[str, np.ndarray] = {}
     for i in range(m):
         img = np.zeros(support.shape, np.float32)
@@ -125,14 +125,17 @@ def teach_modes(scores: list[np.ndarray], judged: list[np.ndarray], mean: np.nda
         out[f"score_mode_{i}"] = img
     new_std = np.asarray(std, np.float32).copy()
     new_std[support] = sd.astype(np.float32)
-    out.update(score_mode_lot=coef.astype(np.float64), score_std=new_std)
+    held_max = np.zeros(support.shape, np.float32)
+    held_max[support] = worst.astype(np.float32)
+    out.update(score_mode_lot=coef.astype(np.float64), score_std=new_std,
+               score_held_out_max=held_max)
     return out
 
 
-def _held_out_sigma(x: np.ndarray, m: int) -> np.ndarray:
+def _held_out_sigma(x: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
     """Each sample's σ of a *new* part's residual after ``m`` modes: every part held out in
-    turn, the mean and modes taught on the others, the part's residual after its
-    least-squares fit (shape (p,)).
+    turn, the mean and modes taught on the others, the part's residual after its fit;
+    and the largest of those residuals (both of shape (p,)).
 
     The in-sample residual after ``m`` modes fitted to the same parts is smaller than a new
     part's (the modes follow each part's own noise a little); held out, the σ is the one an
@@ -150,11 +153,13 @@ def _held_out_sigma(x: np.ndarray, m: int) -> np.ndarray:
     # where the lot's parts differ in a way the robust fit does not follow (a bin-crossing
     # line that some good parts show and others not) keeps its spread.
     sd = np.sqrt(np.mean([(r - vt.T @ (vt @ r)) ** 2 for r, vt, _ in held], axis=0))
-    acc = np.zeros(x.shape[1])
+    acc, worst = np.zeros(x.shape[1]), np.zeros(x.shape[1])
     for r, vt, lot in held:
         c = fit_modes(r, sd, vt, lot)
-        acc += (r - c @ vt) ** 2
-    return np.sqrt(acc / n)
+        e = r - c @ vt
+        acc += e * e
+        np.maximum(worst, e, out=worst)
+    return np.sqrt(acc / n), worst
 
 
 def fit_modes(residual: np.ndarray, sigma: np.ndarray, modes: np.ndarray,

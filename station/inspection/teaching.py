@@ -187,6 +187,7 @@ class TeachLot:
             out.update(modes.teach_modes([s for s, _ in self._residual_parts],
                                          [j for _, j in self._residual_parts],
                                          self._mean, out["score_std"], max_modes=limit))
+        self._guard_rate(out)
         noise = self._noise_level()
         if math.isfinite(noise) and noise > 0:
             out["score_noise"] = np.asarray(noise, np.float64)
@@ -209,6 +210,31 @@ class TeachLot:
             if self.support is not None:
                 out["reg_support"] = self.support.astype(np.uint8)
         return out
+
+    def _guard_rate(self, out: dict[str, np.ndarray]) -> None:
+        """A recipe stating a false-reject rate: no good part of the lot itself, held out
+        (judged against the other parts' mean, or mean and modes), may exceed the limit —
+        each sample's σ is raised to at least its largest held-out residual over the
+        rate's multiplier. The rate assumes Gaussian residuals; a sample whose good parts
+        differ by a flicker (a bin-crossing line that some parts show and others not, an
+        edge that a sub-sample placement moves across a sample) has heavier tails, and the
+        lot shows it. Elsewhere the largest of ``n`` Gaussian residuals lies far inside the
+        multiplier, so nothing changes there. ``score_held_out_max`` is consumed."""
+        worst = out.pop("score_held_out_max", None)
+        spec = getattr(self.recipe, "threshold", None)
+        rate = getattr(spec, "false_reject_rate", None)
+        if rate is None or self.n < 3 or self._mean is None or not self._residual_parts:
+            return
+        if worst is None:  # without modes: each part against the mean of the others
+            worst = np.zeros(self._mean.shape, np.float32)
+            for score, judged in self._residual_parts:
+                r = (score - self._mean) * (self.n / (self.n - 1))
+                np.maximum(worst, np.where(judged, r, 0.0).astype(np.float32), out=worst)
+        judged_min = min(int(np.count_nonzero(j)) for _, j in self._residual_parts)
+        q = error_rate.multiplier_for_rate(
+            rate, max(self.n - modes.mode_count(out), 2), max(judged_min, 1))
+        out["score_std"] = np.maximum(out["score_std"], worst / np.float32(q)).astype(
+            np.float32)
 
     def _mode_limit(self) -> int:
         """At most this many placement modes: the recipe's ``threshold.placement_modes``

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from station.inspection import modes
+from station.inspection import error_rate, modes
 from station.inspection.decide import decide
 from station.inspection.methods import Processed
 from station.inspection.recipes import Recipe, ThresholdSpec
@@ -140,3 +140,62 @@ def test_placement_modes_is_a_recipe_key_dropped_when_unset():
     assert ThresholdSpec(strategy="sigma", placement_modes=2).model_dump()["placement_modes"] == 2
     with pytest.raises(ValueError):
         ThresholdSpec(strategy="sigma", placement_modes=7)
+
+
+def _flicker(k: int, on: bool) -> np.ndarray:
+    """A flat part with a bin-crossing line (column 30) that some good parts show."""
+    score = 0.2 + np.random.default_rng([k, 11]).normal(0, 0.01, (N, N))
+    if on:
+        score[8:40, 30] += 1.0
+    return score
+
+
+def test_a_stated_rate_keeps_the_lots_own_flicker_inside_the_limit():
+    """The rate's Gaussian tail does not hold where good parts flicker, and placement
+    modes can follow a flicker in the teach lot that a robust fit will not follow in an
+    inspected part; the lot shows it: held out, none of its own parts may exceed the
+    limit (TeachLot._guard_rate)."""
+    recipe = Recipe(id="r", method="cmd", masks={"part": "field", "edge_margin_mm": 0.0},
+                    threshold={"false_reject_rate": 0.01, "max_k": 40, "dilate_px": 0,
+                               "placement_modes": 6, "pool_px": 0,
+                               "sigma_floor_factor": 0.0}, tolerance="1/1×0.1")
+
+    def teach():
+        lot = TeachLot(recipe)
+        for k in range(16):
+            score = _part(k)  # the ring's placement gives the lot its modes ...
+            score[8:40, 30] += 1.0 if k in (3, 7, 11) else 0.0  # ... three show the line
+            lot.add(_processed(score))
+        return lot.taught()
+
+    def line_part():
+        score = _part(100)
+        score[8:40, 30] += 1.0
+        return _processed(score)
+
+    taught = teach()
+    assert modes.mode_count(taught) >= 2 and "score_held_out_max" not in taught
+    ok = decide(line_part(), recipe, taught)
+    assert ok.verdict == "OK", ok.reason  # a good part showing the line, as three taught did
+    bad = _part(101, spot=(13, 22))  # a small defect on the ring: still found
+    d = decide(_processed(bad), recipe, taught)
+    assert d.verdict == "NOK" and len(d.defects) == 1, d.reason
+
+    # the guard itself: σ raised to the largest held-out residual over the multiplier
+    lot = TeachLot(recipe)
+    for k in range(16):
+        lot.add(_processed(_part(k)))
+    out = {"score_std": np.full((N, N), 0.01, np.float32),
+           "score_held_out_max": np.zeros((N, N), np.float32)}
+    out["score_held_out_max"][5, 5] = 1.0
+    lot._guard_rate(out)
+    assert "score_held_out_max" not in out
+    q = error_rate.multiplier_for_rate(0.01, 16, N * N)
+    assert float(out["score_std"][5, 5]) == pytest.approx(1.0 / q, rel=1e-4)
+    assert float(out["score_std"][6, 6]) == pytest.approx(0.01)
+    k_lot = TeachLot(recipe.model_copy(update={"threshold": ThresholdSpec(
+        strategy="sigma", per_pixel=True, k=6)}))  # a k recipe keeps its own σ
+    out = {"score_std": np.full((N, N), 0.01, np.float32),
+           "score_held_out_max": np.ones((N, N), np.float32)}
+    k_lot._guard_rate(out)
+    assert float(out["score_std"].max()) == pytest.approx(0.01)
