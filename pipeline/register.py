@@ -178,7 +178,7 @@ def describe_outline(mask) -> Outline:
 
 def estimate_pose(reference: Outline, part: Outline, *,
                   min_anisotropy: float = MIN_ANISOTROPY, scale: bool = False,
-                  min_scale_px: float = 1.0) -> Pose:
+                  min_scale_px: float = 1.0, min_rotation_px: float = 1.0) -> Pose:
     """The pose of ``part`` relative to ``reference`` (shift of the centres, rotation of
     the principal axes where both outlines have one; else 0).
 
@@ -197,6 +197,13 @@ def estimate_pose(reference: Outline, part: Outline, *,
         bar of that spread) by less than this many samples is left at 1: the sampled
         outline jitters by about that much, and the nearest-sample moves and the
         threshold's dilation absorb it.
+    min_rotation_px : float, optional
+        Likewise, a rotation that moves the outline's end by less than this many samples
+        is left at 0: the orientation of a moderately elongated outline swings by a degree
+        when a few samples at one corner come and go (a headlamp cover at 0.296
+        anisotropy read 0.95° on a part placed without any), and drawing the excluded
+        zones and the taught images turned by it moves their edges by one sample along
+        half their length — a one-sample line of "defect" along every zone.
 
     Returns
     -------
@@ -210,6 +217,9 @@ def estimate_pose(reference: Outline, part: Outline, *,
         d = part.orientation_rad - reference.orientation_rad
         # An axis has no sign: the difference is defined modulo π.
         rotation = (d + math.pi / 2) % math.pi - math.pi / 2
+        reach = math.sqrt(3.0) * max(max(part.spread_px), 0.0)  # the outline's end
+        if abs(rotation) * reach < min_rotation_px:
+            rotation = 0.0
     factors = (1.0, 1.0)
     ref_s, cur_s = reference.spread_px, part.spread_px
     if scale and all(math.isfinite(v) and v > 0 for v in (*ref_s, *cur_s)):
