@@ -69,67 +69,6 @@ _FM = {"reassoc", "contract"}
 
 
 @njit(cache=True, nogil=True)
-def alloc_workspace(J, K):  # pragma: no cover - compiled
-    """Scratch for ``tree_emd`` on a J x K grid, holding the comb."""
-    n = J * K
-    offs = np.array([1, -1, K, -K], np.int64)  # node offset per direction
-    # the set bits of every 4-bit mask: count and directions (a branch-free child loop)
-    nbits = np.zeros(16, np.int64)
-    lut = np.zeros((16, 4), np.int64)
-    for mk in range(16):
-        for d in range(4):
-            if mk & (1 << d):
-                lut[mk, nbits[mk]] = d
-                nbits[mk] += 1
-    # all ones where (w, w + 1) is a grid edge, 0 at the row ends: the horizontal edges
-    # are priced in one flat pass (|pi_w - pi_w+1| & hmask[w])
-    hmask = np.full(n, -1, np.int32)
-    for j in range(J):
-        hmask[j * K + K - 1] = 0
-    ws = (
-        np.zeros(n, np.int64),  # tm: tree edges per node, bit d = direction d (+1, -1, +K, -K)
-        np.empty(n, np.int64),  # par: parent node (-1 at the root)
-        np.empty(n, np.int64),  # pdir: direction from a node to its parent
-        np.empty(n, np.int64),  # depth
-        np.empty(n, np.int32),  # pi: potentials (|pi| < n)
-        np.empty(n),  # fup: flow on the parent edge, node -> parent positive
-        np.empty(n, np.bool_),  # bup: the basic arc of the parent edge is node -> parent
-        np.empty(n, np.int64),  # BFS order / queue
-        np.empty(n),  # subtree supplies
-        np.zeros(3, np.int64),  # pivots, pairs handed to the reference solver, pivot bound
-        offs,
-        nbits,
-        lut,
-        np.empty(n, np.int64),  # the cycle's nodes below the apex, u side
-        np.empty(n, np.int64),  # and v side
-        hmask,
-    )
-    ws[9][2] = 40 * n + 200
-    reset_tree(ws, J, K)
-    return ws
-
-
-@njit(cache=True, nogil=True)
-def reset_tree(ws, J, K):  # pragma: no cover - compiled
-    """The comb: every vertical edge and the middle row's horizontal edges."""
-    tm = ws[0]
-    jm = J // 2
-    for j in range(J):
-        for k in range(K):
-            m = 0
-            if j + 1 < J:
-                m |= 4
-            if j > 0:
-                m |= 8
-            if j == jm:
-                if k + 1 < K:
-                    m |= 1
-                if k > 0:
-                    m |= 2
-            tm[j * K + k] = m
-
-
-@njit(cache=True, nogil=True)
 def _emd_3x3(b):  # pragma: no cover - compiled
     # Exact dual for the 3 x 3 grid (module docstring): nodes 0 1 2 / 3 4 5 / 6 7 8,
     # centre 4 at 0, edge bins 1 3 5 7 in {-1, 0, 1}, corners 0 (1, 3), 2 (1, 5),
@@ -168,31 +107,81 @@ def _emd_3x3(b):  # pragma: no cover - compiled
     return best
 
 
+# Workspace layout (a tuple of four arrays, not one array per field: every array a
+# compiled call unpacks costs an atomic incref and decref, ~1 us per pair for 16).
+# Rows of the int64 table iw (n + 4 columns):
+_TM = 0  # tree edges per node, bit d = direction d (+1, -1, +K, -K)
+_PAR = 1  # parent node (-1 at the root)
+_PDIR = 2  # direction from a node to its parent
+_DEP = 3  # depth
+_BUP = 4  # 1 where the basic arc of the parent edge is node -> parent
+_ORD = 5  # queue of a re-hung subtree
+_PU = 6  # the cycle's nodes below the apex, u side
+_PV = 7  # and v side
+_DIST = 8  # L1 distance to the root (the centre bin)
+_GORD = 9  # the nodes but the root by decreasing distance to it
+_CV = 10  # direction of the vertical step toward the root (-1: none)
+_CH = 11  # and of the horizontal one
+_RH = 12  # pricing key of horizontal edge w: 2n - w (ties go to the first edge)
+_RV = 13  # and of vertical edge w: n - w
+_MISC = 14  # node offset per direction (4), key shift, key mask
+_NI = 15
+# rows of the float table fw (n columns)
+_FUP = 0  # flow on the parent edge, node -> parent positive
+_SUP = 1  # supplies being summed over subtrees
+# rows of the int32 table pw (n columns)
+_PI = 0  # potentials (|pi| < n)
+_HM = 1  # all ones where (w, w + 1) is a grid edge, 0 at the row ends
+#: ws[STATS]: pivots, pairs handed to the reference solver, pivot bound
+STATS = 3
+
+
+@njit(cache=True, nogil=True)
+def alloc_workspace(J, K):  # pragma: no cover - compiled
+    """Scratch for ``tree_emd`` on a J x K grid: (iw, fw, pw, stats)."""
+    n = J * K
+    iw = np.zeros((_NI, n + 4), np.int64)
+    fw = np.zeros((2, n))
+    pw = np.zeros((2, n), np.int32)
+    stats = np.zeros(3, np.int64)
+    stats[2] = 40 * n + 200
+    iw[_MISC, 0] = 1
+    iw[_MISC, 1] = -1
+    iw[_MISC, 2] = K
+    iw[_MISC, 3] = -K
+    sh = 1
+    while (1 << sh) <= 2 * n:
+        sh += 1
+    iw[_MISC, 4] = sh
+    iw[_MISC, 5] = (1 << sh) - 1
+    jr = J // 2
+    kr = K // 2
+    for j in range(J):
+        for k in range(K):
+            u = j * K + k
+            iw[_DIST, u] = abs(j - jr) + abs(k - kr)
+            iw[_CV, u] = 2 if j < jr else (3 if j > jr else -1)
+            iw[_CH, u] = 0 if k < kr else (1 if k > kr else -1)
+            pw[_HM, u] = 0 if k == K - 1 else -1
+    i = 0
+    for dd in range(J + K, 0, -1):
+        for u in range(n):
+            if iw[_DIST, u] == dd:
+                iw[_GORD, i] = u
+                i += 1
+    for w in range(n):
+        iw[_RH, w] = 2 * n - w
+        iw[_RV, w] = n - w
+    return iw, fw, pw, stats
+
+
 @njit(cache=True, nogil=True)
 def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
-    """EMD for the supplies ``b`` (n,), summing to ~0, starting from ws's tree.
+    """EMD for the supplies ``b`` (n,), summing to ~0; ``b`` is not modified.
 
-    ``b`` is not modified; the tree in ``ws`` is left optimal for ``b``.
-    Returns the cost.
+    Starts from the greedy shortest-path tree (module docstring); returns the cost.
     """
-    (
-        tm,
-        par,
-        pdir,
-        depth,
-        pi,
-        fup,
-        bup,
-        order,
-        sup,
-        stats,
-        offs,
-        nbits,
-        lut,
-        path_u,
-        path_v,
-        hmask,
-    ) = ws
+    iw, fw, pw, stats = ws
     n = J * K
     if n == 1:
         return 0.0
@@ -204,71 +193,71 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     if not nonzero:
         return 0.0  # identical normalised histograms
     root = (J // 2) * K + K // 2
-    # --- the tree's order from the root (parents before children), depths
-    par[root] = -1
-    pdir[root] = -1
-    depth[root] = 0
-    order[0] = root
-    qt = 1
-    qh = 0
-    while qh < qt:
-        w = order[qh]
-        qh += 1
-        mk = tm[w]
-        if pdir[w] >= 0:
-            mk &= ~(1 << pdir[w])
-        for i in range(nbits[mk]):
-            d = lut[mk, i]
-            c = w + offs[d]
-            par[c] = w
-            pdir[c] = d ^ 1
-            depth[c] = depth[w] + 1
-            order[qt] = c
-            qt += 1
-    # --- flows: subtree sums, children before parents; zero flow points to the root
+    sh = iw[_MISC, 4]
+    lowmask = iw[_MISC, 5]
+    # --- the greedy initial tree: farthest nodes first, each hangs from the step
+    # toward the root whose partial subtree sum cancels more of its own
     for u in range(n):
-        sup[u] = b[u]
-    for i in range(n - 1, 0, -1):
-        w = order[i]
-        s = sup[w]
-        sup[par[w]] += s
-        fup[w] = s
-        bup[w] = s >= 0.0
-    # --- potentials: pi rises by 1 along every basic arc
-    pi[root] = 0
-    for i in range(1, n):
-        w = order[i]
-        pi[w] = pi[par[w]] + (-1 if bup[w] else 1)
+        iw[_TM, u] = 0
+        fw[_SUP, u] = b[u]
+    for i in range(n - 1):
+        u = iw[_GORD, i]
+        s = fw[_SUP, u]
+        dv = iw[_CV, u]
+        dh = iw[_CH, u]
+        if dv < 0:
+            d = dh
+        elif dh < 0:
+            d = dv
+        elif abs(fw[_SUP, u + iw[_MISC, dh]] + s) < abs(fw[_SUP, u + iw[_MISC, dv]] + s):
+            d = dh
+        else:
+            d = dv
+        p = u + iw[_MISC, d]
+        fw[_SUP, p] += s
+        iw[_PAR, u] = p
+        iw[_PDIR, u] = d
+        fw[_FUP, u] = s
+        iw[_BUP, u] = 1 if s >= 0.0 else 0  # zero flow points to the root
+        iw[_DEP, u] = iw[_DIST, u]
+        iw[_TM, u] |= 1 << d
+        iw[_TM, p] |= 1 << (d ^ 1)
+    iw[_PAR, root] = -1
+    iw[_PDIR, root] = -1
+    iw[_DEP, root] = 0
+    # potentials: pi rises by 1 along every basic arc (parents before children)
+    pw[_PI, root] = 0
+    for i in range(n - 2, -1, -1):
+        w = iw[_GORD, i]
+        pw[_PI, w] = pw[_PI, iw[_PAR, w]] + (-1 if iw[_BUP, w] else 1)
     # --- pivots
     pivots = 0
     cap = stats[2]
     while True:
-        # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1), in
-        # two flat int32 passes the compiler vectorises (the row ends masked to 0,
-        # ~1.4x faster than a loop per row); then its first edge, horizontal first.
-        mx = np.int32(1)
-        for w in range(n - 1):
-            mx = max(mx, abs(pi[w] - pi[w + 1]) & hmask[w])
-        for w in range(n - K):
-            mx = max(mx, abs(pi[w] - pi[w + K]))
-        if mx <= 1:
+        # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1). Each
+        # edge's key is its violation shifted left past an index code, so one max per
+        # direction (two flat passes the compiler vectorises; the row ends masked to 0)
+        # gives the violation and its first edge, horizontal first.
+        kh = np.int64(0)
+        for w in range(np.uint64(n - 1)):
+            t = np.int64(pw[_PI, w] - pw[_PI, w + np.uint64(1)])
+            kh = max(kh, ((max(t, -t) & pw[_HM, w]) << sh) | iw[_RH, w])
+        kv = np.int64(0)
+        for w in range(np.uint64(n - K)):
+            t = np.int64(pw[_PI, w] - pw[_PI, w + np.uint64(K)])
+            kv = max(kv, (max(t, -t) << sh) | iw[_RV, w])
+        key = max(kh, kv)
+        if (key >> sh) <= 1:
             break
-        u = -1
-        v = -1
-        din = -1
-        for w in range(n - 1):
-            if (abs(pi[w] - pi[w + 1]) & hmask[w]) == mx:
-                u = w
-                din = 0
-                break
-        if u < 0:
-            for w in range(n - K):
-                if abs(pi[w] - pi[w + K]) == mx:
-                    u = w
-                    din = 2
-                    break
+        e = 2 * n - (key & lowmask)
+        if e < n:
+            u = e
+            din = 0
+        else:
+            u = e - n
+            din = 2
         v = u + (1 if din == 0 else K)
-        if pi[u] > pi[v]:
+        if pw[_PI, u] > pw[_PI, v]:
             # the entering arc runs uphill: v -> u
             u, v = v, u
             din ^= 1
@@ -277,9 +266,8 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             # Not seen in practice (strongly feasible trees do not cycle); stay exact.
             stats[1] += 1
             for w in range(n):
-                sup[w] = b[w]
-            reset_tree(ws, J, K)
-            return _ref.emd_l1_work(sup, J, K, _ref.alloc_workspace(J, K))
+                fw[_SUP, w] = b[w]
+            return _ref.emd_l1_work(fw[_SUP], J, K, _ref.alloc_workspace(J, K))
         # ratio test around the cycle u -> v -> (tree, up) -> apex -> (tree, down) -> u:
         # the u side is traversed downwards (blocking where the basic arc points up),
         # the v side upwards (blocking where it points down)
@@ -291,37 +279,37 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         q_v = -1
         nu = 0
         nv = 0
-        while depth[a] > depth[c]:
-            amt = fup[a] if bup[a] else np.inf
+        while iw[_DEP, a] > iw[_DEP, c]:
+            amt = fw[_FUP, a] if iw[_BUP, a] else np.inf
             if amt < th_u:
                 th_u = amt
                 q_u = a
-            path_u[nu] = a
+            iw[_PU, nu] = a
             nu += 1
-            a = par[a]
-        while depth[c] > depth[a]:
-            amt = np.inf if bup[c] else -fup[c]
+            a = iw[_PAR, a]
+        while iw[_DEP, c] > iw[_DEP, a]:
+            amt = np.inf if iw[_BUP, c] else -fw[_FUP, c]
             if amt <= th_v:
                 th_v = amt
                 q_v = c
-            path_v[nv] = c
+            iw[_PV, nv] = c
             nv += 1
-            c = par[c]
+            c = iw[_PAR, c]
         while a != c:
-            amt = fup[a] if bup[a] else np.inf
+            amt = fw[_FUP, a] if iw[_BUP, a] else np.inf
             if amt < th_u:
                 th_u = amt
                 q_u = a
-            path_u[nu] = a
+            iw[_PU, nu] = a
             nu += 1
-            a = par[a]
-            amt = np.inf if bup[c] else -fup[c]
+            a = iw[_PAR, a]
+            amt = np.inf if iw[_BUP, c] else -fw[_FUP, c]
             if amt <= th_v:
                 th_v = amt
                 q_v = c
-            path_v[nv] = c
+            iw[_PV, nv] = c
             nv += 1
-            c = par[c]
+            c = iw[_PAR, c]
         if th_v <= th_u:
             theta = th_v
             q = q_v
@@ -334,72 +322,85 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             theta = 0.0
         if theta > 0.0:
             for i in range(nu):
-                fup[path_u[i]] -= theta
+                fw[_FUP, iw[_PU, i]] -= theta
             for i in range(nv):
-                fup[path_v[i]] += theta
+                fw[_FUP, iw[_PV, i]] += theta
         # the leaving edge q -> par[q] and the entering edge u -> v (direction din)
-        pq = par[q]
-        dq = pdir[q]
-        tm[q] &= ~(1 << dq)
-        tm[pq] &= ~(1 << (dq ^ 1))
-        tm[u] |= 1 << din
-        tm[v] |= 1 << (din ^ 1)
+        pq = iw[_PAR, q]
+        dq = iw[_PDIR, q]
+        iw[_TM, q] &= ~(1 << dq)
+        iw[_TM, pq] &= ~(1 << (dq ^ 1))
+        iw[_TM, u] |= 1 << din
+        iw[_TM, v] |= 1 << (din ^ 1)
         # re-hang the subtree below the leaving edge from the entering edge,
         # reversing the tree path from s0 (u or v) up to q
         if on_u:
             s0 = u
             t0 = v
             f0 = theta
-            b0 = True
+            b0 = 1
             d0 = din
         else:
             s0 = v
             t0 = u
             f0 = -theta
-            b0 = False
+            b0 = 0
             d0 = din ^ 1
         w = s0
         prev = t0
         while True:
-            nxt = par[w]
-            nf = fup[w]
-            nb = bup[w]
-            nd = pdir[w]
-            par[w] = prev
-            fup[w] = f0
-            bup[w] = b0
-            pdir[w] = d0
+            nxt = iw[_PAR, w]
+            nf = fw[_FUP, w]
+            nb = iw[_BUP, w]
+            nd = iw[_PDIR, w]
+            iw[_PAR, w] = prev
+            fw[_FUP, w] = f0
+            iw[_BUP, w] = b0
+            iw[_PDIR, w] = d0
             if w == q:
                 break
             prev = w
             f0 = -nf
-            b0 = not nb
+            b0 = 1 - nb
             d0 = nd ^ 1
             w = nxt
-        # the subtree's potentials shift by one amount; depths are re-derived
-        p_new = pi[t0] + (-1 if bup[s0] else 1)
-        delta = p_new - pi[s0]
-        depth[s0] = depth[t0] + 1
-        pi[s0] = p_new
-        order[0] = s0
-        qt = 1
+        # the subtree's potentials shift by one amount, its depths are re-derived:
+        # a queue whose children are appended branch-free (a slot is written for
+        # every direction, the count advances by the direction's tree bit)
+        p_new = pw[_PI, t0] + (-1 if iw[_BUP, s0] else 1)
+        delta = p_new - pw[_PI, s0]
+        iw[_DEP, s0] = iw[_DEP, t0] + 1
+        pw[_PI, s0] = p_new
+        mk = iw[_TM, s0] & ~(1 << iw[_PDIR, s0])
+        qt = 0
+        iw[_ORD, qt] = s0 + 1
+        qt += mk & 1
+        iw[_ORD, qt] = s0 - 1
+        qt += (mk >> 1) & 1
+        iw[_ORD, qt] = s0 + K
+        qt += (mk >> 2) & 1
+        iw[_ORD, qt] = s0 - K
+        qt += (mk >> 3) & 1
         qh = 0
         while qh < qt:
-            w = order[qh]
+            w = iw[_ORD, qh]
             qh += 1
-            mk = tm[w] & ~(1 << pdir[w])
-            dw = depth[w] + 1
-            for i in range(nbits[mk]):
-                c = w + offs[lut[mk, i]]
-                depth[c] = dw
-                pi[c] += delta
-                order[qt] = c
-                qt += 1
+            iw[_DEP, w] = iw[_DEP, iw[_PAR, w]] + 1
+            pw[_PI, w] += delta
+            mk = iw[_TM, w] & ~(1 << iw[_PDIR, w])
+            iw[_ORD, qt] = w + 1
+            qt += mk & 1
+            iw[_ORD, qt] = w - 1
+            qt += (mk >> 1) & 1
+            iw[_ORD, qt] = w + K
+            qt += (mk >> 2) & 1
+            iw[_ORD, qt] = w - K
+            qt += (mk >> 3) & 1
     stats[0] += pivots
     cost = 0.0
     for w in range(n):
         if w != root:
-            cost += abs(fup[w])
+            cost += abs(fw[_FUP, w])
     return cost
 
 
@@ -407,7 +408,6 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
 def _solve(b, J, K, ws):  # pragma: no cover - compiled
     if J == 3 and K == 3:
         return _emd_3x3(b)
-    reset_tree(ws, J, K)
     return tree_emd(b, J, K, ws)
 
 

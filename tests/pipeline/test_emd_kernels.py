@@ -101,11 +101,10 @@ def test_network_simplex_never_needs_its_fallback():
             for _ in range(10):
                 f, h = pair(kind, shape, rng)
                 b = (f / f.sum() - h / h.sum()).ravel()
-                new.reset_tree(ws, *shape)
                 got = new.tree_emd(b, shape[0], shape[1], ws)
                 ref = old.emd_l1_work(b.copy(), shape[0], shape[1], old.alloc_workspace(*shape))
                 assert got == pytest.approx(ref, rel=1e-9, abs=1e-12)
-        pivots, fallbacks, _bound = ws[9]
+        pivots, fallbacks, _bound = ws[new.STATS]
         assert fallbacks == 0 and pivots > 0
 
 
@@ -113,14 +112,13 @@ def test_pivot_bound_hands_the_pair_to_the_old_solver():
     # Forced with a bound of one pivot: the answer stays exact and the hand-over is counted.
     rng = np.random.default_rng(8)
     ws = new.alloc_workspace(9, 9)
-    ws[9][2] = 1
+    ws[new.STATS][2] = 1
     for _ in range(5):
         f, h = pair("random", (9, 9), rng)
         b = (f / f.sum() - h / h.sum()).ravel()
-        new.reset_tree(ws, 9, 9)
         got = new.tree_emd(b, 9, 9, ws)
         assert got == pytest.approx(old.emd_pair(f, h)[0], rel=1e-9)
-    assert ws[9][1] == 5
+    assert ws[new.STATS][1] == 5
 
 
 def test_identical_histograms_cost_nothing():
