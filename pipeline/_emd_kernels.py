@@ -122,16 +122,19 @@ _DIST = 8  # L1 distance to the root (the centre bin)
 _GORD = 9  # the nodes but the root by decreasing distance to it
 _CV = 10  # direction of the vertical step toward the root (-1: none)
 _CH = 11  # and of the horizontal one
-_RH = 12  # pricing key of horizontal edge w: 2n - w (ties go to the first edge)
-_RV = 13  # and of vertical edge w: n - w
-_MISC = 14  # node offset per direction (4), key shift, key mask
-_NI = 15
+_MISC = 12  # node offset per direction (4), key shift, key mask
+_NI = 13
 # rows of the float table fw (n columns)
 _FUP = 0  # flow on the parent edge, node -> parent positive
 _SUP = 1  # supplies being summed over subtrees
 # rows of the int32 table pw (n columns)
-_PI = 0  # potentials (|pi| < n)
+_PI = 0  # potentials times 2**sh (|pi| < n, sh the key shift)
 _HM = 1  # all ones where (w, w + 1) is a grid edge, 0 at the row ends
+_RH = 2  # pricing key of horizontal edge w: 2n - w (ties go to the first edge)
+_RV = 3  # and of vertical edge w: n - w
+#: the largest grid the int32 pricing keys hold (|key| < 8 n**2); larger ones go
+#: to the reference solver
+_NMAX = 16000
 #: ws[STATS]: pivots, pairs handed to the reference solver, pivot bound
 STATS = 3
 
@@ -142,7 +145,7 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
     n = J * K
     iw = np.zeros((_NI, n + 4), np.int64)
     fw = np.zeros((2, n))
-    pw = np.zeros((2, n), np.int32)
+    pw = np.zeros((4, n), np.int32)
     stats = np.zeros(3, np.int64)
     stats[2] = 40 * n + 200
     iw[_MISC, 0] = 1
@@ -170,8 +173,8 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
                 iw[_GORD, i] = u
                 i += 1
     for w in range(n):
-        iw[_RH, w] = 2 * n - w
-        iw[_RV, w] = n - w
+        pw[_RH, w] = 2 * n - w
+        pw[_RV, w] = n - w
     return iw, fw, pw, stats
 
 
@@ -192,9 +195,14 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             break
     if not nonzero:
         return 0.0  # identical normalised histograms
+    if n > _NMAX:
+        for w in range(n):
+            fw[_SUP, w] = b[w]
+        return _ref.emd_l1_work(fw[_SUP], J, K, _ref.alloc_workspace(J, K))
     root = (J // 2) * K + K // 2
     sh = iw[_MISC, 4]
     lowmask = iw[_MISC, 5]
+    one = np.int32(1 << sh)
     # --- the greedy initial tree: farthest nodes first, each hangs from the step
     # toward the root whose partial subtree sum cancels more of its own
     for u in range(n):
@@ -229,24 +237,25 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     pw[_PI, root] = 0
     for i in range(n - 2, -1, -1):
         w = iw[_GORD, i]
-        pw[_PI, w] = pw[_PI, iw[_PAR, w]] + (-1 if iw[_BUP, w] else 1)
+        pw[_PI, w] = pw[_PI, iw[_PAR, w]] + (-one if iw[_BUP, w] else one)
     # --- pivots
     pivots = 0
     cap = stats[2]
     while True:
-        # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1). Each
-        # edge's key is its violation shifted left past an index code, so one max per
-        # direction (two flat passes the compiler vectorises; the row ends masked to 0)
-        # gives the violation and its first edge, horizontal first.
-        kh = np.int64(0)
+        # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1). The
+        # potentials are stored shifted left past an edge index code, so an edge's
+        # |difference| | code is its key, and one int32 max per direction (two flat
+        # passes the compiler vectorises, 8 lanes; the row ends masked to 0) gives the
+        # largest violation and its first edge, horizontal first.
+        kh = np.int32(0)
         for w in range(np.uint64(n - 1)):
-            t = np.int64(pw[_PI, w] - pw[_PI, w + np.uint64(1)])
-            kh = max(kh, ((max(t, -t) & pw[_HM, w]) << sh) | iw[_RH, w])
-        kv = np.int64(0)
+            t = np.int32(pw[_PI, w] - pw[_PI, w + np.uint64(1)])
+            kh = max(kh, np.int32((max(t, np.int32(-t)) & pw[_HM, w]) | pw[_RH, w]))
+        kv = np.int32(0)
         for w in range(np.uint64(n - K)):
-            t = np.int64(pw[_PI, w] - pw[_PI, w + np.uint64(K)])
-            kv = max(kv, (max(t, -t) << sh) | iw[_RV, w])
-        key = max(kh, kv)
+            t = np.int32(pw[_PI, w] - pw[_PI, w + np.uint64(K)])
+            kv = max(kv, np.int32(max(t, np.int32(-t)) | pw[_RV, w]))
+        key = np.int64(max(kh, kv))
         if (key >> sh) <= 1:
             break
         e = 2 * n - (key & lowmask)
@@ -367,7 +376,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         # the subtree's potentials shift by one amount, its depths are re-derived:
         # a queue whose children are appended branch-free (a slot is written for
         # every direction, the count advances by the direction's tree bit)
-        p_new = pw[_PI, t0] + (-1 if iw[_BUP, s0] else 1)
+        p_new = pw[_PI, t0] + (-one if iw[_BUP, s0] else one)
         delta = p_new - pw[_PI, s0]
         iw[_DEP, s0] = iw[_DEP, t0] + 1
         pw[_PI, s0] = p_new
