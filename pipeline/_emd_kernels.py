@@ -204,7 +204,8 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     lowmask = iw[_MISC, 5]
     one = np.int32(1 << sh)
     # --- the greedy initial tree: farthest nodes first, each hangs from the step
-    # toward the root whose partial subtree sum cancels more of its own
+    # toward the root where its subtree sum adds the least to the partial sum's
+    # magnitude there (ties, as when both have its sign: the smaller result)
     for u in range(n):
         iw[_TM, u] = 0
         fw[_SUP, u] = b[u]
@@ -217,10 +218,12 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             d = dh
         elif dh < 0:
             d = dv
-        elif abs(fw[_SUP, u + iw[_MISC, dh]] + s) < abs(fw[_SUP, u + iw[_MISC, dv]] + s):
-            d = dh
         else:
-            d = dv
+            ph = fw[_SUP, u + iw[_MISC, dh]]
+            pv = fw[_SUP, u + iw[_MISC, dv]]
+            rh = abs(ph + s)
+            rv = abs(pv + s)
+            d = dh if rh - abs(ph) + 1e-9 * rh < rv - abs(pv) + 1e-9 * rv else dv
         p = u + iw[_MISC, d]
         fw[_SUP, p] += s
         iw[_PAR, u] = p
