@@ -64,6 +64,10 @@ from numba import njit, prange
 
 from pipeline import _emd_kernels_reference as _ref
 
+# Indices are cast to unsigned in the simplex: numba then skips its negative-index
+# wraparound (a compare and select on every access, on the tree walks' critical path).
+_U = np.uint64
+
 # Reorderable float sums for the Euclidean stencil (NaN/inf still propagate).
 _FM = {"reassoc", "contract"}
 
@@ -197,7 +201,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         return 0.0  # identical normalised histograms
     if n > _NMAX:
         for w in range(n):
-            fw[_SUP, w] = b[w]
+            fw[_SUP, _U(w)] = b[w]
         return _ref.emd_l1_work(fw[_SUP], J, K, _ref.alloc_workspace(J, K))
     root = (J // 2) * K + K // 2
     sh = iw[_MISC, 4]
@@ -207,40 +211,40 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     # toward the root where its subtree sum adds the least to the partial sum's
     # magnitude there (ties, as when both have its sign: the smaller result)
     for u in range(n):
-        iw[_TM, u] = 0
-        fw[_SUP, u] = b[u]
+        iw[_TM, _U(u)] = 0
+        fw[_SUP, _U(u)] = b[u]
     for i in range(n - 1):
-        u = iw[_GORD, i]
-        s = fw[_SUP, u]
-        dv = iw[_CV, u]
-        dh = iw[_CH, u]
+        u = iw[_GORD, _U(i)]
+        s = fw[_SUP, _U(u)]
+        dv = iw[_CV, _U(u)]
+        dh = iw[_CH, _U(u)]
         if dv < 0:
             d = dh
         elif dh < 0:
             d = dv
         else:
-            ph = fw[_SUP, u + iw[_MISC, dh]]
-            pv = fw[_SUP, u + iw[_MISC, dv]]
+            ph = fw[_SUP, _U(u + iw[_MISC, _U(dh)])]
+            pv = fw[_SUP, _U(u + iw[_MISC, _U(dv)])]
             rh = abs(ph + s)
             rv = abs(pv + s)
             d = dh if rh - abs(ph) + 1e-9 * rh < rv - abs(pv) + 1e-9 * rv else dv
-        p = u + iw[_MISC, d]
-        fw[_SUP, p] += s
-        iw[_PAR, u] = p
-        iw[_PDIR, u] = d
-        fw[_FUP, u] = s
-        iw[_BUP, u] = 1 if s >= 0.0 else 0  # zero flow points to the root
-        iw[_DEP, u] = iw[_DIST, u]
-        iw[_TM, u] |= 1 << d
-        iw[_TM, p] |= 1 << (d ^ 1)
-    iw[_PAR, root] = -1
-    iw[_PDIR, root] = -1
-    iw[_DEP, root] = 0
+        p = u + iw[_MISC, _U(d)]
+        fw[_SUP, _U(p)] += s
+        iw[_PAR, _U(u)] = p
+        iw[_PDIR, _U(u)] = d
+        fw[_FUP, _U(u)] = s
+        iw[_BUP, _U(u)] = 1 if s >= 0.0 else 0  # zero flow points to the root
+        iw[_DEP, _U(u)] = iw[_DIST, _U(u)]
+        iw[_TM, _U(u)] |= 1 << d
+        iw[_TM, _U(p)] |= 1 << (d ^ 1)
+    iw[_PAR, _U(root)] = -1
+    iw[_PDIR, _U(root)] = -1
+    iw[_DEP, _U(root)] = 0
     # potentials: pi rises by 1 along every basic arc (parents before children)
-    pw[_PI, root] = 0
+    pw[_PI, _U(root)] = 0
     for i in range(n - 2, -1, -1):
-        w = iw[_GORD, i]
-        pw[_PI, w] = pw[_PI, iw[_PAR, w]] + (-one if iw[_BUP, w] else one)
+        w = iw[_GORD, _U(i)]
+        pw[_PI, _U(w)] = pw[_PI, _U(iw[_PAR, _U(w)])] + (-one if iw[_BUP, _U(w)] else one)
     # --- pivots
     pivots = 0
     cap = stats[2]
@@ -251,13 +255,13 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         # passes the compiler vectorises, 8 lanes; the row ends masked to 0) gives the
         # largest violation and its first edge, horizontal first.
         kh = np.int32(0)
-        for w in range(np.uint64(n - 1)):
-            t = np.int32(pw[_PI, w] - pw[_PI, w + np.uint64(1)])
-            kh = max(kh, np.int32((max(t, np.int32(-t)) & pw[_HM, w]) | pw[_RH, w]))
+        for w in range(_U(n - 1)):
+            t = np.int32(pw[_PI, _U(w)] - pw[_PI, _U(w + _U(1))])
+            kh = max(kh, np.int32((max(t, np.int32(-t)) & pw[_HM, _U(w)]) | pw[_RH, _U(w)]))
         kv = np.int32(0)
-        for w in range(np.uint64(n - K)):
-            t = np.int32(pw[_PI, w] - pw[_PI, w + np.uint64(K)])
-            kv = max(kv, np.int32(max(t, np.int32(-t)) | pw[_RV, w]))
+        for w in range(_U(n - K)):
+            t = np.int32(pw[_PI, _U(w)] - pw[_PI, _U(w + _U(K))])
+            kv = max(kv, np.int32(max(t, np.int32(-t)) | pw[_RV, _U(w)]))
         key = np.int64(max(kh, kv))
         if (key >> sh) <= 1:
             break
@@ -269,7 +273,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             u = e - n
             din = 2
         v = u + (1 if din == 0 else K)
-        if pw[_PI, u] > pw[_PI, v]:
+        if pw[_PI, _U(u)] > pw[_PI, _U(v)]:
             # the entering arc runs uphill: v -> u
             u, v = v, u
             din ^= 1
@@ -278,7 +282,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             # Not seen in practice (strongly feasible trees do not cycle); stay exact.
             stats[1] += 1
             for w in range(n):
-                fw[_SUP, w] = b[w]
+                fw[_SUP, _U(w)] = b[w]
             return _ref.emd_l1_work(fw[_SUP], J, K, _ref.alloc_workspace(J, K))
         # ratio test around the cycle u -> v -> (tree, up) -> apex -> (tree, down) -> u:
         # the u side is traversed downwards (blocking where the basic arc points up),
@@ -291,37 +295,37 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         q_v = -1
         nu = 0
         nv = 0
-        while iw[_DEP, a] > iw[_DEP, c]:
-            amt = fw[_FUP, a] if iw[_BUP, a] else np.inf
+        while iw[_DEP, _U(a)] > iw[_DEP, _U(c)]:
+            amt = fw[_FUP, _U(a)] if iw[_BUP, _U(a)] else np.inf
             if amt < th_u:
                 th_u = amt
                 q_u = a
-            iw[_PU, nu] = a
+            iw[_PU, _U(nu)] = a
             nu += 1
-            a = iw[_PAR, a]
-        while iw[_DEP, c] > iw[_DEP, a]:
-            amt = np.inf if iw[_BUP, c] else -fw[_FUP, c]
+            a = iw[_PAR, _U(a)]
+        while iw[_DEP, _U(c)] > iw[_DEP, _U(a)]:
+            amt = np.inf if iw[_BUP, _U(c)] else -fw[_FUP, _U(c)]
             if amt <= th_v:
                 th_v = amt
                 q_v = c
-            iw[_PV, nv] = c
+            iw[_PV, _U(nv)] = c
             nv += 1
-            c = iw[_PAR, c]
+            c = iw[_PAR, _U(c)]
         while a != c:
-            amt = fw[_FUP, a] if iw[_BUP, a] else np.inf
+            amt = fw[_FUP, _U(a)] if iw[_BUP, _U(a)] else np.inf
             if amt < th_u:
                 th_u = amt
                 q_u = a
-            iw[_PU, nu] = a
+            iw[_PU, _U(nu)] = a
             nu += 1
-            a = iw[_PAR, a]
-            amt = np.inf if iw[_BUP, c] else -fw[_FUP, c]
+            a = iw[_PAR, _U(a)]
+            amt = np.inf if iw[_BUP, _U(c)] else -fw[_FUP, _U(c)]
             if amt <= th_v:
                 th_v = amt
                 q_v = c
-            iw[_PV, nv] = c
+            iw[_PV, _U(nv)] = c
             nv += 1
-            c = iw[_PAR, c]
+            c = iw[_PAR, _U(c)]
         if th_v <= th_u:
             theta = th_v
             q = q_v
@@ -334,16 +338,16 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
             theta = 0.0
         if theta > 0.0:
             for i in range(nu):
-                fw[_FUP, iw[_PU, i]] -= theta
+                fw[_FUP, _U(iw[_PU, _U(i)])] -= theta
             for i in range(nv):
-                fw[_FUP, iw[_PV, i]] += theta
+                fw[_FUP, _U(iw[_PV, _U(i)])] += theta
         # the leaving edge q -> par[q] and the entering edge u -> v (direction din)
-        pq = iw[_PAR, q]
-        dq = iw[_PDIR, q]
-        iw[_TM, q] &= ~(1 << dq)
-        iw[_TM, pq] &= ~(1 << (dq ^ 1))
-        iw[_TM, u] |= 1 << din
-        iw[_TM, v] |= 1 << (din ^ 1)
+        pq = iw[_PAR, _U(q)]
+        dq = iw[_PDIR, _U(q)]
+        iw[_TM, _U(q)] &= ~(1 << dq)
+        iw[_TM, _U(pq)] &= ~(1 << (dq ^ 1))
+        iw[_TM, _U(u)] |= 1 << din
+        iw[_TM, _U(v)] |= 1 << (din ^ 1)
         # re-hang the subtree below the leaving edge from the entering edge,
         # reversing the tree path from s0 (u or v) up to q
         if on_u:
@@ -361,14 +365,14 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         w = s0
         prev = t0
         while True:
-            nxt = iw[_PAR, w]
-            nf = fw[_FUP, w]
-            nb = iw[_BUP, w]
-            nd = iw[_PDIR, w]
-            iw[_PAR, w] = prev
-            fw[_FUP, w] = f0
-            iw[_BUP, w] = b0
-            iw[_PDIR, w] = d0
+            nxt = iw[_PAR, _U(w)]
+            nf = fw[_FUP, _U(w)]
+            nb = iw[_BUP, _U(w)]
+            nd = iw[_PDIR, _U(w)]
+            iw[_PAR, _U(w)] = prev
+            fw[_FUP, _U(w)] = f0
+            iw[_BUP, _U(w)] = b0
+            iw[_PDIR, _U(w)] = d0
             if w == q:
                 break
             prev = w
@@ -379,40 +383,40 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         # the subtree's potentials shift by one amount, its depths are re-derived:
         # a queue whose children are appended branch-free (a slot is written for
         # every direction, the count advances by the direction's tree bit)
-        p_new = pw[_PI, t0] + (-one if iw[_BUP, s0] else one)
-        delta = p_new - pw[_PI, s0]
-        iw[_DEP, s0] = iw[_DEP, t0] + 1
-        pw[_PI, s0] = p_new
-        mk = iw[_TM, s0] & ~(1 << iw[_PDIR, s0])
+        p_new = pw[_PI, _U(t0)] + (-one if iw[_BUP, _U(s0)] else one)
+        delta = p_new - pw[_PI, _U(s0)]
+        iw[_DEP, _U(s0)] = iw[_DEP, _U(t0)] + 1
+        pw[_PI, _U(s0)] = p_new
+        mk = iw[_TM, _U(s0)] & ~(1 << iw[_PDIR, _U(s0)])
         qt = 0
-        iw[_ORD, qt] = s0 + 1
+        iw[_ORD, _U(qt)] = s0 + 1
         qt += mk & 1
-        iw[_ORD, qt] = s0 - 1
+        iw[_ORD, _U(qt)] = s0 - 1
         qt += (mk >> 1) & 1
-        iw[_ORD, qt] = s0 + K
+        iw[_ORD, _U(qt)] = s0 + K
         qt += (mk >> 2) & 1
-        iw[_ORD, qt] = s0 - K
+        iw[_ORD, _U(qt)] = s0 - K
         qt += (mk >> 3) & 1
         qh = 0
         while qh < qt:
-            w = iw[_ORD, qh]
+            w = iw[_ORD, _U(qh)]
             qh += 1
-            iw[_DEP, w] = iw[_DEP, iw[_PAR, w]] + 1
-            pw[_PI, w] += delta
-            mk = iw[_TM, w] & ~(1 << iw[_PDIR, w])
-            iw[_ORD, qt] = w + 1
+            iw[_DEP, _U(w)] = iw[_DEP, _U(iw[_PAR, _U(w)])] + 1
+            pw[_PI, _U(w)] += delta
+            mk = iw[_TM, _U(w)] & ~(1 << iw[_PDIR, _U(w)])
+            iw[_ORD, _U(qt)] = w + 1
             qt += mk & 1
-            iw[_ORD, qt] = w - 1
+            iw[_ORD, _U(qt)] = w - 1
             qt += (mk >> 1) & 1
-            iw[_ORD, qt] = w + K
+            iw[_ORD, _U(qt)] = w + K
             qt += (mk >> 2) & 1
-            iw[_ORD, qt] = w - K
+            iw[_ORD, _U(qt)] = w - K
             qt += (mk >> 3) & 1
     stats[0] += pivots
     cost = 0.0
     for w in range(n):
         if w != root:
-            cost += abs(fw[_FUP, w])
+            cost += abs(fw[_FUP, _U(w)])
     return cost
 
 
