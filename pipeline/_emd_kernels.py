@@ -124,8 +124,8 @@ _PU = 6  # the cycle's nodes below the apex, u side
 _PV = 7  # and v side
 _DIST = 8  # L1 distance to the root (the centre bin)
 _GORD = 9  # the nodes but the root by decreasing distance to it
-_CV = 10  # direction of the vertical step toward the root (-1: none)
-_CH = 11  # and of the horizontal one
+_CV = 10  # direction of the vertical step toward the root (the horizontal one if none)
+_CH = 11  # and of the horizontal one (the vertical one if none)
 _MISC = 12  # node offset per direction (4), key shift, key mask
 _NI = 13
 # rows of the float table fw (n columns)
@@ -169,6 +169,11 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
             iw[_DIST, u] = abs(j - jr) + abs(k - kr)
             iw[_CV, u] = 2 if j < jr else (3 if j > jr else -1)
             iw[_CH, u] = 0 if k < kr else (1 if k > kr else -1)
+            # one step toward the root on its row or column: both candidates are it
+            if j == jr:
+                iw[_CV, u] = iw[_CH, u]
+            if k == kr:
+                iw[_CH, u] = iw[_CV, u]
             pw[_HM, u] = 0 if k == K - 1 else -1
     i = 0
     for dd in range(J + K, 0, -1):
@@ -218,22 +223,18 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         s = fw[_SUP, _U(u)]
         dv = iw[_CV, _U(u)]
         dh = iw[_CH, _U(u)]
-        if dv < 0:
-            d = dh
-        elif dh < 0:
-            d = dv
-        else:
-            ph = fw[_SUP, _U(u + iw[_MISC, _U(dh)])]
-            pv = fw[_SUP, _U(u + iw[_MISC, _U(dv)])]
-            rh = abs(ph + s)
-            rv = abs(pv + s)
-            d = dh if rh - abs(ph) + 1e-9 * rh < rv - abs(pv) + 1e-9 * rv else dv
+        ph = fw[_SUP, _U(u + iw[_MISC, _U(dh)])]
+        pv = fw[_SUP, _U(u + iw[_MISC, _U(dv)])]
+        rh = abs(ph + s)
+        rv = abs(pv + s)
+        # branch-free: the choice is a coin toss to the branch predictor
+        d = dv + (dh - dv) * np.int64(rh - abs(ph) + 1e-9 * rh < rv - abs(pv) + 1e-9 * rv)
         p = u + iw[_MISC, _U(d)]
         fw[_SUP, _U(p)] += s
         iw[_PAR, _U(u)] = p
         iw[_PDIR, _U(u)] = d
         fw[_FUP, _U(u)] = s
-        iw[_BUP, _U(u)] = 1 if s >= 0.0 else 0  # zero flow points to the root
+        iw[_BUP, _U(u)] = np.int64(s >= 0.0)  # zero flow points to the root
         iw[_DEP, _U(u)] = iw[_DIST, _U(u)]
         iw[_TM, _U(u)] |= 1 << d
         iw[_TM, _U(p)] |= 1 << (d ^ 1)
@@ -244,25 +245,26 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     pw[_PI, _U(root)] = 0
     for i in range(n - 2, -1, -1):
         w = iw[_GORD, _U(i)]
-        pw[_PI, _U(w)] = pw[_PI, _U(iw[_PAR, _U(w)])] + (-one if iw[_BUP, _U(w)] else one)
+        pw[_PI, _U(w)] = pw[_PI, _U(iw[_PAR, _U(w)])] + one - 2 * one * iw[_BUP, _U(w)]
     # --- pivots
     pivots = 0
     cap = stats[2]
     while True:
         # Dantzig: the largest |pi_u - pi_v| over the edges (tree edges have 1). The
         # potentials are stored shifted left past an edge index code, so an edge's
-        # |difference| | code is its key, and one int32 max per direction (two flat
-        # passes the compiler vectorises, 8 lanes; the row ends masked to 0) gives the
-        # largest violation and its first edge, horizontal first.
+        # |difference| | code is its key, and one int32 max over both directions (a
+        # flat pass the compiler vectorises, 8 lanes; the row ends masked to 0) gives
+        # the largest violation and its first edge, horizontal first.
         kh = np.int32(0)
-        for w in range(_U(n - 1)):
+        for w in range(_U(n - K)):
+            t = np.int32(pw[_PI, _U(w)] - pw[_PI, _U(w + _U(1))])
+            t2 = np.int32(pw[_PI, _U(w)] - pw[_PI, _U(w + _U(K))])
+            kh = max(kh, np.int32((max(t, np.int32(-t)) & pw[_HM, _U(w)]) | pw[_RH, _U(w)]))
+            kh = max(kh, np.int32(max(t2, np.int32(-t2)) | pw[_RV, _U(w)]))
+        for w in range(_U(n - K), _U(n - 1)):
             t = np.int32(pw[_PI, _U(w)] - pw[_PI, _U(w + _U(1))])
             kh = max(kh, np.int32((max(t, np.int32(-t)) & pw[_HM, _U(w)]) | pw[_RH, _U(w)]))
-        kv = np.int32(0)
-        for w in range(_U(n - K)):
-            t = np.int32(pw[_PI, _U(w)] - pw[_PI, _U(w + _U(K))])
-            kv = max(kv, np.int32(max(t, np.int32(-t)) | pw[_RV, _U(w)]))
-        key = np.int64(max(kh, kv))
+        key = np.int64(kh)
         if (key >> sh) <= 1:
             break
         e = 2 * n - (key & lowmask)
