@@ -11,30 +11,46 @@ General grids: a network simplex on that graph.
 
 - A basis is a spanning tree of the grid. Because every edge may carry flow in
   either direction, *every* spanning tree is primal feasible for *every*
-  supply vector: its flows are the subtree sums. Each solve starts from the
-  comb (every vertical edge and the middle row), rooted at the centre bin: a
-  shortest-path tree, so the first cycles are short. A warm start from the
-  neighbouring pair's optimal tree was measured and rejected: on the random
-  and on the lens-like bench maps it needed more pivots (53 and 48 against 44
-  and 38 per 9 x 9 pair) and, its trees being deeper, longer cycles per pivot,
-  about 1.8x the time; the noise floor makes neighbouring pairs' differences
-  no more alike than random ones.
+  supply vector: its flows are the subtree sums. Each solve starts from a
+  greedy shortest-path tree rooted at the centre bin (issue 28, second round):
+  nodes are taken farthest first, and each hangs from whichever of its (at
+  most two) steps toward the root has the partial subtree sum whose magnitude
+  its own sum raises least (ties, as when both share its sign: the smaller
+  result). Its flows, depths and potentials come out of that one pass, no tree
+  search. Pivots per 9 x 9 pair of the bench's 4f maps: 42.9 / 40.1 (random /
+  lens-like) from the comb (every vertical edge and the middle row) of the
+  first version, 31.1 / 27.7 hanging each node where its partial sum cancels
+  most, 25.2 / 21.7 with the rule above. Measured and rejected: Kruskal trees
+  on |b_u + b_v| or agglomerating clusters of least |sum| (39-45 pivots: long
+  paths accumulate flow); a warm start from the neighbouring pair's optimal
+  tree (53 / 48 pivots against the comb's 44 / 38, and deeper trees: the
+  noise floor makes neighbouring pairs' differences no more alike than random
+  ones); sorting each distance layer by |sum| (6 % fewer pivots, the sort
+  costs as much).
 - Potentials are integers (pi_v = pi_u + 1 along every basic arc u -> v); the
   basis is optimal iff |pi_u - pi_v| <= 1 on every grid edge (the dual of the
   L1 transport: 1-Lipschitz potentials). Tree edges satisfy it with equality,
-  so pricing is one branch-free pass over the edges for the largest
-  |pi_u - pi_v| (Dantzig's rule), no membership test.
-  Block search and first-eligible pricing were measured too: ~30 % more
-  pivots for no net gain.
+  so pricing needs no membership test: Dantzig's rule, the largest
+  |pi_u - pi_v|. The potentials are stored as int32 shifted left past an edge
+  code (2n - w for horizontal edge w, n - w for vertical), so an edge's key is
+  |difference| | code and one vectorised int32 max over both directions gives
+  the largest violation and its first edge. Block search and first-eligible
+  pricing were measured (first version): ~30 % more pivots for no net gain.
 - Pivots keep the tree strongly feasible (zero-flow basic arcs point to the
   root; the leaving arc is the last blocking arc on the cycle from its apex,
   Cunningham's rule), which rules out cycling; the re-hung subtree's depths
-  and potentials are updated by a search over that subtree only.
+  and potentials are updated by a breadth-first pass over that subtree only,
+  its children appended branch-free (a slot per direction, the count advanced
+  by the direction's tree bit).
 - The tree is stored per node, not per edge: parent, direction to the parent,
   flow on the parent edge and which of its two arcs is basic, depth, and a
-  4-bit mask of the node's tree edges (children found by table lookup). A
-  random 9 x 9 pair takes ~43 pivots with ~15-edge cycles and ~12-node
-  re-hung subtrees; a pair of the lens-like bench map ~38.
+  4-bit mask of the node's tree edges, as rows of three tables (int64, float,
+  int32) plus a stats vector: a compiled call increfs and decrefs every array
+  it unpacks (~1 us per pair for the 16 separate arrays of the first version).
+  Indices are cast to unsigned so numba drops its negative-index wraparound.
+  A random 9 x 9 pair takes ~25 pivots with ~15-edge cycles and ~13-node
+  re-hung subtrees; ~11 us per pair on one core of this machine (AMD EPYC,
+  2 GHz), of which ~2 us builds the initial tree.
 - The result is sum |x_e| over the final tree (exact up to float rounding:
   flows are the tree's subtree sums updated by the pivots' amounts).
 - A pivot bound far above anything observed is kept; past it the pair is
@@ -480,8 +496,8 @@ _load_pair = _ref._load_pair
 def emd_gradient(a, out):  # pragma: no cover - compiled
     # Eq. 6.4 with the EMD; a pair where one side carries no light has no
     # normalised histogram (Eq. 6.8) and contributes 0. One workspace per row;
-    # every pair starts from the comb (a warm start from the neighbouring pair's
-    # optimal tree measured slower: see the module docstring).
+    # every pair starts from its own greedy tree (a warm start from the
+    # neighbouring pair's optimal tree measured slower: see the module docstring).
     M, N, J, K = a.shape
     n = J * K
     for m in prange(1, M - 1):
