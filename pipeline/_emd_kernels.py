@@ -32,10 +32,14 @@ General grids: a network simplex on that graph.
   L1 transport: 1-Lipschitz potentials). Tree edges satisfy it with equality,
   so pricing needs no membership test: Dantzig's rule, the largest
   |pi_u - pi_v|. The potentials are stored as int32 shifted left past an edge
-  code (2n - w for horizontal edge w, n - w for vertical), so an edge's key is
-  |difference| | code and one vectorised int32 max over both directions gives
-  the largest violation and its first edge. Block search and first-eligible
-  pricing were measured (first version): ~30 % more pivots for no net gain.
+  code (1 .. 2n), so an edge's key is |difference| | code and one vectorised
+  int32 max over both directions gives the largest violation and, among equal
+  ones, the edge of the largest code: the codes rank edges nearest the root
+  first (sum of the ends' L1 distances to it), 25.2 -> 22.9 / 21.7 -> 19.3
+  pivots against the first edge in storage order (the last: 25.0 / 21.3; a
+  fixed random order: 25.2 / 21.6; farthest first: 27.2 / 23.8). Block search
+  and first-eligible pricing were measured (first version): ~30 % more pivots
+  for no net gain.
 - Pivots keep the tree strongly feasible (zero-flow basic arcs point to the
   root; the leaving arc is the last blocking arc on the cycle from its apex,
   Cunningham's rule), which rules out cycling; the re-hung subtree's depths
@@ -48,8 +52,8 @@ General grids: a network simplex on that graph.
   int32) plus a stats vector: a compiled call increfs and decrefs every array
   it unpacks (~1 us per pair for the 16 separate arrays of the first version).
   Indices are cast to unsigned so numba drops its negative-index wraparound.
-  A random 9 x 9 pair takes ~25 pivots with ~15-edge cycles and ~13-node
-  re-hung subtrees; ~11 us per pair on one core of this machine (AMD EPYC,
+  A random 9 x 9 pair takes ~23 pivots with ~15-edge cycles and ~13-node
+  re-hung subtrees; ~10 us per pair on one core of this machine (AMD EPYC,
   2 GHz), of which ~2 us builds the initial tree.
 - The result is sum |x_e| over the final tree (exact up to float rounding:
   flows are the tree's subtree sums updated by the pivots' amounts).
@@ -143,15 +147,16 @@ _GORD = 9  # the nodes but the root by decreasing distance to it
 _CV = 10  # direction of the vertical step toward the root (the horizontal one if none)
 _CH = 11  # and of the horizontal one (the vertical one if none)
 _MISC = 12  # node offset per direction (4), key shift, key mask
-_NI = 13
+_EC = 13  # the edge of each pricing code (e < n: horizontal edge e, else vertical e - n)
+_NI = 14
 # rows of the float table fw (n columns)
 _FUP = 0  # flow on the parent edge, node -> parent positive
 _SUP = 1  # supplies being summed over subtrees
 # rows of the int32 table pw (n columns)
 _PI = 0  # potentials times 2**sh (|pi| < n, sh the key shift)
 _HM = 1  # all ones where (w, w + 1) is a grid edge, 0 at the row ends
-_RH = 2  # pricing key of horizontal edge w: 2n - w (ties go to the first edge)
-_RV = 3  # and of vertical edge w: n - w
+_RH = 2  # pricing code of horizontal edge w (1 .. 2n, the larger wins a tie)
+_RV = 3  # and of vertical edge w
 #: the largest grid the int32 pricing keys hold (|key| < 8 n**2); larger ones go
 #: to the reference solver
 _NMAX = 16000
@@ -163,7 +168,7 @@ STATS = 3
 def alloc_workspace(J, K):  # pragma: no cover - compiled
     """Scratch for ``tree_emd`` on a J x K grid: (iw, fw, pw, stats)."""
     n = J * K
-    iw = np.zeros((_NI, n + 4), np.int64)
+    iw = np.zeros((_NI, 2 * n + 4), np.int64)
     fw = np.zeros((2, n))
     pw = np.zeros((4, n), np.int32)
     stats = np.zeros(3, np.int64)
@@ -197,9 +202,23 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
             if iw[_DIST, u] == dd:
                 iw[_GORD, i] = u
                 i += 1
-    for w in range(n):
-        pw[_RH, w] = 2 * n - w
-        pw[_RV, w] = n - w
+    # pricing codes: among equally violated edges the one nearest the root wins (the
+    # sum of its ends' distances; then the later edge), ~9 % fewer pivots than the
+    # first edge in storage order
+    ck = np.empty(2 * n, np.int64)
+    for e in range(2 * n):
+        w = e if e < n else e - n
+        v = w + (1 if e < n else K)
+        dv = abs(min(v // K, J - 1) - jr) + abs(v % K - kr)
+        ck[e] = -(iw[_DIST, w] + dv) * 4 * n + e
+    rank = np.argsort(ck)
+    for i in range(2 * n):
+        e = rank[i]
+        if e < n:
+            pw[_RH, e] = i + 1
+        else:
+            pw[_RV, e - n] = i + 1
+        iw[_EC, i + 1] = e
     return iw, fw, pw, stats
 
 
@@ -283,7 +302,7 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         key = np.int64(kh)
         if (key >> sh) <= 1:
             break
-        e = 2 * n - (key & lowmask)
+        e = iw[_EC, _U(key & lowmask)]
         if e < n:
             u = e
             din = 0
