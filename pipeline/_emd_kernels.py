@@ -507,8 +507,28 @@ def emd_batch(f, h, out):  # pragma: no cover - compiled
         out[i] = _solve(b, J, K, ws)
 
 
-#: One pair's normalised histogram difference (the same loader as the old kernel's).
-_load_pair = _ref._load_pair
+@njit(cache=True, nogil=True, inline="always")
+def _load_pair(a, m1, n1, m2, n2, excess, J, K):  # pragma: no cover - compiled
+    # One pair's normalised histogram difference, as the old kernel's loader but with
+    # unsigned indices and one reciprocal per histogram (a product per bin, not a
+    # division: the difference may move by an ulp, the EMD by ~1e-16 relative).
+    s1 = 0.0
+    s2 = 0.0
+    for j in range(J):
+        for k in range(K):
+            s1 += np.float64(a[_U(m1), _U(n1), _U(j), _U(k)])
+            s2 += np.float64(a[_U(m2), _U(n2), _U(j), _U(k)])
+    if s1 <= 0.0 or s2 <= 0.0:
+        return False
+    r1 = 1.0 / s1
+    r2 = 1.0 / s2
+    for j in range(J):
+        for k in range(K):
+            excess[_U(j * K + k)] = (
+                np.float64(a[_U(m1), _U(n1), _U(j), _U(k)]) * r1
+                - np.float64(a[_U(m2), _U(n2), _U(j), _U(k)]) * r2
+            )
+    return True
 
 
 @njit(cache=True, nogil=True, parallel=True)
