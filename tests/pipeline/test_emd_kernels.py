@@ -179,3 +179,32 @@ def test_batch_kernel_equals_pairwise(shape):
     new.emd_batch(f, h, out)
     ref = [old.emd_pair(fi, hi)[0] for fi, hi in zip(f, h, strict=True)]
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12)
+
+
+def test_greedy_tree_and_tie_rule_keep_the_pivot_count_down():
+    # The comb start took ~43 pivots per random 9x9 pair; the greedy shortest-path tree
+    # and the nearest-the-root pricing ties ~23 (module docstring). A regression in
+    # either shows up here as a count above 28.
+    rng = np.random.default_rng(11)
+    ws = new.alloc_workspace(9, 9)
+    for _ in range(200):
+        f, h = pair("random", (9, 9), rng)
+        b = (f / f.sum() - h / h.sum()).ravel()
+        new.tree_emd(b, 9, 9, ws)
+    pivots, fallbacks, _bound = ws[new.STATS]
+    assert fallbacks == 0
+    assert 15 < pivots / 200 < 28
+
+
+def test_grid_too_large_for_int32_keys_stays_exact():
+X
+    # reference solver, still exactly.
+    rng = np.random.default_rng(12)
+    f = np.zeros((127, 127))
+    h = np.zeros((127, 127))
+    f.flat[rng.integers(f.size, size=5)] = 1.0
+    h.flat[rng.integers(h.size, size=5)] = 1.0
+    got, status = new.emd_pair(f, h)
+    ref, _ = old.emd_pair(f, h)
+    assert status == new.STATUS_OK
+    assert got == pytest.approx(ref, rel=1e-12)
