@@ -196,29 +196,49 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
             if k == kr:
                 iw[_CH, u] = iw[_CV, u]
             pw[_HM, u] = 0 if k == K - 1 else -1
-    i = 0
-    for dd in range(J + K, 0, -1):
-        for u in range(n):
-            if iw[_DIST, u] == dd:
-                iw[_GORD, i] = u
-                i += 1
+    # counting sorts (an emd_pair call allocates its workspace: keep this O(n))
+    nd = J + K  # distances to the root are < nd, edge ends' sums < 2 nd
+    cnt = np.zeros(2 * nd + 1, np.int64)
+    for u in range(n):
+        cnt[iw[_DIST, u]] += 1
+    # the nodes but the root by decreasing distance, storage order within a distance
+    start = np.zeros(2 * nd + 1, np.int64)
+    pos = 0
+    for dd in range(nd - 1, 0, -1):
+        start[dd] = pos
+        pos += cnt[dd]
+    for u in range(n):
+        dd = iw[_DIST, u]
+        if dd > 0:
+            iw[_GORD, start[dd]] = u
+            start[dd] += 1
     # pricing codes: among equally violated edges the one nearest the root wins (the
     # sum of its ends' distances; then the later edge), ~9 % fewer pivots than the
-    # first edge in storage order
+    # first edge in storage order. Codes 1 .. 2n rise with that priority.
     ck = np.empty(2 * n, np.int64)
+    cnt[:] = 0
+    for j in range(J):
+        for k in range(K):
+            w = j * K + k
+            # horizontal edge w -> (j, k + 1), vertical n + w -> (j + 1, k); the ones
+            # past the last column or row are never priced (no integer division here:
+            # ~40 cycles each on this CPU)
+            ck[w] = iw[_DIST, w] + abs(j - jr) + abs(min(k + 1, K - 1) - kr)
+            ck[n + w] = iw[_DIST, w] + abs(min(j + 1, J - 1) - jr) + abs(k - kr)
     for e in range(2 * n):
-        w = e if e < n else e - n
-        v = w + (1 if e < n else K)
-        dv = abs(min(v // K, J - 1) - jr) + abs(v % K - kr)
-        ck[e] = -(iw[_DIST, w] + dv) * 4 * n + e
-    rank = np.argsort(ck)
-    for i in range(2 * n):
-        e = rank[i]
+        cnt[ck[e]] += 1
+    pos = 1
+    for dd in range(2 * nd, -1, -1):
+        start[dd] = pos
+        pos += cnt[dd]
+    for e in range(2 * n):
+        code = start[ck[e]]
+        start[ck[e]] += 1
         if e < n:
-            pw[_RH, e] = i + 1
+            pw[_RH, e] = code
         else:
-            pw[_RV, e - n] = i + 1
-        iw[_EC, i + 1] = e
+            pw[_RV, e - n] = code
+        iw[_EC, code] = e
     return iw, fw, pw, stats
 
 
