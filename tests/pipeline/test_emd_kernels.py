@@ -197,8 +197,8 @@ def test_greedy_tree_and_tie_rule_keep_the_pivot_count_down():
 
 
 def test_grid_too_large_for_int32_keys_stays_exact():
-X
-    # reference solver, still exactly.
+    # 127 x 127 bins exceed the int32 pricing keys' range (the pair is handed to the
+    # reference solver); the answer stays exact.
     rng = np.random.default_rng(12)
     f = np.zeros((127, 127))
     h = np.zeros((127, 127))
