@@ -101,11 +101,10 @@ def test_network_simplex_never_needs_its_fallback():
             for _ in range(10):
                 f, h = pair(kind, shape, rng)
                 b = (f / f.sum() - h / h.sum()).ravel()
-                new.reset_tree(ws, *shape)
                 got = new.tree_emd(b, shape[0], shape[1], ws)
                 ref = old.emd_l1_work(b.copy(), shape[0], shape[1], old.alloc_workspace(*shape))
                 assert got == pytest.approx(ref, rel=1e-9, abs=1e-12)
-        pivots, fallbacks, _bound = ws[9]
+        pivots, fallbacks, _bound = ws[new.STATS]
         assert fallbacks == 0 and pivots > 0
 
 
@@ -113,14 +112,13 @@ def test_pivot_bound_hands_the_pair_to_the_old_solver():
     # Forced with a bound of one pivot: the answer stays exact and the hand-over is counted.
     rng = np.random.default_rng(8)
     ws = new.alloc_workspace(9, 9)
-    ws[9][2] = 1
+    ws[new.STATS][2] = 1
     for _ in range(5):
         f, h = pair("random", (9, 9), rng)
         b = (f / f.sum() - h / h.sum()).ravel()
-        new.reset_tree(ws, 9, 9)
         got = new.tree_emd(b, 9, 9, ws)
         assert got == pytest.approx(old.emd_pair(f, h)[0], rel=1e-9)
-    assert ws[9][1] == 5
+    assert ws[new.STATS][1] == 5
 
 
 def test_identical_histograms_cost_nothing():
@@ -181,3 +179,32 @@ def test_batch_kernel_equals_pairwise(shape):
     new.emd_batch(f, h, out)
     ref = [old.emd_pair(fi, hi)[0] for fi, hi in zip(f, h, strict=True)]
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12)
+
+
+def test_greedy_tree_and_tie_rule_keep_the_pivot_count_down():
+    # The comb start took ~43 pivots per random 9x9 pair; the greedy shortest-path tree
+    # and the nearest-the-root pricing ties ~23 (module docstring). A regression in
+    # either shows up here as a count above 28.
+    rng = np.random.default_rng(11)
+    ws = new.alloc_workspace(9, 9)
+    for _ in range(200):
+        f, h = pair("random", (9, 9), rng)
+        b = (f / f.sum() - h / h.sum()).ravel()
+        new.tree_emd(b, 9, 9, ws)
+    pivots, fallbacks, _bound = ws[new.STATS]
+    assert fallbacks == 0
+    assert 15 < pivots / 200 < 28
+
+
+def test_grid_too_large_for_int32_keys_stays_exact():
+    # 127 x 127 bins exceed the int32 pricing keys' range (the pair is handed to the
+    # reference solver); the answer stays exact.
+    rng = np.random.default_rng(12)
+    f = np.zeros((127, 127))
+    h = np.zeros((127, 127))
+    f.flat[rng.integers(f.size, size=5)] = 1.0
+    h.flat[rng.integers(h.size, size=5)] = 1.0
+    got, status = new.emd_pair(f, h)
+    ref, _ = old.emd_pair(f, h)
+    assert status == new.STATUS_OK
+    assert got == pytest.approx(ref, rel=1e-12)
