@@ -273,11 +273,15 @@ async def test_simulator_memory_stays_flat_over_many_scans():
         for _ in range(6):  # warm-up: fills the bounded history
             await dev.scan(timeout_s=10.0)
         gc.collect()
-        before = tracemalloc.get_traced_memory()[0]
+        # Only what the simulator and the driver allocate: in the whole suite other
+        # tests' leftover threads allocate too, and tracemalloc counts every thread.
+        own = [tracemalloc.Filter(True, "*/sim/*"), tracemalloc.Filter(True, "*/drivers/*")]
+        before = tracemalloc.take_snapshot().filter_traces(own)
         for _ in range(30):
             last = await dev.scan(timeout_s=10.0)
         gc.collect()
-        grown = tracemalloc.get_traced_memory()[0] - before
+        after = tracemalloc.take_snapshot().filter_traces(own)
+        grown = sum(st.size_diff for st in after.compare_to(before, "filename"))
         tracemalloc.stop()
     finally:
         await dev.close()

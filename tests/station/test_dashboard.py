@@ -814,6 +814,8 @@ def test_lfg_calibration_card(page, tmp_path, test_output_dir):
         assert page.get_by_test_id("lfg-calibration").is_hidden()
         page.get_by_test_id("recipe-select").select_option("lens-inverse-lf")
         page.get_by_test_id("lfg-calibration").wait_for(state="visible")
+        # the card shows before its summary is fetched: wait for the text, not the card
+        _wait_text(page, "lfg-cal-summary", "Not calibrated yet.")
         assert _text(page, "lfg-cal-summary") == "Not calibrated yet."
         page.get_by_test_id("lfg-calibrate").click()
         page.wait_for_function("document.querySelector('[data-testid=lfg-cal-summary]')"
