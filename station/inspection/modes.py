@@ -17,9 +17,11 @@ degrees of freedom: two tilts, an axial shift, the sub-sample remainders), above
 * **teaches** the modes (:func:`teach_modes`): the singular vectors of the lot's residual
   matrix over the samples every part was judged on whose variance exceeds
   :data:`MODE_FACTOR` × the median (the noise floor), at most :data:`MAX_MODES` and at most
-  ``(n − 1) // 3`` of them (each mode costs a degree of freedom of every sample's σ); each
-  sample's σ is then taught on the residual *after* the modes, with ``n − 1 − m`` degrees of
-  freedom (the t quantile of :mod:`station.inspection.error_rate` uses them);
+  ``(n − 1) // 3`` of them (each mode costs a degree of freedom of every sample's σ: the t
+  quantile of :mod:`station.inspection.error_rate` is taken for ``n − m`` parts); each
+  sample's σ is then taught on the *held-out* residual — every part fitted, as an
+  inspected part is, by the modes and mean of the other parts — since the residual of a
+  part after modes fitted to it too is smaller than a new part's;
 * **fits** them to each inspected part (:func:`fit_modes`): the part's residual from the
   taught mean, over its judged samples, is fitted by the modes with iteratively reweighted
   least squares (Tukey's biweight in units of the taught σ: a defect's samples lie many σ
@@ -29,11 +31,18 @@ degrees of freedom: two tilts, an axial shift, the sub-sample remainders), above
   :data:`EXTRAPOLATION` × the largest the lot showed, so a part unlike every good part (the
   wrong power, a global shape error) keeps its residual and is judged on it.
 
-This is a linear model of mean and σ in the measured pose, as the issue asks, with the
-pose coordinates measured from the score itself — the general choice: a tilt shows as a
-smooth change of the score on every family (lens, gob, headlamp), whereas its physical
-angle is observable from the mean deflection of a lens only (see :mod:`pipeline.optics`).
-Nothing here is tuned to a scene: the number of modes is the lot's own.
+This is a linear model of mean and σ in the measured pose, with the pose coordinates
+measured from the score itself — the general choice: a tilt shows as a smooth change of
+the score on every family (lens, gob, headlamp), whereas its physical angle cannot be told
+from one scan's mean deflection (a tilted lens's prism is the signature of a decentration;
+measured in ``docs/error-rates.md``). Nothing here is tuned to a scene: the number of
+modes is the lot's own.
+
+Opt-in (``threshold.placement_modes``, default 0), measured: on a lens taught across the
+line's placement it removes false rejects and finds more small defects at the same stated
+rate; on a part whose good parts *flicker* (the gob's bin-crossing line that some parts
+show and others not) the modes follow the flicker in the lot and a robust fit cannot in a
+new part, and false rejects rise (0 → 21 of 100) — ``station bench rates`` tells which.
 """
 
 from __future__ import annotations
