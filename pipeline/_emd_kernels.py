@@ -242,6 +242,23 @@ def alloc_workspace(J, K):  # pragma: no cover - compiled
     return iw, fw, pw, stats
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _push_children(iw, w, qt, K):  # pragma: no cover - compiled
+    """Append node ``w``'s children in the tree (its tree edges less the one to its
+    parent) to the re-hung subtree's queue at ``qt``; returns the new tail. Branch-free:
+    a slot is written for every direction, the tail advances by the direction's bit."""
+    mk = iw[_TM, _U(w)] & ~(1 << iw[_PDIR, _U(w)])
+    iw[_ORD, _U(qt)] = w + 1
+    qt += mk & 1
+    iw[_ORD, _U(qt)] = w - 1
+    qt += (mk >> 1) & 1
+    iw[_ORD, _U(qt)] = w + K
+    qt += (mk >> 2) & 1
+    iw[_ORD, _U(qt)] = w - K
+    qt += (mk >> 3) & 1
+    return qt
+
+
 @njit(cache=True, nogil=True)
 def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
     """EMD for the supplies ``b`` (n,), summing to ~0; ``b`` is not modified.
@@ -444,31 +461,14 @@ def tree_emd(b, J, K, ws):  # pragma: no cover - compiled
         delta = p_new - pw[_PI, _U(s0)]
         iw[_DEP, _U(s0)] = iw[_DEP, _U(t0)] + 1
         pw[_PI, _U(s0)] = p_new
-        mk = iw[_TM, _U(s0)] & ~(1 << iw[_PDIR, _U(s0)])
-        qt = 0
-        iw[_ORD, _U(qt)] = s0 + 1
-        qt += mk & 1
-        iw[_ORD, _U(qt)] = s0 - 1
-        qt += (mk >> 1) & 1
-        iw[_ORD, _U(qt)] = s0 + K
-        qt += (mk >> 2) & 1
-        iw[_ORD, _U(qt)] = s0 - K
-        qt += (mk >> 3) & 1
+        qt = _push_children(iw, s0, 0, K)
         qh = 0
         while qh < qt:
             w = iw[_ORD, _U(qh)]
             qh += 1
             iw[_DEP, _U(w)] = iw[_DEP, _U(iw[_PAR, _U(w)])] + 1
             pw[_PI, _U(w)] += delta
-            mk = iw[_TM, _U(w)] & ~(1 << iw[_PDIR, _U(w)])
-            iw[_ORD, _U(qt)] = w + 1
-            qt += mk & 1
-            iw[_ORD, _U(qt)] = w - 1
-            qt += (mk >> 1) & 1
-            iw[_ORD, _U(qt)] = w + K
-            qt += (mk >> 2) & 1
-            iw[_ORD, _U(qt)] = w - K
-            qt += (mk >> 3) & 1
+            qt = _push_children(iw, w, qt, K)
     stats[0] += pivots
     cost = 0.0
     for w in range(n):
