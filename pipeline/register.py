@@ -217,7 +217,7 @@ def estimate_pose(reference: Outline, part: Outline, *,
         d = part.orientation_rad - reference.orientation_rad
         # An axis has no sign: the difference is defined modulo π.
         rotation = (d + math.pi / 2) % math.pi - math.pi / 2
-        reach = math.sqrt(3.0) * max(max(part.spread_px), 0.0)  # the outline's end
+        reach = math.sqrt(3.0) * max(part.spread_px)  # the outline's end
         if abs(rotation) * reach < min_rotation_px:
             rotation = 0.0
     factors = (1.0, 1.0)

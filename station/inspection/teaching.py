@@ -182,7 +182,7 @@ class TeachLot:
         if self.optics:
             out["optics_lot"] = np.stack(self.optics)
         limit = self._mode_limit()
-        if limit > 0 and self.n >= 5:
+        if limit > 0:
             # what the lot's own placement does to the score (station.inspection.modes)
             out.update(modes.teach_modes([s for s, _ in self._residual_parts],
                                          [j for _, j in self._residual_parts],
